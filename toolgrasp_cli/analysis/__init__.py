@@ -1,0 +1,1 @@
+"""Analyses of datasets and models, as in the paper (Sec. IV)."""

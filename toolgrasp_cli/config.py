@@ -1,0 +1,371 @@
+"""Typed, validated configuration: the one home for the world's constants.
+
+Every number the simulation, perception, actions and grids use is read from TOML files in a
+config directory (default ``configs/``) into frozen pydantic models. A bad file is refused before any
+simulation with :class:`ConfigError`, whose message is one line naming the file, the field and the
+problem. Units are SI (metres, radians, seconds, kilograms) unless a field name says otherwise
+(``_deg``, ``_mm``, ``_px``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+ACTION_IDS: tuple[str, ...] = tuple(f"a{i}" for i in range(1, 11))
+"""The ten tool actions of the paper, in its order (Sec. III-E)."""
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+_M = TypeVar("_M", bound=BaseModel)
+
+
+class ConfigError(ValueError):
+    """A configuration file is missing, unreadable or invalid; the message is one line."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class Range(_Model):
+    """A closed interval ``[lo, hi]`` that per-trial variation is drawn from uniformly."""
+
+    lo: Finite
+    hi: Finite
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Range:
+        if self.hi < self.lo:
+            raise ValueError(f"hi ({self.hi}) is below lo ({self.lo})")
+        return self
+
+
+# --------------------------------------------------------------------------- world.toml
+class SimConfig(_Model):
+    timestep: Pos = 1.0 / 120.0
+    solver_iterations: Annotated[int, Field(ge=1, le=1000)] = 50
+    gravity: Finite = -9.81
+    settle_time: Pos = 0.6
+    max_object_speed: Pos = 1.5
+    """An object faster than this (m/s) during a trial means the physics blew up: trial invalid."""
+    max_penetration: Pos = 0.01
+    """Deeper contact penetration (m) than this marks a trial invalid."""
+
+
+class ShelfConfig(_Model):
+    """The cell (38 x 26 x 38 cm, open front, no lip) inside a bookcase of boards."""
+
+    cell_width: Pos = 0.38
+    cell_height: Pos = 0.26
+    cell_depth: Pos = 0.38
+    board_thickness: Pos = 0.02
+    floor_height: Pos = 0.80
+    """Height of the cell floor above the ground (the room floor)."""
+    side_cells: Annotated[int, Field(ge=0, le=3)] = 1
+    """Neighbouring cells on each side, so the side walls are real boards of a bookcase."""
+    friction: Pos = 0.4
+
+
+class ToolConfig(_Model):
+    """The flat tool: 160 x 30 x 5 mm with a high-friction silicone tip."""
+
+    length: Pos = 0.16
+    width: Pos = 0.03
+    thickness: Pos = 0.005
+    tip_length: Pos = 0.03
+    mass: Pos = 0.08
+    shaft_friction: Pos = 0.3
+    tip_friction: Pos = 1.6
+    max_force_xy: Pos = 60.0
+    """Force limit (N) of the gantry's horizontal joints."""
+    max_force_z: Pos = 40.0
+    max_torque: Pos = 20.0
+    speed: Pos = 0.10
+    """Tool speed (m/s) along a path segment."""
+    press_speed: Pos = 0.03
+
+
+class CameraConfig(_Model):
+    """A Kinect-like depth camera in front of and above the shelf."""
+
+    position: tuple[Finite, Finite, Finite] = (-0.75, 0.0, 0.52)
+    target: tuple[Finite, Finite, Finite] = (0.20, 0.0, 0.04)
+    width_px: Annotated[int, Field(ge=16, le=4096)] = 320
+    height_px: Annotated[int, Field(ge=16, le=4096)] = 240
+    hfov_deg: Annotated[float, Field(gt=1, lt=170)] = 58.0
+    near: Pos = 0.3
+    far: Pos = 3.0
+    noise_a: NonNeg = 0.0012
+    """Axial noise sigma_z = noise_a + noise_b * (z - 0.4)^2 (Nguyen et al. 2012), metres."""
+    noise_b: NonNeg = 0.0019
+
+
+class RobotConfig(_Model):
+    """The 7-DOF arm (Franka Panda from pybullet_data) used for reachability."""
+
+    urdf: str = "franka_panda/panda.urdf"
+    base_position: tuple[Finite, Finite, Finite] = (-0.42, 0.0, -0.40)
+    gripper_max_opening: Pos = 0.08
+    tool_pitch_deg: Finite = 30.0
+
+
+class PerceptionConfig(_Model):
+    n_clusters_max: Annotated[int, Field(ge=1, le=10)] = 3
+    crop_margin: NonNeg = 0.004
+    """Points closer than this to a shelf surface are shelf, not object."""
+    min_cluster_points: Annotated[int, Field(ge=1)] = 30
+    voxel: Pos = 0.004
+
+
+class WorldConfig(_Model):
+    sim: SimConfig = SimConfig()
+    shelf: ShelfConfig = ShelfConfig()
+    tool: ToolConfig = ToolConfig()
+    camera: CameraConfig = CameraConfig()
+    robot: RobotConfig = RobotConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+
+
+# --------------------------------------------------------------------------- objects.toml
+class ObjectConfig(_Model):
+    """One object: its shape, size in its resting pose, mass and friction (with variation)."""
+
+    shape: Literal["box", "pouch", "duck_card"]
+    size: tuple[Pos, Pos, Pos]
+    """Extents (m) in the object's resting frame: along x (depth), y (width), z (height)."""
+    mass: Pos
+    friction: Pos
+    mass_range: tuple[Pos, Pos] | None = None
+    friction_range: tuple[Pos, Pos] | None = None
+    apc_name: str = ""
+
+    @field_validator("mass_range", "friction_range")
+    @classmethod
+    def _ordered(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and v[1] < v[0]:
+            raise ValueError(f"upper bound {v[1]} below lower bound {v[0]}")
+        return v
+
+
+# --------------------------------------------------------------------------- actions.toml
+class ActionParams(_Model):
+    """Parameters of the ten actions (paper Sec. III-E); tuned as the paper did, empirically."""
+
+    approach_gap: Pos = 0.05
+    """Distance (m) from the box face where a push starts."""
+    push_distance: Pos = 0.06
+    """How far (m) past the face a push goes (authors: 0.06)."""
+    push_height: Pos = 0.025
+    """Height (m) of the pushing tool's centre above the floor, capped at half the box height."""
+    push_height_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.35
+    side_inset: Pos = 0.02
+    """For front side pushes: distance (m) of the contact from the box side."""
+    corner_inset: Pos = 0.03
+    """For side corner pushes: how far (m) past the front edge the tool tip reaches."""
+    beyond_back: Pos = 0.02
+    """For side surface pushes: how far (m) past the back edge the tool tip reaches."""
+    pull_distance: Pos = 0.08
+    side_pull_distance: Pos = 0.06
+    pull_contact_offset: Finite = 0.02
+    """Where the tip presses on the top, along x from the box centre (m, + = deeper)."""
+    hover: Pos = 0.03
+    """Height (m) above the top surface where pulls start and end."""
+    press_force: Pos = 12.0
+    """Normal force (N) the gantry presses the tip down with during pulls."""
+    clearance: NonNeg = 0.003
+    """Minimum tool-to-shelf clearance (m) along a path for the action to be available."""
+
+
+class ActionsConfig(_Model):
+    params: ActionParams = ActionParams()
+    enabled: tuple[str, ...] = ACTION_IDS
+
+    @field_validator("enabled")
+    @classmethod
+    def _known(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for a in v:
+            if a not in ACTION_IDS:
+                raise ValueError(f"unknown action {a!r} (known: a1..a10)")
+        return v
+
+
+# --------------------------------------------------------------------------- datasets/*.toml
+class Variation(_Model):
+    """Per-trial variation drawn from the trial's seed (as real trials vary)."""
+
+    position_error: NonNeg = 0.004
+    """Std (m) of the placement error in x and y."""
+    orientation_error_deg: NonNeg = 3.0
+    mass_scale: Range = Range(lo=0.85, hi=1.15)
+    friction_scale: Range = Range(lo=0.8, hi=1.2)
+    depth_noise: bool = True
+
+
+class Layout(_Model):
+    """Positions x orientations of one object in a grid (paper Fig. 4).
+
+    A position is ``(x, y)`` of the box centre in the shelf frame; ``y`` may instead be ``"left"``
+    or ``"right"``: the object is then placed against that side wall (its footprint ``wall_gap``
+    from it), as in D2. Orientations are yaws (deg) of the object's resting frame.
+    """
+
+    positions: tuple[tuple[Finite, Finite | Literal["left", "right"]], ...]
+    orientations_deg: tuple[Finite, ...]
+    wall_gap: NonNeg = 0.002
+
+    @field_validator("positions", "orientations_deg")
+    @classmethod
+    def _non_empty(cls, v: tuple[Any, ...]) -> tuple[Any, ...]:
+        if not v:
+            raise ValueError("must not be empty")
+        return v
+
+
+class GridConfig(_Model):
+    """A trial grid: objects x positions x orientations x actions x repeats."""
+
+    name: str
+    description: str = ""
+    objects: tuple[str, ...]
+    actions: tuple[str, ...] = ACTION_IDS
+    repeats: Annotated[int, Field(ge=1, le=100)] = 1
+    layout: dict[str, Layout]
+    """Key ``default`` for every object, or an object name to override it."""
+    variation: Variation = Variation()
+
+    @field_validator("actions")
+    @classmethod
+    def _known(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        for a in v:
+            if a not in ACTION_IDS:
+                raise ValueError(f"unknown action {a!r} (known: a1..a10)")
+        return v
+
+    @model_validator(mode="after")
+    def _layout_for_objects(self) -> GridConfig:
+        for o in self.objects:
+            if o not in self.layout and "default" not in self.layout:
+                raise ValueError(f"object {o!r} has no layout and there is no default layout")
+        return self
+
+    def layout_of(self, obj: str) -> Layout:
+        return self.layout.get(obj) or self.layout["default"]
+
+
+class Config(_Model):
+    """Everything loaded from a config directory."""
+
+    world: WorldConfig
+    objects: dict[str, ObjectConfig]
+    actions: ActionsConfig
+    root: str = ""
+
+    def digest(self) -> str:
+        """A short hash of the config content, recorded with every dataset and model."""
+        blob = json.dumps(self.model_dump(mode="json", exclude={"root"}), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- loading
+def _read_toml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"{path}: file not found")
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
+def _format_error(path: Path, err: ValidationError, prefix: str = "") -> ConfigError:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"] if p != "__root__")
+    field = f"{prefix}{'.' if prefix and loc else ''}{loc}" or "(top level)"
+    msg = first["msg"]
+    if first["type"] == "missing":
+        msg = "missing required field"
+    more = len(err.errors()) - 1
+    tail = f" (+{more} more problem{'s' if more > 1 else ''})" if more else ""
+    return ConfigError(f"{path}: field '{field}': {msg}{tail}")
+
+
+def _validate(model: type[_M], data: Any, path: Path, prefix: str = "") -> _M:
+    try:
+        return model.model_validate(data)
+    except ValidationError as e:
+        raise _format_error(path, e, prefix) from None
+
+
+def check_fits(cfg: Config, path: Path) -> None:
+    """Refuse an object that cannot stand in the cell in its resting pose."""
+    shelf = cfg.world.shelf
+    for name, obj in cfg.objects.items():
+        dx, dy, dz = obj.size
+        if min(dx, dy) > min(shelf.cell_width, shelf.cell_depth) or dz >= shelf.cell_height:
+            raise ConfigError(
+                f"{path}: field '{name}.size': object {dx:.3f} x {dy:.3f} x {dz:.3f} m "
+                f"does not fit the {shelf.cell_depth:.2f} x {shelf.cell_width:.2f} x "
+                f"{shelf.cell_height:.2f} m cell"
+            )
+
+
+def load_config(config_dir: str | Path = "configs") -> Config:
+    """Load and validate ``world.toml``, ``objects.toml`` and ``actions.toml`` from a directory."""
+    root = Path(config_dir)
+    if not root.is_dir():
+        raise ConfigError(f"{root}: config directory not found")
+    wpath, opath, apath = root / "world.toml", root / "objects.toml", root / "actions.toml"
+    world = _validate(WorldConfig, _read_toml(wpath), wpath)
+    raw_objects = _read_toml(opath)
+    if not raw_objects:
+        raise ConfigError(f"{opath}: field '(top level)': no objects defined")
+    objects = {
+        name: _validate(ObjectConfig, data, opath, prefix=name) for name, data in raw_objects.items()
+    }
+    actions = _validate(ActionsConfig, _read_toml(apath), apath)
+    cfg = Config(world=world, objects=objects, actions=actions, root=str(root))
+    check_fits(cfg, opath)
+    return cfg
+
+
+def resolve_grid_path(grid: str, config_dir: str | Path = "configs") -> Path:
+    """A grid argument is a name in ``<config_dir>/datasets/`` or a path to a TOML file."""
+    p = Path(grid)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    return Path(config_dir) / "datasets" / f"{grid}.toml"
+
+
+def load_grid(grid: str | Path, cfg: Config, config_dir: str | Path = "configs") -> GridConfig:
+    """Load a grid and check it against the objects, actions and cell of ``cfg``."""
+    path = resolve_grid_path(str(grid), config_dir)
+    g = _validate(GridConfig, _read_toml(path), path)
+    shelf = cfg.world.shelf
+    for o in g.objects:
+        if o not in cfg.objects:
+            raise ConfigError(
+                f"{path}: field 'objects': unknown object {o!r} (known: {', '.join(cfg.objects)})"
+            )
+    for a in g.actions:
+        if a not in cfg.actions.enabled:
+            raise ConfigError(f"{path}: field 'actions': action {a!r} is not enabled")
+    for key, lay in g.layout.items():
+        if key != "default" and key not in cfg.objects:
+            raise ConfigError(f"{path}: field 'layout.{key}': unknown object {key!r}")
+        for i, (x, y) in enumerate(lay.positions):
+            y_ok = isinstance(y, str) or abs(y) < shelf.cell_width / 2
+            if not (0.0 < x < shelf.cell_depth and y_ok):
+                raise ConfigError(
+                    f"{path}: field 'layout.{key}.positions[{i}]': centre ({x}, {y}) m "
+                    "is outside the cell"
+                )
+    return g

@@ -1,0 +1,1 @@
+"""Trial datasets: records, MCAP I/O and the pandas trial table."""

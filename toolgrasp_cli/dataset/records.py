@@ -1,0 +1,90 @@
+"""The trial record: what one ``(s, a, s')`` trial produces, as plain data.
+
+Workers return :class:`TrialRecord` values; the driver writes them to MCAP. Everything except the
+two point clouds is JSON-able (``to_json_dict``); the clouds travel as float32 arrays and are written
+to their own Foxglove ``PointCloud`` channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+Status = Literal["ok", "unavailable", "invalid"]
+
+TRIAL_SCHEMA_NAME = "toolgrasp.Trial"
+TRIAL_SCHEMA_VERSION = 1
+
+
+def trial_id(dataset: str, obj: str, position: int, orientation: int, action: str, repeat: int) -> str:
+    """A stable, human-readable id: the grid coordinates of the trial."""
+    return f"{dataset}/{obj}/p{position}/o{orientation}/{action}/r{repeat}"
+
+
+@dataclass
+class TrialRecord:
+    """One trial. States are perceived ``(x, y, theta, h, w, d)`` dicts (SI) or ``None``."""
+
+    trial_id: str
+    dataset: str
+    object: str
+    position: int
+    orientation: int
+    action: str
+    repeat: int
+    seed: int
+    status: Status
+    index: int = 0
+    """Position of the trial in its grid's order (also its slot on the MCAP timeline)."""
+    reason: str = ""
+    """Why a trial is unavailable or invalid (empty when ok)."""
+    drawn: dict[str, float] = field(default_factory=dict)
+    """Per-trial variation drawn from the seed: placement, mass, friction, ..."""
+    state: dict[str, float] | None = None
+    state_after: dict[str, float] | None = None
+    true_pose: list[float] | None = None
+    """Ground-truth object pose before the action: x, y, z, qx, qy, qz, qw (for diagnostics only)."""
+    true_pose_after: list[float] | None = None
+    available: bool = True
+    tool_path: list[list[float]] = field(default_factory=list)
+    """Tool waypoints: x, y, z, yaw, pitch, roll of the tip (shelf frame)."""
+    graspable: bool | None = None
+    graspable_after: bool | None = None
+    grasps: int | None = None
+    grasps_after: int | None = None
+    grasp_list: list[dict[str, Any]] = field(default_factory=list)
+    grasp_list_after: list[dict[str, Any]] = field(default_factory=list)
+    grasp_success_after: bool | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+    """Wall-clock seconds per stage (build, settle, act, perceive, grasp)."""
+    config_digest: str = ""
+    code_version: str = ""
+    cloud: NDArray[np.float32] | None = field(default=None, repr=False)
+    """Segmented object cloud before the action, (N, 3) float32, shelf frame."""
+    cloud_after: NDArray[np.float32] | None = field(default=None, repr=False)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Everything but the clouds, plus their point counts; JSON-able."""
+        d = asdict(self)
+        d.pop("cloud")
+        d.pop("cloud_after")
+        d["n_points"] = 0 if self.cloud is None else len(self.cloud)
+        d["n_points_after"] = 0 if self.cloud_after is None else len(self.cloud_after)
+        d["schema_version"] = TRIAL_SCHEMA_VERSION
+        return d
+
+    @classmethod
+    def from_json_dict(
+        cls,
+        d: dict[str, Any],
+        cloud: NDArray[np.float32] | None = None,
+        cloud_after: NDArray[np.float32] | None = None,
+    ) -> TrialRecord:
+        known = {f for f in cls.__dataclass_fields__ if f not in ("cloud", "cloud_after")}
+        rec = cls(**{k: v for k, v in d.items() if k in known})
+        rec.cloud = cloud
+        rec.cloud_after = cloud_after
+        return rec

@@ -1,0 +1,1 @@
+"""The simulated world: shelf, objects, tool, arm model and camera (PyBullet)."""
