@@ -18,13 +18,15 @@ from toolgrasp_cli.state import ObjectState, wrap_half_turn
 Cloud = NDArray[np.float32]
 
 
-def fit_box(points: NDArray[np.floating]) -> ObjectState:
-    """The smallest box enclosing ``points`` whose axes are the principal components of the cloud
+def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectState:
+    """The smallest box enclosing ``points`` with axes near the principal components of the cloud
     projected on the floor (paper Sec. III-C); ``h`` is the top of the cloud above the floor.
 
-    The first principal axis gives ``theta`` (wrapped to (-pi/2, pi/2]) and ``d``; the second ``w``.
-    The centre is the middle of the extents along those axes, not the centroid, so that a cloud
-    seen from one side still gives the box's middle.
+    A camera sees only the front and top of an object, so the principal axes of the visible points
+    can be a few degrees off the object's sides; the box would then be too large. The yaw is
+    therefore refined to the smallest enclosing rectangle within ``refine_deg`` of the principal
+    axis (docs/design.md). The first axis gives ``theta`` (wrapped to (-pi/2, pi/2]) and ``d``;
+    the second ``w``. The centre is the middle of the extents, not the centroid.
     """
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 3:
@@ -34,17 +36,46 @@ def fit_box(points: NDArray[np.floating]) -> ObjectState:
     cov = np.cov((xy - mean).T)
     evals, evecs = np.linalg.eigh(cov)
     axis1 = evecs[:, int(np.argmax(evals))]
-    theta = float(wrap_half_turn(np.arctan2(axis1[1], axis1[0])))
+    theta0 = float(np.arctan2(axis1[1], axis1[0]))
+    if refine_deg > 0:
+        cand = theta0 + np.radians(np.linspace(-refine_deg, refine_deg, 4 * int(refine_deg) + 1))
+        c, s = np.cos(cand)[:, None], np.sin(cand)[:, None]
+        d = xy - mean
+        u = d[:, 0] * c + d[:, 1] * s
+        v = -d[:, 0] * s + d[:, 1] * c
+        area = np.ptp(u, axis=1) * np.ptp(v, axis=1)
+        # Ties (flat minimum) resolve towards the principal axis.
+        area = area * (1 + 1e-4 * np.abs(cand - theta0))
+        theta0 = float(cand[int(np.argmin(area))])
+    theta = float(wrap_half_turn(theta0))
     c, s = np.cos(theta), np.sin(theta)
     u = (xy - mean) @ np.array([c, s])
     v = (xy - mean) @ np.array([-s, c])
-    u0, u1 = float(u.min()), float(u.max())
-    v0, v1 = float(v.min()), float(v.max())
+    u0, u1 = _robust_range(u)
+    v0, v1 = _robust_range(v)
+    if u1 - u0 < v1 - v0:  # keep d the extent along the first (longer) axis
+        theta = float(wrap_half_turn(theta + np.pi / 2))
+        c, s = np.cos(theta), np.sin(theta)
+        u0, u1, v0, v1 = v0, v1, -u1, -u0
     uc, vc = (u0 + u1) / 2, (v0 + v1) / 2
     cx = mean[0] + c * uc - s * vc
     cy = mean[1] + s * uc + c * vc
-    h = float(max(pts[:, 2].max(), 0.0))
+    h = float(max(np.quantile(pts[:, 2], 1 - TRIM), 0.0)) if len(pts) >= 50 else float(pts[:, 2].max())
     return ObjectState(float(cx), float(cy), theta, h, v1 - v0, u1 - u0)
+
+
+TRIM = 0.01
+"""Fraction of points trimmed at each end of an extent: depth noise smears a box's edges outwards
+by a few sigma; trimming 1% at each end and rescaling for the uniform spread of the surface
+points keeps extents within about 2 mm of the truth (tests/test_perception.py)."""
+
+
+def _robust_range(u: NDArray[np.float64]) -> tuple[float, float]:
+    if len(u) < 50:
+        return float(u.min()), float(u.max())
+    lo, hi = np.quantile(u, [TRIM, 1 - TRIM])
+    pad = (hi - lo) * TRIM / (1 - 2 * TRIM)
+    return float(lo - pad), float(hi + pad)
 
 
 @dataclass(frozen=True)
@@ -97,8 +128,11 @@ class CameraModel:
         n, f = self.near, self.far
         return (f - f * n / np.asarray(depth, dtype=float)) / (f - n)
 
-    def unproject(self, zbuf: NDArray[np.floating]) -> NDArray[np.float64]:
-        """Depth buffer (H, W) -> points (H*W, 3) in the shelf frame; background gives far points.
+    def unproject(
+        self, zbuf: NDArray[np.floating], mask: NDArray[np.bool_] | None = None
+    ) -> NDArray[np.float64]:
+        """Depth buffer (H, W) -> points (H*W, 3) in the shelf frame (only the ``mask`` pixels
+        when given, in row-major order); background gives far points.
 
         PyBullet's tiny renderer samples pixel (u, v) at its corner, so the NDC coordinates use
         ``u`` and ``v + 1`` rather than the pixel centre (REFERENCE.md: the centre biases heights
@@ -108,9 +142,13 @@ class CameraModel:
         u = np.arange(w, dtype=float)
         v = np.arange(h, dtype=float)
         uu, vv = np.meshgrid(u, v)
+        zz = np.asarray(zbuf, dtype=float).reshape(h, w)
+        if mask is not None:
+            m = np.asarray(mask, dtype=bool).reshape(h, w)
+            uu, vv, zz = uu[m], vv[m], zz[m]
         x_ndc = 2.0 * uu / w - 1.0
         y_ndc = 1.0 - 2.0 * (vv + 1.0) / h
-        z_ndc = 2.0 * np.asarray(zbuf, dtype=float).reshape(h, w) - 1.0
+        z_ndc = 2.0 * zz - 1.0
         ndc = np.stack([x_ndc, y_ndc, z_ndc, np.ones_like(x_ndc)], axis=-1).reshape(-1, 4)
         inv = np.linalg.inv(self.proj @ self.view)
         world = ndc @ inv.T
@@ -151,35 +189,82 @@ def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
     return p[np.sort(idx)].astype(np.float32)
 
 
+def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 3) -> Cloud:
+    """Radius outlier removal (as PCL's filter of that name): drop points with fewer than
+    ``min_neighbours`` others within ``radius``. Sensor noise flings single points off edges,
+    which would inflate the bounding box; a sparse but real row of points (a top face seen at a
+    grazing angle) keeps its neighbours along the row and stays."""
+    if len(points) <= min_neighbours:
+        return points
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    counts = tree.query_ball_point(points, r=radius, return_length=True)
+    return points[np.asarray(counts) > min_neighbours]
+
+
 def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     """k-means clusters of the cropped cloud (paper Sec. III-C), largest first.
 
-    k is chosen as the smallest number of clusters whose members are each spatially compact
-    (a split of one object into two halves touching each other is merged back); with one object
-    on the shelf, as in the paper, the result is one cluster.
+    k is the number of spatially separate groups of points (connected components of a 1.5 cm
+    occupancy grid, at most ``n_clusters_max``); k-means, started from those groups' centroids,
+    then assigns the points. With one object on the shelf, as in the paper, k is 1.
     """
+    from scipy import ndimage
+
     if len(points) < cfg.min_cluster_points:
         return []
-    best: list[Cloud] = [points]
-    for k in range(2, cfg.n_clusters_max + 1):
-        if len(points) < k * cfg.min_cluster_points:
-            break
-        km = KMeans(n_clusters=k, n_init=3, random_state=seed).fit(points)
-        parts = [points[km.labels_ == i] for i in range(k)]
-        if min(_gap(parts[i], parts[j]) for i in range(k) for j in range(i + 1, k)) < 0.015:
-            break  # touching parts: one object split in two, keep the coarser clustering
-        best = parts
-    best = [c for c in best if len(c) >= cfg.min_cluster_points]
-    return sorted(best, key=len, reverse=True)
+    cell = 0.015
+    keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    grid = np.zeros(tuple(keys.max(axis=0) + 1), dtype=bool)
+    grid[tuple(keys.T)] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3)))
+    point_labels = labels[tuple(keys.T)] - 1
+    sizes = np.bincount(point_labels, minlength=n)
+    groups = [i for i in np.argsort(-sizes) if sizes[i] >= cfg.min_cluster_points]
+    groups = groups[: cfg.n_clusters_max]
+    if len(groups) <= 1:
+        parts = [points[point_labels == groups[0]]] if groups else []
+    else:
+        init = np.stack([points[point_labels == g].mean(axis=0) for g in groups])
+        km = KMeans(n_clusters=len(groups), init=init, n_init=1, random_state=seed).fit(points)
+        parts = [points[km.labels_ == i] for i in range(len(groups))]
+    parts = [c for c in parts if len(c) >= cfg.min_cluster_points]
+    return sorted(parts, key=len, reverse=True)
 
 
-def _gap(a: Cloud, b: Cloud) -> float:
-    """Smallest distance between two clouds (subsampled for speed)."""
-    from scipy.spatial import cKDTree
+def subtract_background(
+    depth: NDArray[np.floating], background: NDArray[np.floating], cam: CameraConfig, k: float = 3.0
+) -> NDArray[np.bool_]:
+    """Pixels in front of the known shelf by more than ``k`` sigma of the sensor noise.
 
-    sa = a[:: max(1, len(a) // 400)]
-    d, _ = cKDTree(b).query(sa, k=1)
-    return float(d.min())
+    The robot knows the shelf's model and where it is (paper Sec. III-C); its expected depth image
+    (``background``, metric) removes the shelf's surfaces far more reliably than a crop margin
+    can under Kinect noise, while a 1.5 cm book still stands out.
+    """
+    z = np.asarray(depth, dtype=float)
+    bg = np.asarray(background, dtype=float)
+    sigma = cam.noise_a + cam.noise_b * (bg - 0.4) ** 2
+    return z < bg - k * sigma - 0.002
+
+
+def median_denoise(
+    depth: NDArray[np.float64], background: NDArray[np.float64], cam: CameraConfig
+) -> NDArray[np.float64]:
+    """3 x 3 median filter of the depth image where something stands in front of the shelf, as
+    depth drivers and point-cloud pipelines do: it cuts the axial noise about 2.4 times and keeps
+    edges, so bounding boxes are not smeared outwards by noise."""
+    from scipy.ndimage import median_filter
+
+    cand = subtract_background(depth, background, cam)
+    rows, cols = np.nonzero(cand)
+    if len(rows) == 0:
+        return depth
+    r0, r1 = max(rows.min() - 2, 0), rows.max() + 3
+    c0, c1 = max(cols.min() - 2, 0), cols.max() + 3
+    out = depth.copy()
+    out[r0:r1, c0:c1] = median_filter(depth[r0:r1, c0:c1], size=3, mode="nearest")
+    return out
 
 
 @dataclass(frozen=True)
@@ -194,23 +279,31 @@ class Perception:
 
 def perceive(
     zbuf: NDArray[np.floating],
+    background: NDArray[np.floating],
     camera: CameraModel,
+    cam_cfg: CameraConfig,
     shelf: ShelfConfig,
     cfg: PerceptionConfig,
     *,
-    noise: tuple[CameraConfig, np.random.Generator] | None = None,
+    rng: np.random.Generator | None = None,
+    seed: int = 0,
 ) -> Perception:
-    """The whole pipeline from a depth buffer. ``noise`` adds sensor noise before unprojection."""
-    if noise is not None:
-        cam_cfg, rng = noise
-        depth = camera.depth_from_buffer(zbuf)
-        depth = add_depth_noise(depth, cam_cfg, rng)
-        zbuf = camera.buffer_from_depth(np.clip(depth, camera.near, camera.far))
-    pts = camera.unproject(zbuf)
+    """The whole pipeline from a depth buffer and the known empty-shelf buffer (both OpenGL [0, 1]).
+
+    With ``rng`` given, Kinect-like axial noise is added to the depth first (the simulator's depth
+    is noise-free).
+    """
+    depth = camera.depth_from_buffer(zbuf)
+    bg = camera.depth_from_buffer(background)
+    if rng is not None:
+        depth = np.clip(add_depth_noise(depth, cam_cfg, rng), camera.near, camera.far)
+        depth = median_denoise(depth, bg, cam_cfg)
+    fg = subtract_background(depth, bg, cam_cfg)
+    pts = camera.unproject(camera.buffer_from_depth(depth), fg)
     cropped = crop_to_cell(pts, shelf, cfg.crop_margin)
     down = voxel_downsample(cropped, cfg.voxel)
-    clusters = cluster(down, cfg)
+    clusters = cluster(down, cfg, seed=seed)
     if not clusters:
         return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
-    target = clusters[0]  # one object on the shelf (paper Sec. III-C): the largest cluster
+    target = remove_outliers(clusters[0])  # one object (paper Sec. III-C): the largest cluster
     return Perception(target, fit_box(target), "", len(clusters))

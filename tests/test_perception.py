@@ -1,0 +1,90 @@
+"""Perception from the simulated depth image: the state of box-shaped objects within 5 mm and
+3 degrees of the truth in open positions (issue 2); non-prisms are reported, not asserted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from toolgrasp_cli.config import Config
+from toolgrasp_cli.perception import cluster, crop_to_cell, fit_box, perceive
+from toolgrasp_cli.state import wrap_half_turn
+from toolgrasp_cli.world.client import World
+
+BOXES = ["crayons", "pencils", "book"]
+
+
+def _perceive_at(world: World, cfg: Config, obj: str, x: float, y: float, yaw: float, seed: int):
+    world.reset()
+    world.add_object(obj, x, y, yaw, mass=cfg.objects[obj].mass, friction=1.0)
+    world.settle()
+    wc = cfg.world
+    per = perceive(world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf,
+                   wc.perception, rng=np.random.default_rng(seed))
+    pos, quat = world.object_pose()
+    true_yaw = world.c.getEulerFromQuaternion(quat)[2]
+    return per, pos, true_yaw
+
+
+@pytest.mark.parametrize("obj", BOXES)
+@pytest.mark.parametrize(("x", "y", "yaw_deg"), [(0.15, 0.0, 0.0), (0.22, 0.04, 30.0), (0.18, -0.05, 70.0)])
+def test_box_state_within_tolerance(world: World, cfg: Config, obj: str, x: float, y: float,
+                                    yaw_deg: float) -> None:
+    per, pos, true_yaw = _perceive_at(world, cfg, obj, x, y, math.radians(yaw_deg), seed=1)
+    s = per.state
+    assert s is not None
+    dx, dy, dz = cfg.objects[obj].size
+    assert abs(s.x - pos[0]) < 0.005 and abs(s.y - pos[1]) < 0.005
+    assert abs(s.h - dz) < 0.005
+    # The first principal axis is the longer floor extent of the box.
+    long_, short = (dx, dy) if dx >= dy else (dy, dx)
+    axis_yaw = true_yaw if dx >= dy else true_yaw + math.pi / 2
+    assert abs(s.d - long_) < 0.005 and abs(s.w - short) < 0.005
+    assert abs(float(wrap_half_turn(s.theta - axis_yaw))) < math.radians(3)
+
+
+@pytest.mark.parametrize("obj", ["cat_food", "bath_toy"])
+def test_non_prisms_are_seen(world: World, cfg: Config, obj: str) -> None:
+    per, pos, _ = _perceive_at(world, cfg, obj, 0.18, 0.0, 0.3, seed=2)
+    assert per.state is not None
+    err = math.hypot(per.state.x - pos[0], per.state.y - pos[1])
+    print(f"{obj}: centre error {err * 1000:.1f} mm")  # reported; the box is loose by design
+    assert err < 0.03
+
+
+def test_empty_cell_sees_nothing(world: World, cfg: Config) -> None:
+    world.reset()
+    wc = cfg.world
+    per = perceive(world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf,
+                   wc.perception, rng=np.random.default_rng(0))
+    assert per.state is None and per.reason
+
+
+def test_two_objects_give_two_clusters(cfg: Config) -> None:
+    rng = np.random.default_rng(0)
+    a = rng.uniform([0.05, -0.15, 0.0], [0.10, -0.10, 0.05], size=(300, 3))
+    b = rng.uniform([0.20, 0.05, 0.0], [0.25, 0.10, 0.05], size=(200, 3))
+    parts = cluster(np.vstack([a, b]).astype(np.float32), cfg.world.perception)
+    assert [len(p) for p in parts] == [300, 200]
+
+
+def test_crop_drops_points_outside_the_cell(cfg: Config) -> None:
+    pts = np.array([[0.1, 0.0, 0.05], [0.1, 0.3, 0.05], [0.5, 0.0, 0.05], [0.1, 0.0, -0.01],
+                    [np.nan, 0.0, 0.05]])
+    assert len(crop_to_cell(pts, cfg.world.shelf, 0.004)) == 1
+
+
+def test_fit_box_recovers_a_rotated_rectangle() -> None:
+    rng = np.random.default_rng(0)
+    u = rng.uniform(-0.1, 0.1, 4000)
+    v = rng.uniform(-0.03, 0.03, 4000)
+    th = 0.4
+    pts = np.stack([0.2 + math.cos(th) * u - math.sin(th) * v, math.sin(th) * u + math.cos(th) * v,
+                    rng.uniform(0, 0.05, 4000)], axis=1)
+    s = fit_box(pts)
+    assert s.theta == pytest.approx(th, abs=0.01)
+    assert s.d == pytest.approx(0.2, abs=0.003) and s.w == pytest.approx(0.06, abs=0.003)
+    with pytest.raises(ValueError, match="N>=3"):
+        fit_box(np.zeros((2, 3)))

@@ -1,0 +1,78 @@
+"""Physics: the ten actions move an object in the open the way the paper's Fig. 6 says."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from toolgrasp_cli.actions import ACTIONS, ToolPathBuilder
+from toolgrasp_cli.config import Config
+from toolgrasp_cli.perception import perceive
+from toolgrasp_cli.state import ObjectState, state_difference
+from toolgrasp_cli.world.client import World
+
+
+def _perceive(world: World, cfg: Config) -> ObjectState:
+    wc = cfg.world
+    per = perceive(world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf,
+                   wc.perception)
+    assert per.state is not None, per.reason
+    return per.state
+
+
+def _effect(world: World, cfg: Config, obj: str, action: str, yaw_deg: float = 0.0,
+            x: float = 0.18) -> tuple[np.ndarray, World]:
+    world.reset()
+    world.add_object(obj, x, 0.0, math.radians(yaw_deg), mass=cfg.objects[obj].mass, friction=1.0)
+    world.settle()
+    s = _perceive(world, cfg)
+    path = ToolPathBuilder(cfg.world, cfg.actions.params).path(action, s)
+    world.run_tool_path(path, press_force=cfg.actions.params.press_force)
+    world.settle()
+    return state_difference(_perceive(world, cfg).as_array(), s.as_array()), world
+
+
+def test_every_action_has_a_path(cfg: Config) -> None:
+    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    s = ObjectState(0.18, 0.0, 0.0, 0.015, 0.21, 0.13)
+    for a in ACTIONS:
+        path = b.path(a, s)
+        assert len(path) >= 3 and any(p.contact for p in path), a
+    with pytest.raises(KeyError, match="a11"):
+        b.path("a11", s)
+
+
+@pytest.mark.parametrize(
+    ("action", "dim", "sign"),
+    [
+        ("a1", 0, +1), ("a2", 0, +1), ("a3", 0, +1), ("a8", 0, -1),
+        ("a2", 2, +1), ("a3", 2, -1),
+        ("a4", 1, -1), ("a5", 1, +1), ("a6", 1, -1), ("a7", 1, +1),
+        ("a9", 1, -1), ("a10", 1, +1),
+    ],
+)
+def test_effect_signs_on_the_book(world: World, cfg: Config, action: str, dim: int, sign: int) -> None:
+    """Fig. 6: a1-a3 push away (+x), a8 pulls forward (-x), a2/a3 turn oppositely, the pairs
+    a4/a5, a6/a7, a9/a10 move in opposite y directions."""
+    e, _ = _effect(world, cfg, "book", action)
+    threshold = math.radians(3) if dim == 2 else 0.015
+    assert sign * e[dim] > threshold, f"{action}: effect {e} on dim {dim}"
+
+
+def test_pull_works_through_friction(world: World, cfg: Config) -> None:
+    """The pulled book follows the tool smoothly (no snap: speed near the tool's), by about the
+    pull distance, with a shallow tool contact (friction, not penetration)."""
+    e, w = _effect(world, cfg, "book", "a8")
+    pull = cfg.actions.params.pull_distance
+    assert -e[0] == pytest.approx(pull, rel=0.25)
+    assert w.monitor.max_speed < 2.5 * cfg.world.tool.speed
+    assert w.monitor.max_penetration < 0.005
+
+
+def test_side_pull_tips_a_tall_box_sometimes_but_is_physical(world: World, cfg: Config) -> None:
+    """A top side pull on the standing crayon box: the box moves the pull's way or tips over,
+    and the height change shows tipping in the state (paper Sec. III-F)."""
+    e, _ = _effect(world, cfg, "crayons", "a9", yaw_deg=90.0)
+    assert e[1] < -0.01 or e[3] < -0.05

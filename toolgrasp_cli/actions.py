@@ -1,0 +1,138 @@
+"""The ten tool actions (paper Sec. III-E, Fig. 3) as data: tool pose sequences relative to the
+object's bounding box, plus one executor (``World.run_tool_path``) for all of them.
+
+Conventions (docs/design.md):
+- Poses are built in the box's :class:`~toolgrasp_cli.state.ActionFrame` (x into the shelf, front
+  surface at ``-ext_x/2``, right surface (robot's right) at ``-ext_y/2``) and mapped to the shelf.
+- The tool points along the frame's ``+x``, pitched down by ``tool_pitch_deg`` (the arm has to
+  reach into the cell over the floor's front edge), lying flat (roll 0) for front pushes and pulls
+  and standing on its edge (roll pi/2) for side pushes, so the contact is its 30 mm face.
+- R/L: for front side pushes (a2, a3) the part of the front face that is pushed (right: -y); for
+  the side pushes and side pulls (a4-a7, a9, a10) the direction the object is moved
+  (right: towards -y). So a2/a3 turn the object in opposite directions, and each pair a4/a5,
+  a6/a7, a9/a10 moves it in opposite directions along y, as in the paper's Fig. 6.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from toolgrasp_cli.config import ActionParams, WorldConfig
+from toolgrasp_cli.geometry import ToolPose
+from toolgrasp_cli.state import ActionFrame, ObjectState
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    id: str
+    name: str
+    kind: str  # "push" or "pull"
+    description: str
+
+
+ACTIONS: dict[str, ActionSpec] = {
+    s.id: s
+    for s in (
+        ActionSpec("a1", "front_center_push", "push", "push the front face at its centre, +x"),
+        ActionSpec("a2", "front_side_push_r", "push", "push the right part of the front face, +x"),
+        ActionSpec("a3", "front_side_push_l", "push", "push the left part of the front face, +x"),
+        ActionSpec("a4", "side_corner_push_r", "push", "push the left side near its front edge, -y"),
+        ActionSpec("a5", "side_corner_push_l", "push", "push the right side near its front edge, +y"),
+        ActionSpec("a6", "side_surface_push_r", "push", "push the whole left side surface, -y"),
+        ActionSpec("a7", "side_surface_push_l", "push", "push the whole right side surface, +y"),
+        ActionSpec("a8", "top_pull", "pull", "press on the top and pull towards the robot, -x"),
+        ActionSpec("a9", "top_side_pull_r", "pull", "press on the top and pull to the right, -y"),
+        ActionSpec("a10", "top_side_pull_l", "pull", "press on the top and pull to the left, +y"),
+    )
+}
+
+
+class ToolPathBuilder:
+    """Builds the tool path of an action for a perceived state; pure geometry, no simulation."""
+
+    def __init__(self, world: WorldConfig, params: ActionParams) -> None:
+        self.p = params
+        self.tool = world.tool
+        self.pitch = math.radians(world.robot.tool_pitch_deg)
+        # Lowest point of the tip end face below the tip centre, flat (roll 0) / on edge (pi/2).
+        self.drop_flat = self.tool.thickness / 2 * math.cos(self.pitch)
+        self.drop_edge = self.tool.width / 2 * math.cos(self.pitch)
+        self._builders: dict[str, Callable[[ActionFrame], list[ToolPose]]] = {
+            "a1": lambda f: self._front_push(f, 0.0),
+            "a2": lambda f: self._front_push(f, -1.0),
+            "a3": lambda f: self._front_push(f, +1.0),
+            "a4": lambda f: self._side_push(f, -1.0, corner=True),
+            "a5": lambda f: self._side_push(f, +1.0, corner=True),
+            "a6": lambda f: self._side_push(f, -1.0, corner=False),
+            "a7": lambda f: self._side_push(f, +1.0, corner=False),
+            "a8": lambda f: self._pull(f, (-1.0, 0.0), self.p.pull_distance),
+            "a9": lambda f: self._pull(f, (0.0, -1.0), self.p.side_pull_distance),
+            "a10": lambda f: self._pull(f, (0.0, +1.0), self.p.side_pull_distance),
+        }
+
+    def path(self, action: str, state: ObjectState) -> list[ToolPose]:
+        """Waypoints of ``action`` on the box of ``state``, in the shelf frame."""
+        if action not in self._builders:
+            raise KeyError(f"unknown action {action!r} (known: {', '.join(ACTIONS)})")
+        return self._builders[action](ActionFrame.from_state(state))
+
+    # ------------------------------------------------------------------ helpers
+    def _pose(self, f: ActionFrame, lx: float, ly: float, z: float, roll: float, **kw: bool) -> ToolPose:
+        p = f.to_shelf([lx, ly, z])
+        return ToolPose(float(p[0]), float(p[1]), float(p[2]), f.yaw, self.pitch, roll, **kw)
+
+    def _push_z(self, f: ActionFrame, drop: float) -> float:
+        """Tip height for a push: a fraction of the box height, capped, clear of the floor."""
+        z = min(self.p.push_height, self.p.push_height_fraction * f.h)
+        return max(z, drop + self.p.clearance + 0.001)
+
+    # ------------------------------------------------------------------ families
+    def _front_push(self, f: ActionFrame, side: float) -> list[ToolPose]:
+        """a1-a3: approach the front face, push past it by ``push_distance`` along x, revert."""
+        p = self.p
+        z = self._push_z(f, self.drop_flat)
+        ly = side * max(f.ext_y / 2 - p.side_inset, f.ext_y / 4)
+        x0 = -f.ext_x / 2 - p.approach_gap
+        x1 = -f.ext_x / 2 + p.push_distance
+        return [
+            self._pose(f, x0, ly, z, 0.0),
+            self._pose(f, x1, ly, z, 0.0, contact=True),
+            self._pose(f, x0, ly, z, 0.0),
+        ]
+
+    def _side_push(self, f: ActionFrame, direction: float, *, corner: bool) -> list[ToolPose]:
+        """a4-a7: the tool, beside the box on the side opposite ``direction``, moves along y past
+        the side surface by ``push_distance``; near the front edge (corner) or reaching past the
+        back edge (surface), then reverts."""
+        p = self.p
+        z = self._push_z(f, self.drop_edge)
+        half_t = self.tool.thickness / 2
+        start_side = -direction  # the tool starts on the side it pushes from
+        y0 = start_side * (f.ext_y / 2 + p.approach_gap + half_t)
+        y1 = start_side * (f.ext_y / 2 + half_t - p.push_distance)
+        lx = (-f.ext_x / 2 + p.corner_inset) if corner else (f.ext_x / 2 + p.beyond_back)
+        r = math.pi / 2
+        return [
+            self._pose(f, lx, y0, z, r),
+            self._pose(f, lx, y1, z, r, contact=True),
+            self._pose(f, lx, y0, z, r),
+        ]
+
+    def _pull(self, f: ActionFrame, direction: tuple[float, float], dist: float) -> list[ToolPose]:
+        """a8-a10: hover above the top at the centre in y, press down until contact, drag along
+        ``direction`` (frame axes) by ``dist``, lift off."""
+        p = self.p
+        lx = p.pull_contact_offset if direction[0] < 0 else 0.0
+        lx = min(lx, f.ext_x / 2 - 0.01)
+        top = f.h + self.drop_flat
+        hover = top + p.hover
+        press_to = f.h - 0.01  # the force limit stops the descent on contact, above this
+        ex, ey = lx + direction[0] * dist, direction[1] * dist
+        return [
+            self._pose(f, lx, 0.0, hover, 0.0),
+            self._pose(f, lx, 0.0, press_to, 0.0, contact=True, press=True),
+            self._pose(f, ex, ey, press_to, 0.0, contact=True, press=True),
+            self._pose(f, ex, ey, hover, 0.0),
+        ]

@@ -1,0 +1,235 @@
+"""``World``: owns one PyBullet DIRECT client with the shelf, the tool on its gantry, one object and
+the depth camera. Nothing here is module-level: two worlds in one process never interfere.
+
+A trial rebuilds the world from scratch (``reset``): bit-for-bit the same trial from the same seed,
+whatever trials the process ran before.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+from numpy.typing import NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+from toolgrasp_cli.config import Config, ObjectConfig
+from toolgrasp_cli.geometry import ToolPose
+from toolgrasp_cli.perception import CameraModel
+from toolgrasp_cli.world.objects import SpawnedObject, spawn_object
+from toolgrasp_cli.world.shelf import shelf_boxes
+from toolgrasp_cli.world.tool import PARK, Gantry
+
+
+class PhysicsBlowup(RuntimeError):
+    """The simulation left the physical regime (NaN, runaway speed, deep penetration)."""
+
+
+@dataclass
+class Monitor:
+    """Worst values seen while stepping, checked against the config's limits."""
+
+    max_speed: float = 0.0
+    max_penetration: float = 0.0
+
+
+class World:
+    """One simulated shelf world. Use as a context manager or call ``close``."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.c = BulletClient(connection_mode=pb.DIRECT)
+        self.camera = CameraModel.from_config(cfg.world.camera)
+        self._view = self.camera.view.T.flatten().tolist()
+        self._proj = self.camera.proj.T.flatten().tolist()
+        self.shelf_ids: dict[int, str] = {}
+        self.tool: Gantry | None = None
+        self.obj: SpawnedObject | None = None
+        self.monitor = Monitor()
+        self.sim_time = 0.0
+        self.background = self._render_background()
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        if self.c is not None:
+            self.c.disconnect()
+            self.c = None  # type: ignore[assignment]
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _build_shelf(self, c: BulletClient, *, visible: bool) -> dict[int, str]:
+        shelf = self.cfg.world.shelf
+        ids: dict[int, str] = {}
+        alpha = 1.0 if visible else 0.0  # invisible bodies are skipped by the renderer
+        for box in shelf_boxes(shelf):
+            col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=box.half)
+            vis = c.createVisualShape(
+                pb.GEOM_BOX, halfExtents=box.half, rgbaColor=[0.75, 0.6, 0.45, alpha]
+            )
+            bid = c.createMultiBody(0.0, col, vis, basePosition=box.center)
+            c.changeDynamics(bid, -1, lateralFriction=shelf.friction, restitution=0.0)
+            ids[bid] = box.name
+        half = [3.0, 3.0, 0.05]  # the room floor
+        ground = c.createCollisionShape(pb.GEOM_BOX, halfExtents=half)
+        gvis = c.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.5, 0.5, 0.5, alpha])
+        pos = [0.0, 0.0, -shelf.floor_height - half[2]]
+        ids[c.createMultiBody(0.0, ground, gvis, basePosition=pos)] = "ground"
+        return ids
+
+    def _render_background(self) -> NDArray[np.float32]:
+        """The empty shelf's depth buffer, rendered once in a scratch client.
+
+        Frames are rendered with the shelf invisible and composed with this buffer by a per-pixel
+        minimum: exactly the depth of rendering everything (a z-buffer is a minimum), at a tenth of
+        the cost, since the tiny renderer spends its time filling the large boards.
+        """
+        scratch = BulletClient(connection_mode=pb.DIRECT)
+        try:
+            self._build_shelf(scratch, visible=True)
+            return self._render(scratch)
+        finally:
+            scratch.disconnect()
+
+    def reset(self) -> None:
+        """Empty the world and build the shelf and the parked tool."""
+        c, sim = self.c, self.cfg.world.sim
+        c.resetSimulation()
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=sim.timestep,
+            numSolverIterations=sim.solver_iterations,
+            deterministicOverlappingPairs=1,
+            numSubSteps=0,
+        )
+        c.setGravity(0, 0, sim.gravity)
+        self.shelf_ids = self._build_shelf(c, visible=False)
+        self.tool = Gantry(c, self.cfg.world.tool)
+        self.obj = None
+        self.monitor = Monitor()
+        self.sim_time = 0.0
+
+    def add_object(
+        self, name: str, x: float, y: float, yaw: float, *, mass: float, friction: float
+    ) -> SpawnedObject:
+        obj_cfg: ObjectConfig = self.cfg.objects[name]
+        self.obj = spawn_object(self.c, name, obj_cfg, x, y, yaw, mass=mass, friction=friction)
+        return self.obj
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, n: int = 1, *, check_every: int = 4) -> None:
+        """Advance ``n`` steps, watching the object for a physics blow-up."""
+        dt = self.cfg.world.sim.timestep
+        for i in range(n):
+            self.c.stepSimulation()
+            self.sim_time += dt
+            if self.obj is not None and (i % check_every == 0 or i == n - 1):
+                self._check()
+
+    def _check(self) -> None:
+        assert self.obj is not None
+        sim = self.cfg.world.sim
+        lin, ang = self.c.getBaseVelocity(self.obj.body)
+        speed = math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2)
+        if not math.isfinite(speed):
+            raise PhysicsBlowup("object velocity is NaN")
+        self.monitor.max_speed = max(self.monitor.max_speed, speed)
+        if speed > sim.max_object_speed:
+            raise PhysicsBlowup(f"object moved at {speed:.2f} m/s (limit {sim.max_object_speed})")
+        # Tool-object penetration means the tool is pushing through the object; shelf contacts
+        # may dip deeper for a moment when a tipping object lands, so they get twice the limit.
+        tool_body = self.tool.body if self.tool is not None else -2
+        for cp in self.c.getContactPoints(bodyA=self.obj.body):
+            pen = -cp[8]
+            self.monitor.max_penetration = max(self.monitor.max_penetration, pen)
+            limit = sim.max_penetration if cp[2] == tool_body else 2 * sim.max_penetration
+            if pen > limit:
+                what = "tool" if cp[2] == tool_body else self.shelf_ids.get(cp[2], "body")
+                raise PhysicsBlowup(
+                    f"penetration {pen * 1000:.1f} mm into the {what} (limit {limit * 1000:.0f} mm)"
+                )
+
+    def settle(self, duration: float | None = None, *, until_still: bool = True) -> None:
+        """Let the object come to rest (at most ``duration`` seconds)."""
+        sim = self.cfg.world.sim
+        n = int(round((duration if duration is not None else sim.settle_time) / sim.timestep))
+        for k in range(0, n, 6):
+            self.step(min(6, n - k))
+            if until_still and self.obj is not None and k > 12:
+                lin, ang = self.c.getBaseVelocity(self.obj.body)
+                if np.linalg.norm(lin) < 2e-3 and np.linalg.norm(ang) < 2e-2:
+                    break
+
+    # ------------------------------------------------------------------ tool motion
+    def run_tool_path(self, path: Sequence[ToolPose], *, press_force: float) -> None:
+        """Drive the tool along waypoints: teleport to the first (free space), then move in straight
+        lines at the tool speed; segments ending at a ``press`` waypoint descend under force
+        control until contact (or the target depth), then hold that height while dragging."""
+        assert self.tool is not None
+        tool, tcfg, dt = self.tool, self.cfg.world.tool, self.cfg.world.sim.timestep
+        tool.teleport(path[0])
+        self.step(2)
+        cur = np.array(path[0].as_list())
+        pressing = False
+        for wp in path[1:]:
+            target = np.array(wp.as_list())
+            if wp.press and not pressing:
+                # Descend under force control: stop when the tip stalls on the object.
+                tool.press(wp, press_force, tcfg.press_speed)
+                max_steps = int(1.5 * max(abs(cur[2] - target[2]), 0.01) / tcfg.press_speed / dt) + 10
+                z_prev = tool.joint_values()[2]
+                stalled = 0
+                for _ in range(max_steps):
+                    self.step(1)
+                    z = tool.joint_values()[2]
+                    stalled = stalled + 1 if abs(z - z_prev) < 0.2 * tcfg.press_speed * dt else 0
+                    z_prev = z
+                    if stalled >= 6 or z < target[2] - 0.02:
+                        break
+                pressing = True
+                cur = np.concatenate([target[:2], [tool.joint_values()[2]], target[3:]])
+                continue
+            if pressing and wp.press:
+                # Drag while pressing: x, y servo along the line, z stays force controlled.
+                n = max(1, int(np.linalg.norm(target[:2] - cur[:2]) / tcfg.speed / dt))
+                for k in range(1, n + 1):
+                    q = cur + (target - cur) * k / n
+                    tool.press(ToolPose(*q), press_force, tcfg.press_speed)
+                    self.step(1)
+                cur = np.concatenate([target[:2], [tool.joint_values()[2]], target[3:]])
+                continue
+            if pressing:
+                cur[2] = tool.joint_values()[2]
+                pressing = False
+            n = max(1, int(np.linalg.norm(target[:3] - cur[:3]) / tcfg.speed / dt))
+            for k in range(1, n + 1):
+                tool.hold(ToolPose(*(cur + (target - cur) * k / n)))
+                self.step(1)
+            cur = target
+        tool.hold(ToolPose(*cur))
+        self.step(int(0.1 / dt))
+        tool.teleport(PARK)
+
+    # ------------------------------------------------------------------ sensing
+    def object_pose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Ground-truth position and quaternion (x, y, z, w) of the object (diagnostics only)."""
+        assert self.obj is not None
+        pos, quat = self.c.getBasePositionAndOrientation(self.obj.body)
+        return np.array(pos), np.array(quat)
+
+    def _render(self, c: BulletClient) -> NDArray[np.float32]:
+        cam = self.camera
+        img = c.getCameraImage(
+            cam.width_px, cam.height_px, self._view, self._proj,
+            renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK,
+        )
+        return np.asarray(img[3], dtype=np.float32).reshape(cam.height_px, cam.width_px)
+
+    def depth_buffer(self) -> NDArray[np.float32]:
+        """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included."""
+        return np.minimum(self._render(self.c), self.background)
