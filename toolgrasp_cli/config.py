@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -147,6 +148,12 @@ class ObjectConfig(_Model):
     mass_range: tuple[Pos, Pos] | None = None
     friction_range: tuple[Pos, Pos] | None = None
     apc_name: str = ""
+
+    def footprint_half(self, yaw: float) -> tuple[float, float]:
+        """Half extents (m) of the object's floor footprint along shelf x and y at a yaw."""
+        dx, dy = self.size[0], self.size[1]
+        c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+        return c * dx / 2 + s * dy / 2, s * dx / 2 + c * dy / 2
 
     @field_validator("mass_range", "friction_range")
     @classmethod
@@ -368,4 +375,15 @@ def load_grid(grid: str | Path, cfg: Config, config_dir: str | Path = "configs")
                     f"{path}: field 'layout.{key}.positions[{i}]': centre ({x}, {y}) m "
                     "is outside the cell"
                 )
+            for j, yaw_deg in enumerate(lay.orientations_deg):
+                for o in g.objects if key == "default" else (key,):
+                    if key == "default" and o in g.layout:
+                        continue
+                    hx, hy = cfg.objects[o].footprint_half(math.radians(yaw_deg))
+                    yy = 0.0 if isinstance(y, str) else y
+                    if abs(yy) + hy > shelf.cell_width / 2 or x + hx > shelf.cell_depth:
+                        raise ConfigError(
+                            f"{path}: field 'layout.{key}.positions[{i}]': {o} at ({x}, {y}) "
+                            f"turned {yaw_deg} deg (orientation {j}) does not fit in the cell"
+                        )
     return g

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
@@ -130,9 +129,3 @@ def spawn_object(
         angularDamping=0.04,
     )
     return SpawnedObject(body, name, mass, friction)
-
-
-def footprint_half_y(obj: ObjectConfig, yaw: float) -> float:
-    """Half of the object's footprint extent along shelf y at a yaw (for placing it at a wall)."""
-    dx, dy, _ = obj.size
-    return float(abs(np.sin(yaw)) * dx / 2 + abs(np.cos(yaw)) * dy / 2)

@@ -1,0 +1,152 @@
+"""Collect a grid of trials into an MCAP dataset, in parallel, resumably (``toolgrasp collect``).
+
+Workers (joblib processes, or a Dask cluster through joblib's Dask backend) each build their own
+world and return plain trial records; only this driver writes the dataset. Every finished trial is
+flushed to a shard at once, so an interrupted run (Ctrl-C, kill -9) loses at most the trials in
+flight, and the same command again runs only what is missing, then merges the shards.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from toolgrasp_cli import __version__
+from toolgrasp_cli.config import Config, ConfigError, GridConfig, load_config, load_grid, resolve_grid_path
+from toolgrasp_cli.dataset.mcap_io import DatasetWriter, completed_ids, finalize, read_metadata
+from toolgrasp_cli.dataset.records import TrialRecord
+from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
+from toolgrasp_cli.world.shelf import shelf_boxes
+
+
+@dataclass(frozen=True)
+class CollectResult:
+    path: Path
+    planned: int
+    skipped: int
+    ran: int
+    total_in_file: int
+    status_counts: dict[str, int]
+
+
+def _worker(cfg: Config, grid: GridConfig, specs: list[TrialSpec], seed: int, grasp_check: bool) -> list[TrialRecord]:
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
+    with threadpool_limits(limits=1):
+        return run_chunk(cfg, grid, specs, seed, grasp_check)
+
+
+def dataset_metadata(cfg: Config, grid_path: Path, seed: int) -> dict[str, str]:
+    """The config snapshot stored with a dataset: every config file's text, digest, seed, version."""
+    root = Path(cfg.root)
+    meta = {
+        "toolgrasp_version": __version__,
+        "config_digest": cfg.digest(),
+        "seed": str(seed),
+        "grid": grid_path.read_text(),
+        "grid_path": str(grid_path),
+    }
+    for name in ("world.toml", "objects.toml", "actions.toml"):
+        meta[name] = (root / name).read_text()
+    return meta
+
+
+def plan_trials(
+    grid_arg: str, config_dir: str | Path, objects: Sequence[str] = (), actions: Sequence[str] = ()
+) -> tuple[Config, GridConfig, Path, list[TrialSpec]]:
+    """Load and check everything, expand the grid and apply the filters (before any simulation)."""
+    cfg = load_config(config_dir)
+    grid_path = resolve_grid_path(grid_arg, config_dir)
+    grid = load_grid(grid_path, cfg, config_dir)
+    specs = expand_grid(grid, cfg)
+    for o in objects:
+        if o not in grid.objects:
+            raise ConfigError(f"--objects: {o!r} is not in grid {grid.name} ({', '.join(grid.objects)})")
+    for a in actions:
+        if a not in grid.actions:
+            raise ConfigError(f"--actions: {a!r} is not in grid {grid.name} ({', '.join(grid.actions)})")
+    if objects:
+        specs = [s for s in specs if s.object in objects]
+    if actions:
+        specs = [s for s in specs if s.action in actions]
+    return cfg, grid, grid_path, specs
+
+
+def collect(
+    grid_arg: str,
+    out: str | Path,
+    *,
+    config_dir: str | Path = "configs",
+    workers: int | None = None,
+    seed: int = 0,
+    objects: Sequence[str] = (),
+    actions: Sequence[str] = (),
+    backend: str = "loky",
+    scheduler: str | None = None,
+    grasp_check: bool = False,
+    chunk_size: int | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> CollectResult:
+    """Run every trial of the grid that ``out`` does not hold yet; returns what was done."""
+    from joblib import Parallel, delayed, parallel_config
+
+    cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
+    out = Path(out)
+    done = completed_ids(out) if (out.exists() or Path(f"{out}.parts").exists()) else set()
+    if done:
+        meta = read_metadata(out)
+        old = meta.get("config_digest")
+        if old and old != cfg.digest():
+            raise ConfigError(
+                f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
+                "use another --out to keep both"
+            )
+        if meta.get("seed") not in (None, str(seed)):
+            raise ConfigError(
+                f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
+                "or use another --out"
+            )
+    todo = [s for s in specs if s.trial_id not in done]
+    n_workers = workers or os.cpu_count() or 1
+    size = chunk_size or max(1, min(25, math.ceil(len(todo) / (n_workers * 6))))
+    counts: dict[str, int] = {}
+    ran = 0
+    if todo:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        meta = dataset_metadata(cfg, grid_path, seed)
+        tasks = [delayed(_worker)(cfg, grid, c, seed, grasp_check) for c in chunks(todo, size)]
+        if backend == "dask":
+            if not scheduler:
+                raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
+            from dask.distributed import Client
+
+            client = Client(scheduler)
+            ctx = parallel_config(backend="dask")
+        elif backend == "loky":
+            client = None
+            ctx = parallel_config(backend="loky", n_jobs=n_workers)
+        else:
+            raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
+        try:
+            with DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer, ctx:
+                if n_workers == 1 and backend == "loky":  # in this process: simplest to debug
+                    results: Iterable[list[TrialRecord]] = (f(*a, **k) for f, a, k in tasks)
+                else:
+                    results = Parallel(n_jobs=n_workers if backend == "loky" else -1,
+                                       return_as="generator_unordered")(tasks)
+                for recs in results:
+                    for rec in recs:
+                        writer.write(rec)
+                        counts[rec.status] = counts.get(rec.status, 0) + 1
+                        ran += 1
+                        if on_progress:
+                            on_progress(ran, len(todo))
+        finally:
+            if client is not None:
+                client.close()
+    total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(completed_ids(out))
+    return CollectResult(out, len(specs), len(specs) - len(todo), ran, total, counts)

@@ -1,0 +1,244 @@
+"""Trials (paper Sec. IV-A): place an object, perceive ``s``, check and run an action, perceive ``s'``.
+
+A grid (configs/datasets/*.toml) expands to :class:`TrialSpec` values in a fixed order; each trial's
+seed derives from the run's seed and the trial's index in that order, so any trial can be run
+again alone and gives the same record (and a filtered run draws the same seeds as a full one).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from toolgrasp_cli import __version__
+from toolgrasp_cli.actions import ToolPathBuilder
+from toolgrasp_cli.config import Config, GridConfig
+from toolgrasp_cli.dataset.records import TrialRecord, trial_id
+from toolgrasp_cli.perception import Perception, perceive
+from toolgrasp_cli.state import ObjectState, wrap_half_turn
+from toolgrasp_cli.world.client import PhysicsBlowup, World
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One cell of a grid: which object where, which action; nominal placement (no variation)."""
+
+    index: int
+    dataset: str
+    object: str
+    position: int
+    orientation: int
+    action: str
+    repeat: int
+    x: float
+    y: float | str
+    """Box centre y, or "left"/"right": against that wall."""
+    yaw: float
+    wall_gap: float = 0.002
+
+    @property
+    def trial_id(self) -> str:
+        return trial_id(
+            self.dataset, self.object, self.position, self.orientation, self.action, self.repeat
+        )
+
+
+def expand_grid(grid: GridConfig, cfg: Config) -> list[TrialSpec]:
+    """All trials of a grid in their canonical order (object, position, orientation, action,
+    repeat). The grid was checked against the cell by ``load_grid``."""
+    specs: list[TrialSpec] = []
+    for obj in grid.objects:
+        lay = grid.layout_of(obj)
+        for pi, (x, y) in enumerate(lay.positions):
+            for oi, yaw_deg in enumerate(lay.orientations_deg):
+                yaw = math.radians(yaw_deg)
+                for action in grid.actions:
+                    for r in range(grid.repeats):
+                        specs.append(
+                            TrialSpec(len(specs), grid.name, obj, pi, oi, action, r, x, y, yaw,
+                                      lay.wall_gap)
+                        )
+    return specs
+
+
+def trial_seed(run_seed: int, index: int) -> int:
+    """The recorded seed of a trial: derived from the run's seed and the trial's grid index."""
+    return int(np.random.SeedSequence([run_seed, index]).generate_state(1, np.uint64)[0] >> 1)
+
+
+class TrialRunner:
+    """Runs trials in one process: owns one World, one arm model and one grasp evaluator."""
+
+    def __init__(self, cfg: Config, grid: GridConfig, *, grasp_check: bool = False) -> None:
+        from toolgrasp_cli.grasping import GraspEvaluator
+        from toolgrasp_cli.world.robot import ArmModel
+
+        self.cfg = cfg
+        self.grid = grid
+        self.world = World(cfg)
+        self.arm = ArmModel(cfg.world)
+        self.grasps = GraspEvaluator(cfg.world, self.arm)
+        self.paths = ToolPathBuilder(cfg.world, cfg.actions.params)
+        self.grasp_check = grasp_check
+        self.digest = cfg.digest()
+
+    def close(self) -> None:
+        self.world.close()
+        self.arm.close()
+
+    def __enter__(self) -> TrialRunner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ one trial
+    def _perceive(self, rng: np.random.Generator | None, seed: int) -> Perception:
+        w = self.world
+        wc = self.cfg.world
+        return perceive(
+            w.depth_buffer(), w.background, w.camera, wc.camera, wc.shelf, wc.perception,
+            rng=rng, seed=seed,
+        )
+
+    def draw(self, spec: TrialSpec, rng: np.random.Generator) -> dict[str, float]:
+        """Per-trial variation: placement error, mass and friction (paper: real trials vary)."""
+        var = self.grid.variation
+        obj = self.cfg.objects[spec.object]
+        yaw = spec.yaw + math.radians(rng.normal(0.0, var.orientation_error_deg))
+        dx = rng.normal(0.0, var.position_error)
+        dy = rng.normal(0.0, var.position_error)
+        if isinstance(spec.y, str):
+            sign = 1.0 if spec.y == "left" else -1.0
+            wall = self.cfg.world.shelf.cell_width / 2
+            y = sign * (wall - obj.footprint_half(yaw)[1] - spec.wall_gap - abs(dy))
+        else:
+            y = spec.y + dy
+        mass_lo, mass_hi = obj.mass_range or (obj.mass, obj.mass)
+        fr_lo, fr_hi = obj.friction_range or (obj.friction, obj.friction)
+        mass = rng.uniform(mass_lo, mass_hi) * rng.uniform(var.mass_scale.lo, var.mass_scale.hi)
+        friction = rng.uniform(fr_lo, fr_hi) * rng.uniform(var.friction_scale.lo, var.friction_scale.hi)
+        return {"x": spec.x + dx, "y": y, "yaw": yaw, "mass": mass, "friction": friction}
+
+    def run(self, spec: TrialSpec, run_seed: int) -> TrialRecord:
+        """Run one trial; never raises for physics or perception trouble (the record says)."""
+        seed = trial_seed(run_seed, spec.index)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
+        drawn = self.draw(spec, rng)
+        noise_rng = rng if self.grid.variation.depth_noise else None
+        rec = TrialRecord(
+            trial_id=spec.trial_id, dataset=spec.dataset, object=spec.object,
+            position=spec.position, orientation=spec.orientation, action=spec.action,
+            repeat=spec.repeat, seed=seed, status="ok", index=spec.index, drawn=drawn,
+            config_digest=self.digest, code_version=__version__,
+        )
+        t0 = time.perf_counter()
+        w = self.world
+        w.reset()
+        w.add_object(spec.object, drawn["x"], drawn["y"], drawn["yaw"], mass=drawn["mass"],
+                     friction=drawn["friction"])
+        try:
+            w.settle()
+        except PhysicsBlowup as e:
+            return self._invalid(rec, f"settling: {e}", t0)
+        rec.true_pose = _pose_list(w)
+        t1 = time.perf_counter()
+        before = self._perceive(noise_rng, seed)
+        rec.timings["build_settle"] = t1 - t0
+        rec.timings["perceive"] = time.perf_counter() - t1
+        if before.state is None:
+            return self._invalid(rec, f"before: {before.reason}", t0)
+        rec.state = before.state.to_dict()
+        rec.cloud = before.cloud
+        t2 = time.perf_counter()
+        self._label(rec, before, after=False)
+        rec.timings["grasp"] = time.perf_counter() - t2
+
+        path = self.paths.path(spec.action, before.state)
+        rec.tool_path = [p.as_list() for p in path]
+        t3 = time.perf_counter()
+        reach = self.arm.reach_tool_path(path, _object_box(before.state))
+        rec.timings["availability"] = time.perf_counter() - t3
+        if not reach.ok:
+            rec.status, rec.available, rec.reason = "unavailable", False, reach.reason
+            rec.timings["total"] = time.perf_counter() - t0
+            return rec
+
+        t4 = time.perf_counter()
+        try:
+            w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
+            w.settle()
+        except PhysicsBlowup as e:
+            return self._invalid(rec, f"during the action: {e}", t0)
+        rec.timings["act"] = time.perf_counter() - t4
+        rec.timings["sim_time"] = w.sim_time
+        rec.true_pose_after = _pose_list(w)
+        if rec.true_pose_after[2] < -0.02:
+            return self._invalid(rec, "the object fell off the shelf", t0)
+        t5 = time.perf_counter()
+        after = self._perceive(noise_rng, seed + 1)
+        rec.timings["perceive"] += time.perf_counter() - t5
+        if after.state is None:
+            return self._invalid(rec, f"after: {after.reason}", t0)
+        rec.state_after = after.state.to_dict()
+        rec.cloud_after = after.cloud
+        t6 = time.perf_counter()
+        self._label(rec, after, after=True)
+        rec.timings["grasp"] += time.perf_counter() - t6
+        if self.grasp_check and rec.graspable_after:
+            rec.grasp_success_after = self._grasp_check(after)
+        rec.timings["total"] = time.perf_counter() - t0
+        return rec
+
+    def _label(self, rec: TrialRecord, per: Perception, *, after: bool) -> None:
+        res = self.grasps.evaluate(per.cloud)
+        if after:
+            rec.graspable_after, rec.grasps_after = res.graspable, res.count
+            rec.grasp_list_after = [g.to_dict() for g in res.grasps]
+        else:
+            rec.graspable, rec.grasps = res.graspable, res.count
+            rec.grasp_list = [g.to_dict() for g in res.grasps]
+
+    def _grasp_check(self, per: Perception) -> bool | None:
+        from toolgrasp_cli.grasp_check import execute_best_grasp
+
+        return execute_best_grasp(self.world, self.arm, self.grasps, per)
+
+    @staticmethod
+    def _invalid(rec: TrialRecord, reason: str, t0: float) -> TrialRecord:
+        rec.status, rec.reason = "invalid", reason
+        rec.timings["total"] = time.perf_counter() - t0
+        return rec
+
+
+def _pose_list(w: World) -> list[float]:
+    pos, quat = w.object_pose()
+    return [float(v) for v in (*pos, *quat)]
+
+
+def _object_box(s: ObjectState):  # type: ignore[no-untyped-def]
+    from toolgrasp_cli.world.robot import ObjectBox
+
+    return ObjectBox.from_state(s)
+
+
+def run_chunk(
+    cfg: Config, grid: GridConfig, specs: Sequence[TrialSpec], run_seed: int, grasp_check: bool
+) -> list[TrialRecord]:
+    """A worker's task: its own world for a chunk of trials; returns plain records."""
+    with TrialRunner(cfg, grid, grasp_check=grasp_check) as runner:
+        return [runner.run(s, run_seed) for s in specs]
+
+
+def chunks(specs: Sequence[TrialSpec], size: int) -> Iterator[list[TrialSpec]]:
+    for i in range(0, len(specs), size):
+        yield list(specs[i : i + size])
+
+
+def state_yaw_error(perceived: float, true_yaw: float) -> float:
+    """Wrapped yaw difference (a box is symmetric under a half turn)."""
+    return float(wrap_half_turn(perceived - true_yaw))
