@@ -19,7 +19,9 @@ TRIAL_SCHEMA_NAME = "toolgrasp.Trial"
 TRIAL_SCHEMA_VERSION = 1
 
 
-def trial_id(dataset: str, obj: str, position: int, orientation: int, action: str, repeat: int) -> str:
+def trial_id(
+    dataset: str, obj: str, position: int, orientation: int, action: str, repeat: int
+) -> str:
     """A stable, human-readable id: the grid coordinates of the trial."""
     return f"{dataset}/{obj}/p{position}/o{orientation}/{action}/r{repeat}"
 

@@ -1,0 +1,444 @@
+"""MCAP dataset layer: round trips, crash safety (kill -9, truncation, garbage), table, schemas."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from mcap.reader import make_reader
+
+from toolgrasp_cli.dataset import load_trials
+from toolgrasp_cli.dataset.inspect import render, summarize
+from toolgrasp_cli.dataset.mcap_io import (
+    DatasetError,
+    DatasetWriter,
+    completed_ids,
+    finalize,
+    load_clouds,
+    parts_dir,
+    read_metadata,
+    read_records,
+)
+from toolgrasp_cli.dataset.records import TrialRecord, trial_id
+from toolgrasp_cli.world.shelf import BoxGeom
+
+SHELF = [
+    BoxGeom("floor", (0.19, 0.0, -0.01), (0.19, 0.2, 0.01)),
+    BoxGeom("wall_right", (0.19, -0.2, 0.13), (0.19, 0.01, 0.13)),
+]
+META = {"config_digest": "abc123", "seed": "7", "grid": "d1: 5 x 4 x 3 x 10", "world.toml": "[a]\n"}
+
+
+def make_record(i: int, *, n: int = 50, status: str = "ok", dataset: str = "d1") -> TrialRecord:
+    """A hand-made trial: index i, deterministic clouds, every optional field exercised."""
+    rng = np.random.default_rng(i)
+    obj = ("crayons", "pencils", "book")[i % 3]
+    action = f"a{i % 10 + 1}"
+    state = {"x": 0.1 + 0.001 * i, "y": -0.02, "theta": 0.3, "h": 0.12, "w": 0.038, "d": 0.145}
+    ok = status == "ok"
+    return TrialRecord(
+        trial_id=trial_id(dataset, obj, i % 4, i % 3, action, i),
+        dataset=dataset,
+        object=obj,
+        position=i % 4,
+        orientation=i % 3,
+        action=action,
+        repeat=i,
+        seed=1000 + i,
+        status=status,  # type: ignore[arg-type]
+        index=i,
+        reason="" if ok else "arm cannot reach the pre-push pose",
+        drawn={"mass": 0.3, "friction": 0.9 + 0.01 * i},
+        state=state,
+        state_after={**state, "x": state["x"] + 0.05} if ok else None,
+        available=ok,
+        tool_path=[[0.0, -0.02, 0.04, 0.0, 0.5, 0.0], [0.06, -0.02, 0.04, 0.0, 0.5, 0.0]],
+        graspable=i % 2 == 0,
+        graspable_after=(i % 3 == 0) if ok else None,
+        grasps=i % 5,
+        grasps_after=(i % 4) if ok else None,
+        grasp_list=[{"position": [0.1, 0.0, 0.1], "quat": [0.0, 0.0, 0.0, 1.0], "family": "front"}],
+        grasp_list_after=[],
+        grasp_success_after=None,
+        timings={"act": 1.5, "perceive": 0.01},
+        config_digest="abc123",
+        code_version="0.1.0",
+        cloud=rng.random((n, 3), dtype=np.float32),
+        cloud_after=rng.random((n + 3, 3), dtype=np.float32) if ok else None,
+    )
+
+
+def write_dataset(path: Path, records: list[TrialRecord]) -> None:
+    with DatasetWriter(path, metadata=META, shelf=SHELF) as w:
+        for r in records:
+            w.write(r)
+
+
+def chunk_spans(path: Path) -> list[tuple[int, int]]:
+    """Byte spans (start, end) of each chunk (one per trial), from the file's own index."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    spans = [
+        (c.chunk_start_offset, c.chunk_start_offset + c.chunk_length) for c in summary.chunk_indexes
+    ]
+    return sorted(spans)
+
+
+def trial_ids_in_file(path: Path) -> list[str]:
+    """Every /trial message of a finished file, read independently with mcap's own reader."""
+    with open(path, "rb") as f:
+        return [
+            json.loads(m.data)["trial_id"]
+            for _, _, m in make_reader(f).iter_messages(topics=["/trial"])
+        ]
+
+
+@pytest.fixture
+def finished(tmp_path: Path) -> tuple[Path, list[TrialRecord]]:
+    path = tmp_path / "d1.mcap"
+    recs = [make_record(i, status="ok" if i % 4 else "unavailable") for i in range(8)]
+    write_dataset(path, recs)
+    assert finalize(path) == len(recs)
+    return path, recs
+
+
+def test_round_trip_with_clouds(finished: tuple[Path, list[TrialRecord]]) -> None:
+    path, recs = finished
+    assert not parts_dir(path).exists()
+    res = read_records(path, with_clouds=True)
+    assert res.problems == []
+    assert [r.trial_id for r in res.records] == [r.trial_id for r in recs]
+    for got, want in zip(res.records, recs, strict=True):
+        assert got.to_json_dict() == want.to_json_dict()
+        np.testing.assert_array_equal(got.cloud, want.cloud)
+        if want.cloud_after is None:
+            assert got.cloud_after is None
+        else:
+            assert got.cloud_after is not None and got.cloud_after.dtype == np.float32
+            np.testing.assert_array_equal(got.cloud_after, want.cloud_after)
+    clouds = load_clouds(path, [recs[1].trial_id])
+    assert list(clouds) == [recs[1].trial_id]
+    np.testing.assert_array_equal(clouds[recs[1].trial_id][0], recs[1].cloud)
+    assert read_records(path).records[0].cloud is None  # clouds only on request
+
+
+def test_metadata_round_trip(finished: tuple[Path, list[TrialRecord]]) -> None:
+    path, _ = finished
+    assert read_metadata(path) == META
+    res = read_records(path)
+    assert res.metadata == META
+    assert res.collection["shards"] == "1"
+    assert res.collection["started_at"] <= res.collection["finished_at"]
+
+
+def test_timeline_and_foxglove_schemas(finished: tuple[Path, list[TrialRecord]]) -> None:
+    """Log times follow the grid index; every message validates against its vendored schema."""
+    jsonschema = pytest.importorskip("jsonschema")
+    path, recs = finished
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        names = {s.name for s in summary.schemas.values()}
+        assert names == {
+            "toolgrasp.Trial",
+            "foxglove.PointCloud",
+            "foxglove.SceneUpdate",
+            "foxglove.FrameTransform",
+        }
+        seen: dict[str, list[int]] = {}
+        validators: dict[str, Any] = {}
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            assert schema is not None and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "json"
+            if schema.name not in validators:
+                validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[schema.name].validate(json.loads(msg.data))
+            seen.setdefault(channel.topic, []).append(msg.log_time)
+    idx = [r.index for r in recs]
+    assert seen["/trial"] == [i * 10**9 for i in idx]
+    assert seen["/cloud/before"] == [i * 10**9 for i in idx]
+    n_after = [r.index for r in recs if r.cloud_after is not None]
+    assert seen["/cloud/after"] == [i * 10**9 + 500_000_000 for i in n_after]
+    assert sorted(set(seen["/scene"])) == sorted(
+        t for i in idx for t in (i * 10**9, i * 10**9 + 500_000_000)
+    )
+    # The registered schema is the vendored file.
+    vendored = resources.files("toolgrasp_cli.dataset").joinpath("schemas", "SceneUpdate.json")
+    assert json.loads(vendored.read_text())["title"] == "foxglove.SceneUpdate"
+
+
+def test_scene_content(finished: tuple[Path, list[TrialRecord]]) -> None:
+    path, recs = finished
+    with open(path, "rb") as f:
+        scenes = [
+            (m.log_time, json.loads(m.data))
+            for _, _, m in make_reader(f).iter_messages(topics=["/scene"])
+        ]
+        f.seek(0)
+        tfs = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/tf"])]
+    t, first = scenes[0]
+    ents = {e["id"]: e for e in first["entities"]}
+    assert t == 0 and set(ents) >= {"shelf", "box_before", "tool_path", "grasps"}
+    assert len(ents["shelf"]["cubes"]) == len(SHELF)
+    assert ents["shelf"]["cubes"][0]["size"] == {"x": 0.38, "y": 0.4, "z": 0.02}
+    cube = ents["box_before"]["cubes"][0]
+    s = recs[0].state
+    assert s is not None
+    assert cube["size"] == {"x": s["d"], "y": s["w"], "z": s["h"]}
+    assert cube["pose"]["position"] == {"x": s["x"], "y": s["y"], "z": s["h"] / 2}
+    assert math.isclose(
+        2 * math.atan2(cube["pose"]["orientation"]["z"], cube["pose"]["orientation"]["w"]),
+        s["theta"],
+    )
+    assert len(ents["tool_path"]["lines"][0]["points"]) == 2
+    assert len(ents["grasps"]["arrows"]) == 1
+    assert {(m["parent_frame_id"], m["child_frame_id"]) for m in tfs} == {
+        ("world", "shelf"),
+        ("shelf", "object"),
+    }
+
+
+def test_table(finished: tuple[Path, list[TrialRecord]], tmp_path: Path) -> None:
+    path, recs = finished
+    other = tmp_path / "d2.mcap"
+    write_dataset(other, [make_record(i, dataset="d2") for i in (3, 1, 2)])
+    finalize(other)
+    df = load_trials([other, path])
+    assert list(df["dataset"]) == ["d1"] * 8 + ["d2"] * 3
+    assert list(df["index"]) == [*range(8), 1, 2, 3]
+    for col in ("trial_id", "x_after", "graspable_after", "drawn_mass", "t_act", "t_perceive"):
+        assert col in df.columns
+    assert df["index"].dtype == np.int64 and df["seed"].dtype == np.int64
+    assert df["available"].dtype == bool
+    assert df["graspable_after"].dtype == pd.BooleanDtype()
+    assert df["grasps_after"].dtype == pd.Int64Dtype()
+    unavailable = df[df["status"] == "unavailable"]
+    assert unavailable["x"].notna().all() and unavailable["x_after"].isna().all()
+    assert unavailable["graspable_after"].isna().all()
+    assert df.loc[0, "n_points"] == 50 and df.loc[1, "n_points_after"] == 53
+    after = recs[1].state_after
+    assert after is not None and math.isclose(float(df["x_after"].iloc[1]), after["x"])
+
+
+def test_empty_table_has_columns(tmp_path: Path) -> None:
+    path = tmp_path / "empty.mcap"
+    write_dataset(path, [])
+    assert finalize(path) == 0
+    df = load_trials(path)
+    assert len(df) == 0 and "graspable_after" in df.columns
+
+
+def test_missing_and_non_mcap_raise(tmp_path: Path) -> None:
+    with pytest.raises(DatasetError, match="no such dataset"):
+        read_records(tmp_path / "nope.mcap")
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("hello, not a dataset\n")
+    with pytest.raises(DatasetError, match="not an MCAP file"):
+        load_trials(bad)
+    assert completed_ids(tmp_path / "nope.mcap") == set()
+
+
+def test_resume_writers_and_unfinished_collection(tmp_path: Path) -> None:
+    path = tmp_path / "d1.mcap"
+    recs = [make_record(i) for i in range(6)]
+    write_dataset(path, recs[:3])
+    assert completed_ids(path) == {r.trial_id for r in recs[:3]}
+    write_dataset(path, recs[3:])
+    shards = sorted(p.name for p in parts_dir(path).iterdir())
+    assert shards == ["shard-0000.mcap", "shard-0001.mcap"]
+    res = read_records(path)
+    assert len(res.records) == 6
+    assert any("collection unfinished" in p for p in res.problems)
+    assert finalize(path) == 6
+    assert trial_ids_in_file(path) == [r.trial_id for r in recs]
+
+
+def test_finalize_killed_before_cleanup_is_rerun_safely(tmp_path: Path) -> None:
+    """Final file written but the parts folder still there (kill after the rename): re-run."""
+    path = tmp_path / "d1.mcap"
+    recs = [make_record(i) for i in range(5)]
+    write_dataset(path, recs[:3])
+    saved = tmp_path / "saved.parts"
+    shutil.copytree(parts_dir(path), saved)
+    finalize(path)
+    shutil.copytree(saved, parts_dir(path))  # as if the kill came before rmtree
+    write_dataset(path, recs[3:])  # and collection resumed
+    Path(f"{path}.tmp").write_bytes(b"\x89MCAP0\r\n half a merge")  # a stale merge
+    assert completed_ids(path) == {r.trial_id for r in recs}
+    assert finalize(path) == 5
+    assert trial_ids_in_file(path) == [r.trial_id for r in recs]
+    assert read_records(path).collection["shards"] == "2"  # shard-0000 counted once
+    assert finalize(path) == 5  # nothing left to merge: a no-op
+
+
+def test_finalize_refuses_mixed_configs(tmp_path: Path) -> None:
+    path = tmp_path / "d1.mcap"
+    write_dataset(path, [make_record(0)])
+    with DatasetWriter(path, metadata={**META, "config_digest": "other"}) as w:
+        w.write(make_record(1))
+    with pytest.raises(DatasetError, match="different configs"):
+        finalize(path)
+
+
+_CHILD = textwrap.dedent(
+    """
+    import sys, time
+    sys.path.insert(0, {tests!r})
+    from test_dataset_io import META, SHELF, make_record
+    from toolgrasp_cli.dataset.mcap_io import DatasetWriter
+    w = DatasetWriter({path!r}, metadata=META, shelf=SHELF)
+    for i in range({n}):
+        w.write(make_record(i))
+        print(i, flush=True)
+        if i >= 4:
+            time.sleep(0.05)
+    time.sleep(60)
+    """
+)
+
+
+def test_kill_9_then_resume(tmp_path: Path) -> None:
+    path = tmp_path / "d1.mcap"
+    n = 12
+    code = _CHILD.format(tests=str(Path(__file__).parent), path=str(path), n=n)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    child = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert child.stdout is not None
+        flushed = [int(child.stdout.readline()) for _ in range(6)]
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+    assert child.returncode == -signal.SIGKILL
+    tmp_shards = list(parts_dir(path).glob("*.mcap.tmp"))
+    assert len(tmp_shards) == 1  # the killed writer never finished its shard
+    recs = [make_record(i) for i in range(n)]
+    done = completed_ids(path)
+    assert {recs[i].trial_id for i in flushed} <= done <= {r.trial_id for r in recs}
+    res = read_records(path, with_clouds=True)
+    assert any("unfinished file" in p or "truncated" in p for p in res.problems)
+    np.testing.assert_array_equal(res.records[0].cloud, recs[0].cloud)
+    write_dataset(path, [r for r in recs if r.trial_id not in done])
+    assert finalize(path) == n
+    assert trial_ids_in_file(path) == [r.trial_id for r in recs]
+    assert not parts_dir(path).exists()
+
+
+def test_truncated_file_is_salvaged(
+    finished: tuple[Path, list[TrialRecord]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path, recs = finished
+    data = path.read_bytes()
+    ends = [e for _, e in chunk_spans(path)]
+    cut_points = [
+        ends[0] - 1,
+        ends[0],
+        ends[2] + 10,
+        (ends[4] + ends[5]) // 2,
+        ends[-1],
+        len(data) - 5,
+    ]
+    for cut in cut_points:
+        bad = tmp_path / f"cut{cut}.mcap"
+        bad.write_bytes(data[:cut])
+        expected = sum(e <= cut for e in ends)
+        res = read_records(bad, with_clouds=True)
+        assert [r.trial_id for r in res.records] == [r.trial_id for r in recs[:expected]], cut
+        assert len(res.problems) == 1 and f"recovered {expected} trials" in res.problems[0]
+        assert str(bad) in res.problems[0]
+        df = load_trials(bad)
+        err = capsys.readouterr().err
+        assert len(df) == expected
+        assert err.startswith(f"warning: {bad}: ") and "Traceback" not in err
+        assert completed_ids(bad) == {r.trial_id for r in recs[:expected]}
+
+
+def test_garbage_in_the_middle(finished: tuple[Path, list[TrialRecord]], tmp_path: Path) -> None:
+    path, recs = finished
+    data = path.read_bytes()
+    spans = chunk_spans(path)
+    cases = {  # name: (first damaged byte, last damaged byte, trials lost)
+        "inside chunk 3": (spans[3][0] + 200, spans[3][0] + 263, {3}),
+        "across chunks 4 and 5": (spans[4][1] - 30, spans[5][0] + 30, {4, 5}),
+        "first chunk (schemas and channels)": (spans[0][0] + 100, spans[0][0] + 163, {0}),
+        "chunk header": (spans[6][0], spans[6][0] + 20, {6}),
+    }
+    rng = np.random.default_rng(0)
+    for name, (lo, hi, lost) in cases.items():
+        bad_bytes = bytearray(data)
+        bad_bytes[lo : hi + 1] = rng.integers(0, 256, hi + 1 - lo, dtype=np.uint8).tobytes()
+        bad = tmp_path / "garbage.mcap"
+        bad.write_bytes(bad_bytes)
+        res = read_records(bad, with_clouds=True)
+        want = [r.trial_id for i, r in enumerate(recs) if i not in lost]
+        assert [r.trial_id for r in res.records] == want, name
+        assert len(res.problems) == 1 and "damaged" in res.problems[0], name
+        assert f"recovered {len(want)} trials" in res.problems[0]
+        got = {r.trial_id: r for r in res.records}
+        np.testing.assert_array_equal(got[recs[7].trial_id].cloud, recs[7].cloud)
+
+
+def test_empty_shard_from_a_kill_at_start(tmp_path: Path) -> None:
+    path = tmp_path / "d1.mcap"
+    write_dataset(path, [make_record(0)])
+    (parts_dir(path) / "shard-0001.mcap.tmp").write_bytes(b"")
+    res = read_records(path)
+    assert len(res.records) == 1
+    assert any("shard-0001.mcap.tmp: empty file; recovered 0 trials" in p for p in res.problems)
+    assert finalize(path) == 1
+
+
+def test_writer_closes_shard_on_exception(tmp_path: Path) -> None:
+    path = tmp_path / "d1.mcap"
+    with pytest.raises(RuntimeError, match="boom"), DatasetWriter(path, metadata=META) as w:
+        w.write(make_record(0))
+        raise RuntimeError("boom")
+    assert [p.name for p in parts_dir(path).iterdir()] == ["shard-0000.mcap"]
+    assert trial_ids_in_file(parts_dir(path) / "shard-0000.mcap") == [make_record(0).trial_id]
+
+
+def test_non_finite_and_numpy_values_are_written(tmp_path: Path) -> None:
+    path = tmp_path / "d1.mcap"
+    rec = make_record(0)
+    rec.state = {k: np.float64(v) for k, v in (rec.state or {}).items()}
+    rec.drawn = {"mass": float("nan")}
+    rec.graspable = np.bool_(True)  # type: ignore[assignment]
+    rec.grasps = np.int64(3)  # type: ignore[assignment]
+    write_dataset(path, [rec])
+    got = read_records(path).records[0]
+    assert got.drawn == {"mass": None} and got.graspable is True and got.grasps == 3
+    assert load_trials(path)["drawn_mass"].isna().all()
+
+
+def test_inspect_summary(finished: tuple[Path, list[TrialRecord]]) -> None:
+    path, recs = finished
+    s = summarize(path)
+    assert s.n_trials == len(recs) and s.problems == []
+    assert s.by_status == {"ok": 6, "unavailable": 2}
+    assert sum(s.by_object.values()) == len(recs)
+    assert list(s.by_action)[:2] == ["a1", "a2"]
+    assert s.config_digest == "abc123" and s.seed == "7"
+    assert s.compute_seconds == pytest.approx(1.51 * len(recs))
+    assert s.wall_seconds is not None and s.wall_seconds >= 0
+    from rich.console import Console
+
+    console = Console(record=True, width=100)
+    console.print(render(s))
+    text = console.export_text()
+    assert "Trials per action" in text and "abc123" in text

@@ -1,0 +1,786 @@
+"""Trial datasets as MCAP files: crash-safe sharded writing, salvaging reads, atomic finalize.
+
+A collection into ``datasets/d1.mcap`` writes shards ``d1.mcap.parts/shard-0000.mcap.tmp``,
+renamed to ``.mcap`` when a :class:`DatasetWriter` closes. Every trial ends its own chunk (the
+writer flushes after each trial), so a ``kill -9`` loses at most the trial being written.
+:func:`finalize` merges the final file and all shards into ``d1.mcap`` (deduplicated by
+``trial_id``, sorted by grid index) with one atomic rename, and only then removes the parts folder.
+
+Per trial, in file order: ``/cloud/before`` and ``/scene`` and ``/tf`` at ``index`` seconds, the
+same three at ``index + 0.5`` s for the after state, and last the ``/trial`` JSON. Writing the trial
+message last means a recovered trial message implies that its clouds were recovered too (chunks are
+read in order), and a trial counts as stored exactly when its ``/trial`` message is complete.
+
+Reading never trusts the footer: records are walked from the start, each chunk is CRC-checked, and
+after damaged bytes the walk resynchronises on the next well-formed chunk. (``NonSeekingReader``
+stops at the first bad record, so it would lose every trial after a corrupt chunk.)
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import json
+import math
+import mmap
+import os
+import re
+import shutil
+import struct
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from importlib import resources
+from io import BytesIO
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
+from mcap.writer import CompressionType, Writer
+from numpy.typing import NDArray
+
+from toolgrasp_cli.dataset.records import TRIAL_SCHEMA_NAME, TrialRecord
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.world.shelf import BoxGeom
+
+__all__ = [
+    "DatasetError",
+    "DatasetWriter",
+    "ReadResult",
+    "completed_ids",
+    "finalize",
+    "load_clouds",
+    "parts_dir",
+    "read_metadata",
+    "read_records",
+]
+
+MAGIC = b"\x89MCAP0\r\n"
+LIBRARY = "toolgrasp-dataset/1"
+CONFIG_METADATA = "toolgrasp.config"
+SHARD_METADATA = "toolgrasp.shard"
+SHARD_CLOSED_METADATA = "toolgrasp.shard.closed"
+COLLECTION_METADATA = "toolgrasp.collection"
+NS_PER_TRIAL = 1_000_000_000
+AFTER_OFFSET_NS = 500_000_000
+_CHUNK_SIZE = 64 * 2**20  # larger than any trial: chunks end only at the per-trial flush
+
+# Schemas and channels are always registered in this order, so ids are fixed: a salvage that lost
+# the first chunk (which carries the schema and channel records) still knows every channel's topic.
+_SCHEMAS: tuple[tuple[str, str], ...] = (
+    (TRIAL_SCHEMA_NAME, "toolgrasp.Trial.json"),
+    ("foxglove.PointCloud", "PointCloud.json"),
+    ("foxglove.SceneUpdate", "SceneUpdate.json"),
+    ("foxglove.FrameTransform", "FrameTransform.json"),
+)
+_CHANNELS: tuple[tuple[str, int], ...] = (  # topic, 1-based index into _SCHEMAS
+    ("/trial", 1),
+    ("/cloud/before", 2),
+    ("/cloud/after", 2),
+    ("/scene", 3),
+    ("/tf", 4),
+)
+_FALLBACK_TOPICS = {i + 1: topic for i, (topic, _) in enumerate(_CHANNELS)}
+_SHARD_RE = re.compile(r"^shard-(\d+)\.mcap(\.tmp)?$")
+_SKIP_OPCODES = {Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT}
+
+
+class DatasetError(ValueError):
+    """A dataset path is missing, is not MCAP, or cannot be finalized; the message is one line."""
+
+
+@dataclass
+class ReadResult:
+    """Trials recovered from a dataset, and one line per problem met on the way."""
+
+    records: list[TrialRecord]
+    problems: list[str] = field(default_factory=list)
+    metadata: dict[str, str] = field(default_factory=dict)
+    """The ``toolgrasp.config`` metadata (config texts, digest, seed, code version, ...)."""
+    collection: dict[str, str] = field(default_factory=dict)
+    """When the collection ran: ``started_at``, ``finished_at`` (ISO 8601, UTC), ``shards`` (count),
+    ``shard_list`` (JSON list of [name, opened_at])."""
+    point_counts: dict[str, tuple[int, int]] = field(default_factory=dict)
+    """Stored cloud sizes (before, after) by trial id, known even when clouds are not loaded."""
+
+
+def parts_dir(path: str | Path) -> Path:
+    """The folder of shards that a collection into ``path`` writes: ``<path>.parts``."""
+    return Path(f"{path}.parts")
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _schema_bytes(filename: str) -> bytes:
+    text = resources.files("toolgrasp_cli.dataset").joinpath("schemas", filename).read_text()
+    return json.dumps(json.loads(text), separators=(",", ":")).encode()
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+
+class _McapOut:
+    """An MCAP file with toolgrasp's schemas and channels, opened exclusively (never overwrites)."""
+
+    def __init__(self, path: Path, *, overwrite: bool = False) -> None:
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+        self.path = path
+        self._file: IO[bytes] = os.fdopen(os.open(path, flags, 0o644), "wb")
+        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=LIBRARY)
+        schema_ids = [
+            self._writer.register_schema(name, "jsonschema", _schema_bytes(fn))
+            for name, fn in _SCHEMAS
+        ]
+        self._channels: dict[str, int] = {}
+        for topic, schema_index in _CHANNELS:
+            cid = self._writer.register_channel(topic, "json", schema_ids[schema_index - 1])
+            self._channels[topic] = cid
+        assert {v: k for k, v in self._channels.items()} == _FALLBACK_TOPICS
+
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
+        self._file.flush()
+
+    def add(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
+        self._writer.add_message(self._channels[topic], log_time_ns, data, publish_time_ns)
+
+    def flush(self) -> None:
+        """End the chunk and push it to the OS: it survives a kill of this process."""
+        self._writer.flush()
+
+    def finish(self) -> None:
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+    def abandon(self) -> None:
+        self._file.close()
+
+
+def _jsonable(v: Any) -> Any:
+    """Plain JSON values: numpy scalars and arrays unwrapped, non-finite floats as ``None``."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _dumps(obj: Any) -> bytes:
+    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // NS_PER_TRIAL, "nsec": ns % NS_PER_TRIAL}
+
+
+def _pose(xyz: Sequence[float], quat: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> dict[str, Any]:
+    x, y, z = (float(v) for v in xyz)
+    qx, qy, qz, qw = (float(q) for q in quat)
+    return {
+        "position": {"x": x, "y": y, "z": z},
+        "orientation": {"x": qx, "y": qy, "z": qz, "w": qw},
+    }
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def _color(r: float, g: float, b: float, a: float) -> dict[str, float]:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def _cloud_msg(cloud: NDArray[np.float32], ns: int) -> dict[str, Any]:
+    pts = np.ascontiguousarray(np.asarray(cloud, dtype="<f4"))
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"a cloud must have shape (N, 3), got {pts.shape}")
+    return {
+        "timestamp": _stamp(ns),
+        "frame_id": "shelf",
+        "pose": _pose((0.0, 0.0, 0.0)),
+        "point_stride": 12,
+        "fields": [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
+        "data": base64.b64encode(pts.tobytes()).decode("ascii"),
+    }
+
+
+def _decode_cloud(data: bytes) -> NDArray[np.float32]:
+    msg = json.loads(data)
+    offsets = {f["name"]: (f["offset"], f["type"]) for f in msg["fields"]}
+    if msg["point_stride"] != 12 or [offsets.get(k) for k in "xyz"] != [(0, 7), (4, 7), (8, 7)]:
+        raise ValueError("cloud is not packed float32 x, y, z")
+    raw = np.frombuffer(base64.b64decode(msg["data"]), dtype="<f4")
+    return raw.reshape(-1, 3).astype(np.float32)
+
+
+def _entity(eid: str, ns: int, **prims: list[dict[str, Any]]) -> dict[str, Any]:
+    ent: dict[str, Any] = {
+        "timestamp": _stamp(ns),
+        "frame_id": "shelf",
+        "id": eid,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+    }
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"):
+        ent[kind] = prims.get(kind, [])
+    ent["models"] = []
+    return ent
+
+
+def _state_cube(s: dict[str, Any], color: dict[str, float]) -> list[dict[str, Any]]:
+    vals = [s.get(k) for k in ("x", "y", "theta", "h", "w", "d")]
+    if any(v is None or not math.isfinite(float(v)) for v in vals):
+        return []
+    x, y, th, h, w, d = (float(v) for v in vals)  # type: ignore[arg-type]
+    return [
+        {
+            "pose": _pose((x, y, h / 2), _yaw_quat(th)),
+            "size": {"x": d, "y": w, "z": h},
+            "color": color,
+        }
+    ]
+
+
+def _grasp_arrows(grasps: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Arrows along each grasp's approach (+x of its frame), the head ending at its position."""
+    arrows = []
+    length = 0.08
+    for g in grasps:
+        try:
+            p = np.asarray(g["position"], dtype=float).reshape(3)
+            q = np.asarray(g["quat"], dtype=float).reshape(4)
+        except (KeyError, TypeError, ValueError):
+            continue
+        qx, qy, qz, qw = q / (np.linalg.norm(q) or 1.0)
+        approach = np.array(
+            [1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qz * qw), 2 * (qx * qz - qy * qw)]
+        )
+        tail = p - length * approach
+        arrows.append(
+            {
+                "pose": _pose(tail.tolist(), (qx, qy, qz, qw)),
+                "shaft_length": 0.6 * length,
+                "shaft_diameter": 0.004,
+                "head_length": 0.4 * length,
+                "head_diameter": 0.01,
+                "color": _color(0.1, 0.8, 0.2, 0.9),
+            }
+        )
+    return arrows
+
+
+def _scene_msg(
+    rec: TrialRecord, ns: int, shelf: list[dict[str, Any]], after: bool
+) -> dict[str, Any]:
+    ents = [_entity("shelf", ns, cubes=shelf)]
+    before_color = _color(0.2, 0.45, 1.0, 0.25 if after else 0.6)
+    if rec.state is not None:
+        ents.append(_entity("box_before", ns, cubes=_state_cube(rec.state, before_color)))
+    if after and rec.state_after is not None:
+        ents.append(
+            _entity("box_after", ns, cubes=_state_cube(rec.state_after, _color(1.0, 0.5, 0.1, 0.6)))
+        )
+    pts = [
+        {"x": float(r[0]), "y": float(r[1]), "z": float(r[2])} for r in rec.tool_path if len(r) >= 3
+    ]
+    line = {
+        "type": 0,
+        "pose": _pose((0.0, 0.0, 0.0)),
+        "thickness": 0.004,
+        "scale_invariant": False,
+        "points": pts,
+        "color": _color(0.9, 0.1, 0.1, 1.0),
+        "colors": [],
+        "indices": [],
+    }
+    ents.append(_entity("tool_path", ns, lines=[line] if pts else []))
+    grasps = rec.grasp_list_after if after else rec.grasp_list
+    ents.append(_entity("grasps", ns, arrows=_grasp_arrows(grasps)))
+    return {"deletions": [{"timestamp": _stamp(ns), "type": 1, "id": ""}], "entities": ents}
+
+
+def _tf_msgs(state: dict[str, Any] | None, ns: int) -> list[dict[str, Any]]:
+    def tf(parent: str, child: str, xyz: Sequence[float], yaw: float) -> dict[str, Any]:
+        p = _pose(xyz, _yaw_quat(yaw))
+        return {
+            "timestamp": _stamp(ns),
+            "parent_frame_id": parent,
+            "child_frame_id": child,
+            "translation": p["position"],
+            "rotation": p["orientation"],
+        }
+
+    # The simulation's world frame is the shelf frame (toolgrasp_cli.state): identity.
+    out = [tf("world", "shelf", (0.0, 0.0, 0.0), 0.0)]
+    if state is not None and _state_cube(state, _color(0, 0, 0, 0)):
+        xyz = (float(state["x"]), float(state["y"]), float(state["h"]) / 2)
+        out.append(tf("shelf", "object", xyz, float(state["theta"])))
+    return out
+
+
+class DatasetWriter:
+    """Writes trials into a new shard of the collection for ``path``; a context manager.
+
+    Each :meth:`write` stores one trial and flushes it. Closing (also on an exception) finishes
+    the MCAP file and renames ``shard-NNNN.mcap.tmp`` to ``.mcap``; :func:`finalize` later merges
+    the shards into ``path``. Several writers in sequence on the same path are fine (resume); run
+    one at a time.
+    """
+
+    def __init__(
+        self, path: str | Path, *, metadata: dict[str, str], shelf: Sequence[BoxGeom] = ()
+    ) -> None:
+        for k, v in metadata.items():
+            if not isinstance(k, str) or not isinstance(v, str):
+                raise TypeError(f"metadata must map str to str; got {k!r}: {type(v).__name__}")
+        self.path = Path(path)
+        parts = parts_dir(self.path)
+        parts.mkdir(parents=True, exist_ok=True)
+        n = max((s[0] for s in _shards(parts)), default=-1) + 1
+        while True:  # exclusive create: a shard that exists is never overwritten
+            tmp = parts / f"shard-{n:04d}.mcap.tmp"
+            try:
+                out = _McapOut(tmp)
+                break
+            except FileExistsError:
+                n += 1
+        self._out: _McapOut | None = out
+        self.shard_path = tmp
+        self.count = 0
+        self._shelf = [
+            {
+                "pose": _pose(b.center),
+                "size": {"x": 2 * b.half[0], "y": 2 * b.half[1], "z": 2 * b.half[2]},
+                "color": _color(0.72, 0.6, 0.45, 0.35),
+            }
+            for b in shelf
+        ]
+        out.metadata(CONFIG_METADATA, dict(metadata))
+        out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
+
+    def write(self, rec: TrialRecord) -> None:
+        """Store one trial (clouds, scene, transforms, then the trial JSON) and flush it."""
+        if self._out is None:
+            raise RuntimeError(f"{self.shard_path}: writer is closed")
+        if not rec.trial_id or rec.index < 0:
+            raise ValueError(
+                f"trial needs an id and an index >= 0, got {rec.trial_id!r}, {rec.index}"
+            )
+        out = self._out
+        t0 = rec.index * NS_PER_TRIAL
+        for after, ns in ((False, t0), (True, t0 + AFTER_OFFSET_NS)):
+            cloud = rec.cloud_after if after else rec.cloud
+            if cloud is not None:
+                topic = "/cloud/after" if after else "/cloud/before"
+                out.add(topic, ns, _dumps(_cloud_msg(cloud, ns)), ns)
+            out.add("/scene", ns, _dumps(_scene_msg(rec, ns, self._shelf, after)), ns)
+            state = rec.state_after if after else rec.state
+            for msg in _tf_msgs(state, ns):
+                out.add("/tf", ns, _dumps(msg), ns)
+        out.add("/trial", t0, _dumps(rec.to_json_dict()), t0)
+        out.flush()
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the shard and give it its final name; idempotent."""
+        if self._out is None:
+            return
+        out, self._out = self._out, None
+        out.metadata(SHARD_CLOSED_METADATA, {"closed_at": _now(), "trials": str(self.count)})
+        out.finish()
+        final = self.shard_path.with_suffix("")  # drop ".tmp"
+        os.replace(self.shard_path, final)
+        _fsync_dir(final.parent)
+        self.shard_path = final
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------------------------
+# Reading and salvage
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Group:
+    """One trial as found in a file: its JSON, and the raw messages kept (file order)."""
+
+    trial: dict[str, Any]
+    raw: list[tuple[str, int, int, bytes]]  # topic, log_time, publish_time, data
+
+
+@dataclass
+class _Scan:
+    path: Path
+    groups: list[_Group] = field(default_factory=list)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    issues: list[str] = field(default_factory=list)
+    is_mcap: bool = True
+
+    def problem(self) -> str | None:
+        if not self.issues:
+            return None
+        return f"{self.path}: {'; '.join(self.issues)}; recovered {len(self.groups)} trials"
+
+    def meta(self, name: str) -> dict[str, str] | None:
+        return next((d for n, d in self.metadata if n == name), None)
+
+
+def _shards(parts: Path) -> list[tuple[int, Path]]:
+    if not parts.is_dir():
+        return []
+    found = [(int(m[1]), p) for p in parts.iterdir() if (m := _SHARD_RE.match(p.name))]
+    return sorted(found)
+
+
+def _chunk_at(data: bytes | mmap.mmap, q: int) -> bool:
+    """Whether a well-formed chunk record header starts at ``q`` (lengths consistent)."""
+    if q + 9 + 32 > len(data) or data[q] != Opcode.CHUNK:
+        return False
+    (length,) = struct.unpack_from("<Q", data, q + 1)
+    (clen,) = struct.unpack_from("<I", data, q + 9 + 28)
+    if clen > 4 or q + 9 + length > len(data) or q + 9 + 32 + clen + 8 > len(data):
+        return False
+    if bytes(data[q + 41 : q + 41 + clen]) not in (b"", b"zstd", b"lz4"):
+        return False
+    (rlen,) = struct.unpack_from("<Q", data, q + 41 + clen)
+    return bool(length == 32 + clen + 8 + rlen)
+
+
+def _resync(data: bytes | mmap.mmap, start: int) -> int | None:
+    q = start
+    while (q := data.find(bytes([Opcode.CHUNK]), q)) >= 0:
+        if _chunk_at(data, q):
+            return q
+        q += 1
+    return None
+
+
+def _read_exact(cls: Any, body: bytes) -> Any:
+    stream = ReadDataStream(BytesIO(body))
+    rec = cls.read(stream)
+    if stream.count != len(body):
+        raise ValueError(f"{cls.__name__} record length mismatch")
+    return rec
+
+
+def _records(data: bytes | mmap.mmap, scan: _Scan) -> Iterator[Any]:
+    """Top-level records of the data section; damaged stretches are reported and skipped."""
+    pos, end_seen = len(MAGIC), False
+    while pos < len(data):
+        op = data[pos]
+        ok_header = pos + 9 <= len(data)
+        length = struct.unpack_from("<Q", data, pos + 1)[0] if ok_header else 0
+        end = pos + 9 + length
+        try:
+            if not ok_header or end > len(data):
+                raise EOFError
+            body = bytes(data[pos + 9 : end])
+            if op == Opcode.DATA_END:
+                end_seen = True
+                break
+            if op == Opcode.CHUNK:
+                chunk = _read_exact(Chunk, body)
+                yield breakup_chunk(chunk, validate_crc=True)
+            elif op == Opcode.SCHEMA:
+                yield [_read_exact(Schema, body)]
+            elif op == Opcode.CHANNEL:
+                yield [_read_exact(Channel, body)]
+            elif op == Opcode.METADATA:
+                yield [_read_exact(Metadata, body)]
+            elif op == Opcode.HEADER:
+                yield [_read_exact(Header, body)]
+            elif op == Opcode.MESSAGE:
+                msg = Message.read(ReadDataStream(BytesIO(body)), length)
+                yield [msg]
+            elif op in _SKIP_OPCODES or op >= 0x80:
+                pass
+            else:
+                raise ValueError(f"unexpected record opcode 0x{op:02x}")
+            pos = end
+        except Exception as exc:
+            nxt = _resync(data, pos + 1)
+            if nxt is None:
+                what = "truncated" if isinstance(exc, EOFError) else f"unreadable ({exc})"
+                scan.issues.append(f"{what} at byte {pos} of {len(data)}, nothing readable after")
+                return
+            scan.issues.append(f"damaged bytes {pos}..{nxt} skipped ({type(exc).__name__})")
+            yield None  # tells the caller that the trial in progress is broken
+            pos = nxt
+    if not end_seen:
+        scan.issues.append("unfinished file (no end of data)")
+    elif len(data) < 8 + 29 or data[-8:] != MAGIC or data[-37] != Opcode.FOOTER:
+        scan.issues.append("damaged summary or footer")
+
+
+def _scan_file(path: Path, keep: frozenset[str]) -> _Scan:
+    """Every complete trial of one file, with the raw messages of the ``keep`` topics."""
+    scan = _Scan(path)
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        head = f.read(len(MAGIC))
+        if head != MAGIC:
+            scan.is_mcap = False
+            scan.issues.append("empty file" if size == 0 else "not an MCAP file")
+            return scan
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
+            _walk(data, scan, keep)
+    return scan
+
+
+def _walk(data: mmap.mmap, scan: _Scan, keep: frozenset[str]) -> None:
+    channels: dict[int, str] = {}
+    ours = True  # unless the header names another writer; a lost header still means ours
+    pending: list[tuple[str, int, int, bytes]] = []
+    for batch in _records(data, scan):
+        if batch is None:
+            pending = []
+            continue
+        for rec in batch:
+            if isinstance(rec, Header):
+                ours = rec.library.startswith("toolgrasp")
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec.topic
+            elif isinstance(rec, Metadata):
+                scan.metadata.append((rec.name, dict(rec.metadata)))
+            elif isinstance(rec, Message):
+                topic = channels.get(rec.channel_id) or (
+                    _FALLBACK_TOPICS.get(rec.channel_id) if ours else None
+                )
+                if topic == "/trial":
+                    try:
+                        trial = json.loads(rec.data)
+                        index = int(trial["index"])
+                        if not isinstance(trial["trial_id"], str) or not trial["trial_id"]:
+                            raise ValueError("no trial_id")
+                    except (ValueError, KeyError, TypeError) as exc:
+                        scan.issues.append(f"bad trial message at t={rec.log_time} ns ({exc})")
+                        pending = []
+                        continue
+                    lo = index * NS_PER_TRIAL
+                    mine = [m for m in pending if lo <= m[1] < lo + NS_PER_TRIAL]
+                    if "/trial" in keep:
+                        mine.append((topic, rec.log_time, rec.publish_time, rec.data))
+                    scan.groups.append(_Group(trial, mine))
+                    pending = []
+                elif topic is not None and topic in keep:
+                    pending.append((topic, rec.log_time, rec.publish_time, rec.data))
+
+
+@dataclass
+class _Collection:
+    groups: list[_Group]
+    problems: list[str]
+    scans: list[_Scan]
+    parts: list[Path]
+
+
+def _collect(path: str | Path, keep: frozenset[str]) -> _Collection:
+    """Final file plus shards, deduplicated by trial id (first complete copy wins), sorted."""
+    path = Path(path)
+    shards = [p for _, p in _shards(parts_dir(path))]
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory, not an MCAP dataset file")
+    if not path.exists() and not shards:
+        raise DatasetError(
+            f"{path}: no such dataset (and no unfinished collection in {path}.parts)"
+        )
+    scans = []
+    if path.exists():
+        main = _scan_file(path, keep)
+        if not main.is_mcap:
+            raise DatasetError(f"{path}: not an MCAP file ({main.issues[0]})")
+        scans.append(main)
+    scans += [_scan_file(p, keep) for p in shards]
+    problems: list[str] = []
+    if shards:
+        problems.append(
+            f"{path}: collection unfinished ({len(shards)} shards in {parts_dir(path)}); "
+            "finish it by resuming the collection or running finalize"
+        )
+    for s in scans:
+        if (p := s.problem()) is not None:
+            problems.append(p)
+    seen: set[str] = set()
+    groups = []
+    for s in scans:
+        for g in s.groups:
+            if g.trial["trial_id"] not in seen:
+                seen.add(g.trial["trial_id"])
+                groups.append(g)
+    groups.sort(
+        key=lambda g: (str(g.trial.get("dataset", "")), g.trial["index"], g.trial["trial_id"])
+    )
+    return _Collection(groups, problems, scans, shards)
+
+
+def _config(col: _Collection) -> dict[str, str]:
+    return next((m for s in col.scans if (m := s.meta(CONFIG_METADATA)) is not None), {})
+
+
+def _collection_info(col: _Collection) -> dict[str, str]:
+    """When the collection ran: earliest start and latest end over all files, number of shards."""
+    starts, ends, shards = [], [], set()
+    for s in col.scans:
+        for name, d in s.metadata:
+            if name == SHARD_METADATA:
+                shards.add((d.get("shard", ""), d.get("opened_at", "")))
+            elif name == COLLECTION_METADATA:
+                with contextlib.suppress(ValueError, TypeError):
+                    shards.update((str(a), str(b)) for a, b in json.loads(d.get("shard_list", "")))
+            if name in (COLLECTION_METADATA, SHARD_METADATA, SHARD_CLOSED_METADATA):
+                if start := d.get("started_at") or d.get("opened_at"):
+                    starts.append(start)
+                if end := d.get("finished_at") or d.get("closed_at"):
+                    ends.append(end)
+    info = {"shards": str(len(shards)), "shard_list": json.dumps(sorted(shards))}
+    if starts:
+        info["started_at"] = min(starts)
+    if ends:
+        info["finished_at"] = max(ends)
+    return info
+
+
+def _clouds(g: _Group) -> dict[str, NDArray[np.float32]]:
+    out: dict[str, NDArray[np.float32]] = {}
+    for topic, _, _, data in g.raw:
+        if topic.startswith("/cloud/") and topic not in out:
+            out[topic] = _decode_cloud(data)
+    return out
+
+
+def _to_record(g: _Group, with_clouds: bool) -> TrialRecord:
+    clouds = _clouds(g) if with_clouds else {}
+    return TrialRecord.from_json_dict(
+        g.trial, cloud=clouds.get("/cloud/before"), cloud_after=clouds.get("/cloud/after")
+    )
+
+
+def read_records(path: str | Path, *, with_clouds: bool = False) -> ReadResult:
+    """Every stored trial of a dataset, salvaging unfinished or damaged files.
+
+    Reads ``path`` and, when a collection is unfinished, the shards in ``<path>.parts`` too (and
+    says so in ``problems``). Raises :class:`DatasetError` when there is nothing to read or
+    ``path`` is not MCAP.
+    """
+    keep = frozenset({"/cloud/before", "/cloud/after"}) if with_clouds else frozenset()
+    col = _collect(path, keep)
+    res = ReadResult([], col.problems, _config(col), _collection_info(col))
+    for g in col.groups:
+        tid = g.trial["trial_id"]
+        try:
+            res.records.append(_to_record(g, with_clouds))
+            res.point_counts[tid] = (int(g.trial["n_points"]), int(g.trial["n_points_after"]))
+        except (TypeError, ValueError, KeyError) as exc:
+            res.problems.append(f"{path}: trial {tid} unreadable ({exc}); skipped")
+    return res
+
+
+def completed_ids(path: str | Path) -> set[str]:
+    """Trial ids already safely stored for ``path`` (final file and shards); empty if none."""
+    path = Path(path)
+    if not path.exists() and not _shards(parts_dir(path)):
+        return set()
+    return {g.trial["trial_id"] for g in _collect(path, frozenset()).groups}
+
+
+def read_metadata(path: str | Path) -> dict[str, str]:
+    """The ``toolgrasp.config`` metadata of a dataset (final file, else the first shard)."""
+    return _config(_collect(path, frozenset()))
+
+
+def load_clouds(
+    path: str | Path, trial_ids: Iterable[str] | None = None
+) -> dict[str, tuple[NDArray[np.float32] | None, NDArray[np.float32] | None]]:
+    """Before/after clouds, ``(N, 3)`` float32 in the shelf frame, by trial id (all if ``None``)."""
+    wanted = None if trial_ids is None else set(trial_ids)
+    col = _collect(path, frozenset({"/cloud/before", "/cloud/after"}))
+    out: dict[str, tuple[NDArray[np.float32] | None, NDArray[np.float32] | None]] = {}
+    for g in col.groups:
+        tid = g.trial["trial_id"]
+        if wanted is None or tid in wanted:
+            clouds = _clouds(g)
+            out[tid] = (clouds.get("/cloud/before"), clouds.get("/cloud/after"))
+    return out
+
+
+def finalize(path: str | Path) -> int:
+    """Merge the final file and all shards into ``path`` atomically; returns the trial count.
+
+    Safe to re-run after a kill at any moment: ``<path>.tmp`` is rewritten from scratch, the
+    rename is atomic, and the shards are deleted only after it, so every trial ends up exactly
+    once. Refuses (``DatasetError``) to merge shards whose ``config_digest`` metadata differ.
+    """
+    path = Path(path)
+    parts = parts_dir(path)
+    if not _shards(parts):
+        if not path.exists():
+            raise DatasetError(f"{path}: nothing to finalize (no file and no shards)")
+        shutil.rmtree(parts, ignore_errors=True)
+        return len(_collect(path, frozenset()).groups)
+    col = _collect(path, frozenset(t for t, _ in _CHANNELS))
+    digests = {
+        m["config_digest"]
+        for s in col.scans
+        if (m := s.meta(CONFIG_METADATA)) and "config_digest" in m
+    }
+    if len(digests) > 1:
+        raise DatasetError(
+            f"{path}: shards were collected with different configs (digests {sorted(digests)}); "
+            "collect them into separate datasets"
+        )
+    info = _collection_info(col)
+    info.update(finalized_at=_now(), trials=str(len(col.groups)))
+    tmp = Path(f"{path}.tmp")
+    out = _McapOut(tmp, overwrite=True)
+    try:
+        out.metadata(CONFIG_METADATA, _config(col))
+        out.metadata(COLLECTION_METADATA, info)
+        for g in col.groups:
+            for topic, log_time, publish_time, data in g.raw:
+                out.add(topic, log_time, data, publish_time)
+            out.flush()
+        out.finish()
+    except BaseException:
+        out.abandon()
+        raise
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+    shutil.rmtree(parts)
+    return len(col.groups)

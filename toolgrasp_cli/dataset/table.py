@@ -1,0 +1,119 @@
+"""The trial table: one pandas row per trial, the input of every analysis.
+
+States are in metres and radians, with ``NaN`` where a state is missing (an unavailable trial keeps
+its before state but has no after state). Booleans that may be missing use pandas' nullable
+``boolean`` dtype, counts that may be missing ``Int64``. Drawn parameters become ``drawn_<key>``
+columns and stage timings ``t_<stage>`` columns.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from toolgrasp_cli.dataset.mcap_io import read_records
+from toolgrasp_cli.dataset.records import TrialRecord
+from toolgrasp_cli.state import STATE_FIELDS
+
+__all__ = ["TABLE_COLUMNS", "load_trials", "records_to_frame"]
+
+_ID_COLUMNS: dict[str, str] = {
+    "trial_id": "object",
+    "dataset": "object",
+    "object": "object",
+    "position": "int64",
+    "orientation": "int64",
+    "action": "object",
+    "repeat": "int64",
+    "index": "int64",
+    "status": "object",
+    "reason": "object",
+    "seed": "int64",
+    "available": "bool",
+}
+_LABEL_COLUMNS: dict[str, str] = {
+    "graspable": "boolean",
+    "graspable_after": "boolean",
+    "grasps": "Int64",
+    "grasps_after": "Int64",
+    "grasp_success_after": "boolean",
+    "n_points": "int64",
+    "n_points_after": "int64",
+    "config_digest": "object",
+    "code_version": "object",
+}
+_STATE_COLUMNS = [*STATE_FIELDS, *(f"{k}_after" for k in STATE_FIELDS)]
+TABLE_COLUMNS: tuple[str, ...] = (*_ID_COLUMNS, *_STATE_COLUMNS, *_LABEL_COLUMNS)
+"""The columns every trial table has (``drawn_*`` and ``t_*`` columns come on top)."""
+
+
+def _state_values(state: dict[str, Any] | None, suffix: str) -> dict[str, float]:
+    out = {}
+    for k in STATE_FIELDS:
+        v = None if state is None else state.get(k)
+        out[k + suffix] = np.nan if v is None else float(v)
+    return out
+
+
+def _row(rec: TrialRecord) -> dict[str, Any]:
+    row: dict[str, Any] = {k: getattr(rec, k) for k in _ID_COLUMNS}
+    row.update(_state_values(rec.state, ""))
+    row.update(_state_values(rec.state_after, "_after"))
+    for k in ("graspable", "graspable_after", "grasps", "grasps_after", "grasp_success_after"):
+        row[k] = getattr(rec, k)
+    row["n_points"] = 0 if rec.cloud is None else len(rec.cloud)
+    row["n_points_after"] = 0 if rec.cloud_after is None else len(rec.cloud_after)
+    row["config_digest"] = rec.config_digest
+    row["code_version"] = rec.code_version
+    for k, v in rec.drawn.items():
+        row[f"drawn_{k}"] = np.nan if v is None else float(v)
+    for k, v in rec.timings.items():
+        row[f"t_{k}"] = np.nan if v is None else float(v)
+    return row
+
+
+def records_to_frame(
+    records: Sequence[TrialRecord], point_counts: dict[str, tuple[int, int]] | None = None
+) -> pd.DataFrame:
+    """Trial records as a table, sorted by dataset then index (see the module docstring).
+
+    ``point_counts`` gives the stored cloud sizes by trial id when the clouds were not loaded.
+    """
+    rows = [_row(r) for r in records]
+    for row in rows:
+        if point_counts and row["trial_id"] in point_counts:
+            row["n_points"], row["n_points_after"] = point_counts[row["trial_id"]]
+    df = pd.DataFrame(rows, columns=None if rows else list(TABLE_COLUMNS))
+    extra = sorted(c for c in df.columns if c not in TABLE_COLUMNS)
+    df = df[[*TABLE_COLUMNS, *extra]]
+    dtypes = {**_ID_COLUMNS, **_LABEL_COLUMNS, **dict.fromkeys(_STATE_COLUMNS, "float64")}
+    if len(df) and not df["seed"].map(lambda s: -(2**63) <= int(s) < 2**63).all():
+        dtypes["seed"] = "object"  # seeds beyond int64 stay exact Python ints
+    for c in extra:
+        dtypes[c] = "float64"
+    df = df.astype(dtypes)
+    return df.sort_values(["dataset", "index", "trial_id"], kind="stable").reset_index(drop=True)
+
+
+def load_trials(path: str | Path | Sequence[str | Path]) -> pd.DataFrame:
+    """The trial table of one dataset or several (concatenated); see the module docstring.
+
+    Damaged or unfinished files are salvaged: each problem is printed to stderr as one
+    ``warning: ...`` line and the recovered trials are returned. A missing or non-MCAP path raises
+    :class:`~toolgrasp_cli.dataset.mcap_io.DatasetError`.
+    """
+    paths = [path] if isinstance(path, str | Path) else list(path)
+    records: list[TrialRecord] = []
+    counts: dict[str, tuple[int, int]] = {}
+    for p in paths:
+        res = read_records(p)
+        for problem in res.problems:
+            print(f"warning: {problem}", file=sys.stderr)
+        records += res.records
+        counts.update(res.point_counts)
+    return records_to_frame(records, counts)
