@@ -29,13 +29,38 @@ def _edit(path: Path, old: str, new: str) -> None:
 @pytest.mark.parametrize(
     ("file", "old", "new", "match"),
     [
-        ("objects.toml", "size = [0.13, 0.21, 0.015]", "size = [-0.13, 0.21, 0.015]", r"objects.toml: field 'book.size.0'"),
-        ("objects.toml", "size = [0.13, 0.21, 0.015]", "", r"objects.toml: field 'book.size': missing required field"),
-        ("objects.toml", "size = [0.13, 0.21, 0.015]", "size = [0.13, 0.21, 0.35]", r"book.size.*does not fit"),
+        (
+            "objects.toml",
+            "size = [0.13, 0.21, 0.015]",
+            "size = [-0.13, 0.21, 0.015]",
+            r"objects.toml: field 'book.size.0'",
+        ),
+        (
+            "objects.toml",
+            "size = [0.13, 0.21, 0.015]",
+            "",
+            r"objects.toml: field 'book.size': missing required field",
+        ),
+        (
+            "objects.toml",
+            "size = [0.13, 0.21, 0.015]",
+            "size = [0.13, 0.21, 0.35]",
+            r"book.size.*does not fit",
+        ),
         ("objects.toml", "mass = 0.20", "mass = nan", r"book.mass"),
-        ("world.toml", "cell_width = 0.38", "cell_width = 0", r"world.toml: field 'shelf.cell_width'"),
+        (
+            "world.toml",
+            "cell_width = 0.38",
+            "cell_width = 0",
+            r"world.toml: field 'shelf.cell_width'",
+        ),
         ("world.toml", "cell_width = 0.38", "cell_widht = 0.38", r"shelf.cell_widht.*[Ee]xtra"),
-        ("actions.toml", 'enabled = ["a1",', 'enabled = ["a11", "a1",', r"actions.toml: field 'enabled'.*a11"),
+        (
+            "actions.toml",
+            'enabled = ["a1",',
+            'enabled = ["a11", "a1",',
+            r"actions.toml: field 'enabled'.*a11",
+        ),
         ("actions.toml", "press_force = 12.0", "press_force = -1", r"params.press_force"),
         ("world.toml", "[sim]", "[sim\n", r"world.toml: not valid TOML"),
     ],
@@ -49,7 +74,7 @@ def test_bad_config_is_refused(cdir: Path, file: str, old: str, new: str, match:
 
 def test_missing_file_and_dir(cdir: Path, tmp_path: Path) -> None:
     (cdir / "actions.toml").unlink()
-    with pytest.raises(ConfigError, match="actions.toml: file not found"):
+    with pytest.raises(ConfigError, match=r"actions\.toml: file not found"):
         load_config(cdir)
     with pytest.raises(ConfigError, match="config directory not found"):
         load_config(tmp_path / "nope")
@@ -59,14 +84,16 @@ def test_bad_grids_are_refused(cdir: Path) -> None:
     cfg = load_config(cdir)
     g = cdir / "datasets" / "d1.toml"
     _edit(g, '"book", "cat_food"', '"book", "toaster", "cat_food"')
-    with pytest.raises(ConfigError, match="d1.toml: field 'objects': unknown object 'toaster'"):
+    with pytest.raises(ConfigError, match=r"d1.toml: field 'objects': unknown object 'toaster'"):
         load_grid("d1", cfg, cdir)
     _edit(g, '"book", "toaster", "cat_food"', '"book", "cat_food"')
     _edit(g, "[0.24, 0.0]", "[0.45, 0.0]")
     with pytest.raises(ConfigError, match=r"positions\[1\].*outside the cell"):
         load_grid("d1", cfg, cdir)
     _edit(g, "[0.45, 0.0]", "[0.34, 0.0]")
-    with pytest.raises(ConfigError, match=r"d1.toml: field 'layout.default.positions\[1\]'.*does not fit"):
+    with pytest.raises(
+        ConfigError, match=r"d1.toml: field 'layout.default.positions\[1\]'.*does not fit"
+    ):
         load_grid("d1", cfg, cdir)
 
 

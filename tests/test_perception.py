@@ -21,17 +21,27 @@ def _perceive_at(world: World, cfg: Config, obj: str, x: float, y: float, yaw: f
     world.add_object(obj, x, y, yaw, mass=cfg.objects[obj].mass, friction=1.0)
     world.settle()
     wc = cfg.world
-    per = perceive(world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf,
-                   wc.perception, rng=np.random.default_rng(seed))
+    per = perceive(
+        world.depth_buffer(),
+        world.background,
+        world.camera,
+        wc.camera,
+        wc.shelf,
+        wc.perception,
+        rng=np.random.default_rng(seed),
+    )
     pos, quat = world.object_pose()
     true_yaw = world.c.getEulerFromQuaternion(quat)[2]
     return per, pos, true_yaw
 
 
 @pytest.mark.parametrize("obj", BOXES)
-@pytest.mark.parametrize(("x", "y", "yaw_deg"), [(0.15, 0.0, 0.0), (0.22, 0.04, 30.0), (0.18, -0.05, 70.0)])
-def test_box_state_within_tolerance(world: World, cfg: Config, obj: str, x: float, y: float,
-                                    yaw_deg: float) -> None:
+@pytest.mark.parametrize(
+    ("x", "y", "yaw_deg"), [(0.15, 0.0, 0.0), (0.22, 0.04, 30.0), (0.18, -0.05, 70.0)]
+)
+def test_box_state_within_tolerance(
+    world: World, cfg: Config, obj: str, x: float, y: float, yaw_deg: float
+) -> None:
     per, pos, true_yaw = _perceive_at(world, cfg, obj, x, y, math.radians(yaw_deg), seed=1)
     s = per.state
     assert s is not None
@@ -57,8 +67,15 @@ def test_non_prisms_are_seen(world: World, cfg: Config, obj: str) -> None:
 def test_empty_cell_sees_nothing(world: World, cfg: Config) -> None:
     world.reset()
     wc = cfg.world
-    per = perceive(world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf,
-                   wc.perception, rng=np.random.default_rng(0))
+    per = perceive(
+        world.depth_buffer(),
+        world.background,
+        world.camera,
+        wc.camera,
+        wc.shelf,
+        wc.perception,
+        rng=np.random.default_rng(0),
+    )
     assert per.state is None and per.reason
 
 
@@ -71,8 +88,15 @@ def test_two_objects_give_two_clusters(cfg: Config) -> None:
 
 
 def test_crop_drops_points_outside_the_cell(cfg: Config) -> None:
-    pts = np.array([[0.1, 0.0, 0.05], [0.1, 0.3, 0.05], [0.5, 0.0, 0.05], [0.1, 0.0, -0.01],
-                    [np.nan, 0.0, 0.05]])
+    pts = np.array(
+        [
+            [0.1, 0.0, 0.05],
+            [0.1, 0.3, 0.05],
+            [0.5, 0.0, 0.05],
+            [0.1, 0.0, -0.01],
+            [np.nan, 0.0, 0.05],
+        ]
+    )
     assert len(crop_to_cell(pts, cfg.world.shelf, 0.004)) == 1
 
 
@@ -81,8 +105,14 @@ def test_fit_box_recovers_a_rotated_rectangle() -> None:
     u = rng.uniform(-0.1, 0.1, 4000)
     v = rng.uniform(-0.03, 0.03, 4000)
     th = 0.4
-    pts = np.stack([0.2 + math.cos(th) * u - math.sin(th) * v, math.sin(th) * u + math.cos(th) * v,
-                    rng.uniform(0, 0.05, 4000)], axis=1)
+    pts = np.stack(
+        [
+            0.2 + math.cos(th) * u - math.sin(th) * v,
+            math.sin(th) * u + math.cos(th) * v,
+            rng.uniform(0, 0.05, 4000),
+        ],
+        axis=1,
+    )
     s = fit_box(pts)
     assert s.theta == pytest.approx(th, abs=0.01)
     assert s.d == pytest.approx(0.2, abs=0.003) and s.w == pytest.approx(0.06, abs=0.003)

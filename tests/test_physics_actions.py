@@ -16,14 +16,16 @@ from toolgrasp_cli.world.client import World
 
 def _perceive(world: World, cfg: Config) -> ObjectState:
     wc = cfg.world
-    per = perceive(world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf,
-                   wc.perception)
+    per = perceive(
+        world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf, wc.perception
+    )
     assert per.state is not None, per.reason
     return per.state
 
 
-def _effect(world: World, cfg: Config, obj: str, action: str, yaw_deg: float = 0.0,
-            x: float = 0.18) -> tuple[np.ndarray, World]:
+def _effect(
+    world: World, cfg: Config, obj: str, action: str, yaw_deg: float = 0.0, x: float = 0.18
+) -> tuple[np.ndarray, World]:
     world.reset()
     world.add_object(obj, x, 0.0, math.radians(yaw_deg), mass=cfg.objects[obj].mass, friction=1.0)
     world.settle()
@@ -47,13 +49,23 @@ def test_every_action_has_a_path(cfg: Config) -> None:
 @pytest.mark.parametrize(
     ("action", "dim", "sign"),
     [
-        ("a1", 0, +1), ("a2", 0, +1), ("a3", 0, +1), ("a8", 0, -1),
-        ("a2", 2, +1), ("a3", 2, -1),
-        ("a4", 1, -1), ("a5", 1, +1), ("a6", 1, -1), ("a7", 1, +1),
-        ("a9", 1, -1), ("a10", 1, +1),
+        ("a1", 0, +1),
+        ("a2", 0, +1),
+        ("a3", 0, +1),
+        ("a8", 0, -1),
+        ("a2", 2, +1),
+        ("a3", 2, -1),
+        ("a4", 1, -1),
+        ("a5", 1, +1),
+        ("a6", 1, -1),
+        ("a7", 1, +1),
+        ("a9", 1, -1),
+        ("a10", 1, +1),
     ],
 )
-def test_effect_signs_on_the_book(world: World, cfg: Config, action: str, dim: int, sign: int) -> None:
+def test_effect_signs_on_the_book(
+    world: World, cfg: Config, action: str, dim: int, sign: int
+) -> None:
     """Fig. 6: a1-a3 push away (+x), a8 pulls forward (-x), a2/a3 turn oppositely, the pairs
     a4/a5, a6/a7, a9/a10 move in opposite y directions."""
     e, _ = _effect(world, cfg, "book", action)

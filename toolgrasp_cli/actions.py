@@ -38,8 +38,12 @@ ACTIONS: dict[str, ActionSpec] = {
         ActionSpec("a1", "front_center_push", "push", "push the front face at its centre, +x"),
         ActionSpec("a2", "front_side_push_r", "push", "push the right part of the front face, +x"),
         ActionSpec("a3", "front_side_push_l", "push", "push the left part of the front face, +x"),
-        ActionSpec("a4", "side_corner_push_r", "push", "push the left side near its front edge, -y"),
-        ActionSpec("a5", "side_corner_push_l", "push", "push the right side near its front edge, +y"),
+        ActionSpec(
+            "a4", "side_corner_push_r", "push", "push the left side near its front edge, -y"
+        ),
+        ActionSpec(
+            "a5", "side_corner_push_l", "push", "push the right side near its front edge, +y"
+        ),
         ActionSpec("a6", "side_surface_push_r", "push", "push the whole left side surface, -y"),
         ActionSpec("a7", "side_surface_push_l", "push", "push the whole right side surface, +y"),
         ActionSpec("a8", "top_pull", "pull", "press on the top and pull towards the robot, -x"),
@@ -79,7 +83,9 @@ class ToolPathBuilder:
         return self._builders[action](ActionFrame.from_state(state))
 
     # ------------------------------------------------------------------ helpers
-    def _pose(self, f: ActionFrame, lx: float, ly: float, z: float, roll: float, **kw: bool) -> ToolPose:
+    def _pose(
+        self, f: ActionFrame, lx: float, ly: float, z: float, roll: float, **kw: bool
+    ) -> ToolPose:
         p = f.to_shelf([lx, ly, z])
         return ToolPose(float(p[0]), float(p[1]), float(p[2]), f.yaw, self.pitch, roll, **kw)
 

@@ -69,28 +69,67 @@ def main(
 @app.command()
 @_user_errors
 def collect(
-    grid: Annotated[str, typer.Argument(help="Grid name in <config-dir>/datasets/ (d1, d2) or a path to a grid TOML.")],
-    out_path: Annotated[Path, typer.Option("--out", help="Dataset file (.mcap).")] = Path("datasets/out.mcap"),
-    config_dir: Annotated[Path, typer.Option("--config-dir", help="World, objects, actions and grids.")] = Path("configs"),
-    workers: Annotated[int, typer.Option("--workers", min=0, help="Worker processes (0: all cores).")] = 0,
-    seed: Annotated[int, typer.Option("--seed", help="Run seed; each trial's seed derives from it.")] = 0,
-    objects: Annotated[str, typer.Option("--objects", help="Comma-separated subset of objects.")] = "",
-    actions: Annotated[str, typer.Option("--actions", help="Comma-separated subset of actions (a1..a10).")] = "",
-    backend: Annotated[str, typer.Option("--backend", help="loky (local processes) or dask.")] = "loky",
-    scheduler: Annotated[str, typer.Option("--scheduler", help="Dask scheduler address (with --backend dask).")] = "",
-    grasp_check: Annotated[bool, typer.Option("--grasp-check", help="Execute the best grasp of graspable after-states with the arm.")] = False,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+    grid: Annotated[
+        str,
+        typer.Argument(
+            help="Grid name in <config-dir>/datasets/ (d1, d2) or a path to a grid TOML."
+        ),
+    ],
+    out_path: Annotated[Path, typer.Option("--out", help="Dataset file (.mcap).")] = Path(
+        "datasets/out.mcap"
+    ),
+    config_dir: Annotated[
+        Path, typer.Option("--config-dir", help="World, objects, actions and grids.")
+    ] = Path("configs"),
+    workers: Annotated[
+        int, typer.Option("--workers", min=0, help="Worker processes (0: all cores).")
+    ] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Run seed; each trial's seed derives from it.")
+    ] = 0,
+    objects: Annotated[
+        str, typer.Option("--objects", help="Comma-separated subset of objects.")
+    ] = "",
+    actions: Annotated[
+        str, typer.Option("--actions", help="Comma-separated subset of actions (a1..a10).")
+    ] = "",
+    backend: Annotated[
+        str, typer.Option("--backend", help="loky (local processes) or dask.")
+    ] = "loky",
+    scheduler: Annotated[
+        str, typer.Option("--scheduler", help="Dask scheduler address (with --backend dask).")
+    ] = "",
+    grasp_check: Annotated[
+        bool,
+        typer.Option(
+            "--grasp-check", help="Execute the best grasp of graspable after-states with the arm."
+        ),
+    ] = False,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+    ] = True,
 ) -> None:
     """Collect (s, a, s') trials over a grid into an MCAP dataset; resumes an interrupted run."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from toolgrasp_cli.collect import collect as run_collect
 
     objs = tuple(o.strip() for o in objects.split(",") if o.strip())
     acts = tuple(a.strip() for a in actions.split(",") if a.strip())
     with Progress(
-        "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=err, disable=not progress,
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=not progress,
         transient=False,
     ) as bar:
         task = bar.add_task(f"collect {grid}", total=None)
@@ -99,9 +138,17 @@ def collect(
             bar.update(task, completed=done, total=total)
 
         res = run_collect(
-            grid, out_path, config_dir=config_dir, workers=workers or None, seed=seed,
-            objects=objs, actions=acts, backend=backend, scheduler=scheduler or None,
-            grasp_check=grasp_check, on_progress=on_progress,
+            grid,
+            out_path,
+            config_dir=config_dir,
+            workers=workers or None,
+            seed=seed,
+            objects=objs,
+            actions=acts,
+            backend=backend,
+            scheduler=scheduler or None,
+            grasp_check=grasp_check,
+            on_progress=on_progress,
         )
     counts = ", ".join(f"{k} {v}" for k, v in sorted(res.status_counts.items())) or "nothing to run"
     out.print(

@@ -15,7 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from toolgrasp_cli import __version__
-from toolgrasp_cli.config import Config, ConfigError, GridConfig, load_config, load_grid, resolve_grid_path
+from toolgrasp_cli.config import (
+    Config,
+    ConfigError,
+    GridConfig,
+    load_config,
+    load_grid,
+    resolve_grid_path,
+)
 from toolgrasp_cli.dataset.mcap_io import DatasetWriter, completed_ids, finalize, read_metadata
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
@@ -32,7 +39,9 @@ class CollectResult:
     status_counts: dict[str, int]
 
 
-def _worker(cfg: Config, grid: GridConfig, specs: list[TrialSpec], seed: int, grasp_check: bool) -> list[TrialRecord]:
+def _worker(
+    cfg: Config, grid: GridConfig, specs: list[TrialSpec], seed: int, grasp_check: bool
+) -> list[TrialRecord]:
     from threadpoolctl import threadpool_limits
 
     # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
@@ -65,10 +74,14 @@ def plan_trials(
     specs = expand_grid(grid, cfg)
     for o in objects:
         if o not in grid.objects:
-            raise ConfigError(f"--objects: {o!r} is not in grid {grid.name} ({', '.join(grid.objects)})")
+            raise ConfigError(
+                f"--objects: {o!r} is not in grid {grid.name} ({', '.join(grid.objects)})"
+            )
     for a in actions:
         if a not in grid.actions:
-            raise ConfigError(f"--actions: {a!r} is not in grid {grid.name} ({', '.join(grid.actions)})")
+            raise ConfigError(
+                f"--actions: {a!r} is not in grid {grid.name} ({', '.join(grid.actions)})"
+            )
     if objects:
         specs = [s for s in specs if s.object in objects]
     if actions:
@@ -121,7 +134,9 @@ def collect(
         tasks = [delayed(_worker)(cfg, grid, c, seed, grasp_check) for c in chunks(todo, size)]
         if backend == "dask":
             if not scheduler:
-                raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
+                raise ConfigError(
+                    "--backend dask needs --scheduler ADDRESS (a running Dask scheduler)"
+                )
             from dask.distributed import Client
 
             client = Client(scheduler)
@@ -132,12 +147,17 @@ def collect(
         else:
             raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
         try:
-            with DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer, ctx:
+            with (
+                DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer,
+                ctx,
+            ):
                 if n_workers == 1 and backend == "loky":  # in this process: simplest to debug
                     results: Iterable[list[TrialRecord]] = (f(*a, **k) for f, a, k in tasks)
                 else:
-                    results = Parallel(n_jobs=n_workers if backend == "loky" else -1,
-                                       return_as="generator_unordered")(tasks)
+                    results = Parallel(
+                        n_jobs=n_workers if backend == "loky" else -1,
+                        return_as="generator_unordered",
+                    )(tasks)
                 for recs in results:
                     for rec in recs:
                         writer.write(rec)

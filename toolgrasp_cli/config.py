@@ -336,7 +336,8 @@ def load_config(config_dir: str | Path = "configs") -> Config:
     if not raw_objects:
         raise ConfigError(f"{opath}: field '(top level)': no objects defined")
     objects = {
-        name: _validate(ObjectConfig, data, opath, prefix=name) for name, data in raw_objects.items()
+        name: _validate(ObjectConfig, data, opath, prefix=name)
+        for name, data in raw_objects.items()
     }
     actions = _validate(ActionsConfig, _read_toml(apath), apath)
     cfg = Config(world=world, objects=objects, actions=actions, root=str(root))

@@ -71,7 +71,7 @@ class Pose:
     """A rigid pose: position (m) and rotation matrix, in the shelf frame."""
 
     position: tuple[float, float, float]
-    rotation: tuple[tuple[float, float, float], ...]
+    rotation: tuple[tuple[float, ...], ...]
 
     @classmethod
     def from_matrix(cls, position: ArrayLike, R: ArrayLike) -> Pose:

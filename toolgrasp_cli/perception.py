@@ -60,7 +60,11 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
     uc, vc = (u0 + u1) / 2, (v0 + v1) / 2
     cx = mean[0] + c * uc - s * vc
     cy = mean[1] + s * uc + c * vc
-    h = float(max(np.quantile(pts[:, 2], 1 - TRIM), 0.0)) if len(pts) >= 50 else float(pts[:, 2].max())
+    h = (
+        float(max(np.quantile(pts[:, 2], 1 - TRIM), 0.0))
+        if len(pts) >= 50
+        else float(pts[:, 2].max())
+    )
     return ObjectState(float(cx), float(cy), theta, h, v1 - v0, u1 - u0)
 
 

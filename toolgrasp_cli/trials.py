@@ -11,6 +11,7 @@ import math
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,8 +20,11 @@ from toolgrasp_cli.actions import ToolPathBuilder
 from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
 from toolgrasp_cli.perception import Perception, perceive
-from toolgrasp_cli.state import ObjectState, wrap_half_turn
+from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.world.robot import ObjectBox
 
 
 @dataclass(frozen=True)
@@ -59,8 +63,19 @@ def expand_grid(grid: GridConfig, cfg: Config) -> list[TrialSpec]:
                 for action in grid.actions:
                     for r in range(grid.repeats):
                         specs.append(
-                            TrialSpec(len(specs), grid.name, obj, pi, oi, action, r, x, y, yaw,
-                                      lay.wall_gap)
+                            TrialSpec(
+                                len(specs),
+                                grid.name,
+                                obj,
+                                pi,
+                                oi,
+                                action,
+                                r,
+                                x,
+                                y,
+                                yaw,
+                                lay.wall_gap,
+                            )
                         )
     return specs
 
@@ -101,8 +116,14 @@ class TrialRunner:
         w = self.world
         wc = self.cfg.world
         return perceive(
-            w.depth_buffer(), w.background, w.camera, wc.camera, wc.shelf, wc.perception,
-            rng=rng, seed=seed,
+            w.depth_buffer(),
+            w.background,
+            w.camera,
+            wc.camera,
+            wc.shelf,
+            wc.perception,
+            rng=rng,
+            seed=seed,
         )
 
     def draw(self, spec: TrialSpec, rng: np.random.Generator) -> dict[str, float]:
@@ -121,7 +142,9 @@ class TrialRunner:
         mass_lo, mass_hi = obj.mass_range or (obj.mass, obj.mass)
         fr_lo, fr_hi = obj.friction_range or (obj.friction, obj.friction)
         mass = rng.uniform(mass_lo, mass_hi) * rng.uniform(var.mass_scale.lo, var.mass_scale.hi)
-        friction = rng.uniform(fr_lo, fr_hi) * rng.uniform(var.friction_scale.lo, var.friction_scale.hi)
+        friction = rng.uniform(fr_lo, fr_hi) * rng.uniform(
+            var.friction_scale.lo, var.friction_scale.hi
+        )
         return {"x": spec.x + dx, "y": y, "yaw": yaw, "mass": mass, "friction": friction}
 
     def run(self, spec: TrialSpec, run_seed: int) -> TrialRecord:
@@ -131,16 +154,31 @@ class TrialRunner:
         drawn = self.draw(spec, rng)
         noise_rng = rng if self.grid.variation.depth_noise else None
         rec = TrialRecord(
-            trial_id=spec.trial_id, dataset=spec.dataset, object=spec.object,
-            position=spec.position, orientation=spec.orientation, action=spec.action,
-            repeat=spec.repeat, seed=seed, status="ok", index=spec.index, drawn=drawn,
-            config_digest=self.digest, code_version=__version__,
+            trial_id=spec.trial_id,
+            dataset=spec.dataset,
+            object=spec.object,
+            position=spec.position,
+            orientation=spec.orientation,
+            action=spec.action,
+            repeat=spec.repeat,
+            seed=seed,
+            status="ok",
+            index=spec.index,
+            drawn=drawn,
+            config_digest=self.digest,
+            code_version=__version__,
         )
         t0 = time.perf_counter()
         w = self.world
         w.reset()
-        w.add_object(spec.object, drawn["x"], drawn["y"], drawn["yaw"], mass=drawn["mass"],
-                     friction=drawn["friction"])
+        w.add_object(
+            spec.object,
+            drawn["x"],
+            drawn["y"],
+            drawn["yaw"],
+            mass=drawn["mass"],
+            friction=drawn["friction"],
+        )
         try:
             w.settle()
         except PhysicsBlowup as e:
@@ -194,6 +232,36 @@ class TrialRunner:
         rec.timings["total"] = time.perf_counter() - t0
         return rec
 
+    def run_physics_only(self, spec: TrialSpec, run_seed: int, *, act: bool = True) -> float:
+        """The same trial's physics alone (build, settle, act on the true box; no camera, no
+        perception, no grasping, no logging), for the benchmark's overhead ratio. Returns the
+        simulated time."""
+        seed = trial_seed(run_seed, spec.index)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
+        drawn = self.draw(spec, rng)
+        w = self.world
+        w.reset()
+        w.add_object(
+            spec.object,
+            drawn["x"],
+            drawn["y"],
+            drawn["yaw"],
+            mass=drawn["mass"],
+            friction=drawn["friction"],
+        )
+        try:
+            w.settle()
+            if act:
+                dx, dy, dz = self.cfg.objects[spec.object].size
+                s = ObjectState(drawn["x"], drawn["y"], drawn["yaw"], dz, dy, dx)
+                w.run_tool_path(
+                    self.paths.path(spec.action, s), press_force=self.cfg.actions.params.press_force
+                )
+                w.settle()
+        except PhysicsBlowup:
+            pass
+        return w.sim_time
+
     def _label(self, rec: TrialRecord, per: Perception, *, after: bool) -> None:
         res = self.grasps.evaluate(per.cloud)
         if after:
@@ -220,7 +288,7 @@ def _pose_list(w: World) -> list[float]:
     return [float(v) for v in (*pos, *quat)]
 
 
-def _object_box(s: ObjectState):  # type: ignore[no-untyped-def]
+def _object_box(s: ObjectState) -> ObjectBox:
     from toolgrasp_cli.world.robot import ObjectBox
 
     return ObjectBox.from_state(s)
@@ -234,11 +302,16 @@ def run_chunk(
         return [runner.run(s, run_seed) for s in specs]
 
 
+def run_chunk_physics(
+    cfg: Config, grid: GridConfig, specs: Sequence[TrialSpec], run_seed: int, act: Sequence[bool]
+) -> float:
+    """Benchmark task: the physics alone of a chunk of trials; returns simulated seconds."""
+    with TrialRunner(cfg, grid) as runner:
+        return sum(
+            runner.run_physics_only(s, run_seed, act=a) for s, a in zip(specs, act, strict=True)
+        )
+
+
 def chunks(specs: Sequence[TrialSpec], size: int) -> Iterator[list[TrialSpec]]:
     for i in range(0, len(specs), size):
         yield list(specs[i : i + size])
-
-
-def state_yaw_error(perceived: float, true_yaw: float) -> float:
-    """Wrapped yaw difference (a box is symmetric under a half turn)."""
-    return float(wrap_half_turn(perceived - true_yaw))

@@ -21,7 +21,7 @@ from toolgrasp_cli.geometry import ToolPose
 from toolgrasp_cli.perception import CameraModel
 from toolgrasp_cli.world.objects import SpawnedObject, spawn_object
 from toolgrasp_cli.world.shelf import shelf_boxes
-from toolgrasp_cli.world.tool import PARK, Gantry
+from toolgrasp_cli.world.tool import PARK, Gantry, tool_pose
 
 
 class PhysicsBlowup(RuntimeError):
@@ -42,6 +42,7 @@ class World:
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
         self.c = BulletClient(connection_mode=pb.DIRECT)
+        self._open = True
         self.camera = CameraModel.from_config(cfg.world.camera)
         self._view = self.camera.view.T.flatten().tolist()
         self._proj = self.camera.proj.T.flatten().tolist()
@@ -54,9 +55,9 @@ class World:
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
-        if self.c is not None:
+        if self._open:
             self.c.disconnect()
-            self.c = None  # type: ignore[assignment]
+            self._open = False
 
     def __enter__(self) -> World:
         return self
@@ -134,7 +135,7 @@ class World:
     def _check(self) -> None:
         assert self.obj is not None
         sim = self.cfg.world.sim
-        lin, ang = self.c.getBaseVelocity(self.obj.body)
+        lin, _ = self.c.getBaseVelocity(self.obj.body)
         speed = math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2)
         if not math.isfinite(speed):
             raise PhysicsBlowup("object velocity is NaN")
@@ -157,7 +158,7 @@ class World:
     def settle(self, duration: float | None = None, *, until_still: bool = True) -> None:
         """Let the object come to rest (at most ``duration`` seconds)."""
         sim = self.cfg.world.sim
-        n = int(round((duration if duration is not None else sim.settle_time) / sim.timestep))
+        n = round((duration if duration is not None else sim.settle_time) / sim.timestep)
         for k in range(0, n, 6):
             self.step(min(6, n - k))
             if until_still and self.obj is not None and k > 12:
@@ -181,7 +182,9 @@ class World:
             if wp.press and not pressing:
                 # Descend under force control: stop when the tip stalls on the object.
                 tool.press(wp, press_force, tcfg.press_speed)
-                max_steps = int(1.5 * max(abs(cur[2] - target[2]), 0.01) / tcfg.press_speed / dt) + 10
+                max_steps = (
+                    int(1.5 * max(abs(cur[2] - target[2]), 0.01) / tcfg.press_speed / dt) + 10
+                )
                 z_prev = tool.joint_values()[2]
                 stalled = 0
                 for _ in range(max_steps):
@@ -199,7 +202,7 @@ class World:
                 n = max(1, int(np.linalg.norm(target[:2] - cur[:2]) / tcfg.speed / dt))
                 for k in range(1, n + 1):
                     q = cur + (target - cur) * k / n
-                    tool.press(ToolPose(*q), press_force, tcfg.press_speed)
+                    tool.press(tool_pose(q), press_force, tcfg.press_speed)
                     self.step(1)
                 cur = np.concatenate([target[:2], [tool.joint_values()[2]], target[3:]])
                 continue
@@ -208,10 +211,10 @@ class World:
                 pressing = False
             n = max(1, int(np.linalg.norm(target[:3] - cur[:3]) / tcfg.speed / dt))
             for k in range(1, n + 1):
-                tool.hold(ToolPose(*(cur + (target - cur) * k / n)))
+                tool.hold(tool_pose(cur + (target - cur) * k / n))
                 self.step(1)
             cur = target
-        tool.hold(ToolPose(*cur))
+        tool.hold(tool_pose(cur))
         self.step(int(0.1 / dt))
         tool.teleport(PARK)
 
@@ -225,8 +228,12 @@ class World:
     def _render(self, c: BulletClient) -> NDArray[np.float32]:
         cam = self.camera
         img = c.getCameraImage(
-            cam.width_px, cam.height_px, self._view, self._proj,
-            renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK,
+            cam.width_px,
+            cam.height_px,
+            self._view,
+            self._proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
         )
         return np.asarray(img[3], dtype=np.float32).reshape(cam.height_px, cam.width_px)
 

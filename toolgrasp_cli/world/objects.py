@@ -68,7 +68,11 @@ def _duck_parts(dx: float, dy: float, dz: float) -> list[Part]:
     return [
         ("box", (card_t / 2, dy / 2, dz / 2), (x_card, 0.0, 0.0)),
         ("sphere", (r_body, 0.0, 0.0), (x_body, 0.0, z_body)),
-        ("sphere", (r_head, 0.0, 0.0), (x_body + 0.2 * r_body, 0.0, z_body + r_body + 0.6 * r_head)),
+        (
+            "sphere",
+            (r_head, 0.0, 0.0),
+            (x_body + 0.2 * r_body, 0.0, z_body + r_body + 0.6 * r_head),
+        ),
         # the blister's flat base, so the package stands on the shelf as the real one does
         ("box", (r_body * 0.8, r_body * 0.8, 0.003), (x_body, 0.0, -dz / 2 + 0.003)),
     ]

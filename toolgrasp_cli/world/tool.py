@@ -32,6 +32,12 @@ SHAFT_LINK = 5
 TIP_LINK = 6
 
 
+def tool_pose(q: np.ndarray) -> ToolPose:
+    """A pose from the six gantry joint values (x, y, z, yaw, pitch, roll)."""
+    x, y, z, yaw, pitch, roll = (float(v) for v in q[:6])
+    return ToolPose(x, y, z, yaw, pitch, roll)
+
+
 class Gantry:
     """The tool on its gantry, in one world's client."""
 
@@ -41,18 +47,25 @@ class Gantry:
         L, W, T, tip = cfg.length, cfg.width, cfg.thickness, cfg.tip_length
         shaft_len = L - tip
         shaft_col = client.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[shaft_len / 2, W / 2, T / 2],
+            pb.GEOM_BOX,
+            halfExtents=[shaft_len / 2, W / 2, T / 2],
             collisionFramePosition=[-tip - shaft_len / 2, 0, 0],
         )
         shaft_vis = client.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[shaft_len / 2, W / 2, T / 2],
-            visualFramePosition=[-tip - shaft_len / 2, 0, 0], rgbaColor=[0.9, 0.3, 0.6, 1],
+            pb.GEOM_BOX,
+            halfExtents=[shaft_len / 2, W / 2, T / 2],
+            visualFramePosition=[-tip - shaft_len / 2, 0, 0],
+            rgbaColor=[0.9, 0.3, 0.6, 1],
         )
         tip_col = client.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[tip / 2, W / 2, T / 2], collisionFramePosition=[-tip / 2, 0, 0]
+            pb.GEOM_BOX,
+            halfExtents=[tip / 2, W / 2, T / 2],
+            collisionFramePosition=[-tip / 2, 0, 0],
         )
         tip_vis = client.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[tip / 2, W / 2, T / 2], visualFramePosition=[-tip / 2, 0, 0],
+            pb.GEOM_BOX,
+            halfExtents=[tip / 2, W / 2, T / 2],
+            visualFramePosition=[-tip / 2, 0, 0],
             rgbaColor=[0.2, 0.2, 0.2, 1],
         )
         n = 7
@@ -67,7 +80,8 @@ class Gantry:
             linkVisualShapeIndices=[-1, -1, -1, -1, -1, shaft_vis, tip_vis],
             linkPositions=[[0, 0, 0]] * n,
             linkOrientations=[[0, 0, 0, 1]] * n,
-            linkInertialFramePositions=[[0, 0, 0]] * 5 + [[-tip - shaft_len / 2, 0, 0], [-tip / 2, 0, 0]],
+            linkInertialFramePositions=[[0, 0, 0]] * 5
+            + [[-tip - shaft_len / 2, 0, 0], [-tip / 2, 0, 0]],
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
             linkParentIndices=[0, 1, 2, 3, 4, 5, 6],
             linkJointTypes=[j for j, _ in _AXES] + [pb.JOINT_FIXED],
@@ -78,8 +92,9 @@ class Gantry:
             self.body, TIP_LINK, lateralFriction=cfg.tip_friction, spinningFriction=0.01
         )
         for j in range(n):
-            client.changeDynamics(self.body, j, linearDamping=0.0, angularDamping=0.0,
-                                  jointDamping=0.0)
+            client.changeDynamics(
+                self.body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
+            )
         self._forces = [cfg.max_force_xy, cfg.max_force_xy, cfg.max_force_z] + [cfg.max_torque] * 3
         self.teleport(PARK)
 
@@ -89,8 +104,7 @@ class Gantry:
         return np.array([s[0] for s in states])
 
     def pose(self) -> ToolPose:
-        q = self.joint_values()
-        return ToolPose(*(float(v) for v in q))
+        return tool_pose(self.joint_values())
 
     def teleport(self, pose: ToolPose) -> None:
         """Put the tool at a pose instantly (only through free space: a path check comes first)."""
@@ -102,8 +116,13 @@ class Gantry:
     def hold(self, pose: ToolPose) -> None:
         """Force-limited position servo of all six joints to ``pose``."""
         self.c.setJointMotorControlArray(
-            self.body, JOINTS, pb.POSITION_CONTROL, targetPositions=pose.as_list(),
-            targetVelocities=[0.0] * 6, forces=self._forces, positionGains=[0.3] * 6,
+            self.body,
+            JOINTS,
+            pb.POSITION_CONTROL,
+            targetPositions=pose.as_list(),
+            targetVelocities=[0.0] * 6,
+            forces=self._forces,
+            positionGains=[0.3] * 6,
             velocityGains=[1.0] * 6,
         )
 
@@ -113,9 +132,14 @@ class Gantry:
         q = pose.as_list()
         idx = [0, 1, 3, 4, 5]
         self.c.setJointMotorControlArray(
-            self.body, idx, pb.POSITION_CONTROL, targetPositions=[q[i] for i in idx],
-            targetVelocities=[0.0] * 5, forces=[self._forces[i] for i in idx],
-            positionGains=[0.3] * 5, velocityGains=[1.0] * 5,
+            self.body,
+            idx,
+            pb.POSITION_CONTROL,
+            targetPositions=[q[i] for i in idx],
+            targetVelocities=[0.0] * 5,
+            forces=[self._forces[i] for i in idx],
+            positionGains=[0.3] * 5,
+            velocityGains=[1.0] * 5,
         )
         self.c.setJointMotorControl2(
             self.body, 2, pb.VELOCITY_CONTROL, targetVelocity=-speed, force=force
