@@ -5,8 +5,11 @@ Conventions (docs/design.md):
 - Poses are built in the box's :class:`~toolgrasp_cli.state.ActionFrame` (x into the shelf, front
   surface at ``-ext_x/2``, right surface (robot's right) at ``-ext_y/2``) and mapped to the shelf.
 - The tool points along the frame's ``+x``, pitched down by ``tool_pitch_deg`` (the arm has to
-  reach into the cell over the floor's front edge), lying flat (roll 0) for front pushes and pulls
-  and standing on its edge (roll pi/2) for side pushes, so the contact is its 30 mm face.
+  reach into the cell over the floor's front edge). Pushes hold it on its edge (roll pi/2): the
+  hand, which grips the tool across its 30 mm width, is then upright and only 63 mm thick
+  sideways, so it fits beside objects in the 38 cm cell; the contact is the tip's 30 mm end face
+  (front pushes) or the tool's side face (side pushes). Pulls hold it flat (roll 0) so the
+  silicone tip presses on the top.
 - R/L: for front side pushes (a2, a3) the part of the front face that is pushed (right: -y); for
   the side pushes and side pulls (a4-a7, a9, a10) the direction the object is moved
   (right: towards -y). So a2/a3 turn the object in opposite directions, and each pair a4/a5,
@@ -97,15 +100,16 @@ class ToolPathBuilder:
     # ------------------------------------------------------------------ families
     def _front_push(self, f: ActionFrame, side: float) -> list[ToolPose]:
         """a1-a3: approach the front face, push past it by ``push_distance`` along x, revert."""
+        r = math.pi / 2
         p = self.p
-        z = self._push_z(f, self.drop_flat)
+        z = self._push_z(f, self.drop_edge)
         ly = side * max(f.ext_y / 2 - p.side_inset, f.ext_y / 4)
         x0 = -f.ext_x / 2 - p.approach_gap
         x1 = -f.ext_x / 2 + p.push_distance
         return [
-            self._pose(f, x0, ly, z, 0.0),
-            self._pose(f, x1, ly, z, 0.0, contact=True),
-            self._pose(f, x0, ly, z, 0.0),
+            self._pose(f, x0, ly, z, r),
+            self._pose(f, x1, ly, z, r, contact=True),
+            self._pose(f, x0, ly, z, r),
         ]
 
     def _side_push(self, f: ActionFrame, direction: float, *, corner: bool) -> list[ToolPose]:

@@ -117,6 +117,8 @@ class RobotConfig(_Model):
     base_position: tuple[Finite, Finite, Finite] = (-0.42, 0.0, -0.40)
     gripper_max_opening: Pos = 0.08
     tool_pitch_deg: Finite = 30.0
+    tool_grip: Literal["width", "thickness"] = "width"
+    """How the hand holds the tool's handle: fingers across its 30 mm width or 5 mm thickness."""
 
 
 class PerceptionConfig(_Model):

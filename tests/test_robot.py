@@ -1,0 +1,299 @@
+"""The arm model: reachability of tool paths and grasps, planning, and a physical grasp."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import pytest
+from pybullet_utils.bullet_client import BulletClient
+
+from toolgrasp_cli.config import WorldConfig, load_config
+from toolgrasp_cli.geometry import Pose, ToolPose
+from toolgrasp_cli.state import ObjectState
+from toolgrasp_cli.world.robot import (
+    GRIP_FROM_END,
+    ArmModel,
+    ObjectBox,
+    PhysicalArm,
+    Reach,
+    hand_from_axes,
+    hand_geometry,
+    tool_in_hand_pose,
+)
+
+PITCH = math.radians(30.0)
+EDGE = math.pi / 2
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.fixture(scope="module")
+def world() -> WorldConfig:
+    return load_config(CONFIGS).world
+
+
+@pytest.fixture(scope="module")
+def arm(world: WorldConfig) -> Iterator[ArmModel]:
+    with ArmModel(world) as model:
+        yield model
+
+
+@pytest.fixture(scope="module", params=["width", "thickness"])
+def tool_arm(
+    world: WorldConfig, arm: ArmModel, request: pytest.FixtureRequest
+) -> Iterator[ArmModel]:
+    """The arm holding the tool, with either handle grasp (the configured one is ``arm``)."""
+    if request.param == arm.tool_grip:
+        yield arm
+    else:
+        with ArmModel(world, tool_grip=request.param) as model:
+            yield model
+
+
+def front_grasp(x: float, y: float, z: float) -> Pose:
+    """TCP pose of a horizontal front grasp (approach +x, fingers closing along y)."""
+    return hand_from_axes([x, y, z], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+
+
+# --------------------------------------------------------------------------- frames
+@pytest.mark.parametrize("grip", ["width", "thickness"])
+def test_tool_grasp_transform(grip: str, world: WorldConfig) -> None:
+    tp = ToolPose(0.2, 0.0, 0.08, 0.3, PITCH, EDGE)
+    R_tool = tp.rotation()
+    hand = tp.pose().compose(tool_in_hand_pose(world.tool.length, grip).inverse())
+    # Approach along the tool axis, fingers closing across its width or thickness.
+    assert np.allclose(hand.R[:, 2], R_tool[:, 0])
+    across = R_tool[:, 1] if grip == "width" else R_tool[:, 2]
+    assert abs(abs(hand.R[:, 1] @ across) - 1.0) < 1e-9
+    # The TCP sits on the axis, GRIP_FROM_END from the rear end.
+    rear = tp.tip - R_tool[:, 0] * world.tool.length
+    assert np.linalg.norm(hand.p - (rear + R_tool[:, 0] * GRIP_FROM_END)) < 1e-9
+
+
+def test_arm_uses_the_configured_grip(arm: ArmModel, world: WorldConfig) -> None:
+    tp = ToolPose(0.2, 0.0, 0.08, 0.3, PITCH, EDGE)
+    expected = tool_in_hand_pose(world.tool.length, world.robot.tool_grip)
+    assert np.allclose(arm.tool_in_hand.R, expected.R)
+    back = arm.hand_for_tool(tp).compose(arm.tool_in_hand)
+    assert np.allclose(back.p, tp.tip) and np.allclose(back.R, tp.rotation())
+
+
+def test_object_box_from_state() -> None:
+    box = ObjectBox.from_state(ObjectState(0.2, -0.05, 0.3, 0.08, 0.04, 0.12))
+    assert box.center == pytest.approx((0.2, -0.05, 0.04))
+    assert box.half == pytest.approx((0.06, 0.02, 0.04))
+    inside = box.contains(
+        np.array(
+            [
+                [0.2, -0.05, 0.04],
+                [0.2 + 0.055 * math.cos(0.3), -0.05 + 0.055 * math.sin(0.3), 0.01],
+                [0.2, 0.0, 0.04],
+            ]
+        )
+    )
+    assert inside.tolist() == [True, True, False]
+
+
+def test_hand_geometry_contains_the_links(arm: ArmModel) -> None:
+    """The boxes of hand_geometry enclose the URDF hull vertices of the hand at any pose."""
+    model = arm._arm
+    q = np.array([0.3, -0.4, 0.2, -2.2, 0.5, 2.0, -0.7])
+    opening = 0.05
+    model.set_config(q, opening)
+    tcp = model.tcp()
+    boxes = {name: (c, h) for name, c, h in hand_geometry(opening)}
+    which = {
+        "panda_hand": "palm",
+        "panda_leftfinger": "finger_left",
+        "panda_rightfinger": "finger_right",
+        "panda_link7": "flange",
+    }
+    from toolgrasp_cli.world.robot import _mesh_vertices
+
+    mesh = {"panda_hand": "hand", "panda_leftfinger": "finger", "panda_rightfinger": "finger"}
+    for link, box in which.items():
+        j = model.link_id(link)
+        ls = pb.getLinkState(
+            model.body, j, computeForwardKinematics=True, physicsClientId=model.cid
+        )
+        R = np.asarray(pb.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+        v = _mesh_vertices(mesh.get(link, "link7"))
+        if link == "panda_rightfinger":
+            v = v * [-1.0, -1.0, 1.0]  # URDF: the right finger's mesh is turned by pi about z
+        world_pts = v @ R.T + np.asarray(ls[4])
+        local = (world_pts - tcp.p) @ tcp.R
+        c, h = boxes[box]
+        assert np.all(np.abs(local - c) <= h + 1e-6), link
+
+
+# --------------------------------------------------------------------------- tool paths
+@pytest.mark.parametrize("roll", [0.0, EDGE])
+def test_tool_pose_in_the_middle_is_reachable(tool_arm: ArmModel, roll: float) -> None:
+    tp = ToolPose(0.18, 0.0, 0.03, 0.0, PITCH, roll)
+    r = tool_arm.reach_tool_path([tp])
+    assert r.ok, r.reason
+    assert r.reason == "" and len(r.joints) == 1
+    tcp = tool_arm.tcp_pose(r.joints[0])
+    target = tool_arm.hand_for_tool(tp)
+    assert np.linalg.norm(tcp.p - target.p) < 0.005
+    assert np.allclose(tcp.R, target.R, atol=0.05)
+
+
+def test_tool_pose_in_a_wall_or_below_the_floor_is_refused(tool_arm: ArmModel) -> None:
+    r = tool_arm.reach_tool_path([ToolPose(0.2, 0.20, 0.1, 0.0, PITCH, EDGE)])
+    assert not r.ok and "wall_left" in r.reason and r.reason.startswith("pose 0")
+    r = tool_arm.reach_tool_path([ToolPose(0.2, 0.0, -0.01, 0.0, PITCH, EDGE)])
+    assert not r.ok and "floor" in r.reason
+
+
+def test_tool_segment_through_a_side_wall_is_refused(tool_arm: ArmModel) -> None:
+    # Both ends are clear of the shelf (the second is in the neighbouring cell), the move is not.
+    a = ToolPose(0.18, 0.0, 0.03, 0.0, PITCH, EDGE)
+    b = ToolPose(0.18, 0.40, 0.03, 0.0, PITCH, EDGE)
+    assert tool_arm._tool_free(b.pose(), []) == ""
+    r = tool_arm.reach_tool_path([a, b])
+    assert not r.ok
+    assert r.reason.startswith("segment 0-1: tool hits wall_left"), r.reason
+    assert len(r.joints) == 1
+
+
+def test_object_box_blocks_the_tool_unless_contact(tool_arm: ArmModel) -> None:
+    box = ObjectBox((0.2, 0.0, 0.04), 0.0, (0.05, 0.04, 0.04))
+    inside = ToolPose(0.16, 0.0, 0.03, 0.0, PITCH, EDGE)
+    r = tool_arm.reach_tool_path([inside], box)
+    assert not r.ok and r.reason == "pose 0: tool hits object"
+    touching = ToolPose(0.16, 0.0, 0.03, 0.0, PITCH, EDGE, contact=True)
+    assert tool_arm.reach_tool_path([touching], box).ok
+    # A non-contact move straight through the box is refused by the sweep ...
+    start = ToolPose(0.08, 0.0, 0.03, 0.0, PITCH, EDGE)
+    through = ToolPose(0.30, 0.0, 0.03, 0.0, PITCH, EDGE)
+    r = tool_arm.reach_tool_path([start, through], box)
+    assert not r.ok and r.reason.startswith("segment 0-1: tool hits object")
+    # ... but a push into the box face, ending in a contact pose, is fine.
+    r = tool_arm.reach_tool_path([start, touching, start], box)
+    assert r.ok, r.reason
+    assert len(r.joints) == 3
+
+
+def test_reach_tool_path_is_deterministic(arm: ArmModel, world: WorldConfig) -> None:
+    path = [
+        ToolPose(0.06, 0.05, 0.03, 0.2, PITCH, EDGE),
+        ToolPose(0.12, 0.05, 0.03, 0.2, PITCH, EDGE, contact=True),
+        ToolPose(0.06, 0.05, 0.03, 0.2, PITCH, EDGE),
+    ]
+    first = arm.reach_tool_path(path)
+    arm.reach_tool_path([ToolPose(0.25, -0.1, 0.1, -0.4, PITCH, 0.0)])  # something in between
+    assert arm.reach_tool_path(path) == first
+    with ArmModel(world) as other:
+        assert other.reach_tool_path(path) == first
+
+
+# --------------------------------------------------------------------------- grasps
+def test_front_grasp_in_the_middle_is_reachable(arm: ArmModel) -> None:
+    pre = front_grasp(0.04, 0.0, 0.06)
+    r = arm.reach_hand(front_grasp(0.12, 0.0, 0.06), opening=0.06, approach=[pre])
+    assert r.ok, r.reason
+    assert len(r.joints) == 2
+
+
+def test_grasp_at_the_back_wall_behind_the_object_is_not(arm: ArmModel) -> None:
+    obj = ObjectBox((0.2, 0.0, 0.06), 0.0, (0.03, 0.06, 0.06))
+    r = arm.reach_hand(front_grasp(0.35, 0.0, 0.06), opening=0.06, obstacles=[obj])
+    assert not r.ok
+    assert r.reason.startswith("grasp: ")
+    assert isinstance(r, Reach) and r.joints == ()
+
+
+def test_reach_hand_is_cached_and_order_independent(arm: ArmModel, world: WorldConfig) -> None:
+    a, b = front_grasp(0.10, 0.05, 0.08), front_grasp(0.14, -0.05, 0.10)
+    ra = arm.reach_hand(a, opening=0.05)
+    hits = arm.stats["hand_cache_hits"]
+    assert arm.reach_hand(a, opening=0.05) is ra
+    assert arm.stats["hand_cache_hits"] == hits + 1
+    with ArmModel(world) as other:
+        rb = other.reach_hand(b, opening=0.05)
+        assert other.reach_hand(a, opening=0.05) == ra
+    assert arm.reach_hand(b, opening=0.05) == rb
+
+
+# --------------------------------------------------------------------------- planning
+def test_home_is_free_and_outside_the_cell(arm: ArmModel) -> None:
+    assert arm.is_free(arm.home()) == ""
+    model = arm._arm
+    model.set_config(arm.home(), 0.08)
+    front = max(
+        pb.getAABB(model.body, j, physicsClientId=model.cid)[1][0] for j in model.collision_links
+    )
+    assert front < 0.0
+
+
+def test_plan_to_a_grasp_is_collision_free_and_deterministic(arm: ArmModel) -> None:
+    r = arm.reach_hand(front_grasp(0.18, 0.0, 0.12), opening=0.06)
+    assert r.ok, r.reason
+    goal = r.joints[0]
+    # The straight joint-space motion from home collides: the planner has to search.
+    assert arm._motion_reason(np.asarray(arm.home()), np.asarray(goal), 0.06, [], 0.01) != ""
+    path = arm.plan_to(goal, opening=0.06, seed=3)
+    assert path is not None and len(path) >= 3
+    assert path[0] == pytest.approx(arm.home()) and path[-1] == pytest.approx(goal)
+    for a, b in itertools.pairwise(path):
+        n = max(1, math.ceil(np.abs(np.subtract(b, a)).max() / 0.01))
+        for k in range(n + 1):
+            q = np.asarray(a) + (np.asarray(b) - np.asarray(a)) * (k / n)
+            assert arm.is_free(q, opening=0.06) == ""
+    assert arm.plan_to(goal, opening=0.06, seed=3) == path
+
+
+def test_plan_to_refuses_a_colliding_goal(arm: ArmModel) -> None:
+    q = np.array(arm.home())
+    q[1] = 1.5  # arm thrown forward and down into the shelf
+    assert arm.is_free(q) != ""
+    assert arm.plan_to(q, timeout=0.5) is None
+
+
+# --------------------------------------------------------------------------- physics
+def test_physical_arm_grasps_and_lifts_a_box(arm: ArmModel, world: WorldConfig) -> None:
+    c = BulletClient(connection_mode=pb.DIRECT)
+    try:
+        c.setGravity(0.0, 0.0, -9.81)
+        c.setTimeStep(world.sim.timestep)
+        c.setPhysicsEngineParameter(numSolverIterations=world.sim.solver_iterations)
+        floor = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.2, 0.3, 0.01])
+        c.createMultiBody(0.0, floor, -1, [0.2, 0.0, -0.01])
+        shape = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.02, 0.02, 0.04])
+        box = c.createMultiBody(0.2, shape, -1, [0.12, 0.0, 0.04])
+        c.changeDynamics(box, -1, lateralFriction=1.0)
+        for _ in range(30):
+            c.stepSimulation()
+
+        grasp = arm.reach_hand(
+            front_grasp(0.12, 0.0, 0.06),
+            opening=0.07,
+            approach=[front_grasp(0.04, 0.0, 0.06)],
+        )
+        assert grasp.ok, grasp.reason
+        q_grasp, q_pre = grasp.joints
+        path = arm.plan_to(q_pre, opening=0.08)
+        assert path is not None
+
+        robot = PhysicalArm(c, world)
+        robot.set_joints(arm.home(), opening=0.08)
+        robot.follow(path, steps_per_segment=120)
+        assert np.linalg.norm(robot.tcp_pose().p - [0.04, 0.0, 0.06]) < 0.01
+        robot.open_gripper(0.07)
+        robot.follow([q_grasp], steps_per_segment=120)
+        width = robot.close_gripper(20.0)
+        assert 0.035 < width < 0.045  # the fingers stopped on the 4 cm box
+
+        z_box, z_tcp = c.getBasePositionAndOrientation(box)[0][2], robot.tcp_pose().p[2]
+        robot.lift(0.05)
+        for _ in range(60):
+            c.stepSimulation()
+        assert robot.tcp_pose().p[2] - z_tcp == pytest.approx(0.05, abs=0.005)
+        assert c.getBasePositionAndOrientation(box)[0][2] - z_box == pytest.approx(0.05, abs=0.005)
+    finally:
+        c.disconnect()
