@@ -87,10 +87,19 @@ class ToolPathBuilder:
 
     # ------------------------------------------------------------------ helpers
     def _pose(
-        self, f: ActionFrame, lx: float, ly: float, z: float, roll: float, **kw: bool
+        self,
+        f: ActionFrame,
+        lx: float,
+        ly: float,
+        z: float,
+        roll: float,
+        *,
+        yaw: float | None = None,
+        **kw: bool,
     ) -> ToolPose:
         p = f.to_shelf([lx, ly, z])
-        return ToolPose(float(p[0]), float(p[1]), float(p[2]), f.yaw, self.pitch, roll, **kw)
+        yaw = f.yaw if yaw is None else yaw
+        return ToolPose(float(p[0]), float(p[1]), float(p[2]), yaw, self.pitch, roll, **kw)
 
     def _push_z(self, f: ActionFrame, drop: float) -> float:
         """Tip height for a push: a fraction of the box height, capped, clear of the floor."""
@@ -132,7 +141,7 @@ class ToolPathBuilder:
 
     def _pull(self, f: ActionFrame, direction: tuple[float, float], dist: float) -> list[ToolPose]:
         """a8-a10: hover above the top at the centre in y, press down until contact, drag along
-        ``direction`` (frame axes) by ``dist``, lift off."""
+        ``direction`` (box-frame axes) by ``dist``, lift off."""
         p = self.p
         lx = p.pull_contact_offset if direction[0] < 0 else 0.0
         lx = min(lx, f.ext_x / 2 - 0.01)
@@ -140,9 +149,11 @@ class ToolPathBuilder:
         hover = top + p.hover
         press_to = f.h - 0.01  # the force limit stops the descent on contact, above this
         ex, ey = lx + direction[0] * dist, direction[1] * dist
+        # Only the tip touches the top, so the tool points straight into the shelf (yaw 0)
+        # whatever the box's yaw: the wide, flat-gripping hand then stays in the cell's middle.
         return [
-            self._pose(f, lx, 0.0, hover, 0.0),
-            self._pose(f, lx, 0.0, press_to, 0.0, contact=True, press=True),
-            self._pose(f, ex, ey, press_to, 0.0, contact=True, press=True),
-            self._pose(f, ex, ey, hover, 0.0),
+            self._pose(f, lx, 0.0, hover, 0.0, yaw=0.0),
+            self._pose(f, lx, 0.0, press_to, 0.0, yaw=0.0, contact=True, press=True),
+            self._pose(f, ex, ey, press_to, 0.0, yaw=0.0, contact=True, press=True),
+            self._pose(f, ex, ey, hover, 0.0, yaw=0.0),
         ]

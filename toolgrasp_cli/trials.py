@@ -19,6 +19,7 @@ from toolgrasp_cli import __version__
 from toolgrasp_cli.actions import ToolPathBuilder
 from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
+from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception, perceive
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
@@ -228,7 +229,10 @@ class TrialRunner:
         self._label(rec, after, after=True)
         rec.timings["grasp"] += time.perf_counter() - t6
         if self.grasp_check and rec.graspable_after:
-            rec.grasp_success_after = self._grasp_check(after)
+            t7 = time.perf_counter()
+            outcome = execute_best_grasp(self.world, self.grasps, after.cloud)
+            rec.grasp_success_after, rec.grasp_check_reason = outcome.success, outcome.reason
+            rec.timings["grasp_check"] = time.perf_counter() - t7
         rec.timings["total"] = time.perf_counter() - t0
         return rec
 
@@ -270,11 +274,6 @@ class TrialRunner:
         else:
             rec.graspable, rec.grasps = res.graspable, res.count
             rec.grasp_list = [g.to_dict() for g in res.grasps]
-
-    def _grasp_check(self, per: Perception) -> bool | None:
-        from toolgrasp_cli.grasp_check import execute_best_grasp
-
-        return execute_best_grasp(self.world, self.arm, self.grasps, per)
 
     @staticmethod
     def _invalid(rec: TrialRecord, reason: str, t0: float) -> TrialRecord:

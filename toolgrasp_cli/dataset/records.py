@@ -60,6 +60,8 @@ class TrialRecord:
     grasp_list: list[dict[str, Any]] = field(default_factory=list)
     grasp_list_after: list[dict[str, Any]] = field(default_factory=list)
     grasp_success_after: bool | None = None
+    """Physical check (``collect --grasp-check``): did the best planned grasp lift the object?"""
+    grasp_check_reason: str = ""
     timings: dict[str, float] = field(default_factory=dict)
     """Wall-clock seconds per stage (build, settle, act, perceive, grasp)."""
     config_digest: str = ""

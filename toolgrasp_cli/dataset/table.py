@@ -42,6 +42,7 @@ _LABEL_COLUMNS: dict[str, str] = {
     "grasps": "Int64",
     "grasps_after": "Int64",
     "grasp_success_after": "boolean",
+    "grasp_check_reason": "object",
     "n_points": "int64",
     "n_points_after": "int64",
     "config_digest": "object",
@@ -66,6 +67,7 @@ def _row(rec: TrialRecord) -> dict[str, Any]:
     row.update(_state_values(rec.state_after, "_after"))
     for k in ("graspable", "graspable_after", "grasps", "grasps_after", "grasp_success_after"):
         row[k] = getattr(rec, k)
+    row["grasp_check_reason"] = rec.grasp_check_reason
     row["n_points"] = 0 if rec.cloud is None else len(rec.cloud)
     row["n_points_after"] = 0 if rec.cloud_after is None else len(rec.cloud_after)
     row["config_digest"] = rec.config_digest

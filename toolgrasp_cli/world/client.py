@@ -124,12 +124,13 @@ class World:
 
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1, *, check_every: int = 4) -> None:
-        """Advance ``n`` steps, watching the object for a physics blow-up."""
+        """Advance ``n`` steps, watching the object for a physics blow-up every ``check_every``
+        steps and at the last (``check_every=0``: never)."""
         dt = self.cfg.world.sim.timestep
         for i in range(n):
             self.c.stepSimulation()
             self.sim_time += dt
-            if self.obj is not None and (i % check_every == 0 or i == n - 1):
+            if self.obj is not None and check_every and (i % check_every == 0 or i == n - 1):
                 self._check()
 
     def _check(self) -> None:

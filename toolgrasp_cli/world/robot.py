@@ -564,7 +564,9 @@ class ArmModel:
 
         Per pose: the tool against the shelf (and against ``object_box`` unless the pose is marked
         ``contact``), IK for the hand (seeded from the previous pose's solution), then arm + hand
-        against the shelf, the object box and the held tool, and self-collision. Between
+        against the shelf, the held tool, self-collision and the object box (except at contact
+        poses: there the object is being moved by the tool, and its initial box says nothing
+        about where it is). Between
         consecutive poses the tool alone is swept along its straight gantry move (every ~1 cm /
         2 deg) against the shelf, and against the object when neither end is a contact pose. The
         first failure is returned with its reason.
@@ -591,7 +593,7 @@ class ArmModel:
                     seeds,
                     opening=self._tool_opening,
                     tool=tp.pose(),
-                    obstacles=obstacles,
+                    obstacles=[] if tp.contact else obstacles,
                 )
                 if q is None:
                     return Reach(False, f"pose {i}: {why}", tuple(joints))
