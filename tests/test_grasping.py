@@ -1,0 +1,420 @@
+"""Grasp evaluator (paper Sec. III-D, Fig. 11): the phenomena the shelf must show, robustness,
+determinism, the geometry helpers, moving clouds, and (slow) the arm and the rendered world.
+
+Clouds are built as a camera in front of and above the shelf sees a box: its top and the vertical
+faces turned towards the camera, sampled at the perception's 4 mm voxel.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from toolgrasp_cli.config import Config, WorldConfig
+from toolgrasp_cli.grasping import (
+    FAMILIES,
+    GraspEvaluator,
+    GraspParams,
+    _frame,
+    _prism_hits,
+    _time_of_impact,
+    move_cloud,
+    moved_state,
+)
+from toolgrasp_cli.perception import fit_box, voxel_downsample
+from toolgrasp_cli.state import ObjectState, wrap_half_turn
+from toolgrasp_cli.world.robot import ObjectBox
+
+CAMERA = np.array([-0.75, 0.0, 0.52])
+VOXEL = 0.004
+
+# (d along the yaw axis, w across, h) of the paper's objects in the poses used here
+CRAYONS = (0.12, 0.038, 0.145)  # standing; at yaw 0 its narrow 3.8 cm side faces the robot
+BOOK = (0.13, 0.21, 0.015)  # lying flat
+PENCILS = (0.195, 0.05, 0.018)  # lying flat, long side along the yaw axis
+
+
+def box_cloud(
+    x: float, y: float, yaw_deg: float, dims: tuple[float, float, float], spacing: float = VOXEL
+) -> np.ndarray:
+    """Top face and camera-facing vertical faces of a box standing on the cell floor."""
+    d, w, h = dims
+    yaw = math.radians(yaw_deg)
+    u = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    v = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+    z = np.array([0.0, 0.0, 1.0])
+    ctr = np.array([x, y, 0.0])
+
+    def grid(a: np.ndarray, b: np.ndarray, la: float, lb: float) -> np.ndarray:
+        na, nb = int(np.ceil(la / spacing)) + 1, int(np.ceil(lb / spacing)) + 1
+        A, B = np.meshgrid(np.linspace(-la / 2, la / 2, na), np.linspace(-lb / 2, lb / 2, nb))
+        return A.reshape(-1, 1) * a + B.reshape(-1, 1) * b
+
+    faces = [ctr + h * z + grid(u, v, d, w)]
+    for n, a, la, off in ((u, v, w, d / 2), (-u, v, w, d / 2), (v, u, d, w / 2), (-v, u, d, w / 2)):
+        fc = ctr + off * n + h / 2 * z
+        if n @ (CAMERA - fc) > 1e-6 and n[0] < -1e-6:
+            faces.append(fc + grid(a, z, la, h))
+    pts = np.concatenate(faces)
+    pts = pts[pts[:, 2] > 0.004]  # perception crops 4 mm above the floor
+    return voxel_downsample(pts, VOXEL).astype(float)
+
+
+@pytest.fixture(scope="module")
+def ev() -> GraspEvaluator:
+    return GraspEvaluator(WorldConfig())
+
+
+def hand_boxes_world(ev: GraspEvaluator, pose) -> list[tuple[np.ndarray, np.ndarray]]:
+    """World AABBs of the hand parts at a grasp pose."""
+    out = []
+    for c, h in zip(ev._pc, ev._ph, strict=True):
+        ctr = pose.p + pose.R @ c
+        ext = np.abs(pose.R) @ h
+        out.append((ctr - ext, ctr + ext))
+    return out
+
+
+# --------------------------------------------------------------------------- phenomena
+def test_crayons_narrow_side_graspable_wide_side_not(ev: GraspEvaluator) -> None:
+    narrow = ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS))
+    wide = ev.evaluate(box_cloud(0.15, 0.0, 90.0, CRAYONS))
+    assert narrow.graspable and narrow.count >= 10
+    assert all(g.family == "front" for g in narrow.grasps)
+    assert all(abs(g.width - 0.038) < 0.006 for g in narrow.grasps)
+    assert all(g.n_points >= ev.min_points for g in narrow.grasps)
+    # fingers never below the floor, hand horizontal, approach into the shelf
+    for g in narrow.grasps:
+        assert g.pose.p[2] - ev._finger_hx > ev.params.shelf_clearance
+        assert g.pose.R[0, 2] > 0.99
+    assert not wide.graspable
+    assert "collide" in wide.reason  # side approaches: the Panda's wrist meets the walls
+
+
+def test_book_deep_not_graspable_overhanging_is(ev: GraspEvaluator) -> None:
+    deep = ev.evaluate(box_cloud(0.20, 0.0, 0.0, BOOK))
+    assert not deep.graspable
+    assert deep.reason == "no candidate fits between the fingers"
+    over = ev.evaluate(box_cloud(0.015, 0.0, 0.0, BOOK))  # front edge 5 cm past the shelf
+    assert over.graspable
+    assert {g.family for g in over.grasps} == {"edge"}
+    for g in over.grasps:
+        assert g.pose.R[2, 1] > 0.99  # fingers close vertically
+        tip_x = g.pose.p[0] + ev._tip * g.pose.R[0, 2]
+        assert tip_x < 0.0  # the lower finger stays in front of the floor board
+        assert g.width < 0.03
+
+
+def test_wall_removes_the_grasps_that_would_hit_it(ev: GraspEvaluator) -> None:
+    mid = ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS))
+    y_wall = -0.19 + CRAYONS[1] / 2 + 0.002
+    wall = ev.evaluate(box_cloud(0.15, y_wall, 0.0, CRAYONS))
+    assert mid.count > 0 and wall.count < mid.count
+    assert "wall_right" in wall.reason
+    # the Panda palm is 20.8 cm wide: 8 cm from the middle it still fits, 10 cm not
+    assert ev.evaluate(box_cloud(0.15, 0.07, 0.0, CRAYONS)).count == mid.count
+    assert ev.evaluate(box_cloud(0.15, 0.10, 0.0, CRAYONS)).count == 0
+    # no surviving grasp puts a hand box into a side wall inside the cell
+    for g in mid.grasps:
+        for lo, hi in hand_boxes_world(ev, g.pose):
+            if hi[0] > 0.0:
+                assert lo[1] > -0.19 and hi[1] < 0.19
+
+
+def test_pencils_flat_only_near_the_front_edge(ev: GraspEvaluator) -> None:
+    deep = ev.evaluate(box_cloud(0.15, 0.0, 0.0, PENCILS))
+    assert not deep.graspable and "floor" in deep.reason  # the palm is 6.3 cm tall
+    front = ev.evaluate(box_cloud(PENCILS[0] / 2 - 0.005, 0.0, 0.0, PENCILS))
+    assert front.graspable
+    for g in front.grasps:
+        _, palm_hi = hand_boxes_world(ev, g.pose)[0]
+        assert palm_hi[0] < 0.0  # the palm is in front of the shelf, the fingers reach in
+        assert g.pose.p[2] - ev._finger_hx > ev.params.shelf_clearance
+
+
+def test_overhanging_pencils_get_edge_and_front_grasps(ev: GraspEvaluator) -> None:
+    r = ev.evaluate(box_cloud(0.05, 0.0, 0.0, PENCILS))  # 4.75 cm past the front edge
+    assert {g.family for g in r.grasps} == {"front", "edge"}
+
+
+def test_obstacle_next_to_the_object_blocks_grasps(ev: GraspEvaluator) -> None:
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    free = ev.evaluate(cloud)
+    beside = ObjectBox((0.05, 0.06, 0.07), 0.0, (0.03, 0.02, 0.07))  # where the palm passes
+    blocked = ev.evaluate(cloud, [beside])
+    assert blocked.count < free.count
+    assert blocked.obstacles == (beside,)
+    far = ObjectBox((0.30, 0.15, 0.05), 0.0, (0.02, 0.02, 0.05))
+    assert ev.evaluate(cloud, [far]).count == free.count
+
+
+# --------------------------------------------------------------------------- robustness
+@pytest.mark.parametrize(
+    ("cloud", "reason"),
+    [
+        (np.zeros((0, 3)), "empty cloud"),
+        ([], "empty cloud"),
+        (np.full((5, 3), np.nan), "empty cloud (5 non-finite dropped)"),
+        (np.array([[0.1, 0.0, 0.05]] * 4), "only 4 points"),
+        (np.array([[0.1, 0.0, 0.05], [np.inf, 0, 0], [0.1, 0.01, 0.05]]), "only 2 points"),
+        (np.array([[1.5, 0.0, 0.05]] * 40), "no points inside the cell (40 outside"),
+        (np.zeros((10, 2)), "cloud must be (N, 3)"),
+        ("not a cloud", "cloud is not numeric"),
+    ],
+)
+def test_bad_clouds_give_a_reason_not_an_exception(
+    ev: GraspEvaluator, cloud: object, reason: str
+) -> None:
+    r = ev.evaluate(cloud)  # type: ignore[arg-type]
+    assert not r.graspable and r.count == 0
+    assert r.reason.startswith(reason)
+
+
+def test_noisy_clouds_are_cleaned(ev: GraspEvaluator) -> None:
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    clean = ev.evaluate(cloud)
+    dirty = np.concatenate([cloud, [[np.nan, 0, 0], [0.1, np.inf, 0.1], [2.0, 0.0, 0.1]]])
+    assert ev.evaluate(dirty).count == clean.count
+    # degenerate clouds (a point repeated, a line) are evaluated without error
+    for pts in (np.array([[0.1, 0.0, 0.05]] * 50), np.linspace([0.1, 0, 0.01], [0.2, 0, 0.01], 60)):
+        assert isinstance(ev.evaluate(pts).reason, str)
+
+
+def test_small_turns_and_noise_do_not_change_the_count_much(ev: GraspEvaluator) -> None:
+    """Nearly parallel approaches are one family (no doubling when a box turns by a degree)."""
+    base = ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS)).count
+    for yaw in (2.0, -3.0):
+        assert abs(ev.evaluate(box_cloud(0.15, 0.0, yaw, CRAYONS)).count - base) <= 0.3 * base
+    noisy = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    noisy = noisy + np.random.default_rng(0).normal(0.0, 0.0015, noisy.shape)
+    assert abs(ev.evaluate(noisy).count - base) <= 0.3 * base
+
+
+def test_deterministic(ev: GraspEvaluator) -> None:
+    cloud = box_cloud(0.17, 0.02, 20.0, CRAYONS)
+    a, b = ev.evaluate(cloud), ev.evaluate(cloud.copy())
+    assert [g.to_dict() for g in a.grasps] == [g.to_dict() for g in b.grasps]
+    c = GraspEvaluator(WorldConfig()).evaluate(cloud)
+    assert [g.to_dict() for g in a.grasps] == [g.to_dict() for g in c.grasps]
+    shuffled = cloud[np.random.default_rng(3).permutation(len(cloud))]
+    assert ev.evaluate(shuffled).count == a.count
+
+
+def test_result_counts_and_order(ev: GraspEvaluator) -> None:
+    r = ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS))
+    assert r.n_candidates >= r.n_cloud_ok >= r.n_collision_free >= r.count > 0
+    scores = [g.score for g in r.grasps]
+    assert scores == sorted(scores, reverse=True)
+    assert sum(r.family_counts.values()) == r.count
+    assert set(r.family_counts) == set(FAMILIES)
+
+
+def test_grasp_to_dict_is_json(ev: GraspEvaluator) -> None:
+    g = ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS)).grasps[0]
+    d = json.loads(json.dumps(g.to_dict()))
+    assert set(d) >= {"position", "quat", "family", "width", "n_points"}
+    assert len(d["position"]) == 3 and len(d["quat"]) == 4
+    assert abs(np.linalg.norm(d["quat"]) - 1.0) < 1e-9
+
+
+def test_params() -> None:
+    with pytest.raises(ValueError, match="slide_step"):
+        GraspParams(slide_step=0.0)
+    with pytest.raises(ValueError, match="keep_depths"):
+        GraspParams(keep_depths=0)
+    assert GraspEvaluator(WorldConfig()).min_points == 16  # 2.5 cm^2 at 4 mm voxels
+    assert GraspEvaluator(WorldConfig(), params=GraspParams(min_points=7)).min_points == 7
+    coarse = WorldConfig(perception={"voxel": 0.008})  # type: ignore[arg-type]
+    assert GraspEvaluator(coarse).min_points == 4
+
+
+def test_neighbour_test_only_removes(ev: GraspEvaluator) -> None:
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    strict = GraspEvaluator(WorldConfig(), params=GraspParams(neighbour_shift=0.02))
+    assert 0 < strict.evaluate(cloud).count <= ev.evaluate(cloud).count
+
+
+def test_known_state_skips_the_fit_with_the_same_answer(ev: GraspEvaluator) -> None:
+    cloud = box_cloud(0.16, -0.02, 10.0, CRAYONS)
+    a = ev.evaluate(cloud)
+    b = ev.evaluate(cloud, state=fit_box(cloud))
+    assert [g.to_dict() for g in a.grasps] == [g.to_dict() for g in b.grasps]
+
+
+# --------------------------------------------------------------------------- geometry
+@pytest.mark.parametrize("family", ["front", "side", "overhead", "edge"])
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -1.3])
+def test_frames_are_rotations(family: str, yaw: float) -> None:
+    R = _frame(family, yaw)
+    assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    vertical = {"front": 0, "side": 0, "overhead": 2, "edge": 1}[family]
+    assert np.isclose(abs(R[2, vertical]), 1.0)
+
+
+def _lp_overlap(t: int, c, e1, e2, h, v, o, f1, f2, q) -> bool:
+    """Exact reference: is there a point of the swept box inside the static box? (an LP)"""
+    from scipy.optimize import linprog
+
+    M = np.column_stack(
+        [[*e1[t] * h[t, 0], 0.0], [*e2[t] * h[t, 1], 0.0], [0.0, 0.0, h[t, 2]], v[t]]
+    )
+    F = np.array([[*f1[t], 0.0], [*f2[t], 0.0], [0.0, 0.0, 1.0]])
+    A, b0 = F @ M, F @ (c[t] - o[t])
+    res = linprog(
+        np.zeros(4),
+        A_ub=np.vstack([A, -A]),
+        b_ub=np.concatenate([q[t] - b0, q[t] + b0]),
+        bounds=[(-1, 1)] * 3 + [(0, 1)],
+    )
+    return bool(res.status == 0)
+
+
+def test_prism_sweep_test_is_exact() -> None:
+    """The swept-prism separating-axis test against a linear program, random cases."""
+    rng = np.random.default_rng(0)
+    T = 300
+    c = rng.uniform(-0.1, 0.1, (T, 3))
+    a1 = rng.uniform(-np.pi, np.pi, T)
+    e1 = np.stack([np.cos(a1), np.sin(a1)], 1)
+    e2 = np.stack([-np.sin(a1), np.cos(a1)], 1)
+    h = rng.uniform(0.01, 0.06, (T, 3))
+    vertical = rng.random(T) < 0.3
+    v = rng.uniform(-0.15, 0.15, (T, 3))
+    v[vertical, :2] = 0.0
+    v[~vertical, 2] = 0.0
+    o = rng.uniform(-0.1, 0.1, (T, 3))
+    a2 = rng.uniform(-np.pi, np.pi, T)
+    f1 = np.stack([np.cos(a2), np.sin(a2)], 1)
+    f2 = np.stack([-np.sin(a2), np.cos(a2)], 1)
+    q = rng.uniform(0.01, 0.06, (T, 3))
+    got = _prism_hits(c, e1, e2, h[:, 0], h[:, 1], h[:, 2], v, o, f1, f2, q)
+    args = (c, e1, e2, h, v, o, f1, f2, q)
+    for t in range(T):
+        assert got[t] == _lp_overlap(t, *args), t
+    assert 0.2 < got.mean() < 0.8  # the cases are not trivial
+
+
+def test_time_of_impact_agrees_with_the_sweep_test() -> None:
+    """Straight approaches: a sweep from t0 to t1 hits a box iff the first impact is <= t1."""
+    rng = np.random.default_rng(1)
+    T = 2000
+    c = rng.uniform(-0.1, 0.1, (T, 3))
+    ang = rng.uniform(-np.pi, np.pi, (3, T))
+    e1 = np.stack([np.cos(ang[0]), np.sin(ang[0])], 1)
+    e2 = np.stack([-np.sin(ang[0]), np.cos(ang[0])], 1)
+    f1 = np.stack([np.cos(ang[1]), np.sin(ang[1])], 1)
+    f2 = np.stack([-np.sin(ang[1]), np.cos(ang[1])], 1)
+    a = np.stack([np.cos(ang[2]), np.sin(ang[2]), np.zeros(T)], 1)
+    a[: T // 10] = [1.0, 0.0, 0.0]  # axis-aligned cases (degenerate axes)
+    e1[: T // 10], e2[: T // 10] = [1.0, 0.0], [0.0, 1.0]
+    f1[: T // 10], f2[: T // 10] = [1.0, 0.0], [0.0, 1.0]
+    h = rng.uniform(0.01, 0.05, (T, 3))
+    o = rng.uniform(-0.1, 0.1, (T, 3))
+    q = rng.uniform(0.01, 0.05, (T, 3))
+    t0 = rng.uniform(-0.2, 0.0, T)
+    t1 = rng.uniform(0.0, 0.2, T)
+    t_in = _time_of_impact(c, a, e1, e2, h[:, 0], h[:, 1], h[:, 2], o, f1, f2, q, t0)
+    start = c + t0[:, None] * a
+    swept = _prism_hits(
+        start, e1, e2, h[:, 0], h[:, 1], h[:, 2], (t1 - t0)[:, None] * a, o, f1, f2, q
+    )
+    assert np.array_equal(t_in <= t1, swept)
+    assert 0.1 < swept.mean() < 0.9
+
+
+# --------------------------------------------------------------------------- moving clouds
+def test_move_cloud_rigid() -> None:
+    cloud = box_cloud(0.15, 0.0, 10.0, CRAYONS)
+    s = fit_box(cloud)
+    s2 = ObjectState(0.22, 0.05, float(wrap_half_turn(s.theta + 0.5)), s.h, s.w, s.d)
+    moved = move_cloud(cloud, s, s2)
+    f = fit_box(moved)
+    assert abs(f.x - s2.x) < 0.003 and abs(f.y - s2.y) < 0.003
+    assert abs(float(wrap_half_turn(f.theta - s2.theta))) < math.radians(2)
+    assert np.allclose(moved[:, 2], cloud[:, 2])
+    assert np.allclose(move_cloud(cloud, s, s), cloud)
+    ms = moved_state(s, s2)
+    assert ms.x == s2.x and ms.h == s.h
+    assert abs(float(wrap_half_turn(ms.theta - s2.theta))) < 1e-9
+    # a half-turn prediction is a small turn: the front face stays in front
+    s3 = ObjectState(s.x, s.y, float(wrap_half_turn(s.theta + math.pi - 0.1)), s.h, s.w, s.d)
+    m3 = move_cloud(cloud, s, s3)
+    assert abs(m3[:, 0].min() - cloud[:, 0].min()) < 0.02
+
+
+def test_move_cloud_reshapes_when_tipped() -> None:
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)  # standing: 12 x 3.8 x 14.5
+    s = fit_box(cloud)
+    lying = ObjectState(0.20, 0.0, s.theta, 0.038, 0.145, 0.12)  # tipped onto its side
+    moved = move_cloud(cloud, s, lying)
+    f = fit_box(moved)
+    assert abs(f.h - 0.038) < 0.006
+    assert np.allclose(sorted([f.w, f.d]), [0.12, 0.145], atol=0.01)  # fit_box: d the longer
+    # the stretched top keeps about the perception's density
+    top = moved[moved[:, 2] > 0.034]
+    assert len(top) > 0.6 * (0.12 * 0.145) / VOXEL**2
+    st = moved_state(s, lying)
+    assert (st.h, st.w, st.d) == (lying.h, lying.w, lying.d)
+    assert move_cloud(np.zeros((0, 3)), s, lying).shape == (0, 3)
+
+
+def test_moved_cloud_is_evaluated_like_the_object_there(ev: GraspEvaluator) -> None:
+    """A wall-side crayon box predicted in the middle of the cell becomes graspable (Fig. 11b)."""
+    y_wall = -0.19 + CRAYONS[1] / 2 + 0.002
+    cloud = box_cloud(0.15, y_wall, 0.0, CRAYONS)
+    s = fit_box(cloud)
+    assert ev.evaluate(cloud).count == 0
+    s2 = ObjectState(0.15, 0.0, s.theta, s.h, s.w, s.d)
+    moved = move_cloud(cloud, s, s2)
+    r = ev.evaluate(moved, state=moved_state(s, s2))
+    assert r.graspable
+    assert r.count == pytest.approx(ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS)).count, abs=6)
+
+
+# --------------------------------------------------------------------------- with the arm
+@pytest.mark.slow
+def test_with_arm_reachability_and_confirm() -> None:
+    from toolgrasp_cli.world.robot import ArmModel
+
+    world = WorldConfig()
+    with ArmModel(world) as arm:
+        ev = GraspEvaluator(world, arm)
+        r = ev.evaluate(box_cloud(0.12, 0.0, 0.0, CRAYONS))
+        assert r.graspable, r.reason
+        assert r.count <= r.n_collision_free
+        again = ev.evaluate(box_cloud(0.12, 0.0, 0.0, CRAYONS))
+        assert again.count == r.count and ev.stats["reach_memo_hits"] > 0
+        found = ev.plan(r, timeout=3.0)
+        assert found is not None
+        g, path = found
+        assert g in r.grasps and len(path) >= 2
+        assert ev.confirm(ev.evaluate(np.zeros((0, 3)))) is None
+
+
+# --------------------------------------------------------------------------- rendered world
+@pytest.mark.slow
+def test_rendered_clouds(cfg: Config, world: object) -> None:
+    """The same phenomena on clouds perceived in the simulated world (crayons, book)."""
+    from toolgrasp_cli.perception import perceive
+    from toolgrasp_cli.world.client import World
+
+    assert isinstance(world, World)
+    w = world
+    ev = GraspEvaluator(cfg.world)
+
+    def g(obj: str, x: float, y: float, yaw_deg: float) -> int:
+        w.reset()
+        w.add_object(obj, x, y, math.radians(yaw_deg), mass=0.2, friction=1.0)
+        w.settle()
+        wc = cfg.world
+        per = perceive(w.depth_buffer(), w.background, w.camera, wc.camera, wc.shelf, wc.perception)
+        return ev.evaluate(per.cloud).count
+
+    # configs/objects.toml: crayons' 3.8 cm along x at yaw 0 (wide face to the robot)
+    assert g("crayons", 0.15, 0.0, 90.0) > 0
+    assert g("crayons", 0.15, 0.0, 0.0) == 0
+    assert g("book", 0.20, 0.0, 0.0) == 0
+    assert g("book", 0.015, 0.0, 0.0) > 0
