@@ -61,7 +61,7 @@ def _edit(path: Path, old: str, new: str) -> None:
             'enabled = ["a11", "a1",',
             r"actions.toml: field 'enabled'.*a11",
         ),
-        ("actions.toml", "press_force = 12.0", "press_force = -1", r"params.press_force"),
+        ("actions.toml", "press_force = 6.0", "press_force = -1", r"params.press_force"),
         ("world.toml", "[sim]", "[sim\n", r"world.toml: not valid TOML"),
     ],
 )

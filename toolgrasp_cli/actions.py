@@ -4,8 +4,8 @@ object's bounding box, plus one executor (``World.run_tool_path``) for all of th
 Conventions (docs/design.md):
 - Poses are built in the box's :class:`~toolgrasp_cli.state.ActionFrame` (x into the shelf, front
   surface at ``-ext_x/2``, right surface (robot's right) at ``-ext_y/2``) and mapped to the shelf.
-- The tool points along the frame's ``+x``, pitched down by ``tool_pitch_deg`` (the arm has to
-  reach into the cell over the floor's front edge). Pushes hold it on its edge (roll pi/2): the
+- The tool points along the frame's ``+x``, pitched down (``push_pitch_deg``, ``pull_pitch_deg``:
+  the arm has to reach into the cell over the floor's front edge). Pushes hold it on its edge (roll pi/2): the
   hand, which grips the tool across its 30 mm width, is then upright and only 63 mm thick
   sideways, so it fits beside objects in the 38 cm cell; the contact is the tip's 30 mm end face
   (front pushes) or the tool's side face (side pushes). Pulls hold it flat (roll 0) so the
@@ -62,10 +62,11 @@ class ToolPathBuilder:
     def __init__(self, world: WorldConfig, params: ActionParams) -> None:
         self.p = params
         self.tool = world.tool
-        self.pitch = math.radians(world.robot.tool_pitch_deg)
-        # Lowest point of the tip end face below the tip centre, flat (roll 0) / on edge (pi/2).
-        self.drop_flat = self.tool.thickness / 2 * math.cos(self.pitch)
-        self.drop_edge = self.tool.width / 2 * math.cos(self.pitch)
+        self.push_pitch = math.radians(params.push_pitch_deg)
+        self.pull_pitch = math.radians(params.pull_pitch_deg)
+        # Lowest point of the tip end face below the tip centre: on edge (pushes) / flat (pulls).
+        self.drop_edge = self.tool.width / 2 * math.cos(self.push_pitch)
+        self.drop_flat = self.tool.thickness / 2 * math.cos(self.pull_pitch)
         self._builders: dict[str, Callable[[ActionFrame], list[ToolPose]]] = {
             "a1": lambda f: self._front_push(f, 0.0),
             "a2": lambda f: self._front_push(f, -1.0),
@@ -99,7 +100,8 @@ class ToolPathBuilder:
     ) -> ToolPose:
         p = f.to_shelf([lx, ly, z])
         yaw = f.yaw if yaw is None else yaw
-        return ToolPose(float(p[0]), float(p[1]), float(p[2]), yaw, self.pitch, roll, **kw)
+        pitch = self.pull_pitch if roll == 0.0 else self.push_pitch
+        return ToolPose(float(p[0]), float(p[1]), float(p[2]), yaw, pitch, roll, **kw)
 
     def _push_z(self, f: ActionFrame, drop: float) -> float:
         """Tip height for a push: a fraction of the box height, capped, clear of the floor."""
@@ -129,7 +131,7 @@ class ToolPathBuilder:
         z = self._push_z(f, self.drop_edge)
         half_t = self.tool.thickness / 2
         start_side = -direction  # the tool starts on the side it pushes from
-        y0 = start_side * (f.ext_y / 2 + p.approach_gap + half_t)
+        y0 = start_side * (f.ext_y / 2 + p.side_approach_gap + half_t)
         y1 = start_side * (f.ext_y / 2 + half_t - p.push_distance)
         lx = (-f.ext_x / 2 + p.corner_inset) if corner else (f.ext_x / 2 + p.beyond_back)
         r = math.pi / 2

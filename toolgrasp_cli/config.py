@@ -170,7 +170,13 @@ class ActionParams(_Model):
     """Parameters of the ten actions (paper Sec. III-E); tuned as the paper did, empirically."""
 
     approach_gap: Pos = 0.05
-    """Distance (m) from the box face where a push starts."""
+    """Distance (m) from the front face where a front push starts."""
+    side_approach_gap: Pos = 0.03
+    """Distance (m) from the side face where a side push starts (less room there)."""
+    push_pitch_deg: Annotated[float, Field(ge=0, le=80)] = 30.0
+    """Tool pitch (tip down) for pushes: the arm reaches in over the floor's front edge."""
+    pull_pitch_deg: Annotated[float, Field(ge=0, le=80)] = 30.0
+    """Tool pitch for pulls: lower leaves room above tall objects, higher presses better."""
     push_distance: Pos = 0.06
     """How far (m) past the face a push goes (authors: 0.06)."""
     push_height: Pos = 0.025
@@ -188,7 +194,7 @@ class ActionParams(_Model):
     """Where the tip presses on the top, along x from the box centre (m, + = deeper)."""
     hover: Pos = 0.03
     """Height (m) above the top surface where pulls start and end."""
-    press_force: Pos = 12.0
+    press_force: Pos = 6.0
     """Normal force (N) the gantry presses the tip down with during pulls."""
     clearance: NonNeg = 0.003
     """Minimum tool-to-shelf clearance (m) along a path for the action to be available."""

@@ -136,27 +136,52 @@ class CameraModel:
         self, zbuf: NDArray[np.floating], mask: NDArray[np.bool_] | None = None
     ) -> NDArray[np.float64]:
         """Depth buffer (H, W) -> points (H*W, 3) in the shelf frame (only the ``mask`` pixels
-        when given, in row-major order); background gives far points.
+        when given, in row-major order); background gives far points."""
+        zz = np.asarray(zbuf, dtype=float).reshape(self.height_px, self.width_px)
+        if mask is None:
+            mask = np.ones_like(zz, dtype=bool)
+        rows, cols = np.nonzero(np.asarray(mask, dtype=bool).reshape(zz.shape))
+        return self.unproject_pixels(cols, rows, zz[rows, cols])
+
+    def unproject_pixels(
+        self, u: NDArray[np.integer], v: NDArray[np.integer], zbuf: NDArray[np.floating]
+    ) -> NDArray[np.float64]:
+        """Pixels (column ``u``, row ``v``) with depth-buffer values -> points (N, 3), shelf frame.
 
         PyBullet's tiny renderer samples pixel (u, v) at its corner, so the NDC coordinates use
         ``u`` and ``v + 1`` rather than the pixel centre (REFERENCE.md: the centre biases heights
         by 1-2 mm).
         """
-        h, w = self.height_px, self.width_px
-        u = np.arange(w, dtype=float)
-        v = np.arange(h, dtype=float)
-        uu, vv = np.meshgrid(u, v)
-        zz = np.asarray(zbuf, dtype=float).reshape(h, w)
-        if mask is not None:
-            m = np.asarray(mask, dtype=bool).reshape(h, w)
-            uu, vv, zz = uu[m], vv[m], zz[m]
-        x_ndc = 2.0 * uu / w - 1.0
-        y_ndc = 1.0 - 2.0 * (vv + 1.0) / h
-        z_ndc = 2.0 * zz - 1.0
-        ndc = np.stack([x_ndc, y_ndc, z_ndc, np.ones_like(x_ndc)], axis=-1).reshape(-1, 4)
-        inv = np.linalg.inv(self.proj @ self.view)
-        world = ndc @ inv.T
+        x_ndc = 2.0 * np.asarray(u, dtype=float) / self.width_px - 1.0
+        y_ndc = 1.0 - 2.0 * (np.asarray(v, dtype=float) + 1.0) / self.height_px
+        z_ndc = 2.0 * np.asarray(zbuf, dtype=float) - 1.0
+        ndc = np.stack([x_ndc, y_ndc, z_ndc, np.ones_like(x_ndc)], axis=-1)
+        world = ndc @ np.linalg.inv(self.proj @ self.view).T
         return world[:, :3] / world[:, 3:4]
+
+    def project(self, points: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Points (N, 3) -> pixel coordinates (N, 2) as (u, v) (the inverse of ``unproject``)."""
+        p = np.asarray(points, dtype=float)
+        clip = np.column_stack([p, np.ones(len(p))]) @ (self.proj @ self.view).T
+        ndc = clip[:, :3] / clip[:, 3:4]
+        u = (ndc[:, 0] + 1.0) * self.width_px / 2
+        v = (1.0 - ndc[:, 1]) * self.height_px / 2 - 1.0
+        return np.column_stack([u, v])
+
+
+def cell_roi(camera: CameraModel, shelf: ShelfConfig) -> tuple[int, int, int, int]:
+    """Rows r0:r1 and columns c0:c1 of the image the cell (and 10 cm in front of it) projects to:
+    the robot knows where the shelf is, so nothing outside this window is looked at."""
+    xs = (-0.10, shelf.cell_depth)
+    ys = (-shelf.cell_width / 2, shelf.cell_width / 2)
+    zs = (0.0, shelf.cell_height)
+    corners = np.array([[x, y, z] for x in xs for y in ys for z in zs])
+    uv = camera.project(corners)
+    c0 = int(np.clip(np.floor(uv[:, 0].min()) - 2, 0, camera.width_px))
+    c1 = int(np.clip(np.ceil(uv[:, 0].max()) + 3, 0, camera.width_px))
+    r0 = int(np.clip(np.floor(uv[:, 1].min()) - 2, 0, camera.height_px))
+    r1 = int(np.clip(np.ceil(uv[:, 1].max()) + 3, 0, camera.height_px))
+    return r0, r1, c0, c1
 
 
 def add_depth_noise(
@@ -231,7 +256,8 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
         parts = [points[point_labels == groups[0]]] if groups else []
     else:
         init = np.stack([points[point_labels == g].mean(axis=0) for g in groups])
-        km = KMeans(n_clusters=len(groups), init=init, n_init=1, random_state=seed).fit(points)
+        km = KMeans(n_clusters=len(groups), init=init, n_init=1, random_state=seed % 2**32)
+        km.fit(points)
         parts = [points[km.labels_ == i] for i in range(len(groups))]
     parts = [c for c in parts if len(c) >= cfg.min_cluster_points]
     return sorted(parts, key=len, reverse=True)
@@ -258,14 +284,14 @@ def median_denoise(
     """3 x 3 median filter of the depth image where something stands in front of the shelf, as
     depth drivers and point-cloud pipelines do: it cuts the axial noise about 2.4 times and keeps
     edges, so bounding boxes are not smeared outwards by noise."""
-    from scipy.ndimage import median_filter
+    from scipy.ndimage import binary_opening, median_filter
 
-    cand = subtract_background(depth, background, cam)
+    cand = binary_opening(subtract_background(depth, background, cam))  # drop lone noisy pixels
     rows, cols = np.nonzero(cand)
     if len(rows) == 0:
         return depth
-    r0, r1 = max(rows.min() - 2, 0), rows.max() + 3
-    c0, c1 = max(cols.min() - 2, 0), cols.max() + 3
+    r0, r1 = max(rows.min() - 3, 0), rows.max() + 4
+    c0, c1 = max(cols.min() - 3, 0), cols.max() + 4
     out = depth.copy()
     out[r0:r1, c0:c1] = median_filter(depth[r0:r1, c0:c1], size=3, mode="nearest")
     return out
@@ -291,19 +317,22 @@ def perceive(
     *,
     rng: np.random.Generator | None = None,
     seed: int = 0,
+    roi: tuple[int, int, int, int] | None = None,
 ) -> Perception:
     """The whole pipeline from a depth buffer and the known empty-shelf buffer (both OpenGL [0, 1]).
 
     With ``rng`` given, Kinect-like axial noise is added to the depth first (the simulator's depth
-    is noise-free).
+    is noise-free). ``roi`` is the cell's image window (:func:`cell_roi`, computed if not given).
     """
-    depth = camera.depth_from_buffer(zbuf)
-    bg = camera.depth_from_buffer(background)
+    r0, r1, c0, c1 = roi if roi is not None else cell_roi(camera, shelf)
+    depth = camera.depth_from_buffer(np.asarray(zbuf)[r0:r1, c0:c1])
+    bg = camera.depth_from_buffer(np.asarray(background)[r0:r1, c0:c1])
     if rng is not None:
         depth = np.clip(add_depth_noise(depth, cam_cfg, rng), camera.near, camera.far)
         depth = median_denoise(depth, bg, cam_cfg)
     fg = subtract_background(depth, bg, cam_cfg)
-    pts = camera.unproject(camera.buffer_from_depth(depth), fg)
+    rows, cols = np.nonzero(fg)
+    pts = camera.unproject_pixels(cols + c0, rows + r0, camera.buffer_from_depth(depth[fg]))
     cropped = crop_to_cell(pts, shelf, cfg.crop_margin)
     down = voxel_downsample(cropped, cfg.voxel)
     clusters = cluster(down, cfg, seed=seed)

@@ -19,6 +19,7 @@ from pybullet_utils.bullet_client import BulletClient
 from toolgrasp_cli.config import Config, ObjectConfig
 from toolgrasp_cli.geometry import ToolPose
 from toolgrasp_cli.perception import CameraModel
+from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.objects import SpawnedObject, spawn_object
 from toolgrasp_cli.world.shelf import shelf_boxes
 from toolgrasp_cli.world.tool import PARK, Gantry, tool_pose
@@ -41,7 +42,7 @@ class World:
 
     def __init__(self, cfg: Config) -> None:
         self.cfg = cfg
-        self.c = BulletClient(connection_mode=pb.DIRECT)
+        self.c = connect_direct()
         self._open = True
         self.camera = CameraModel.from_config(cfg.world.camera)
         self._view = self.camera.view.T.flatten().tolist()
@@ -91,7 +92,7 @@ class World:
         minimum: exactly the depth of rendering everything (a z-buffer is a minimum), at a tenth of
         the cost, since the tiny renderer spends its time filling the large boards.
         """
-        scratch = BulletClient(connection_mode=pb.DIRECT)
+        scratch = connect_direct()
         try:
             self._build_shelf(scratch, visible=True)
             return self._render(scratch)

@@ -63,6 +63,7 @@ from pybullet_utils.bullet_client import BulletClient
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import Pose, ToolPose, rot_x, rot_y, rot_z
 from toolgrasp_cli.state import ObjectState
+from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.shelf import BoxGeom, shelf_boxes
 
 GRIP_FROM_END = 0.022
@@ -482,7 +483,7 @@ class ArmModel:
         self.world = world
         self.margin = float(margin)
         self.tool_margin = float(tool_margin)
-        self._c = BulletClient(connection_mode=pb.DIRECT)
+        self._c = connect_direct()
         self._cid: int = self._c._client
         self._arm = _Panda(self._c, world)
         self._kin = _Kinematics(_urdf_path(world), world.robot.base_position, "panda_grasptarget")
