@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import sys
+import math
 from collections.abc import Callable
 from functools import wraps
 from pathlib import Path
@@ -20,8 +20,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-err = Console(stderr=True)
-out = Console()
+err = Console(stderr=True, emoji=False)
+out = Console(emoji=False)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -157,6 +157,30 @@ def collect(
     )
 
 
+evaluate_app = typer.Typer(
+    help="The paper's analyses: dataset, regression errors, grasp accuracy.", no_args_is_help=True
+)
+app.add_typer(evaluate_app, name="evaluate")
+
+
+@evaluate_app.command("dataset")
+@_user_errors
+def evaluate_dataset(
+    paths: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+) -> None:
+    """Dataset characterization as the paper's Fig. 5 and Fig. 6, with its numbers beside ours."""
+    from toolgrasp_cli.analysis.dataset import run_dataset_report
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    res = run_dataset_report(paths, out_dir)
+    sg = res["start_graspable"]["over_all"]
+    out.print(
+        f"{res['n_trials']} trials; start graspable {sg['fraction']:.1%} (paper 48.5%); "
+        f"report: {out_dir / 'dataset.md'}"
+    )
+
+
 @app.command()
 @_user_errors
 def inspect(
@@ -178,6 +202,103 @@ def inspect(
     out.print(render(summary))
 
 
-def run() -> None:  # pragma: no cover - console entry point helper
+@app.command()
+@_user_errors
+def plan(
+    model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
+    config: Annotated[
+        str, typer.Option("--config", help="GRID:OBJECT:INDEX, e.g. d2:crayons:0.")
+    ] = "",
+    obj: Annotated[
+        str, typer.Option("--object", help="Object name (with --x, --y, --theta-deg).")
+    ] = "",
+    x: Annotated[float, typer.Option("--x", help="Box centre x (m, shelf frame).")] = 0.2,
+    y: Annotated[float, typer.Option("--y", help="Box centre y (m, shelf frame).")] = 0.0,
+    theta_deg: Annotated[float, typer.Option("--theta-deg", help="Yaw of the object (deg).")] = 0.0,
+    depth: Annotated[int, typer.Option("--depth", min=0, max=4, help="Plan tree depth.")] = 2,
+    metric: Annotated[str, typer.Option("--metric", help="u (p*g), g or p.")] = "u",
+    execute: Annotated[
+        bool, typer.Option("--execute", help="Execute in simulation, then grasp.")
+    ] = False,
+    replan: Annotated[
+        bool, typer.Option("--replan/--no-replan", help="Re-plan after every action.")
+    ] = True,
+    max_steps: Annotated[
+        int, typer.Option("--max-steps", min=1, help="Step budget when executing.")
+    ] = 3,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the placement variation and noise.")
+    ] = 0,
+    tree_json: Annotated[
+        Path | None, typer.Option("--tree-json", help="Write the whole tree as JSON.")
+    ] = None,
+    log: Annotated[Path | None, typer.Option("--log", help="MCAP log of the execution.")] = None,
+    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+) -> None:
+    """Plan tool actions that make an object graspable (and optionally execute them)."""
+    from rich.table import Table
+
+    from toolgrasp_cli.config import ConfigError, load_config, load_grid
+    from toolgrasp_cli.execution import (
+        Executor,
+        placement_at,
+        placement_from_grid,
+        write_execution_log,
+    )
+    from toolgrasp_cli.models import load_model
+    from toolgrasp_cli.planning import METRICS
+
+    if metric not in METRICS:
+        raise ConfigError(f"--metric: {metric!r} is not one of u, g, p")
+    cfg = load_config(config_dir)
+    if config:
+        parts = config.split(":")
+        if len(parts) != 3 or not parts[2].isdigit():
+            raise ConfigError(f"--config: {config!r} is not GRID:OBJECT:INDEX (e.g. d2:crayons:0)")
+        grid = load_grid(parts[0], cfg, config_dir)
+        pl = placement_from_grid(cfg, grid, parts[1], int(parts[2]))
+    elif obj:
+        pl = placement_at(cfg, obj, x, y, theta_deg)
+    else:
+        raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
+    model = load_model(model_path)
+    with Executor(cfg, model, depth=depth) as ex:
+        tree, per = ex.plan(pl, seed=seed)
+        if tree_json:
+            tree.to_json(tree_json)
+        s = per.state
+        out.print(
+            f"{pl.label}: perceived x={s.x:.3f} y={s.y:.3f} m theta={math.degrees(s.theta):.1f} deg "
+            f"h={s.h * 1000:.0f} w={s.w * 1000:.0f} d={s.d * 1000:.0f} mm; "
+            f"{len(tree.nodes)} nodes, g(now)={tree.nodes[0].g}, {tree.timings['total_s']:.2f} s"
+        )
+        best = tree.best(metric)  # type: ignore[arg-type]
+        if best is None:
+            partial = tree.best_partial()
+            out.print(
+                "[yellow]no node of the tree is predicted graspable[/yellow]"
+                + (
+                    f"; most confident partial plan: {', '.join(partial.actions)} "
+                    f"(p={partial.p:.3f})"
+                    if partial
+                    else ""
+                )
+            )
+        else:
+            table = Table(title=f"plans by {metric} (best first)")
+            for col in ("plan", "p", "g", "u"):
+                table.add_column(col, justify="right" if col != "plan" else "left")
+            for n in tree.ranked(metric, 6):  # type: ignore[arg-type]
+                table.add_row(", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}")
+            out.print(table)
+        if execute:
+            run = ex.run(pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed)  # type: ignore[arg-type]
+            steps = " -> ".join(s.action for s in run.steps) or "(none)"
+            out.print(f"executed: {steps}; {run.outcome}")
+            if log:
+                write_execution_log(log, cfg, [run], seed)
+                out.print(f"log: {log}")
+
+
+if __name__ == "__main__":
     app()
-    sys.exit(0)

@@ -49,16 +49,18 @@ def _worker(
         return run_chunk(cfg, grid, specs, seed, grasp_check)
 
 
-def dataset_metadata(cfg: Config, grid_path: Path, seed: int) -> dict[str, str]:
+def config_metadata(cfg: Config, seed: int, grid_path: Path | None = None) -> dict[str, str]:
     """The config snapshot stored with a dataset: every config file's text, digest, seed, version."""
     root = Path(cfg.root)
     meta = {
         "toolgrasp_version": __version__,
+        "code_version": __version__,
         "config_digest": cfg.digest(),
         "seed": str(seed),
-        "grid": grid_path.read_text(),
-        "grid_path": str(grid_path),
     }
+    if grid_path is not None:
+        meta["grid"] = grid_path.read_text()
+        meta["grid_path"] = str(grid_path)
     for name in ("world.toml", "objects.toml", "actions.toml"):
         meta[name] = (root / name).read_text()
     return meta
@@ -130,7 +132,7 @@ def collect(
     ran = 0
     if todo:
         out.parent.mkdir(parents=True, exist_ok=True)
-        meta = dataset_metadata(cfg, grid_path, seed)
+        meta = config_metadata(cfg, seed, grid_path)
         tasks = [delayed(_worker)(cfg, grid, c, seed, grasp_check) for c in chunks(todo, size)]
         if backend == "dask":
             if not scheduler:

@@ -52,5 +52,9 @@ def execute_best_grasp(
     world.step(round(0.3 / world.cfg.world.sim.timestep), check_every=0)
     rise = float(world.object_pose()[0][2]) - z0
     ok = rise > 0.6 * LIFT
-    why = "" if ok else f"object rose {rise * 1000:.0f} mm of {LIFT * 1000:.0f} ({grasp.family} grasp)"
+    why = (
+        ""
+        if ok
+        else f"object rose {rise * 1000:.0f} mm of {LIFT * 1000:.0f} ({grasp.family} grasp)"
+    )
     return GraspOutcome(ok, why, rise)

@@ -1,0 +1,152 @@
+"""Collection end to end: real physics into MCAP, resume after kill -9, same seed same trials,
+filters, refusals, and the Dask backend on a local cluster."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from toolgrasp_cli.collect import collect, plan_trials
+from toolgrasp_cli.config import ConfigError
+from toolgrasp_cli.dataset import load_trials
+from toolgrasp_cli.dataset.mcap_io import completed_ids
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+
+def test_small_collection_has_the_columns_and_real_effects(tmp_path: Path) -> None:
+    out = tmp_path / "d1.mcap"
+    res = collect("d1", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a1", "a8"])
+    assert res.ran == 24 and res.total_in_file == 24
+    df = load_trials(out)
+    assert len(df) == 24 and set(df.action) == {"a1", "a8"}
+    for col in (
+        "trial_id",
+        "dataset",
+        "object",
+        "position",
+        "orientation",
+        "action",
+        "status",
+        "seed",
+        "x",
+        "y",
+        "theta",
+        "h",
+        "w",
+        "d",
+        "x_after",
+        "theta_after",
+        "d_after",
+        "graspable",
+        "graspable_after",
+        "grasps",
+        "grasps_after",
+    ):
+        assert col in df.columns, col
+    ok = df[df.status == "ok"]
+    assert len(ok) >= 12
+    # Perceived, not ground truth: a1 pushes the book away, a8 pulls it forward.
+    dx = (ok.x_after - ok.x).groupby(ok.action).mean()
+    assert dx["a1"] > 0.02 and dx["a8"] < -0.04
+    unavailable = df[df.status == "unavailable"]
+    assert (unavailable.reason.str.len() > 0).all() and unavailable.x_after.isna().all()
+
+
+def test_same_seed_same_trials_and_filters_draw_the_grid_seeds(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    collect("d2", a, config_dir=CONFIGS, workers=1, objects=["crayons"], actions=["a1"], seed=3)
+    collect(
+        "d2", b, config_dir=CONFIGS, workers=1, objects=["crayons"], actions=["a1", "a2"], seed=3
+    )
+    da, db = load_trials(a), load_trials(b)
+    db = db[db.action == "a1"].reset_index(drop=True)
+    cols = ["trial_id", "seed", "x", "y", "theta", "x_after", "y_after", "theta_after"]
+    assert np.allclose(da[cols[2:]].to_numpy(float), db[cols[2:]].to_numpy(float), equal_nan=True)
+    assert list(da.seed) == list(db.seed)
+
+
+def test_resume_after_kill_runs_only_what_is_missing(tmp_path: Path) -> None:
+    out = tmp_path / "d2.mcap"
+    cmd = [
+        sys.executable,
+        "-m",
+        "toolgrasp_cli.cli",
+        "collect",
+        "d2",
+        "--out",
+        str(out),
+        "--config-dir",
+        str(CONFIGS),
+        "--workers",
+        "1",
+        "--objects",
+        "crayons,book",
+        "--no-progress",
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(completed_ids(out)) < 5:
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    stored = completed_ids(out)
+    assert 5 <= len(stored) < 40, len(stored)
+    res = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["crayons", "book"])
+    assert res.skipped == len(stored) and res.ran == 40 - len(stored)
+    df = load_trials(out)
+    assert len(df) == 40 and df.trial_id.is_unique
+    assert not Path(f"{out}.parts").exists()
+    again = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["crayons", "book"])
+    assert again.ran == 0 and again.total_in_file == 40
+
+
+def test_resume_refuses_another_seed(tmp_path: Path) -> None:
+    out = tmp_path / "x.mcap"
+    collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a1"], seed=1)
+    with pytest.raises(ConfigError, match="--seed 1"):
+        collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], seed=2)
+
+
+def test_filters_are_checked() -> None:
+    with pytest.raises(ConfigError, match="--objects: 'toaster'"):
+        plan_trials("d1", CONFIGS, objects=["toaster"])
+    with pytest.raises(ConfigError, match="--actions: 'a12'"):
+        plan_trials("d1", CONFIGS, actions=["a12"])
+
+
+def test_two_workers_give_the_same_trials_as_one(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    kw = dict(config_dir=CONFIGS, objects=["pencils"], actions=["a8", "a9"])
+    collect("d2", a, workers=1, **kw)  # type: ignore[arg-type]
+    collect("d2", b, workers=2, chunk_size=1, **kw)  # type: ignore[arg-type]
+    da, db = load_trials(a), load_trials(b)
+    assert list(da.trial_id) == list(db.trial_id)
+    assert np.allclose(da.x_after.to_numpy(float), db.x_after.to_numpy(float), equal_nan=True)
+
+
+def test_dask_backend_on_a_local_cluster(tmp_path: Path) -> None:
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        out = tmp_path / "dask.mcap"
+        res = collect(
+            "d2",
+            out,
+            config_dir=CONFIGS,
+            objects=["book"],
+            actions=["a1"],
+            backend="dask",
+            scheduler=cluster.scheduler_address,
+        )
+    assert res.ran == 2 and len(load_trials(out)) == 2

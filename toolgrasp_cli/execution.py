@@ -1,0 +1,307 @@
+"""Closed-loop execution in simulation (paper Sec. IV-C, Fig. 13): perceive, plan, act, perceive
+again, re-plan (or follow the first plan open-loop), until the object is graspable or the step
+budget is spent; then grasp it for real with the arm.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from toolgrasp_cli.config import Config, ConfigError, GridConfig, Layout, Variation
+from toolgrasp_cli.dataset.records import TrialRecord
+from toolgrasp_cli.grasp_check import execute_best_grasp
+from toolgrasp_cli.planning import Metric, Planner, PlanTree
+from toolgrasp_cli.trials import TrialRunner, TrialSpec, trial_seed
+from toolgrasp_cli.world.client import PhysicsBlowup
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.models import ActionModel
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where an execution starts: an object at a box-centre position and yaw (shelf frame)."""
+
+    object: str
+    x: float
+    y: float | str
+    yaw: float
+    label: str
+    variation: Variation = Variation()
+
+
+def placement_from_grid(cfg: Config, grid: GridConfig, obj: str, index: int) -> Placement:
+    """Configuration ``index`` of ``obj`` in a grid: positions x orientations in grid order."""
+    if obj not in grid.objects:
+        raise ConfigError(
+            f"grid {grid.name}: unknown object {obj!r} (has {', '.join(grid.objects)})"
+        )
+    lay = grid.layout_of(obj)
+    n = len(lay.positions) * len(lay.orientations_deg)
+    if not 0 <= index < n:
+        raise ConfigError(f"grid {grid.name}: {obj} has configurations 0..{n - 1}, not {index}")
+    pi, oi = divmod(index, len(lay.orientations_deg))
+    x, y = lay.positions[pi]
+    return Placement(
+        obj,
+        x,
+        y,
+        math.radians(lay.orientations_deg[oi]),
+        f"{grid.name}:{obj}:{index}",
+        grid.variation,
+    )
+
+
+def placement_at(cfg: Config, obj: str, x: float, y: float, theta_deg: float) -> Placement:
+    """An object at an explicit pose; refused if it is not in the config or not in the cell."""
+    if obj not in cfg.objects:
+        raise ConfigError(f"--object: unknown object {obj!r} (known: {', '.join(cfg.objects)})")
+    shelf = cfg.world.shelf
+    hx, hy = cfg.objects[obj].footprint_half(math.radians(theta_deg))
+    if not (hx <= x <= shelf.cell_depth - hx and abs(y) + hy <= shelf.cell_width / 2):
+        raise ConfigError(
+            f"configuration: {obj} at x={x} m, y={y} m, turned {theta_deg} deg is outside the cell "
+            f"(x in [{hx:.3f}, {shelf.cell_depth - hx:.3f}], |y| <= {shelf.cell_width / 2 - hy:.3f})"
+        )
+    return Placement(obj, x, y, math.radians(theta_deg), f"{obj}@{x:.3f},{y:.3f},{theta_deg:g}")
+
+
+@dataclass
+class Step:
+    """One executed step: the plan made at its start and what the action did."""
+
+    step: int
+    state: dict[str, float]
+    grasps: int
+    plan: list[str]
+    plan_p: float
+    plan_g: int
+    plan_u: float
+    action: str
+    state_after: dict[str, float] | None = None
+    grasps_after: int | None = None
+    status: str = "ok"
+    reason: str = ""
+
+
+@dataclass
+class Execution:
+    label: str
+    metric: str
+    replan: bool
+    seed: int
+    initial_plan: list[str] = field(default_factory=list)
+    steps: list[Step] = field(default_factory=list)
+    final_graspable: bool = False
+    grasp_success: bool | None = None
+    outcome: str = ""
+    trees: list[PlanTree] = field(default_factory=list, repr=False)
+    records: list[TrialRecord] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("trees")
+        d.pop("records")
+        return d
+
+
+class Executor:
+    """Runs plans in one simulated world (a :class:`TrialRunner`'s world, arm and evaluator)."""
+
+    def __init__(self, cfg: Config, model: ActionModel, *, depth: int = 2) -> None:
+        missing = [a for a in cfg.actions.enabled if a not in model.actions_]
+        extra = [a for a in model.actions_ if a not in cfg.actions.enabled]
+        if missing or extra:
+            raise ConfigError(
+                "model does not match the world's actions: "
+                + (f"missing {', '.join(missing)}" if missing else "")
+                + ("; " if missing and extra else "")
+                + (f"unknown {', '.join(extra)}" if extra else "")
+            )
+        grid = GridConfig(
+            name="plan",
+            objects=tuple(cfg.objects),
+            layout={"default": Layout(positions=((0.1, 0.0),), orientations_deg=(0.0,))},
+        )
+        self.cfg = cfg
+        self.runner = TrialRunner(cfg, grid)
+        self.planner = Planner(model, self.runner.grasps, self.runner.arm, self.runner.paths)
+        self.depth = depth
+
+    def close(self) -> None:
+        self.runner.close()
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _place(self, pl: Placement, seed: int) -> None:
+        r = self.runner
+        r.grid = r.grid.model_copy(update={"variation": pl.variation})
+        spec = TrialSpec(0, "plan", pl.object, 0, 0, "", 0, pl.x, pl.y, pl.yaw)
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(trial_seed(seed, 0))))
+        drawn = r.draw(spec, rng)
+        r.world.reset()
+        r.world.add_object(
+            pl.object,
+            drawn["x"],
+            drawn["y"],
+            drawn["yaw"],
+            mass=drawn["mass"],
+            friction=drawn["friction"],
+        )
+        r.world.settle()
+        self._rng = rng
+
+    def _observe(self, k: int):  # type: ignore[no-untyped-def]
+        noise = self._rng if self.runner.grid.variation.depth_noise else None
+        return self.runner._perceive(noise, k)
+
+    def plan(self, pl: Placement, *, seed: int = 0) -> tuple[PlanTree, Any]:
+        """Place the object, perceive it and expand the plan tree (no action executed)."""
+        self._place(pl, seed)
+        per = self._observe(0)
+        if per.state is None:
+            raise ConfigError(f"{pl.label}: the object is not seen by the camera ({per.reason})")
+        return self.planner.expand(per.state, per.cloud, self.depth), per
+
+    def run(
+        self,
+        pl: Placement,
+        *,
+        metric: Metric = "u",
+        replan: bool = True,
+        max_steps: int = 3,
+        seed: int = 0,
+        grasp: bool = True,
+    ) -> Execution:
+        """Execute from a placement; every step is also a trial record (for the MCAP log)."""
+        ex = Execution(pl.label, metric, replan, seed)
+        self._place(pl, seed)
+        per = self._observe(0)
+        plan: list[str] = []
+        for k in range(max_steps + 1):
+            if per.state is None:
+                ex.outcome = f"object lost: {per.reason}"
+                return ex
+            now = self.runner.grasps.evaluate(per.cloud)
+            if now.graspable:
+                break
+            if k == max_steps:
+                ex.outcome = f"not graspable after {max_steps} steps"
+                return ex
+            if replan or not plan:
+                tree = self.planner.expand(per.state, per.cloud, self.depth)
+                ex.trees.append(tree)
+                best = tree.best(metric)
+                if best is None:
+                    partial = tree.best_partial()
+                    ex.outcome = "no plan is predicted to make the object graspable" + (
+                        f" (most confident partial plan: {', '.join(partial.actions)}, "
+                        f"p={partial.p:.2f})"
+                        if partial
+                        else ""
+                    )
+                    return ex
+                plan = list(best.actions)
+                chosen = (best.p, best.g, best.u)
+                if not ex.initial_plan:
+                    ex.initial_plan = list(plan)
+            action = plan.pop(0)
+            step = Step(k, per.state.to_dict(), now.count, [action, *plan], *chosen, action)
+            ex.steps.append(step)
+            per = self._act(ex, step, per, action, seed, k)
+            if step.status != "ok":
+                ex.outcome = f"step {k} ({action}): {step.reason}"
+                return ex
+            if not replan and not plan:
+                final = self.runner.grasps.evaluate(per.cloud) if per.state is not None else None
+                if final is None or not final.graspable:
+                    ex.outcome = "the plan ended and the object is not graspable"
+                    return ex
+                break
+        ex.final_graspable = True
+        if grasp:
+            outcome = execute_best_grasp(self.runner.world, self.runner.grasps, per.cloud)
+            ex.grasp_success = outcome.success
+            ex.outcome = "grasped" if outcome.success else f"grasp failed: {outcome.reason}"
+        else:
+            ex.outcome = "graspable"
+        return ex
+
+    def _act(self, ex: Execution, step: Step, per, action: str, seed: int, k: int):  # type: ignore[no-untyped-def]
+        r = self.runner
+        path = r.paths.path(action, per.state)
+        reach = self.planner.available(action, per.state.as_array())
+        rec = TrialRecord(
+            trial_id=f"plan/{ex.label}/{'replan' if ex.replan else 'open'}/s{k}/{action}",
+            dataset="plan",
+            object=r.world.obj.name if r.world.obj else "",
+            position=0,
+            orientation=0,
+            action=action,
+            repeat=0,
+            seed=seed,
+            status="ok",
+            index=k,
+            state=per.state.to_dict(),
+            tool_path=[p.as_list() for p in path],
+            config_digest=r.digest,
+            cloud=per.cloud,
+            graspable=False,
+            grasps=step.grasps,
+        )
+        ex.records.append(rec)
+        if not reach[0]:
+            step.status, step.reason = "unavailable", reach[1]
+            rec.status, rec.available, rec.reason = "unavailable", False, reach[1]
+            return per
+        t0 = time.perf_counter()
+        try:
+            r.world.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
+            r.world.settle()
+        except PhysicsBlowup as e:
+            step.status, step.reason = "invalid", str(e)
+            rec.status, rec.reason = "invalid", str(e)
+            return per
+        rec.timings["act"] = time.perf_counter() - t0
+        after = self._observe(k + 1)
+        if after.state is not None:
+            res = r.grasps.evaluate(after.cloud)
+            step.state_after, step.grasps_after = after.state.to_dict(), res.count
+            rec.state_after, rec.cloud_after = after.state.to_dict(), after.cloud
+            rec.graspable_after, rec.grasps_after = res.graspable, res.count
+            rec.grasp_list_after = [g.to_dict() for g in res.grasps]
+        return after
+
+
+def write_execution_log(
+    path: str | Path, cfg: Config, runs: Sequence[Execution], seed: int
+) -> Path:
+    """Log executions to MCAP like trials (one record per executed step), for Foxglove."""
+    from toolgrasp_cli.collect import config_metadata
+    from toolgrasp_cli.dataset.mcap_io import DatasetWriter, finalize
+    from toolgrasp_cli.world.shelf import shelf_boxes
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)  # a log of this run: a previous log at the same path is replaced
+    meta = config_metadata(cfg, seed)
+    index = 0
+    with DatasetWriter(path, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as w:
+        for run in runs:
+            for rec in run.records:
+                rec.index = index
+                index += 1
+                w.write(rec)
+    finalize(path)
+    return path
