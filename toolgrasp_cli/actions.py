@@ -132,7 +132,8 @@ class ToolPathBuilder:
         half_t = self.tool.thickness / 2
         start_side = -direction  # the tool starts on the side it pushes from
         y0 = start_side * (f.ext_y / 2 + p.side_approach_gap + half_t)
-        y1 = start_side * (f.ext_y / 2 + half_t - p.push_distance)
+        dist = p.corner_push_distance if corner else p.push_distance
+        y1 = start_side * (f.ext_y / 2 + half_t - dist)
         lx = (-f.ext_x / 2 + p.corner_inset) if corner else (f.ext_x / 2 + p.beyond_back)
         r = math.pi / 2
         return [

@@ -56,7 +56,7 @@ class SimConfig(_Model):
     solver_iterations: Annotated[int, Field(ge=1, le=1000)] = 50
     gravity: Finite = -9.81
     settle_time: Pos = 0.6
-    max_object_speed: Pos = 1.5
+    max_object_speed: Pos = 3.0
     """An object faster than this (m/s) during a trial means the physics blew up: trial invalid."""
     max_penetration: Pos = 0.01
     """Deeper contact penetration (m) than this marks a trial invalid."""
@@ -184,6 +184,8 @@ class ActionParams(_Model):
     push_height_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.35
     side_inset: Pos = 0.02
     """For front side pushes: distance (m) of the contact from the box side."""
+    corner_push_distance: Pos = 0.08
+    """How far (m) past the side a side corner push goes: it turns the box about its far corner."""
     corner_inset: Pos = 0.03
     """For side corner pushes: how far (m) past the front edge the tool tip reaches."""
     beyond_back: Pos = 0.02
