@@ -1,0 +1,213 @@
+"""The paper's planning analyses (Sec. IV-C): Table II, Figs. 12 and 13, and the D1 configurations
+that no single action makes graspable, recovered by two-step plans.
+
+Everything here runs the real pipeline: the object is placed in the simulated shelf, perceived,
+the plan tree expanded with the trained model and the grasp evaluator, and (for Fig. 13) the
+chosen plan executed in physics, open-loop and with re-planning, ending with a physical grasp.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from toolgrasp_cli.config import Config, load_grid  # noqa: E402
+from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid  # noqa: E402
+from toolgrasp_cli.planning import METRICS, PlanTree  # noqa: E402
+
+PAPER_TABLE2 = {
+    "t1": ("a6", "a4", "a6"),
+    "t2": ("a10, a4", "a10, a4", "a10, a6"),
+    "t3": ("a8", "a8", "a8"),
+    "t4": ("a8, a8", "a8, a8", "a8, a6"),
+    "t5": ("a8", "a8", "a8"),
+    "t6": ("a8, a8", "a8, a8", "a8, a8"),
+    "t7": ("a6", "a6", "a6, a4"),
+    "t8": ("a3, a6", "a3, a4", "a3, a6"),
+    "t9": ("a6", "a4", "a6"),
+    "t10": ("a3, a6", "a6", "a3, a6"),
+}
+"""Paper Table II: plans chosen by u, g and p for its ten D2 test configurations."""
+
+
+def _md(df: pd.DataFrame) -> str:
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, row in df.iterrows():
+        lines.append("| " + " | ".join("" if pd.isna(v) else str(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _write(df: pd.DataFrame, out: Path, stem: str) -> None:
+    df.to_csv(out / f"{stem}.csv", index=False)
+    (out / f"{stem}.md").write_text(_md(df))
+
+
+def d2_placements(cfg: Config, config_dir: Path) -> list[Placement]:
+    """The ten D2 test configurations t1..t10 (objects in grid order, two orientations each)."""
+    grid = load_grid("d2", cfg, config_dir)
+    out: list[Placement] = []
+    for obj in grid.objects:
+        lay = grid.layout_of(obj)
+        for i in range(len(lay.positions) * len(lay.orientations_deg)):
+            out.append(placement_from_grid(cfg, grid, obj, i))
+    return out
+
+
+def _tree_row(name: str, pl: Placement, tree: PlanTree) -> dict[str, Any]:
+    row: dict[str, Any] = {"test": name, "configuration": pl.label, "g_now": tree.nodes[0].g}
+    for m in METRICS:
+        best = tree.best(m)
+        row[f"plan_{m}"] = ", ".join(best.actions) if best else "(none)"
+    for d in (1, 2):
+        row[f"plans_with_grasp_d{d}"] = tree.count_with_grasp(d)
+        row[f"nodes_d{d}"] = sum(1 for n in tree.nodes if n.depth == d)
+        row[f"mean_g_d{d}"] = round(tree.mean("g", d), 2)
+        row[f"mean_p_d{d}"] = round(tree.mean("p", d), 3)
+    row["plan_time_s"] = round(tree.timings["total_s"], 2)
+    return row
+
+
+def _fig12(df: pd.DataFrame, path: Path) -> None:
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    x = np.arange(len(df))
+    for ax, (key, label) in zip(
+        axes,
+        [("plans_with_grasp", "plans with >= 1 predicted grasp"),
+         ("mean_g", "mean predicted grasps g(s_t)"),
+         ("mean_p", "mean confidence p(s_t)")],
+        strict=True,
+    ):
+        ax.bar(x - 0.2, df[f"{key}_d1"].fillna(0), 0.4, label="one action")
+        ax.bar(x + 0.2, df[f"{key}_d2"].fillna(0), 0.4, label="two actions")
+        ax.set_xticks(x, df["test"])
+        ax.set_title(label)
+    axes[0].legend()
+    fig.suptitle("Fig. 12: plans for the D2 test configurations (plans with a predicted grasp)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _exec_row(name: str, run: Execution) -> dict[str, Any]:
+    return {
+        "test": name,
+        "mode": "re-plan" if run.replan else "open-loop",
+        "initial_plan": ", ".join(run.initial_plan) or "(none)",
+        "executed": ", ".join(s.action for s in run.steps) or "(none)",
+        "graspable_at_end": run.final_graspable,
+        "grasp_success": run.grasp_success,
+        "mark": "✓" if run.grasp_success else "✗",
+        "outcome": run.outcome,
+    }
+
+
+def run_planning_report(
+    executor: Executor,
+    config_dir: Path,
+    out_dir: Path,
+    *,
+    seed: int = 0,
+    d1_unrescuable: Sequence[tuple[str, int]] = (),
+    execute: bool = True,
+) -> dict[str, Any]:
+    """Table II, Fig. 12, Fig. 13 on the D2 configurations, and two-step recovery of the given
+    D1 configurations (object, configuration index). Writes ``planning.md`` and its tables."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cfg = executor.cfg
+    rows, exec_rows, runs = [], [], []
+    for i, pl in enumerate(d2_placements(cfg, config_dir)):
+        name = f"t{i + 1}"
+        tree, _ = executor.plan(pl, seed=seed)
+        tree.to_json(out_dir / f"tree_{name}.json")
+        rows.append(_tree_row(name, pl, tree))
+        if execute:
+            for replan in (False, True):
+                run = executor.run(pl, metric="u", replan=replan, seed=seed)
+                runs.append(run)
+                exec_rows.append(_exec_row(name, run))
+    trees = pd.DataFrame(rows)
+    table2 = trees[["test", "configuration", "g_now", "plan_u", "plan_g", "plan_p"]].copy()
+    table2["paper_u"] = [PAPER_TABLE2[t][0] for t in table2.test]
+    table2["paper_g"] = [PAPER_TABLE2[t][1] for t in table2.test]
+    table2["paper_p"] = [PAPER_TABLE2[t][2] for t in table2.test]
+    _write(table2, out_dir, "table2_plans")
+    fig12 = trees[["test", "configuration", "g_now", *[c for c in trees.columns if c.endswith(("_d1", "_d2"))], "plan_time_s"]]
+    _write(fig12, out_dir, "fig12_plans")
+    _fig12(trees, out_dir / "fig12_plans.png")
+    result: dict[str, Any] = {
+        "d2_without_one_step_plan": int((trees.plans_with_grasp_d1 == 0).sum()),
+        "d2_two_step_plans_with_grasp": [int(v) for v in trees.plans_with_grasp_d2],
+        "d2_initially_graspable": int((trees.g_now > 0).sum()),
+    }
+    if execute:
+        fig13 = pd.DataFrame(exec_rows)
+        _write(fig13, out_dir, "fig13_execution")
+        from toolgrasp_cli.execution import write_execution_log
+
+        write_execution_log(out_dir / "executions.mcap", cfg, runs, seed)
+        for mode in ("open-loop", "re-plan"):
+            sub = fig13[fig13["mode"] == mode]
+            result[f"success_{mode}"] = int(sub.grasp_success.fillna(False).astype(bool).sum())
+    if d1_unrescuable:
+        grid = load_grid("d1", cfg, config_dir)
+        rec = []
+        for obj, idx in d1_unrescuable:
+            pl = placement_from_grid(cfg, grid, obj, idx)
+            tree, _ = executor.plan(pl, seed=seed)
+            two = [n for n in tree.nodes if n.depth == 2 and n.g > 0]
+            rec.append({
+                "configuration": pl.label, "object": obj, "two_step_plans_with_grasp": len(two),
+                "mean_grasps": round(float(np.mean([n.g for n in two])), 2) if two else 0.0,
+                "recovered": bool(two), "best_u": ", ".join(tree.best("u").actions) if tree.best("u") else "(none)",
+            })
+        d1 = pd.DataFrame(rec)
+        _write(d1, out_dir, "d1_two_step_recovery")
+        result["d1_unrescuable"] = len(d1)
+        result["d1_recovered"] = int(d1.recovered.sum())
+        result["d1_mean_two_step_plans"] = round(float(d1.two_step_plans_with_grasp.mean()), 2)
+        rec_only = d1[d1.recovered]
+        result["d1_mean_grasps"] = round(float(rec_only.mean_grasps.mean()), 2) if len(rec_only) else 0.0
+        result["d1_by_object"] = d1.groupby("object").recovered.agg(["sum", "size"]).to_dict("index")
+    (out_dir / "planning.json").write_text(json.dumps(result, indent=1, default=str))
+    (out_dir / "planning.md").write_text(_report_md(result, table2, fig12, exec_rows, d1_unrescuable, out_dir))
+    return result
+
+
+def _report_md(result: dict[str, Any], table2: pd.DataFrame, fig12: pd.DataFrame,
+               exec_rows: list[dict[str, Any]], d1: Sequence[tuple[str, int]], out: Path) -> str:
+    parts = [
+        "# Planning (paper Sec. IV-C, Table II, Figs. 12 and 13)\n",
+        "The ten D2 configurations (each object against the left wall in two orientations) are "
+        "t1..t10 in grid order; the paper's t1..t10 are its own configurations, so plans are "
+        "compared in kind, not one by one.\n",
+        "| quantity | paper | ours |\n|---|---|---|\n"
+        f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | {result['d2_without_one_step_plan']} of 10 |\n"
+        f"| two-step plans (of at most 100) with a predicted grasp | 10 to 30 | "
+        f"{min(result['d2_two_step_plans_with_grasp'])} to {max(result['d2_two_step_plans_with_grasp'])} |\n"
+        + (f"| u-plans that ended in a successful grasp, open-loop | 8 of 10 | {result.get('success_open-loop')} of 10 |\n"
+           f"| ... with re-planning | 9 of 10 (t1 recovered) | {result.get('success_re-plan')} of 10 |\n"
+           if exec_rows else "")
+        + (f"| D1 configurations no single action rescues, recovered by two-step plans | 18 of 18 | "
+           f"{result.get('d1_recovered')} of {result.get('d1_unrescuable')} |\n"
+           f"| two-step plans per recovered configuration (mean) | 7.4 | {result.get('d1_mean_two_step_plans')} |\n"
+           f"| predicted grasps of those plans (mean) | 2.7 | {result.get('d1_mean_grasps')} |\n"
+           if d1 else ""),
+        "\n## Table II: plans chosen by u, g and p\n\n" + _md(table2),
+        "\n## Fig. 12\n\n![Fig. 12](fig12_plans.png)\n\n" + _md(fig12),
+    ]
+    if exec_rows:
+        parts.append("\n## Fig. 13: execution of the u-plans\n\n" + _md(pd.DataFrame(exec_rows)))
+    if d1:
+        parts.append("\n## D1 configurations recovered by two-step plans\n\n"
+                     + (out / "d1_two_step_recovery.md").read_text())
+    return "\n".join(parts)
