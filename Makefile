@@ -2,7 +2,7 @@
 PY ?= python
 WORKERS ?= 0
 SEED ?= 0
-OUT ?= reports
+R ?= reports
 
 .PHONY: install test lint bench reproduce clean
 
@@ -20,11 +20,18 @@ lint:
 bench:
 	$(PY) benchmarks/run.py --out benchmarks/results.json
 
-# The paper's analyses from real simulated physics, end to end (docs/reproduce.md).
+# The paper's analyses from real simulated physics, end to end; writes $(R)/REPORT.md.
+# An interrupted run resumes: collection skips the trials already stored.
 reproduce:
 	toolgrasp collect d1 --out datasets/d1.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect d2 --out datasets/d2.mcap --workers $(WORKERS) --seed $(SEED)
-	toolgrasp evaluate dataset datasets/d1.mcap --out $(OUT)
+	toolgrasp train datasets/d1.mcap --model gp --out models/gp-d1.skops --seed $(SEED)
+	toolgrasp train datasets/d1.mcap --model linear --out models/lr-d1.skops --seed $(SEED)
+	toolgrasp evaluate dataset datasets/d1.mcap --out $(R)/dataset
+	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out $(R)/errors --seed $(SEED)
+	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out $(R)/accuracy --seed $(SEED)
+	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out $(R)/planning --seed $(SEED)
+	toolgrasp report $(R)
 
 clean:
-	rm -rf datasets/*.mcap datasets/*.parts models/*.skops models/*.json $(OUT)/*
+	rm -rf datasets/*.mcap datasets/*.parts models/*.skops models/*.json $(R)/*

@@ -181,6 +181,107 @@ def evaluate_dataset(
     )
 
 
+@evaluate_app.command("errors")
+@_user_errors
+def evaluate_errors(
+    train: Annotated[list[Path], typer.Option("--train", help="Training dataset(s).")],
+    test: Annotated[list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")] = None,
+    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    kinds: Annotated[str, typer.Option("--models", help="Comma-separated model kinds.")] = "gp,linear,et_box",
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+) -> None:
+    """Regression errors as the paper's Figs. 7, 8, 9 (GP vs linear, by action and object)."""
+    from toolgrasp_cli.analysis.regression import run_errors
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ks = tuple(k.strip() for k in kinds.split(",") if k.strip())
+    import json
+
+    res = run_errors(train, test or [], out_dir, kinds=ks, seed=seed, n_jobs=-1)
+    (out_dir / "regression.json").write_text(json.dumps(res, indent=1, default=str))
+    out.print(f"regression errors: {out_dir / 'regression_errors.md'}")
+
+
+@evaluate_app.command("accuracy")
+@_user_errors
+def evaluate_accuracy(
+    train: Annotated[list[Path], typer.Option("--train", help="Training dataset(s).")],
+    test: Annotated[list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")] = None,
+    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    loo: Annotated[bool, typer.Option("--leave-one-object-out", help="Only the leave-one-object-out folds.")] = False,
+    kinds: Annotated[str, typer.Option("--models", help="Comma-separated model kinds.")] = "gp,linear",
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+) -> None:
+    """Grasp-prediction accuracy as the paper's Fig. 10 (moved before cloud vs observed)."""
+    from toolgrasp_cli.analysis.accuracy import run_accuracy
+
+    ks = tuple(k.strip() for k in kinds.split(",") if k.strip())
+    res = run_accuracy(train, test or [], out_dir, config_dir=config_dir, kinds=ks,
+                       leave_one_object_out_only=loo, seed=seed)
+    loo_acc = ", ".join(f"{k} {v:.1%}" for k, v in res["loo_accuracy"].items())
+    out.print(f"leave-one-object-out accuracy: {loo_acc} (paper 89%); {out_dir / 'accuracy.md'}")
+
+
+@evaluate_app.command("plans")
+@_user_errors
+def evaluate_plans(
+    model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
+    d1: Annotated[Path | None, typer.Option("--d1", help="D1 dataset: recover its unrescuable configurations.")] = None,
+    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    execute: Annotated[bool, typer.Option("--execute/--no-execute", help="Execute the u-plans (Fig. 13).")] = True,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+) -> None:
+    """Planning analyses: Table II, Figs. 12 and 13 on D2, and D1's unrescuable configurations."""
+    from toolgrasp_cli.analysis.planning import run_planning_report, unrescuable_configurations
+    from toolgrasp_cli.config import load_config
+    from toolgrasp_cli.execution import Executor
+    from toolgrasp_cli.models import load_model
+
+    cfg = load_config(config_dir)
+    model = load_model(model_path)
+    todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
+    with Executor(cfg, model) as ex:
+        res = run_planning_report(ex, config_dir, out_dir, seed=seed, d1_unrescuable=todo,
+                                  execute=execute)
+    out.print(
+        f"D2: {res['d2_without_one_step_plan']} of 10 without a one-step plan; "
+        + (f"executed u-plans grasped: open-loop {res['success_open-loop']}, re-plan "
+           f"{res['success_re-plan']}; " if execute else "")
+        + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if todo else "")
+        + f"report: {out_dir / 'planning.md'}"
+    )
+
+
+@app.command()
+@_user_errors
+def report(
+    reports: Annotated[Path, typer.Argument(help="The reports directory make reproduce filled.")] = Path("reports"),
+) -> None:
+    """Assemble reports/REPORT.md from the analyses, the paper's numbers beside ours."""
+    from toolgrasp_cli.analysis.report import write_report
+
+    path = write_report(reports)
+    out.print(f"report: {path}")
+
+
+@app.command()
+@_user_errors
+def train(
+    datasets: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
+    model: Annotated[str, typer.Option("--model", help="gp, linear or et_box.")] = "gp",
+    out_path: Annotated[Path, typer.Option("--out", help="Model file (.skops).")] = Path("models/gp.skops"),
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+) -> None:
+    """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
+    from toolgrasp_cli.analysis.regression import run_train
+
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    path = run_train(datasets, model, out_path, seed)
+    out.print(f"{model} model: {path}")
+
+
 @app.command()
 @_user_errors
 def inspect(

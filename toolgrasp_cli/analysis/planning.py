@@ -52,6 +52,26 @@ def _write(df: pd.DataFrame, out: Path, stem: str) -> None:
     (out / f"{stem}.md").write_text(_md(df))
 
 
+def unrescuable_configurations(d1_path: Path, cfg: Config, config_dir: Path) -> list[tuple[str, int]]:
+    """D1 configurations (object, index) that start ungraspable and that no executed action made
+    graspable (paper Sec. IV-C: 18 such configurations, Fig. 5b red)."""
+    from toolgrasp_cli.dataset import load_trials
+
+    df = load_trials(d1_path)
+    grid = load_grid("d1", cfg, config_dir)
+    out: list[tuple[str, int]] = []
+    for (obj, pos, ori), g in df.groupby(["object", "position", "orientation"], sort=False):
+        start = g["graspable"].dropna().astype(bool)
+        if len(start) and start.mean() > 0.5:
+            continue
+        ok = g[g["status"] == "ok"]
+        if ok["graspable_after"].fillna(False).astype(bool).any():
+            continue
+        n_ori = len(grid.layout_of(str(obj)).orientations_deg)
+        out.append((str(obj), int(pos) * n_ori + int(ori)))
+    return out
+
+
 def d2_placements(cfg: Config, config_dir: Path) -> list[Placement]:
     """The ten D2 test configurations t1..t10 (objects in grid order, two orientations each)."""
     grid = load_grid("d2", cfg, config_dir)

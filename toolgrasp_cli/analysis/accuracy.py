@@ -1,0 +1,201 @@
+"""Grasp-prediction accuracy (paper Sec. IV-B2, Fig. 10).
+
+For each held-out trial the *before* cloud is moved rigidly to the state the model predicts after
+the action (Sec. III-G) and the grasp evaluator runs on it; the prediction is right when its
+graspability matches the graspability observed after the real action (``graspable_after``).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from numpy.typing import NDArray  # noqa: E402
+
+from toolgrasp_cli.crossval import (  # noqa: E402
+    Split,
+    cross_validated_predictions,
+    grouped_kfold,
+    leave_one_object_out,
+    predicted_states,
+    train_test,
+)
+from toolgrasp_cli.state import STATE_FIELDS, ObjectState  # noqa: E402
+
+PAPER_LOO_ACCURACY = 0.89
+"""Paper Sec. IV-B2: trained on four objects, tested on the fifth."""
+
+
+def cloud_grasp_predictor(
+    evaluator: Any, clouds: dict[str, NDArray[np.float32]]
+) -> Callable[[pd.DataFrame, NDArray[np.float64]], NDArray[np.bool_]]:
+    """The Fig. 10 hook: move each row's before cloud to its predicted state, count grasps."""
+    from toolgrasp_cli.grasping import move_cloud, moved_state
+
+    def predict(rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
+        out = np.zeros(len(rows), dtype=bool)
+        before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+        for i, (tid, s0, s1) in enumerate(zip(rows["trial_id"], before, states, strict=True)):
+            cloud = clouds.get(str(tid))
+            if cloud is None or len(cloud) == 0 or not np.all(np.isfinite(s1)):
+                continue
+            a, b = ObjectState.from_array(s0), ObjectState.from_array(s1)
+            moved = move_cloud(cloud, a, b)
+            out[i] = evaluator.evaluate(moved, state=moved_state(a, b)).graspable
+        return out
+
+    return predict
+
+
+def _evaluate(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd.DataFrame:
+    rows = cv[cv["predicted"].astype(bool) & cv["graspable_after"].notna()].copy()
+    rows["predicted_graspable"] = predict(rows, predicted_states(rows))
+    rows["observed_graspable"] = rows["graspable_after"].astype(bool)
+    return rows
+
+
+def _summary(rows: pd.DataFrame, combo: str, kind: str) -> dict[str, Any]:
+    p, o = rows["predicted_graspable"].to_numpy(), rows["observed_graspable"].to_numpy()
+    n = len(rows)
+    return {
+        "combination": combo,
+        "kind": kind,
+        "n": n,
+        "accuracy": round(float((p == o).mean()), 4) if n else float("nan"),
+        "tp": int((p & o).sum()),
+        "fp": int((p & ~o).sum()),
+        "fn": int((~p & o).sum()),
+        "tn": int((~p & ~o).sum()),
+        "baseline_same_as_before": round(
+            float((rows["graspable"].astype(bool).to_numpy() == o).mean()), 4
+        ) if n else float("nan"),
+    }
+
+
+def accuracy_from_frames(
+    train: pd.DataFrame,
+    test: pd.DataFrame | None,
+    clouds: dict[str, NDArray[np.float32]],
+    evaluator: Any,
+    out_dir: Path,
+    *,
+    kinds: Sequence[str] = ("gp", "linear"),
+    leave_one_object_out_only: bool = False,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Fig. 10 over train/test combinations; writes PNG, CSV and markdown into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    combos: list[tuple[str, Callable[[], Iterable[Split]]]] = []
+    if not leave_one_object_out_only:
+        combos.append(("train D1 / test D1 (training)", lambda: [("D1", train, train)]))
+        combos.append(("D1 grouped 5-fold CV", lambda: grouped_kfold(train, 5, seed)))
+        if test is not None:
+            combos.append(("train D1 / test D2", lambda: train_test(train, test)))
+    combos.append(("leave one object out (D1)", lambda: leave_one_object_out(train)))
+    predict = cloud_grasp_predictor(evaluator, clouds)
+    rows, details = [], []
+    for combo, splits in combos:
+        for kind in kinds:
+            cv = cross_validated_predictions(kind, splits(), seed)
+            ev = _evaluate(cv, predict)
+            ev["combination"], ev["kind"] = combo, kind
+            details.append(ev)
+            rows.append(_summary(ev, combo, kind))
+    table = pd.DataFrame(rows)
+    table.to_csv(out_dir / "fig10_accuracy.csv", index=False)
+    detail = pd.concat(details, ignore_index=True) if details else pd.DataFrame()
+    keep = ["combination", "kind", "fold", "trial_id", "object", "action", "graspable",
+            "observed_graspable", "predicted_graspable", "confidence"]
+    detail[[c for c in keep if c in detail]].to_csv(out_dir / "fig10_predictions.csv", index=False)
+    _figure(table, out_dir / "fig10_accuracy.png")
+    loo = table[table.combination.str.startswith("leave one object out")]
+    result = {
+        "table": rows,
+        "loo_accuracy": {r.kind: r.accuracy for r in loo.itertuples()},
+        "paper_loo_accuracy": PAPER_LOO_ACCURACY,
+    }
+    (out_dir / "accuracy.json").write_text(json.dumps(result, indent=1))
+    (out_dir / "accuracy.md").write_text(_markdown(table))
+    return result
+
+
+def _figure(table: pd.DataFrame, path: Path) -> None:
+    combos = list(dict.fromkeys(table.combination))
+    kinds = list(dict.fromkeys(table.kind))
+    fig, ax = plt.subplots(figsize=(max(6, 2.4 * len(combos)), 4))
+    x = np.arange(len(combos))
+    width = 0.8 / max(1, len(kinds))
+    for i, k in enumerate(kinds):
+        vals = [float(table[(table.combination == c) & (table.kind == k)].accuracy.iloc[0]) * 100
+                for c in combos]
+        ax.bar(x + (i - (len(kinds) - 1) / 2) * width, vals, width, label=k)
+    ax.axhline(PAPER_LOO_ACCURACY * 100, color="k", ls="--", lw=1, label="paper, leave one object out")
+    ax.set_xticks(x, [c.replace(" / ", "\n") for c in combos], fontsize=8)
+    ax.set_ylabel("grasp-prediction accuracy (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title("Fig. 10: predicted vs observed graspability after the action")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _markdown(table: pd.DataFrame) -> str:
+    lines = [
+        "# Grasp-prediction accuracy (paper Sec. IV-B2, Fig. 10)\n",
+        "The before cloud of each held-out ok trial is moved rigidly to the predicted state and "
+        "the grasp evaluator decides graspability; it is compared with the graspability observed "
+        "after the real action. `baseline` is the accuracy of predicting 'no change' "
+        "(graspable after = graspable before). Paper: 89% leave-one-object-out.\n",
+        "![Fig. 10](fig10_accuracy.png)\n",
+        "| combination | model | n | accuracy | paper | baseline | TP | FP | FN | TN |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in table.itertuples():
+        paper = "89%" if str(r.combination).startswith("leave one object out") else ""
+        lines.append(
+            f"| {r.combination} | {r.kind} | {r.n} | {r.accuracy:.1%} | {paper} | "
+            f"{r.baseline_same_as_before:.1%} | {r.tp} | {r.fp} | {r.fn} | {r.tn} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_accuracy(
+    train_paths: Sequence[Path],
+    test_paths: Sequence[Path],
+    out_dir: Path,
+    *,
+    config_dir: Path = Path("configs"),
+    kinds: Sequence[str] = ("gp", "linear"),
+    leave_one_object_out_only: bool = False,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10."""
+    from toolgrasp_cli.config import load_config
+    from toolgrasp_cli.dataset import load_trials
+    from toolgrasp_cli.dataset.mcap_io import load_clouds
+    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.world.robot import ArmModel
+
+    cfg = load_config(config_dir)
+    train = load_trials(list(train_paths))
+    test = load_trials(list(test_paths)) if test_paths else None
+    clouds: dict[str, NDArray[np.float32]] = {}
+    for p in [*train_paths, *test_paths]:
+        for tid, (before, _after) in load_clouds(p).items():
+            if before is not None:
+                clouds[tid] = before
+    with ArmModel(cfg.world) as arm:
+        evaluator = GraspEvaluator(cfg.world, arm)
+        return accuracy_from_frames(
+            train, test, clouds, evaluator, out_dir, kinds=kinds,
+            leave_one_object_out_only=leave_one_object_out_only, seed=seed,
+        )
