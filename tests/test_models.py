@@ -1,0 +1,408 @@
+"""Per-action models: learning, confidence, errors, determinism and safe persistence."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import skops.io as sio
+from sklearn.base import clone
+from sklearn.gaussian_process import GaussianProcessRegressor
+
+from toolgrasp_cli.config import ACTION_IDS
+from toolgrasp_cli.models import (
+    CONFIDENCE_EPS,
+    ActionModel,
+    ModelError,
+    ModelFileError,
+    _gp_predict,
+    box_frame,
+    effect_errors,
+    effects_from_frame,
+    load_model,
+    model_info,
+    save_model,
+    sidecar_path,
+)
+from toolgrasp_cli.state import STATE_FIELDS, ActionFrame, ObjectState, wrap_half_turn
+
+EffectFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+OBJECT_DIMS = {
+    "book": (0.015, 0.13, 0.21),
+    "pencils": (0.018, 0.05, 0.195),
+    "toy": (0.1, 0.085, 0.135),
+}
+
+
+def make_trials(
+    effect: EffectFn,
+    *,
+    actions: Sequence[str] = ("a1",),
+    n_configs: int = 30,
+    repeats: int = 2,
+    seed: int = 0,
+    noise: float = 0.001,
+    x_range: tuple[float, float] = (0.08, 0.30),
+) -> pd.DataFrame:
+    """A trial table (dataset schema) whose effect is ``effect(states)`` plus Gaussian noise."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    objects = list(OBJECT_DIMS)
+    for c in range(n_configs):
+        obj = objects[c % len(objects)]
+        h, w, d = OBJECT_DIMS[obj]
+        base = np.array(
+            [rng.uniform(*x_range), rng.uniform(-0.12, 0.12), rng.uniform(-1.5, 1.5), h, w, d]
+        )
+        for a in actions:
+            for r in range(repeats):
+                s = base + rng.normal(0, [0.002, 0.002, 0.02, 0.0005, 0.0005, 0.0005])
+                s[2] = wrap_half_turn(s[2])
+                e = effect(s[None, :], rng)[0] + rng.normal(0, noise, 6) * [1, 1, 10, 1, 1, 1]
+                s2 = s + e
+                s2[2] = wrap_half_turn(s2[2])
+                row = {
+                    "trial_id": f"t/{obj}/p{c}/o0/{a}/r{r}",
+                    "dataset": "t",
+                    "object": obj,
+                    "position": c,
+                    "orientation": 0,
+                    "action": a,
+                    "repeat": r,
+                    "status": "ok",
+                    "seed": int(rng.integers(2**31)),
+                    "graspable": False,
+                    "graspable_after": False,
+                    "grasps": 0,
+                    "grasps_after": 0,
+                }
+                for i, f in enumerate(STATE_FIELDS):
+                    row[f] = float(s[i])
+                    row[f"{f}_after"] = float(s2[i])
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def nonlinear(s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    e = np.zeros_like(s)
+    e[:, 0] = 0.03 * np.sin(s[:, 0] * 30.0)
+    e[:, 1] = 0.02 * np.tanh(s[:, 1] * 25.0)
+    return e
+
+
+def linear_effect(s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    e = np.zeros_like(s)
+    e[:, 0] = 0.04 - 0.1 * (s[:, 0] - 0.2)
+    e[:, 1] = -0.2 * s[:, 1]
+    return e
+
+
+def split_by_position(df: pd.DataFrame, n_test: int = 8) -> tuple[pd.DataFrame, pd.DataFrame]:
+    test = df["position"] < n_test
+    return df[~test], df[test]
+
+
+# --------------------------------------------------------------------------- learning
+def test_gp_recovers_nonlinear_effect_better_than_linear() -> None:
+    df = make_trials(nonlinear, n_configs=48)
+    train, test = split_by_position(df, 10)
+    s, e = effects_from_frame(test)
+    err = {
+        kind: effect_errors(e, ActionModel(kind, actions=["a1"]).fit(train).predict("a1", s).effect)
+        for kind in ("gp", "linear")
+    }
+    assert err["gp"][:, 0].mean() < 0.5 * err["linear"][:, 0].mean()
+    assert err["gp"][:, 1].mean() < 0.5 * err["linear"][:, 1].mean()
+    assert err["gp"][:, 0].mean() < 0.004  # 4 mm on a +-30 mm sine
+
+
+def test_linear_recovers_linear_effect() -> None:
+    df = make_trials(linear_effect, n_configs=30, noise=0.0005)
+    train, test = split_by_position(df, 6)
+    s, e = effects_from_frame(test)
+    pred = ActionModel("linear", actions=["a1"]).fit(train).predict("a1", s)
+    assert effect_errors(e, pred.effect)[:, :2].mean() < 0.001
+    np.testing.assert_allclose(
+        pred.effect[:, :2], linear_effect(s, np.random.default_rng())[:, :2], atol=0.0015
+    )
+
+
+@pytest.mark.parametrize("kind", ["linear", "gp", "et_box"])
+def test_theta_effect_is_wrapped(kind: str) -> None:
+    """A rotation of +170 degrees of a box is a rotation of -10 degrees."""
+
+    def turn(s: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        e = np.zeros_like(s)
+        e[:, 2] = np.radians(170.0)
+        return e
+
+    df = make_trials(turn, n_configs=15, noise=0.0)
+    s, e = effects_from_frame(df)
+    np.testing.assert_allclose(np.degrees(e[:, 2]), -10.0, atol=1e-6)
+    pred = ActionModel(kind, actions=["a1"]).fit(df).predict("a1", s[:5])
+    np.testing.assert_allclose(np.degrees(pred.effect[:, 2]), -10.0, atol=0.5)
+    expected = wrap_half_turn(s[:5, 2] + pred.effect[:, 2])
+    np.testing.assert_allclose(pred.state[:, 2], expected)
+    assert np.all(pred.state[:, 2] > -np.pi / 2) and np.all(pred.state[:, 2] <= np.pi / 2)
+
+
+@pytest.mark.parametrize("kind", ["linear", "gp", "et_box"])
+def test_confidence_lower_far_from_training_data(kind: str) -> None:
+    df = make_trials(nonlinear, n_configs=30)
+    model = ActionModel(kind, actions=["a1"]).fit(df)
+    s, _ = effects_from_frame(df)
+    near = model.predict("a1", s[:10]).confidence
+    far_states = s[:10].copy()
+    far_states[:, 0] += 0.6  # 60 cm deeper than any training state
+    far_states[:, 1] -= 0.5
+    far = model.predict("a1", far_states).confidence
+    assert np.all((near > 0) & (near <= 1)) and np.all((far > 0) & (far <= 1))
+    assert far.mean() < near.mean() - 0.1
+    if kind == "gp":
+        assert near.mean() > 0.8 and far.mean() < 0.3
+
+
+def test_prediction_shapes_and_single_state() -> None:
+    df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=10)
+    model = ActionModel("gp", actions="available").fit(df)
+    s, _ = effects_from_frame(df)
+    p = model.predict("a2", s[:7])
+    assert p.effect.shape == p.state.shape == p.output_confidence.shape == p.effect_std.shape
+    assert p.effect.shape == (7, 6) and p.confidence.shape == (7,)
+    assert np.all(p.output_confidence >= CONFIDENCE_EPS) and np.all(p.output_confidence <= 1)
+    np.testing.assert_allclose(p.confidence, np.exp(np.log(p.output_confidence).mean(axis=1)))
+    one = model.predict("a2", s[0])
+    assert one.effect.shape == (6,) and one.confidence.shape == ()
+    np.testing.assert_allclose(one.effect, p.effect[0])
+
+
+# --------------------------------------------------------------------------- exactness of fast paths
+def test_fast_gp_prediction_matches_sklearn() -> None:
+    df = make_trials(nonlinear, n_configs=20)
+    model = ActionModel("gp", actions=["a1"]).fit(df)
+    entry = model.models_["a1"]
+    s, _ = effects_from_frame(df)
+    z = (s[:9] + 0.01 - entry["feature_mean"]) / entry["feature_scale"]
+    for reg in entry["regressors"]:
+        assert isinstance(reg, GaussianProcessRegressor)
+        mean, std = reg.predict(z, return_std=True)
+        m2, latent, total = _gp_predict(reg, z)
+        np.testing.assert_allclose(m2, mean, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(total, std**2, rtol=1e-7, atol=1e-14)
+        assert np.all(latent >= 0) and np.all(latent <= total)
+
+
+def test_fast_forest_and_linear_predictions_match_sklearn() -> None:
+    df = make_trials(nonlinear, n_configs=20)
+    s, _ = effects_from_frame(df)
+    et = ActionModel("et_box", actions=["a1"]).fit(df)
+    entry = et.models_["a1"]
+    feats, yaw = box_frame(s)
+    z = (feats - entry["feature_mean"]) / entry["feature_scale"]
+    ref = np.column_stack([r.predict(z) for r in entry["regressors"]])
+    c, sn = np.cos(yaw), np.sin(yaw)
+    ref_x, ref_y = c * ref[:, 0] - sn * ref[:, 1], sn * ref[:, 0] + c * ref[:, 1]
+    p = et.predict("a1", s)
+    np.testing.assert_allclose(p.effect[:, 0], ref_x, atol=1e-12)
+    np.testing.assert_allclose(p.effect[:, 1], ref_y, atol=1e-12)
+    np.testing.assert_allclose(p.effect[:, 3:], ref[:, 3:], atol=1e-12)
+    lin = ActionModel("linear", actions=["a1"]).fit(df)
+    entry = lin.models_["a1"]
+    z = (s - entry["feature_mean"]) / entry["feature_scale"]
+    ref = np.column_stack([r.predict(z) for r in entry["regressors"]])
+    ref[:, 2] = wrap_half_turn(ref[:, 2])
+    np.testing.assert_allclose(lin.predict("a1", s).effect, ref, atol=1e-12)
+
+
+def test_box_frame_matches_action_frame() -> None:
+    rng = np.random.default_rng(3)
+    states = np.column_stack(
+        [
+            rng.uniform(0, 0.3, 300),
+            rng.uniform(-0.1, 0.1, 300),
+            rng.uniform(-np.pi / 2, np.pi / 2, 300),
+            rng.uniform(0.01, 0.1, 300),
+            rng.uniform(0.02, 0.1, 300),
+            rng.uniform(0.1, 0.2, 300),
+        ]
+    )
+    states[:4, 2] = [np.pi / 4, -np.pi / 4, np.pi / 2, 0.0]
+    feats, _ = box_frame(states)
+    for st, f in zip(states, feats, strict=True):
+        af = ActionFrame.from_state(ObjectState.from_array(st))
+        np.testing.assert_allclose(f, [af.x, af.y, af.yaw, af.ext_x, af.ext_y, af.h], atol=1e-12)
+
+
+# --------------------------------------------------------------------------- contract and errors
+def test_sklearn_contract_and_determinism() -> None:
+    df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=12)
+    m = ActionModel("gp", 7, actions="available", n_restarts_optimizer=2)
+    assert m.get_params()["random_state"] == 7 and not hasattr(m, "models_")
+    assert clone(m).get_params() == m.get_params()
+    m.set_params(kind="et_box")
+    assert m.kind == "et_box"
+    s, _ = effects_from_frame(df)
+    for kind in ("gp", "et_box"):
+        a = ActionModel(kind, 7, actions="available").fit(df)
+        b = ActionModel(kind, 7, actions="available").fit(df.copy())
+        assert a.fit(df) is a
+        for act in a.actions_:
+            pa, pb = a.predict(act, s), b.predict(act, s)
+            np.testing.assert_array_equal(pa.effect, pb.effect)
+            np.testing.assert_array_equal(pa.confidence, pb.confidence)
+    assert a.actions_ == ("a1", "a2") and a.training_scores_["a1"]["mae"].keys() == set(
+        STATE_FIELDS
+    )
+
+
+def test_missing_action_raises_naming_it() -> None:
+    df = make_trials(
+        nonlinear, actions=tuple(a for a in ACTION_IDS if a != "a3"), n_configs=6, repeats=1
+    )
+    with pytest.raises(ModelError, match=r"action a3: no trials"):
+        ActionModel("linear").fit(df)
+    model = ActionModel("linear", actions="available").fit(df)
+    assert "a3" not in model.actions_ and len(model.actions_) == 9
+    with pytest.raises(ModelError, match=r"'a3' is not in this model"):
+        model.predict("a3", np.zeros((1, 6)))
+
+
+def test_too_few_and_only_invalid_trials_raise() -> None:
+    df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=10, repeats=1)
+    few = df[(df["action"] == "a1") | (df["position"] < 3)]
+    with pytest.raises(ModelError, match=r"action a2: only 3 ok trials, at least 5"):
+        ActionModel("gp", actions=["a1", "a2"]).fit(few)
+    bad = df.copy()
+    bad.loc[bad["action"] == "a2", "status"] = "invalid"
+    with pytest.raises(ModelError, match=r"action a2: none of its 10 trials is ok"):
+        ActionModel("gp", actions=["a1", "a2"]).fit(bad)
+    skipping = ActionModel("linear", actions="available").fit(bad)
+    assert skipping.actions_ == ("a1",) and "a2" in skipping.skipped_actions_
+    with pytest.raises(ModelError, match="unknown model kind"):
+        ActionModel("svm").fit(df)
+
+
+# --------------------------------------------------------------------------- persistence
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, ActionModel, pd.DataFrame]:
+    tmp = tmp_path_factory.mktemp("models")
+    df = make_trials(nonlinear, actions=("a1", "a8"), n_configs=10)
+    data = tmp / "d1.mcap"
+    data.write_bytes(b"not really mcap")
+    model = ActionModel("gp", 3, actions="available").fit(df)
+    path = save_model(model, tmp / "m.skops", dataset_paths=[str(data)], extra={"note": "test"})
+    return path, model, df
+
+
+def _copy(saved_path: Path, dest: Path) -> Path:
+    out = dest / saved_path.name
+    out.write_bytes(saved_path.read_bytes())
+    sidecar_path(out).write_text(sidecar_path(saved_path).read_text())
+    return out
+
+
+def _refuses(path: Path, match: str) -> None:
+    with pytest.raises(ModelFileError, match=match) as info:
+        load_model(path)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("kind", ["linear", "gp", "et_box"])
+def test_save_load_round_trip_identical_predictions(kind: str, tmp_path: Path) -> None:
+    df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=8)
+    model = ActionModel(kind, 1, actions="available").fit(df)
+    path = save_model(model, tmp_path / "sub" / f"{kind}.skops")
+    loaded = load_model(path)
+    s, _ = effects_from_frame(df)
+    for a in model.actions_:
+        p, q = model.predict(a, s), loaded.predict(a, s)
+        np.testing.assert_array_equal(p.effect, q.effect)
+        np.testing.assert_array_equal(p.confidence, q.confidence)
+    assert loaded.get_params() == model.get_params()
+    assert not list(tmp_path.glob("sub/.*.tmp"))  # no temporary left behind
+
+
+def test_metadata_records_versions_datasets_and_hash(
+    saved: tuple[Path, ActionModel, pd.DataFrame],
+) -> None:
+    path, _, _ = saved
+    info = model_info(path)
+    assert info["model_sha256_ok"] and info["kind"] == "gp" and info["random_state"] == 3
+    assert info["actions"] == ["a1", "a8"] and info["feature_names"] == list(STATE_FIELDS)
+    assert {"toolgrasp", "scikit-learn", "numpy", "skops"} <= set(info["versions"])
+    assert info["datasets"][0]["name"] == "d1.mcap" and len(info["datasets"][0]["sha256"]) == 64
+    assert set(info["training_scores"]["a1"]) == {"mae", "r2"} and info["extra"] == {"note": "test"}
+
+
+def test_load_refuses_missing_files(
+    saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
+) -> None:
+    _refuses(tmp_path / "nope.skops", "not found")
+    p = _copy(saved[0], tmp_path)
+    sidecar_path(p).unlink()
+    _refuses(p, "metadata .* not found")
+
+
+def test_load_refuses_truncated_and_tampered(
+    saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
+) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "c").mkdir()
+    truncated = _copy(saved[0], tmp_path / "a")
+    truncated.write_bytes(truncated.read_bytes()[:-200])
+    _refuses(truncated, "sha256")
+    tampered = _copy(saved[0], tmp_path / "b")
+    raw = bytearray(tampered.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    tampered.write_bytes(bytes(raw))
+    _refuses(tampered, "tampered")
+    # A corrupted file whose metadata was rewritten to match still fails, as corrupted.
+    corrupt = _copy(saved[0], tmp_path / "c")
+    corrupt.write_bytes(corrupt.read_bytes()[:100])
+    meta = json.loads(sidecar_path(corrupt).read_text())
+    import hashlib
+
+    meta["model_sha256"] = hashlib.sha256(corrupt.read_bytes()).hexdigest()
+    sidecar_path(corrupt).write_text(json.dumps(meta))
+    _refuses(corrupt, "corrupted")
+
+
+def test_load_refuses_other_sklearn_major_and_wrong_actions(
+    saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
+) -> None:
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    other = _copy(saved[0], tmp_path / "a")
+    meta = json.loads(sidecar_path(other).read_text())
+    meta["versions"]["scikit-learn"] = "0.24.2"
+    sidecar_path(other).write_text(json.dumps(meta))
+    _refuses(other, "different major version")
+    wrong = _copy(saved[0], tmp_path / "b")
+    meta = json.loads(sidecar_path(wrong).read_text())
+    meta["actions"] = ["a1", "a8", "a9"]
+    sidecar_path(wrong).write_text(json.dumps(meta))
+    _refuses(wrong, "lists actions a9 that the model does not have")
+
+
+class Payload:
+    """A type no allow list contains."""
+
+
+def test_load_refuses_untrusted_types(
+    saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
+) -> None:
+    model = saved[1]
+    evil = clone(model)
+    evil.__dict__.update(model.__dict__)
+    evil.payload_ = Payload()
+    path = save_model(evil, tmp_path / "evil.skops")  # metadata and hash are consistent
+    assert any("Payload" in t for t in sio.get_untrusted_types(file=path))
+    _refuses(path, "untrusted types: .*Payload")
+    with zipfile.ZipFile(path) as z:  # the file itself is a well-formed skops archive
+        assert "schema.json" in z.namelist()

@@ -1,0 +1,731 @@
+"""Per-action effect models ``e = s' - s = f_a(s)`` (paper Sec. III-F) and their persistence.
+
+One :class:`ActionModel` holds, for every tool action ``a``, one scikit-learn regressor per output
+dimension of the effect ``e`` (the paper treats the outputs as independent), trained on the
+standardized 6-D state. Kinds:
+
+``"linear"``
+    ``LinearRegression`` (ordinary least squares), the paper's LR.
+``"gp"``
+    ``GaussianProcessRegressor`` with ``ConstantKernel * RBF(per-dimension length scales) +
+    WhiteKernel``, ``normalize_y=True``: the paper's GPR.
+``"et_box"``
+    ``ExtraTreesRegressor`` (extremely randomized trees) learned in the box frame the actions are
+    defined in (Sec. III-E, :class:`toolgrasp_cli.state.ActionFrame`): inputs are
+    ``(x, y, yaw, ext_x, ext_y, h)`` of the action frame and the translation outputs ``(dx, dy)``
+    are expressed in that frame, rotated back to the shelf frame after prediction. An action pushes
+    "along the box" whatever its yaw, so its effect is nearly constant in this frame, and the
+    face relabelling at a yaw of 45 degrees (the robot picks a different face as the front) is a
+    split, not a jump a smooth kernel must bridge; trees also follow the thresholds of the physics
+    (tipping over, a side wall stopping the object). Kept because it beats both paper models on
+    held-out data (``docs/models.md``).
+
+Confidence of one prediction, in ``(0, 1]`` (used by the planner, Sec. III-G, as ``p(s_i)``):
+
+* per output ``j``: ``c_j(s) = clip(1 - v_j(s) / Var_train(e_j), eps, 1)`` where ``v_j(s)`` is the
+  model's variance *of the predicted mean* (epistemic, without the observation noise) and
+  ``Var_train(e_j)`` is the variance of that output over the action's training trials;
+
+  - GP: ``v_j`` is the latent posterior variance ``k(s, s) - k_*^T (K + sigma_n^2 I)^{-1} k_*``
+    (Rasmussen & Williams Eq. 2.26), i.e. the predictive variance minus the fitted white noise;
+  - linear: ``v_j = sigma_j^2 * x~^T (X~^T X~)^+ x~`` (the OLS variance of the fitted mean at the
+    standardized input ``x~`` with an intercept; ``sigma_j^2`` the residual variance RSS/(n - rank));
+  - et_box: ``v_j`` is the variance of the per-tree predictions (the disagreement of the randomized
+    trees, which grows away from the training data and where the data disagree).
+
+* the prediction's confidence is the geometric mean over the six outputs,
+  ``p = (prod_j c_j)^(1/6)``, so that it stays on the scale of one output and a plan's confidence
+  ``prod_i p(s_i)`` compares plans of different lengths; ``eps = 1e-3``.
+
+Normalizing by the output's training variance (not by the GP's fitted prior amplitude) makes the
+number unit-free and comparable across actions and outputs, and keeps an output the action never
+changes (pure perception noise, tiny variance) from dragging every prediction of that action to
+``eps``. Near training data ``p`` is close to 1; far from it a GP output falls to ``1 - C_j`` (its
+fitted prior amplitude over the output variance), a linear output falls as the leverage grows, an
+et_box output falls to about one half (trees cannot extrapolate, and say so only partly).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import tempfile
+import warnings
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import solve_triangular
+from sklearn.base import BaseEstimator
+from sklearn.ensemble import ExtraTreesRegressor
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+from sklearn.gaussian_process.kernels import ConstantKernel as Constant
+from sklearn.linear_model import LinearRegression
+
+from toolgrasp_cli.config import ACTION_IDS
+from toolgrasp_cli.state import STATE_FIELDS, THETA_INDEX, apply_difference, state_difference
+from toolgrasp_cli.state import wrap_half_turn as _wrap
+
+__all__ = [
+    "CONFIDENCE_EPS",
+    "KINDS",
+    "MIN_TRIALS",
+    "ActionModel",
+    "ModelError",
+    "ModelFileError",
+    "Prediction",
+    "effects_from_frame",
+    "load_model",
+    "model_info",
+    "save_model",
+]
+
+KINDS: tuple[str, ...] = ("linear", "gp", "et_box")
+"""Model kinds: the paper's two (Sec. III-F) and the box-frame extra-trees (module docstring)."""
+MIN_TRIALS = 5
+"""Fewest ``ok`` trials an action needs to be trained (fewer cannot pin a 6-D regression)."""
+CONFIDENCE_EPS = 1e-3
+"""Lower clip of a per-output confidence, so that a product of confidences never reaches 0."""
+
+AFTER_FIELDS: tuple[str, ...] = tuple(f"{f}_after" for f in STATE_FIELDS)
+BOX_FEATURES: tuple[str, ...] = ("x", "y", "yaw_box", "ext_x", "ext_y", "h")
+BOX_KINDS: frozenset[str] = frozenset({"et_box"})
+"""Kinds learned in the box frame."""
+_FORMAT = "toolgrasp.ActionModel"
+_FORMAT_VERSION = 1
+_ALLOWED_TYPES: frozenset[str] = frozenset(
+    {
+        "toolgrasp_cli.models.ActionModel",
+        "sklearn.gaussian_process.kernels.ConstantKernel",
+        "sklearn.gaussian_process.kernels.RBF",
+        "sklearn.gaussian_process.kernels.WhiteKernel",
+        "sklearn.gaussian_process.kernels.Product",
+        "sklearn.gaussian_process.kernels.Sum",
+        # The node arrays of a fitted decision tree, rebuilt by skops from plain arrays.
+        "sklearn.tree._tree.Tree",
+    }
+)
+"""The only types, beyond those skops trusts by default, that :func:`load_model` accepts."""
+
+
+class ModelError(ValueError):
+    """A model cannot be trained or used as asked (missing action, too few trials, ...)."""
+
+
+class ModelFileError(ValueError):
+    """A model file cannot be loaded safely; the message is one line saying why."""
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted effects of one action on N states (SI units, theta wrapped to (-pi/2, pi/2])."""
+
+    action: str
+    effect: NDArray[np.float64]
+    """``e = s' - s``, (N, 6)."""
+    state: NDArray[np.float64]
+    """``s' = apply_difference(s, e)``, (N, 6)."""
+    confidence: NDArray[np.float64]
+    """Geometric mean of the per-output confidences, (N,), in (0, 1]."""
+    output_confidence: NDArray[np.float64]
+    """Per-output confidences ``c_j``, (N, 6), in [eps, 1]."""
+    effect_std: NDArray[np.float64]
+    """Predictive standard deviation of each output including the observation noise, (N, 6)."""
+
+
+# --------------------------------------------------------------------------- data helpers
+def effects_from_frame(df: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """States ``s`` (N, 6) and wrapped effects ``e = s' - s`` (N, 6) of the rows of a trial table."""
+    s = df.loc[:, list(STATE_FIELDS)].to_numpy(dtype=float)
+    s_after = df.loc[:, list(AFTER_FIELDS)].to_numpy(dtype=float)
+    return s, state_difference(s_after, s)
+
+
+def box_frame(states: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Vectorized :meth:`ActionFrame.from_state`: features ``(x, y, yaw, ext_x, ext_y, h)`` and yaw.
+
+    The box axes are turned by a multiple of 90 degrees so that ``yaw`` is in (-pi/4, pi/4] and the
+    frame's x axis is the one closest to the shelf's +x (Sec. III-E assigns front/left/right so).
+    """
+    yaw = _wrap(states[:, THETA_INDEX])
+    up = yaw > np.pi / 4
+    down = yaw <= -np.pi / 4
+    swap = up | down
+    yaw = np.where(up, yaw - np.pi / 2, np.where(down, yaw + np.pi / 2, yaw))
+    d, w = states[:, 5], states[:, 4]
+    ext_x = np.where(swap, w, d)
+    ext_y = np.where(swap, d, w)
+    feats = np.column_stack([states[:, 0], states[:, 1], yaw, ext_x, ext_y, states[:, 3]])
+    return feats, yaw
+
+
+def _rotate_xy(
+    e: NDArray[np.float64], yaw: NDArray[np.float64], sign: float
+) -> NDArray[np.float64]:
+    """Rotate columns 0, 1 of ``e`` by ``sign * yaw`` (shelf <-> box frame)."""
+    c, s = np.cos(yaw), sign * np.sin(yaw)
+    out = e.copy()
+    out[:, 0] = c * e[:, 0] - s * e[:, 1]
+    out[:, 1] = s * e[:, 0] + c * e[:, 1]
+    return out
+
+
+def _seed(random_state: int, *keys: int) -> int:
+    """An independent, reproducible 32-bit seed per (action, output) from the model's seed."""
+    ss = np.random.SeedSequence([int(random_state) & 0xFFFFFFFF, *keys])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def _gp_kernel(n_features: int) -> Any:
+    """``C * RBF(ARD) + White`` on standardized inputs and normalized outputs (DESIGN Sec. 7).
+
+    Bounds: amplitude 1e-3..1e3 (outputs have unit variance), length scales 0.01..1000 input
+    standard deviations (the upper end switches a dimension off), noise 1e-6..10.
+    """
+    return Constant(1.0, (1e-3, 1e3)) * RBF(
+        np.ones(n_features), length_scale_bounds=(1e-2, 1e3)
+    ) + WhiteKernel(0.1, (1e-6, 1e1))
+
+
+# --------------------------------------------------------------------------- the estimator
+class ActionModel(BaseEstimator):
+    """Per-action, per-output regressors of ``e = s' - s`` (paper Sec. III-F), scikit-learn style.
+
+    Parameters
+    ----------
+    kind: ``"linear"``, ``"gp"`` or ``"et_box"`` (see the module docstring).
+    random_state: seeds the GP optimizer restarts (one derived seed per action and output).
+    actions: ``"all"`` (the ten actions of the paper, each must be trainable), ``"available"``
+        (every action with at least ``min_trials`` ok trials; the others are listed in
+        ``skipped_actions_``) or an explicit sequence of action ids.
+    min_trials: fewest ok trials an action needs.
+    n_restarts_optimizer: GP hyper-parameter optimizer restarts (from seeded random starts).
+    n_estimators: trees per output of an ``et_box`` model.
+    n_jobs: joblib workers over (action, output) fits; the result does not depend on it.
+
+    scikit-learn estimators may not take ``**params`` (``get_params`` reads the signature), so the
+    tunables are explicit keyword arguments.
+    """
+
+    def __init__(
+        self,
+        kind: str = "gp",
+        random_state: int = 0,
+        *,
+        actions: str | Sequence[str] = "all",
+        min_trials: int = MIN_TRIALS,
+        n_restarts_optimizer: int = 1,
+        n_estimators: int = 100,
+        n_jobs: int = 1,
+    ) -> None:
+        self.kind = kind
+        self.random_state = random_state
+        self.actions = actions
+        self.min_trials = min_trials
+        self.n_restarts_optimizer = n_restarts_optimizer
+        self.n_estimators = n_estimators
+        self.n_jobs = n_jobs
+
+    # ---------------------------------------------------------------- fitting
+    def _requested_actions(self, df: pd.DataFrame) -> tuple[list[str], bool]:
+        if isinstance(self.actions, str):
+            if self.actions == "all":
+                return list(ACTION_IDS), True
+            if self.actions == "available":
+                present = set(df["action"].astype(str))
+                return [a for a in ACTION_IDS if a in present], False
+            raise ModelError(
+                f"actions={self.actions!r}: use 'all', 'available' or a list of action ids"
+            )
+        return [str(a) for a in self.actions], True
+
+    def fit(self, X: pd.DataFrame, y: None = None) -> ActionModel:
+        """Train one regressor per action and output on the ``ok`` trials of a trial table ``X``.
+
+        Raises :class:`ModelError` naming the action when a required action has no trials, fewer
+        than ``min_trials`` ok trials, or only unavailable/invalid trials.
+        """
+        if self.kind not in KINDS:
+            raise ModelError(f"unknown model kind {self.kind!r}; choose one of {', '.join(KINDS)}")
+        if not isinstance(X, pd.DataFrame):
+            raise ModelError("ActionModel.fit expects a trial table (pandas DataFrame)")
+        missing = [c for c in ("action", "status", *STATE_FIELDS, *AFTER_FIELDS) if c not in X]
+        if missing:
+            raise ModelError(f"trial table lacks columns {missing}")
+        df = X
+        requested, strict = self._requested_actions(df)
+        action_col = df["action"].astype(str)
+        finite = np.isfinite(df[list(AFTER_FIELDS)].to_numpy(dtype=float)).all(axis=1)
+        ok = df[(df["status"] == "ok").to_numpy() & finite]
+        ok_action = ok["action"].astype(str)
+        trainable: list[str] = []
+        skipped: dict[str, str] = {}
+        for a in requested:
+            n_all = int((action_col == a).sum())
+            n_ok = int((ok_action == a).sum())
+            if n_all == 0:
+                why = (
+                    f"action {a}: no trials in the data (train with actions='available' to skip it)"
+                )
+            elif n_ok == 0:
+                why = f"action {a}: none of its {n_all} trials is ok (all unavailable or invalid)"
+            elif n_ok < self.min_trials:
+                why = f"action {a}: only {n_ok} ok trials, at least {self.min_trials} are needed"
+            else:
+                trainable.append(a)
+                continue
+            if strict:
+                raise ModelError(why)
+            skipped[a] = why
+        if not trainable:
+            raise ModelError(
+                "no action has enough ok trials to train: " + "; ".join(skipped.values())
+            )
+
+        jobs = []
+        prepared: dict[str, dict[str, Any]] = {}
+        for a in trainable:
+            s, e = effects_from_frame(ok[ok_action == a])
+            feats, targets = self._features_targets(s, e)
+            mean = feats.mean(axis=0)
+            scale = feats.std(axis=0)
+            scale = np.where(scale > 1e-12, scale, 1.0)
+            z = (feats - mean) / scale
+            prepared[a] = {"mean": mean, "scale": scale, "z": z, "t": targets, "s": s, "e": e}
+            ai = ACTION_IDS.index(a) if a in ACTION_IDS else zlib.crc32(a.encode())
+            for j in range(targets.shape[1]):
+                jobs.append((a, j, z, targets[:, j], _seed(self.random_state, ai, j)))
+
+        if self.n_jobs == 1 or self.kind == "linear":  # OLS fits take microseconds
+            fitted = [self._fit_one(z, t, seed) for _, _, z, t, seed in jobs]
+        else:
+            from joblib import Parallel, delayed
+
+            fitted = Parallel(n_jobs=self.n_jobs)(
+                delayed(self._fit_one)(z, t, seed) for _, _, z, t, seed in jobs
+            )
+        by_action: dict[str, list[Any]] = {a: [] for a in trainable}
+        for (a, _, _, _, _), reg in zip(jobs, fitted, strict=True):
+            by_action[a].append(reg)
+
+        self.models_: dict[str, dict[str, Any]] = {}
+        for a in trainable:
+            p = prepared[a]
+            entry = {
+                "feature_mean": p["mean"],
+                "feature_scale": p["scale"],
+                "regressors": by_action[a],
+                "target_var": p["t"].var(axis=0),
+                "n_trials": len(p["z"]),
+            }
+            if self.kind == "linear":
+                entry.update(_linear_uncertainty(p["z"], p["t"], by_action[a]))
+            elif self.kind == "et_box":
+                entry["forest"] = _stack_forests(by_action[a])
+            self.models_[a] = entry
+        self.actions_: tuple[str, ...] = tuple(trainable)
+        self.skipped_actions_: dict[str, str] = skipped
+        self.feature_names_: tuple[str, ...] = STATE_FIELDS
+        self.input_features_: tuple[str, ...] = (
+            BOX_FEATURES if self.kind in BOX_KINDS else STATE_FIELDS
+        )
+        self.n_trials_: dict[str, int] = {a: int(self.models_[a]["n_trials"]) for a in trainable}
+        self.training_scores_: dict[str, dict[str, dict[str, float]]] = {
+            a: effect_scores(prepared[a]["e"], self.predict(a, prepared[a]["s"]).effect)
+            for a in trainable
+        }
+        return self
+
+    def _features_targets(
+        self, s: NDArray[np.float64], e: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        if self.kind in BOX_KINDS:
+            feats, yaw = box_frame(s)
+            return feats, _rotate_xy(e, yaw, -1.0)
+        return s.copy(), e.copy()
+
+    def _fit_one(self, z: NDArray[np.float64], t: NDArray[np.float64], seed: int) -> Any:
+        if self.kind == "linear":
+            return LinearRegression().fit(z, t)
+        if self.kind == "et_box":
+            return ExtraTreesRegressor(
+                n_estimators=self.n_estimators, min_samples_leaf=2, random_state=seed
+            ).fit(z, t)
+        gp = GaussianProcessRegressor(
+            kernel=_gp_kernel(z.shape[1]),
+            normalize_y=True,
+            n_restarts_optimizer=self.n_restarts_optimizer,
+            random_state=seed,
+        )
+        with warnings.catch_warnings():
+            # A length scale at its upper bound is ARD switching an input off: expected, not a fault.
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            return gp.fit(z, t)
+
+    # ---------------------------------------------------------------- prediction
+    def predict(self, action: str, states: ArrayLike) -> Prediction:
+        """Predict the effect of ``action`` on ``states`` (N, 6) in one batched call.
+
+        Returns effects, predicted states ``apply_difference(s, e)`` and confidences (module
+        docstring); a single state of shape (6,) gives (6,) arrays and a 0-d confidence. Raises
+        :class:`ModelError` for an action the model was not trained on.
+        """
+        models = getattr(self, "models_", None)
+        if models is None:
+            raise ModelError("this ActionModel is not fitted yet: call fit(trials) first")
+        if action not in models:
+            raise ModelError(
+                f"action {action!r} is not in this model (trained: {', '.join(self.actions_)})"
+            )
+        s = np.asarray(states, dtype=float)
+        single = s.ndim == 1
+        s = np.atleast_2d(s)
+        if s.shape[1] != len(STATE_FIELDS):
+            raise ModelError(f"states must have shape (N, 6) ordered {STATE_FIELDS}, got {s.shape}")
+        m = models[action]
+        if self.kind in BOX_KINDS:
+            feats, yaw = box_frame(s)
+        else:
+            feats, yaw = s, None
+        z = (feats - m["feature_mean"]) / m["feature_scale"]
+        n_out = len(m["regressors"])
+        mean = np.empty((len(s), n_out))
+        latent_var = np.empty((len(s), n_out))
+        pred_var = np.empty((len(s), n_out))
+        if self.kind == "linear":
+            zi = np.column_stack([np.ones(len(z)), z])
+            lev = np.einsum("ij,jk,ik->i", zi, m["xtx_pinv"], zi)
+            mean[:] = zi @ m["coef"]  # == LinearRegression.predict, without per-call validation
+            latent_var[:] = lev[:, None] * m["residual_var"][None, :]
+            pred_var[:] = latent_var + m["residual_var"][None, :]
+        elif self.kind == "et_box":
+            mean, latent_var, pred_var = _forest_predict(m["forest"], z, n_out)
+        else:
+            for j, reg in enumerate(m["regressors"]):
+                mean[:, j], latent_var[:, j], pred_var[:, j] = _gp_predict(reg, z)
+        tv = m["target_var"]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(tv > 1e-24, latent_var / tv, 0.0)
+        c = np.clip(1.0 - ratio, CONFIDENCE_EPS, 1.0)
+        conf = np.exp(np.mean(np.log(c), axis=1))
+        if yaw is not None:  # box-frame translations back to the shelf frame
+            mean = _rotate_xy(mean, yaw, 1.0)
+            cy, sy = np.cos(yaw) ** 2, np.sin(yaw) ** 2
+            vx, vy = pred_var[:, 0].copy(), pred_var[:, 1].copy()
+            pred_var[:, 0], pred_var[:, 1] = cy * vx + sy * vy, sy * vx + cy * vy
+        mean[:, THETA_INDEX] = _wrap(mean[:, THETA_INDEX])
+        state = apply_difference(s, mean)
+        std = np.sqrt(np.maximum(pred_var, 0.0))
+        if single:
+            return Prediction(action, mean[0], state[0], np.asarray(conf[0]), c[0], std[0])
+        return Prediction(action, mean, state, conf, c, std)
+
+
+def _gp_predict(
+    gp: GaussianProcessRegressor, z: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean, latent variance and predictive variance of a fitted ``C * RBF + White`` GP.
+
+    The same algebra as ``GaussianProcessRegressor.predict(return_std=True)`` (Rasmussen &
+    Williams Alg. 2.1) written out for our kernel, so that the white-noise part can be separated
+    from the latent variance and a batch costs a few small matrix products (the planner calls this
+    for every node). ``tests/test_models.py`` checks it against ``predict``.
+    """
+    k = gp.kernel_
+    amp = float(k.k1.k1.constant_value)
+    ls = np.asarray(k.k1.k2.length_scale, dtype=float)
+    noise = float(k.k2.noise_level)
+    xt = gp.X_train_ / ls
+    xs = z / ls
+    d2 = (xs**2).sum(1)[:, None] + (xt**2).sum(1)[None, :] - 2.0 * xs @ xt.T
+    kstar = amp * np.exp(-0.5 * np.maximum(d2, 0.0))
+    y_mean = np.asarray(gp._y_train_mean, dtype=float).reshape(())
+    y_std = np.asarray(gp._y_train_std, dtype=float).reshape(())
+    mean = (kstar @ gp.alpha_).reshape(-1) * y_std + y_mean
+    v = solve_triangular(gp.L_, kstar.T, lower=True, check_finite=False)
+    latent = np.maximum(amp - np.einsum("ij,ij->j", v, v), 0.0)
+    return mean, latent * y_std**2, (latent + noise) * y_std**2
+
+
+def _stack_forests(forests: Sequence[ExtraTreesRegressor]) -> dict[str, Any]:
+    """All trees of an action's per-output forests as flat node arrays, for one joint traversal.
+
+    ``children[2 i + go]`` is node ``i``'s left (``go = 0``) or right child, offset into the flat
+    arrays; a leaf's children are the leaf itself, so a traversal can run a fixed number of steps.
+    ``noise`` is a leaf's within-node target variance with the small-sample correction n / (n - 1).
+    """
+    trees = [est.tree_ for forest in forests for est in forest.estimators_]
+    sizes = np.array([t.node_count for t in trees])
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    children = []
+    for t, off in zip(trees, offsets, strict=True):
+        own = np.arange(t.node_count) + off
+        left = np.where(t.children_left >= 0, t.children_left + off, own)
+        right = np.where(t.children_right >= 0, t.children_right + off, own)
+        children.append(np.column_stack([left, right]).ravel())
+    n = np.concatenate([t.weighted_n_node_samples for t in trees])
+    impurity = np.concatenate([t.impurity for t in trees])
+    return {
+        "roots": offsets.astype(np.int64),
+        "children": np.concatenate(children).astype(np.int64),
+        "feature": np.concatenate([np.maximum(t.feature, 0) for t in trees]).astype(np.int64),
+        "threshold": np.concatenate([t.threshold for t in trees]),
+        "value": np.concatenate([t.value[:, 0, 0] for t in trees]),
+        "noise": impurity * n / np.maximum(n - 1.0, 1.0),
+        "depth": int(max(t.max_depth for t in trees)),
+    }
+
+
+def _forest_predict(
+    forest: Mapping[str, Any], z: NDArray[np.float64], n_out: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean, across-tree variance and predictive variance of stacked forests, all outputs at once.
+
+    The mean equals ``ExtraTreesRegressor.predict`` (the average of the trees' leaf values);
+    ``tests/test_models.py`` checks it. The predictive variance adds the mean leaf noise.
+    """
+    children, feature, threshold = forest["children"], forest["feature"], forest["threshold"]
+    zf = np.ascontiguousarray(z).ravel()
+    node = np.broadcast_to(forest["roots"], (len(z), len(forest["roots"]))).copy()
+    row = (np.arange(len(z)) * z.shape[1])[:, None]
+    for _ in range(forest["depth"]):  # sklearn sends x[f] <= threshold to the left child
+        go = zf[row + feature[node]] > threshold[node]
+        node = children[2 * node + go]
+    vals = forest["value"][node].reshape(len(z), n_out, -1)
+    noise = forest["noise"][node].reshape(len(z), n_out, -1).mean(axis=2)
+    var = vals.var(axis=2)
+    return vals.mean(axis=2), var, var + noise
+
+
+def _linear_uncertainty(
+    z: NDArray[np.float64], t: NDArray[np.float64], regs: Sequence[LinearRegression]
+) -> dict[str, NDArray[np.float64]]:
+    """OLS pieces for the variance of the fitted mean: ``(X~^T X~)^+`` and residual variances."""
+    zi = np.column_stack([np.ones(len(z)), z])
+    rank = int(np.linalg.matrix_rank(zi))
+    resid = t - np.column_stack([r.predict(z) for r in regs])
+    dof = max(len(z) - rank, 1)
+    coef = np.vstack([[r.intercept_ for r in regs], np.column_stack([r.coef_ for r in regs])])
+    return {
+        "xtx_pinv": np.linalg.pinv(zi.T @ zi),
+        "residual_var": (resid**2).sum(0) / dof,
+        "coef": coef,
+    }
+
+
+def effect_errors(true_e: ArrayLike, pred_e: ArrayLike) -> NDArray[np.float64]:
+    """Absolute errors per output (N, 6), theta errors wrapped to [0, pi/2]."""
+    err = np.asarray(pred_e, dtype=float) - np.asarray(true_e, dtype=float)
+    err[..., THETA_INDEX] = _wrap(err[..., THETA_INDEX])
+    return np.abs(err)
+
+
+def effect_scores(true_e: ArrayLike, pred_e: ArrayLike) -> dict[str, dict[str, float]]:
+    """Per-output mean absolute error (SI) and R^2 (theta residual wrapped)."""
+    t = np.asarray(true_e, dtype=float)
+    err = effect_errors(t, pred_e)
+    var = t.var(axis=0)
+    mse = (err**2).mean(axis=0)
+    r2 = np.where(var > 1e-24, 1.0 - mse / np.where(var > 1e-24, var, 1.0), np.nan)
+    return {
+        "mae": {f: float(v) for f, v in zip(STATE_FIELDS, err.mean(axis=0), strict=True)},
+        "r2": {f: float(v) for f, v in zip(STATE_FIELDS, r2, strict=True)},
+    }
+
+
+# --------------------------------------------------------------------------- persistence
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _versions() -> dict[str, str]:
+    import numpy
+    import sklearn
+    import skops
+
+    from toolgrasp_cli import __version__
+
+    return {
+        "toolgrasp": __version__,
+        "scikit-learn": sklearn.__version__,
+        "numpy": numpy.__version__,
+        "skops": skops.__version__,
+        "python": platform.python_version(),
+    }
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def sidecar_path(path: str | os.PathLike[str]) -> Path:
+    """Where :func:`save_model` puts the metadata of ``path``: ``<path>.json``."""
+    p = Path(path)
+    return p.with_name(p.name + ".json")
+
+
+def _atomic_write(path: Path, write: Any) -> None:
+    """Write through a temporary file in the same directory, then rename (never half-written)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_model(
+    model: ActionModel,
+    path: str | os.PathLike[str],
+    *,
+    dataset_paths: Sequence[str | os.PathLike[str]] = (),
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a fitted model with skops and its metadata to ``<path>.json``; returns ``path``.
+
+    The metadata records the library versions, the training datasets (name and sha256), the
+    actions, features, kind, seed, training scores, creation time and the sha256 of the model file,
+    so :func:`load_model` can detect tampering or a version mismatch.
+    """
+    import skops.io as sio
+
+    if not hasattr(model, "models_"):
+        raise ModelError("save_model needs a fitted ActionModel")
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out, lambda tmp: sio.dump(model, tmp))
+    datasets = []
+    for d in dataset_paths:
+        dp = Path(d)
+        datasets.append(
+            {"name": dp.name, "path": str(dp), "sha256": _sha256(dp) if dp.is_file() else None}
+        )
+    meta = {
+        "format": _FORMAT,
+        "format_version": _FORMAT_VERSION,
+        "model_file": out.name,
+        "model_sha256": _sha256(out),
+        "versions": _versions(),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "kind": model.kind,
+        "random_state": model.random_state,
+        "params": model.get_params(),
+        "actions": list(model.actions_),
+        "skipped_actions": model.skipped_actions_,
+        "feature_names": list(model.feature_names_),
+        "input_features": list(model.input_features_),
+        "n_trials": model.n_trials_,
+        "training_scores": model.training_scores_,
+        "datasets": datasets,
+        "extra": dict(extra or {}),
+    }
+    text = json.dumps(_json_safe(meta), indent=2, sort_keys=False, allow_nan=False)
+    _atomic_write(sidecar_path(out), lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+    return out
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+
+
+def _read_meta(path: Path) -> dict[str, Any]:
+    side = sidecar_path(path)
+    if not side.is_file():
+        raise ModelFileError(f"metadata {side} not found: a model is saved with its metadata")
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"metadata {side} is unreadable ({_one_line(exc)})") from None
+    if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
+        raise ModelFileError(f"metadata {side} is not a {_FORMAT} record")
+    return meta
+
+
+def model_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The metadata of a saved model (for ``toolgrasp inspect``), plus whether its hash matches.
+
+    Does not load the model. Raises :class:`ModelFileError` if the file or its metadata is missing.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ModelFileError(f"model file {p} not found")
+    meta = _read_meta(p)
+    meta["sidecar"] = str(sidecar_path(p))
+    meta["model_sha256_ok"] = _sha256(p) == meta.get("model_sha256")
+    return meta
+
+
+def load_model(path: str | os.PathLike[str]) -> ActionModel:
+    """Load a model saved by :func:`save_model`, refusing anything unsafe or inconsistent.
+
+    Checks, in order: the file and its metadata exist; the scikit-learn major version matches the
+    recorded one; the file's sha256 matches the metadata (tampered or truncated files); the file
+    contains only types skops trusts plus an explicit allow list (``_ALLOWED_TYPES``); the loaded
+    object is an :class:`ActionModel` with exactly the recorded actions. Any failure raises
+    :class:`ModelFileError` with a one-line message.
+    """
+    import sklearn
+    import skops.io as sio
+
+    p = Path(path)
+    if not p.is_file():
+        raise ModelFileError(f"model file {p} not found")
+    meta = _read_meta(p)
+    recorded = str(meta.get("versions", {}).get("scikit-learn", ""))
+    if recorded.split(".")[0] != sklearn.__version__.split(".")[0]:
+        raise ModelFileError(
+            f"model {p} was saved with scikit-learn {recorded or '?'}, this is "
+            f"{sklearn.__version__} (different major version): retrain it with `toolgrasp train`"
+        )
+    if _sha256(p) != meta.get("model_sha256"):
+        raise ModelFileError(
+            f"model file {p} does not match the sha256 in its metadata (tampered or truncated): "
+            "restore or retrain it"
+        )
+    try:
+        types = sio.get_untrusted_types(file=p)
+    except Exception as exc:
+        raise ModelFileError(f"model file {p} is corrupted ({_one_line(exc)})") from None
+    untrusted = sorted(set(types) - _ALLOWED_TYPES)
+    if untrusted:
+        raise ModelFileError(f"model file {p} contains untrusted types: {', '.join(untrusted)}")
+    try:
+        model = sio.load(p, trusted=sorted(types))
+    except Exception as exc:
+        raise ModelFileError(f"model file {p} cannot be loaded ({_one_line(exc)})") from None
+    if not isinstance(model, ActionModel) or not hasattr(model, "models_"):
+        raise ModelFileError(f"model file {p} does not hold a fitted ActionModel")
+    listed = [str(a) for a in meta.get("actions", [])]
+    extra_listed = sorted(set(listed) - set(model.actions_))
+    if extra_listed or len(listed) != len(model.actions_):
+        raise ModelFileError(
+            f"metadata of {p} lists actions {', '.join(extra_listed) or listed} that the model "
+            f"does not have (model: {', '.join(model.actions_)})"
+        )
+    return model
