@@ -2,8 +2,8 @@
 
 Targets (2 cores): GP training on D1 under 10 s; 111 predictions with confidences (the planner's
 depth-2 tree: 1 root state x 10 actions, then 10 children x 10 actions) under 20 ms. Uses
-``datasets/d1.mcap`` when it loads with all ten actions trainable, else the synthetic D1 of
-:func:`toolgrasp_cli.crossval.synthetic_trials` (``real_data`` says which).
+``datasets/d1.mcap`` (``make reproduce`` collects it), collecting D1 into a temporary file first
+when it is missing or unreadable.
 
 Run alone: ``python benchmarks/bench_models.py`` (or ``make bench``).
 """
@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,24 +23,30 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _d1() -> tuple[pd.DataFrame, bool]:
-    from toolgrasp_cli.crossval import synthetic_trials
-    from toolgrasp_cli.models import ActionModel
+    import tempfile
+
+    from toolgrasp_cli.collect import collect
+    from toolgrasp_cli.dataset import load_trials
+    from toolgrasp_cli.dataset.mcap_io import DatasetError
 
     path = ROOT / "datasets" / "d1.mcap"
     if path.is_file():
         try:
-            from toolgrasp_cli.dataset import load_trials
-
-            df = load_trials(path)
-            ActionModel("linear").fit(df)  # all ten actions trainable?
-            return df, True
-        except Exception:  # unreadable, unfinished or incomplete: fall back to synthetic data
+            return load_trials(path), True
+        except DatasetError:
             pass
-    return synthetic_trials("d1", seed=0), False
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "d1.mcap"
+        collect("d1", out, config_dir=ROOT / "configs", workers=2)
+        return load_trials(out), True
 
 
 def _best_of(fn: Callable[[], object], repeat: int) -> float:
-    """Best wall time of ``repeat`` calls (seconds): the least disturbed by other processes."""
+    """Best wall time of ``repeat`` calls (seconds): the least disturbed by other processes.
+
+    Training times are best of two: on a shared 2-core machine a single GP fit of D1 was measured
+    anywhere from 3.6 s to 47 s depending on what else ran.
+    """
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -61,9 +68,8 @@ def run() -> dict[str, float]:
     out: dict[str, float] = {"real_data": float(real), "trials": float(len(df))}
     out["ok_trials"] = float(len(ok))
     for kind in ("gp", "linear", "et_box"):
-        t0 = time.perf_counter()
-        model = ActionModel(kind, 0).fit(df)
-        out[f"{kind}_train_s"] = round(time.perf_counter() - t0, 3)
+        model = ActionModel(kind, 0)
+        out[f"{kind}_train_s"] = round(_best_of(partial(model.fit, df), 2), 3)
         acts = model.actions_
 
         def tree(m: ActionModel = model, acts: tuple[str, ...] = acts) -> None:
@@ -82,9 +88,8 @@ def run() -> dict[str, float]:
         out[f"{kind}_plan_tree_110_ms"] = round(1e3 * _best_of(tree, 20), 2)
         out[f"{kind}_predict_111_one_action_ms"] = round(1e3 * _best_of(one, 20), 2)
         out[f"{kind}_predict_111_ten_actions_ms"] = round(1e3 * _best_of(ten, 10), 2)
-    t0 = time.perf_counter()
-    ActionModel("gp", 0, n_jobs=2).fit(df)
-    out["gp_train_2_jobs_s"] = round(time.perf_counter() - t0, 3)
+    two = ActionModel("gp", 0, n_jobs=2)
+    out["gp_train_2_jobs_s"] = round(_best_of(partial(two.fit, df), 2), 3)
     out["target_gp_train_s"] = 10.0
     out["target_predict_111_ms"] = 20.0
     return out

@@ -24,3 +24,21 @@ def world(cfg: Config) -> Iterator[object]:
 
     with World(cfg) as w:
         yield w
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real (simulated) dataset: D1's book, pencils and crayons with every action (360 trials
+    would be slow; the front and back-centre positions, 180 trials, about 20 s on one core)."""
+    from toolgrasp_cli.collect import collect
+
+    out = tmp_path_factory.mktemp("data") / "small.mcap"
+    grid = tmp_path_factory.mktemp("grid") / "small.toml"
+    text = (CONFIGS / "datasets" / "d1.toml").read_text()
+    text = text.replace('name = "d1"', 'name = "small"').replace(
+        "positions = [[0.10, 0.0], [0.24, 0.0], [0.17, 0.06], [0.17, -0.06]]",
+        "positions = [[0.10, 0.0], [0.24, 0.0]]",
+    )
+    grid.write_text(text)
+    collect(str(grid), out, config_dir=CONFIGS, workers=1, objects=["book", "pencils", "crayons"])
+    return out

@@ -25,11 +25,12 @@ from toolgrasp_cli.crossval import (
     leave_one_object_out,
     per_object,
     predicted_states,
-    synthetic_trials,
     train_test,
 )
 from toolgrasp_cli.models import load_model, model_info
 from toolgrasp_cli.state import STATE_FIELDS
+
+from .synthetic import synthetic_trials
 
 SCHEMA = [
     "trial_id", "dataset", "object", "position", "orientation", "action", "repeat", "status",

@@ -185,9 +185,13 @@ def evaluate_dataset(
 @_user_errors
 def evaluate_errors(
     train: Annotated[list[Path], typer.Option("--train", help="Training dataset(s).")],
-    test: Annotated[list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")] = None,
+    test: Annotated[
+        list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")
+    ] = None,
     out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
-    kinds: Annotated[str, typer.Option("--models", help="Comma-separated model kinds.")] = "gp,linear,et_box",
+    kinds: Annotated[
+        str, typer.Option("--models", help="Comma-separated model kinds.")
+    ] = "gp,linear,et_box",
     seed: Annotated[int, typer.Option("--seed")] = 0,
 ) -> None:
     """Regression errors as the paper's Figs. 7, 8, 9 (GP vs linear, by action and object)."""
@@ -206,10 +210,16 @@ def evaluate_errors(
 @_user_errors
 def evaluate_accuracy(
     train: Annotated[list[Path], typer.Option("--train", help="Training dataset(s).")],
-    test: Annotated[list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")] = None,
+    test: Annotated[
+        list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")
+    ] = None,
     out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
-    loo: Annotated[bool, typer.Option("--leave-one-object-out", help="Only the leave-one-object-out folds.")] = False,
-    kinds: Annotated[str, typer.Option("--models", help="Comma-separated model kinds.")] = "gp,linear",
+    loo: Annotated[
+        bool, typer.Option("--leave-one-object-out", help="Only the leave-one-object-out folds.")
+    ] = False,
+    kinds: Annotated[
+        str, typer.Option("--models", help="Comma-separated model kinds.")
+    ] = "gp,linear",
     seed: Annotated[int, typer.Option("--seed")] = 0,
     config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
 ) -> None:
@@ -217,8 +227,15 @@ def evaluate_accuracy(
     from toolgrasp_cli.analysis.accuracy import run_accuracy
 
     ks = tuple(k.strip() for k in kinds.split(",") if k.strip())
-    res = run_accuracy(train, test or [], out_dir, config_dir=config_dir, kinds=ks,
-                       leave_one_object_out_only=loo, seed=seed)
+    res = run_accuracy(
+        train,
+        test or [],
+        out_dir,
+        config_dir=config_dir,
+        kinds=ks,
+        leave_one_object_out_only=loo,
+        seed=seed,
+    )
     loo_acc = ", ".join(f"{k} {v:.1%}" for k, v in res["loo_accuracy"].items())
     out.print(f"leave-one-object-out accuracy: {loo_acc} (paper 89%); {out_dir / 'accuracy.md'}")
 
@@ -227,9 +244,14 @@ def evaluate_accuracy(
 @_user_errors
 def evaluate_plans(
     model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
-    d1: Annotated[Path | None, typer.Option("--d1", help="D1 dataset: recover its unrescuable configurations.")] = None,
+    d1: Annotated[
+        Path | None,
+        typer.Option("--d1", help="D1 dataset: recover its unrescuable configurations."),
+    ] = None,
     out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
-    execute: Annotated[bool, typer.Option("--execute/--no-execute", help="Execute the u-plans (Fig. 13).")] = True,
+    execute: Annotated[
+        bool, typer.Option("--execute/--no-execute", help="Execute the u-plans (Fig. 13).")
+    ] = True,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
 ) -> None:
@@ -243,12 +265,17 @@ def evaluate_plans(
     model = load_model(model_path)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
     with Executor(cfg, model) as ex:
-        res = run_planning_report(ex, config_dir, out_dir, seed=seed, d1_unrescuable=todo,
-                                  execute=execute)
+        res = run_planning_report(
+            ex, config_dir, out_dir, seed=seed, d1_unrescuable=todo, execute=execute
+        )
     out.print(
         f"D2: {res['d2_without_one_step_plan']} of 10 without a one-step plan; "
-        + (f"executed u-plans grasped: open-loop {res['success_open-loop']}, re-plan "
-           f"{res['success_re-plan']}; " if execute else "")
+        + (
+            f"executed u-plans grasped: open-loop {res['success_open-loop']}, re-plan "
+            f"{res['success_re-plan']}; "
+            if execute
+            else ""
+        )
         + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if todo else "")
         + f"report: {out_dir / 'planning.md'}"
     )
@@ -257,7 +284,9 @@ def evaluate_plans(
 @app.command()
 @_user_errors
 def report(
-    reports: Annotated[Path, typer.Argument(help="The reports directory make reproduce filled.")] = Path("reports"),
+    reports: Annotated[
+        Path, typer.Argument(help="The reports directory make reproduce filled.")
+    ] = Path("reports"),
 ) -> None:
     """Assemble reports/REPORT.md from the analyses, the paper's numbers beside ours."""
     from toolgrasp_cli.analysis.report import write_report
@@ -271,7 +300,9 @@ def report(
 def train(
     datasets: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
     model: Annotated[str, typer.Option("--model", help="gp, linear or et_box.")] = "gp",
-    out_path: Annotated[Path, typer.Option("--out", help="Model file (.skops).")] = Path("models/gp.skops"),
+    out_path: Annotated[Path, typer.Option("--out", help="Model file (.skops).")] = Path(
+        "models/gp.skops"
+    ),
     seed: Annotated[int, typer.Option("--seed")] = 0,
 ) -> None:
     """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
@@ -373,7 +404,7 @@ def plan(
             f"h={s.h * 1000:.0f} w={s.w * 1000:.0f} d={s.d * 1000:.0f} mm; "
             f"{len(tree.nodes)} nodes, g(now)={tree.nodes[0].g}, {tree.timings['total_s']:.2f} s"
         )
-        best = tree.best(metric)  # type: ignore[arg-type]
+        best = tree.best(metric)
         if best is None:
             partial = tree.best_partial()
             out.print(
@@ -389,11 +420,11 @@ def plan(
             table = Table(title=f"plans by {metric} (best first)")
             for col in ("plan", "p", "g", "u"):
                 table.add_column(col, justify="right" if col != "plan" else "left")
-            for n in tree.ranked(metric, 6):  # type: ignore[arg-type]
+            for n in tree.ranked(metric, 6):
                 table.add_row(", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}")
             out.print(table)
         if execute:
-            run = ex.run(pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed)  # type: ignore[arg-type]
+            run = ex.run(pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed)
             steps = " -> ".join(s.action for s in run.steps) or "(none)"
             out.print(f"executed: {steps}; {run.outcome}")
             if log:

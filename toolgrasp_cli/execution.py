@@ -17,6 +17,7 @@ import numpy as np
 from toolgrasp_cli.config import Config, ConfigError, GridConfig, Layout, Variation
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.grasp_check import execute_best_grasp
+from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.planning import Metric, Planner, PlanTree
 from toolgrasp_cli.trials import TrialRunner, TrialSpec, trial_seed
 from toolgrasp_cli.world.client import PhysicsBlowup
@@ -34,7 +35,7 @@ class Placement:
     y: float | str
     yaw: float
     label: str
-    variation: Variation = Variation()
+    variation: Variation = field(default_factory=Variation)
 
 
 def placement_from_grid(cfg: Config, grid: GridConfig, obj: str, index: int) -> Placement:
@@ -162,7 +163,7 @@ class Executor:
         r.world.settle()
         self._rng = rng
 
-    def _observe(self, k: int):  # type: ignore[no-untyped-def]
+    def _observe(self, k: int) -> Perception:
         noise = self._rng if self.runner.grid.variation.depth_noise else None
         return self.runner._perceive(noise, k)
 
@@ -238,10 +239,14 @@ class Executor:
             ex.outcome = "graspable"
         return ex
 
-    def _act(self, ex: Execution, step: Step, per, action: str, seed: int, k: int):  # type: ignore[no-untyped-def]
+    def _act(
+        self, ex: Execution, step: Step, per: Perception, action: str, seed: int, k: int
+    ) -> Perception:
         r = self.runner
-        path = r.paths.path(action, per.state)
-        reach = self.planner.available(action, per.state.as_array())
+        state = per.state
+        assert state is not None  # the loop only acts on a perceived object
+        path = r.paths.path(action, state)
+        reach = self.planner.available(action, state.as_array())
         rec = TrialRecord(
             trial_id=f"plan/{ex.label}/{'replan' if ex.replan else 'open'}/s{k}/{action}",
             dataset="plan",
@@ -253,7 +258,7 @@ class Executor:
             seed=seed,
             status="ok",
             index=k,
-            state=per.state.to_dict(),
+            state=state.to_dict(),
             tool_path=[p.as_list() for p in path],
             config_digest=r.digest,
             cloud=per.cloud,

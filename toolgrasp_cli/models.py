@@ -71,6 +71,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, WhiteKernel
 from sklearn.gaussian_process.kernels import ConstantKernel as Constant
 from sklearn.linear_model import LinearRegression
+from threadpoolctl import threadpool_limits
 
 from toolgrasp_cli.config import ACTION_IDS
 from toolgrasp_cli.state import STATE_FIELDS, THETA_INDEX, apply_difference, state_difference
@@ -307,7 +308,9 @@ class ActionModel(BaseEstimator):
                 jobs.append((a, j, z, targets[:, j], _seed(self.random_state, ai, j)))
 
         if self.n_jobs == 1 or self.kind == "linear":  # OLS fits take microseconds
-            fitted = [self._fit_one(z, t, seed) for _, _, z, t, seed in jobs]
+            # Matrices of a few dozen rows: threaded BLAS only adds contention (REFERENCE.md).
+            with threadpool_limits(1):
+                fitted = [self._fit_one(z, t, seed) for _, _, z, t, seed in jobs]
         else:
             from joblib import Parallel, delayed
 

@@ -15,12 +15,12 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from numpy.typing import NDArray  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
 
-from toolgrasp_cli.crossval import (  # noqa: E402
+from toolgrasp_cli.crossval import (
     Split,
     cross_validated_predictions,
     grouped_kfold,
@@ -28,7 +28,7 @@ from toolgrasp_cli.crossval import (  # noqa: E402
     predicted_states,
     train_test,
 )
-from toolgrasp_cli.state import STATE_FIELDS, ObjectState  # noqa: E402
+from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 PAPER_LOO_ACCURACY = 0.89
 """Paper Sec. IV-B2: trained on four objects, tested on the fifth."""
@@ -76,7 +76,9 @@ def _summary(rows: pd.DataFrame, combo: str, kind: str) -> dict[str, Any]:
         "tn": int((~p & ~o).sum()),
         "baseline_same_as_before": round(
             float((rows["graspable"].astype(bool).to_numpy() == o).mean()), 4
-        ) if n else float("nan"),
+        )
+        if n
+        else float("nan"),
     }
 
 
@@ -112,8 +114,18 @@ def accuracy_from_frames(
     table = pd.DataFrame(rows)
     table.to_csv(out_dir / "fig10_accuracy.csv", index=False)
     detail = pd.concat(details, ignore_index=True) if details else pd.DataFrame()
-    keep = ["combination", "kind", "fold", "trial_id", "object", "action", "graspable",
-            "observed_graspable", "predicted_graspable", "confidence"]
+    keep = [
+        "combination",
+        "kind",
+        "fold",
+        "trial_id",
+        "object",
+        "action",
+        "graspable",
+        "observed_graspable",
+        "predicted_graspable",
+        "confidence",
+    ]
     detail[[c for c in keep if c in detail]].to_csv(out_dir / "fig10_predictions.csv", index=False)
     _figure(table, out_dir / "fig10_accuracy.png")
     loo = table[table.combination.str.startswith("leave one object out")]
@@ -134,10 +146,14 @@ def _figure(table: pd.DataFrame, path: Path) -> None:
     x = np.arange(len(combos))
     width = 0.8 / max(1, len(kinds))
     for i, k in enumerate(kinds):
-        vals = [float(table[(table.combination == c) & (table.kind == k)].accuracy.iloc[0]) * 100
-                for c in combos]
+        vals = [
+            float(table[(table.combination == c) & (table.kind == k)].accuracy.iloc[0]) * 100
+            for c in combos
+        ]
         ax.bar(x + (i - (len(kinds) - 1) / 2) * width, vals, width, label=k)
-    ax.axhline(PAPER_LOO_ACCURACY * 100, color="k", ls="--", lw=1, label="paper, leave one object out")
+    ax.axhline(
+        PAPER_LOO_ACCURACY * 100, color="k", ls="--", lw=1, label="paper, leave one object out"
+    )
     ax.set_xticks(x, [c.replace(" / ", "\n") for c in combos], fontsize=8)
     ax.set_ylabel("grasp-prediction accuracy (%)")
     ax.set_ylim(0, 100)
@@ -196,6 +212,12 @@ def run_accuracy(
     with ArmModel(cfg.world) as arm:
         evaluator = GraspEvaluator(cfg.world, arm)
         return accuracy_from_frames(
-            train, test, clouds, evaluator, out_dir, kinds=kinds,
-            leave_one_object_out_only=leave_one_object_out_only, seed=seed,
+            train,
+            test,
+            clouds,
+            evaluator,
+            out_dir,
+            kinds=kinds,
+            leave_one_object_out_only=leave_one_object_out_only,
+            seed=seed,
         )

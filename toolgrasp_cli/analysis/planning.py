@@ -16,13 +16,13 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-from toolgrasp_cli.config import Config, load_grid  # noqa: E402
-from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid  # noqa: E402
-from toolgrasp_cli.planning import METRICS, PlanTree  # noqa: E402
+from toolgrasp_cli.config import Config, load_grid
+from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid
+from toolgrasp_cli.planning import METRICS, PlanTree
 
 PAPER_TABLE2 = {
     "t1": ("a6", "a4", "a6"),
@@ -52,7 +52,9 @@ def _write(df: pd.DataFrame, out: Path, stem: str) -> None:
     (out / f"{stem}.md").write_text(_md(df))
 
 
-def unrescuable_configurations(d1_path: Path, cfg: Config, config_dir: Path) -> list[tuple[str, int]]:
+def unrescuable_configurations(
+    d1_path: Path, cfg: Config, config_dir: Path
+) -> list[tuple[str, int]]:
     """D1 configurations (object, index) that start ungraspable and that no executed action made
     graspable (paper Sec. IV-C: 18 such configurations, Fig. 5b red)."""
     from toolgrasp_cli.dataset import load_trials
@@ -68,7 +70,7 @@ def unrescuable_configurations(d1_path: Path, cfg: Config, config_dir: Path) -> 
         if ok["graspable_after"].fillna(False).astype(bool).any():
             continue
         n_ori = len(grid.layout_of(str(obj)).orientations_deg)
-        out.append((str(obj), int(pos) * n_ori + int(ori)))
+        out.append((str(obj), int(str(pos)) * n_ori + int(str(ori))))
     return out
 
 
@@ -102,9 +104,11 @@ def _fig12(df: pd.DataFrame, path: Path) -> None:
     x = np.arange(len(df))
     for ax, (key, label) in zip(
         axes,
-        [("plans_with_grasp", "plans with >= 1 predicted grasp"),
-         ("mean_g", "mean predicted grasps g(s_t)"),
-         ("mean_p", "mean confidence p(s_t)")],
+        [
+            ("plans_with_grasp", "plans with >= 1 predicted grasp"),
+            ("mean_g", "mean predicted grasps g(s_t)"),
+            ("mean_p", "mean confidence p(s_t)"),
+        ],
         strict=True,
     ):
         ax.bar(x - 0.2, df[f"{key}_d1"].fillna(0), 0.4, label="one action")
@@ -161,7 +165,15 @@ def run_planning_report(
     table2["paper_g"] = [PAPER_TABLE2[t][1] for t in table2.test]
     table2["paper_p"] = [PAPER_TABLE2[t][2] for t in table2.test]
     _write(table2, out_dir, "table2_plans")
-    fig12 = trees[["test", "configuration", "g_now", *[c for c in trees.columns if c.endswith(("_d1", "_d2"))], "plan_time_s"]]
+    fig12 = trees[
+        [
+            "test",
+            "configuration",
+            "g_now",
+            *[c for c in trees.columns if c.endswith(("_d1", "_d2"))],
+            "plan_time_s",
+        ]
+    ]
     _write(fig12, out_dir, "fig12_plans")
     _fig12(trees, out_dir / "fig12_plans.png")
     result: dict[str, Any] = {
@@ -185,26 +197,43 @@ def run_planning_report(
             pl = placement_from_grid(cfg, grid, obj, idx)
             tree, _ = executor.plan(pl, seed=seed)
             two = [n for n in tree.nodes if n.depth == 2 and n.g > 0]
-            rec.append({
-                "configuration": pl.label, "object": obj, "two_step_plans_with_grasp": len(two),
-                "mean_grasps": round(float(np.mean([n.g for n in two])), 2) if two else 0.0,
-                "recovered": bool(two), "best_u": ", ".join(tree.best("u").actions) if tree.best("u") else "(none)",
-            })
+            rec.append(
+                {
+                    "configuration": pl.label,
+                    "object": obj,
+                    "two_step_plans_with_grasp": len(two),
+                    "mean_grasps": round(float(np.mean([n.g for n in two])), 2) if two else 0.0,
+                    "recovered": bool(two),
+                    "best_u": ", ".join(best.actions) if (best := tree.best("u")) else "(none)",
+                }
+            )
         d1 = pd.DataFrame(rec)
         _write(d1, out_dir, "d1_two_step_recovery")
         result["d1_unrescuable"] = len(d1)
         result["d1_recovered"] = int(d1.recovered.sum())
         result["d1_mean_two_step_plans"] = round(float(d1.two_step_plans_with_grasp.mean()), 2)
         rec_only = d1[d1.recovered]
-        result["d1_mean_grasps"] = round(float(rec_only.mean_grasps.mean()), 2) if len(rec_only) else 0.0
-        result["d1_by_object"] = d1.groupby("object").recovered.agg(["sum", "size"]).to_dict("index")
+        result["d1_mean_grasps"] = (
+            round(float(rec_only.mean_grasps.mean()), 2) if len(rec_only) else 0.0
+        )
+        result["d1_by_object"] = (
+            d1.groupby("object").recovered.agg(["sum", "size"]).to_dict("index")
+        )
     (out_dir / "planning.json").write_text(json.dumps(result, indent=1, default=str))
-    (out_dir / "planning.md").write_text(_report_md(result, table2, fig12, exec_rows, d1_unrescuable, out_dir))
+    (out_dir / "planning.md").write_text(
+        _report_md(result, table2, fig12, exec_rows, d1_unrescuable, out_dir)
+    )
     return result
 
 
-def _report_md(result: dict[str, Any], table2: pd.DataFrame, fig12: pd.DataFrame,
-               exec_rows: list[dict[str, Any]], d1: Sequence[tuple[str, int]], out: Path) -> str:
+def _report_md(
+    result: dict[str, Any],
+    table2: pd.DataFrame,
+    fig12: pd.DataFrame,
+    exec_rows: list[dict[str, Any]],
+    d1: Sequence[tuple[str, int]],
+    out: Path,
+) -> str:
     parts = [
         "# Planning (paper Sec. IV-C, Table II, Figs. 12 and 13)\n",
         "The ten D2 configurations (each object against the left wall in two orientations) are "
@@ -214,20 +243,28 @@ def _report_md(result: dict[str, Any], table2: pd.DataFrame, fig12: pd.DataFrame
         f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | {result['d2_without_one_step_plan']} of 10 |\n"
         f"| two-step plans (of at most 100) with a predicted grasp | 10 to 30 | "
         f"{min(result['d2_two_step_plans_with_grasp'])} to {max(result['d2_two_step_plans_with_grasp'])} |\n"
-        + (f"| u-plans that ended in a successful grasp, open-loop | 8 of 10 | {result.get('success_open-loop')} of 10 |\n"
-           f"| ... with re-planning | 9 of 10 (t1 recovered) | {result.get('success_re-plan')} of 10 |\n"
-           if exec_rows else "")
-        + (f"| D1 configurations no single action rescues, recovered by two-step plans | 18 of 18 | "
-           f"{result.get('d1_recovered')} of {result.get('d1_unrescuable')} |\n"
-           f"| two-step plans per recovered configuration (mean) | 7.4 | {result.get('d1_mean_two_step_plans')} |\n"
-           f"| predicted grasps of those plans (mean) | 2.7 | {result.get('d1_mean_grasps')} |\n"
-           if d1 else ""),
+        + (
+            f"| u-plans that ended in a successful grasp, open-loop | 8 of 10 | {result.get('success_open-loop')} of 10 |\n"
+            f"| ... with re-planning | 9 of 10 (t1 recovered) | {result.get('success_re-plan')} of 10 |\n"
+            if exec_rows
+            else ""
+        )
+        + (
+            f"| D1 configurations no single action rescues, recovered by two-step plans | 18 of 18 | "
+            f"{result.get('d1_recovered')} of {result.get('d1_unrescuable')} |\n"
+            f"| two-step plans per recovered configuration (mean) | 7.4 | {result.get('d1_mean_two_step_plans')} |\n"
+            f"| predicted grasps of those plans (mean) | 2.7 | {result.get('d1_mean_grasps')} |\n"
+            if d1
+            else ""
+        ),
         "\n## Table II: plans chosen by u, g and p\n\n" + _md(table2),
         "\n## Fig. 12\n\n![Fig. 12](fig12_plans.png)\n\n" + _md(fig12),
     ]
     if exec_rows:
         parts.append("\n## Fig. 13: execution of the u-plans\n\n" + _md(pd.DataFrame(exec_rows)))
     if d1:
-        parts.append("\n## D1 configurations recovered by two-step plans\n\n"
-                     + (out / "d1_two_step_recovery.md").read_text())
+        parts.append(
+            "\n## D1 configurations recovered by two-step plans\n\n"
+            + (out / "d1_two_step_recovery.md").read_text()
+        )
     return "\n".join(parts)

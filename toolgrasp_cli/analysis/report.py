@@ -55,39 +55,65 @@ def write_report(reports: Path) -> Path:
         ]
     if reg:
         mae = reg.get("mae", {})
-        for analysis, label in (("train_d1", "D1 training error"),
-                                ("cv_d1", "D1 held-out (grouped CV) error"),
-                                ("d1_d2", "D1 -> D2 error")):
+        for analysis, label in (
+            ("train_d1", "D1 training error"),
+            ("cv_d1", "D1 held-out (grouped CV) error"),
+            ("d1_d2", "D1 -> D2 error"),
+        ):
             if analysis in mae:
                 cells = []
                 for kind in ("linear", "gp", "et_box"):
                     m = mae[analysis].get(kind)
                     if m:
-                        cells.append(f"{kind}: x {m['x'][0]:.0f} mm, y {m['y'][0]:.0f} mm, "
-                                     f"theta {m['theta'][0]:.1f} deg")
-                paper = ("linear about 10 mm in x, y and 10 deg; GP very small"
-                         if "training" in label else "GP larger than linear (over-fitting)"
-                         if "D2" in label else "(not reported)")
+                        cells.append(
+                            f"{kind}: x {m['x'][0]:.0f} mm, y {m['y'][0]:.0f} mm, "
+                            f"theta {m['theta'][0]:.1f} deg"
+                        )
+                paper = (
+                    "linear about 10 mm in x, y and 10 deg; GP very small"
+                    if "training" in label
+                    else "GP larger than linear (over-fitting)"
+                    if "D2" in label
+                    else "(not reported)"
+                )
                 head.append(f"| {label} | {paper} | {'; '.join(cells)} |")
     if acc:
         loo = ", ".join(f"{k} {v:.1%}" for k, v in acc["loo_accuracy"].items())
         head.append(f"| grasp-prediction accuracy, leave one object out | 89% | {loo} |")
     if plan:
-        head.append(f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | "
-                    f"{plan['d2_without_one_step_plan']} of 10 |")
+        head.append(
+            f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | "
+            f"{plan['d2_without_one_step_plan']} of 10 |"
+        )
         two = plan["d2_two_step_plans_with_grasp"]
-        head.append(f"| D2 two-step plans with a predicted grasp | 10 to 30 of 100 | {min(two)} to {max(two)} |")
+        head.append(
+            f"| D2 two-step plans with a predicted grasp | 10 to 30 of 100 | {min(two)} to {max(two)} |"
+        )
         if "success_open-loop" in plan:
-            head.append(f"| executed u-plans ending in a grasp (open-loop / re-planning) | 8 / 9 of 10 | "
-                        f"{plan['success_open-loop']} / {plan['success_re-plan']} of 10 |")
+            head.append(
+                f"| executed u-plans ending in a grasp (open-loop / re-planning) | 8 / 9 of 10 | "
+                f"{plan['success_open-loop']} / {plan['success_re-plan']} of 10 |"
+            )
         if "d1_unrescuable" in plan:
-            head.append(f"| D1 unrescuable configurations recovered by two-step plans | 18 of 18 | "
-                        f"{plan['d1_recovered']} of {plan['d1_unrescuable']} |")
+            head.append(
+                f"| D1 unrescuable configurations recovered by two-step plans | 18 of 18 | "
+                f"{plan['d1_recovered']} of {plan['d1_unrescuable']} |"
+            )
     parts = ["\n".join(head) + "\n", DISCUSSION]
-    parts.append(_section("Dataset characterization (Sec. IV-A, Figs. 5, 6)", "dataset/dataset.md", reports))
-    parts.append(_section("Regression errors (Sec. IV-B1, Figs. 7, 8, 9)", "errors/regression_errors.md", reports))
-    parts.append(_section("Grasp-prediction accuracy (Sec. IV-B2, Fig. 10)", "accuracy/accuracy.md", reports))
-    parts.append(_section("Planning (Sec. IV-C, Table II, Figs. 12, 13)", "planning/planning.md", reports))
+    parts.append(
+        _section("Dataset characterization (Sec. IV-A, Figs. 5, 6)", "dataset/dataset.md", reports)
+    )
+    parts.append(
+        _section(
+            "Regression errors (Sec. IV-B1, Figs. 7, 8, 9)", "errors/regression_errors.md", reports
+        )
+    )
+    parts.append(
+        _section("Grasp-prediction accuracy (Sec. IV-B2, Fig. 10)", "accuracy/accuracy.md", reports)
+    )
+    parts.append(
+        _section("Planning (Sec. IV-C, Table II, Figs. 12, 13)", "planning/planning.md", reports)
+    )
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))
     return path
