@@ -10,7 +10,7 @@ install:
 	$(PY) -m pip install -e '.[dev]'
 
 test:
-	$(PY) -m pytest -n 2 --dist loadfile -q
+	$(PY) -m pytest -n 2 --dist loadfile
 
 lint:
 	$(PY) -m ruff check toolgrasp_cli tests benchmarks

@@ -216,8 +216,6 @@ class TrialRunner:
         rec.timings["act"] = time.perf_counter() - t4
         rec.timings["sim_time"] = w.sim_time
         rec.true_pose_after = _pose_list(w)
-        if rec.true_pose_after[2] < -0.02:
-            return self._invalid(rec, "the object fell off the shelf", t0)
         t5 = time.perf_counter()
         after = self._perceive(noise_rng, seed + 1)
         rec.timings["perceive"] += time.perf_counter() - t5

@@ -17,6 +17,10 @@ def _pct(d: dict[str, Any]) -> str:
     return f"{d['fraction']:.1%} ({d['count']}/{d['total']})"
 
 
+def _per_object(counts: dict[str, int]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in counts.items() if k != "total")
+
+
 def _section(title: str, rel: str, reports: Path) -> str:
     path = reports / rel
     if not path.is_file():
@@ -50,7 +54,7 @@ def write_report(reports: Path) -> Path:
             f"{_pct(ds['rescued']['over_all'])} over all, {_pct(ds['rescued']['over_ok'])} over executed |",
             f"| D1 trials graspable -> not graspable | 9% (54/600) | {_pct(ds['destroyed']['over_all'])} |",
             f"| D1 configurations no single action rescues | 18 (pencils 6, book 11, cat food 1) | "
-            f"{ds['unrescuable']['total']} ({', '.join(f'{k} {v}' for k, v in ds['unrescuable']['per_object'].items())}) |",
+            f"{ds['unrescuable']['total']} ({_per_object(ds['unrescuable'])}) |",
             f"| D1 trials whose action was unavailable (not executed) | 0 | {ds['status'].get('unavailable', 0)} of {ds['n_trials']} |",
         ]
     if reg:

@@ -29,6 +29,10 @@ class PhysicsBlowup(RuntimeError):
     """The simulation left the physical regime (NaN, runaway speed, deep penetration)."""
 
 
+class ObjectFell(PhysicsBlowup):
+    """The object dropped off the shelf: physical, but the trial has no after-state."""
+
+
 @dataclass
 class Monitor:
     """Worst values seen while stepping, checked against the config's limits."""
@@ -137,6 +141,9 @@ class World:
     def _check(self) -> None:
         assert self.obj is not None
         sim = self.cfg.world.sim
+        pos, _ = self.c.getBasePositionAndOrientation(self.obj.body)
+        if pos[2] < -0.02:  # below the cell floor: off the front edge (the cell has no lip)
+            raise ObjectFell("the object fell off the shelf")
         lin, _ = self.c.getBaseVelocity(self.obj.body)
         speed = math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2)
         if not math.isfinite(speed):
