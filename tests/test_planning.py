@@ -94,3 +94,13 @@ def test_a_placement_outside_the_cell_is_refused(cfg: Config) -> None:
     with pytest.raises(ConfigError, match="unknown object 'toaster'"):
         placement_at(cfg, "toaster", 0.2, 0.0, 0.0)
     assert math.isfinite(placement_at(cfg, "book", 0.2, 0.0, 0.0).yaw)
+
+
+def test_same_seed_same_execution(executor: Executor, cfg: Config) -> None:
+    pl = placement_at(cfg, "pencils", 0.12, 0.0, 0.0)
+    a = executor.run(pl, metric="u", replan=False, seed=2, grasp=False)
+    b = executor.run(pl, metric="u", replan=False, seed=2, grasp=False)
+    assert a.outcome == b.outcome
+    assert [(s.action, s.state_after) for s in a.steps] == [
+        (s.action, s.state_after) for s in b.steps
+    ]

@@ -150,17 +150,7 @@ class Executor:
         r.grid = r.grid.model_copy(update={"variation": pl.variation})
         spec = TrialSpec(0, "plan", pl.object, 0, 0, "", 0, pl.x, pl.y, pl.yaw)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(trial_seed(seed, 0))))
-        drawn = r.draw(spec, rng)
-        r.world.reset()
-        r.world.add_object(
-            pl.object,
-            drawn["x"],
-            drawn["y"],
-            drawn["yaw"],
-            mass=drawn["mass"],
-            friction=drawn["friction"],
-        )
-        r.world.settle()
+        r.place(pl.object, r.draw(spec, rng)).settle()
         self._rng = rng
 
     def _observe(self, k: int) -> Perception:

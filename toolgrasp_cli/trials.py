@@ -148,6 +148,20 @@ class TrialRunner:
         )
         return {"x": spec.x + dx, "y": y, "yaw": yaw, "mass": mass, "friction": friction}
 
+    def place(self, obj: str, drawn: dict[str, float]) -> World:
+        """Rebuild the world with the object placed as drawn (not yet settled)."""
+        w = self.world
+        w.reset()
+        w.add_object(
+            obj,
+            drawn["x"],
+            drawn["y"],
+            drawn["yaw"],
+            mass=drawn["mass"],
+            friction=drawn["friction"],
+        )
+        return w
+
     def run(self, spec: TrialSpec, run_seed: int) -> TrialRecord:
         """Run one trial; never raises for physics or perception trouble (the record says)."""
         seed = trial_seed(run_seed, spec.index)
@@ -170,16 +184,7 @@ class TrialRunner:
             code_version=__version__,
         )
         t0 = time.perf_counter()
-        w = self.world
-        w.reset()
-        w.add_object(
-            spec.object,
-            drawn["x"],
-            drawn["y"],
-            drawn["yaw"],
-            mass=drawn["mass"],
-            friction=drawn["friction"],
-        )
+        w = self.place(spec.object, drawn)
         try:
             w.settle()
         except PhysicsBlowup as e:
@@ -240,22 +245,14 @@ class TrialRunner:
         simulated time."""
         seed = trial_seed(run_seed, spec.index)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
-        drawn = self.draw(spec, rng)
-        w = self.world
-        w.reset()
-        w.add_object(
-            spec.object,
-            drawn["x"],
-            drawn["y"],
-            drawn["yaw"],
-            mass=drawn["mass"],
-            friction=drawn["friction"],
-        )
+        w = self.place(spec.object, self.draw(spec, rng))
         try:
             w.settle()
             if act:
                 dx, dy, dz = self.cfg.objects[spec.object].size
-                s = ObjectState(drawn["x"], drawn["y"], drawn["yaw"], dz, dy, dx)
+                pos, quat = w.object_pose()
+                yaw = w.c.getEulerFromQuaternion(quat)[2]
+                s = ObjectState(pos[0], pos[1], yaw, dz, dy, dx)
                 w.run_tool_path(
                     self.paths.path(spec.action, s), press_force=self.cfg.actions.params.press_force
                 )
