@@ -18,10 +18,8 @@ stops at the first bad record, so it would lose every trial after a corrupt chun
 
 from __future__ import annotations
 
-import base64
 import contextlib
 import json
-import math
 import mmap
 import os
 import re
@@ -43,6 +41,15 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
+from toolgrasp_cli.dataset.foxglove import (
+    cloud_msg,
+    color,
+    decode_cloud,
+    dumps,
+    pose,
+    scene_msg,
+    tf_msgs,
+)
 from toolgrasp_cli.dataset.records import TRIAL_SCHEMA_NAME, TrialRecord
 
 if TYPE_CHECKING:
@@ -181,175 +188,6 @@ class _McapOut:
         self._file.close()
 
 
-def _jsonable(v: Any) -> Any:
-    """Plain JSON values: numpy scalars and arrays unwrapped, non-finite floats as ``None``."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
-
-
-def _dumps(obj: Any) -> bytes:
-    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
-
-
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // NS_PER_TRIAL, "nsec": ns % NS_PER_TRIAL}
-
-
-def _pose(xyz: Sequence[float], quat: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> dict[str, Any]:
-    x, y, z = (float(v) for v in xyz)
-    qx, qy, qz, qw = (float(q) for q in quat)
-    return {
-        "position": {"x": x, "y": y, "z": z},
-        "orientation": {"x": qx, "y": qy, "z": qz, "w": qw},
-    }
-
-
-def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
-    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
-
-
-def _color(r: float, g: float, b: float, a: float) -> dict[str, float]:
-    return {"r": r, "g": g, "b": b, "a": a}
-
-
-def _cloud_msg(cloud: NDArray[np.float32], ns: int) -> dict[str, Any]:
-    pts = np.ascontiguousarray(np.asarray(cloud, dtype="<f4"))
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"a cloud must have shape (N, 3), got {pts.shape}")
-    return {
-        "timestamp": _stamp(ns),
-        "frame_id": "shelf",
-        "pose": _pose((0.0, 0.0, 0.0)),
-        "point_stride": 12,
-        "fields": [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
-        "data": base64.b64encode(pts.tobytes()).decode("ascii"),
-    }
-
-
-def _decode_cloud(data: bytes) -> NDArray[np.float32]:
-    msg = json.loads(data)
-    offsets = {f["name"]: (f["offset"], f["type"]) for f in msg["fields"]}
-    if msg["point_stride"] != 12 or [offsets.get(k) for k in "xyz"] != [(0, 7), (4, 7), (8, 7)]:
-        raise ValueError("cloud is not packed float32 x, y, z")
-    raw = np.frombuffer(base64.b64decode(msg["data"]), dtype="<f4")
-    return raw.reshape(-1, 3).astype(np.float32)
-
-
-def _entity(eid: str, ns: int, **prims: list[dict[str, Any]]) -> dict[str, Any]:
-    ent: dict[str, Any] = {
-        "timestamp": _stamp(ns),
-        "frame_id": "shelf",
-        "id": eid,
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [],
-    }
-    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"):
-        ent[kind] = prims.get(kind, [])
-    ent["models"] = []
-    return ent
-
-
-def _state_cube(s: dict[str, Any], color: dict[str, float]) -> list[dict[str, Any]]:
-    vals = [s.get(k) for k in ("x", "y", "theta", "h", "w", "d")]
-    if any(v is None or not math.isfinite(float(v)) for v in vals):
-        return []
-    x, y, th, h, w, d = (float(v) for v in vals)  # type: ignore[arg-type]
-    return [
-        {
-            "pose": _pose((x, y, h / 2), _yaw_quat(th)),
-            "size": {"x": d, "y": w, "z": h},
-            "color": color,
-        }
-    ]
-
-
-def _grasp_arrows(grasps: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Arrows along each grasp's approach (+x of its frame), the head ending at its position."""
-    arrows = []
-    length = 0.08
-    for g in grasps:
-        try:
-            p = np.asarray(g["position"], dtype=float).reshape(3)
-            q = np.asarray(g["quat"], dtype=float).reshape(4)
-        except (KeyError, TypeError, ValueError):
-            continue
-        qx, qy, qz, qw = q / (np.linalg.norm(q) or 1.0)
-        approach = np.array(
-            [1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qz * qw), 2 * (qx * qz - qy * qw)]
-        )
-        tail = p - length * approach
-        arrows.append(
-            {
-                "pose": _pose(tail.tolist(), (qx, qy, qz, qw)),
-                "shaft_length": 0.6 * length,
-                "shaft_diameter": 0.004,
-                "head_length": 0.4 * length,
-                "head_diameter": 0.01,
-                "color": _color(0.1, 0.8, 0.2, 0.9),
-            }
-        )
-    return arrows
-
-
-def _scene_msg(
-    rec: TrialRecord, ns: int, shelf: list[dict[str, Any]], after: bool
-) -> dict[str, Any]:
-    ents = [_entity("shelf", ns, cubes=shelf)]
-    before_color = _color(0.2, 0.45, 1.0, 0.25 if after else 0.6)
-    if rec.state is not None:
-        ents.append(_entity("box_before", ns, cubes=_state_cube(rec.state, before_color)))
-    if after and rec.state_after is not None:
-        ents.append(
-            _entity("box_after", ns, cubes=_state_cube(rec.state_after, _color(1.0, 0.5, 0.1, 0.6)))
-        )
-    pts = [
-        {"x": float(r[0]), "y": float(r[1]), "z": float(r[2])} for r in rec.tool_path if len(r) >= 3
-    ]
-    line = {
-        "type": 0,
-        "pose": _pose((0.0, 0.0, 0.0)),
-        "thickness": 0.004,
-        "scale_invariant": False,
-        "points": pts,
-        "color": _color(0.9, 0.1, 0.1, 1.0),
-        "colors": [],
-        "indices": [],
-    }
-    ents.append(_entity("tool_path", ns, lines=[line] if pts else []))
-    grasps = rec.grasp_list_after if after else rec.grasp_list
-    ents.append(_entity("grasps", ns, arrows=_grasp_arrows(grasps)))
-    return {"deletions": [{"timestamp": _stamp(ns), "type": 1, "id": ""}], "entities": ents}
-
-
-def _tf_msgs(state: dict[str, Any] | None, ns: int) -> list[dict[str, Any]]:
-    def tf(parent: str, child: str, xyz: Sequence[float], yaw: float) -> dict[str, Any]:
-        p = _pose(xyz, _yaw_quat(yaw))
-        return {
-            "timestamp": _stamp(ns),
-            "parent_frame_id": parent,
-            "child_frame_id": child,
-            "translation": p["position"],
-            "rotation": p["orientation"],
-        }
-
-    # The simulation's world frame is the shelf frame (toolgrasp_cli.state): identity.
-    out = [tf("world", "shelf", (0.0, 0.0, 0.0), 0.0)]
-    if state is not None and _state_cube(state, _color(0, 0, 0, 0)):
-        xyz = (float(state["x"]), float(state["y"]), float(state["h"]) / 2)
-        out.append(tf("shelf", "object", xyz, float(state["theta"])))
-    return out
-
-
 class DatasetWriter:
     """Writes trials into a new shard of the collection for ``path``; a context manager.
 
@@ -381,9 +219,9 @@ class DatasetWriter:
         self.count = 0
         self._shelf = [
             {
-                "pose": _pose(b.center),
+                "pose": pose(b.center),
                 "size": {"x": 2 * b.half[0], "y": 2 * b.half[1], "z": 2 * b.half[2]},
-                "color": _color(0.72, 0.6, 0.45, 0.35),
+                "color": color(0.72, 0.6, 0.45, 0.35),
             }
             for b in shelf
         ]
@@ -404,12 +242,12 @@ class DatasetWriter:
             cloud = rec.cloud_after if after else rec.cloud
             if cloud is not None:
                 topic = "/cloud/after" if after else "/cloud/before"
-                out.add(topic, ns, _dumps(_cloud_msg(cloud, ns)), ns)
-            out.add("/scene", ns, _dumps(_scene_msg(rec, ns, self._shelf, after)), ns)
+                out.add(topic, ns, dumps(cloud_msg(cloud, ns)), ns)
+            out.add("/scene", ns, dumps(scene_msg(rec, ns, self._shelf, after)), ns)
             state = rec.state_after if after else rec.state
-            for msg in _tf_msgs(state, ns):
-                out.add("/tf", ns, _dumps(msg), ns)
-        out.add("/trial", t0, _dumps(rec.to_json_dict()), t0)
+            for msg in tf_msgs(state, ns):
+                out.add("/tf", ns, dumps(msg), ns)
+        out.add("/trial", t0, dumps(rec.to_json_dict()), t0)
         out.flush()
         self.count += 1
 
@@ -681,7 +519,7 @@ def _clouds(g: _Group) -> dict[str, NDArray[np.float32]]:
     out: dict[str, NDArray[np.float32]] = {}
     for topic, _, _, data in g.raw:
         if topic.startswith("/cloud/") and topic not in out:
-            out[topic] = _decode_cloud(data)
+            out[topic] = decode_cloud(data)
     return out
 
 

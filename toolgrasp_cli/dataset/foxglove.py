@@ -1,0 +1,187 @@
+"""Foxglove messages for a trial (JSON-encoded): point clouds, the scene (shelf, boxes, tool path,
+grasps) and frame transforms, so a dataset opens in Foxglove and shows each trial."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.dataset.records import TrialRecord
+
+_NS_PER_S = 1_000_000_000
+
+
+def _jsonable(v: Any) -> Any:
+    """Plain JSON values: numpy scalars and arrays unwrapped, non-finite floats as ``None``."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def dumps(obj: Any) -> bytes:
+    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": ns // _NS_PER_S, "nsec": ns % _NS_PER_S}
+
+
+def pose(xyz: Sequence[float], quat: Sequence[float] = (0.0, 0.0, 0.0, 1.0)) -> dict[str, Any]:
+    x, y, z = (float(v) for v in xyz)
+    qx, qy, qz, qw = (float(q) for q in quat)
+    return {
+        "position": {"x": x, "y": y, "z": z},
+        "orientation": {"x": qx, "y": qy, "z": qz, "w": qw},
+    }
+
+
+def _yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def color(r: float, g: float, b: float, a: float) -> dict[str, float]:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def cloud_msg(cloud: NDArray[np.float32], ns: int) -> dict[str, Any]:
+    pts = np.ascontiguousarray(np.asarray(cloud, dtype="<f4"))
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"a cloud must have shape (N, 3), got {pts.shape}")
+    return {
+        "timestamp": _stamp(ns),
+        "frame_id": "shelf",
+        "pose": pose((0.0, 0.0, 0.0)),
+        "point_stride": 12,
+        "fields": [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
+        "data": base64.b64encode(pts.tobytes()).decode("ascii"),
+    }
+
+
+def decode_cloud(data: bytes) -> NDArray[np.float32]:
+    msg = json.loads(data)
+    offsets = {f["name"]: (f["offset"], f["type"]) for f in msg["fields"]}
+    if msg["point_stride"] != 12 or [offsets.get(k) for k in "xyz"] != [(0, 7), (4, 7), (8, 7)]:
+        raise ValueError("cloud is not packed float32 x, y, z")
+    raw = np.frombuffer(base64.b64decode(msg["data"]), dtype="<f4")
+    return raw.reshape(-1, 3).astype(np.float32)
+
+
+def _entity(eid: str, ns: int, **prims: list[dict[str, Any]]) -> dict[str, Any]:
+    ent: dict[str, Any] = {
+        "timestamp": _stamp(ns),
+        "frame_id": "shelf",
+        "id": eid,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+    }
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts"):
+        ent[kind] = prims.get(kind, [])
+    ent["models"] = []
+    return ent
+
+
+def _state_cube(s: dict[str, Any], color: dict[str, float]) -> list[dict[str, Any]]:
+    vals = [s.get(k) for k in ("x", "y", "theta", "h", "w", "d")]
+    if any(v is None or not math.isfinite(float(v)) for v in vals):
+        return []
+    x, y, th, h, w, d = (float(v) for v in vals)  # type: ignore[arg-type]
+    return [
+        {
+            "pose": pose((x, y, h / 2), _yaw_quat(th)),
+            "size": {"x": d, "y": w, "z": h},
+            "color": color,
+        }
+    ]
+
+
+def _grasp_arrows(grasps: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Arrows along each grasp's approach (+x of its frame), the head ending at its position."""
+    arrows = []
+    length = 0.08
+    for g in grasps:
+        try:
+            p = np.asarray(g["position"], dtype=float).reshape(3)
+            q = np.asarray(g["quat"], dtype=float).reshape(4)
+        except (KeyError, TypeError, ValueError):
+            continue
+        qx, qy, qz, qw = q / (np.linalg.norm(q) or 1.0)
+        approach = np.array(
+            [1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qz * qw), 2 * (qx * qz - qy * qw)]
+        )
+        tail = p - length * approach
+        arrows.append(
+            {
+                "pose": pose(tail.tolist(), (qx, qy, qz, qw)),
+                "shaft_length": 0.6 * length,
+                "shaft_diameter": 0.004,
+                "head_length": 0.4 * length,
+                "head_diameter": 0.01,
+                "color": color(0.1, 0.8, 0.2, 0.9),
+            }
+        )
+    return arrows
+
+
+def scene_msg(
+    rec: TrialRecord, ns: int, shelf: list[dict[str, Any]], after: bool
+) -> dict[str, Any]:
+    ents = [_entity("shelf", ns, cubes=shelf)]
+    before_color = color(0.2, 0.45, 1.0, 0.25 if after else 0.6)
+    if rec.state is not None:
+        ents.append(_entity("box_before", ns, cubes=_state_cube(rec.state, before_color)))
+    if after and rec.state_after is not None:
+        ents.append(
+            _entity("box_after", ns, cubes=_state_cube(rec.state_after, color(1.0, 0.5, 0.1, 0.6)))
+        )
+    pts = [
+        {"x": float(r[0]), "y": float(r[1]), "z": float(r[2])} for r in rec.tool_path if len(r) >= 3
+    ]
+    line = {
+        "type": 0,
+        "pose": pose((0.0, 0.0, 0.0)),
+        "thickness": 0.004,
+        "scale_invariant": False,
+        "points": pts,
+        "color": color(0.9, 0.1, 0.1, 1.0),
+        "colors": [],
+        "indices": [],
+    }
+    ents.append(_entity("tool_path", ns, lines=[line] if pts else []))
+    grasps = rec.grasp_list_after if after else rec.grasp_list
+    ents.append(_entity("grasps", ns, arrows=_grasp_arrows(grasps)))
+    return {"deletions": [{"timestamp": _stamp(ns), "type": 1, "id": ""}], "entities": ents}
+
+
+def tf_msgs(state: dict[str, Any] | None, ns: int) -> list[dict[str, Any]]:
+    def tf(parent: str, child: str, xyz: Sequence[float], yaw: float) -> dict[str, Any]:
+        p = pose(xyz, _yaw_quat(yaw))
+        return {
+            "timestamp": _stamp(ns),
+            "parent_frame_id": parent,
+            "child_frame_id": child,
+            "translation": p["position"],
+            "rotation": p["orientation"],
+        }
+
+    # The simulation's world frame is the shelf frame (toolgrasp_cli.state): identity.
+    out = [tf("world", "shelf", (0.0, 0.0, 0.0), 0.0)]
+    if state is not None and _state_cube(state, color(0, 0, 0, 0)):
+        xyz = (float(state["x"]), float(state["y"]), float(state["h"]) / 2)
+        out.append(tf("shelf", "object", xyz, float(state["theta"])))
+    return out
