@@ -214,7 +214,10 @@ def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
     if len(p) == 0:
         return p.astype(np.float32).reshape(0, 3)
     keys = np.floor(p / voxel).astype(np.int64)
-    _, idx = np.unique(keys, axis=0, return_index=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one integer per voxel
+    _, idx = np.unique(flat, return_index=True)
     return p[np.sort(idx)].astype(np.float32)
 
 
@@ -284,10 +287,14 @@ def median_denoise(
     """3 x 3 median filter of the depth image where something stands in front of the shelf, as
     depth drivers and point-cloud pipelines do: it cuts the axial noise about 2.4 times and keeps
     edges, so bounding boxes are not smeared outwards by noise."""
-    from scipy.ndimage import binary_opening, median_filter
+    from scipy.ndimage import median_filter
 
-    cand = binary_opening(subtract_background(depth, background, cam))  # drop lone noisy pixels
-    rows, cols = np.nonzero(cand)
+    c = subtract_background(depth, background, cam)
+    # Keep pixels whose four neighbours are foreground too (an erosion): lone noisy pixels then
+    # cannot stretch the window.
+    core = c[1:-1, 1:-1] & c[:-2, 1:-1] & c[2:, 1:-1] & c[1:-1, :-2] & c[1:-1, 2:]
+    rows, cols = np.nonzero(core)
+    rows, cols = rows + 1, cols + 1
     if len(rows) == 0:
         return depth
     r0, r1 = max(rows.min() - 3, 0), rows.max() + 4
