@@ -111,7 +111,7 @@ def collect(
 
     cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
     out = Path(out)
-    done = completed_ids(out) if (out.exists() or Path(f"{out}.parts").exists()) else set()
+    done = completed_ids(out)
     if done:
         meta = read_metadata(out)
         old = meta.get("config_digest")
@@ -170,5 +170,5 @@ def collect(
         finally:
             if client is not None:
                 client.close()
-    total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(completed_ids(out))
+    total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(done)
     return CollectResult(out, len(specs), len(specs) - len(todo), ran, total, counts)

@@ -55,17 +55,6 @@ def quat_from_matrix(R: ArrayLike) -> tuple[float, float, float, float]:
     return (float(x), float(y), float(z), float(w))
 
 
-def matrix_from_quat(q: ArrayLike) -> NDArray[np.float64]:
-    x, y, z, w = (float(v) for v in np.asarray(q, dtype=float))
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 @dataclass(frozen=True)
 class Pose:
     """A rigid pose: position (m) and rotation matrix, in the shelf frame."""

@@ -28,13 +28,6 @@ def wrap_half_turn(angle: ArrayLike) -> NDArray[np.float64]:
     return np.where(w <= -np.pi / 2 + 1e-12, w + np.pi, w)
 
 
-def wrap_pi(angle: ArrayLike) -> NDArray[np.float64]:
-    """Wrap angles to (-pi, pi]."""
-    a = np.asarray(angle, dtype=float)
-    w = np.mod(a + np.pi, 2 * np.pi) - np.pi
-    return np.where(w <= -np.pi + 1e-12, w + 2 * np.pi, w)
-
-
 @dataclass(frozen=True)
 class ObjectState:
     """Bounding-box state of an object on the shelf floor, SI units, shelf frame."""
@@ -64,10 +57,6 @@ class ObjectState:
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
 
-    def corners_xy(self) -> NDArray[np.float64]:
-        """The four floor corners of the box, (4, 2), counter-clockwise."""
-        return box_corners_xy(self.x, self.y, self.theta, self.d, self.w)
-
 
 def state_difference(after: ArrayLike, before: ArrayLike) -> NDArray[np.float64]:
     """``s' - s`` with the theta component wrapped, for arrays of shape (..., 6)."""
@@ -81,19 +70,6 @@ def apply_difference(state: ArrayLike, e: ArrayLike) -> NDArray[np.float64]:
     s = np.asarray(state, dtype=float) + np.asarray(e, dtype=float)
     s[..., THETA_INDEX] = wrap_half_turn(s[..., THETA_INDEX])
     return s
-
-
-def rot_z(theta: float) -> NDArray[np.float64]:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def box_corners_xy(x: float, y: float, theta: float, d: float, w: float) -> NDArray[np.float64]:
-    c, s = math.cos(theta), math.sin(theta)
-    ax = np.array([c, s]) * d / 2
-    ay = np.array([-s, c]) * w / 2
-    ctr = np.array([x, y])
-    return np.stack([ctr - ax - ay, ctr + ax - ay, ctr + ax + ay, ctr - ax + ay])
 
 
 @dataclass(frozen=True)
@@ -134,14 +110,5 @@ class ActionFrame:
         out = np.empty_like(p)
         out[..., 0] = self.x + c * p[..., 0] - s * p[..., 1]
         out[..., 1] = self.y + s * p[..., 0] + c * p[..., 1]
-        out[..., 2] = p[..., 2]
-        return out
-
-    def dir_to_shelf(self, local: ArrayLike) -> NDArray[np.float64]:
-        p = np.asarray(local, dtype=float)
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        out = np.empty_like(p)
-        out[..., 0] = c * p[..., 0] - s * p[..., 1]
-        out[..., 1] = s * p[..., 0] + c * p[..., 1]
         out[..., 2] = p[..., 2]
         return out

@@ -71,10 +71,3 @@ def shelf_boxes(cfg: ShelfConfig) -> list[BoxGeom]:
         boxes.append(_box(name, (0.0, y0, ground), (D, y0 + t, top + t)))
     boxes.append(_box("back", (D, col_lo, ground), (D + t, col_hi, top + t)))
     return boxes
-
-
-def cell_bounds(cfg: ShelfConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Lower and upper corners of the target cell's free interior."""
-    lo = np.array([0.0, -cfg.cell_width / 2, 0.0])
-    hi = np.array([cfg.cell_depth, cfg.cell_width / 2, cfg.cell_height])
-    return lo, hi
