@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from toolgrasp_cli.config import Config
-from toolgrasp_cli.perception import cluster, crop_to_cell, fit_box, perceive
+from toolgrasp_cli.perception import cluster, crop_to_cell, fit_box
 from toolgrasp_cli.state import wrap_half_turn
 from toolgrasp_cli.world.client import World
 
@@ -20,16 +20,7 @@ def _perceive_at(world: World, cfg: Config, obj: str, x: float, y: float, yaw: f
     world.reset()
     world.add_object(obj, x, y, yaw, mass=cfg.objects[obj].mass, friction=1.0)
     world.settle()
-    wc = cfg.world
-    per = perceive(
-        world.depth_buffer(),
-        world.background,
-        world.camera,
-        wc.camera,
-        wc.shelf,
-        wc.perception,
-        rng=np.random.default_rng(seed),
-    )
+    per = world.perceive(np.random.default_rng(seed))
     pos, quat = world.object_pose()
     true_yaw = world.c.getEulerFromQuaternion(quat)[2]
     return per, pos, true_yaw
@@ -66,16 +57,7 @@ def test_non_prisms_are_seen(world: World, cfg: Config, obj: str) -> None:
 
 def test_empty_cell_sees_nothing(world: World, cfg: Config) -> None:
     world.reset()
-    wc = cfg.world
-    per = perceive(
-        world.depth_buffer(),
-        world.background,
-        world.camera,
-        wc.camera,
-        wc.shelf,
-        wc.perception,
-        rng=np.random.default_rng(0),
-    )
+    per = world.perceive(np.random.default_rng(0))
     assert per.state is None and per.reason
 
 

@@ -9,16 +9,12 @@ import pytest
 
 from toolgrasp_cli.actions import ACTIONS, ToolPathBuilder
 from toolgrasp_cli.config import Config
-from toolgrasp_cli.perception import perceive
 from toolgrasp_cli.state import ObjectState, state_difference
 from toolgrasp_cli.world.client import World
 
 
 def _perceive(world: World, cfg: Config) -> ObjectState:
-    wc = cfg.world
-    per = perceive(
-        world.depth_buffer(), world.background, world.camera, wc.camera, wc.shelf, wc.perception
-    )
+    per = world.perceive()
     assert per.state is not None, per.reason
     return per.state
 

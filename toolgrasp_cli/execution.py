@@ -155,7 +155,7 @@ class Executor:
 
     def _observe(self, k: int) -> Perception:
         noise = self._rng if self.runner.grid.variation.depth_noise else None
-        return self.runner._perceive(noise, k)
+        return self.runner.world.perceive(noise, k)
 
     def plan(self, pl: Placement, *, seed: int = 0) -> tuple[PlanTree, Any]:
         """Place the object, perceive it and expand the plan tree (no action executed)."""

@@ -20,7 +20,7 @@ from toolgrasp_cli.actions import ToolPathBuilder
 from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
 from toolgrasp_cli.grasp_check import execute_best_grasp
-from toolgrasp_cli.perception import Perception, perceive
+from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
 
@@ -113,20 +113,6 @@ class TrialRunner:
         self.close()
 
     # ------------------------------------------------------------------ one trial
-    def _perceive(self, rng: np.random.Generator | None, seed: int) -> Perception:
-        w = self.world
-        wc = self.cfg.world
-        return perceive(
-            w.depth_buffer(),
-            w.background,
-            w.camera,
-            wc.camera,
-            wc.shelf,
-            wc.perception,
-            rng=rng,
-            seed=seed,
-        )
-
     def draw(self, spec: TrialSpec, rng: np.random.Generator) -> dict[str, float]:
         """Per-trial variation: placement error, mass and friction (paper: real trials vary)."""
         var = self.grid.variation
@@ -191,7 +177,7 @@ class TrialRunner:
             return self._invalid(rec, f"settling: {e}", t0)
         rec.true_pose = _pose_list(w)
         t1 = time.perf_counter()
-        before = self._perceive(noise_rng, seed)
+        before = self.world.perceive(noise_rng, seed)
         rec.timings["build_settle"] = t1 - t0
         rec.timings["perceive"] = time.perf_counter() - t1
         if before.state is None:
@@ -222,7 +208,7 @@ class TrialRunner:
         rec.timings["sim_time"] = w.sim_time
         rec.true_pose_after = _pose_list(w)
         t5 = time.perf_counter()
-        after = self._perceive(noise_rng, seed + 1)
+        after = self.world.perceive(noise_rng, seed + 1)
         rec.timings["perceive"] += time.perf_counter() - t5
         if after.state is None:
             return self._invalid(rec, f"after: {after.reason}", t0)

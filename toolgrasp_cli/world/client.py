@@ -18,7 +18,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.config import Config, ObjectConfig
 from toolgrasp_cli.geometry import ToolPose
-from toolgrasp_cli.perception import CameraModel
+from toolgrasp_cli.perception import CameraModel, Perception, cell_roi, perceive
 from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.objects import SpawnedObject, spawn_object
 from toolgrasp_cli.world.shelf import shelf_boxes
@@ -57,6 +57,7 @@ class World:
         self.monitor = Monitor()
         self.sim_time = 0.0
         self.background = self._render_background()
+        self.roi = cell_roi(self.camera, cfg.world.shelf)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -245,6 +246,21 @@ class World:
             flags=pb.ER_NO_SEGMENTATION_MASK,
         )
         return np.asarray(img[3], dtype=np.float32).reshape(cam.height_px, cam.width_px)
+
+    def perceive(self, rng: np.random.Generator | None = None, seed: int = 0) -> Perception:
+        """Take a depth frame and run perception on it (``rng``: add sensor noise from it)."""
+        wc = self.cfg.world
+        return perceive(
+            self.depth_buffer(),
+            self.background,
+            self.camera,
+            wc.camera,
+            wc.shelf,
+            wc.perception,
+            rng=rng,
+            seed=seed,
+            roi=self.roi,
+        )
 
     def depth_buffer(self) -> NDArray[np.float32]:
         """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included."""
