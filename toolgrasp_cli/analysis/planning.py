@@ -211,8 +211,10 @@ def run_planning_report(
         _write(d1, out_dir, "d1_two_step_recovery")
         result["d1_unrescuable"] = len(d1)
         result["d1_recovered"] = int(d1.recovered.sum())
-        result["d1_mean_two_step_plans"] = round(float(d1.two_step_plans_with_grasp.mean()), 2)
         rec_only = d1[d1.recovered]
+        result["d1_mean_two_step_plans"] = (
+            round(float(rec_only.two_step_plans_with_grasp.mean()), 2) if len(rec_only) else 0.0
+        )
         result["d1_mean_grasps"] = (
             round(float(rec_only.mean_grasps.mean()), 2) if len(rec_only) else 0.0
         )
