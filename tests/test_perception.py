@@ -100,3 +100,15 @@ def test_fit_box_recovers_a_rotated_rectangle() -> None:
     assert s.d == pytest.approx(0.2, abs=0.003) and s.w == pytest.approx(0.06, abs=0.003)
     with pytest.raises(ValueError, match="N>=3"):
         fit_box(np.zeros((2, 3)))
+
+
+def test_window_render_equals_the_full_frame(world: World, cfg: Config) -> None:
+    """Rendering only the cell's window gives exactly the full frame's depth there."""
+    world.reset()
+    world.add_object("crayons", 0.2, 0.03, 0.4, mass=0.3, friction=1.0)
+    world.settle()
+    full = np.minimum(world._render(world.c), world.background)
+    frame = world.depth_buffer()
+    r0, r1, c0, c1 = world.roi
+    assert (full[r0:r1, c0:c1] < world.background[r0:r1, c0:c1]).sum() > 1000  # the object
+    assert np.allclose(frame, full, rtol=0, atol=1e-6)

@@ -58,6 +58,7 @@ class World:
         self.sim_time = 0.0
         self.background = self._render_background()
         self.roi = cell_roi(self.camera, cfg.world.shelf)
+        self._roi_proj = _window_projection(self.camera, self.roi).T.flatten().tolist()
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -263,5 +264,40 @@ class World:
         )
 
     def depth_buffer(self) -> NDArray[np.float32]:
-        """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included."""
-        return np.minimum(self._render(self.c), self.background)
+        """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included.
+
+        Only the cell's image window is rendered (an off-axis projection of exactly those
+        pixels: the same values as a full frame, a third of the cost); outside it the frame holds
+        the empty shelf, since perception looks at nothing else.
+        """
+        r0, r1, c0, c1 = self.roi
+        img = self.c.getCameraImage(
+            c1 - c0,
+            r1 - r0,
+            self._view,
+            self._roi_proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+        )
+        window = np.asarray(img[3], dtype=np.float32).reshape(r1 - r0, c1 - c0)
+        out = self.background.copy()
+        out[r0:r1, c0:c1] = np.minimum(window, out[r0:r1, c0:c1])
+        return out
+
+
+def _window_projection(cam: CameraModel, roi: tuple[int, int, int, int]) -> NDArray[np.float64]:
+    """The projection that renders only the pixels ``roi`` (rows r0:r1, columns c0:c1) of the
+    camera's image: NDC of the window rescaled to [-1, 1] (pixel for pixel the same samples)."""
+    r0, r1, c0, c1 = roi
+    w, h = cam.width_px, cam.height_px
+    x0, x1 = 2 * c0 / w - 1, 2 * c1 / w - 1
+    y0, y1 = 1 - 2 * r1 / h, 1 - 2 * r0 / h
+    scale = np.array(
+        [
+            [2 / (x1 - x0), 0, 0, -(x1 + x0) / (x1 - x0)],
+            [0, 2 / (y1 - y0), 0, -(y1 + y0) / (y1 - y0)],
+            [0, 0, 1, 0],
+            [0, 0, 0, 1],
+        ]
+    )
+    return scale @ cam.proj
