@@ -117,6 +117,15 @@ def test_resume_refuses_another_seed(tmp_path: Path) -> None:
         collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], seed=2)
 
 
+def test_bad_backend_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    out = tmp_path / "x.mcap"
+    with pytest.raises(ConfigError, match="unknown backend 'spark'"):
+        collect("d2", out, config_dir=CONFIGS, backend="spark")
+    with pytest.raises(ConfigError, match="--scheduler"):
+        collect("d2", out, config_dir=CONFIGS, backend="dask")
+    assert not out.exists() and not Path(f"{out}.parts").exists()
+
+
 def test_filters_are_checked() -> None:
     with pytest.raises(ConfigError, match="--objects: 'toaster'"):
         plan_trials("d1", CONFIGS, objects=["toaster"])

@@ -109,6 +109,10 @@ def collect(
     """Run every trial of the grid that ``out`` does not hold yet; returns what was done."""
     from joblib import Parallel, delayed, parallel_config
 
+    if backend not in ("loky", "dask"):
+        raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
+    if backend == "dask" and not scheduler:
+        raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
     cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
     out = Path(out)
     done = completed_ids(out)
@@ -134,20 +138,14 @@ def collect(
         out.parent.mkdir(parents=True, exist_ok=True)
         meta = config_metadata(cfg, seed, grid_path)
         tasks = [delayed(_worker)(cfg, grid, c, seed, grasp_check) for c in chunks(todo, size)]
+        client = None
         if backend == "dask":
-            if not scheduler:
-                raise ConfigError(
-                    "--backend dask needs --scheduler ADDRESS (a running Dask scheduler)"
-                )
             from dask.distributed import Client
 
             client = Client(scheduler)
             ctx = parallel_config(backend="dask")
-        elif backend == "loky":
-            client = None
-            ctx = parallel_config(backend="loky", n_jobs=n_workers)
         else:
-            raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
+            ctx = parallel_config(backend="loky", n_jobs=n_workers)
         try:
             with (
                 DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer,
