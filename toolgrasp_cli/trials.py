@@ -96,7 +96,7 @@ class TrialRunner:
         self.cfg = cfg
         self.grid = grid
         self.world = World(cfg)
-        self.arm = ArmModel(cfg.world)
+        self.arm = ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance)
         self.grasps = GraspEvaluator(cfg.world, self.arm)
         self.paths = ToolPathBuilder(cfg.world, cfg.actions.params)
         self.grasp_check = grasp_check
