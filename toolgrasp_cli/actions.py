@@ -21,10 +21,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from toolgrasp_cli.config import ActionParams, WorldConfig
 from toolgrasp_cli.geometry import ToolPose
 from toolgrasp_cli.state import ActionFrame, ObjectState
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.world.robot import ArmModel, Reach
 
 
 @dataclass(frozen=True)
@@ -160,3 +164,17 @@ class ToolPathBuilder:
             self._pose(f, ex, ey, press_to, 0.0, yaw=0.0, contact=True, press=True),
             self._pose(f, ex, ey, hover, 0.0, yaw=0.0),
         ]
+
+
+def plan_tool_path(
+    paths: ToolPathBuilder, arm: ArmModel, action: str, state: ObjectState
+) -> tuple[list[ToolPose], Reach]:
+    """The action's tool path on ``state`` and whether the arm can follow it without collision
+    (paper Sec. III-E: otherwise the action is unavailable). Geometry only, no physics step, so
+    collection, planning (on predicted states) and execution share this one check."""
+    from toolgrasp_cli.world.robot import ObjectBox, Reach
+
+    if state.h <= 0 or state.w <= 0 or state.d <= 0:
+        return [], Reach(False, "the box has a non-positive dimension")
+    path = paths.path(action, state)
+    return path, arm.reach_tool_path(path, ObjectBox.from_state(state))

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from toolgrasp_cli.actions import plan_tool_path
 from toolgrasp_cli.config import Config, ConfigError, GridConfig, Layout, Variation
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.grasp_check import execute_best_grasp
@@ -235,8 +236,7 @@ class Executor:
         r = self.runner
         state = per.state
         assert state is not None  # the loop only acts on a perceived object
-        path = r.paths.path(action, state)
-        reach = self.planner.available(action, state.as_array())
+        path, reach = plan_tool_path(r.paths, r.arm, action, state)
         rec = TrialRecord(
             trial_id=f"plan/{ex.label}/{'replan' if ex.replan else 'open'}/s{k}/{action}",
             dataset="plan",
@@ -256,9 +256,9 @@ class Executor:
             grasps=step.grasps,
         )
         ex.records.append(rec)
-        if not reach[0]:
-            step.status, step.reason = "unavailable", reach[1]
-            rec.status, rec.available, rec.reason = "unavailable", False, reach[1]
+        if not reach.ok:
+            step.status, step.reason = "unavailable", reach.reason
+            rec.status, rec.available, rec.reason = "unavailable", False, reach.reason
             return per
         t0 = time.perf_counter()
         try:

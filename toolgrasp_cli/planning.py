@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from toolgrasp_cli.actions import ToolPathBuilder
+from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 if TYPE_CHECKING:
@@ -136,12 +136,7 @@ class Planner:
 
     def available(self, action: str, state: NDArray[np.float64]) -> tuple[bool, str]:
         """Whether the action's tool path is feasible at a (predicted) state: geometry only."""
-        from toolgrasp_cli.world.robot import ObjectBox
-
-        s = ObjectState.from_array(state)
-        if s.h <= 0 or s.w <= 0 or s.d <= 0:
-            return False, "predicted box has a non-positive dimension"
-        reach = self.arm.reach_tool_path(self.paths.path(action, s), ObjectBox.from_state(s))
+        _, reach = plan_tool_path(self.paths, self.arm, action, ObjectState.from_array(state))
         return reach.ok, reach.reason
 
     def expand(self, state: ObjectState, cloud: NDArray[np.floating], depth: int = 2) -> PlanTree:

@@ -11,21 +11,17 @@ import math
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from toolgrasp_cli import __version__
-from toolgrasp_cli.actions import ToolPathBuilder
+from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
 from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
-
-if TYPE_CHECKING:
-    from toolgrasp_cli.world.robot import ObjectBox
 
 
 @dataclass(frozen=True)
@@ -188,10 +184,9 @@ class TrialRunner:
         self._label(rec, before, after=False)
         rec.timings["grasp"] = time.perf_counter() - t2
 
-        path = self.paths.path(spec.action, before.state)
-        rec.tool_path = [p.as_list() for p in path]
         t3 = time.perf_counter()
-        reach = self.arm.reach_tool_path(path, _object_box(before.state))
+        path, reach = plan_tool_path(self.paths, self.arm, spec.action, before.state)
+        rec.tool_path = [p.as_list() for p in path]
         rec.timings["availability"] = time.perf_counter() - t3
         if not reach.ok:
             rec.status, rec.available, rec.reason = "unavailable", False, reach.reason
@@ -266,12 +261,6 @@ class TrialRunner:
 def _pose_list(w: World) -> list[float]:
     pos, quat = w.object_pose()
     return [float(v) for v in (*pos, *quat)]
-
-
-def _object_box(s: ObjectState) -> ObjectBox:
-    from toolgrasp_cli.world.robot import ObjectBox
-
-    return ObjectBox.from_state(s)
 
 
 def run_chunk(
