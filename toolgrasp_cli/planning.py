@@ -89,12 +89,9 @@ class PlanTree:
     def count_with_grasp(self, depth: int) -> int:
         return sum(1 for n in self.nodes if n.depth == depth and n.g > 0)
 
-    def mean(self, attr: str, depth: int, graspable_only: bool = True) -> float:
-        vals = [
-            float(getattr(n, attr))
-            for n in self.nodes
-            if n.depth == depth and (n.g > 0 or not graspable_only)
-        ]
+    def mean(self, attr: str, depth: int) -> float:
+        """Mean of a node attribute over the nodes of ``depth`` predicted graspable (Fig. 12)."""
+        vals = [float(getattr(n, attr)) for n in self.nodes if n.depth == depth and n.g > 0]
         return float(np.mean(vals)) if vals else float("nan")
 
     def to_json(self, path: str | Path | None = None) -> str:
