@@ -22,7 +22,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _d1() -> tuple[pd.DataFrame, bool]:
+def _d1() -> pd.DataFrame:
     import tempfile
 
     from toolgrasp_cli.collect import collect
@@ -32,13 +32,13 @@ def _d1() -> tuple[pd.DataFrame, bool]:
     path = ROOT / "datasets" / "d1.mcap"
     if path.is_file():
         try:
-            return load_trials(path), True
+            return load_trials(path)
         except DatasetError:
             pass
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "d1.mcap"
         collect("d1", out, config_dir=ROOT / "configs", workers=2)
-        return load_trials(out), True
+        return load_trials(out)
 
 
 def _best_of(fn: Callable[[], object], repeat: int) -> float:
@@ -58,14 +58,14 @@ def _best_of(fn: Callable[[], object], repeat: int) -> float:
 def run() -> dict[str, float]:
     from toolgrasp_cli.models import ActionModel, effects_from_frame
 
-    df, real = _d1()
+    df = _d1()
     ok = df[df["status"] == "ok"]
     states, _ = effects_from_frame(ok)
     rng = np.random.default_rng(0)
     root = states[rng.integers(len(states), size=1)]
     children = states[rng.integers(len(states), size=10)]
     batch = states[rng.integers(len(states), size=111)]
-    out: dict[str, float] = {"real_data": float(real), "trials": float(len(df))}
+    out: dict[str, float] = {"trials": float(len(df))}
     out["ok_trials"] = float(len(ok))
     for kind in ("gp", "linear", "et_box"):
         model = ActionModel(kind, 0)
