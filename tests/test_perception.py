@@ -102,13 +102,81 @@ def test_fit_box_recovers_a_rotated_rectangle() -> None:
         fit_box(np.zeros((2, 3)))
 
 
-def test_window_render_equals_the_full_frame(world: World, cfg: Config) -> None:
-    """Rendering only the cell's window gives exactly the full frame's depth there."""
+@pytest.mark.parametrize(
+    ("obj", "x", "y", "yaw_deg"),
+    [
+        ("crayons", 0.2, 0.03, 23.0),
+        ("bath_toy", 0.2, 0.1, 90.0),  # the 4 mm backing card edge-on: a thin strip
+        ("book", 0.075, -0.075, 5.0),  # flat, near the front edge and a wall
+        ("cat_food", 0.3, 0.0, 60.0),
+    ],
+)
+def test_window_render_equals_the_full_frame(
+    world: World, cfg: Config, obj: str, x: float, y: float, yaw_deg: float
+) -> None:
+    """The two-pass window render (locate, then render the box around the object) gives the
+    full frame's depth everywhere in the cell's window."""
     world.reset()
-    world.add_object("crayons", 0.2, 0.03, 0.4, mass=0.3, friction=1.0)
+    world.add_object(obj, x, y, math.radians(yaw_deg), mass=cfg.objects[obj].mass, friction=1.0)
     world.settle()
     full = np.minimum(world._render(world.c), world.background)
     frame = world.depth_buffer()
     r0, r1, c0, c1 = world.roi
     assert (full[r0:r1, c0:c1] < world.background[r0:r1, c0:c1]).sum() > 1000  # the object
-    assert np.allclose(frame, full, rtol=0, atol=1e-6)
+    assert np.allclose(frame, full, rtol=0, atol=1e-5)
+
+
+def test_radius_filter_matches_a_brute_force_count() -> None:
+    """The grid shortcut of ``remove_outliers`` keeps exactly the points with at least three
+    others within 12 mm, dense and sparse parts alike."""
+    from scipy.spatial.distance import cdist
+
+    from toolgrasp_cli.perception import remove_outliers
+
+    rng = np.random.default_rng(3)
+    dense = rng.uniform([0.1, -0.05, 0.0], [0.2, 0.0, 0.1], size=(1500, 3))
+    strip = rng.uniform([0.1, 0.02, 0.0], [0.3, 0.03, 0.01], size=(60, 3))  # sparse row
+    lone = rng.uniform([0.0, -0.19, 0.0], [0.38, 0.19, 0.26], size=(40, 3))
+    pts = np.vstack([dense, strip, lone]).astype(np.float32)
+    others = (cdist(pts, pts) <= 0.012).sum(axis=1) - 1
+    kept = remove_outliers(pts)
+    assert 0 < len(pts) - len(kept) < 100
+    np.testing.assert_array_equal(kept, pts[others >= 3])
+
+
+def test_median_denoise_is_a_3x3_median_where_there_is_foreground(cfg: Config) -> None:
+    from scipy.ndimage import median_filter
+
+    from toolgrasp_cli.perception import median_denoise
+
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.9, 1.0, size=(60, 80)).astype(np.float32)
+    thr = np.full_like(depth, 0.5)
+    thr[20:30, 30:50] = 2.0  # foreground there only
+    out = median_denoise(depth, thr)
+    ref = median_filter(depth, size=3, mode="nearest")
+    np.testing.assert_array_equal(out[19:31, 29:51], ref[19:31, 29:51])  # the fg and its ring
+    np.testing.assert_array_equal(out[:18], depth[:18])  # far from it: untouched
+
+
+def test_noise_is_drawn_around_the_object_only(world: World, cfg: Config) -> None:
+    world.reset()
+    world.add_object("pencils", 0.2, 0.0, 0.3, mass=0.1, friction=1.0)
+    world.settle()
+    p = world.perceiver
+    zb = world._render_window()
+    depth = world.camera.depth_from_buffer(zb).astype(np.float32)
+    seen = zb < p.background_window - 1e-6
+    noisy = p.add_noise(depth, seen, np.random.default_rng(0))
+    changed = noisy != depth
+    assert changed[seen].mean() > 0.99  # every pixel of the object is noisy
+    near = np.zeros_like(seen)
+    rows, cols = np.nonzero(seen)
+    for dr in range(-2, 3):
+        for dc in range(-2, 3):
+            near[
+                np.clip(rows + dr, 0, seen.shape[0] - 1), np.clip(cols + dc, 0, seen.shape[1] - 1)
+            ] = True
+    assert not changed[~near].any()  # the bare shelf farther away keeps its exact depth
+    sigma = (noisy - depth)[seen].std()
+    assert 0.001 < sigma < 0.004  # Kinect axial noise at about 1 m

@@ -40,7 +40,7 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
     if refine_deg > 0:
         cand = theta0 + np.radians(np.linspace(-refine_deg, refine_deg, 4 * int(refine_deg) + 1))
         c, s = np.cos(cand)[:, None], np.sin(cand)[:, None]
-        d = xy - mean
+        d = _hull(xy) - mean  # a rectangle's extents depend only on the hull's vertices
         u = d[:, 0] * c + d[:, 1] * s
         v = -d[:, 0] * s + d[:, 1] * c
         area = np.ptp(u, axis=1) * np.ptp(v, axis=1)
@@ -61,11 +61,21 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
     cx = mean[0] + c * uc - s * vc
     cy = mean[1] + s * uc + c * vc
     h = (
-        float(max(np.quantile(pts[:, 2], 1 - TRIM), 0.0))
+        float(max(_quantiles(pts[:, 2], (1 - TRIM,))[0], 0.0))
         if len(pts) >= 50
         else float(pts[:, 2].max())
     )
     return ObjectState(float(cx), float(cy), theta, h, v1 - v0, u1 - u0)
+
+
+def _hull(xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The convex hull's vertices of floor points (all points if they are degenerate)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return xy[ConvexHull(xy).vertices]
+    except QhullError:
+        return xy
 
 
 TRIM = 0.01
@@ -74,10 +84,24 @@ by a few sigma; trimming 1% at each end and rescaling for the uniform spread of 
 points keeps extents within about 2 mm of the truth (tests/test_perception.py)."""
 
 
+def _quantiles(u: NDArray[np.float64], qs: tuple[float, ...]) -> list[float]:
+    """``np.quantile(u, qs)`` (linear interpolation) from one partial sort."""
+    n = len(u)
+    pos = [q * (n - 1) for q in qs]
+    ks = sorted({int(k) for p in pos for k in (np.floor(p), min(np.floor(p) + 1, n - 1))})
+    part = np.partition(u, ks)
+    out = []
+    for p in pos:
+        lo = int(np.floor(p))
+        hi = min(lo + 1, n - 1)
+        out.append(float(part[lo] + (part[hi] - part[lo]) * (p - lo)))
+    return out
+
+
 def _robust_range(u: NDArray[np.float64]) -> tuple[float, float]:
     if len(u) < 50:
         return float(u.min()), float(u.max())
-    lo, hi = np.quantile(u, [TRIM, 1 - TRIM])
+    lo, hi = _quantiles(u, (TRIM, 1 - TRIM))
     pad = (hi - lo) * TRIM / (1 - 2 * TRIM)
     return float(lo - pad), float(hi + pad)
 
@@ -184,13 +208,17 @@ def cell_roi(camera: CameraModel, shelf: ShelfConfig) -> tuple[int, int, int, in
     return r0, r1, c0, c1
 
 
+def depth_sigma(depth: NDArray[np.floating], cam: CameraConfig) -> NDArray[np.floating]:
+    """Kinect axial noise: sigma_z = a + b (z - 0.4)^2 (Nguyen et al. 2012)."""
+    return cam.noise_a + cam.noise_b * (depth - 0.4) ** 2
+
+
 def add_depth_noise(
     depth: NDArray[np.floating], cam: CameraConfig, rng: np.random.Generator
-) -> NDArray[np.float64]:
-    """Kinect axial noise: sigma_z = a + b (z - 0.4)^2 (Nguyen et al. 2012)."""
-    z = np.asarray(depth, dtype=float)
-    sigma = cam.noise_a + cam.noise_b * (z - 0.4) ** 2
-    return z + rng.normal(0.0, 1.0, size=z.shape) * sigma
+) -> NDArray[np.float32]:
+    """The depth with Kinect-like axial noise drawn from ``rng`` (float32, as sensors give it)."""
+    z = np.asarray(depth, dtype=np.float32)
+    return z + rng.standard_normal(z.shape, dtype=np.float32) * depth_sigma(z, cam)
 
 
 def crop_to_cell(points: NDArray[np.floating], shelf: ShelfConfig, margin: float) -> Cloud:
@@ -225,14 +253,43 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
     """Radius outlier removal (as PCL's filter of that name): drop points with fewer than
     ``min_neighbours`` others within ``radius``. Sensor noise flings single points off edges,
     which would inflate the bounding box; a sparse but real row of points (a top face seen at a
-    grazing angle) keeps its neighbours along the row and stays."""
+    grazing angle) keeps its neighbours along the row and stays.
+
+    Exact, but fast: on a grid of cells ``radius / 3`` wide, any two points in a cell and its 18
+    face- and edge-neighbours are at most ``radius`` apart, so a point with enough points there
+    is kept without a search; only the others (edge points, usually a few percent) query a k-d
+    tree for their ``min_neighbours``-th neighbour.
+    """
     if len(points) <= min_neighbours:
         return points
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(points)
-    counts = tree.query_ball_point(points, r=radius, return_length=True)
-    return points[np.asarray(counts) > min_neighbours]
+    p = np.asarray(points, dtype=np.float64)
+    keys = np.floor(p / (radius / 3)).astype(np.int64)
+    keys -= keys.min(axis=0) - 1  # a free cell on every side: neighbour lookups stay inside
+    n0, n1, n2 = keys.max(axis=0) + 2
+    flat = (keys[:, 0] * n1 + keys[:, 1]) * n2 + keys[:, 2]
+    grid = np.bincount(flat, minlength=n0 * n1 * n2)
+    near = np.zeros(len(p), dtype=np.int64)
+    for i, j, k in _NEIGHBOURS_18:
+        near += grid[flat + ((i * n1 + j) * n2 + k)]
+    keep = near - 1 >= min_neighbours  # minus the point itself
+    unsure = np.flatnonzero(~keep)
+    if len(unsure):
+        dist, _ = cKDTree(p).query(p[unsure], k=min_neighbours + 1, distance_upper_bound=radius)
+        keep[unsure] = np.isfinite(dist[:, -1])  # the point itself is its own nearest
+    return points[keep]
+
+
+_NEIGHBOURS_18 = [
+    (i, j, k)
+    for i in (-1, 0, 1)
+    for j in (-1, 0, 1)
+    for k in (-1, 0, 1)
+    if abs(i) + abs(j) + abs(k) <= 2
+]
+"""A cell and its face and edge neighbours: two points in them differ by at most (2, 2, 1) cells
+along the axes in some order, that is by at most 3 cell widths."""
 
 
 def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
@@ -266,42 +323,145 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     return sorted(parts, key=len, reverse=True)
 
 
-def subtract_background(
-    depth: NDArray[np.floating], background: NDArray[np.floating], cam: CameraConfig, k: float = 3.0
-) -> NDArray[np.bool_]:
-    """Pixels in front of the known shelf by more than ``k`` sigma of the sensor noise.
+def foreground_threshold(
+    background: NDArray[np.floating], cam: CameraConfig, k: float = 3.0
+) -> NDArray[np.float32]:
+    """The depth a pixel must be nearer than to stand in front of the known shelf: ``k`` sigma of
+    the sensor noise and 2 mm in front of the empty shelf's depth (``background``, metric).
 
     The robot knows the shelf's model and where it is (paper Sec. III-C); its expected depth image
-    (``background``, metric) removes the shelf's surfaces far more reliably than a crop margin
-    can under Kinect noise, while a 1.5 cm book still stands out.
+    removes the shelf's surfaces far more reliably than a crop margin can under Kinect noise,
+    while a 1.5 cm book still stands out.
     """
-    z = np.asarray(depth, dtype=float)
-    bg = np.asarray(background, dtype=float)
-    sigma = cam.noise_a + cam.noise_b * (bg - 0.4) ** 2
-    return z < bg - k * sigma - 0.002
+    bg = np.asarray(background, dtype=np.float32)
+    return (bg - k * depth_sigma(bg, cam) - 0.002).astype(np.float32)
 
 
 def median_denoise(
-    depth: NDArray[np.float64], background: NDArray[np.float64], cam: CameraConfig
-) -> NDArray[np.float64]:
+    depth: NDArray[np.floating], threshold: NDArray[np.floating]
+) -> NDArray[np.float32]:
     """3 x 3 median filter of the depth image where something stands in front of the shelf, as
     depth drivers and point-cloud pipelines do: it cuts the axial noise about 2.4 times and keeps
-    edges, so bounding boxes are not smeared outwards by noise."""
-    from scipy.ndimage import median_filter
+    edges, so bounding boxes are not smeared outwards by noise.
 
-    c = subtract_background(depth, background, cam)
-    # Keep pixels whose four neighbours are foreground too (an erosion): lone noisy pixels then
-    # cannot stretch the window.
-    core = c[1:-1, 1:-1] & c[:-2, 1:-1] & c[2:, 1:-1] & c[1:-1, :-2] & c[1:-1, 2:]
-    rows, cols = np.nonzero(core)
-    rows, cols = rows + 1, cols + 1
+    Only pixels with a foreground pixel in their 3 x 3 window are filtered: anywhere else the
+    median of background is background, and leaving the shelf's own depth steps unfiltered keeps
+    them from turning into false foreground.
+    """
+    z = np.asarray(depth, dtype=np.float32)
+    rows, cols = np.nonzero(grow(z < threshold))
     if len(rows) == 0:
-        return depth
-    r0, r1 = max(rows.min() - 3, 0), rows.max() + 4
-    c0, c1 = max(cols.min() - 3, 0), cols.max() + 4
-    out = depth.copy()
-    out[r0:r1, c0:c1] = median_filter(depth[r0:r1, c0:c1], size=3, mode="nearest")
+        return z
+    padded = np.pad(z, 1, mode="edge")  # the border as scipy's mode="nearest"
+    v = [padded[rows + dr, cols + dc] for dr in range(3) for dc in range(3)]
+    for a, b in _MEDIAN9:  # a sorting network: v[4] ends as the median of the nine
+        v[a], v[b] = np.minimum(v[a], v[b]), np.maximum(v[a], v[b])
+    out = z.copy()
+    out[rows, cols] = v[4]
     return out
+
+
+_MEDIAN9 = [
+    (1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3),
+    (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2),
+]  # fmt: skip
+"""Compare-exchange pairs of the 19-step median-of-9 network (Paeth, Graphics Gems, 1990)."""
+
+
+def grow(mask: NDArray[np.bool_], steps: int = 1) -> NDArray[np.bool_]:
+    """Binary dilation of an image mask by a (2 steps + 1)-pixel square."""
+    out = np.asarray(mask, dtype=bool)
+    for _ in range(steps):
+        rows = out.copy()
+        rows[1:] |= out[:-1]
+        rows[:-1] |= out[1:]
+        out = rows.copy()
+        out[:, 1:] |= rows[:, :-1]
+        out[:, :-1] |= rows[:, 1:]
+    return out
+
+
+class Perceiver:
+    """The pipeline for one camera looking at one shelf: what depends only on the empty shelf
+    (its depth in the cell's window and the foreground threshold) is computed once."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        cam_cfg: CameraConfig,
+        shelf: ShelfConfig,
+        cfg: PerceptionConfig,
+        background: NDArray[np.floating],
+        roi: tuple[int, int, int, int] | None = None,
+    ) -> None:
+        self.camera, self.cam_cfg, self.shelf, self.cfg = camera, cam_cfg, shelf, cfg
+        self.roi = roi if roi is not None else cell_roi(camera, shelf)
+        r0, r1, c0, c1 = self.roi
+        bg_window = np.asarray(background)[r0:r1, c0:c1]
+        self.background_window = np.asarray(bg_window, dtype=np.float32)
+        self.background_depth = camera.depth_from_buffer(bg_window).astype(np.float32)
+        self.threshold = foreground_threshold(self.background_depth, cam_cfg)
+
+    def add_noise(
+        self, depth: NDArray[np.float32], seen: NDArray[np.bool_], rng: np.random.Generator
+    ) -> NDArray[np.float32]:
+        """Kinect-like noise on the pixels where anything stands in front of the empty shelf
+        (``seen``) and on two pixels around them; the others keep the shelf's exact depth.
+
+        Everything downstream sees the same as with noise on every pixel: a pixel of bare shelf
+        crosses the foreground threshold (3 sigma + 2 mm) with a probability of about 3e-5, a
+        few pixels a frame, and the median filter would remove each of them, since a lone
+        pixel's median is the background; the median of a pixel near the object reads noisy
+        values only, as its 3 x 3 window lies in the noisy zone. Drawing the noise where it can
+        matter costs a tenth of drawing it everywhere.
+        """
+        zone = np.nonzero(grow(seen, steps=2))
+        out = depth.copy()
+        noisy = add_depth_noise(depth[zone], self.cam_cfg, rng)
+        out[zone] = np.clip(noisy, self.camera.near, self.camera.far)
+        return out
+
+    def frame(
+        self, zbuf: NDArray[np.floating], rng: np.random.Generator | None = None, seed: int = 0
+    ) -> Perception:
+        """Perceive a whole camera frame (OpenGL depth buffer in [0, 1], (H, W))."""
+        r0, r1, c0, c1 = self.roi
+        return self.window(np.asarray(zbuf)[r0:r1, c0:c1], rng, seed)
+
+    def window(
+        self, zbuf: NDArray[np.floating], rng: np.random.Generator | None = None, seed: int = 0
+    ) -> Perception:
+        """Perceive the cell's window of a frame (the rows and columns of ``roi``).
+
+        With ``rng`` given, Kinect-like axial noise is added to the depth first (the simulator's
+        depth is noise-free) and then median-filtered as a depth driver would.
+        """
+        cam = self.camera
+        zb = np.asarray(zbuf, dtype=np.float32)
+        seen = zb < self.background_window - 1e-6  # anything in front of the empty shelf
+        rr, cc = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
+        if len(rr) == 0:
+            return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
+        # Only the box around what is seen can hold foreground: the noise zone (2 pixels) and
+        # the median's windows (1 more) lie inside it.
+        h, w = zb.shape
+        a0, a1 = max(int(rr[0]) - 4, 0), min(int(rr[-1]) + 5, h)
+        b0, b1 = max(int(cc[0]) - 4, 0), min(int(cc[-1]) + 5, w)
+        depth = cam.depth_from_buffer(zb[a0:a1, b0:b1]).astype(np.float32)
+        thr = self.threshold[a0:a1, b0:b1]
+        if rng is not None:
+            depth = median_denoise(self.add_noise(depth, seen[a0:a1, b0:b1], rng), thr)
+        fg = depth < thr
+        rows, cols = np.nonzero(fg)
+        u, v = cols + self.roi[2] + b0, rows + self.roi[0] + a0
+        pts = cam.unproject_pixels(u, v, cam.buffer_from_depth(depth[fg]))
+        cropped = crop_to_cell(pts, self.shelf, self.cfg.crop_margin)
+        down = voxel_downsample(cropped, self.cfg.voxel)
+        clusters = cluster(down, self.cfg, seed=seed)
+        if not clusters:
+            return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
+        target = remove_outliers(clusters[0])  # one object (paper Sec. III-C): the largest cluster
+        return Perception(target, fit_box(target), "", len(clusters))
 
 
 @dataclass(frozen=True)
@@ -326,24 +486,6 @@ def perceive(
     seed: int = 0,
     roi: tuple[int, int, int, int] | None = None,
 ) -> Perception:
-    """The whole pipeline from a depth buffer and the known empty-shelf buffer (both OpenGL [0, 1]).
-
-    With ``rng`` given, Kinect-like axial noise is added to the depth first (the simulator's depth
-    is noise-free). ``roi`` is the cell's image window (:func:`cell_roi`, computed if not given).
-    """
-    r0, r1, c0, c1 = roi if roi is not None else cell_roi(camera, shelf)
-    depth = camera.depth_from_buffer(np.asarray(zbuf)[r0:r1, c0:c1])
-    bg = camera.depth_from_buffer(np.asarray(background)[r0:r1, c0:c1])
-    if rng is not None:
-        depth = np.clip(add_depth_noise(depth, cam_cfg, rng), camera.near, camera.far)
-        depth = median_denoise(depth, bg, cam_cfg)
-    fg = subtract_background(depth, bg, cam_cfg)
-    rows, cols = np.nonzero(fg)
-    pts = camera.unproject_pixels(cols + c0, rows + r0, camera.buffer_from_depth(depth[fg]))
-    cropped = crop_to_cell(pts, shelf, cfg.crop_margin)
-    down = voxel_downsample(cropped, cfg.voxel)
-    clusters = cluster(down, cfg, seed=seed)
-    if not clusters:
-        return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
-    target = remove_outliers(clusters[0])  # one object (paper Sec. III-C): the largest cluster
-    return Perception(target, fit_box(target), "", len(clusters))
+    """The whole pipeline from a depth frame and the known empty-shelf frame (both OpenGL depth
+    buffers in [0, 1]); a :class:`Perceiver` does the same for many frames of one camera."""
+    return Perceiver(camera, cam_cfg, shelf, cfg, background, roi).frame(zbuf, rng, seed)

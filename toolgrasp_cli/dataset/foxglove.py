@@ -33,8 +33,26 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
+def _numpy_value(v: Any) -> Any:
+    """``json`` hook for what it cannot encode itself: numpy scalars and arrays."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"{type(v).__name__} is not JSON serializable")
+
+
 def dumps(obj: Any) -> bytes:
-    return json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
+    """Compact JSON; numpy values unwrapped; NaN and infinities as ``null`` (JSON has neither).
+
+    The C encoder handles the common case; only a message that holds a non-finite number is
+    walked in Python to replace it.
+    """
+    try:
+        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_numpy_value)
+    except ValueError:  # a NaN or infinity somewhere
+        text = json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False)
+    return text.encode()
 
 
 def _stamp(ns: int) -> dict[str, int]:

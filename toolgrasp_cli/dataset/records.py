@@ -7,7 +7,7 @@ to their own Foxglove ``PointCloud`` channels.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
@@ -17,6 +17,7 @@ Status = Literal["ok", "unavailable", "invalid"]
 
 TRIAL_SCHEMA_NAME = "toolgrasp.Trial"
 TRIAL_SCHEMA_VERSION = 1
+_CLOUDS = ("cloud", "cloud_after")
 
 
 def trial_id(
@@ -71,10 +72,9 @@ class TrialRecord:
     cloud_after: NDArray[np.float32] | None = field(default=None, repr=False)
 
     def to_json_dict(self) -> dict[str, Any]:
-        """Everything but the clouds, plus their point counts; JSON-able."""
-        d = asdict(self)
-        d.pop("cloud")
-        d.pop("cloud_after")
+        """Everything but the clouds, plus their point counts; JSON-able. A new top-level dict
+        whose lists and dicts are the record's own (no deep copy: it is written at once)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _CLOUDS}
         d["n_points"] = 0 if self.cloud is None else len(self.cloud)
         d["n_points_after"] = 0 if self.cloud_after is None else len(self.cloud_after)
         d["schema_version"] = TRIAL_SCHEMA_VERSION

@@ -18,7 +18,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.config import Config, ObjectConfig
 from toolgrasp_cli.geometry import ToolPose
-from toolgrasp_cli.perception import CameraModel, Perception, cell_roi, perceive
+from toolgrasp_cli.perception import CameraModel, Perceiver, Perception, cell_roi
 from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.objects import SpawnedObject, spawn_object
 from toolgrasp_cli.world.shelf import shelf_boxes
@@ -49,8 +49,8 @@ class World:
         self.c = connect_direct()
         self._open = True
         self.camera = CameraModel.from_config(cfg.world.camera)
-        self._view = self.camera.view.T.flatten().tolist()
-        self._proj = self.camera.proj.T.flatten().tolist()
+        self._view = _gl(self.camera.view)
+        self._proj = _gl(self.camera.proj)
         self.shelf_ids: dict[int, str] = {}
         self.tool: Gantry | None = None
         self.obj: SpawnedObject | None = None
@@ -58,7 +58,13 @@ class World:
         self.sim_time = 0.0
         self.background = self._render_background()
         self.roi = cell_roi(self.camera, cfg.world.shelf)
-        self._roi_proj = _window_projection(self.camera, self.roi).T.flatten().tolist()
+        r0, r1, c0, c1 = self.roi
+        self._coarse_size = (max(1, (c1 - c0) // COARSE), max(1, (r1 - r0) // COARSE))
+        self._roi_proj = _gl(_window_projection(self.camera, self.roi))
+        wc = cfg.world
+        self.perceiver = Perceiver(
+            self.camera, wc.camera, wc.shelf, wc.perception, self.background, self.roi
+        )
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -250,18 +256,63 @@ class World:
 
     def perceive(self, rng: np.random.Generator | None = None, seed: int = 0) -> Perception:
         """Take a depth frame and run perception on it (``rng``: add sensor noise from it)."""
-        wc = self.cfg.world
-        return perceive(
-            self.depth_buffer(),
-            self.background,
-            self.camera,
-            wc.camera,
-            wc.shelf,
-            wc.perception,
-            rng=rng,
-            seed=seed,
-            roi=self.roi,
+        return self.perceiver.window(self._render_window(), rng, seed)
+
+    def _render_window(self) -> NDArray[np.float32]:
+        """The depth buffer of the cell's window, shelf included (see ``depth_buffer``).
+
+        The tiny renderer's cost is per pixel and the object covers a tenth of the window, so
+        the window is rendered in two passes: every ``COARSE``-th pixel finds where anything is,
+        then only the box around it is rendered at full resolution (an off-axis projection of
+        those pixels: the same samples as a full frame). The box grows until no rendered pixel
+        touches its border, so it holds the whole connected silhouette around what the coarse
+        pass found, thin parts included (tests/test_perception.py compares with a full frame).
+        """
+        r0, r1, c0, c1 = self.roi
+        h, w = r1 - r0, c1 - c0
+        out = self.perceiver.background_window.copy()
+        coarse = self._render_pixels(self._coarse_size, self._roi_proj)
+        rows, cols = np.nonzero(coarse < _EMPTY)
+        if len(rows) == 0:
+            return out
+        sr, sc = h / self._coarse_size[1], w / self._coarse_size[0]
+        m = 2 * COARSE
+        box = [
+            max(0, int(rows.min() * sr) - m),
+            min(h, int((rows.max() + 1) * sr) + m),
+            max(0, int(cols.min() * sc) - m),
+            min(w, int((cols.max() + 1) * sc) + m),
+        ]
+        while True:
+            a0, a1, b0, b1 = box
+            sub = self._render_pixels(
+                (b1 - b0, a1 - a0),
+                _gl(_window_projection(self.camera, (r0 + a0, r0 + a1, c0 + b0, c0 + b1))),
+            )
+            hit = sub < _EMPTY
+            grown = [
+                max(0, a0 - m) if a0 > 0 and hit[0].any() else a0,
+                min(h, a1 + m) if a1 < h and hit[-1].any() else a1,
+                max(0, b0 - m) if b0 > 0 and hit[:, 0].any() else b0,
+                min(w, b1 + m) if b1 < w and hit[:, -1].any() else b1,
+            ]
+            if grown == box:
+                break
+            box = grown
+        out[a0:a1, b0:b1] = np.minimum(sub, out[a0:a1, b0:b1])
+        return out
+
+    def _render_pixels(self, size: tuple[int, int], proj: list[float]) -> NDArray[np.float32]:
+        """Depth buffer (rows, columns) of a ``size`` = (width, height) image through ``proj``."""
+        img = self.c.getCameraImage(
+            size[0],
+            size[1],
+            self._view,
+            proj,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
         )
+        return np.asarray(img[3], dtype=np.float32).reshape(size[1], size[0])
 
     def depth_buffer(self) -> NDArray[np.float32]:
         """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included.
@@ -271,18 +322,21 @@ class World:
         the empty shelf, since perception looks at nothing else.
         """
         r0, r1, c0, c1 = self.roi
-        img = self.c.getCameraImage(
-            c1 - c0,
-            r1 - r0,
-            self._view,
-            self._roi_proj,
-            renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK,
-        )
-        window = np.asarray(img[3], dtype=np.float32).reshape(r1 - r0, c1 - c0)
         out = self.background.copy()
-        out[r0:r1, c0:c1] = np.minimum(window, out[r0:r1, c0:c1])
+        out[r0:r1, c0:c1] = self._render_window()
         return out
+
+
+COARSE = 4
+"""Pixel spacing of the locating pass of :meth:`World._render_window`."""
+
+_EMPTY = np.float32(0.9999)
+"""Depth-buffer values at or above this are empty (the renderer clears to just under 1)."""
+
+
+def _gl(m: NDArray[np.float64]) -> list[float]:
+    """A 4 x 4 matrix as the column-major list PyBullet takes."""
+    return m.T.flatten().tolist()
 
 
 def _window_projection(cam: CameraModel, roi: tuple[int, int, int, int]) -> NDArray[np.float64]:
