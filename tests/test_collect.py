@@ -117,6 +117,22 @@ def test_resume_refuses_another_seed(tmp_path: Path) -> None:
         collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], seed=2)
 
 
+def test_without_grasp_labels_the_same_trials_and_no_labels(tmp_path: Path) -> None:
+    """The dynamics-only collection (the benchmark's perception-and-logging run) perceives the
+    same states from the same seeds and leaves graspability unevaluated; a resume that would mix
+    labelled and unlabelled trials is refused."""
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    kw = {"config_dir": CONFIGS, "workers": 1, "objects": ["crayons"], "actions": ["a1", "a8"]}
+    collect("d2", a, **kw)  # type: ignore[arg-type]
+    collect("d2", b, grasp_labels=False, **kw)  # type: ignore[arg-type]
+    da, db = load_trials(a), load_trials(b)
+    cols = ["x", "y", "theta", "x_after", "y_after", "theta_after"]
+    assert np.allclose(da[cols].to_numpy(float), db[cols].to_numpy(float), equal_nan=True)
+    assert da.graspable.notna().all() and db.graspable.isna().all()
+    with pytest.raises(ConfigError, match="without grasp labels"):
+        collect("d2", b, config_dir=CONFIGS, workers=1, objects=["crayons", "book"])
+
+
 def test_bad_backend_is_refused_before_anything_runs(tmp_path: Path) -> None:
     out = tmp_path / "x.mcap"
     with pytest.raises(ConfigError, match="unknown backend 'spark'"):

@@ -40,13 +40,24 @@ class CollectResult:
 
 
 def _worker(
-    cfg: Config, grid: GridConfig, specs: list[TrialSpec], seed: int, grasp_check: bool
+    cfg: Config,
+    grid: GridConfig,
+    specs: list[TrialSpec],
+    seed: int,
+    grasp_check: bool,
+    grasp_labels: bool,
 ) -> list[TrialRecord]:
     from threadpoolctl import threadpool_limits
 
     # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
     with threadpool_limits(limits=1):
-        return run_chunk(cfg, grid, specs, seed, grasp_check)
+        return run_chunk(cfg, grid, specs, seed, grasp_check, grasp_labels)
+
+
+def default_chunk_size(n_trials: int, n_workers: int) -> int:
+    """Trials per task: six tasks a worker balance the load; at most 25, so that an interrupted
+    run loses little (a task's trials are written when it returns)."""
+    return max(1, min(25, math.ceil(n_trials / (n_workers * 6))))
 
 
 def config_metadata(cfg: Config, seed: int, grid_path: Path | None = None) -> dict[str, str]:
@@ -103,10 +114,17 @@ def collect(
     backend: str = "loky",
     scheduler: str | None = None,
     grasp_check: bool = False,
+    grasp_labels: bool = True,
     chunk_size: int | None = None,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> CollectResult:
-    """Run every trial of the grid that ``out`` does not hold yet; returns what was done."""
+    """Run every trial of the grid that ``out`` does not hold yet; returns what was done.
+
+    ``grasp_labels=False`` leaves the graspability fields empty (``None``): the dynamics alone,
+    for training models, in about half the time (the benchmark's perception-and-logging run).
+    """
+    if grasp_check and not grasp_labels:
+        raise ConfigError("grasp_check needs grasp_labels: it checks the trials labelled graspable")
     from joblib import Parallel, delayed, parallel_config
 
     if backend not in ("loky", "dask"):
@@ -124,6 +142,12 @@ def collect(
                 f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
                 "use another --out to keep both"
             )
+        labelled = meta.get("grasp_labels", "true") == "true"
+        if labelled != grasp_labels:
+            raise ConfigError(
+                f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
+                "resume the same way or use another --out"
+            )
         if meta.get("seed") not in (None, str(seed)):
             raise ConfigError(
                 f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
@@ -131,13 +155,17 @@ def collect(
             )
     todo = [s for s in specs if s.trial_id not in done]
     n_workers = workers or os.cpu_count() or 1
-    size = chunk_size or max(1, min(25, math.ceil(len(todo) / (n_workers * 6))))
+    size = chunk_size or default_chunk_size(len(todo), n_workers)
     counts: dict[str, int] = {}
     ran = 0
     if todo:
         out.parent.mkdir(parents=True, exist_ok=True)
         meta = config_metadata(cfg, seed, grid_path)
-        tasks = [delayed(_worker)(cfg, grid, c, seed, grasp_check) for c in chunks(todo, size)]
+        meta["grasp_labels"] = "true" if grasp_labels else "false"
+        tasks = [
+            delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels)
+            for c in chunks(todo, size)
+        ]
         client = None
         if backend == "dask":
             from dask.distributed import Client

@@ -33,10 +33,9 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
         raise ValueError(f"fit_box needs an (N>=3, 3) array of points, got shape {pts.shape}")
     xy = pts[:, :2]
     mean = xy.mean(axis=0)
-    cov = np.cov((xy - mean).T)
-    evals, evecs = np.linalg.eigh(cov)
-    axis1 = evecs[:, int(np.argmax(evals))]
-    theta0 = float(np.arctan2(axis1[1], axis1[0]))
+    dx, dy = (xy - mean).T
+    # The first principal axis of the 2 x 2 covariance, in closed form (modulo a half turn).
+    theta0 = 0.5 * float(np.arctan2(2 * np.dot(dx, dy), np.dot(dx, dx) - np.dot(dy, dy)))
     if refine_deg > 0:
         cand = theta0 + np.radians(np.linspace(-refine_deg, refine_deg, 4 * int(refine_deg) + 1))
         c, s = np.cos(cand)[:, None], np.sin(cand)[:, None]
@@ -237,7 +236,8 @@ def crop_to_cell(points: NDArray[np.floating], shelf: ShelfConfig, margin: float
 
 
 def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
-    """One point (the first seen) per voxel: even density for clustering and grasping."""
+    """One point (the first seen) per voxel, in the input's order: even density for clustering
+    and grasping."""
     p = np.asarray(points, dtype=float)
     if len(p) == 0:
         return p.astype(np.float32).reshape(0, 3)
@@ -245,6 +245,11 @@ def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one integer per voxel
+    if span.prod() <= 32 * len(p) + 4096:  # a dense table of voxels is cheaper than sorting
+        first = np.full(int(span.prod()), len(p), dtype=np.int64)
+        np.minimum.at(first, flat, np.arange(len(p)))
+        keep = first[flat] == np.arange(len(p))
+        return p[keep].astype(np.float32)
     _, idx = np.unique(flat, return_index=True)
     return p[np.sort(idx)].astype(np.float32)
 
@@ -276,7 +281,8 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
     keep = near - 1 >= min_neighbours  # minus the point itself
     unsure = np.flatnonzero(~keep)
     if len(unsure):
-        dist, _ = cKDTree(p).query(p[unsure], k=min_neighbours + 1, distance_upper_bound=radius)
+        tree = cKDTree(p, balanced_tree=False, compact_nodes=False)  # built for one query
+        dist, _ = tree.query(p[unsure], k=min_neighbours + 1, distance_upper_bound=radius)
         keep[unsure] = np.isfinite(dist[:, -1])  # the point itself is its own nearest
     return points[keep]
 
@@ -391,14 +397,18 @@ class Perceiver:
         cam_cfg: CameraConfig,
         shelf: ShelfConfig,
         cfg: PerceptionConfig,
-        background: NDArray[np.floating],
-        roi: tuple[int, int, int, int] | None = None,
+        background_window: NDArray[np.floating],
+        roi: tuple[int, int, int, int],
     ) -> None:
+        """``background_window``: the empty shelf's depth buffer in the window ``roi``."""
         self.camera, self.cam_cfg, self.shelf, self.cfg = camera, cam_cfg, shelf, cfg
-        self.roi = roi if roi is not None else cell_roi(camera, shelf)
-        r0, r1, c0, c1 = self.roi
-        bg_window = np.asarray(background)[r0:r1, c0:c1]
-        self.background_window = np.asarray(bg_window, dtype=np.float32)
+        self.roi = roi
+        r0, r1, c0, c1 = roi
+        bg_window = np.asarray(background_window, dtype=np.float32)
+        if bg_window.shape != (r1 - r0, c1 - c0):
+            raise ValueError(f"background window {bg_window.shape} does not match roi {roi}")
+        self.background_window = bg_window
+        self._in_front = bg_window - np.float32(1e-6)  # a buffer value below this is not shelf
         self.background_depth = camera.depth_from_buffer(bg_window).astype(np.float32)
         self.threshold = foreground_threshold(self.background_depth, cam_cfg)
 
@@ -438,7 +448,7 @@ class Perceiver:
         """
         cam = self.camera
         zb = np.asarray(zbuf, dtype=np.float32)
-        seen = zb < self.background_window - 1e-6  # anything in front of the empty shelf
+        seen = zb < self._in_front  # anything in front of the empty shelf
         rr, cc = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
         if len(rr) == 0:
             return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
@@ -488,4 +498,6 @@ def perceive(
 ) -> Perception:
     """The whole pipeline from a depth frame and the known empty-shelf frame (both OpenGL depth
     buffers in [0, 1]); a :class:`Perceiver` does the same for many frames of one camera."""
-    return Perceiver(camera, cam_cfg, shelf, cfg, background, roi).frame(zbuf, rng, seed)
+    r0, r1, c0, c1 = roi if roi is not None else cell_roi(camera, shelf)
+    window = np.asarray(background)[r0:r1, c0:c1]
+    return Perceiver(camera, cam_cfg, shelf, cfg, window, (r0, r1, c0, c1)).frame(zbuf, rng, seed)

@@ -85,7 +85,14 @@ def trial_seed(run_seed: int, index: int) -> int:
 class TrialRunner:
     """Runs trials in one process: owns one World, one arm model and one grasp evaluator."""
 
-    def __init__(self, cfg: Config, grid: GridConfig, *, grasp_check: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        grid: GridConfig,
+        *,
+        grasp_check: bool = False,
+        grasp_labels: bool = True,
+    ) -> None:
         from toolgrasp_cli.grasping import GraspEvaluator
         from toolgrasp_cli.world.robot import ArmModel
 
@@ -96,6 +103,7 @@ class TrialRunner:
         self.grasps = GraspEvaluator(cfg.world, self.arm)
         self.paths = ToolPathBuilder(cfg.world, cfg.actions.params)
         self.grasp_check = grasp_check
+        self.grasp_labels = grasp_labels
         self.digest = cfg.digest()
 
     def close(self) -> None:
@@ -221,28 +229,30 @@ class TrialRunner:
         return rec
 
     def run_physics_only(self, spec: TrialSpec, run_seed: int, *, act: bool = True) -> float:
-        """The same trial's physics alone (build, settle, act on the true box; no camera, no
-        perception, no grasping, no logging), for the benchmark's overhead ratio. Returns the
-        simulated time."""
+        """The same trial without camera and logging, for the benchmark's overhead ratio: build,
+        settle, the availability check on the true box (arm kinematics, no camera) and, if
+        ``act`` (the full run's decision), the action. No perception, grasp labels or logging.
+        Returns the simulated time."""
         seed = trial_seed(run_seed, spec.index)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
         w = self.place(spec.object, self.draw(spec, rng))
         try:
             w.settle()
+            dx, dy, dz = self.cfg.objects[spec.object].size
+            pos, quat = w.object_pose()
+            yaw = w.c.getEulerFromQuaternion(quat)[2]
+            s = ObjectState(pos[0], pos[1], yaw, dz, dy, dx)
+            path, _ = plan_tool_path(self.paths, self.arm, spec.action, s)
             if act:
-                dx, dy, dz = self.cfg.objects[spec.object].size
-                pos, quat = w.object_pose()
-                yaw = w.c.getEulerFromQuaternion(quat)[2]
-                s = ObjectState(pos[0], pos[1], yaw, dz, dy, dx)
-                w.run_tool_path(
-                    self.paths.path(spec.action, s), press_force=self.cfg.actions.params.press_force
-                )
+                w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
                 w.settle()
         except PhysicsBlowup:
             pass
         return w.sim_time
 
     def _label(self, rec: TrialRecord, per: Perception, *, after: bool) -> None:
+        if not self.grasp_labels:  # the fields stay None: "not evaluated"
+            return
         res = self.grasps.evaluate(per.cloud)
         if after:
             rec.graspable_after, rec.grasps_after = res.graspable, res.count
@@ -264,10 +274,15 @@ def _pose_list(w: World) -> list[float]:
 
 
 def run_chunk(
-    cfg: Config, grid: GridConfig, specs: Sequence[TrialSpec], run_seed: int, grasp_check: bool
+    cfg: Config,
+    grid: GridConfig,
+    specs: Sequence[TrialSpec],
+    run_seed: int,
+    grasp_check: bool,
+    grasp_labels: bool = True,
 ) -> list[TrialRecord]:
     """A worker's task: its own world for a chunk of trials; returns plain records."""
-    with TrialRunner(cfg, grid, grasp_check=grasp_check) as runner:
+    with TrialRunner(cfg, grid, grasp_check=grasp_check, grasp_labels=grasp_labels) as runner:
         return [runner.run(s, run_seed) for s in specs]
 
 

@@ -151,11 +151,12 @@ def _fsync_dir(path: Path) -> None:
 class _McapOut:
     """An MCAP file with toolgrasp's schemas and channels, opened exclusively (never overwrites)."""
 
-    def __init__(self, path: Path, *, overwrite: bool = False) -> None:
+    def __init__(self, path: Path, *, overwrite: bool = False, compress: bool = True) -> None:
         flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
         self.path = path
         self._file: IO[bytes] = os.fdopen(os.open(path, flags, 0o644), "wb")
-        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
+        compression = CompressionType.ZSTD if compress else CompressionType.NONE
+        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=compression)
         self._writer.start(profile="", library=LIBRARY)
         schema_ids = [
             self._writer.register_schema(name, "jsonschema", _schema_bytes(fn))
@@ -210,7 +211,9 @@ class DatasetWriter:
         while True:  # exclusive create: a shard that exists is never overwritten
             tmp = parts / f"shard-{n:04d}.mcap.tmp"
             try:
-                out = _McapOut(tmp)
+                # Shards live until finalize, which compresses: compressing them too would
+                # cost the driver a second zstd pass over every trial.
+                out = _McapOut(tmp, compress=False)
                 break
             except FileExistsError:
                 n += 1

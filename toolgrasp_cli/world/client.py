@@ -7,6 +7,7 @@ whatever trials the process ran before.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -56,14 +57,14 @@ class World:
         self.obj: SpawnedObject | None = None
         self.monitor = Monitor()
         self.sim_time = 0.0
-        self.background = self._render_background()
         self.roi = cell_roi(self.camera, cfg.world.shelf)
         r0, r1, c0, c1 = self.roi
         self._coarse_size = (max(1, (c1 - c0) // COARSE), max(1, (r1 - r0) // COARSE))
         self._roi_proj = _gl(_window_projection(self.camera, self.roi))
         wc = cfg.world
+        window = self._render_background((c1 - c0, r1 - r0), self._roi_proj)
         self.perceiver = Perceiver(
-            self.camera, wc.camera, wc.shelf, wc.perception, self.background, self.roi
+            self.camera, wc.camera, wc.shelf, wc.perception, window, self.roi
         )
 
     # ------------------------------------------------------------------ lifecycle
@@ -97,8 +98,15 @@ class World:
         ids[c.createMultiBody(0.0, ground, gvis, basePosition=pos)] = "ground"
         return ids
 
-    def _render_background(self) -> NDArray[np.float32]:
-        """The empty shelf's depth buffer, rendered once in a scratch client.
+    @functools.cached_property
+    def background(self) -> NDArray[np.float32]:
+        """The empty shelf's depth buffer over the whole frame (``depth_buffer`` fills the frame
+        outside the cell's window with it; perception itself needs only the window)."""
+        cam = self.camera
+        return self._render_background((cam.width_px, cam.height_px), self._proj)
+
+    def _render_background(self, size: tuple[int, int], proj: list[float]) -> NDArray[np.float32]:
+        """The empty shelf's depth buffer through ``proj``, rendered once in a scratch client.
 
         Frames are rendered with the shelf invisible and composed with this buffer by a per-pixel
         minimum: exactly the depth of rendering everything (a z-buffer is a minimum), at a tenth of
@@ -107,7 +115,7 @@ class World:
         scratch = connect_direct()
         try:
             self._build_shelf(scratch, visible=True)
-            return self._render(scratch)
+            return _render_pixels(scratch, self._view, size, proj)
         finally:
             scratch.disconnect()
 
@@ -243,16 +251,9 @@ class World:
         return np.array(pos), np.array(quat)
 
     def _render(self, c: BulletClient) -> NDArray[np.float32]:
+        """A whole frame's depth buffer from client ``c`` (tests compare the window with it)."""
         cam = self.camera
-        img = c.getCameraImage(
-            cam.width_px,
-            cam.height_px,
-            self._view,
-            self._proj,
-            renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK,
-        )
-        return np.asarray(img[3], dtype=np.float32).reshape(cam.height_px, cam.width_px)
+        return _render_pixels(c, self._view, (cam.width_px, cam.height_px), self._proj)
 
     def perceive(self, rng: np.random.Generator | None = None, seed: int = 0) -> Perception:
         """Take a depth frame and run perception on it (``rng``: add sensor noise from it)."""
@@ -271,7 +272,7 @@ class World:
         r0, r1, c0, c1 = self.roi
         h, w = r1 - r0, c1 - c0
         out = self.perceiver.background_window.copy()
-        coarse = self._render_pixels(self._coarse_size, self._roi_proj)
+        coarse = _render_pixels(self.c, self._view, self._coarse_size, self._roi_proj)
         rows, cols = np.nonzero(coarse < _EMPTY)
         if len(rows) == 0:
             return out
@@ -285,7 +286,9 @@ class World:
         ]
         while True:
             a0, a1, b0, b1 = box
-            sub = self._render_pixels(
+            sub = _render_pixels(
+                self.c,
+                self._view,
                 (b1 - b0, a1 - a0),
                 _gl(_window_projection(self.camera, (r0 + a0, r0 + a1, c0 + b0, c0 + b1))),
             )
@@ -301,18 +304,6 @@ class World:
             box = grown
         out[a0:a1, b0:b1] = np.minimum(sub, out[a0:a1, b0:b1])
         return out
-
-    def _render_pixels(self, size: tuple[int, int], proj: list[float]) -> NDArray[np.float32]:
-        """Depth buffer (rows, columns) of a ``size`` = (width, height) image through ``proj``."""
-        img = self.c.getCameraImage(
-            size[0],
-            size[1],
-            self._view,
-            proj,
-            renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK,
-        )
-        return np.asarray(img[3], dtype=np.float32).reshape(size[1], size[0])
 
     def depth_buffer(self) -> NDArray[np.float32]:
         """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included.
@@ -332,6 +323,16 @@ COARSE = 4
 
 _EMPTY = np.float32(0.9999)
 """Depth-buffer values at or above this are empty (the renderer clears to just under 1)."""
+
+
+def _render_pixels(
+    c: BulletClient, view: list[float], size: tuple[int, int], proj: list[float]
+) -> NDArray[np.float32]:
+    """Depth buffer (rows, columns) of a ``size`` = (width, height) image through ``proj``."""
+    img = c.getCameraImage(
+        size[0], size[1], view, proj, renderer=pb.ER_TINY_RENDERER, flags=pb.ER_NO_SEGMENTATION_MASK
+    )
+    return np.asarray(img[3], dtype=np.float32).reshape(size[1], size[0])
 
 
 def _gl(m: NDArray[np.float64]) -> list[float]:
