@@ -1,7 +1,7 @@
 """Collection throughput on D1 (issue 2): the collection vs the same trials without camera and
 logging.
 
-Three runs of the same 600 trials on the same workers:
+Three kinds of run of the same 600 trials on the same workers:
 
 - ``physics``: build, settle, the availability check (arm kinematics) and the action, as the
   full run decided it; no camera, no perception, no grasp labels, no logging.
@@ -24,7 +24,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+REPEATS = 3
+"""Runs of ``dynamics`` and ``physics`` each, interleaved; medians are reported (one run varies by
+a few percent on a shared machine)."""
+
+
 def run() -> dict[str, float]:
+    import statistics
+
     from joblib import Parallel, delayed
 
     from toolgrasp_cli.collect import collect, default_chunk_size, plan_trials
@@ -33,6 +40,9 @@ def run() -> dict[str, float]:
 
     workers = min(2, os.cpu_count() or 1)
     configs = ROOT / "configs"
+    cfg, grid, _, specs = plan_trials("d1", configs)
+    size = default_chunk_size(len(specs), workers)  # the same tasks as the collection's
+    dyn, phys = [], []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "d1.mcap"
         t0 = time.perf_counter()
@@ -40,21 +50,22 @@ def run() -> dict[str, float]:
         full_s = time.perf_counter() - t0
         df = load_trials(out)
         size_mb = out.stat().st_size / 1e6
-        out2 = Path(tmp) / "d1-dynamics.mcap"
-        t0 = time.perf_counter()
-        collect("d1", out2, config_dir=configs, workers=workers, seed=0, grasp_labels=False)
-        dyn_s = time.perf_counter() - t0
-    acted = dict(zip(df["trial_id"], df["status"] != "unavailable", strict=True))
-    cfg, grid, _, specs = plan_trials("d1", configs)
-    size = default_chunk_size(len(specs), workers)  # the same tasks as the collection's
-    tasks = [
-        delayed(run_chunk_physics)(cfg, grid, c, 0, [acted[s.trial_id] for s in c])
-        for c in chunks(specs, size)
-    ]
-    t1 = time.perf_counter()
-    sim_s = sum(Parallel(n_jobs=workers)(tasks))
-    physics_s = time.perf_counter() - t1
+        acted = dict(zip(df["trial_id"], df["status"] != "unavailable", strict=True))
+        tasks = [
+            delayed(run_chunk_physics)(cfg, grid, c, 0, [acted[s.trial_id] for s in c])
+            for c in chunks(specs, size)
+        ]
+        for k in range(REPEATS):
+            out2 = Path(tmp) / f"d1-dynamics-{k}.mcap"
+            t0 = time.perf_counter()
+            collect("d1", out2, config_dir=configs, workers=workers, seed=0, grasp_labels=False)
+            dyn.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            sim_s = sum(Parallel(n_jobs=workers)(tasks))
+            phys.append(time.perf_counter() - t1)
     n = res.ran
+    dyn_s, physics_s = statistics.median(dyn), statistics.median(phys)
+    ratios = [d / p for d, p in zip(dyn, phys, strict=True)]
     return {
         "workers": workers,
         "d1_trials": n,
@@ -64,7 +75,10 @@ def run() -> dict[str, float]:
         "physics_only_s": round(physics_s, 2),
         "physics_only_trials_per_s": round(n / physics_s, 2),
         "overhead_ratio": round(dyn_s / physics_s, 3),
+        "overhead_ratio_min": round(min(ratios), 3),
+        "overhead_ratio_max": round(max(ratios), 3),
         "overhead_ratio_with_grasp_labels": round(full_s / physics_s, 3),
+        "repeats": REPEATS,
         "simulated_s": round(sim_s, 1),
         "dataset_mb": round(size_mb, 1),
         "target_collect_s": 90.0,

@@ -211,9 +211,7 @@ class DatasetWriter:
         while True:  # exclusive create: a shard that exists is never overwritten
             tmp = parts / f"shard-{n:04d}.mcap.tmp"
             try:
-                # Shards live until finalize, which compresses: compressing them too would
-                # cost the driver a second zstd pass over every trial.
-                out = _McapOut(tmp, compress=False)
+                out = _McapOut(tmp)
                 break
             except FileExistsError:
                 n += 1
@@ -581,6 +579,21 @@ def load_clouds(
     return out
 
 
+def _closed_count(shard: Path) -> int | None:
+    """The trial count a closed shard's writer recorded (from the MCAP summary), if readable."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    try:
+        with shard.open("rb") as f:
+            for m in make_reader(f).iter_metadata():
+                if m.name == SHARD_CLOSED_METADATA:
+                    return int(m.metadata["trials"])
+    except (McapError, OSError, KeyError, ValueError, struct.error):
+        return None
+    return None
+
+
 def finalize(path: str | Path) -> int:
     """Merge the final file and all shards into ``path`` atomically; returns the trial count.
 
@@ -595,6 +608,17 @@ def finalize(path: str | Path) -> int:
             raise DatasetError(f"{path}: nothing to finalize (no file and no shards)")
         shutil.rmtree(parts, ignore_errors=True)
         return len(_collect(path, frozenset()).groups)
+    shards = _shards(parts)
+    if not path.exists() and len(shards) == 1 and shards[0][1].suffix == ".mcap":
+        # One shard, closed (finished, then renamed from .tmp): it is the dataset as it stands,
+        # so it is renamed, not rewritten (a fresh collection's usual case).
+        shard = shards[0][1]
+        count = _closed_count(shard)
+        if count is not None:
+            os.replace(shard, path)
+            _fsync_dir(path.parent)
+            shutil.rmtree(parts)
+            return count
     col = _collect(path, frozenset(t for t, _ in _CHANNELS))
     digests = {
         m["config_digest"]
