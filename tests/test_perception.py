@@ -126,7 +126,8 @@ def test_window_render_equals_the_full_frame(
     assert np.allclose(frame, full, rtol=0, atol=1e-5)
 
 
-def test_radius_filter_matches_a_brute_force_count() -> None:
+@pytest.mark.parametrize("n_lone", [40, 400])  # few unsure points: counted directly; many: k-d tree
+def test_radius_filter_matches_a_brute_force_count(n_lone: int) -> None:
     """The grid shortcut of ``remove_outliers`` keeps exactly the points with at least three
     others within 12 mm, dense and sparse parts alike."""
     from scipy.spatial.distance import cdist
@@ -136,11 +137,11 @@ def test_radius_filter_matches_a_brute_force_count() -> None:
     rng = np.random.default_rng(3)
     dense = rng.uniform([0.1, -0.05, 0.0], [0.2, 0.0, 0.1], size=(1500, 3))
     strip = rng.uniform([0.1, 0.02, 0.0], [0.3, 0.03, 0.01], size=(60, 3))  # sparse row
-    lone = rng.uniform([0.0, -0.19, 0.0], [0.38, 0.19, 0.26], size=(40, 3))
+    lone = rng.uniform([0.0, -0.19, 0.0], [0.38, 0.19, 0.26], size=(n_lone, 3))
     pts = np.vstack([dense, strip, lone]).astype(np.float32)
     others = (cdist(pts, pts) <= 0.012).sum(axis=1) - 1
     kept = remove_outliers(pts)
-    assert 0 < len(pts) - len(kept) < 100
+    assert 0 < len(pts) - len(kept) < n_lone + 60
     np.testing.assert_array_equal(kept, pts[others >= 3])
 
 

@@ -6,7 +6,9 @@ step can be tested without a simulator. The state is never read from ground trut
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +34,7 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 3:
         raise ValueError(f"fit_box needs an (N>=3, 3) array of points, got shape {pts.shape}")
     xy = pts[:, :2]
-    mean = xy.mean(axis=0)
+    mean = np.array([xy[:, 0].mean(), xy[:, 1].mean()])
     dx, dy = (xy - mean).T
     # The first principal axis of the 2 x 2 covariance, in closed form (modulo a half turn).
     theta0 = 0.5 * float(np.arctan2(2 * np.dot(dx, dy), np.dot(dx, dx) - np.dot(dy, dy)))
@@ -179,8 +181,13 @@ class CameraModel:
         y_ndc = 1.0 - 2.0 * (np.asarray(v, dtype=float) + 1.0) / self.height_px
         z_ndc = 2.0 * np.asarray(zbuf, dtype=float) - 1.0
         ndc = np.stack([x_ndc, y_ndc, z_ndc, np.ones_like(x_ndc)], axis=-1)
-        world = ndc @ np.linalg.inv(self.proj @ self.view).T
+        world = ndc @ self._inverse.T
         return world[:, :3] / world[:, 3:4]
+
+    @functools.cached_property
+    def _inverse(self) -> NDArray[np.float64]:
+        """(projection x view)^-1: normalized device coordinates to the shelf frame."""
+        return np.asarray(np.linalg.inv(self.proj @ self.view), dtype=np.float64)
 
     def project(self, points: NDArray[np.floating]) -> NDArray[np.float64]:
         """Points (N, 3) -> pixel coordinates (N, 2) as (u, v) (the inverse of ``unproject``)."""
@@ -227,12 +234,22 @@ def crop_to_cell(points: NDArray[np.floating], shelf: ShelfConfig, margin: float
     they are above the floor's height, so an object sticking out of the cell is still seen whole.
     """
     p = np.asarray(points, dtype=float)
-    ok = np.all(np.isfinite(p), axis=1)
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    ok &= (x > -0.10) & (x < shelf.cell_depth - margin)
+    ok = (x > -0.10) & (x < shelf.cell_depth - margin)  # False for NaN: no finiteness test needed
     ok &= np.abs(y) < shelf.cell_width / 2 - margin
     ok &= (z > margin) & (z < shelf.cell_height - margin)
     return p[ok].astype(np.float32)
+
+
+def _col_min(a: NDArray[Any]) -> NDArray[Any]:
+    """``a.min(axis=0)`` of an (N, k) array, column by column (numpy's strided reduction over
+    the long axis is ten times slower for k = 3)."""
+    return np.array([a[:, i].min() for i in range(a.shape[1])])
+
+
+def _col_max(a: NDArray[Any]) -> NDArray[Any]:
+    """``a.max(axis=0)``, as :func:`_col_min`."""
+    return np.array([a[:, i].max() for i in range(a.shape[1])])
 
 
 def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
@@ -242,8 +259,8 @@ def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
     if len(p) == 0:
         return p.astype(np.float32).reshape(0, 3)
     keys = np.floor(p / voxel).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
+    keys -= _col_min(keys)
+    span = _col_max(keys) + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one integer per voxel
     if span.prod() <= 32 * len(p) + 4096:  # a dense table of voxels is cheaper than sorting
         first = np.full(int(span.prod()), len(p), dtype=np.int64)
@@ -262,8 +279,8 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
 
     Exact, but fast: on a grid of cells ``radius / 3`` wide, any two points in a cell and its 18
     face- and edge-neighbours are at most ``radius`` apart, so a point with enough points there
-    is kept without a search; only the others (edge points, usually a few percent) query a k-d
-    tree for their ``min_neighbours``-th neighbour.
+    is kept without a search; only the others (edge points, usually a few percent) are counted
+    exactly, against all points when they are few, else with a k-d tree.
     """
     if len(points) <= min_neighbours:
         return points
@@ -271,8 +288,8 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
 
     p = np.asarray(points, dtype=np.float64)
     keys = np.floor(p / (radius / 3)).astype(np.int64)
-    keys -= keys.min(axis=0) - 1  # a free cell on every side: neighbour lookups stay inside
-    n0, n1, n2 = keys.max(axis=0) + 2
+    keys -= _col_min(keys) - 1  # a free cell on every side: neighbour lookups stay inside
+    n0, n1, n2 = _col_max(keys) + 2
     flat = (keys[:, 0] * n1 + keys[:, 1]) * n2 + keys[:, 2]
     grid = np.bincount(flat, minlength=n0 * n1 * n2)
     near = np.zeros(len(p), dtype=np.int64)
@@ -280,7 +297,11 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
         near += grid[flat + ((i * n1 + j) * n2 + k)]
     keep = near - 1 >= min_neighbours  # minus the point itself
     unsure = np.flatnonzero(~keep)
-    if len(unsure):
+    if 0 < len(unsure) * len(p) <= 200_000:  # usually a handful: count them against all points
+        q = p[unsure]
+        d2 = (q * q).sum(axis=1)[:, None] + (p * p).sum(axis=1)[None, :] - 2.0 * (q @ p.T)
+        keep[unsure] = (d2 <= radius * radius).sum(axis=1) - 1 >= min_neighbours
+    elif len(unsure):
         tree = cKDTree(p, balanced_tree=False, compact_nodes=False)  # built for one query
         dist, _ = tree.query(p[unsure], k=min_neighbours + 1, distance_upper_bound=radius)
         keep[unsure] = np.isfinite(dist[:, -1])  # the point itself is its own nearest
@@ -310,8 +331,8 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     if len(points) < cfg.min_cluster_points:
         return []
     cell = 0.015
-    keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    grid = np.zeros(tuple(keys.max(axis=0) + 1), dtype=bool)
+    keys = np.floor((points - _col_min(points)) / cell).astype(np.int64)
+    grid = np.zeros(tuple(_col_max(keys) + 1), dtype=bool)
     grid[tuple(keys.T)] = True
     labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3)))
     point_labels = labels[tuple(keys.T)] - 1
@@ -358,8 +379,10 @@ def median_denoise(
     rows, cols = np.nonzero(grow(z < threshold))
     if len(rows) == 0:
         return z
-    padded = np.pad(z, 1, mode="edge")  # the border as scipy's mode="nearest"
-    v = [padded[rows + dr, cols + dc] for dr in range(3) for dc in range(3)]
+    padded = np.pad(z, 1, mode="edge").ravel()  # the border as scipy's mode="nearest"
+    w = z.shape[1] + 2
+    base = rows * w + cols  # the top-left neighbour of each pixel in the padded image
+    v = [padded[base + (dr * w + dc)] for dr in range(3) for dc in range(3)]
     for a, b in _MEDIAN9:  # a sorting network: v[4] ends as the median of the nine
         v[a], v[b] = np.minimum(v[a], v[b]), np.maximum(v[a], v[b])
     out = z.copy()
