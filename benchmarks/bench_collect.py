@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-REPEATS = 3
+REPEATS = 5
 """Runs of ``dynamics`` and ``physics`` each, interleaved; medians are reported (one run varies by
 a few percent on a shared machine)."""
 
