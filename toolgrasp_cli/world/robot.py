@@ -280,19 +280,21 @@ class _Kinematics:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``q (K, n)`` -> tip position (K, 3), rotation (K, 3, 3), joint axes and origins (K, n, 3)."""
         K = q.shape[0]
-        T = np.broadcast_to(self.base, (K, 4, 4))
         axes = np.empty((K, self.n, 3))
         pts = np.empty((K, self.n, 3))
         c, s = np.cos(q), np.sin(q)
+        rz = np.zeros((K, 4, 4))  # the joint's rotation about its z axis, one per seed
+        rz[:, 2, 2] = rz[:, 3, 3] = 1.0
+        T = np.broadcast_to(self.base @ self.origins[0], (K, 4, 4))
         for i in range(self.n):
-            T = T @ self.origins[i]
+            if i:
+                T = T @ self.origins[i]
             axes[:, i] = T[:, :3, 2]
             pts[:, i] = T[:, :3, 3]
-            x = T[:, :3, 0] * c[:, i, None] + T[:, :3, 1] * s[:, i, None]
-            y = T[:, :3, 1] * c[:, i, None] - T[:, :3, 0] * s[:, i, None]
-            T = T.copy()
-            T[:, :3, 0] = x
-            T[:, :3, 1] = y
+            rz[:, 0, 0] = rz[:, 1, 1] = c[:, i]
+            rz[:, 1, 0] = s[:, i]
+            rz[:, 0, 1] = -s[:, i]
+            T = T @ rz
         T = T @ self.tail
         return T[:, :3, 3], T[:, :3, :3], axes, pts
 
@@ -316,11 +318,12 @@ class _Kinematics:
             p, R, axes, pts = self.fk(q)
             e_p = p_target - p
             # Orientation error 0.5 * sum_i (r_i x r_i*) over the columns (Siciliano et al. 3.85).
-            e_r = 0.5 * np.cross(R, R_target[None], axis=1).sum(axis=2)
+            # (columns of R as rows, so that the cross product runs over the last axis)
+            e_r = 0.5 * _cross(R.transpose(0, 2, 1), R_target.T[None]).sum(axis=1)
             done = (np.linalg.norm(e_p, axis=1) < 1e-4) & (np.linalg.norm(e_r, axis=1) < 1e-3)
             if done.all() or (done.any() and it >= 30):
                 break
-            J = np.concatenate([np.cross(axes, p[:, None, :] - pts), rot_weight * axes], axis=2)
+            J = np.concatenate([_cross(axes, p[:, None, :] - pts), rot_weight * axes], axis=2)
             Jt = J  # (K, n, 6): the transpose of the 6 x n Jacobian
             e = np.concatenate([e_p, rot_weight * e_r], axis=1)
             A = np.transpose(Jt, (0, 2, 1)) @ Jt + eye
@@ -333,6 +336,14 @@ class _Kinematics:
         pos_err = np.linalg.norm(p - p_target, axis=1)
         cos = (np.einsum("kij,ij->k", R, R_target) - 1.0) / 2.0
         return q, pos_err, np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Cross product over the last axis (broadcast): ``np.cross`` spends most of its time on
+    argument handling for the small arrays of the IK loop."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 class _Panda:
