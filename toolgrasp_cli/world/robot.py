@@ -282,19 +282,17 @@ class _Kinematics:
         K = q.shape[0]
         axes = np.empty((K, self.n, 3))
         pts = np.empty((K, self.n, 3))
-        c, s = np.cos(q), np.sin(q)
-        rz = np.zeros((K, 4, 4))  # the joint's rotation about its z axis, one per seed
-        rz[:, 2, 2] = rz[:, 3, 3] = 1.0
-        T = np.broadcast_to(self.base @ self.origins[0], (K, 4, 4))
+        c, s = np.cos(q)[:, :, None], np.sin(q)[:, :, None]
+        m = np.empty((K, 4, 4))  # a joint's origin times its rotation about z, one per seed
+        T = np.broadcast_to(self.base, (K, 4, 4))
         for i in range(self.n):
-            if i:
-                T = T @ self.origins[i]
-            axes[:, i] = T[:, :3, 2]
+            o = self.origins[i]
+            m[:, :, 0] = o[:, 0] * c[:, i] + o[:, 1] * s[:, i]
+            m[:, :, 1] = o[:, 1] * c[:, i] - o[:, 0] * s[:, i]
+            m[:, :, 2:] = o[:, 2:]
+            T = T @ m
+            axes[:, i] = T[:, :3, 2]  # a rotation about z keeps the z axis and the origin
             pts[:, i] = T[:, :3, 3]
-            rz[:, 0, 0] = rz[:, 1, 1] = c[:, i]
-            rz[:, 1, 0] = s[:, i]
-            rz[:, 0, 1] = -s[:, i]
-            T = T @ rz
         T = T @ self.tail
         return T[:, :3, 3], T[:, :3, :3], axes, pts
 
@@ -320,7 +318,7 @@ class _Kinematics:
             # Orientation error 0.5 * sum_i (r_i x r_i*) over the columns (Siciliano et al. 3.85).
             # (columns of R as rows, so that the cross product runs over the last axis)
             e_r = 0.5 * _cross(R.transpose(0, 2, 1), R_target.T[None]).sum(axis=1)
-            done = (np.linalg.norm(e_p, axis=1) < 1e-4) & (np.linalg.norm(e_r, axis=1) < 1e-3)
+            done = ((e_p * e_p).sum(axis=1) < 1e-8) & ((e_r * e_r).sum(axis=1) < 1e-6)
             if done.all() or (done.any() and it >= 30):
                 break
             J = np.concatenate([_cross(axes, p[:, None, :] - pts), rot_weight * axes], axis=2)
@@ -343,7 +341,11 @@ def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64
     argument handling for the small arrays of the IK loop."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 class _Panda:
