@@ -15,7 +15,7 @@ import pytest
 
 from toolgrasp_cli.collect import collect, plan_trials
 from toolgrasp_cli.config import ConfigError
-from toolgrasp_cli.dataset import load_trials
+from toolgrasp_cli.dataset import load_trials, read_metadata
 from toolgrasp_cli.dataset.mcap_io import completed_ids
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,6 +131,20 @@ def test_without_grasp_labels_the_same_trials_and_no_labels(tmp_path: Path) -> N
     assert da.graspable.notna().all() and db.graspable.isna().all()
     with pytest.raises(ConfigError, match="without grasp labels"):
         collect("d2", b, config_dir=CONFIGS, workers=1, objects=["crayons", "book"])
+
+
+def test_resume_by_other_code_warns(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Same config and seed but edited code: the resume goes on (the trials are still valid
+    physics) and says that the dataset now mixes two codes."""
+    import toolgrasp_cli.collect as collect_mod
+
+    out = tmp_path / "x.mcap"
+    collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a1"])
+    assert read_metadata(out)["code_digest"] == collect_mod.code_digest()
+    monkeypatch.setattr(collect_mod, "code_digest", lambda: "0123456789abcdef")
+    with pytest.warns(UserWarning, match="collected by other code"):
+        res = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a2"])
+    assert res.ran == 2
 
 
 def test_bad_backend_is_refused_before_anything_runs(tmp_path: Path) -> None:

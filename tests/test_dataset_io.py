@@ -72,7 +72,7 @@ def make_record(i: int, *, n: int = 50, status: str = "ok", dataset: str = "d1")
         grasp_list=[{"position": [0.1, 0.0, 0.1], "quat": [0.0, 0.0, 0.0, 1.0], "family": "front"}],
         grasp_list_after=[],
         grasp_success_after=None,
-        timings={"act": 1.5, "perceive": 0.01},
+        timings={"act": 1.5, "perceive": 0.01, "sim_time": 4.0},  # simulated, not wall time
         config_digest="abc123",
         code_version="0.1.0",
         cloud=rng.random((n, 3), dtype=np.float32),

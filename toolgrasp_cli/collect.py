@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ from toolgrasp_cli.config import (
 )
 from toolgrasp_cli.dataset.mcap_io import DatasetWriter, completed_ids, finalize, read_metadata
 from toolgrasp_cli.dataset.records import TrialRecord
+from toolgrasp_cli.provenance import code_digest
 from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
 from toolgrasp_cli.world.shelf import shelf_boxes
 
@@ -67,6 +69,7 @@ def config_metadata(cfg: Config, seed: int, grid_path: Path | None = None) -> di
         "toolgrasp_version": __version__,
         "code_version": __version__,
         "config_digest": cfg.digest(),
+        "code_digest": code_digest(),
         "seed": str(seed),
     }
     if grid_path is not None:
@@ -141,6 +144,14 @@ def collect(
             raise ConfigError(
                 f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
                 "use another --out to keep both"
+            )
+        old_code = meta.get("code_digest")
+        if old_code and old_code != code_digest():
+            warnings.warn(
+                f"{out}: was collected by other code (digest {old_code}, this is "
+                f"{code_digest()}); the trials resumed now mix both (another --out keeps "
+                "them apart)",
+                stacklevel=2,
             )
         labelled = meta.get("grasp_labels", "true") == "true"
         if labelled != grasp_labels:

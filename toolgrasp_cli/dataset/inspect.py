@@ -37,7 +37,9 @@ class DatasetSummary:
     started_at: str | None = None
     finished_at: str | None = None
     compute_seconds: float = 0.0
-    """Sum of all recorded stage timings (worker wall-clock seconds, over all processes)."""
+    """Worker wall-clock seconds over all trials (each trial's total, else its stages' sum)."""
+    code_digest: str = ""
+    """Digest of the code that collected the dataset (``toolgrasp_cli.provenance``)."""
     graspable_before: int = 0
     became_graspable: int = 0
     lost_graspability: int = 0
@@ -52,6 +54,18 @@ class DatasetSummary:
         t0 = datetime.fromisoformat(self.started_at)
         t1 = datetime.fromisoformat(self.finished_at)
         return (t1 - t0).total_seconds()
+
+
+_NOT_WALL_TIME = ("total", "sim_time")
+"""Timing keys that are not one stage's wall-clock seconds: the trial's total and the simulated
+time."""
+
+
+def _trial_seconds(timings: dict[str, float]) -> float:
+    """A trial's wall-clock seconds: its recorded total, else the sum of its stages."""
+    if timings.get("total") is not None:
+        return float(timings["total"])
+    return float(sum(v for k, v in timings.items() if v is not None and k not in _NOT_WALL_TIME))
 
 
 def _one(values: list[str], fallback: str) -> str:
@@ -81,7 +95,8 @@ def summarize(path: str | Path) -> DatasetSummary:
         code_version=meta.get("code_version") or _one([r.code_version for r in recs], "?"),
         started_at=res.collection.get("started_at"),
         finished_at=res.collection.get("finished_at"),
-        compute_seconds=float(sum(v for r in recs for v in r.timings.values() if v is not None)),
+        compute_seconds=float(sum(_trial_seconds(r.timings) for r in recs)),
+        code_digest=meta.get("code_digest", ""),
         graspable_before=sum(r.graspable is True for r in ok),
         became_graspable=sum(r.graspable is False and r.graspable_after is True for r in ok),
         lost_graspability=sum(r.graspable is True and r.graspable_after is False for r in ok),
@@ -119,12 +134,15 @@ def render(summary: DatasetSummary) -> RenderableType:
     over.add_row("datasets", ", ".join(f"{k} ({v})" for k, v in s.datasets.items()) or "-")
     over.add_row("config digest", s.config_digest)
     over.add_row("seed", s.seed)
-    over.add_row("code version", s.code_version)
+    over.add_row(
+        "code version",
+        s.code_version + (f" (code digest {s.code_digest})" if s.code_digest else ""),
+    )
     if s.started_at:
         over.add_row("collected", f"{s.started_at} .. {s.finished_at or '?'}")
     if (wall := s.wall_seconds) is not None:
         over.add_row("wall time", f"{wall:.0f} s")
-    over.add_row("compute time", f"{s.compute_seconds:.1f} s (sum of stage timings)")
+    over.add_row("compute time", f"{s.compute_seconds:.1f} s (sum of the trials' wall times)")
     grasp = Table(title="Graspability (ok trials)", title_justify="left", show_header=False)
     grasp.add_column("what")
     grasp.add_column("trials", justify="right")
