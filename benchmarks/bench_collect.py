@@ -12,6 +12,10 @@ Three kinds of run of the same 600 trials on the same workers:
   states (issue 3); its ratio is reported beside.
 
 Targets: D1 collected in under 90 s on 2 cores; perception and logging at most 25 % over physics.
+
+Both the wall-clock ratio (throughputs, as the issue states it) and the CPU-seconds ratio (all
+processes: driver and workers) are reported. On a shared virtual machine a pair of wall-clock
+runs varies by several percent either way; CPU seconds measure the cost itself.
 """
 
 from __future__ import annotations
@@ -29,6 +33,27 @@ REPEATS = 5
 a few percent on a shared machine)."""
 
 
+def _cpu_seconds() -> dict[int, float]:
+    """User + system CPU seconds of this process and each of its (worker) processes, by pid."""
+    import psutil
+
+    me = psutil.Process()
+    t = me.cpu_times()
+    out = {me.pid: t.user + t.system}
+    for child in me.children(recursive=True):
+        try:
+            c = child.cpu_times()
+        except psutil.NoSuchProcess:
+            continue
+        out[child.pid] = c.user + c.system
+    return out
+
+
+def _cpu_since(before: dict[int, float]) -> float:
+    """CPU seconds spent since ``before`` by this process and its workers (new ones from 0)."""
+    return sum(v - before.get(pid, 0.0) for pid, v in _cpu_seconds().items())
+
+
 def run() -> dict[str, float]:
     import statistics
 
@@ -42,7 +67,7 @@ def run() -> dict[str, float]:
     configs = ROOT / "configs"
     cfg, grid, _, specs = plan_trials("d1", configs)
     size = default_chunk_size(len(specs), workers)  # the same tasks as the collection's
-    dyn, phys = [], []
+    dyn, phys, dyn_cpu, phys_cpu = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "d1.mcap"
         t0 = time.perf_counter()
@@ -57,12 +82,14 @@ def run() -> dict[str, float]:
         ]
         for k in range(REPEATS):
             out2 = Path(tmp) / f"d1-dynamics-{k}.mcap"
-            t0 = time.perf_counter()
+            cpu, t0 = _cpu_seconds(), time.perf_counter()
             collect("d1", out2, config_dir=configs, workers=workers, seed=0, grasp_labels=False)
             dyn.append(time.perf_counter() - t0)
-            t1 = time.perf_counter()
+            dyn_cpu.append(_cpu_since(cpu))
+            cpu, t1 = _cpu_seconds(), time.perf_counter()
             sim_s = sum(Parallel(n_jobs=workers)(tasks))
             phys.append(time.perf_counter() - t1)
+            phys_cpu.append(_cpu_since(cpu))
     n = res.ran
     dyn_s, physics_s = statistics.median(dyn), statistics.median(phys)
     ratios = [d / p for d, p in zip(dyn, phys, strict=True)]
@@ -78,6 +105,15 @@ def run() -> dict[str, float]:
         "overhead_ratio_min": round(min(ratios), 3),
         "overhead_ratio_max": round(max(ratios), 3),
         "overhead_ratio_with_grasp_labels": round(full_s / physics_s, 3),
+        "d1_collect_no_grasp_labels_cpu_s": round(statistics.median(dyn_cpu), 2),
+        "physics_only_cpu_s": round(statistics.median(phys_cpu), 2),
+        "overhead_cpu_ratio": round(statistics.median(dyn_cpu) / statistics.median(phys_cpu), 3),
+        "overhead_cpu_ratio_min": round(
+            min(d / p for d, p in zip(dyn_cpu, phys_cpu, strict=True)), 3
+        ),
+        "overhead_cpu_ratio_max": round(
+            max(d / p for d, p in zip(dyn_cpu, phys_cpu, strict=True)), 3
+        ),
         "repeats": REPEATS,
         "simulated_s": round(sim_s, 1),
         "dataset_mb": round(size_mb, 1),
