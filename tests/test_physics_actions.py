@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,3 +85,23 @@ def test_side_pull_tips_a_tall_box_sometimes_but_is_physical(world: World, cfg: 
     and the height change shows tipping in the state (paper Sec. III-F)."""
     e, _ = _effect(world, cfg, "crayons", "a9", yaw_deg=90.0)
     assert e[1] < -0.01 or e[3] < -0.05
+
+
+def test_a_physics_blowup_marks_the_trial_invalid(cfg: Config) -> None:
+    """A tool driven at 3 m/s with a strong gantry rams into the crayon box: the monitor sees the
+    tool sink into it and the trial is kept as invalid, with the reason and its timings."""
+    from toolgrasp_cli.collect import plan_trials
+    from toolgrasp_cli.trials import TrialRunner
+
+    _, grid, _, specs = plan_trials("d1", Path(__file__).resolve().parents[1] / "configs")
+    spec = next(s for s in specs if s.object == "crayons" and s.action == "a1")
+    tool = cfg.world.tool.model_copy(update={"speed": 3.0, "max_force_xy": 500.0})
+    fast = cfg.model_copy(update={"world": cfg.world.model_copy(update={"tool": tool})})
+    with TrialRunner(fast, grid, grasp_labels=False) as runner:
+        rec = runner.run(spec, 0)
+    assert rec.status == "invalid"
+    assert rec.reason.startswith("during the action: penetration"), rec.reason
+    assert rec.state is not None and rec.state_after is None
+    stages = sum(v for k, v in rec.timings.items() if k not in ("total", "sim_time"))
+    assert "act" in rec.timings  # the action's time is kept: the stages add up to the total
+    assert stages == pytest.approx(rec.timings["total"], abs=5e-4)

@@ -178,6 +178,7 @@ class TrialRunner:
         try:
             w.settle()
         except PhysicsBlowup as e:
+            rec.timings["build_settle"] = time.perf_counter() - t0
             return self._invalid(rec, f"settling: {e}", t0)
         rec.true_pose = _pose_list(w)
         t1 = time.perf_counter()
@@ -206,6 +207,8 @@ class TrialRunner:
             w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
             w.settle()
         except PhysicsBlowup as e:
+            rec.timings["act"] = time.perf_counter() - t4  # the stages add up to the total
+            rec.timings["sim_time"] = w.sim_time
             return self._invalid(rec, f"during the action: {e}", t0)
         rec.timings["act"] = time.perf_counter() - t4
         rec.timings["sim_time"] = w.sim_time
