@@ -55,6 +55,12 @@ def _edit(path: Path, old: str, new: str) -> None:
             r"world.toml: field 'shelf.cell_width'",
         ),
         ("world.toml", "cell_width = 0.38", "cell_widht = 0.38", r"shelf.cell_widht.*[Ee]xtra"),
+        (  # 5 cm a step would pass through the book unseen
+            "world.toml",
+            "speed = 0.10",
+            "speed = 6.0",
+            r"world.toml: .*tool.speed 6.0 m/s moves the tool 50.0 mm a step.*contacts would be",
+        ),
         (
             "actions.toml",
             'enabled = ["a1",',

@@ -89,7 +89,8 @@ def test_side_pull_tips_a_tall_box_sometimes_but_is_physical(world: World, cfg: 
 
 def test_a_physics_blowup_marks_the_trial_invalid(cfg: Config) -> None:
     """A tool driven at 3 m/s with a strong gantry rams into the crayon box: the monitor sees the
-    tool sink into it and the trial is kept as invalid, with the reason and its timings."""
+    tool sink into it and the trial is kept as invalid, with the reason and its timings. (The
+    config is built directly: ``load_config`` refuses a tool that moves 25 mm a step.)"""
     from toolgrasp_cli.collect import plan_trials
     from toolgrasp_cli.trials import TrialRunner
 

@@ -137,6 +137,19 @@ class WorldConfig(_Model):
     robot: RobotConfig = RobotConfig()
     perception: PerceptionConfig = PerceptionConfig()
 
+    @model_validator(mode="after")
+    def _tool_step_below_its_thickness(self) -> WorldConfig:
+        """A tool that moves farther in one step than it is thick passes through thin objects
+        unseen (tunnelling): the trial would look fine and be wrong."""
+        step = max(self.tool.speed, self.tool.press_speed) * self.sim.timestep
+        if step > self.tool.thickness:
+            raise ValueError(
+                f"tool.speed {self.tool.speed} m/s moves the tool {step * 1000:.1f} mm a step "
+                f"(sim.timestep {self.sim.timestep:.4g} s), more than its "
+                f"{self.tool.thickness * 1000:.0f} mm thickness: contacts would be missed"
+            )
+        return self
+
 
 # --------------------------------------------------------------------------- objects.toml
 class ObjectConfig(_Model):
@@ -307,7 +320,7 @@ def _format_error(path: Path, err: ValidationError, prefix: str = "") -> ConfigE
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"] if p != "__root__")
     field = f"{prefix}{'.' if prefix and loc else ''}{loc}" or "(top level)"
-    msg = first["msg"]
+    msg = str(first["msg"]).removeprefix("Value error, ")
     if first["type"] == "missing":
         msg = "missing required field"
     more = len(err.errors()) - 1
