@@ -40,11 +40,11 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
     theta0 = 0.5 * float(np.arctan2(2 * np.dot(dx, dy), np.dot(dx, dx) - np.dot(dy, dy)))
     if refine_deg > 0:
         cand = theta0 + np.radians(np.linspace(-refine_deg, refine_deg, 4 * int(refine_deg) + 1))
-        c, s = np.cos(cand)[:, None], np.sin(cand)[:, None]
-        d = _hull(xy) - mean  # a rectangle's extents depend only on the hull's vertices
-        u = d[:, 0] * c + d[:, 1] * s
-        v = -d[:, 0] * s + d[:, 1] * c
-        area = np.ptp(u, axis=1) * np.ptp(v, axis=1)
+        c, s = np.cos(cand), np.sin(cand)
+        d = np.stack([dx, dy])  # (2, N): one product gives every candidate's projections
+        u = np.stack([c, s], axis=1) @ d
+        v = np.stack([-s, c], axis=1) @ d
+        area = (u.max(axis=1) - u.min(axis=1)) * (v.max(axis=1) - v.min(axis=1))
         # Ties (flat minimum) resolve towards the principal axis.
         area = area * (1 + 1e-4 * np.abs(cand - theta0))
         theta0 = float(cand[int(np.argmin(area))])
@@ -67,16 +67,6 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
         else float(pts[:, 2].max())
     )
     return ObjectState(float(cx), float(cy), theta, h, v1 - v0, u1 - u0)
-
-
-def _hull(xy: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The convex hull's vertices of floor points (all points if they are degenerate)."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    try:
-        return xy[ConvexHull(xy).vertices]
-    except QhullError:
-        return xy
 
 
 TRIM = 0.01
