@@ -39,7 +39,7 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
     # The first principal axis of the 2 x 2 covariance, in closed form (modulo a half turn).
     theta0 = 0.5 * float(np.arctan2(2 * np.dot(dx, dy), np.dot(dx, dx) - np.dot(dy, dy)))
     if refine_deg > 0:
-        cand = theta0 + np.radians(np.linspace(-refine_deg, refine_deg, 4 * int(refine_deg) + 1))
+        cand = theta0 + _yaw_offsets(refine_deg)
         c, s = np.cos(cand), np.sin(cand)
         d = np.stack([dx, dy])  # (2, N): one product gives every candidate's projections
         u = np.stack([c, s], axis=1) @ d
@@ -73,6 +73,12 @@ TRIM = 0.01
 """Fraction of points trimmed at each end of an extent: depth noise smears a box's edges outwards
 by a few sigma; trimming 1% at each end and rescaling for the uniform spread of the surface
 points keeps extents within about 2 mm of the truth (tests/test_perception.py)."""
+
+
+@functools.cache
+def _yaw_offsets(refine_deg: float) -> NDArray[np.float64]:
+    """The refinement's candidate yaw offsets: every 0.25 deg within +-``refine_deg``."""
+    return np.radians(np.linspace(-refine_deg, refine_deg, 4 * int(refine_deg) + 1))
 
 
 def _quantiles(u: NDArray[np.float64], qs: tuple[float, ...]) -> list[float]:
@@ -289,7 +295,8 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
     unsure = np.flatnonzero(~keep)
     if 0 < len(unsure) * len(p) <= 200_000:  # usually a handful: count them against all points
         q = p[unsure]
-        d2 = (q * q).sum(axis=1)[:, None] + (p * p).sum(axis=1)[None, :] - 2.0 * (q @ p.T)
+        pp = np.einsum("ij,ij->i", p, p)
+        d2 = pp[unsure][:, None] + pp[None, :] - 2.0 * (q @ p.T)
         keep[unsure] = (d2 <= radius * radius).sum(axis=1) - 1 >= min_neighbours
     elif len(unsure):
         tree = cKDTree(p, balanced_tree=False, compact_nodes=False)  # built for one query
@@ -369,7 +376,7 @@ def median_denoise(
     rows, cols = np.nonzero(grow(z < threshold))
     if len(rows) == 0:
         return z
-    padded = np.pad(z, 1, mode="edge").ravel()  # the border as scipy's mode="nearest"
+    padded = _pad_edge(z).ravel()  # the border as scipy's mode="nearest"
     w = z.shape[1] + 2
     base = rows * w + cols  # the top-left neighbour of each pixel in the padded image
     v = [padded[base + (dr * w + dc)] for dr in range(3) for dc in range(3)]
@@ -377,6 +384,16 @@ def median_denoise(
         v[a], v[b] = np.minimum(v[a], v[b]), np.maximum(v[a], v[b])
     out = z.copy()
     out[rows, cols] = v[4]
+    return out
+
+
+def _pad_edge(z: NDArray[np.float32]) -> NDArray[np.float32]:
+    """``np.pad(z, 1, mode="edge")`` of a 2-D image, without np.pad's per-call overhead."""
+    h, w = z.shape
+    out = np.empty((h + 2, w + 2), dtype=z.dtype)
+    out[1:-1, 1:-1] = z
+    out[0, 1:-1], out[-1, 1:-1] = z[0], z[-1]
+    out[:, 0], out[:, -1] = out[:, 1], out[:, -2]
     return out
 
 
