@@ -124,7 +124,7 @@ def collect(
     """Run every trial of the grid that ``out`` does not hold yet; returns what was done.
 
     ``grasp_labels=False`` leaves the graspability fields empty (``None``): the dynamics alone,
-    for training models, in about half the time (the benchmark's perception-and-logging run).
+    for training models, in about 60 % of the time (the benchmark's perception-and-logging run).
     """
     if grasp_check and not grasp_labels:
         raise ConfigError("grasp_check needs grasp_labels: it checks the trials labelled graspable")

@@ -151,12 +151,11 @@ def _fsync_dir(path: Path) -> None:
 class _McapOut:
     """An MCAP file with toolgrasp's schemas and channels, opened exclusively (never overwrites)."""
 
-    def __init__(self, path: Path, *, overwrite: bool = False, compress: bool = True) -> None:
+    def __init__(self, path: Path, *, overwrite: bool = False) -> None:
         flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
         self.path = path
         self._file: IO[bytes] = os.fdopen(os.open(path, flags, 0o644), "wb")
-        compression = CompressionType.ZSTD if compress else CompressionType.NONE
-        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=compression)
+        self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
         schema_ids = [
             self._writer.register_schema(name, "jsonschema", _schema_bytes(fn))
