@@ -83,3 +83,20 @@ def test_plan_refuses_a_model_without_the_worlds_actions(
 def test_missing_dataset(cmd: list[str], tmp_path: Path) -> None:
     res = _run(*cmd, str(tmp_path / "none.mcap"))
     assert res.exit_code == 2 and "none.mcap" in res.output
+
+
+def test_analyses_of_grasps_refuse_a_dataset_without_labels(tmp_path: Path) -> None:
+    """A dynamics-only dataset (``grasp_labels=False``) trains models but cannot feed the
+    graspability analyses: they say so in one line instead of failing inside."""
+    from toolgrasp_cli.collect import collect
+
+    data = tmp_path / "dyn.mcap"
+    kw = {"config_dir": ROOT / "configs", "workers": 1, "objects": ["book"], "actions": ["a1"]}
+    collect("d2", data, grasp_labels=False, **kw)  # type: ignore[arg-type]
+    for cmd in (
+        ["evaluate", "dataset", str(data), "--out", str(tmp_path / "r")],
+        ["evaluate", "accuracy", "--train", str(data), "--out", str(tmp_path / "a")],
+    ):
+        res = _run(*cmd)
+        assert res.exit_code == 2, res.output
+        assert "no grasp labels" in res.output and cmd[1] in res.output

@@ -198,12 +198,16 @@ def run_accuracy(
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.dataset import load_trials
     from toolgrasp_cli.dataset.mcap_io import load_clouds
+    from toolgrasp_cli.dataset.table import require_grasp_labels
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
     cfg = load_config(config_dir)
     train = load_trials(list(train_paths))
+    require_grasp_labels(train, ", ".join(map(str, train_paths)), "evaluate accuracy")
     test = load_trials(list(test_paths)) if test_paths else None
+    if test is not None:
+        require_grasp_labels(test, ", ".join(map(str, test_paths)), "evaluate accuracy")
     clouds: dict[str, NDArray[np.float32]] = {}
     for p in [*train_paths, *test_paths]:
         for tid, (before, _after) in load_clouds(p).items():

@@ -568,8 +568,10 @@ def dataset_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Any]:
 
 def run_dataset_report(paths: Sequence[Path], out_dir: Path) -> dict[str, Any]:
     """``toolgrasp evaluate dataset``: load the datasets and run :func:`dataset_report`."""
-    from toolgrasp_cli.dataset import load_trials
+    from toolgrasp_cli.dataset.table import load_trials, require_grasp_labels
 
     if not paths:
         raise ValueError("no dataset given")
-    return dataset_report(load_trials([Path(p) for p in paths]), Path(out_dir))
+    df = load_trials([Path(p) for p in paths])
+    require_grasp_labels(df, ", ".join(str(p) for p in paths), "evaluate dataset")
+    return dataset_report(df, Path(out_dir))

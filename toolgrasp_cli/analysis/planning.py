@@ -57,9 +57,10 @@ def unrescuable_configurations(
 ) -> list[tuple[str, int]]:
     """D1 configurations (object, index) that start ungraspable and that no executed action made
     graspable (paper Sec. IV-C: 18 such configurations, Fig. 5b red)."""
-    from toolgrasp_cli.dataset import load_trials
+    from toolgrasp_cli.dataset.table import load_trials, require_grasp_labels
 
     df = load_trials(d1_path)
+    require_grasp_labels(df, str(d1_path), "the D1 two-step recovery")
     grid = load_grid("d1", cfg, config_dir)
     out: list[tuple[str, int]] = []
     for (obj, pos, ori), g in df.groupby(["object", "position", "orientation"], sort=False):

@@ -20,7 +20,7 @@ from toolgrasp_cli.dataset.mcap_io import read_records
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.state import STATE_FIELDS
 
-__all__ = ["TABLE_COLUMNS", "load_trials", "records_to_frame"]
+__all__ = ["TABLE_COLUMNS", "load_trials", "records_to_frame", "require_grasp_labels"]
 
 _ID_COLUMNS: dict[str, str] = {
     "trial_id": "object",
@@ -119,3 +119,15 @@ def load_trials(path: str | Path | Sequence[str | Path]) -> pd.DataFrame:
         records += res.records
         counts.update(res.point_counts)
     return records_to_frame(records, counts)
+
+
+def require_grasp_labels(df: pd.DataFrame, source: str, analysis: str) -> None:
+    """Refuse (``DatasetError``, one line) a table whose trials carry no grasp labels: a dataset
+    collected with ``grasp_labels=False`` holds the dynamics only."""
+    from toolgrasp_cli.dataset.mcap_io import DatasetError
+
+    if len(df) and df["graspable"].isna().all():
+        raise DatasetError(
+            f"{source}: no grasp labels (collected with grasp_labels=False); {analysis} needs "
+            "them: collect the dataset again with its labels"
+        )
