@@ -203,15 +203,16 @@ class TrialRunner:
             return rec
 
         t4 = time.perf_counter()
+        blowup = ""
         try:
             w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
             w.settle()
         except PhysicsBlowup as e:
-            rec.timings["act"] = time.perf_counter() - t4  # the stages add up to the total
-            rec.timings["sim_time"] = w.sim_time
-            return self._invalid(rec, f"during the action: {e}", t0)
-        rec.timings["act"] = time.perf_counter() - t4
+            blowup = f"during the action: {e}"
+        rec.timings["act"] = time.perf_counter() - t4  # kept for invalid trials too
         rec.timings["sim_time"] = w.sim_time
+        if blowup:
+            return self._invalid(rec, blowup, t0)
         rec.true_pose_after = _pose_list(w)
         t5 = time.perf_counter()
         after = self.world.perceive(noise_rng, seed + 1)

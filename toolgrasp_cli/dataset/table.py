@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from toolgrasp_cli.dataset.mcap_io import read_records
+from toolgrasp_cli.dataset.mcap_io import DatasetError, read_records
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.state import STATE_FIELDS
 
@@ -124,8 +124,6 @@ def load_trials(path: str | Path | Sequence[str | Path]) -> pd.DataFrame:
 def require_grasp_labels(df: pd.DataFrame, source: str, analysis: str) -> None:
     """Refuse (``DatasetError``, one line) a table whose trials carry no grasp labels: a dataset
     collected with ``grasp_labels=False`` holds the dynamics only."""
-    from toolgrasp_cli.dataset.mcap_io import DatasetError
-
     if len(df) and df["graspable"].isna().all():
         raise DatasetError(
             f"{source}: no grasp labels (collected with grasp_labels=False); {analysis} needs "
