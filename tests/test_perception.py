@@ -103,26 +103,36 @@ def test_fit_box_recovers_a_rotated_rectangle() -> None:
 
 
 @pytest.mark.parametrize(
-    ("obj", "x", "y", "yaw_deg"),
+    ("obj", "x", "y", "yaw_deg", "tool_in_view"),
     [
-        ("crayons", 0.2, 0.03, 23.0),
-        ("bath_toy", 0.2, 0.1, 90.0),  # the 4 mm backing card edge-on: a thin strip
-        ("book", 0.075, -0.075, 5.0),  # flat, near the front edge and a wall
-        ("cat_food", 0.3, 0.0, 60.0),
+        ("crayons", 0.2, 0.03, 23.0, False),
+        ("bath_toy", 0.2, 0.1, 90.0, False),  # the 4 mm backing card edge-on: a thin strip
+        ("book", 0.075, -0.075, 5.0, False),  # flat, near the front edge and a wall
+        ("cat_food", 0.3, 0.0, 60.0, False),
+        ("pencils", 0.25, 0.08, -30.0, True),  # and the tool in the cell, apart from it
     ],
 )
 def test_window_render_equals_the_full_frame(
-    world: World, cfg: Config, obj: str, x: float, y: float, yaw_deg: float
+    world: World, cfg: Config, obj: str, x: float, y: float, yaw_deg: float, tool_in_view: bool
 ) -> None:
-    """The two-pass window render (locate, then render the box around the object) gives the
-    full frame's depth everywhere in the cell's window."""
+    """The window render (only the pixels where the visible bodies' bounding boxes project)
+    gives the full frame's depth everywhere in the cell's window."""
+    from toolgrasp_cli.geometry import ToolPose
+
     world.reset()
     world.add_object(obj, x, y, math.radians(yaw_deg), mass=cfg.objects[obj].mass, friction=1.0)
     world.settle()
+    if tool_in_view:
+        assert world.tool is not None
+        world.tool.teleport(ToolPose(0.12, -0.1, 0.15, 0.4, 0.0, 0.0))
     full = np.minimum(world._render(world.c), world.background)
     frame = world.depth_buffer()
     r0, r1, c0, c1 = world.roi
-    assert (full[r0:r1, c0:c1] < world.background[r0:r1, c0:c1]).sum() > 1000  # the object
+    seen = full[r0:r1, c0:c1] < world.background[r0:r1, c0:c1]
+    assert seen.sum() > 1000  # the object
+    if tool_in_view:  # pixels of the tool's left of the object's, too
+        cols = np.flatnonzero(seen.any(axis=0))
+        assert np.diff(cols).max() > 5
     assert np.allclose(frame, full, rtol=0, atol=1e-5)
 
 

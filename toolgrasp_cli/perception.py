@@ -230,11 +230,21 @@ def crop_to_cell(points: NDArray[np.floating], shelf: ShelfConfig, margin: float
     they are above the floor's height, so an object sticking out of the cell is still seen whole.
     """
     p = np.asarray(points, dtype=float)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    ok = (x > -0.10) & (x < shelf.cell_depth - margin)  # False for NaN: no finiteness test needed
+    return p[_in_cell(p[:, 0], p[:, 1], p[:, 2], shelf, margin)].astype(np.float32)
+
+
+def _in_cell(
+    x: NDArray[np.floating],
+    y: NDArray[np.floating],
+    z: NDArray[np.floating],
+    shelf: ShelfConfig,
+    margin: float,
+) -> NDArray[np.bool_]:
+    """The mask of :func:`crop_to_cell` from the coordinates' columns (False for NaN)."""
+    ok = (x > -0.10) & (x < shelf.cell_depth - margin)
     ok &= np.abs(y) < shelf.cell_width / 2 - margin
     ok &= (z > margin) & (z < shelf.cell_height - margin)
-    return p[ok].astype(np.float32)
+    return ok
 
 
 def _col_min(a: NDArray[Any]) -> NDArray[Any]:
@@ -442,6 +452,32 @@ class Perceiver:
         self.background_depth = camera.depth_from_buffer(bg_window).astype(np.float32)
         self.threshold = foreground_threshold(self.background_depth, cam_cfg)
 
+    @functools.cached_property
+    def _rays(self) -> tuple[NDArray[np.float64], list[NDArray[np.float64]]]:
+        """The camera's position and, per window pixel (flat, row-major), the x, y and z of the
+        step from it to the pixel's point at unit depth: a pixel's point at depth ``z`` is
+        ``eye + z * ray``, the unprojection of :meth:`CameraModel.unproject_pixels` in one
+        multiply-add a coordinate."""
+        r0, r1, c0, c1 = self.roi
+        cam = self.camera
+        rows, cols = np.mgrid[r0:r1, c0:c1]
+        eye = np.asarray(np.linalg.inv(cam.view)[:3, 3], dtype=np.float64)
+        unit = cam.unproject_pixels(
+            cols.ravel(), rows.ravel(), cam.buffer_from_depth(np.ones(rows.size))
+        )
+        return eye, [np.ascontiguousarray(unit[:, i] - eye[i]) for i in range(3)]
+
+    def points(self, depth: NDArray[np.float32], fg: NDArray[np.bool_], a0: int, b0: int) -> Cloud:
+        """The ``fg`` pixels of a depth image (metric; its top-left pixel at row ``a0``, column
+        ``b0`` of the window) as points in the shelf frame, cropped to the cell."""
+        eye, rays = self._rays
+        rows, cols = np.nonzero(fg)
+        flat = (rows + a0) * (self.roi[3] - self.roi[2]) + (cols + b0)
+        z = depth[rows, cols].astype(np.float64)
+        x, y, h = (rays[i].take(flat) * z + eye[i] for i in range(3))
+        ok = _in_cell(x, y, h, self.shelf, self.cfg.crop_margin)
+        return np.column_stack([x[ok], y[ok], h[ok]]).astype(np.float32)
+
     def add_noise(
         self, depth: NDArray[np.float32], seen: NDArray[np.bool_], rng: np.random.Generator
     ) -> NDArray[np.float32]:
@@ -491,12 +527,7 @@ class Perceiver:
         thr = self.threshold[a0:a1, b0:b1]
         if rng is not None:
             depth = median_denoise(self.add_noise(depth, seen[a0:a1, b0:b1], rng), thr)
-        fg = depth < thr
-        rows, cols = np.nonzero(fg)
-        u, v = cols + self.roi[2] + b0, rows + self.roi[0] + a0
-        pts = cam.unproject_pixels(u, v, cam.buffer_from_depth(depth[fg]))
-        cropped = crop_to_cell(pts, self.shelf, self.cfg.crop_margin)
-        down = voxel_downsample(cropped, self.cfg.voxel)
+        down = voxel_downsample(self.points(depth, depth < thr, a0, b0), self.cfg.voxel)
         clusters = cluster(down, self.cfg, seed=seed)
         if not clusters:
             return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)

@@ -55,11 +55,11 @@ class World:
         self.shelf_ids: dict[int, str] = {}
         self.tool: Gantry | None = None
         self.obj: SpawnedObject | None = None
+        self._visual_links: list[tuple[int, int]] | None = None
         self.monitor = Monitor()
         self.sim_time = 0.0
         self.roi = cell_roi(self.camera, cfg.world.shelf)
         r0, r1, c0, c1 = self.roi
-        self._coarse_size = (max(1, (c1 - c0) // COARSE), max(1, (r1 - r0) // COARSE))
         self._roi_proj = _gl(_window_projection(self.camera, self.roi))
         wc = cfg.world
         window = self._render_background((c1 - c0, r1 - r0), self._roi_proj)
@@ -133,6 +133,7 @@ class World:
         self.shelf_ids = self._build_shelf(c, visible=False)
         self.tool = Gantry(c, self.cfg.world.tool)
         self.obj = None
+        self._visual_links = None
         self.monitor = Monitor()
         self.sim_time = 0.0
 
@@ -141,6 +142,7 @@ class World:
     ) -> SpawnedObject:
         obj_cfg: ObjectConfig = self.cfg.objects[name]
         self.obj = spawn_object(self.c, name, obj_cfg, x, y, yaw, mass=mass, friction=friction)
+        self._visual_links = None
         return self.obj
 
     # ------------------------------------------------------------------ stepping
@@ -262,28 +264,20 @@ class World:
     def _render_window(self) -> NDArray[np.float32]:
         """The depth buffer of the cell's window, shelf included (see ``depth_buffer``).
 
-        The tiny renderer's cost is per pixel and the object covers a tenth of the window, so
-        the window is rendered in two passes: every ``COARSE``-th pixel finds where anything is,
-        then only the box around it is rendered at full resolution (an off-axis projection of
-        those pixels: the same samples as a full frame). The box grows until no rendered pixel
-        touches its border, so it holds the whole connected silhouette around what the coarse
-        pass found, thin parts included (tests/test_perception.py compares with a full frame).
+        The tiny renderer's cost is per pixel, and what stands in the cell covers a tenth of the
+        window, so only the box of pixels around it is rendered, through an off-axis projection
+        of exactly those pixels (the same samples as a full frame). The box is where the
+        bounding boxes of the visible bodies project (:meth:`_visible_box`); it grows until no
+        rendered pixel touches its border, so a shape that leaves its bounding box would still be
+        rendered whole (tests/test_perception.py compares with a full frame).
         """
         r0, r1, c0, c1 = self.roi
         h, w = r1 - r0, c1 - c0
         out = self.perceiver.background_window.copy()
-        coarse = _render_pixels(self.c, self._view, self._coarse_size, self._roi_proj)
-        rows, cols = np.nonzero(coarse < _EMPTY)
-        if len(rows) == 0:
+        box = self._visible_box()
+        if box is None:
             return out
-        sr, sc = h / self._coarse_size[1], w / self._coarse_size[0]
-        m = 2 * COARSE
-        box = [
-            max(0, int(rows.min() * sr) - m),
-            min(h, int((rows.max() + 1) * sr) + m),
-            max(0, int(cols.min() * sc) - m),
-            min(w, int((cols.max() + 1) * sc) + m),
-        ]
+        m = 2 * MARGIN_PX
         while True:
             a0, a1, b0, b1 = box
             sub = _render_pixels(
@@ -305,6 +299,43 @@ class World:
         out[a0:a1, b0:b1] = np.minimum(sub, out[a0:a1, b0:b1])
         return out
 
+    def _visible_box(self) -> list[int] | None:
+        """Rows a0:a1 and columns b0:b1 of the window where the visible bodies can appear (all
+        but the shelf, whose depth is the background): the bounding boxes of the links that
+        have a visual shape, projected, with a margin; ``None`` if none is in the window. A box
+        reaching behind the camera gives the whole window."""
+        c, cam = self.c, self.camera
+        r0, r1, c0, c1 = self.roi
+        h, w = r1 - r0, c1 - c0
+        if self._visual_links is None:  # bodies change only in reset and add_object
+            self._visual_links = [
+                (body, link)
+                for body in (c.getBodyUniqueId(i) for i in range(c.getNumBodies()))
+                if body not in self.shelf_ids
+                for link in sorted({v[1] for v in c.getVisualShapeData(body)})
+            ]
+        if not self._visual_links:
+            return None
+        lohi = np.array([c.getAABB(body, link) for body, link in self._visual_links])
+        corners = lohi[:, _CORNERS, [0, 1, 2]].reshape(-1, 3)  # (links * 8, 3)
+        if (corners @ cam.view[2, :3] + cam.view[2, 3] > -cam.near).any():
+            return [0, h, 0, w]  # reaches behind the image plane: no projection
+        uv = cam.project(corners).reshape(len(lohi), 8, 2)
+        lo, hi = uv.min(axis=1), uv.max(axis=1)  # (links, 2): u, v
+        a0 = np.maximum(np.floor(lo[:, 1]).astype(int) - r0 - MARGIN_PX, 0)
+        a1 = np.minimum(np.ceil(hi[:, 1]).astype(int) - r0 + MARGIN_PX + 1, h)
+        b0 = np.maximum(np.floor(lo[:, 0]).astype(int) - c0 - MARGIN_PX, 0)
+        b1 = np.minimum(np.ceil(hi[:, 0]).astype(int) - c0 + MARGIN_PX + 1, w)
+        inside = (a0 < a1) & (b0 < b1)  # links outside the window are left out
+        if not inside.any():
+            return None
+        return [
+            int(a0[inside].min()),
+            int(a1[inside].max()),
+            int(b0[inside].min()),
+            int(b1[inside].max()),
+        ]
+
     def depth_buffer(self) -> NDArray[np.float32]:
         """The camera's OpenGL depth buffer in [0, 1], (H, W), noise-free, shelf included.
 
@@ -318,8 +349,12 @@ class World:
         return out
 
 
-COARSE = 4
-"""Pixel spacing of the locating pass of :meth:`World._render_window`."""
+MARGIN_PX = 4
+"""Pixels added around a projected bounding box in :meth:`World._render_window` (the samples sit
+at pixel corners); a box that must grow grows by twice this."""
+
+_CORNERS = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+"""The eight corners of an axis-aligned box as (low or high) picks per axis."""
 
 _EMPTY = np.float32(0.9999)
 """Depth-buffer values at or above this are empty (the renderer clears to just under 1)."""
