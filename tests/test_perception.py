@@ -102,6 +102,31 @@ def test_fit_box_recovers_a_rotated_rectangle() -> None:
         fit_box(np.zeros((2, 3)))
 
 
+@pytest.mark.parametrize("shape", ["rectangle", "disc", "line"])
+def test_octagon_prefilter_keeps_every_extreme_point(shape: str) -> None:
+    """``fit_box`` searches its yaw over the points off the extreme octagon only: every point
+    that is extreme in some direction must be among them (a line keeps everything)."""
+    from toolgrasp_cli.perception import _off_octagon
+
+    rng = np.random.default_rng(7)
+    if shape == "rectangle":
+        pts = rng.uniform([-0.1, -0.03], [0.1, 0.03], size=(2000, 2)) @ [[0.8, 0.6], [-0.6, 0.8]]
+    elif shape == "disc":
+        r, a = 0.05 * np.sqrt(rng.uniform(size=2000)), rng.uniform(0, 2 * np.pi, size=2000)
+        pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    else:
+        pts = np.outer(rng.uniform(-0.1, 0.1, size=300), [0.6, 0.8])
+    d = np.ascontiguousarray((pts - pts.mean(axis=0)).T)
+    keep = _off_octagon(d)
+    angles = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
+    extreme = np.unique((np.column_stack([np.cos(angles), np.sin(angles)]) @ d).argmax(axis=1))
+    assert keep[extreme].all()
+    if shape == "line":
+        assert keep.all()
+    else:
+        assert keep.mean() < 0.3  # it does drop the inside
+
+
 @pytest.mark.parametrize(
     ("obj", "x", "y", "yaw_deg", "tool_in_view"),
     [

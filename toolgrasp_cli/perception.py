@@ -35,14 +35,15 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
         raise ValueError(f"fit_box needs an (N>=3, 3) array of points, got shape {pts.shape}")
     xy = pts[:, :2]
     mean = np.array([xy[:, 0].mean(), xy[:, 1].mean()])
-    dx, dy = (xy - mean).T
+    d = np.ascontiguousarray((xy - mean).T)  # (2, N)
+    dx, dy = d
     # The first principal axis of the 2 x 2 covariance, in closed form (modulo a half turn).
     theta0 = 0.5 * float(np.arctan2(2 * np.dot(dx, dy), np.dot(dx, dx) - np.dot(dy, dy)))
     if refine_deg > 0:
         cand = theta0 + _yaw_offsets(refine_deg)
         c, s = np.cos(cand), np.sin(cand)
-        d = np.stack([dx, dy])  # (2, N): one product gives every candidate's projections
-        u = np.stack([c, s], axis=1) @ d
+        d = d[:, _off_octagon(d)]  # the extents need only the points that can be extreme
+        u = np.stack([c, s], axis=1) @ d  # one product gives every candidate's projections
         v = np.stack([-s, c], axis=1) @ d
         area = (u.max(axis=1) - u.min(axis=1)) * (v.max(axis=1) - v.min(axis=1))
         # Ties (flat minimum) resolve towards the principal axis.
@@ -73,6 +74,31 @@ TRIM = 0.01
 """Fraction of points trimmed at each end of an extent: depth noise smears a box's edges outwards
 by a few sigma; trimming 1% at each end and rescaling for the uniform spread of the surface
 points keeps extents within about 2 mm of the truth (tests/test_perception.py)."""
+
+
+def _off_octagon(d: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """The points of ``d`` (2, N) not strictly inside the octagon of the cloud's extreme points
+    in eight directions (Akl-Toussaint): a point strictly inside the cloud's convex hull is
+    extreme in no direction, so every extent is the same over the rest (usually an eighth).
+    A point within 1e-12 of an edge is kept, so rounding cannot drop an extreme one."""
+    proj = _DIRECTIONS_4 @ d
+    ext = np.concatenate([proj.argmax(axis=1), proj.argmin(axis=1)])  # 0..315 deg, CCW
+    v = d[:, ext]
+    e = np.roll(v, -1, axis=1) - v
+    edge = (e != 0).any(axis=0)
+    keep = np.ones(d.shape[1], dtype=bool)
+    if edge.sum() < 3:  # a degenerate cloud (a line): keep everything
+        return keep
+    normal = np.stack([-e[1, edge], e[0, edge]], axis=1)  # inward, for the CCW octagon
+    offset = (normal * v[:, edge].T).sum(axis=1) + 1e-12
+    keep = ~((normal @ d) > offset[:, None]).all(axis=0)
+    keep[ext] = True
+    return keep
+
+
+_DIRECTIONS_4 = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0]])
+"""Directions 0, 45, 90 and 135 degrees (unnormalised): their maxima and then their minima are
+the octagon's vertices in counter-clockwise order."""
 
 
 @functools.cache
@@ -272,9 +298,9 @@ def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
         first = np.full(int(span.prod()), len(p), dtype=np.int64)
         np.minimum.at(first, flat, np.arange(len(p)))
         keep = first[flat] == np.arange(len(p))
-        return p[keep].astype(np.float32)
+        return p.compress(keep, axis=0).astype(np.float32)
     _, idx = np.unique(flat, return_index=True)
-    return p[np.sort(idx)].astype(np.float32)
+    return p.take(np.sort(idx), axis=0).astype(np.float32)
 
 
 def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 3) -> Cloud:
@@ -312,7 +338,7 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
         tree = cKDTree(p, balanced_tree=False, compact_nodes=False)  # built for one query
         dist, _ = tree.query(p[unsure], k=min_neighbours + 1, distance_upper_bound=radius)
         keep[unsure] = np.isfinite(dist[:, -1])  # the point itself is its own nearest
-    return points[keep]
+    return points.compress(keep, axis=0)
 
 
 _NEIGHBOURS_18 = [
@@ -339,22 +365,28 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
         return []
     cell = 0.015
     keys = np.floor((points - _col_min(points)) / cell).astype(np.int64)
-    grid = np.zeros(tuple(_col_max(keys) + 1), dtype=bool)
-    grid[tuple(keys.T)] = True
-    labels, n = ndimage.label(grid, structure=np.ones((3, 3, 3)))
-    point_labels = labels[tuple(keys.T)] - 1
+    shape = _col_max(keys) + 1
+    flat = (keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2]
+    grid = np.zeros(int(shape.prod()), dtype=bool)
+    grid[flat] = True
+    labels, n = ndimage.label(grid.reshape(tuple(shape)), structure=_CUBE_3)
+    point_labels = labels.ravel().take(flat) - 1
     sizes = np.bincount(point_labels, minlength=n)
     groups = [i for i in np.argsort(-sizes) if sizes[i] >= cfg.min_cluster_points]
     groups = groups[: cfg.n_clusters_max]
     if len(groups) <= 1:
-        parts = [points[point_labels == groups[0]]] if groups else []
+        parts = [points.compress(point_labels == groups[0], axis=0)] if groups else []
     else:
         init = np.stack([points[point_labels == g].mean(axis=0) for g in groups])
         km = KMeans(n_clusters=len(groups), init=init, n_init=1, random_state=seed % 2**32)
         km.fit(points)
-        parts = [points[km.labels_ == i] for i in range(len(groups))]
+        parts = [points.compress(km.labels_ == i, axis=0) for i in range(len(groups))]
     parts = [c for c in parts if len(c) >= cfg.min_cluster_points]
     return sorted(parts, key=len, reverse=True)
+
+
+_CUBE_3 = np.ones((3, 3, 3), dtype=bool)
+"""Full 26-connectivity for ``ndimage.label``."""
 
 
 def foreground_threshold(
@@ -383,17 +415,17 @@ def median_denoise(
     them from turning into false foreground.
     """
     z = np.asarray(depth, dtype=np.float32)
-    rows, cols = np.nonzero(grow(z < threshold))
-    if len(rows) == 0:
+    flat = np.flatnonzero(grow(z < threshold))  # flat indices: faster than 2-D ones in numpy
+    if len(flat) == 0:
         return z
     padded = _pad_edge(z).ravel()  # the border as scipy's mode="nearest"
     w = z.shape[1] + 2
-    base = rows * w + cols  # the top-left neighbour of each pixel in the padded image
-    v = [padded[base + (dr * w + dc)] for dr in range(3) for dc in range(3)]
+    base = flat + 2 * (flat // z.shape[1])  # the top-left neighbour in the padded image
+    v = [padded.take(base + (dr * w + dc)) for dr in range(3) for dc in range(3)]
     for a, b in _MEDIAN9:  # a sorting network: v[4] ends as the median of the nine
         v[a], v[b] = np.minimum(v[a], v[b]), np.maximum(v[a], v[b])
     out = z.copy()
-    out[rows, cols] = v[4]
+    out.ravel()[flat] = v[4]
     return out
 
 
@@ -471,12 +503,13 @@ class Perceiver:
         """The ``fg`` pixels of a depth image (metric; its top-left pixel at row ``a0``, column
         ``b0`` of the window) as points in the shelf frame, cropped to the cell."""
         eye, rays = self._rays
-        rows, cols = np.nonzero(fg)
+        sub = np.flatnonzero(fg)
+        rows, cols = np.divmod(sub, fg.shape[1])
         flat = (rows + a0) * (self.roi[3] - self.roi[2]) + (cols + b0)
-        z = depth[rows, cols].astype(np.float64)
+        z = np.ascontiguousarray(depth).ravel().take(sub).astype(np.float64)
         x, y, h = (rays[i].take(flat) * z + eye[i] for i in range(3))
         ok = _in_cell(x, y, h, self.shelf, self.cfg.crop_margin)
-        return np.column_stack([x[ok], y[ok], h[ok]]).astype(np.float32)
+        return np.column_stack([x.compress(ok), y.compress(ok), h.compress(ok)]).astype(np.float32)
 
     def add_noise(
         self, depth: NDArray[np.float32], seen: NDArray[np.bool_], rng: np.random.Generator
@@ -491,10 +524,10 @@ class Perceiver:
         values only, as its 3 x 3 window lies in the noisy zone. Drawing the noise where it can
         matter costs a tenth of drawing it everywhere.
         """
-        zone = np.nonzero(grow(seen, steps=2))
-        out = depth.copy()
-        noisy = add_depth_noise(depth[zone], self.cam_cfg, rng)
-        out[zone] = np.clip(noisy, self.camera.near, self.camera.far)
+        zone = np.flatnonzero(grow(seen, steps=2))
+        out = np.array(depth, dtype=np.float32)  # a contiguous copy, so ravel() is a view
+        noisy = add_depth_noise(out.ravel().take(zone), self.cam_cfg, rng)
+        out.ravel()[zone] = np.clip(noisy, self.camera.near, self.camera.far)
         return out
 
     def frame(
