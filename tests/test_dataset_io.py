@@ -135,6 +135,34 @@ def test_round_trip_with_clouds(finished: tuple[Path, list[TrialRecord]]) -> Non
     assert read_records(path).records[0].cloud is None  # clouds only on request
 
 
+def test_spliced_cloud_json_is_the_encoded_message() -> None:
+    """The writer splices the base64 text into the cloud's JSON instead of encoding it: the
+    bytes must parse to exactly the message ``cloud_msg`` builds."""
+    from toolgrasp_cli.dataset.foxglove import cloud_json, cloud_msg, decode_cloud
+
+    cloud = np.random.default_rng(1).normal(size=(257, 3)).astype(np.float32)
+    raw = cloud_json(cloud, 3 * 10**9 + 17)
+    assert json.loads(raw) == cloud_msg(cloud, 3 * 10**9 + 17)
+    np.testing.assert_array_equal(decode_cloud(raw), cloud)
+    assert json.loads(cloud_json(np.zeros((0, 3), np.float32), 0))["data"] == ""
+
+
+def test_spliced_scene_json_is_the_encoded_message(
+    finished: tuple[Path, list[TrialRecord]],
+) -> None:
+    """The writer encodes the shelf's cubes once and splices them into every scene."""
+    from toolgrasp_cli.dataset.foxglove import dumps, scene_json, scene_msg
+
+    _, recs = finished
+    shelf = [{"pose": {"position": {"x": 0.1}}, "size": {"x": 1.0}, "color": {"r": 0.5}}] * 3
+    for rec in recs[:3]:
+        for after in (False, True):
+            raw = scene_json(rec, 5 * 10**9, dumps(shelf), after)
+            assert json.loads(raw) == scene_msg(rec, 5 * 10**9, shelf, after)
+    rec = recs[0]
+    assert json.loads(scene_json(rec, 0, b"[]", False)) == scene_msg(rec, 0, [], False)
+
+
 def test_metadata_round_trip(finished: tuple[Path, list[TrialRecord]]) -> None:
     path, _ = finished
     assert read_metadata(path) == META

@@ -195,6 +195,20 @@ def test_median_denoise_is_a_3x3_median_where_there_is_foreground(cfg: Config) -
     np.testing.assert_array_equal(out[:18], depth[:18])  # far from it: untouched
 
 
+def test_box_hint_changes_nothing(world: World, cfg: Config) -> None:
+    """``World.perceive`` tells the perceiver which box it rendered; the result must be that of
+    searching the whole window."""
+    world.reset()
+    world.add_object("book", 0.15, -0.05, 0.5, mass=0.3, friction=1.0)
+    world.settle()
+    zbuf, box = world._render_box()
+    assert box is not None and box[1] - box[0] < zbuf.shape[0] and box[3] - box[2] < zbuf.shape[1]
+    hinted = world.perceiver.window(zbuf, np.random.default_rng(4), box=box)
+    plain = world.perceiver.window(zbuf, np.random.default_rng(4))
+    assert hinted.state == plain.state and hinted.state is not None
+    np.testing.assert_array_equal(hinted.cloud, plain.cloud)
+
+
 def test_noise_is_drawn_around_the_object_only(world: World, cfg: Config) -> None:
     world.reset()
     world.add_object("pencils", 0.2, 0.0, 0.3, mass=0.1, friction=1.0)

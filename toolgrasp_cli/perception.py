@@ -84,7 +84,7 @@ def _off_octagon(d: NDArray[np.float64]) -> NDArray[np.bool_]:
     proj = _DIRECTIONS_4 @ d
     ext = np.concatenate([proj.argmax(axis=1), proj.argmin(axis=1)])  # 0..315 deg, CCW
     v = d[:, ext]
-    e = np.roll(v, -1, axis=1) - v
+    e = v[:, _NEXT_VERTEX] - v
     edge = (e != 0).any(axis=0)
     keep = np.ones(d.shape[1], dtype=bool)
     if edge.sum() < 3:  # a degenerate cloud (a line): keep everything
@@ -95,6 +95,8 @@ def _off_octagon(d: NDArray[np.float64]) -> NDArray[np.bool_]:
     keep[ext] = True
     return keep
 
+
+_NEXT_VERTEX = [1, 2, 3, 4, 5, 6, 7, 0]
 
 _DIRECTIONS_4 = np.array([[1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [-1.0, 1.0]])
 """Directions 0, 45, 90 and 135 degrees (unnormalised): their maxima and then their minima are
@@ -538,24 +540,34 @@ class Perceiver:
         return self.window(np.asarray(zbuf)[r0:r1, c0:c1], rng, seed)
 
     def window(
-        self, zbuf: NDArray[np.floating], rng: np.random.Generator | None = None, seed: int = 0
+        self,
+        zbuf: NDArray[np.floating],
+        rng: np.random.Generator | None = None,
+        seed: int = 0,
+        *,
+        box: tuple[int, int, int, int] | None = None,
     ) -> Perception:
         """Perceive the cell's window of a frame (the rows and columns of ``roi``).
 
         With ``rng`` given, Kinect-like axial noise is added to the depth first (the simulator's
-        depth is noise-free) and then median-filtered as a depth driver would.
+        depth is noise-free) and then median-filtered as a depth driver would. ``box`` (rows
+        a0:a1, columns b0:b1 of the window), when given, promises that the window is the empty
+        shelf outside it, so only the box is searched for what stands in front.
         """
         cam = self.camera
         zb = np.asarray(zbuf, dtype=np.float32)
-        seen = zb < self._in_front  # anything in front of the empty shelf
-        rr, cc = np.flatnonzero(seen.any(axis=1)), np.flatnonzero(seen.any(axis=0))
+        h, w = zb.shape
+        s0, s1, t0, t1 = box if box is not None else (0, h, 0, w)
+        seen = np.zeros((h, w), dtype=bool)
+        seen[s0:s1, t0:t1] = zb[s0:s1, t0:t1] < self._in_front[s0:s1, t0:t1]
+        inside = seen[s0:s1, t0:t1]
+        rr, cc = np.flatnonzero(inside.any(axis=1)), np.flatnonzero(inside.any(axis=0))
         if len(rr) == 0:
             return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
         # Only the box around what is seen can hold foreground: the noise zone (2 pixels) and
         # the median's windows (1 more) lie inside it.
-        h, w = zb.shape
-        a0, a1 = max(int(rr[0]) - 4, 0), min(int(rr[-1]) + 5, h)
-        b0, b1 = max(int(cc[0]) - 4, 0), min(int(cc[-1]) + 5, w)
+        a0, a1 = max(s0 + int(rr[0]) - 4, 0), min(s0 + int(rr[-1]) + 5, h)
+        b0, b1 = max(t0 + int(cc[0]) - 4, 0), min(t0 + int(cc[-1]) + 5, w)
         depth = cam.depth_from_buffer(zb[a0:a1, b0:b1]).astype(np.float32)
         thr = self.threshold[a0:a1, b0:b1]
         if rng is not None:

@@ -76,18 +76,34 @@ def color(r: float, g: float, b: float, a: float) -> dict[str, float]:
     return {"r": r, "g": g, "b": b, "a": a}
 
 
-def cloud_msg(cloud: NDArray[np.float32], ns: int) -> dict[str, Any]:
+def _packed(cloud: NDArray[np.float32]) -> NDArray[np.float32]:
     pts = np.ascontiguousarray(np.asarray(cloud, dtype="<f4"))
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"a cloud must have shape (N, 3), got {pts.shape}")
+    return pts
+
+
+def _cloud_header(ns: int) -> dict[str, Any]:
     return {
         "timestamp": _stamp(ns),
         "frame_id": "shelf",
         "pose": pose((0.0, 0.0, 0.0)),
         "point_stride": 12,
         "fields": [{"name": n, "offset": 4 * i, "type": 7} for i, n in enumerate("xyz")],
-        "data": base64.b64encode(pts.tobytes()).decode("ascii"),
     }
+
+
+def cloud_msg(cloud: NDArray[np.float32], ns: int) -> dict[str, Any]:
+    """A ``foxglove.PointCloud`` of packed float32 x, y, z (bytes as base64, as in JSON)."""
+    data = base64.b64encode(_packed(cloud).tobytes()).decode("ascii")
+    return {**_cloud_header(ns), "data": data}
+
+
+def cloud_json(cloud: NDArray[np.float32], ns: int) -> bytes:
+    """``dumps(cloud_msg(cloud, ns))``, with the base64 text spliced in rather than scanned by the
+    JSON encoder: its alphabet needs no escaping, and the scan of a 30 kB string cost 0.1 ms."""
+    data = base64.b64encode(_packed(cloud).tobytes())
+    return dumps(_cloud_header(ns))[:-1] + b',"data":"' + data + b'"}'
 
 
 def decode_cloud(data: bytes) -> NDArray[np.float32]:
@@ -184,6 +200,15 @@ def scene_msg(
     grasps = rec.grasp_list_after if after else rec.grasp_list
     ents.append(_entity("grasps", ns, arrows=_grasp_arrows(grasps)))
     return {"deletions": [{"timestamp": _stamp(ns), "type": 1, "id": ""}], "entities": ents}
+
+
+def scene_json(rec: TrialRecord, ns: int, shelf_cubes: bytes, after: bool) -> bytes:
+    """``dumps(scene_msg(rec, ns, shelf, after))`` given the shelf's cubes already encoded
+    (``dumps(shelf)``): the shelf is the same in every scene, and encoding its floats again
+    was half the cost of a scene."""
+    text = dumps(scene_msg(rec, ns, [], after))
+    # The shelf entity comes first, so the first empty cube list is its own.
+    return text.replace(b'"cubes":[]', b'"cubes":' + shelf_cubes, 1)
 
 
 def tf_msgs(state: dict[str, Any] | None, ns: int) -> list[dict[str, Any]]:

@@ -42,12 +42,12 @@ from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
 from toolgrasp_cli.dataset.foxglove import (
-    cloud_msg,
+    cloud_json,
     color,
     decode_cloud,
     dumps,
     pose,
-    scene_msg,
+    scene_json,
     tf_msgs,
 )
 from toolgrasp_cli.dataset.records import TRIAL_SCHEMA_NAME, TrialRecord
@@ -225,6 +225,7 @@ class DatasetWriter:
             }
             for b in shelf
         ]
+        self._shelf_json = dumps(self._shelf)
         out.metadata(CONFIG_METADATA, dict(metadata))
         out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
 
@@ -242,8 +243,8 @@ class DatasetWriter:
             cloud = rec.cloud_after if after else rec.cloud
             if cloud is not None:
                 topic = "/cloud/after" if after else "/cloud/before"
-                out.add(topic, ns, dumps(cloud_msg(cloud, ns)), ns)
-            out.add("/scene", ns, dumps(scene_msg(rec, ns, self._shelf, after)), ns)
+                out.add(topic, ns, cloud_json(cloud, ns), ns)
+            out.add("/scene", ns, scene_json(rec, ns, self._shelf_json, after), ns)
             state = rec.state_after if after else rec.state
             for msg in tf_msgs(state, ns):
                 out.add("/tf", ns, dumps(msg), ns)

@@ -259,10 +259,16 @@ class World:
 
     def perceive(self, rng: np.random.Generator | None = None, seed: int = 0) -> Perception:
         """Take a depth frame and run perception on it (``rng``: add sensor noise from it)."""
-        return self.perceiver.window(self._render_window(), rng, seed)
+        zbuf, box = self._render_box()
+        return self.perceiver.window(zbuf, rng, seed, box=box)
 
     def _render_window(self) -> NDArray[np.float32]:
-        """The depth buffer of the cell's window, shelf included (see ``depth_buffer``).
+        """The depth buffer of the cell's window, shelf included (see ``depth_buffer``)."""
+        return self._render_box()[0]
+
+    def _render_box(self) -> tuple[NDArray[np.float32], tuple[int, int, int, int] | None]:
+        """The window's depth buffer and the box of it (rows a0:a1, columns b0:b1) that was
+        rendered; outside the box the window is the empty shelf (``None``: all of it).
 
         The tiny renderer's cost is per pixel, and what stands in the cell covers a tenth of the
         window, so only the box of pixels around it is rendered, through an off-axis projection
@@ -276,7 +282,7 @@ class World:
         out = self.perceiver.background_window.copy()
         box = self._visible_box()
         if box is None:
-            return out
+            return out, None
         m = 2 * MARGIN_PX
         while True:
             a0, a1, b0, b1 = box
@@ -297,7 +303,7 @@ class World:
                 break
             box = grown
         out[a0:a1, b0:b1] = np.minimum(sub, out[a0:a1, b0:b1])
-        return out
+        return out, (a0, a1, b0, b1)
 
     def _visible_box(self) -> list[int] | None:
         """Rows a0:a1 and columns b0:b1 of the window where the visible bodies can appear (all
