@@ -28,9 +28,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-REPEATS = 5
-"""Runs of ``dynamics`` and ``physics`` each, interleaved; medians are reported (one run varies by
-a few percent on a shared machine)."""
+REPEATS = 7
+"""Runs of ``dynamics`` and ``physics`` each, interleaved; medians are reported, and every pair's
+ratio (one pair's ratio varied from 1.13 to 1.33 on this shared machine within one benchmark)."""
 
 
 def _cpu_seconds() -> dict[int, float]:
@@ -54,7 +54,7 @@ def _cpu_since(before: dict[int, float]) -> float:
     return sum(v - before.get(pid, 0.0) for pid, v in _cpu_seconds().items())
 
 
-def run() -> dict[str, float]:
+def run() -> dict[str, object]:
     import statistics
 
     from joblib import Parallel, delayed
@@ -114,6 +114,10 @@ def run() -> dict[str, float]:
         "overhead_cpu_ratio_max": round(
             max(d / p for d, p in zip(dyn_cpu, phys_cpu, strict=True)), 3
         ),
+        "overhead_ratio_runs": [round(r, 3) for r in ratios],
+        "overhead_cpu_ratio_runs": [
+            round(d / p, 3) for d, p in zip(dyn_cpu, phys_cpu, strict=True)
+        ],
         "repeats": REPEATS,
         "simulated_s": round(sim_s, 1),
         "dataset_mb": round(size_mb, 1),

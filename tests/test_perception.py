@@ -195,6 +195,30 @@ def test_median_denoise_is_a_3x3_median_where_there_is_foreground(cfg: Config) -
     np.testing.assert_array_equal(out[:18], depth[:18])  # far from it: untouched
 
 
+def test_the_empty_shelf_is_rendered_on_the_first_frame_or_given(cfg: Config) -> None:
+    """A world renders the empty shelf only when it first perceives (the physics-only benchmark
+    never does), and a collection's driver can hand the same window to every worker."""
+    from toolgrasp_cli.world.client import empty_shelf_window
+
+    window = empty_shelf_window(cfg)
+    with World(cfg) as w:
+        w.reset()
+        w.add_object("crayons", 0.2, 0.0, 0.0, mass=0.2, friction=1.0)
+        w.settle()
+        assert "perceiver" not in vars(w)  # no frame yet, nothing rendered
+        own = w.perceive()
+        np.testing.assert_array_equal(w.perceiver.background_window, window)
+    with World(cfg, background_window=window) as w:
+        assert w.perceiver.background_window is window
+        w.reset()
+        w.add_object("crayons", 0.2, 0.0, 0.0, mass=0.2, friction=1.0)
+        w.settle()
+        assert w.perceive().state == own.state
+    with World(cfg, background_window=window[:-1]) as bad:
+        with pytest.raises(ValueError, match="does not match roi"):
+            _ = bad.perceiver
+
+
 def test_box_hint_changes_nothing(world: World, cfg: Config) -> None:
     """``World.perceive`` tells the perceiver which box it rendered; the result must be that of
     searching the whole window."""

@@ -15,6 +15,9 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from toolgrasp_cli import __version__
 from toolgrasp_cli.config import (
     Config,
@@ -28,6 +31,7 @@ from toolgrasp_cli.dataset.mcap_io import DatasetWriter, completed_ids, finalize
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.provenance import code_digest
 from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
+from toolgrasp_cli.world.client import empty_shelf_window
 from toolgrasp_cli.world.shelf import shelf_boxes
 
 
@@ -48,12 +52,13 @@ def _worker(
     seed: int,
     grasp_check: bool,
     grasp_labels: bool,
+    background_window: NDArray[np.float32] | None = None,
 ) -> list[TrialRecord]:
     from threadpoolctl import threadpool_limits
 
     # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
     with threadpool_limits(limits=1):
-        return run_chunk(cfg, grid, specs, seed, grasp_check, grasp_labels)
+        return run_chunk(cfg, grid, specs, seed, grasp_check, grasp_labels, background_window)
 
 
 def default_chunk_size(n_trials: int, n_workers: int) -> int:
@@ -173,8 +178,9 @@ def collect(
         out.parent.mkdir(parents=True, exist_ok=True)
         meta = config_metadata(cfg, seed, grid_path)
         meta["grasp_labels"] = "true" if grasp_labels else "false"
+        background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
         tasks = [
-            delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels)
+            delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels, background)
             for c in chunks(todo, size)
         ]
         client = None

@@ -13,6 +13,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from toolgrasp_cli import __version__
 from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
@@ -92,13 +93,15 @@ class TrialRunner:
         *,
         grasp_check: bool = False,
         grasp_labels: bool = True,
+        background_window: NDArray[np.float32] | None = None,
     ) -> None:
+        """``background_window``: see :class:`World` (given by a collection's driver)."""
         from toolgrasp_cli.grasping import GraspEvaluator
         from toolgrasp_cli.world.robot import ArmModel
 
         self.cfg = cfg
         self.grid = grid
-        self.world = World(cfg)
+        self.world = World(cfg, background_window=background_window)
         self.arm = ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance)
         self.grasps = GraspEvaluator(cfg.world, self.arm)
         self.paths = ToolPathBuilder(cfg.world, cfg.actions.params)
@@ -284,9 +287,16 @@ def run_chunk(
     run_seed: int,
     grasp_check: bool,
     grasp_labels: bool = True,
+    background_window: NDArray[np.float32] | None = None,
 ) -> list[TrialRecord]:
     """A worker's task: its own world for a chunk of trials; returns plain records."""
-    with TrialRunner(cfg, grid, grasp_check=grasp_check, grasp_labels=grasp_labels) as runner:
+    with TrialRunner(
+        cfg,
+        grid,
+        grasp_check=grasp_check,
+        grasp_labels=grasp_labels,
+        background_window=background_window,
+    ) as runner:
         return [runner.run(s, run_seed) for s in specs]
 
 

@@ -45,7 +45,12 @@ class Monitor:
 class World:
     """One simulated shelf world. Use as a context manager or call ``close``."""
 
-    def __init__(self, cfg: Config) -> None:
+    def __init__(
+        self, cfg: Config, *, background_window: NDArray[np.float32] | None = None
+    ) -> None:
+        """``background_window``: the empty shelf's depth buffer in the cell's window, as
+        :func:`empty_shelf_window` gives it for ``cfg`` (rendered on the first frame if not
+        given; a collection renders it once for all its workers)."""
         self.cfg = cfg
         self.c = connect_direct()
         self._open = True
@@ -59,13 +64,19 @@ class World:
         self.monitor = Monitor()
         self.sim_time = 0.0
         self.roi = cell_roi(self.camera, cfg.world.shelf)
-        r0, r1, c0, c1 = self.roi
         self._roi_proj = _gl(_window_projection(self.camera, self.roi))
-        wc = cfg.world
-        window = self._render_background((c1 - c0, r1 - r0), self._roi_proj)
-        self.perceiver = Perceiver(
-            self.camera, wc.camera, wc.shelf, wc.perception, window, self.roi
-        )
+        self._background_window = background_window
+
+    @functools.cached_property
+    def perceiver(self) -> Perceiver:
+        """The perception pipeline of this world's camera and shelf, made on the first frame (a
+        world that never takes one, as in the benchmark's physics-only run, renders nothing)."""
+        r0, r1, c0, c1 = self.roi
+        window = self._background_window
+        if window is None:
+            window = self._render_background((c1 - c0, r1 - r0), self._roi_proj)
+        wc = self.cfg.world
+        return Perceiver(self.camera, wc.camera, wc.shelf, wc.perception, window, self.roi)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
@@ -353,6 +364,13 @@ class World:
         out = self.background.copy()
         out[r0:r1, c0:c1] = self._render_window()
         return out
+
+
+def empty_shelf_window(cfg: Config) -> NDArray[np.float32]:
+    """The empty shelf's depth buffer in the cell's image window: a property of the config
+    alone, so a collection renders it once and hands it to every worker's :class:`World`."""
+    with World(cfg) as w:
+        return w.perceiver.background_window
 
 
 MARGIN_PX = 4
