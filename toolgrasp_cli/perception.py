@@ -275,15 +275,11 @@ def _in_cell(
     return ok
 
 
-def _col_min(a: NDArray[Any]) -> NDArray[Any]:
-    """``a.min(axis=0)`` of an (N, k) array, column by column (numpy's strided reduction over
-    the long axis is ten times slower for k = 3)."""
-    return np.array([a[:, i].min() for i in range(a.shape[1])])
-
-
-def _col_max(a: NDArray[Any]) -> NDArray[Any]:
-    """``a.max(axis=0)``, as :func:`_col_min`."""
-    return np.array([a[:, i].max() for i in range(a.shape[1])])
+def _col_range(a: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
+    """``a.min(axis=0), a.max(axis=0)`` of an (N, k) array from one transposed copy: numpy's
+    reductions over the long, strided axis are ten times slower for k = 3."""
+    t = a.T.copy()
+    return t.min(axis=1), t.max(axis=1)
 
 
 def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
@@ -293,8 +289,9 @@ def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
     if len(p) == 0:
         return p.astype(np.float32).reshape(0, 3)
     keys = np.floor(p / voxel).astype(np.int64)
-    keys -= _col_min(keys)
-    span = _col_max(keys) + 1
+    lo, hi = _col_range(keys)
+    keys -= lo
+    span = hi - lo + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one integer per voxel
     if span.prod() <= 32 * len(p) + 4096:  # a dense table of voxels is cheaper than sorting
         first = np.full(int(span.prod()), len(p), dtype=np.int64)
@@ -322,8 +319,9 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
 
     p = np.asarray(points, dtype=np.float64)
     keys = np.floor(p / (radius / 3)).astype(np.int64)
-    keys -= _col_min(keys) - 1  # a free cell on every side: neighbour lookups stay inside
-    n0, n1, n2 = _col_max(keys) + 2
+    lo, hi = _col_range(keys)
+    keys -= lo - 1  # a free cell on every side: neighbour lookups stay inside
+    n0, n1, n2 = hi - lo + 3
     flat = (keys[:, 0] * n1 + keys[:, 1]) * n2 + keys[:, 2]
     grid = np.bincount(flat, minlength=n0 * n1 * n2)
     near = np.zeros(len(p), dtype=np.int64)
@@ -366,8 +364,8 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     if len(points) < cfg.min_cluster_points:
         return []
     cell = 0.015
-    keys = np.floor((points - _col_min(points)) / cell).astype(np.int64)
-    shape = _col_max(keys) + 1
+    keys = np.floor((points - _col_range(points)[0]) / cell).astype(np.int64)
+    shape = _col_range(keys)[1] + 1
     flat = (keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2]
     grid = np.zeros(int(shape.prod()), dtype=bool)
     grid[flat] = True
