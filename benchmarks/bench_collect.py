@@ -15,7 +15,10 @@ Targets: D1 collected in under 90 s on 2 cores; perception and logging at most 2
 
 Both the wall-clock ratio (throughputs, as the issue states it) and the CPU-seconds ratio (all
 processes: driver and workers) are reported. On a shared virtual machine a pair of wall-clock
-runs varies by several percent either way; CPU seconds measure the cost itself.
+runs varies by several percent either way; CPU seconds measure the cost itself. The runs come
+in pairs, in alternating order; ``overhead_ratio`` is the ratio of the median times (of the
+throughputs), ``overhead_ratio_pair_median`` the median of the pairs' ratios, and every pair's
+ratio is listed.
 """
 
 from __future__ import annotations
@@ -80,19 +83,33 @@ def run() -> dict[str, object]:
             delayed(run_chunk_physics)(cfg, grid, c, 0, [acted[s.trial_id] for s in c])
             for c in chunks(specs, size)
         ]
-        for k in range(REPEATS):
+        sim_s = 0.0
+
+        def dynamics(k: int) -> None:
             out2 = Path(tmp) / f"d1-dynamics-{k}.mcap"
             cpu, t0 = _cpu_seconds(), time.perf_counter()
             collect("d1", out2, config_dir=configs, workers=workers, seed=0, grasp_labels=False)
             dyn.append(time.perf_counter() - t0)
             dyn_cpu.append(_cpu_since(cpu))
+
+        def physics() -> None:
+            nonlocal sim_s
             cpu, t1 = _cpu_seconds(), time.perf_counter()
             sim_s = sum(Parallel(n_jobs=workers)(tasks))
             phys.append(time.perf_counter() - t1)
             phys_cpu.append(_cpu_since(cpu))
+
+        for k in range(REPEATS):  # pairs in alternating order: a drift favours neither run
+            if k % 2 == 0:
+                dynamics(k)
+                physics()
+            else:
+                physics()
+                dynamics(k)
     n = res.ran
     dyn_s, physics_s = statistics.median(dyn), statistics.median(phys)
     ratios = [d / p for d, p in zip(dyn, phys, strict=True)]
+    cpu_ratios = [d / p for d, p in zip(dyn_cpu, phys_cpu, strict=True)]
     return {
         "workers": workers,
         "d1_trials": n,
@@ -102,22 +119,18 @@ def run() -> dict[str, object]:
         "physics_only_s": round(physics_s, 2),
         "physics_only_trials_per_s": round(n / physics_s, 2),
         "overhead_ratio": round(dyn_s / physics_s, 3),
+        "overhead_ratio_pair_median": round(statistics.median(ratios), 3),
         "overhead_ratio_min": round(min(ratios), 3),
         "overhead_ratio_max": round(max(ratios), 3),
         "overhead_ratio_with_grasp_labels": round(full_s / physics_s, 3),
         "d1_collect_no_grasp_labels_cpu_s": round(statistics.median(dyn_cpu), 2),
         "physics_only_cpu_s": round(statistics.median(phys_cpu), 2),
         "overhead_cpu_ratio": round(statistics.median(dyn_cpu) / statistics.median(phys_cpu), 3),
-        "overhead_cpu_ratio_min": round(
-            min(d / p for d, p in zip(dyn_cpu, phys_cpu, strict=True)), 3
-        ),
-        "overhead_cpu_ratio_max": round(
-            max(d / p for d, p in zip(dyn_cpu, phys_cpu, strict=True)), 3
-        ),
+        "overhead_cpu_ratio_pair_median": round(statistics.median(cpu_ratios), 3),
+        "overhead_cpu_ratio_min": round(min(cpu_ratios), 3),
+        "overhead_cpu_ratio_max": round(max(cpu_ratios), 3),
         "overhead_ratio_runs": [round(r, 3) for r in ratios],
-        "overhead_cpu_ratio_runs": [
-            round(d / p, 3) for d, p in zip(dyn_cpu, phys_cpu, strict=True)
-        ],
+        "overhead_cpu_ratio_runs": [round(r, 3) for r in cpu_ratios],
         "repeats": REPEATS,
         "simulated_s": round(sim_s, 1),
         "dataset_mb": round(size_mb, 1),
