@@ -195,6 +195,23 @@ def test_median_denoise_is_a_3x3_median_where_there_is_foreground(cfg: Config) -
     np.testing.assert_array_equal(out[:18], depth[:18])  # far from it: untouched
 
 
+def test_a_body_added_after_a_frame_is_rendered(world: World, cfg: Config) -> None:
+    """The window render remembers which links are visible; a body added later (as the grasp
+    check adds the arm) must still be drawn."""
+    import pybullet as pb
+
+    world.reset()
+    world.add_object("crayons", 0.25, 0.1, 0.0, mass=0.2, friction=1.0)
+    world.settle()
+    world.perceive()
+    vis = world.c.createVisualShape(pb.GEOM_BOX, halfExtents=[0.02, 0.02, 0.02])
+    world.c.createMultiBody(0.0, -1, vis, basePosition=[0.15, -0.12, 0.05])
+    full = np.minimum(world._render(world.c), world.background)
+    r0, r1, c0, c1 = world.roi
+    assert np.allclose(world._render_window(), full[r0:r1, c0:c1], rtol=0, atol=1e-5)
+    assert (full[r0:r1, c0:c1] < world.background[r0:r1, c0:c1]).any(axis=0).sum() > 60
+
+
 def test_the_empty_shelf_is_rendered_on_the_first_frame_or_given(cfg: Config) -> None:
     """A world renders the empty shelf only when it first perceives (the physics-only benchmark
     never does), and a collection's driver can hand the same window to every worker."""

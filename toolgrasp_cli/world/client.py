@@ -60,7 +60,7 @@ class World:
         self.shelf_ids: dict[int, str] = {}
         self.tool: Gantry | None = None
         self.obj: SpawnedObject | None = None
-        self._visual_links: list[tuple[int, int]] | None = None
+        self._visual_links: tuple[tuple[int, ...], list[tuple[int, int]]] | None = None
         self.monitor = Monitor()
         self.sim_time = 0.0
         self.roi = cell_roi(self.camera, cfg.world.shelf)
@@ -144,7 +144,7 @@ class World:
         self.shelf_ids = self._build_shelf(c, visible=False)
         self.tool = Gantry(c, self.cfg.world.tool)
         self.obj = None
-        self._visual_links = None
+        self._visual_links = None  # ids restart after resetSimulation
         self.monitor = Monitor()
         self.sim_time = 0.0
 
@@ -324,16 +324,19 @@ class World:
         c, cam = self.c, self.camera
         r0, r1, c0, c1 = self.roi
         h, w = r1 - r0, c1 - c0
-        if self._visual_links is None:  # bodies change only in reset and add_object
-            self._visual_links = [
+        bodies = tuple(c.getBodyUniqueId(i) for i in range(c.getNumBodies()))
+        if self._visual_links is None or self._visual_links[0] != bodies:  # e.g. an arm added
+            links = [
                 (body, link)
-                for body in (c.getBodyUniqueId(i) for i in range(c.getNumBodies()))
+                for body in bodies
                 if body not in self.shelf_ids
                 for link in sorted({v[1] for v in c.getVisualShapeData(body)})
             ]
-        if not self._visual_links:
+            self._visual_links = (bodies, links)
+        links = self._visual_links[1]
+        if not links:
             return None
-        lohi = np.array([c.getAABB(body, link) for body, link in self._visual_links])
+        lohi = np.array([c.getAABB(body, link) for body, link in links])
         corners = lohi[:, _CORNERS, [0, 1, 2]].reshape(-1, 3)  # (links * 8, 3)
         if (corners @ cam.view[2, :3] + cam.view[2, 3] > -cam.near).any():
             return [0, h, 0, w]  # reaches behind the image plane: no projection
