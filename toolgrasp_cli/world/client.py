@@ -53,6 +53,7 @@ class World:
         given; a collection renders it once for all its workers)."""
         self.cfg = cfg
         self.c = connect_direct()
+        self._cid: int = self.c._client
         self._open = True
         self.camera = CameraModel.from_config(cfg.world.camera)
         self._view = _gl(self.camera.view)
@@ -65,6 +66,7 @@ class World:
         self.sim_time = 0.0
         self.roi = cell_roi(self.camera, cfg.world.shelf)
         self._roi_proj = _gl(_window_projection(self.camera, self.roi))
+        self._clip = self.camera.proj @ self.camera.view  # shelf frame -> clip coordinates
         self._background_window = background_window
 
     @functools.cached_property
@@ -320,32 +322,36 @@ class World:
         """Rows a0:a1 and columns b0:b1 of the window where the visible bodies can appear (all
         but the shelf, whose depth is the background): the bounding boxes of the links that
         have a visual shape, projected, with a margin; ``None`` if none is in the window. A box
-        reaching behind the camera gives the whole window."""
-        c, cam = self.c, self.camera
+        reaching behind the camera gives the whole window. (Raw PyBullet calls: this runs every
+        frame, and the client wrapper's overhead was a third of it.)"""
+        cid, cam = self._cid, self.camera
         r0, r1, c0, c1 = self.roi
         h, w = r1 - r0, c1 - c0
-        bodies = tuple(c.getBodyUniqueId(i) for i in range(c.getNumBodies()))
+        n = pb.getNumBodies(physicsClientId=cid)
+        bodies = tuple(pb.getBodyUniqueId(i, physicsClientId=cid) for i in range(n))
         if self._visual_links is None or self._visual_links[0] != bodies:  # e.g. an arm added
             links = [
                 (body, link)
                 for body in bodies
                 if body not in self.shelf_ids
-                for link in sorted({v[1] for v in c.getVisualShapeData(body)})
+                for link in sorted({v[1] for v in self.c.getVisualShapeData(body)})
             ]
             self._visual_links = (bodies, links)
         links = self._visual_links[1]
         if not links:
             return None
-        lohi = np.array([c.getAABB(body, link) for body, link in links])
+        lohi = np.array([pb.getAABB(b, k, physicsClientId=cid) for b, k in links])
         corners = lohi[:, _CORNERS, [0, 1, 2]].reshape(-1, 3)  # (links * 8, 3)
-        if (corners @ cam.view[2, :3] + cam.view[2, 3] > -cam.near).any():
+        clip = corners @ self._clip[:, :3].T + self._clip[:, 3]
+        if (clip[:, 3] < cam.near).any():
             return [0, h, 0, w]  # reaches behind the image plane: no projection
-        uv = cam.project(corners).reshape(len(lohi), 8, 2)
-        lo, hi = uv.min(axis=1), uv.max(axis=1)  # (links, 2): u, v
-        a0 = np.maximum(np.floor(lo[:, 1]).astype(int) - r0 - MARGIN_PX, 0)
-        a1 = np.minimum(np.ceil(hi[:, 1]).astype(int) - r0 + MARGIN_PX + 1, h)
-        b0 = np.maximum(np.floor(lo[:, 0]).astype(int) - c0 - MARGIN_PX, 0)
-        b1 = np.minimum(np.ceil(hi[:, 0]).astype(int) - c0 + MARGIN_PX + 1, w)
+        u = (clip[:, 0] / clip[:, 3] + 1.0) * (cam.width_px / 2)  # as CameraModel.project
+        v = (1.0 - clip[:, 1] / clip[:, 3]) * (cam.height_px / 2) - 1.0
+        uv = np.stack([u, v]).reshape(2, len(links), 8)
+        lo = np.floor(uv.min(axis=2)).astype(int) - MARGIN_PX  # (2, links): u, v
+        hi = np.ceil(uv.max(axis=2)).astype(int) + MARGIN_PX + 1
+        a0, a1 = np.maximum(lo[1] - r0, 0), np.minimum(hi[1] - r0, h)
+        b0, b1 = np.maximum(lo[0] - c0, 0), np.minimum(hi[0] - c0, w)
         inside = (a0 < a1) & (b0 < b1)  # links outside the window are left out
         if not inside.any():
             return None
