@@ -155,7 +155,7 @@ def test_window_render_equals_the_full_frame(
     r0, r1, c0, c1 = world.roi
     seen = full[r0:r1, c0:c1] < world.background[r0:r1, c0:c1]
     assert seen.sum() > 1000  # the object
-    if tool_in_view:  # pixels of the tool's left of the object's, too
+    if tool_in_view:  # the tool's pixels too, in columns apart from the object's
         cols = np.flatnonzero(seen.any(axis=0))
         assert np.diff(cols).max() > 5
     assert np.allclose(frame, full, rtol=0, atol=1e-5)
