@@ -282,17 +282,24 @@ def _col_range(a: NDArray[Any]) -> tuple[NDArray[Any], NDArray[Any]]:
     return t.min(axis=1), t.max(axis=1)
 
 
+def _cell_index(
+    keys: NDArray[np.int64], border: int = 0
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Integer cell coordinates (N, 3) -> each point's flat index into the smallest dense grid
+    that holds them with ``border`` free cells on every side, and that grid's shape."""
+    lo, hi = _col_range(keys)
+    shape = hi - lo + 1 + 2 * border
+    k = keys - (lo - border)
+    return (k[:, 0] * shape[1] + k[:, 1]) * shape[2] + k[:, 2], shape
+
+
 def voxel_downsample(points: NDArray[np.floating], voxel: float) -> Cloud:
     """One point (the first seen) per voxel, in the input's order: even density for clustering
     and grasping."""
     p = np.asarray(points, dtype=float)
     if len(p) == 0:
         return p.astype(np.float32).reshape(0, 3)
-    keys = np.floor(p / voxel).astype(np.int64)
-    lo, hi = _col_range(keys)
-    keys -= lo
-    span = hi - lo + 1
-    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one integer per voxel
+    flat, span = _cell_index(np.floor(p / voxel).astype(np.int64))  # one integer per voxel
     if span.prod() <= 32 * len(p) + 4096:  # a dense table of voxels is cheaper than sorting
         first = np.full(int(span.prod()), len(p), dtype=np.int64)
         np.minimum.at(first, flat, np.arange(len(p)))
@@ -318,11 +325,8 @@ def remove_outliers(points: Cloud, radius: float = 0.012, min_neighbours: int = 
     from scipy.spatial import cKDTree
 
     p = np.asarray(points, dtype=np.float64)
-    keys = np.floor(p / (radius / 3)).astype(np.int64)
-    lo, hi = _col_range(keys)
-    keys -= lo - 1  # a free cell on every side: neighbour lookups stay inside
-    n0, n1, n2 = hi - lo + 3
-    flat = (keys[:, 0] * n1 + keys[:, 1]) * n2 + keys[:, 2]
+    # A free cell on every side: neighbour lookups stay inside the grid.
+    flat, (n0, n1, n2) = _cell_index(np.floor(p / (radius / 3)).astype(np.int64), border=1)
     grid = np.bincount(flat, minlength=n0 * n1 * n2)
     near = np.zeros(len(p), dtype=np.int64)
     for i, j, k in _NEIGHBOURS_18:
@@ -364,9 +368,7 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     if len(points) < cfg.min_cluster_points:
         return []
     cell = 0.015
-    keys = np.floor((points - _col_range(points)[0]) / cell).astype(np.int64)
-    shape = _col_range(keys)[1] + 1
-    flat = (keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2]
+    flat, shape = _cell_index(np.floor((points - _col_range(points)[0]) / cell).astype(np.int64))
     grid = np.zeros(int(shape.prod()), dtype=bool)
     grid[flat] = True
     labels, n = ndimage.label(grid.reshape(tuple(shape)), structure=_CUBE_3)
