@@ -1,0 +1,329 @@
+"""Batched forward kinematics and damped-least-squares IK of a serial URDF chain, in numpy.
+
+Why not PyBullet's: its IK ignores joint limits (clamping its answer often lands far from the
+target) and solves one seed at a time; here many seeds run as one batch, limits clamped every step.
+
+:class:`Chain` parses the joints from the root link down to a tip link of a URDF file. Supported
+joint types: ``fixed``, ``revolute``, ``continuous`` and ``prismatic``, with any axis (normalised)
+and origins with ``xyz`` and ``rpy`` (URDF convention ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``).
+A joint named in ``locked`` is held at the given value and folded into the constant transforms
+(the PR2's prismatic torso at a configured height keeps the arm a 7-DOF chain). The other movable
+joints are the chain's degrees of freedom, in root-to-tip order.
+
+Limits: revolute and prismatic joints use the URDF ``<limit>``; **continuous joints report
+``[-pi, pi]``** and the IK wraps them into ``[-pi, pi)`` instead of clamping (a clamp at ``+pi``
+would stop a joint that only has to pass through ``pi``). :meth:`Chain.fk` accepts any value.
+
+The chain's root frame is placed at ``base_position`` (and ``base_rotation``, default identity)
+in the world, like PyBullet's ``loadURDF(basePosition=...)`` places the root link frame.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from toolgrasp_cli.geometry import rot_x, rot_y, rot_z
+
+_F = NDArray[np.float64]
+_MOVABLE = ("revolute", "continuous", "prismatic")
+_SUPPORTED = ("fixed", *_MOVABLE)
+
+
+def _floats(text: str | None, default: str, what: str) -> list[float]:
+    vals = (text if text is not None else default).split()
+    try:
+        out = [float(v) for v in vals]
+    except ValueError as exc:
+        raise ValueError(f"{what}: not three numbers: {text!r}") from exc
+    if len(out) != 3:
+        raise ValueError(f"{what}: not three numbers: {text!r}")
+    return out
+
+
+def _origin(joint: ET.Element, name: str) -> _F:
+    """The 4x4 transform of a joint's ``<origin>`` (identity when absent)."""
+    o = joint.find("origin")
+    xyz = _floats(o.get("xyz") if o is not None else None, "0 0 0", f"joint {name} origin xyz")
+    rpy = _floats(o.get("rpy") if o is not None else None, "0 0 0", f"joint {name} origin rpy")
+    T = np.eye(4)
+    T[:3, :3] = rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+    T[:3, 3] = xyz
+    return T
+
+
+def _skew(a: _F) -> _F:
+    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+
+
+def _motion(kind: str, axis: _F, value: float) -> _F:
+    """The 4x4 motion of one joint at ``value`` (rotation about or translation along ``axis``)."""
+    T = np.eye(4)
+    if kind == "prismatic":
+        T[:3, 3] = axis * value
+    else:
+        K = _skew(axis)
+        T[:3, :3] = np.eye(3) + math.sin(value) * K + (1.0 - math.cos(value)) * (K @ K)
+    return T
+
+
+class Chain:
+    """A serial kinematic chain of a URDF, from its root link to ``tip_link``.
+
+    Attributes: ``names`` (the DOF joint names, root to tip), ``kinds`` (``"revolute"``,
+    ``"continuous"`` or ``"prismatic"``), ``lower``/``upper`` (limits, see the module docstring),
+    ``continuous`` (bool mask), ``n`` (number of DOFs), ``links`` (link names, root to tip) and
+    ``root`` (the root link's name).
+    """
+
+    def __init__(
+        self,
+        urdf_path: str,
+        base_position: ArrayLike,
+        tip_link: str,
+        locked: Mapping[str, float] | None = None,
+        *,
+        base_rotation: ArrayLike | None = None,
+    ) -> None:
+        locked = dict(locked or {})
+        try:
+            root = ET.parse(urdf_path).getroot()
+        except (ET.ParseError, OSError) as exc:
+            raise ValueError(f"{urdf_path}: cannot read URDF: {exc}") from exc
+        link_names = {lk.get("name", "") for lk in root.findall("link")}
+        if tip_link not in link_names:
+            raise ValueError(f"{urdf_path}: tip link {tip_link!r} is not a link of the URDF")
+        by_child: dict[str, ET.Element] = {}
+        for j in root.findall("joint"):
+            child = j.find("child")
+            if child is not None:
+                by_child[child.get("link", "")] = j
+        joints: list[ET.Element] = []
+        links = [tip_link]
+        while links[-1] in by_child:
+            j = by_child[links[-1]]
+            parent = j.find("parent")
+            links.append(parent.get("link", "") if parent is not None else "")
+            joints.append(j)
+            if len(joints) > len(by_child):
+                raise ValueError(f"{urdf_path}: the joints above {tip_link!r} form a loop")
+        joints.reverse()
+        links.reverse()
+        in_chain = {j.get("name", "") for j in joints}
+        for name in locked:
+            if name not in in_chain:
+                raise ValueError(f"{urdf_path}: locked joint {name!r} is not between root and tip")
+
+        base = np.eye(4)
+        base[:3, 3] = np.asarray(base_position, dtype=float).reshape(3)
+        if base_rotation is not None:
+            base[:3, :3] = np.asarray(base_rotation, dtype=float).reshape(3, 3)
+
+        names: list[str] = []
+        kinds: list[str] = []
+        lower: list[float] = []
+        upper: list[float] = []
+        consts: list[_F] = []  # the constant transform before each DOF
+        axes: list[_F] = []
+        link_at: dict[str, tuple[int, _F]] = {links[0]: (-1, np.eye(4))}
+        pending = np.eye(4)
+        for j, child_link in zip(joints, links[1:], strict=True):
+            name, kind = j.get("name", ""), j.get("type", "")
+            if kind not in _SUPPORTED:
+                raise ValueError(
+                    f"{urdf_path}: joint {name!r} has unsupported type {kind!r} "
+                    f"(supported: {', '.join(_SUPPORTED)})"
+                )
+            pending = pending @ _origin(j, name)
+            if kind != "fixed":
+                ax = j.find("axis")
+                axis = np.asarray(_floats(ax.get("xyz") if ax is not None else None, "1 0 0", name))
+                norm = float(np.linalg.norm(axis))
+                if norm < 1e-9:
+                    raise ValueError(f"{urdf_path}: joint {name!r} has a zero axis")
+                axis = axis / norm
+                lim = j.find("limit")
+                if kind == "continuous":
+                    lo, hi = -math.pi, math.pi
+                elif lim is None or lim.get("lower") is None or lim.get("upper") is None:
+                    raise ValueError(f"{urdf_path}: {kind} joint {name!r} has no lower/upper limit")
+                else:
+                    lo, hi = float(lim.get("lower", "")), float(lim.get("upper", ""))
+                if name in locked:
+                    v = float(locked[name])
+                    if kind != "continuous" and not lo - 1e-12 <= v <= hi + 1e-12:
+                        raise ValueError(
+                            f"{urdf_path}: locked joint {name!r} value {v} is outside [{lo}, {hi}]"
+                        )
+                    pending = pending @ _motion(kind, axis, v)
+                else:
+                    names.append(name)
+                    kinds.append(kind)
+                    lower.append(lo)
+                    upper.append(hi)
+                    consts.append(pending)
+                    axes.append(axis)
+                    pending = np.eye(4)
+            link_at[child_link] = (len(names) - 1, pending.copy())
+        if not names:
+            raise ValueError(f"{urdf_path}: no movable joint between the root and {tip_link!r}")
+
+        self.urdf_path = urdf_path
+        self.root = links[0]
+        self.links = tuple(links)
+        self.tip = tip_link
+        self.names = tuple(names)
+        self.kinds = tuple(kinds)
+        self.n = len(names)
+        self.lower = np.asarray(lower)
+        self.upper = np.asarray(upper)
+        self.continuous = np.array([k == "continuous" for k in kinds])
+        self.prismatic = np.array([k == "prismatic" for k in kinds])
+        self.base = base
+        self.tail = pending
+        self._link_at = link_at
+        self._axes = np.stack(axes)  # (n, 3) in each joint's frame
+        # Local transform of DOF i at q: [A + sin(q) B + (1 - cos(q)) C, t + (A a) q * prismatic]
+        # (Rodrigues' formula premultiplied by the constant rotation A of the joint's origin).
+        A = np.stack([c[:3, :3] for c in consts])
+        K = np.stack([_skew(a) for a in axes])
+        rev = (~self.prismatic).astype(float)[:, None, None]
+        self._A = A
+        self._B = rev * (A @ K)
+        self._C = rev * (A @ K @ K)
+        self._t = np.stack([c[:3, 3] for c in consts])
+        self._slide = (A @ self._axes[:, :, None])[:, :, 0] * self.prismatic[:, None]
+        self._has_prismatic = bool(self.prismatic.any())
+        self._clip_lo = np.where(self.continuous, -np.inf, self.lower)
+        self._clip_hi = np.where(self.continuous, np.inf, self.upper)
+
+    # ------------------------------------------------------------------ forward kinematics
+    def _frames(self, q: _F) -> _F:
+        """World transforms (K, n, 4, 4) of the frame after each DOF's motion."""
+        q = np.asarray(q, dtype=float)
+        K = q.shape[0]
+        s = np.sin(q)[:, :, None, None]
+        c = np.cos(q)[:, :, None, None]
+        local = np.zeros((K, self.n, 4, 4))
+        local[:, :, :3, :3] = self._A + s * self._B + (1.0 - c) * self._C
+        local[:, :, :3, 3] = self._t
+        if self._has_prismatic:
+            local[:, :, :3, 3] += self._slide * q[:, :, None]
+        local[:, :, 3, 3] = 1.0
+        T = np.empty((K, self.n, 4, 4))
+        np.matmul(self.base, local[:, 0], out=T[:, 0])
+        for i in range(1, self.n):
+            np.matmul(T[:, i - 1], local[:, i], out=T[:, i])
+        return T
+
+    def fk(self, q: ArrayLike) -> tuple[_F, _F, _F, _F]:
+        """``q (K, n)`` -> tip position (K, 3), rotation (K, 3, 3), joint axes and origins (K, n, 3).
+
+        Axes are unit vectors in the world; an origin is the joint frame's position (for a
+        prismatic joint, before its own translation). The IK's Jacobian is built from these.
+        """
+        qa = np.asarray(q, dtype=float)
+        T = self._frames(qa)
+        R = T[:, :, :3, :3]
+        axes = (R @ self._axes[:, :, None])[..., 0]
+        pts = T[:, :, :3, 3].copy()
+        if self._has_prismatic:
+            pts -= axes * (qa * self.prismatic)[:, :, None]
+        tip = T[:, -1] @ self.tail
+        return tip[:, :3, 3], tip[:, :3, :3], axes, pts
+
+    def tip_transform(self, q: ArrayLike) -> _F:
+        """World transforms (K, 4, 4) of the tip link."""
+        return self._frames(np.asarray(q, dtype=float))[:, -1] @ self.tail
+
+    def link_transforms(self, q: ArrayLike) -> dict[str, _F]:
+        """World transforms (K, 4, 4) of every link on the chain (root to tip), by link name."""
+        qa = np.asarray(q, dtype=float)
+        T = self._frames(qa)
+        out: dict[str, _F] = {}
+        for name, (i, C) in self._link_at.items():
+            out[name] = (self.base if i < 0 else T[:, i]) @ C
+            if i < 0:
+                out[name] = np.broadcast_to(out[name], (qa.shape[0], 4, 4)).copy()
+        return out
+
+    # ------------------------------------------------------------------ inverse kinematics
+    def clamp(self, q: ArrayLike) -> _F:
+        """Joint values within limits: limited joints clipped, continuous ones wrapped to [-pi, pi)."""
+        out = np.array(q, dtype=float)
+        if self.continuous.any():
+            out[..., self.continuous] = (out[..., self.continuous] + math.pi) % (
+                2 * math.pi
+            ) - math.pi
+        return np.clip(out, self._clip_lo, self._clip_hi)
+
+    def ik(
+        self,
+        p_target: ArrayLike,
+        R_target: ArrayLike,
+        seeds: ArrayLike,
+        *,
+        iters: int = 80,
+        damping: float = 0.02,
+        rot_weight: float = 0.3,
+    ) -> tuple[_F, _F, _F]:
+        """DLS IK from every seed at once, joints clamped to limits (see :meth:`clamp`) every step.
+
+        ``p_target`` (3,) and ``R_target`` (3, 3), or one per seed ((K, 3), (K, 3, 3)). Returns
+        joints (K, n), position errors (m) and orientation errors (rad) per seed.
+        """
+        q = self.clamp(np.atleast_2d(np.asarray(seeds, dtype=float)))
+        pt = np.asarray(p_target, dtype=float)
+        Rt = np.asarray(R_target, dtype=float)
+        RtT = np.swapaxes(Rt, -1, -2)
+        if RtT.ndim == 2:
+            RtT = RtT[None]
+        eye = np.eye(6) * damping**2
+        rev = (~self.prismatic)[None, :, None]
+        for it in range(iters):
+            p, R, axes, pts = self.fk(q)
+            e_p = pt - p
+            # Orientation error 0.5 * sum_i (r_i x r_i*) over the columns (Siciliano et al. 3.85).
+            # (columns of R as rows, so that the cross product runs over the last axis)
+            e_r = 0.5 * _cross(R.transpose(0, 2, 1), RtT).sum(axis=1)
+            done = ((e_p * e_p).sum(axis=1) < 1e-8) & ((e_r * e_r).sum(axis=1) < 1e-6)
+            if done.all() or (done.any() and it >= 30):
+                break
+            lin = _cross(axes, p[:, None, :] - pts)
+            if self._has_prismatic:
+                lin = np.where(rev, lin, axes)
+                ang = np.where(rev, axes, 0.0)
+            else:
+                ang = axes
+            Jt = np.concatenate([lin, rot_weight * ang], axis=2)  # (K, n, 6): J transposed
+            e = np.concatenate([e_p, rot_weight * e_r], axis=1)
+            A = np.transpose(Jt, (0, 2, 1)) @ Jt + eye
+            dq = (Jt @ np.linalg.solve(A, e[..., None]))[..., 0]
+            step = np.abs(dq).max(axis=1, keepdims=True)
+            dq *= np.minimum(1.0, 0.4 / np.maximum(step, 1e-12))
+            dq[done] = 0.0
+            q = self.clamp(q + dq)
+        p, R, _, _ = self.fk(q)
+        pos_err = np.linalg.norm(p - pt, axis=1)
+        cos = (np.einsum("kij,kij->k", R, np.swapaxes(RtT, -1, -2)) - 1.0) / 2.0
+        return q, pos_err, np.arccos(np.clip(cos, -1.0, 1.0))
+
+    def random_q(self, rng: np.random.Generator, k: int) -> _F:
+        """``k`` joint vectors drawn uniformly within the limits (a source of IK seeds)."""
+        return rng.uniform(self.lower, self.upper, size=(k, self.n))
+
+
+def _cross(a: _F, b: _F) -> _F:
+    """Cross product over the last axis (broadcast): ``np.cross`` spends most of its time on
+    argument handling for the small arrays of the IK loop."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
