@@ -1,0 +1,279 @@
+"""The numpy URDF chain: FK against PyBullet's, IK convergence, locked joints and bad input."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+import pytest
+from pybullet_utils.bullet_client import BulletClient
+
+from toolgrasp_cli.geometry import rot_z
+from toolgrasp_cli.world.kinematics import Chain
+from toolgrasp_cli.world.pr2 import PR2_ARM_JOINTS, PR2_TCP_LINK, PR2_TORSO_JOINT, pr2_urdf_path
+
+PANDA = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
+PANDA_BASE = (-0.42, 0.0, -0.40)
+PR2_BASE = (-0.9, 0.1, -0.7)
+TORSO = 0.17
+
+
+@pytest.fixture(scope="module")
+def pr2(tmp_path_factory: pytest.TempPathFactory) -> str:
+    return pr2_urdf_path(cache_dir=str(tmp_path_factory.mktemp("urdf")))
+
+
+@pytest.fixture()
+def client() -> Iterator[BulletClient]:
+    c = BulletClient(pb.DIRECT)
+    try:
+        yield c
+    finally:
+        c.disconnect()
+
+
+def _joint_index(c: BulletClient, body: int) -> tuple[dict[str, int], dict[str, int]]:
+    """Joint and link indices of a loaded body, by name."""
+    joints, links = {}, {}
+    for j in range(c.getNumJoints(body)):
+        info = c.getJointInfo(body, j)
+        joints[info[1].decode()] = j
+        links[info[12].decode()] = j
+    return joints, links
+
+
+def _bullet_pose(
+    c: BulletClient, body: int, joints: list[int], q: np.ndarray, link: int
+) -> tuple[np.ndarray, np.ndarray]:
+    for j, v in zip(joints, q, strict=True):
+        c.resetJointState(body, j, float(v))
+    ls = c.getLinkState(body, link, computeForwardKinematics=True)
+    return np.asarray(ls[4]), np.asarray(c.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+
+
+def _angle(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Rotation angle between two rotations, accurate near zero (unlike arccos of the trace)."""
+    d = Ra.T @ Rb
+    return float(
+        math.atan2(
+            np.linalg.norm([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]]) / 2,
+            (np.trace(d) - 1) / 2,
+        )
+    )
+
+
+def _check_fk_against_bullet(
+    c: BulletClient,
+    urdf: str,
+    chain: Chain,
+    q: np.ndarray,
+    base_quat: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
+    preset: dict[str, float] | None = None,
+) -> None:
+    body = c.loadURDF(
+        urdf, basePosition=list(chain.base[:3, 3]), baseOrientation=base_quat, useFixedBase=True
+    )
+    joints, links = _joint_index(c, body)
+    for name, v in (preset or {}).items():
+        c.resetJointState(body, joints[name], v)
+    p, R, axes, pts = chain.fk(q)
+    ids = [joints[n] for n in chain.names]
+    for k in range(q.shape[0]):
+        bp, bR = _bullet_pose(c, body, ids, q[k], links[chain.tip])
+        assert np.abs(p[k] - bp).max() < 1e-6
+        assert _angle(R[k], bR) < 1e-6
+        for i, j in enumerate(ids):  # a joint's frame is its child link's URDF frame
+            ls = c.getLinkState(body, j, computeForwardKinematics=True)
+            jR = np.asarray(c.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+            axis = jR @ np.asarray(c.getJointInfo(body, j)[13])
+            assert np.abs(axes[k, i] - axis).max() < 1e-6
+            slide = q[k, i] * axis if chain.kinds[i] == "prismatic" else 0.0
+            assert np.abs(pts[k, i] - (np.asarray(ls[4]) - slide)).max() < 1e-6
+
+
+def test_fk_matches_pybullet_panda(client: BulletClient) -> None:
+    yaw = 0.3
+    chain = Chain(PANDA, PANDA_BASE, "panda_grasptarget", base_rotation=rot_z(yaw))
+    assert chain.n == 7 and chain.names[0] == "panda_joint1"
+    q = chain.random_q(np.random.default_rng(1), 20)
+    quat = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+    _check_fk_against_bullet(client, PANDA, chain, q, quat)
+
+
+def test_fk_matches_pybullet_pr2(client: BulletClient, pr2: str) -> None:
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    assert chain.names == PR2_ARM_JOINTS
+    assert list(chain.continuous) == [False] * 4 + [True, False, True]
+    q = chain.random_q(np.random.default_rng(2), 20)
+    q[:, chain.continuous] *= 2.0  # FK takes continuous joints beyond [-pi, pi]
+    _check_fk_against_bullet(client, pr2, chain, q, preset={PR2_TORSO_JOINT: TORSO})
+
+
+def _random_urdf(rng: np.random.Generator) -> str:
+    """A chain of every supported joint type with random unit axes and rpy origins."""
+    kinds = ["revolute", "fixed", "prismatic", "continuous", "revolute", "fixed", "prismatic"]
+    kinds += ["revolute", "revolute"]
+    out = ['<robot name="random">', '<link name="l0"/>']
+    for i, kind in enumerate(kinds, start=1):
+        xyz = " ".join(f"{v:.6f}" for v in rng.uniform(-0.3, 0.3, 3))
+        rpy = " ".join(f"{v:.6f}" for v in rng.uniform(-math.pi, math.pi, 3))
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        axis = " ".join(f"{v:.12f}" for v in a)
+        lim = '<limit lower="-0.3" upper="0.4" effort="1" velocity="1"/>'
+        if kind == "revolute":
+            lim = '<limit lower="-2.5" upper="2.0" effort="1" velocity="1"/>'
+        out.append(
+            f'<link name="l{i}"><inertial><mass value="0.5"/>'
+            '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>'
+        )
+        out.append(
+            f'<joint name="j{i}" type="{kind}"><parent link="l{i - 1}"/><child link="l{i}"/>'
+            f'<origin xyz="{xyz}" rpy="{rpy}"/><axis xyz="{axis}"/>{lim}</joint>'
+        )
+    out.append("</robot>")
+    return "\n".join(out)
+
+
+def test_fk_any_axis_matches_pybullet(client: BulletClient, tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    path = tmp_path / "random.urdf"
+    path.write_text(_random_urdf(rng))
+    chain = Chain(str(path), (0.1, -0.2, 0.3), "l9")
+    kinds = ("revolute", "prismatic", "continuous", "revolute", "prismatic", "revolute")
+    assert chain.kinds == (*kinds, "revolute")
+    q = chain.random_q(rng, 20)
+    _check_fk_against_bullet(client, str(path), chain, q)
+    # every link frame on the chain as well
+    body = client.loadURDF(str(path), basePosition=[0.1, -0.2, 0.3], useFixedBase=True)
+    joints, links = _joint_index(client, body)
+    frames = chain.link_transforms(q[:3])
+    assert list(frames) == [f"l{i}" for i in range(10)]
+    for k in range(3):
+        for name in chain.names:
+            client.resetJointState(body, joints[name], float(q[k, chain.names.index(name)]))
+        for name, T in frames.items():
+            if name == "l0":
+                assert np.allclose(T[k, :3, 3], [0.1, -0.2, 0.3])
+                continue
+            ls = client.getLinkState(body, links[name], computeForwardKinematics=True)
+            assert np.abs(T[k, :3, 3] - ls[4]).max() < 1e-6
+            bR = np.asarray(client.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+            assert _angle(T[k, :3, :3], bR) < 1e-6
+    assert np.allclose(chain.tip_transform(q[:3]), frames["l9"])
+
+
+@pytest.mark.parametrize("robot", ["panda", "pr2"])
+def test_ik_reaches_random_reachable_targets(robot: str, pr2: str) -> None:
+    if robot == "panda":
+        chain = Chain(PANDA, PANDA_BASE, "panda_grasptarget")
+    else:
+        chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(4)
+    goals = chain.random_q(rng, 15)
+    # keep targets off the limits a little, where random targets are still reachable
+    goals = chain.lower + 0.05 + (chain.upper - chain.lower - 0.1) * rng.uniform(size=goals.shape)
+    p, R, _, _ = chain.fk(goals)
+    for k in range(len(goals)):
+        seeds = chain.random_q(rng, 25)
+        q, pos, rot = chain.ik(p[k], R[k], seeds)
+        best = int(np.argmin(pos + 0.1 * rot))
+        assert pos[best] < 1e-3 and rot[best] < math.radians(0.5), (k, pos[best], rot[best])
+        assert np.all(q >= chain.lower - 1e-12) and np.all(q <= chain.upper + 1e-12)
+        p2 = chain.fk(q[best : best + 1])[0]
+        assert np.linalg.norm(p2[0] - p[k]) == pytest.approx(pos[best])
+
+
+def test_ik_batched_targets_and_prismatic_dof(tmp_path: Path) -> None:
+    """Per-seed targets, and a free prismatic joint the IK moves along its axis."""
+    path = tmp_path / "random.urdf"
+    path.write_text(_random_urdf(np.random.default_rng(5)))
+    chain = Chain(str(path), (0.0, 0.0, 0.0), "l9")
+    rng = np.random.default_rng(6)
+    goals = chain.random_q(rng, 4)
+    p, R, _, _ = chain.fk(goals)
+    _, pos, rot = chain.ik(p, R, goals + rng.normal(scale=0.05, size=goals.shape))
+    assert pos.max() < 1e-3 and rot.max() < math.radians(0.5)
+
+
+def test_continuous_joints_wrap_in_ik(pr2: str) -> None:
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    assert chain.lower[4] == -math.pi and chain.upper[4] == math.pi
+    q = chain.clamp([[0, 0, 0, -1, 3 * math.pi / 2, -1, -7.0]])
+    assert q[0, 4] == pytest.approx(-math.pi / 2) and q[0, 6] == pytest.approx(-7 + 2 * math.pi)
+    goal = np.array([[-0.5, 0.3, -1.0, -1.0, math.pi - 0.05, -1.0, 0.5]])
+    p, R, _, _ = chain.fk(goal)
+    seed = goal.copy()
+    seed[0, 4] = -math.pi + 0.1  # across the wrap from the goal
+    _, pos, rot = chain.ik(p[0], R[0], seed)
+    assert pos[0] < 1e-4 and rot[0] < 1e-3
+
+
+def test_locked_torso_moves_tip_straight_up(pr2: str) -> None:
+    q = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: 0.0}).random_q(
+        np.random.default_rng(7), 5
+    )
+    low = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: 0.0}).fk(q)
+    high = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: 0.23}).fk(q)
+    assert np.abs(high[0] - low[0] - [0.0, 0.0, 0.23]).max() < 1e-12
+    assert np.abs(high[1] - low[1]).max() < 1e-12
+    assert np.abs(high[2] - low[2]).max() < 1e-12
+    # unlocked, the torso is the first DOF (prismatic along z)
+    free = Chain(pr2, PR2_BASE, PR2_TCP_LINK)
+    assert free.n == 8 and free.names[0] == PR2_TORSO_JOINT and free.kinds[0] == "prismatic"
+    assert (free.lower[0], free.upper[0]) == (0.0, 0.33)
+    _, _, axes, _ = free.fk(np.zeros((1, 8)))
+    assert np.allclose(axes[0, 0], [0.0, 0.0, 1.0])
+
+
+def _write(tmp_path: Path, joints: str) -> str:
+    path = tmp_path / "bad.urdf"
+    path.write_text(
+        f'<robot name="bad"><link name="a"/><link name="b"/><link name="c"/>{joints}</robot>'
+    )
+    return str(path)
+
+
+_OK = (
+    '<joint name="j1" type="revolute"><parent link="a"/><child link="b"/>'
+    '<axis xyz="0 0 1"/><limit lower="-1" upper="1"/></joint>'
+)
+
+
+@pytest.mark.parametrize(
+    ("second", "tip", "locked", "match"),
+    [
+        ('<joint name="jf" type="floating"><parent link="b"/><child link="c"/></joint>', "c", {},
+         "joint 'jf' has unsupported type 'floating'"),
+        ('<joint name="jp" type="planar"><parent link="b"/><child link="c"/></joint>', "c", {},
+         "joint 'jp' has unsupported type 'planar'"),
+        ("", "nowhere", {}, "tip link 'nowhere' is not a link"),
+        ('<joint name="j2" type="prismatic"><parent link="b"/><child link="c"/></joint>', "c", {},
+         "prismatic joint 'j2' has no lower/upper limit"),
+        ('<joint name="j2" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 0 0"/>'
+         '<limit lower="0" upper="1"/></joint>', "c", {}, "joint 'j2' has a zero axis"),
+        ("", "b", {"j9": 0.0}, "locked joint 'j9' is not between root and tip"),
+        ("", "b", {"j1": 2.0}, "locked joint 'j1' value 2.0 is outside"),
+        ("", "b", {"j1": 0.5}, "no movable joint between the root and 'b'"),
+    ],
+)  # fmt: skip
+def test_bad_urdf_raises_value_error(
+    tmp_path: Path, second: str, tip: str, locked: dict[str, float], match: str
+) -> None:
+    with pytest.raises(ValueError, match=match) as err:
+        Chain(_write(tmp_path, _OK + second), (0, 0, 0), tip, locked)
+    assert "\n" not in str(err.value)
+
+
+def test_unreadable_urdf_raises_value_error(tmp_path: Path) -> None:
+    path = tmp_path / "broken.urdf"
+    path.write_text("<robot><link name='a'>")
+    with pytest.raises(ValueError, match="cannot read URDF"):
+        Chain(str(path), (0, 0, 0), "a")
+    with pytest.raises(ValueError, match="cannot read URDF"):
+        Chain(str(tmp_path / "missing.urdf"), (0, 0, 0), "a")
