@@ -35,8 +35,9 @@ here, where the description has only meshes or nothing that matters for this pro
   Inertias: solid box ``m (b^2 + c^2) / 12``, cylinder and sphere formulas, of a link's first
   (main) shape, about its centre, which is also the centre of mass.
 - **Chosen shapes.** Base: box 0.668 x 0.668 x 0.30 m standing on ``z = 0`` of ``base_link``
-  (the real base's top is at about 0.3 m). Torso: a 0.27 x 0.30 m column from 0.75 m below to
-  0.05 m above the ``torso_lift_link`` frame (the spine between the shoulders), a 0.10 m square neck
+  (the real base's top is at about 0.3 m). Torso: a 0.27 x 0.30 m column from 0.73 m below to
+  0.05 m above the ``torso_lift_link`` frame (the spine between the shoulders; at the lowest torso
+  position its bottom stays 1 cm above the floor ``z = 0``), a 0.10 m square neck
   up to the head pan, and the head as a 0.25 m cube standing on the head pan frame with a
   Kinect-sized bar (0.063 x 0.28 x 0.038 m) on top. Forearm box x in [0.05, 0.31] from the forearm
   roll axis: 0.26 m long, starting where the 0.1 m elbow cube ends (so the two never overlap) and
@@ -58,7 +59,9 @@ here, where the description has only meshes or nothing that matters for this pro
 - **Omitted.** The left arm, the head's pan/tilt motion (the head is fixed, ``head_pan_joint`` is a
   fixed joint), the casters, laser tilt and the base's drive: the base stands still in this
   project's cell. Arm efforts and velocities are round values of the PR2's order (30 N m for the
-  shoulder and elbow, 10 N m for the wrist), chosen.
+  shoulder and elbow, 10 N m for the wrist), chosen; except the shoulder lift, 100 N m: the real
+  arm's weight is carried by a passive spring counterbalance, which the model lacks, and holding
+  the outstretched arm against gravity takes about 46 N m (PyBullet's inverse dynamics).
 
 Overlapping shapes by construction (never test these pairs for self-collision): base/torso,
 torso/shoulder pan, shoulder pan/shoulder lift, shoulder lift/upper arm, upper arm/elbow,
@@ -134,7 +137,8 @@ class PR2Params:
         None,
     )
     """Limits of :data:`PR2_ARM_JOINTS` (``None``: continuous)."""
-    arm_effort: tuple[float, ...] = (30.0, 30.0, 30.0, 30.0, 30.0, 10.0, 10.0)
+    arm_effort: tuple[float, ...] = (30.0, 100.0, 30.0, 30.0, 30.0, 10.0, 10.0)
+    """N m; the shoulder lift's 100 stands in for the PR2's gravity counterbalance spring."""
     arm_velocity: tuple[float, ...] = (2.0, 2.0, 3.0, 3.0, 3.5, 3.0, 3.5)
     forearm_x: tuple[float, float] = (0.05, 0.31)
     forearm_section: float = 0.12
@@ -317,7 +321,7 @@ def pr2_urdf_text(params: PR2Params | None = None, **overrides: Any) -> str:
         "torso_lift_link",
         m["torso_lift_link"],
         [
-            _box_span((-0.135, 0.135), (-0.15, 0.15), (-0.75, 0.05)),
+            _box_span((-0.135, 0.135), (-0.15, 0.15), (-0.73, 0.05)),
             _box_span((-0.067, 0.033), (-0.05, 0.05), (0.05, head_z)),
         ],
         "white",
