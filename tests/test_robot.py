@@ -105,14 +105,14 @@ def test_hand_geometry_contains_the_links(arm: ArmModel) -> None:
     opening = 0.05
     model.set_config(q, opening)
     tcp = model.tcp()
-    boxes = {name: (c, h) for name, c, h in hand_geometry(opening)}
+    boxes = {name: (c, h) for name, c, h in hand_geometry(arm.world, opening)}
     which = {
         "panda_hand": "palm",
         "panda_leftfinger": "finger_left",
         "panda_rightfinger": "finger_right",
         "panda_link7": "flange",
     }
-    from toolgrasp_cli.world.robot import _mesh_vertices
+    from toolgrasp_cli.world.robot.spec import panda_mesh_vertices as _mesh_vertices
 
     mesh = {"panda_hand": "hand", "panda_leftfinger": "finger", "panda_rightfinger": "finger"}
     for link, box in which.items():

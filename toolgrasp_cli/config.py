@@ -111,10 +111,17 @@ class CameraConfig(_Model):
 
 
 class RobotConfig(_Model):
-    """The 7-DOF arm (Franka Panda from pybullet_data) used for reachability."""
+    """The robot whose arm decides reachability and executes grasps (docs/design.md).
 
-    urdf: str = "franka_panda/panda.urdf"
+    ``pr2``: the paper's robot, a PR2-class arm and slim gripper generated from published
+    dimensions; ``panda``: the Franka Panda of ``pybullet_data`` (20.4 cm wide hand).
+    """
+
+    model: Literal["pr2", "panda"] = "panda"
     base_position: tuple[Finite, Finite, Finite] = (-0.42, 0.0, -0.40)
+    """The robot's base frame in the shelf frame (m): the PR2's base_link on the room floor."""
+    torso_height: Annotated[float, Field(ge=0.0, le=0.33)] = 0.0
+    """The PR2's torso lift (m, 0..0.33), held while it works; ignored for the Panda."""
     gripper_max_opening: Pos = 0.08
     tool_pitch_deg: Finite = 30.0
     tool_grip: Literal["width", "thickness"] = "width"

@@ -2,7 +2,7 @@
 filtered by the cloud, by the shelf and other objects, and by the arm; ``g(s)`` is their count.
 
 The pipeline follows the PR2 cluster grasp planner (Hsiao et al. 2010) that the paper used, with
-the authors' shelf filter, adapted to the Panda hand (8 cm opening, 20.8 cm wide palm):
+the authors' shelf filter, for the configured robot's hand (``RobotSpec.hand_boxes``):
 
 1. **Candidates** in the frame of the cloud's bounding box (:func:`~toolgrasp_cli.perception.fit_box`):
    *front* / *side* horizontal approaches along a box axis (or along shelf ``+x``) with the fingers
@@ -19,7 +19,7 @@ the authors' shelf filter, adapted to the Panda hand (8 cm opening, 20.8 cm wide
    height field), so fingers never slip behind a visible face. A depth is kept when no part
    collides and at least ``min_points`` points lie between the fingertip pads.
 3. **Environment check**: the hand boxes (palm, fingers, flange from
-   :func:`~toolgrasp_cli.world.robot.hand_geometry`, plus a forearm core box) come from outside the
+   :func:`~toolgrasp_cli.world.robot.hand_geometry`, plus the spec's forearm core box) come from outside the
    cell (``x < exit_x``) against the shelf boards and ``obstacles``: along the approach for front
    and edge grasps (exact first time of impact per ray), along ``-x`` to the pre-grasp and then
    along the approach for side and overhead grasps (exact swept-box tests). Every shape is a
@@ -49,21 +49,13 @@ from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.perception import fit_box, voxel_downsample
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
-from toolgrasp_cli.world.robot import ArmModel, ObjectBox, Reach, hand_geometry
+from toolgrasp_cli.world.robot import ArmModel, ObjectBox, Reach, robot_spec
 from toolgrasp_cli.world.shelf import shelf_boxes
 
 FAMILIES: tuple[str, ...] = ("front", "side", "overhead", "edge")
 """Grasp families, in the order of preference used to break ties."""
 
 _FAMILY_BONUS = {"front": 0.3, "edge": 0.2, "side": 0.1, "overhead": 0.0}
-
-FOREARM_Z = (-0.294, -0.160)
-"""Extent (m) along the TCP ``z`` of the part of Panda link 6 that lies on the joint-7 axis in
-every configuration (link6.obj seen from the TCP: it spans z -0.294..-0.161, within 4.4 cm of the
-axis at every joint-7 angle; its 13.6 cm side lobe turns with joint 7 and is left to the arm)."""
-
-FOREARM_HALF_XY = 0.045
-"""Half width (m) of that forearm core across the approach axis."""
 
 
 # --------------------------------------------------------------------------- parameters
@@ -89,10 +81,10 @@ class GraspParams:
     """Surface (m^2) seen between the pads that counts as a grasp when ``min_points`` is None."""
     opening: float | None = None
     """Finger opening (m) for the approach; None: the world's ``gripper_max_opening`` (8 cm)."""
-    pad_length: float = 0.024
-    """Length (m) of the fingertip pads along the approach (finger.obj: the pad part is 24 mm)."""
-    pad_half_width: float = 0.0088
-    """Half width (m) of the pads across the palm (finger.obj: 17.6 mm)."""
+    pad_length: float | None = None
+    """Length (m) of the fingertip pads along the approach; None: the robot spec's."""
+    pad_half_width: float | None = None
+    """Half width (m) of the pads across the palm; None: the robot spec's."""
     cloud_clearance: float = 0.002
     """Hand parts are inflated by this (m) against the cloud (a point this close is a contact)."""
     shelf_clearance: float = 0.005
@@ -133,7 +125,7 @@ class GraspParams:
     exit_x: float = -0.05
     """The approach starts where the whole hand is at ``x`` below this (m): outside the cell."""
     forearm: bool = True
-    """Add the forearm core box (``FOREARM_Z``) behind the flange to the hand model."""
+    """Add the robot spec's forearm core box (behind the flange) to the hand model."""
     neighbour_shift: float = 0.0
     """If > 0: a grasp also needs its neighbours shifted by +-this (m) along the slide axis to pass
     the cloud check (the cluster planner's 2 cm neighbour test). Off by default: on flat objects the
@@ -162,7 +154,7 @@ class GraspParams:
 
     def __post_init__(self) -> None:
         for name in ("slide_step", "deepen_step", "pad_length", "pad_half_width", "lateral_step"):
-            if not getattr(self, name) > 0:
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
                 raise ValueError(f"GraspParams.{name} must be > 0, got {getattr(self, name)}")
         if self.keep_depths < 1:
             raise ValueError(f"GraspParams.keep_depths must be >= 1, got {self.keep_depths}")
@@ -477,6 +469,17 @@ class GraspEvaluator:
         p = params if params is not None else GraspParams()
         if arm is not None and getattr(arm, "margin", 0.0) > p.shelf_clearance:
             p = replace(p, shelf_clearance=float(arm.margin))
+        spec = robot_spec(world)
+        p = replace(
+            p,
+            pad_length=spec.pad_length if p.pad_length is None else p.pad_length,
+            pad_half_width=spec.pad_half_width if p.pad_half_width is None else p.pad_half_width,
+        )
+        self._wrist_radius = spec.wrist_radius
+        self._pad_len = float(p.pad_length if p.pad_length is not None else spec.pad_length)
+        self._pad_hw = float(
+            p.pad_half_width if p.pad_half_width is not None else spec.pad_half_width
+        )
         self.params = p
         shelf = world.shelf
         self._W, self._H, self._D = shelf.cell_width, shelf.cell_height, shelf.cell_depth
@@ -493,16 +496,15 @@ class GraspEvaluator:
         # Hand model in the TCP frame.
         parts = [
             (n, np.asarray(c, float), np.asarray(h, float))
-            for n, c, h in hand_geometry(self.opening)
+            for n, c, h in spec.hand_boxes(self.opening)
         ]
-        if p.forearm:
-            zc = 0.5 * (FOREARM_Z[0] + FOREARM_Z[1])
-            zh = 0.5 * (FOREARM_Z[1] - FOREARM_Z[0])
+        if p.forearm and spec.forearm_core is not None:
+            (z0, z1), half_xy = spec.forearm_core
             parts.append(
                 (
                     "forearm",
-                    np.array([0.0, 0.0, zc]),
-                    np.array([FOREARM_HALF_XY, FOREARM_HALF_XY, zh]),
+                    np.array([0.0, 0.0, 0.5 * (z0 + z1)]),
+                    np.array([half_xy, half_xy, 0.5 * (z1 - z0)]),
                 )
             )
         self.part_names = tuple(n for n, _, _ in parts)
@@ -519,11 +521,11 @@ class GraspEvaluator:
         fingers = [i for i, n in enumerate(self.part_names) if n.startswith("finger")]
         if not fingers:
             raise ValueError("hand_geometry gave no finger boxes")
-        fi = fingers[0]
         self._tip = float(max(self._pc[i, 2] + self._ph[i, 2] for i in fingers))
         self._finger_hx = float(max(self._ph[i, 0] for i in fingers))
         self._finger_zlo = float(min(self._pc[i, 2] - self._ph[i, 2] for i in fingers))
-        self._gap = float(abs(self._pc[fi, 1]) - self._ph[fi, 1])  # half the space between fingers
+        # half the space between the fingers: the innermost finger face
+        self._gap = float(min(abs(self._pc[i, 1]) - self._ph[i, 1] for i in fingers))
         self._ymax = float(np.max(np.abs(self._pc[:, 1]) + self._ph[:, 1]))
         self._xmax = float(np.max(np.abs(self._pc[:, 0]) + self._ph[:, 0]))
         self._zback = float(np.min(self._pc[:, 2] - self._ph[:, 2]))
@@ -699,9 +701,9 @@ class GraspEvaluator:
                     )
                 )
         # Overhead: where the cell leaves room above the object, or over what is in front of it.
-        need = (self._tip - self._zback) - p.pad_length
+        need = (self._tip - self._zback) - self._pad_len
         room = self._H - s.h >= need
-        front_part = bool(np.any(pts[:, 0] < -(FOREARM_HALF_XY + p.shelf_clearance)))
+        front_part = bool(np.any(pts[:, 0] < -(self._wrist_radius + p.shelf_clearance)))
         if room or front_part:
             for yaw in (th, th + math.pi / 2):
                 yaw = float(wrap_half_turn(yaw))
@@ -768,10 +770,10 @@ class GraspEvaluator:
         p = self.params
         cc = p.cloud_clearance
         step = p.deepen_step
-        tip, pad = self._tip, p.pad_length
+        tip, pad = self._tip, self._pad_len
         lo3, hi3 = self._cloud_lo - cc, self._cloud_hi + cc
         gap = self._gap - cc
-        pw = p.pad_half_width
+        pw = self._pad_hw
         band = self._finger_hx + cc
         ql = p.lateral_step
         nb = p.neighbour_shift
@@ -881,7 +883,7 @@ class GraspEvaluator:
         width[ray[starts]] = np.maximum.reduceat(y, starts) - np.minimum.reduceat(y, starts)
         # pad window: tip - pad <= z - delta_k <= tip
         klo = np.ceil((z - self._tip - d0) / p.deepen_step - 1e-9).astype(np.int64)
-        khi = np.floor((z - self._tip + p.pad_length - d0) / p.deepen_step + 1e-9).astype(np.int64)
+        khi = np.floor((z - self._tip + self._pad_len - d0) / p.deepen_step + 1e-9).astype(np.int64)
         klo = np.clip(klo, 0, K)
         khi = np.clip(khi, -1, K - 1)
         v = khi >= klo

@@ -1,0 +1,175 @@
+"""Collision bookkeeping of the kinematic arm model: value types, obstacle bodies, the free hand,
+and the quantised keys that make memoised answers independent of query order."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+from numpy.typing import NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+from toolgrasp_cli.config import WorldConfig
+from toolgrasp_cli.geometry import Pose, rot_z
+from toolgrasp_cli.state import ObjectState
+from toolgrasp_cli.world.robot.spec import HandPart
+from toolgrasp_cli.world.shelf import BoxGeom
+
+
+@dataclass(frozen=True)
+class Reach:
+    """The answer of a feasibility query.
+
+    ``reason`` is empty when ``ok``, else one line naming the pose and the cause, e.g.
+    ``"pose 2: IK error 0.031 m"`` or ``"pose 1: link panda_link6 hits wall_left"``. ``joints``
+    holds the 7 arm joint values of every pose checked successfully (all of them when ``ok``).
+    """
+
+    ok: bool
+    reason: str
+    joints: tuple[tuple[float, ...], ...] = ()
+
+
+@dataclass(frozen=True)
+class ObjectBox:
+    """An oriented box standing on the floor: the perceived bounding box of an object."""
+
+    center: tuple[float, float, float]
+    yaw: float
+    half: tuple[float, float, float]
+
+    @classmethod
+    def from_state(cls, s: ObjectState, inflate: float = 0.0) -> ObjectBox:
+        """Box of a state ``(x, y, theta, h, w, d)``: centre ``(x, y, h/2)``, half ``(d, w, h)/2``.
+
+        ``inflate`` (m) grows every half extent (a safety margin for perception error).
+        """
+        return cls(
+            (float(s.x), float(s.y), float(s.h) / 2),
+            float(s.theta),
+            (float(s.d) / 2 + inflate, float(s.w) / 2 + inflate, float(s.h) / 2 + inflate),
+        )
+
+    def contains(self, points: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Which points (N, 3) lie inside the box."""
+        local = (np.asarray(points, dtype=float) - np.asarray(self.center)) @ rot_z(self.yaw)
+        return np.all(np.abs(local) <= np.asarray(self.half), axis=-1)
+
+
+def box_body(c: BulletClient, half: Sequence[float], pos: Sequence[float]) -> int:
+    col = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[float(h) for h in half])
+    return int(c.createMultiBody(0.0, col, -1, basePosition=[float(v) for v in pos]))
+
+
+Obstacle = tuple[int, str, tuple[float, ...], tuple[float, ...]]
+"""A body of the collision world: id, name, AABB lower and upper corner."""
+
+PARK = (0.0, 0.0, -50.0)
+"""Where unused bodies of the kinematic model wait (far from everything)."""
+NO_TURN = (0.0, 0.0, 0.0, 1.0)
+
+
+def apart(
+    alo: Sequence[float], ahi: Sequence[float], blo: Sequence[float], bhi: Sequence[float]
+) -> bool:
+    """True when two AABBs do not overlap (plain floats: faster than numpy for one pair)."""
+    return (
+        alo[0] > bhi[0]
+        or alo[1] > bhi[1]
+        or alo[2] > bhi[2]
+        or blo[0] > ahi[0]
+        or blo[1] > ahi[1]
+        or blo[2] > ahi[2]
+    )
+
+
+def first_hit(cid: int, body: int, others: Sequence[Obstacle], margin: float) -> str:
+    """Name of the first of ``others`` within ``margin`` of ``body`` (a one-link body), or ""."""
+    alo, ahi = pb.getAABB(body, -1, physicsClientId=cid)
+    lo = [v - margin for v in alo]
+    hi = [v + margin for v in ahi]
+    for bid, name, olo, ohi in others:
+        if apart(lo, hi, olo, ohi):
+            continue
+        if pb.getClosestPoints(body, bid, margin, physicsClientId=cid):
+            return name
+    return ""
+
+
+class FreeHand:
+    """The hand's rigid parts as free bodies placed at a TCP pose, the robot spec's shapes.
+
+    The same shapes as the URDF links, so a hand pose can be refused before any IK.
+    """
+
+    def __init__(self, c: BulletClient, parts: Sequence[HandPart]) -> None:
+        self.c, self.cid = c, c._client
+        shapes: dict[tuple[object, ...], int] = {}
+        self.parts: list[tuple[int, HandPart]] = []
+        for part in parts:
+            key = tuple(sorted((k, str(v)) for k, v in part.shape.items()))
+            if key not in shapes:
+                shapes[key] = int(c.createCollisionShape(**part.shape))
+            body = int(c.createMultiBody(0.0, shapes[key], -1, basePosition=list(PARK)))
+            self.parts.append((body, part))
+
+    def place(self, tcp: Pose, opening: float) -> None:
+        for bid, part in self.parts:
+            w = tcp.compose(part.frame(opening))
+            pb.resetBasePositionAndOrientation(
+                bid, list(w.position), list(w.quat), physicsClientId=self.cid
+            )
+
+    def check(self, tcp: Pose, opening: float, others: Sequence[Obstacle], margin: float) -> str:
+        """Collision reason of the rigid hand at ``tcp`` against ``others`` ("" when free)."""
+        self.place(tcp, opening)
+        for bid, part in self.parts:
+            name = first_hit(self.cid, bid, others, margin)
+            if name:
+                return f"link {part.link} hits {name}"
+        return ""
+
+    def park(self) -> None:
+        for bid, _ in self.parts:
+            pb.resetBasePositionAndOrientation(bid, PARK, NO_TURN, physicsClientId=self.cid)
+
+
+def ground_box(world: WorldConfig) -> BoxGeom:
+    z = -world.shelf.floor_height
+    return BoxGeom("ground", (0.0, 0.0, z - 0.05), (5.0, 5.0, 0.05))
+
+
+def pose_key(pose: Pose) -> tuple[int, ...]:
+    """A pose quantised to 2 mm and rotation-matrix entries to 0.01 (about 0.6 deg)."""
+    p = tuple(round(v / 0.002) for v in pose.position)
+    r = tuple(round(v / 0.01) for row in pose.rotation for v in row)
+    return p + r
+
+
+def pose_from_key(key: Sequence[int]) -> Pose:
+    """The pose a key stands for (rotation re-orthonormalised), so results depend on keys only."""
+    p = np.asarray(key[:3], dtype=float) * 0.002
+    M = np.asarray(key[3:12], dtype=float).reshape(3, 3) * 0.01
+    U, _, Vt = np.linalg.svd(M)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    return Pose.from_matrix(p, R)
+
+
+def box_key(box: ObjectBox) -> tuple[int, ...]:
+    c = tuple(round(v / 0.001) for v in box.center)
+    h = tuple(round(v / 0.001) for v in box.half)
+    return (*c, round(math.degrees(box.yaw) / 0.5), *h)
+
+
+def box_from_key(key: Sequence[int]) -> ObjectBox:
+    return ObjectBox(
+        (key[0] * 0.001, key[1] * 0.001, key[2] * 0.001),
+        math.radians(key[3] * 0.5),
+        (key[4] * 0.001, key[5] * 0.001, key[6] * 0.001),
+    )

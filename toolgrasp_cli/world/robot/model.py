@@ -1,0 +1,569 @@
+"""The kinematic arm model: can the robot reach a tool pose sequence or a grasp without collision?
+
+The physics of the tool is done by a force-limited gantry (``world/tool.py``); like the paper's
+robot (Sec. III-D, III-E), the arm model answers what a real robot answers with IK, a collision
+checker and a motion planner: can the hand reach this grasp, can the held tool go through this pose
+sequence, is there a collision-free joint path to there. The robot is the configured
+:class:`~toolgrasp_cli.world.robot.spec.RobotSpec` (PR2 or Panda); frames are in the module
+docstring of :mod:`toolgrasp_cli.world.robot`.
+
+Collision model: the URDF's collision shapes against the boxes of
+:func:`toolgrasp_cli.world.shelf.shelf_boxes` plus the room floor (``ground``) and object boxes,
+by ``getClosestPoints`` with a clearance ``margin`` on the pairs whose AABBs come that close. The
+rigid part of the hand is tested at the target pose before any IK. Self-collision is checked (at
+zero margin) on the spec's link pairs; the held tool is not tested against the hand links that
+hold it. IK ignores collisions and keeps the joints within the URDF limits.
+
+IK: from the seed (the previous pose of a path, or a nominal pose of the spec), PyBullet's solver
+polished by a batched numpy damped-least-squares IK (DLS alone for a robot with locked joints);
+if that fails or collides, the batched IK from fixed seeds yields up to four distinct solutions,
+each collision-checked. Accepted when forward kinematics puts the TCP within ``POS_TOL`` (5 mm)
+and ``ROT_TOL`` (3 deg) of the target.
+
+Every ``ArmModel`` uses one explicit client, nothing lives at module level, and the same query
+gives the same answer whatever was asked before (seeds are fixed per query).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+
+import numpy as np
+import pybullet as pb
+from numpy.typing import NDArray
+
+from toolgrasp_cli.config import WorldConfig
+from toolgrasp_cli.geometry import Pose, ToolPose
+from toolgrasp_cli.world.bullet import connect_direct
+from toolgrasp_cli.world.kinematics import Chain
+from toolgrasp_cli.world.robot.collision import (
+    NO_TURN,
+    PARK,
+    FreeHand,
+    ObjectBox,
+    Obstacle,
+    Reach,
+    apart,
+    box_body,
+    box_from_key,
+    box_key,
+    first_hit,
+    ground_box,
+    pose_from_key,
+    pose_key,
+)
+from toolgrasp_cli.world.robot.hand import lerp_tool, tool_in_hand_pose
+from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
+from toolgrasp_cli.world.robot.planner import rrt_connect
+from toolgrasp_cli.world.robot.spec import robot_spec
+from toolgrasp_cli.world.shelf import shelf_boxes
+
+POS_TOL = 0.005
+"""IK acceptance: TCP position error (m) measured by forward kinematics."""
+
+ROT_TOL = math.radians(3.0)
+"""IK acceptance: TCP orientation error (rad)."""
+
+
+class ArmModel:
+    """Kinematic model of the arm + hand (+ tool when held) in its OWN PyBullet DIRECT client.
+
+    ``margin`` is the clearance (m) the arm and hand keep from the shelf and obstacles;
+    ``tool_margin`` the clearance of the tool (use the actions' ``clearance``); ``tool_grip`` the
+    handle grasp (default: ``world.robot.tool_grip``, see :func:`tool_in_hand_pose`). Nothing is
+    ever stepped: bodies are placed, and ``getClosestPoints`` answers.
+    """
+
+    tool_in_hand: Pose
+    """Fixed transform: the tool frame T expressed in the hand's TCP frame."""
+
+    def __init__(
+        self,
+        world: WorldConfig,
+        *,
+        margin: float = 0.005,
+        tool_margin: float = 0.003,
+        cache_size: int = 200_000,
+        tool_grip: str | None = None,
+    ) -> None:
+        self.world = world
+        self.margin = float(margin)
+        self.tool_margin = float(tool_margin)
+        self._c = connect_direct()
+        self._cid: int = self._c._client
+        self.spec = robot_spec(world)
+        self._arm = LoadedArm(self._c, self.spec, world.robot.base_position)
+        self._kin = Chain(
+            self.spec.urdf, world.robot.base_position, self.spec.tcp_link, self.spec.locked
+        )
+        self._ready = self.spec.seeds
+        self._bullet_ik = not self.spec.locked
+        self._names = self._arm.link_names
+        boxes = [*shelf_boxes(world.shelf), ground_box(world)]
+        self._shelf: list[tuple[int, str]] = [
+            (box_body(self._c, b.half, b.center), b.name) for b in boxes
+        ]
+        t = world.tool
+        col = self._c.createCollisionShape(
+            pb.GEOM_BOX,
+            halfExtents=[t.length / 2, t.width / 2, t.thickness / 2],
+            collisionFramePosition=[-t.length / 2, 0.0, 0.0],
+        )
+        self._tool = int(self._c.createMultiBody(0.0, col, -1, basePosition=list(PARK)))
+        self._free_hand = FreeHand(self._c, self.spec.free_hand)
+        self.tool_grip = world.robot.tool_grip if tool_grip is None else tool_grip
+        self.tool_in_hand = tool_in_hand_pose(t.length, self.tool_grip)
+        self._tcp_in_tool = self.tool_in_hand.inverse()
+        self._tool_opening = t.width if self.tool_grip == "width" else t.thickness
+        self._box_pool: dict[tuple[int, int, int], list[int]] = {}
+        self._in_use: set[int] = set()
+        links = self._arm.collision_links
+        ids = [(self._arm.link_id(a), self._arm.link_id(b)) for a, b in self.spec.self_pairs]
+        self._self_pairs = [(a, b) for a, b in ids if a in links and b in links]  # with shapes
+        self._self_idx = (
+            np.array([links.index(a) for a, _ in self._self_pairs]),
+            np.array([links.index(b) for _, b in self._self_pairs]),
+        )
+        # Links the held tool may not touch (the hand, fingers and flange hold it).
+        held = self.spec.hand_links
+        self._tool_vs_mask = np.array([self._names[j] not in held for j in links])
+        self._shelf_aabb: list[Obstacle] = []
+        for bid, name in self._shelf:
+            lo, hi = pb.getAABB(bid, -1, physicsClientId=self._cid)
+            self._shelf_aabb.append((bid, name, tuple(lo), tuple(hi)))
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(20150917)))
+        self._random_seeds = rng.uniform(self._kin.lower, self._kin.upper, size=(10, self._kin.n))
+        self._cache: OrderedDict[tuple[int, ...], Reach] = OrderedDict()
+        self._cache_size = int(cache_size)
+        self.stats: dict[str, int] = {"hand_queries": 0, "hand_cache_hits": 0}
+        self.plan_resolution = 0.04
+        """Joint-space step (rad, L2) between validity checks along planner motions."""
+        self.plan_margin = self.margin + 0.005
+        """Clearance (m) the planner's states keep; the final path is verified at ``margin``."""
+        self.plan_range = 1.0
+        """RRT-Connect's extension length (rad); 0 = OMPL's default (a fifth of the extent)."""
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Disconnect the client (idempotent)."""
+        if self._cid >= 0:
+            self._c.disconnect()
+            self._cid = -1
+
+    def __enter__(self) -> ArmModel:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ public queries
+    def home(self) -> tuple[float, ...]:
+        """A collision-free configuration outside the cell, the start of every planned motion."""
+        return self.spec.home
+
+    def hand_for_tool(self, pose: ToolPose) -> Pose:
+        """The TCP pose that holds the tool at ``pose`` (``tool_pose * inverse(tool_in_hand)``)."""
+        return pose.pose().compose(self._tcp_in_tool)
+
+    def tcp_pose(self, joints: Joints) -> Pose:
+        """Forward kinematics: the TCP pose of 7 arm joint values."""
+        p, R, _, _ = self._kin.fk(np.asarray(joints, dtype=float).reshape(1, self._kin.n))
+        return Pose.from_matrix(p[0], R[0])
+
+    def reach_tool_path(
+        self, poses: Sequence[ToolPose], object_box: ObjectBox | None = None
+    ) -> Reach:
+        """Can the arm, holding the tool, take it through ``poses`` in order without collision?
+
+        Per pose: the tool against the shelf (and against ``object_box`` unless the pose is marked
+        ``contact``), IK for the hand (seeded from the previous pose's solution), then arm + hand
+        against the shelf, the held tool, self-collision and the object box (except at contact
+        poses: there the object is being moved by the tool, and its initial box says nothing
+        about where it is). Between
+        consecutive poses the tool alone is swept along its straight gantry move (every ~1 cm /
+        2 deg) against the shelf, and against the object when neither end is a contact pose. The
+        first failure is returned with its reason.
+        """
+        obstacles = [] if object_box is None else [self._place_box(object_box, "object")]
+        try:
+            joints: list[tuple[float, ...]] = []
+            prev: NDArray[np.float64] | None = None
+            for i, tp in enumerate(poses):
+                if i > 0:
+                    a = poses[i - 1]
+                    why = self._sweep_tool(a, tp, [] if a.contact or tp.contact else obstacles)
+                    if why:
+                        return Reach(False, f"segment {i - 1}-{i}: {why}", tuple(joints))
+                why = self._tool_free(tp.pose(), [] if tp.contact else obstacles)
+                if why:
+                    return Reach(False, f"pose {i}: {why}", tuple(joints))
+                if prev is None:
+                    edge = abs(math.sin(tp.roll)) > math.sqrt(0.5)
+                    prev = np.asarray(
+                        self.spec.ready_tool_edge if edge else self.spec.ready_tool_flat
+                    )
+                seeds = [prev]
+                q, why = self._solve(
+                    self.hand_for_tool(tp),
+                    seeds,
+                    opening=self._tool_opening,
+                    tool=tp.pose(),
+                    obstacles=[] if tp.contact else obstacles,
+                )
+                if q is None:
+                    return Reach(False, f"pose {i}: {why}", tuple(joints))
+                joints.append(tuple(float(v) for v in q))
+                prev = q
+            return Reach(True, "", tuple(joints))
+        finally:
+            self._park_boxes()
+
+    def reach_hand(
+        self,
+        hand: Pose,
+        *,
+        opening: float,
+        approach: Sequence[Pose] = (),
+        obstacles: Sequence[ObjectBox] = (),
+    ) -> Reach:
+        """Can the bare hand (tool parked) reach TCP pose ``hand`` with the fingers at ``opening``?
+
+        IK, then arm + hand against the shelf and ``obstacles`` (not the target object: the grasp
+        evaluator checks the hand against its cloud), and self-collision; then the same for every
+        pose of ``approach`` (e.g. a pre-grasp backed off along the approach axis), seeded from the
+        grasp's solution. Queries are memoised on the pose quantised to 2 mm / ~0.6 deg, and the
+        computation uses the quantised pose, so answers never depend on the order of the queries.
+        Reasons name ``grasp`` or ``approach k``.
+        """
+        self.stats["hand_queries"] += 1
+        key_hand = pose_key(hand)
+        key = (
+            *key_hand,
+            round(opening / 0.001),
+            *(k for a in approach for k in pose_key(a)),
+            -1,
+            *(k for b in obstacles for k in box_key(b)),
+        )
+        hit = self._cache.get(key)
+        if hit is not None:
+            self._cache.move_to_end(key)
+            self.stats["hand_cache_hits"] += 1
+            return hit
+        result = self._reach_hand(
+            pose_from_key(key_hand),
+            round(opening / 0.001) * 0.001,
+            [pose_from_key(pose_key(a)) for a in approach],
+            [box_from_key(box_key(b)) for b in obstacles],
+        )
+        self._cache[key] = result
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return result
+
+    def _reach_hand(
+        self, hand: Pose, opening: float, approach: list[Pose], obstacles: list[ObjectBox]
+    ) -> Reach:
+        bodies = [self._place_box(b, f"obstacle {k}") for k, b in enumerate(obstacles)]
+        try:
+            q, why = self._solve(
+                hand,
+                [np.asarray(self.spec.ready_grasp)],
+                opening=opening,
+                tool=None,
+                obstacles=bodies,
+            )
+            if q is None:
+                return Reach(False, f"grasp: {why}")
+            joints = [tuple(float(v) for v in q)]
+            for k, a in enumerate(approach):
+                qa, why = self._solve(a, [q], opening=opening, tool=None, obstacles=bodies)
+                if qa is None:
+                    return Reach(False, f"approach {k}: {why}", tuple(joints))
+                joints.append(tuple(float(v) for v in qa))
+            return Reach(True, "", tuple(joints))
+        finally:
+            self._park_boxes()
+
+    def is_free(
+        self,
+        joints: Joints,
+        *,
+        opening: float | None = None,
+        obstacles: Sequence[ObjectBox] = (),
+    ) -> str:
+        """Collision reason of a configuration of the bare arm ("" when free): the planner's test."""
+        bodies = [self._place_box(b, f"obstacle {k}") for k, b in enumerate(obstacles)]
+        try:
+            width = self.world.robot.gripper_max_opening if opening is None else opening
+            return self._check_arm(np.asarray(joints, dtype=float), width, None, bodies)
+        finally:
+            self._park_boxes()
+
+    def plan_to(
+        self,
+        joints: Joints,
+        *,
+        obstacles: Sequence[ObjectBox] = (),
+        timeout: float = 2.0,
+        seed: int = 0,
+        opening: float | None = None,
+        start: Joints | None = None,
+    ) -> list[tuple[float, ...]] | None:
+        """A collision-free joint path from ``home()`` (or ``start``) to ``joints`` (RRT-Connect).
+
+        The bare arm with the fingers at ``opening`` (default: fully open) against the shelf,
+        ``obstacles`` and itself, within the URDF's joint limits. The straight joint-space motion
+        is tried first; otherwise OMPL's RRT-Connect searches with states keeping
+        ``plan_margin`` clearance (``margin`` near the start and goal), motions checked every
+        ``plan_resolution`` rad, and the simplified path is re-checked every 0.01 rad at
+        ``margin`` (if that fails, the search is repeated at half the resolution). OMPL's random
+        generator is seeded with ``seed`` and the path is simplified to convergence (not for a
+        time budget): the same query gives the same path, unless the search itself runs into
+        ``timeout``. Returns the
+        waypoints (start ... goal), or None when there is no path within ``timeout`` s or the
+        start or goal is in collision.
+        """
+        q_start = np.asarray(self.home() if start is None else start, dtype=float)
+        q_goal = np.asarray(joints, dtype=float)
+        width = self.world.robot.gripper_max_opening if opening is None else float(opening)
+        bodies = [self._place_box(b, f"obstacle {k}") for k, b in enumerate(obstacles)]
+        try:
+            if self._check_arm(q_start, width, None, bodies) or self._check_arm(
+                q_goal, width, None, bodies
+            ):
+                return None
+            if not self._motion_reason(q_start, q_goal, width, bodies, 0.01):
+                return [tuple(map(float, q_start)), tuple(map(float, q_goal))]
+            deadline = time.perf_counter() + float(timeout)
+            resolution = self.plan_resolution
+            while True:
+                path = self._rrt_connect(q_start, q_goal, width, bodies, deadline, seed, resolution)
+                if path is None:
+                    return None
+                bad = any(
+                    self._motion_reason(np.asarray(a), np.asarray(b), width, bodies, 0.01)
+                    for a, b in itertools.pairwise(path)
+                )
+                if not bad:
+                    return path
+                self.stats["plan_verify_fail"] = self.stats.get("plan_verify_fail", 0) + 1
+                resolution /= 2
+        finally:
+            self._park_boxes()
+
+    # ------------------------------------------------------------------ internals
+    def _rrt_connect(
+        self,
+        q_start: NDArray[np.float64],
+        q_goal: NDArray[np.float64],
+        width: float,
+        bodies: list[Obstacle],
+        deadline: float,
+        seed: int,
+        resolution: float,
+    ) -> list[tuple[float, ...]] | None:
+        """One RRT-Connect query; states keep ``plan_margin`` clearance, ``margin`` near the ends."""
+        ends = np.stack([q_start, q_goal])
+
+        def valid(q: NDArray[np.float64]) -> bool:
+            near_end = float(np.abs(ends - q).max(axis=1).min()) < 0.15
+            margin = self.margin if near_end else self.plan_margin
+            return not self._check_arm(q, width, None, bodies, margin)
+
+        return rrt_connect(
+            valid,
+            q_start,
+            q_goal,
+            self._kin.lower,
+            self._kin.upper,
+            deadline=deadline,
+            seed=seed,
+            resolution=resolution,
+            extension=self.plan_range,
+        )
+
+    def _motion_reason(
+        self,
+        a: NDArray[np.float64],
+        b: NDArray[np.float64],
+        opening: float,
+        bodies: list[Obstacle],
+        step: float,
+    ) -> str:
+        n = max(1, math.ceil(float(np.abs(b - a).max()) / step))
+        for k in range(n + 1):
+            why = self._check_arm(a + (b - a) * (k / n), opening, None, bodies)
+            if why:
+                return why
+        return ""
+
+    def _fast_ik(
+        self, target: Pose, seed: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64] | None, float, float]:
+        """PyBullet's IK from one seed (a few rounds), polished by DLS to ~0.1 mm; DLS alone for a
+        robot with locked joints (PyBullet's IK would move them)."""
+        arm = self._arm
+        q = np.asarray(seed, dtype=float)
+        if self._bullet_ik:
+            arm.set_arm(seed)
+            for _ in range(3):
+                q = arm.ik_step(target, 20)
+                arm.set_arm(q)
+        qs, pe, re = self._kin.ik(target.p, target.R, q[None], iters=12 if self._bullet_ik else 40)
+        if pe[0] < POS_TOL and re[0] < ROT_TOL:
+            return qs[0], float(pe[0]), float(re[0])
+        return None, float(pe[0]), float(re[0])
+
+    def _batch_ik(
+        self, target: Pose, seeds: list[NDArray[np.float64]]
+    ) -> tuple[list[NDArray[np.float64]], float, float]:
+        """Batched DLS from ``seeds`` plus fixed ones: distinct solutions in seed order."""
+        S = np.vstack([*seeds, self._ready, self._random_seeds])
+        qs, pe, re = self._kin.ik(target.p, target.R, S)
+        out: list[NDArray[np.float64]] = []
+        for k in np.flatnonzero((pe < POS_TOL) & (re < ROT_TOL)):
+            if all(np.abs(qs[k] - o).max() > 0.05 for o in out):
+                out.append(qs[k])
+        b = int(np.argmin(pe + 0.1 * re))
+        return out, float(pe[b]), float(re[b])
+
+    def _solve(
+        self,
+        target: Pose,
+        seeds: list[NDArray[np.float64]],
+        *,
+        opening: float,
+        tool: Pose | None,
+        obstacles: list[Obstacle],
+        max_checks: int = 4,
+    ) -> tuple[NDArray[np.float64] | None, str]:
+        """A collision-free IK solution for the TCP at ``target``, or None and the reason.
+
+        The rigid hand is tested first (no IK needed); then the fast IK from the first seed; if it
+        fails or collides, up to ``max_checks`` distinct solutions of the batched IK.
+        """
+        why = self._free_hand.check(target, opening, [*self._shelf_aabb, *obstacles], self.margin)
+        if why:
+            return None, why
+        tried: list[NDArray[np.float64]] = []
+        first = ""
+        q, pe, re = self._fast_ik(target, seeds[0])
+        if q is not None:
+            why = self._check_arm(q, opening, tool, obstacles)
+            if not why:
+                return q, ""
+            tried.append(q)
+            first = why
+        cands, pe2, re2 = self._batch_ik(target, seeds)
+        for q in cands:
+            if len(tried) >= max_checks:
+                break
+            if any(np.abs(q - t).max() < 0.05 for t in tried):
+                continue
+            why = self._check_arm(q, opening, tool, obstacles)
+            if not why:
+                return q, ""
+            tried.append(q)
+            first = first or why
+        if first:
+            return None, first
+        pe, re = min(pe, pe2), min(re, re2)
+        if pe >= POS_TOL:
+            return None, f"IK error {pe:.3f} m"
+        return None, f"IK orientation error {math.degrees(re):.1f} deg"
+
+    def _link_aabbs(self) -> NDArray[np.float64]:
+        """AABBs (L, 2, 3) of the arm's collision links, in ``self._arm.collision_links`` order."""
+        body, cid = self._arm.body, self._cid
+        return np.asarray(
+            [pb.getAABB(body, j, physicsClientId=cid) for j in self._arm.collision_links]
+        )
+
+    def _check_arm(
+        self,
+        q: NDArray[np.float64],
+        opening: float,
+        tool: Pose | None,
+        obstacles: list[Obstacle],
+        margin: float | None = None,
+    ) -> str:
+        """Collision reason of the arm at ``q`` ("" when free); the tool (if any) is at ``tool``.
+
+        Bounding boxes pick the link pairs worth an exact ``getClosestPoints`` query.
+        """
+        arm, body, cid = self._arm, self._arm.body, self._cid
+        arm.set_config(q, opening)
+        box = self._link_aabbs()
+        lo, hi = box[:, 0], box[:, 1]
+        a, b = self._self_idx
+        near = np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)
+        for k in np.flatnonzero(near):
+            la, lb = self._self_pairs[k]
+            if pb.getClosestPoints(body, body, 0.0, la, lb, physicsClientId=cid):
+                return f"self-collision {self._names[la]} / {self._names[lb]}"
+        m = self.margin if margin is None else margin
+        all_lo = (lo.min(axis=0) - m).tolist()
+        all_hi = (hi.max(axis=0) + m).tolist()
+        for bid, name, olo, ohi in (*self._shelf_aabb, *obstacles):
+            if apart(all_lo, all_hi, olo, ohi):
+                continue
+            pts = pb.getClosestPoints(body, bid, m, physicsClientId=cid)
+            if pts:
+                worst = min(pts, key=lambda c: c[8])
+                return f"link {self._names[worst[3]]} hits {name}"
+        if tool is not None:
+            self._place_tool(tool)
+            tlo, thi = (np.asarray(v) for v in pb.getAABB(self._tool, -1, physicsClientId=cid))
+            hit = np.all((lo <= thi) & (tlo <= hi), axis=1)
+            for k in np.flatnonzero(hit & self._tool_vs_mask):
+                j = arm.collision_links[k]
+                if pb.getClosestPoints(self._tool, body, 0.0, -1, j, physicsClientId=cid):
+                    return f"link {self._names[j]} hits the tool"
+        return ""
+
+    def _place_tool(self, pose: Pose) -> None:
+        pb.resetBasePositionAndOrientation(
+            self._tool, list(pose.position), list(pose.quat), physicsClientId=self._cid
+        )
+
+    def _tool_free(self, pose: Pose, obstacles: list[Obstacle]) -> str:
+        self._place_tool(pose)
+        name = first_hit(self._cid, self._tool, [*self._shelf_aabb, *obstacles], self.tool_margin)
+        return f"tool hits {name}" if name else ""
+
+    def _sweep_tool(self, a: ToolPose, b: ToolPose, obstacles: list[Obstacle]) -> str:
+        dist = float(np.linalg.norm(b.tip - a.tip))
+        turn = max(abs(b.yaw - a.yaw), abs(b.pitch - a.pitch), abs(b.roll - a.roll))
+        n = max(1, math.ceil(dist / 0.01), math.ceil(turn / math.radians(2.0)))
+        for k in range(1, n):
+            why = self._tool_free(lerp_tool(a, b, k / n).pose(), obstacles)
+            if why:
+                return f"{why} at {100 * k / n:.0f}%"
+        return ""
+
+    def _place_box(self, box: ObjectBox, name: str) -> Obstacle:
+        """Put a box body of the right size (from a pool, 0.5 mm steps) at ``box``."""
+        key = tuple(round(h / 0.0005) for h in box.half)
+        pool = self._box_pool.setdefault(key, [])  # type: ignore[arg-type]
+        free = [b for b in pool if b not in self._in_use]
+        if free:
+            bid = free[0]
+        else:
+            bid = box_body(self._c, [k * 0.0005 for k in key], PARK)
+            pool.append(bid)
+        self._in_use.add(bid)
+        quat = (0.0, 0.0, math.sin(box.yaw / 2), math.cos(box.yaw / 2))
+        pb.resetBasePositionAndOrientation(bid, list(box.center), quat, physicsClientId=self._cid)
+        lo, hi = pb.getAABB(bid, -1, physicsClientId=self._cid)
+        return (bid, name, tuple(lo), tuple(hi))
+
+    def _park_boxes(self) -> None:
+        for bid in self._in_use:
+            pb.resetBasePositionAndOrientation(bid, PARK, NO_TURN, physicsClientId=self._cid)
+        self._in_use.clear()
+        pb.resetBasePositionAndOrientation(self._tool, PARK, NO_TURN, physicsClientId=self._cid)
+        self._free_hand.park()

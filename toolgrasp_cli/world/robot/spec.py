@@ -1,0 +1,323 @@
+"""What the arm model needs to know about one robot: a :class:`RobotSpec` per ``[robot] model``.
+
+A spec names the URDF, the seven arm joints, the finger joints, the TCP link, the joints held at
+a configured value (the PR2's torso), the links rigid with the hand, the link pairs checked for
+self-collision, nominal joint configurations (home and IK seeds), and the hand as boxes in the TCP
+frame for the grasp evaluator. :class:`~toolgrasp_cli.world.robot.model.ArmModel` and
+:class:`~toolgrasp_cli.world.robot.physical.PhysicalArm` are written against a spec only, so both
+robots run through the same code.
+
+TCP frame (both robots): origin between the fingertip pads; ``z`` = approach, ``y`` = closing
+direction (the left finger opens along ``+y``), ``x = y cross z``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+from numpy.typing import NDArray
+
+from toolgrasp_cli.config import WorldConfig
+from toolgrasp_cli.geometry import Pose, rot_x, rot_y, rot_z
+
+HandBoxes = list[tuple[str, NDArray[np.float64], NDArray[np.float64]]]
+"""Boxes ``(name, centre, half extents)`` in the TCP frame; names ``palm``, ``finger_*``, others."""
+
+
+@dataclass(frozen=True)
+class HandPart:
+    """One rigid part of the hand as a free collision body: placed at a TCP pose before any IK."""
+
+    link: str
+    """The URDF link it stands for (named in collision reasons)."""
+    shape: Mapping[str, Any]
+    """Keyword arguments of ``createCollisionShape``."""
+    frame: Callable[[float], Pose]
+    """The part's frame in the TCP frame at a finger opening (m)."""
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot, as the arm model and the grasp evaluator use it (module docstring)."""
+
+    name: str
+    urdf: str
+    """Absolute path of the URDF."""
+    tcp_link: str
+    arm_joints: tuple[str, ...]
+    """The seven arm joints, root to tip (the IK and the planner's degrees of freedom)."""
+    finger_joints: tuple[str, ...]
+    """Prismatic finger joints; each moves half the opening."""
+    max_opening: float
+    """Largest opening (m) the fingers allow."""
+    locked: Mapping[str, float]
+    """Other movable joints held at a value (m or rad), e.g. the PR2's torso height."""
+    hand_links: frozenset[str]
+    """Links rigid with the TCP (and the fingers): the held tool may touch them."""
+    self_pairs: tuple[tuple[str, str], ...]
+    """Link pairs checked for self-collision (neighbours, which always touch, are left out)."""
+    home: tuple[float, ...]
+    """A collision-free configuration outside the cell: the start of every planned motion."""
+    ready_grasp: tuple[float, ...]
+    """IK seed for grasps: a front grasp in the cell."""
+    ready_tool_edge: tuple[float, ...]
+    """IK seed for a tool held on edge (pushes)."""
+    ready_tool_flat: tuple[float, ...]
+    """IK seed for a tool held flat (pulls)."""
+    hand_boxes: Callable[[float], HandBoxes]
+    """The hand in the TCP frame at an opening (m), for the grasp evaluator."""
+    free_hand: tuple[HandPart, ...]
+    """The rigid hand as free bodies (same shapes as the URDF's), checked before any IK."""
+    pad_length: float
+    """Length (m) of the fingertip pads along the approach."""
+    pad_half_width: float
+    """Half width (m) of the pads across the palm (TCP ``x``)."""
+    forearm_core: tuple[tuple[float, float], float] | None = None
+    """``((z_lo, z_hi), half_xy)``: a box on the approach axis behind the hand that the arm
+    occupies in every configuration (added to the grasp evaluator's hand); None for none."""
+    wrist_radius: float = 0.045
+    """Half width (m) of the hand's rear parts across the approach (overhead grasps in front)."""
+    extra: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def seeds(self) -> NDArray[np.float64]:
+        """The nominal configurations as IK seeds (home first)."""
+        return np.array([self.home, self.ready_grasp, self.ready_tool_edge, self.ready_tool_flat])
+
+
+def robot_spec(world: WorldConfig) -> RobotSpec:
+    """The spec of ``world.robot.model`` (cached per configuration)."""
+    r = world.robot
+    return _spec(r.model, float(r.torso_height))
+
+
+@functools.cache
+def _spec(model: str, torso_height: float) -> RobotSpec:
+    if model == "panda":
+        return _panda()
+    if model == "pr2":
+        from toolgrasp_cli.world.robot.pr2_spec import pr2
+
+        return pr2(torso_height)
+    raise ValueError(f"robot.model must be 'pr2' or 'panda', not {model!r}")
+
+
+def hand_geometry(world: WorldConfig, opening: float) -> HandBoxes:
+    """Boxes of the configured robot's hand in the TCP frame at ``opening`` (m)."""
+    return robot_spec(world).hand_boxes(opening)
+
+
+# --------------------------------------------------------------------------- URDF helpers
+def _origin(el: ET.Element | None) -> NDArray[np.float64]:
+    T = np.eye(4)
+    if el is None:
+        return T
+    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
+    rpy = [float(v) for v in el.get("rpy", "0 0 0").split()]
+    T[:3, :3] = rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
+    T[:3, 3] = xyz
+    return T
+
+
+def _axis_angle(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
+    k = axis / np.linalg.norm(axis)
+    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
+
+
+def subtree_frames(
+    root: ET.Element, base_link: str, values: Mapping[str, float]
+) -> dict[str, NDArray[np.float64]]:
+    """4x4 frames of ``base_link`` and every link below it, relative to ``base_link``.
+
+    Joints move by ``values`` (m or rad; 0 when absent), along or about their axes.
+    """
+    children: dict[str, list[ET.Element]] = {}
+    for j in root.findall("joint"):
+        parent = j.find("parent")
+        if parent is not None:
+            children.setdefault(parent.get("link", ""), []).append(j)
+    out = {base_link: np.eye(4)}
+    todo = [base_link]
+    while todo:
+        link = todo.pop()
+        for j in children.get(link, []):
+            child = j.find("child")
+            if child is None:
+                continue
+            T = out[link] @ _origin(j.find("origin"))
+            kind, q = j.get("type"), float(values.get(j.get("name", ""), 0.0))
+            ax = j.find("axis")
+            axis = np.array(
+                [float(v) for v in (ax.get("xyz", "1 0 0") if ax is not None else "1 0 0").split()]
+            )
+            M = np.eye(4)
+            if kind == "prismatic":
+                M[:3, 3] = axis / np.linalg.norm(axis) * q
+            elif kind in ("revolute", "continuous"):
+                M[:3, :3] = _axis_angle(axis, q)
+            name = child.get("link", "")
+            out[name] = T @ M
+            todo.append(name)
+    return out
+
+
+def urdf_boxes(
+    root: ET.Element,
+    links: Mapping[str, str],
+    base_link: str,
+    tcp_link: str,
+    values: Mapping[str, float],
+) -> HandBoxes:
+    """The box collision shapes of ``links`` (URDF link -> box name prefix) in the TCP frame.
+
+    Only axis-aligned boxes (an origin rotation of multiples of 90 degrees) are expected: the
+    generated PR2 hand is made of them. Several boxes of one link get suffixes ``_0``, ``_1``.
+    """
+    frames = subtree_frames(root, base_link, values)
+    inv_tcp = np.linalg.inv(frames[tcp_link])
+    out: HandBoxes = []
+    by_name = {el.get("name", ""): el for el in root.findall("link")}
+    for link, prefix in links.items():
+        shapes = []
+        for col in by_name[link].findall("collision"):
+            box = col.find("geometry/box")
+            if box is None:
+                continue
+            size = np.array([float(v) for v in box.get("size", "0 0 0").split()])
+            T = inv_tcp @ frames[link] @ _origin(col.find("origin"))
+            R = T[:3, :3]
+            half = np.abs(R) @ (size / 2)  # the AABB of the box in the TCP frame (exact at 90 deg)
+            shapes.append((T[:3, 3].copy(), half))
+        for k, (c, h) in enumerate(shapes):
+            out.append((prefix if len(shapes) == 1 else f"{prefix}_{k}", c, h))
+    return out
+
+
+# --------------------------------------------------------------------------- the Panda
+_PANDA_TCP_FROM_HAND = 0.105
+"""Offset (m) of the TCP from the ``panda_hand`` link frame along its ``z`` (URDF grasptarget)."""
+_PANDA_FINGER_FROM_HAND = 0.0584
+"""Offset (m) of the finger joints from the ``panda_hand`` frame along ``z`` (URDF)."""
+_PANDA_FLANGE = 0.107
+"""Offset (m) of the hand (link 8) from link 7 along ``z`` (URDF ``panda_joint8``)."""
+
+
+def _panda_mesh_path(name: str) -> str:
+    return os.path.join(
+        pybullet_data.getDataPath(), "franka_panda", "meshes", "collision", f"{name}.obj"
+    )
+
+
+@functools.cache
+def panda_mesh_vertices(name: str) -> NDArray[np.float64]:
+    """Vertices of one Panda collision mesh (``hand``, ``finger``, ``link7``, ...)."""
+    with open(_panda_mesh_path(name)) as f:
+        rows = [line.split()[1:4] for line in f if line.startswith("v ")]
+    return np.asarray(rows, dtype=float)
+
+
+def _aabb(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return (lo + hi) / 2, (hi - lo) / 2
+
+
+def _panda_hand_boxes(opening: float) -> HandBoxes:
+    """The bounding boxes of the Panda hand's collision meshes in the TCP frame.
+
+    ``palm``, ``finger_left`` (+y), ``finger_right`` (-y) at the opening (0..0.08 m) and
+    ``flange`` (link 7, rigid with the hand); a conservative approximation of the hulls. The
+    forearm (links 5-6) turns with joint 7 relative to the hand and is left to the arm check.
+    """
+    q = float(np.clip(opening, 0.0, 0.08)) / 2
+    out: HandBoxes = []
+    palm = panda_mesh_vertices("hand") - np.array([0.0, 0.0, _PANDA_TCP_FROM_HAND])
+    out.append(("palm", *_aabb(palm)))
+    finger = panda_mesh_vertices("finger") + np.array(
+        [0.0, q, _PANDA_FINGER_FROM_HAND - _PANDA_TCP_FROM_HAND]
+    )
+    out.append(("finger_left", *_aabb(finger)))
+    right = finger * [-1.0, -1.0, 1.0]  # the right finger is the left one turned by pi about z
+    out.append(("finger_right", *_aabb(right)))
+    # link7 frame -> hand frame: the hand is link8 (link7 + 0.107 z) turned by -pi/4 about z.
+    link7 = (panda_mesh_vertices("link7") - [0.0, 0.0, _PANDA_FLANGE]) @ rot_z(-math.pi / 4)
+    out.append(("flange", *_aabb(link7 - [0.0, 0.0, _PANDA_TCP_FROM_HAND])))
+    return out
+
+
+def _panda() -> RobotSpec:
+    """The Franka Panda of ``pybullet_data`` (7 DOF, 8 cm parallel gripper, 20.4 cm wide hand)."""
+    hand_z = -_PANDA_TCP_FROM_HAND
+    finger_z = _PANDA_FINGER_FROM_HAND - _PANDA_TCP_FROM_HAND
+
+    def mesh(name: str) -> dict[str, Any]:
+        return {"shapeType": pb.GEOM_MESH, "fileName": _panda_mesh_path(name)}
+
+    def fixed(p: tuple[float, float, float], R: NDArray[np.float64]) -> Callable[[float], Pose]:
+        pose = Pose.from_matrix(p, R)
+        return lambda _opening: pose
+
+    def finger(sign: float) -> Callable[[float], Pose]:
+        R = np.eye(3) if sign > 0 else rot_z(math.pi)
+        return lambda o: Pose.from_matrix(
+            (0.0, sign * float(np.clip(o, 0.0, 0.08)) / 2, finger_z), R
+        )
+
+    hand = ("panda_hand", "panda_leftfinger", "panda_rightfinger", "panda_link7")
+    pairs = (
+        *(
+            (a, b)
+            for a in hand
+            for b in ("panda_link0", "panda_link1", "panda_link2", "panda_link3")
+        ),
+        ("panda_link6", "panda_link0"),
+        ("panda_link6", "panda_link1"),
+        ("panda_link6", "panda_link2"),
+        ("panda_link5", "panda_link0"),
+        ("panda_link5", "panda_link1"),
+        ("panda_link5", "panda_hand"),
+        ("panda_link5", "panda_leftfinger"),
+        ("panda_link5", "panda_rightfinger"),
+    )
+    return RobotSpec(
+        name="panda",
+        urdf=os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf"),
+        tcp_link="panda_grasptarget",
+        arm_joints=tuple(f"panda_joint{k}" for k in range(1, 8)),
+        finger_joints=("panda_finger_joint1", "panda_finger_joint2"),
+        max_opening=0.08,
+        locked={},
+        hand_links=frozenset(hand),
+        self_pairs=pairs,
+        # IK solutions found with this model at the Panda's base placement.
+        home=(0.0, -1.5, 0.0, -2.95, 0.0, 2.2, 0.785398),
+        ready_grasp=(0.451, -0.525, -0.445, -2.529, -2.967, 2.649, 0.458),
+        ready_tool_edge=(0.0, -0.616, 0.0, -2.551, 0.0, 2.982, 0.785),
+        ready_tool_flat=(0.293, -1.02, -0.331, -2.792, -0.756, 2.793, -0.251),
+        hand_boxes=_panda_hand_boxes,
+        free_hand=(
+            HandPart("panda_hand", mesh("hand"), fixed((0.0, 0.0, hand_z), np.eye(3))),
+            HandPart("panda_leftfinger", mesh("finger"), finger(+1.0)),
+            HandPart("panda_rightfinger", mesh("finger"), finger(-1.0)),
+            HandPart(
+                "panda_link7",
+                mesh("link7"),
+                fixed((0.0, 0.0, hand_z - _PANDA_FLANGE), rot_z(math.pi / 4)),
+            ),
+        ),
+        pad_length=0.024,  # finger.obj: the pad part is 24 mm long and 17.6 mm wide
+        pad_half_width=0.0088,
+        # Link 6 seen from the TCP: z -0.294..-0.161 lies within 4.4 cm of the joint-7 axis at
+        # every joint-7 angle (its 13.6 cm side lobe turns with joint 7 and is left to the arm).
+        forearm_core=((-0.294, -0.160), 0.045),
+        wrist_radius=0.045,
+    )
