@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
@@ -16,6 +17,7 @@ from toolgrasp_cli.world.kinematics import Chain
 from toolgrasp_cli.world.pr2 import (
     PR2_ARM_JOINTS,
     PR2_FINGER_JOINTS,
+    PR2_OVERLAPPING,
     PR2_PAD_LINKS,
     PR2_TCP_LINK,
     PR2_TOOL_FRAME,
@@ -146,10 +148,15 @@ def test_link_sizes_match_published(robot: tuple) -> None:
     for name, size in expect.items():
         assert np.abs(_size(c, body, links[name]) - size).max() < 0.01, name
     assert np.abs(_size(c, body, -1)[:2] - 0.668).max() < 0.01
-    # palm front 0.106 and fingertips 0.184 past the wrist roll, which is 0.18 behind the tool frame
+    # palm front 0.106 and fingertips 0.184 past the wrist roll, 0.18 behind the tool frame
+    # (2 mm: PyBullet pads the AABB of a link with a cylinder by its collision margin)
     tool, _ = _pose(c, body, links[PR2_TOOL_FRAME])
-    assert c.getAABB(body, links["r_gripper_palm_link"])[1][0] == pytest.approx(tool[0] - 0.074)
-    assert c.getAABB(body, links[PR2_PAD_LINKS[0]])[1][0] == pytest.approx(tool[0] + 0.004)
+    assert c.getAABB(body, links["r_gripper_palm_link"])[1][0] == pytest.approx(
+        tool[0] - 0.074, abs=2e-3
+    )
+    assert c.getAABB(body, links[PR2_PAD_LINKS[0]])[1][0] == pytest.approx(
+        tool[0] + 0.004, abs=2e-3
+    )
 
 
 def test_finger_widths(robot: tuple) -> None:
@@ -169,6 +176,42 @@ def test_finger_widths(robot: tuple) -> None:
     c.resetJointState(body, joints[PR2_FINGER_JOINTS[0]], 0.0385)
     c.resetJointState(body, joints[PR2_FINGER_JOINTS[1]], 0.0385)
     assert _size(c, body, *fingers, *pads)[1] == pytest.approx(0.166, abs=0.001)
+
+
+def _touching(c: BulletClient, body: int, links: dict[str, int]) -> set[tuple[str, str]]:
+    """Link pairs of the body whose shapes overlap by more than 0.1 mm."""
+    names = {j: n for n, j in links.items() if c.getCollisionShapeData(body, j)}
+    out = set()
+    for a, b in itertools.combinations(sorted(names), 2):
+        pts = c.getClosestPoints(body, body, 0.0, a, b)
+        if any(p[8] < -1e-4 for p in pts):
+            out.add((names[a], names[b]))
+    return out
+
+
+def test_overlaps_by_construction_are_listed(robot: tuple) -> None:
+    c, body, joints, links = robot
+    listed = set(PR2_OVERLAPPING) | {(b, a) for a, b in PR2_OVERLAPPING}
+    for gap in (0.0, 0.05, 0.09):
+        for j in PR2_FINGER_JOINTS:
+            c.resetJointState(body, joints[j], gap / 2)
+        assert _touching(c, body, links) <= listed
+
+
+def test_elbow_and_wrist_fold_without_self_collision(robot: tuple) -> None:
+    """The clevis ends let the elbow and wrist flex to about 100 deg at any roll."""
+    c, body, joints, links = robot
+    listed = set(PR2_OVERLAPPING) | {(b, a) for a, b in PR2_OVERLAPPING}
+    for roll in np.linspace(0.0, math.pi, 5):
+        for name, v in (
+            ("r_forearm_roll_joint", roll),
+            ("r_wrist_roll_joint", roll),
+            ("r_elbow_flex_joint", -1.7),
+            ("r_wrist_flex_joint", -1.7),
+            ("r_shoulder_lift_joint", -0.4),
+        ):
+            c.resetJointState(body, joints[name], float(v))
+        assert _touching(c, body, links) <= listed
 
 
 def test_holds_still_under_gravity(robot: tuple) -> None:

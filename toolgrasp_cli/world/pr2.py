@@ -39,9 +39,18 @@ here, where the description has only meshes or nothing that matters for this pro
   0.05 m above the ``torso_lift_link`` frame (the spine between the shoulders; at the lowest torso
   position its bottom stays 1 cm above the floor ``z = 0``), a 0.10 m square neck
   up to the head pan, and the head as a 0.25 m cube standing on the head pan frame with a
-  Kinect-sized bar (0.063 x 0.28 x 0.038 m) on top. Forearm box x in [0.05, 0.31] from the forearm
-  roll axis: 0.26 m long, starting where the 0.1 m elbow cube ends (so the two never overlap) and
-  ending 1.1 cm short of the wrist flex axis (where the wrist flex box takes over).
+  Kinect-sized bar (0.063 x 0.28 x 0.038 m) on top.
+- **Joint ends (chosen, so the elbow and wrist can fold).** Plain boxes of the published sections
+  would collide with each other from 48 deg of wrist flex and 57 deg of elbow flex, far inside the
+  joints' ranges; the real links narrow at the joints. So: the upper arm's last 0.10 m (to the
+  elbow axis) is only 0.06 m thick in its flex plane (``z``), a clevis; the forearm spans
+  x in [0.04, 0.29] from the forearm roll axis (0.25 m of the published ~0.26), its first 0.05 m a
+  cylinder of the section's diameter (it rolls inside the elbow cube, so it overlaps that cube the
+  same way in every configuration), its last 0.06 m 0.06 m thick in ``z``, and it ends 3.1 cm
+  short of the wrist flex axis, just beyond the palm's swing radius; the palm's rear 0.03 m is the
+  round wrist roll flange (a cylinder as thick as the palm). Now the forearm first touches the
+  upper arm at an elbow flex of -1.72 rad (of -2.32), and the hand first touches the forearm at a
+  wrist flex of -1.76 rad (of -2.18), whatever the rolls.
 - **Gripper (a departure).** The PR2's fingers are a four-bar linkage; here they are two parallel
   jaws on prismatic joints along the palm's ``+y`` (``r_gripper_l_finger_joint``) and ``-y``
   (``r_gripper_r_finger_joint``), each 0-0.045 m (gap 0-9 cm; the paper's gripper opens 8 cm),
@@ -63,9 +72,9 @@ here, where the description has only meshes or nothing that matters for this pro
   arm's weight is carried by a passive spring counterbalance, which the model lacks, and holding
   the outstretched arm against gravity takes about 46 N m (PyBullet's inverse dynamics).
 
-Overlapping shapes by construction (never test these pairs for self-collision): base/torso,
-torso/shoulder pan, shoulder pan/shoulder lift, shoulder lift/upper arm, upper arm/elbow,
-forearm/wrist flex, wrist flex/palm, palm/knuckles, knuckle/pad (see :data:`PR2_OVERLAPPING`).
+Shapes that overlap or touch in the zero configuration by construction (joint housings, the
+shoulder sphere inside the torso and shoulder cylinder, ...) are listed in
+:data:`PR2_OVERLAPPING`: never test those pairs for self-collision.
 """
 
 from __future__ import annotations
@@ -99,9 +108,12 @@ PR2_TCP_LINK = "r_gripper_tcp"
 PR2_OVERLAPPING: tuple[tuple[str, str], ...] = (
     ("base_link", "torso_lift_link"),
     ("torso_lift_link", "r_shoulder_pan_link"),
+    ("torso_lift_link", "r_shoulder_lift_link"),
     ("r_shoulder_pan_link", "r_shoulder_lift_link"),
+    ("r_shoulder_pan_link", "r_upper_arm_link"),
     ("r_shoulder_lift_link", "r_upper_arm_link"),
     ("r_upper_arm_link", "r_elbow_flex_link"),
+    ("r_elbow_flex_link", "r_forearm_link"),
     ("r_forearm_link", "r_wrist_flex_link"),
     ("r_wrist_flex_link", "r_gripper_palm_link"),
     ("r_gripper_palm_link", "r_gripper_l_finger_link"),
@@ -109,7 +121,8 @@ PR2_OVERLAPPING: tuple[tuple[str, str], ...] = (
     ("r_gripper_l_finger_link", "r_gripper_l_finger_tip_link"),
     ("r_gripper_r_finger_link", "r_gripper_r_finger_tip_link"),
 )
-"""Link pairs whose shapes overlap or touch in some configuration by construction."""
+"""Link pairs whose shapes overlap or touch by construction (not a self-collision)."""
+
 
 _V3 = tuple[float, float, float]
 
@@ -140,12 +153,22 @@ class PR2Params:
     arm_effort: tuple[float, ...] = (30.0, 100.0, 30.0, 30.0, 30.0, 10.0, 10.0)
     """N m; the shoulder lift's 100 stands in for the PR2's gravity counterbalance spring."""
     arm_velocity: tuple[float, ...] = (2.0, 2.0, 3.0, 3.0, 3.5, 3.0, 3.5)
-    forearm_x: tuple[float, float] = (0.05, 0.31)
+    forearm_x: tuple[float, float] = (0.04, 0.29)
     forearm_section: float = 0.12
+    forearm_round: float = 0.05
+    """Length of the forearm's round (cylinder) end at the elbow, so that it rolls in place."""
+    forearm_taper: float = 0.06
+    """Length of the forearm's end at the wrist that is only ``clevis_thickness`` thick."""
     upper_arm_section: float = 0.12
+    upper_arm_clevis: float = 0.10
+    """Length of the upper arm's end at the elbow that is only ``clevis_thickness`` thick."""
+    clevis_thickness: float = 0.06
+    """Thickness (in the flex plane) of the joint ends, so the elbow and wrist can fold."""
     wrist_flex_size: _V3 = (0.065, 0.043, 0.078)
     palm_x: tuple[float, float] = (0.010, 0.106)
     palm_width: float = 0.101
+    palm_flange: float = 0.03
+    """Length of the palm's round rear end (the wrist roll flange, as thick as the palm)."""
     palm_thickness: float = 0.0485
     finger_travel: float = 0.045
     """Upper limit of each finger joint (the gap is twice the joint value)."""
@@ -222,6 +245,11 @@ def _box_span(x: tuple[float, float], y: tuple[float, float], z: tuple[float, fl
         (x[1] - x[0], y[1] - y[0], z[1] - z[0]),
         ((x[0] + x[1]) / 2, (y[0] + y[1]) / 2, (z[0] + z[1]) / 2),
     )
+
+
+def _nonempty(shapes: list[_Shape]) -> list[_Shape]:
+    """The shapes with a positive size (a tunable part set to zero length disappears)."""
+    return [s for s in shapes if min(s.size) > 1e-9]
 
 
 def _link(name: str, mass: float, shapes: list[_Shape], color: str) -> str:
@@ -357,20 +385,25 @@ def pr2_urdf_text(params: PR2Params | None = None, **overrides: Any) -> str:
     arm_joint(2, "r_shoulder_lift_link", "r_upper_arm_roll_link", (0.0, 0.0, 0.0), X)
     link("r_upper_arm_roll_link", 0.1, [])
     joint("r_upper_arm_joint", "fixed", "r_upper_arm_roll_link", "r_upper_arm_link")
-    h = p.upper_arm_section / 2
-    link(
-        "r_upper_arm_link",
-        m["r_upper_arm_link"],
-        [_box_span((0.0, p.upper_arm_length), (-h, h), (-h, h))],
-        "grey",
-    )
+    h, t = p.upper_arm_section / 2, p.clevis_thickness / 2
+    x1 = p.upper_arm_length - p.upper_arm_clevis
+    link("r_upper_arm_link", m["r_upper_arm_link"], _nonempty([
+        _box_span((0.0, x1), (-h, h), (-h, h)),
+        _box_span((x1, p.upper_arm_length), (-h, h), (-t, t)),
+    ]), "grey")  # fmt: skip
     arm_joint(3, "r_upper_arm_link", "r_elbow_flex_link", (p.upper_arm_length, 0.0, 0.0), Y)
     link("r_elbow_flex_link", m["r_elbow_flex_link"], [_Shape("box", (0.1, 0.1, 0.1))], "dark")
     arm_joint(4, "r_elbow_flex_link", "r_forearm_roll_link", (0.0, 0.0, 0.0), X)
     link("r_forearm_roll_link", 0.1, [])
     joint("r_forearm_joint", "fixed", "r_forearm_roll_link", "r_forearm_link")
     h = p.forearm_section / 2
-    link("r_forearm_link", m["r_forearm_link"], [_box_span(p.forearm_x, (-h, h), (-h, h))], "grey")
+    f0, f3 = p.forearm_x
+    f1, f2 = f0 + p.forearm_round, f3 - p.forearm_taper
+    link("r_forearm_link", m["r_forearm_link"], _nonempty([
+        _box_span((f1, f2), (-h, h), (-h, h)),
+        _Shape("cylinder", (h, f1 - f0), ((f0 + f1) / 2, 0.0, 0.0), (0.0, math.pi / 2, 0.0)),
+        _box_span((f2, f3), (-h, h), (-t, t)),
+    ]), "grey")  # fmt: skip
     arm_joint(5, "r_forearm_link", "r_wrist_flex_link", (p.forearm_length, 0.0, 0.0), Y)
     link("r_wrist_flex_link", m["r_wrist_flex_link"], [_Shape("box", p.wrist_flex_size)], "dark")
     arm_joint(6, "r_wrist_flex_link", "r_wrist_roll_link", (0.0, 0.0, 0.0), X)
@@ -379,7 +412,12 @@ def pr2_urdf_text(params: PR2Params | None = None, **overrides: Any) -> str:
     # gripper
     joint("r_gripper_palm_joint", "fixed", "r_wrist_roll_link", "r_gripper_palm_link")
     w, t = p.palm_width / 2, p.palm_thickness / 2
-    link("r_gripper_palm_link", m["r_gripper_palm_link"], [_box_span(p.palm_x, (-w, w), (-t, t))])
+    xr = p.palm_x[0] + p.palm_flange
+    link("r_gripper_palm_link", m["r_gripper_palm_link"], _nonempty([
+        _box_span((xr, p.palm_x[1]), (-w, w), (-t, t)),
+        _Shape("cylinder", (t, xr - p.palm_x[0]), ((p.palm_x[0] + xr) / 2, 0.0, 0.0),
+               (0.0, math.pi / 2, 0.0)),
+    ]))  # fmt: skip
     x0 = p.palm_x[1]
     x_pad = x0 + p.finger_length - p.pad_length
     fz = p.finger_height / 2
