@@ -250,3 +250,40 @@ def test_cache_and_parameters(tmp_path: Path) -> None:
         pr2_urdf_text(no_such_parameter=1.0)
     no_head = pr2_urdf_text(include_head=False)
     assert "head_pan_link" not in no_head and "head_pan_link" in pr2_urdf_text()
+
+
+def test_pads_hold_a_box_while_the_arm_lifts(robot: tuple) -> None:
+    """A 0.2 kg, 5 cm wide box squeezed between the pads (50 N) stays in the hand."""
+    c, body, joints, links = robot
+    for name in PR2_FINGER_JOINTS:
+        c.resetJointState(body, joints[name], 0.035)
+    for name in PR2_PAD_LINKS:
+        c.changeDynamics(body, links[name], lateralFriction=1.5, frictionAnchor=True)
+    tool, _ = _pose(c, body, links[PR2_TOOL_FRAME])
+    shape = c.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.02, 0.025, 0.02])
+    box = c.createMultiBody(0.2, shape, -1, list(tool))
+    ids = [joints[n] for n in (PR2_TORSO_JOINT, *PR2_ARM_JOINTS)]
+    target = [TORSO] + [0.0] * 7
+    forces = [c.getJointInfo(body, j)[10] for j in ids]
+    c.setJointMotorControlArray(
+        body, ids, pb.POSITION_CONTROL, targetPositions=target, forces=forces
+    )
+    fingers = [joints[n] for n in PR2_FINGER_JOINTS]
+    c.setJointMotorControlArray(
+        body, fingers, pb.POSITION_CONTROL, targetPositions=[0.0, 0.0], forces=[50.0, 50.0]
+    )
+    for _ in range(120):  # close without gravity, then lift the arm with it
+        c.stepSimulation()
+    gap = sum(c.getJointState(body, j)[0] for j in fingers)
+    assert gap == pytest.approx(0.05, abs=1e-3)
+    c.setGravity(0, 0, -9.81)
+    target[2] = -0.3  # shoulder lift up: the hand rises by about 0.27 m
+    c.setJointMotorControlArray(
+        body, ids, pb.POSITION_CONTROL, targetPositions=target, forces=forces,
+        positionGains=[0.05] * len(ids),
+    )  # fmt: skip
+    for _ in range(480):
+        c.stepSimulation()
+    hand, _ = _pose(c, body, links[PR2_TOOL_FRAME])
+    assert hand[2] - tool[2] > 0.2
+    assert np.linalg.norm(np.asarray(c.getBasePositionAndOrientation(box)[0]) - hand) < 0.005
