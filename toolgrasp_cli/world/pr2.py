@@ -20,7 +20,7 @@ here, where the description has only meshes or nothing that matters for this pro
   ``x`` from the wrist roll (= palm) frame. Head pan at ``(-0.01707, 0, 0.38145)`` from the torso.
   With all joints at zero the arm points along the base's ``+x`` and the tool frame sits at
   ``(-0.05 + 0.1 + 0.4 + 0.321 + 0.18, -0.188, 0.739675 + torso)`` = ``(0.951, -0.188, ...)``.
-- **Link sizes (published outline dimensions, rounded).** Base footprint 0.668 x 0.668 m;
+- **Link sizes (approximate outline dimensions of the real links, from the issue).** Base footprint 0.668 x 0.668 m;
   shoulder body a cylinder of radius 0.1 m and 0.4 m height around the pan axis; shoulder lift a
   sphere of radius 0.1 m; upper arm 0.4 m long with a 0.12 x 0.12 m section; elbow a 0.1 m cube;
   forearm section 0.12 x 0.12 m, 0.26 m long; wrist flex 0.065 x 0.043 x 0.078 m (x, y, z) on its
@@ -28,7 +28,7 @@ here, where the description has only meshes or nothing that matters for this pro
   ``z``; fingers 0.078 m long, 0.023 m high (``z``), reaching 0.074 m past the palm's front (palm
   front at 0.18 - 0.074 = 0.106 m, so the palm spans x in [0.010, 0.106] from the wrist roll);
   the outer width of both fingers 0.166 m at a 0.077 m gap, i.e. 0.0445 m per finger.
-- **Masses (published, rounded).** Shoulder pan 25 kg, shoulder lift 2.7, upper arm 6, elbow 1.9,
+- **Masses (published values, rounded).** Shoulder pan 25 kg, shoulder lift 2.7, upper arm 6, elbow 1.9,
   forearm 2.7, wrist flex 0.6, palm 0.58 kg. Chosen: base 100 kg (the base is fixed in the
   simulation anyway), torso 30 kg, head 6 kg, finger 0.17 + pad 0.04 kg, 0.1 kg on the shapeless
   roll links and 0.01 kg on the frame-only links (PyBullet needs a positive mass on every link).
@@ -39,10 +39,12 @@ here, where the description has only meshes or nothing that matters for this pro
   0.05 m above the ``torso_lift_link`` frame (the spine between the shoulders; at the lowest torso
   position its bottom stays 1 cm above the floor ``z = 0``), a 0.10 m square neck
   up to the head pan, and the head as a 0.25 m cube standing on the head pan frame with a
-  Kinect-sized bar (0.063 x 0.28 x 0.038 m) on top.
+  Kinect-sized bar (0.063 x 0.28 x 0.038 m, chosen) on top. Torso effort 10 kN and speed
+  0.013 m/s: chosen (strong and slow; the torso is normally locked at a configured height).
 - **Joint ends (chosen, so the elbow and wrist can fold).** Plain boxes of the published sections
-  would collide with each other from 48 deg of wrist flex and 57 deg of elbow flex, far inside the
-  joints' ranges; the real links narrow at the joints. So: the upper arm's last 0.10 m (to the
+  would collide with each other from 48 deg of wrist flex and 57 deg of elbow flex (measured with
+  PyBullet), far inside the joints' ranges; the real links narrow at the joints. So: the upper
+  arm's last 0.10 m (to the
   elbow axis) is only 0.06 m thick in its flex plane (``z``), a clevis; the forearm spans
   x in [0.04, 0.29] from the forearm roll axis (0.25 m of the published ~0.26), its first 0.05 m a
   cylinder of the section's diameter (it rolls inside the elbow cube, so it overlaps that cube the
