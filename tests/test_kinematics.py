@@ -166,6 +166,10 @@ def test_fk_any_axis_matches_pybullet(client: BulletClient, tmp_path: Path) -> N
             bR = np.asarray(client.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
             assert _angle(T[k, :3, :3], bR) < 1e-6
     assert np.allclose(chain.tip_transform(q[:3]), frames["l9"])
+    pose = chain.tip_pose(q[1])
+    assert np.allclose(pose.p, frames["l9"][1, :3, 3]) and np.allclose(
+        pose.R, frames["l9"][1, :3, :3]
+    )
 
 
 @pytest.mark.parametrize("robot", ["panda", "pr2"])

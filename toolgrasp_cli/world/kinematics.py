@@ -27,7 +27,7 @@ from collections.abc import Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from toolgrasp_cli.geometry import rot_x, rot_y, rot_z
+from toolgrasp_cli.geometry import Pose, rot_x, rot_y, rot_z
 
 _F = NDArray[np.float64]
 _MOVABLE = ("revolute", "continuous", "prismatic")
@@ -141,7 +141,8 @@ class Chain:
             pending = pending @ _origin(j, name)
             if kind != "fixed":
                 ax = j.find("axis")
-                axis = np.asarray(_floats(ax.get("xyz") if ax is not None else None, "1 0 0", name))
+                xyz = ax.get("xyz") if ax is not None else None
+                axis = np.asarray(_floats(xyz, "1 0 0", f"joint {name} axis"))
                 norm = float(np.linalg.norm(axis))
                 if norm < 1e-9:
                     raise ValueError(f"{urdf_path}: joint {name!r} has a zero axis")
@@ -239,6 +240,11 @@ class Chain:
     def tip_transform(self, q: ArrayLike) -> _F:
         """World transforms (K, 4, 4) of the tip link."""
         return self._frames(np.asarray(q, dtype=float))[:, -1] @ self.tail
+
+    def tip_pose(self, q: ArrayLike) -> Pose:
+        """The tip's pose for one joint vector ``q`` (n,)."""
+        T = self.tip_transform(np.asarray(q, dtype=float).reshape(1, self.n))[0]
+        return Pose.from_matrix(T[:3, 3], T[:3, :3])
 
     def link_transforms(self, q: ArrayLike) -> dict[str, _F]:
         """World transforms (K, 4, 4) of every link on the chain (root to tip), by link name."""
