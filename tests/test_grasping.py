@@ -114,9 +114,11 @@ def test_wall_removes_the_grasps_that_would_hit_it(ev: GraspEvaluator) -> None:
     wall = ev.evaluate(box_cloud(0.15, y_wall, 0.0, CRAYONS))
     assert mid.count > 0 and wall.count < mid.count
     assert "wall_right" in wall.reason
-    # the Panda palm is 20.8 cm wide: 8 cm from the middle it still fits, 10 cm not
-    assert ev.evaluate(box_cloud(0.15, 0.07, 0.0, CRAYONS)).count == mid.count
-    assert ev.evaluate(box_cloud(0.15, 0.10, 0.0, CRAYONS)).count == 0
+    # the PR2 fingers span 16.9 cm at the 8 cm opening: with the box's middle 10 cm from the
+    # cell's middle their outer face is 18.45 cm out (the wall is at 19, less the 5 mm
+    # clearance), at 12 cm they would be in the wall
+    assert ev.evaluate(box_cloud(0.15, 0.10, 0.0, CRAYONS)).count == mid.count
+    assert ev.evaluate(box_cloud(0.15, 0.12, 0.0, CRAYONS)).count == 0
     # no surviving grasp puts a hand box into a side wall inside the cell
     for g in mid.grasps:
         for lo, hi in hand_boxes_world(ev, g.pose):
@@ -124,20 +126,27 @@ def test_wall_removes_the_grasps_that_would_hit_it(ev: GraspEvaluator) -> None:
                 assert lo[1] > -0.19 and hi[1] < 0.19
 
 
-def test_pencils_flat_only_near_the_front_edge(ev: GraspEvaluator) -> None:
+def test_flat_pencils_deep_in_the_cell_only_from_above_or_by_their_front_end(
+    ev: GraspEvaluator,
+) -> None:
+    """A 1.8 cm box lying deep in the cell: no horizontal grasp puts the 4.85 cm palm into the
+    cell (it would hit the floor); the slim PR2 wrist fits under the 26 cm ceiling from above."""
     deep = ev.evaluate(box_cloud(0.15, 0.0, 0.0, PENCILS))
-    assert not deep.graspable and "floor" in deep.reason  # the palm is 6.3 cm tall
-    front = ev.evaluate(box_cloud(PENCILS[0] / 2 - 0.005, 0.0, 0.0, PENCILS))
-    assert front.graspable
-    for g in front.grasps:
-        _, palm_hi = hand_boxes_world(ev, g.pose)[0]
-        assert palm_hi[0] < 0.0  # the palm is in front of the shelf, the fingers reach in
-        assert g.pose.p[2] - ev._finger_hx > ev.params.shelf_clearance
+    assert deep.family_counts["overhead"] > 0
+    for g in deep.grasps:
+        boxes = hand_boxes_world(ev, g.pose)
+        assert max(hi[2] for _, hi in boxes) < 0.26 - ev.params.shelf_clearance  # under the ceiling
+        if g.family == "front":
+            _, palm_hi = boxes[0]
+            assert palm_hi[0] < 0.0  # the palm stays in front of the shelf, the fingers reach in
+            assert g.pose.p[2] - ev._finger_hx > ev.params.shelf_clearance
 
 
 def test_overhanging_pencils_get_edge_and_front_grasps(ev: GraspEvaluator) -> None:
     r = ev.evaluate(box_cloud(0.05, 0.0, 0.0, PENCILS))  # 4.75 cm past the front edge
-    assert {g.family for g in r.grasps} == {"front", "edge"}
+    assert {"front", "edge"} <= {g.family for g in r.grasps}
+    inside = ev.evaluate(box_cloud(0.15, 0.0, 0.0, PENCILS))
+    assert "edge" not in {g.family for g in inside.grasps}  # nothing overhangs
 
 
 def test_obstacle_next_to_the_object_blocks_grasps(ev: GraspEvaluator) -> None:

@@ -17,7 +17,7 @@ from toolgrasp_cli.models import ActionModel
 
 @pytest.fixture(scope="module")
 def executor(cfg: Config, small_dataset: Path):  # type: ignore[no-untyped-def]
-    model = ActionModel("linear", 0, actions="available").fit(load_trials(small_dataset))
+    model = ActionModel("gp", 0, actions="available").fit(load_trials(small_dataset))
     with Executor(cfg, model) as ex:
         yield ex
 

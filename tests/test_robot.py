@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -31,9 +32,21 @@ EDGE = math.pi / 2
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
-@pytest.fixture(scope="module")
-def world() -> WorldConfig:
-    return load_config(CONFIGS).world
+PANDA = {"model": "panda", "base_position": (-0.42, 0.0, -0.40)}
+"""The Panda at the base placement chosen with its reachability map."""
+
+
+def robot_world(model: str) -> WorldConfig:
+    """The shipped world with the given robot (the PR2 is the shipped default)."""
+    world = load_config(CONFIGS).world
+    if model == "pr2":
+        return world
+    return world.model_copy(update={"robot": world.robot.model_copy(update=PANDA)})
+
+
+@pytest.fixture(scope="module", params=["pr2", "panda"])
+def world(request: pytest.FixtureRequest) -> WorldConfig:
+    return robot_world(request.param)
 
 
 @pytest.fixture(scope="module")
@@ -99,35 +112,59 @@ def test_object_box_from_state() -> None:
 
 
 def test_hand_geometry_contains_the_links(arm: ArmModel) -> None:
-    """The boxes of hand_geometry enclose the URDF hull vertices of the hand at any pose."""
+    """The boxes of hand_geometry enclose the hand's collision shapes at any arm pose."""
     model = arm._arm
     q = np.array([0.3, -0.4, 0.2, -2.2, 0.5, 2.0, -0.7])
+    q = np.clip(q, arm._kin.lower, arm._kin.upper)
     opening = 0.05
     model.set_config(q, opening)
-    tcp = model.tcp()
     boxes = {name: (c, h) for name, c, h in hand_geometry(arm.world, opening)}
-    which = {
-        "panda_hand": "palm",
-        "panda_leftfinger": "finger_left",
-        "panda_rightfinger": "finger_right",
-        "panda_link7": "flange",
-    }
-    from toolgrasp_cli.world.robot.spec import panda_mesh_vertices as _mesh_vertices
+    assert {"palm", "finger_left", "finger_right", "flange"} <= set(boxes)
+    for link in arm.spec.hand_links:
+        for local in _link_points(model, link):
+            inside = [np.all(np.abs(local - c) <= h + 1e-6) for c, h in boxes.values()]
+            assert any(inside), (link, local)
 
+
+def _link_points(model: object, link: str) -> list[np.ndarray]:
+    """Points of a hand link's collision shapes (mesh vertices or box corners), in the TCP frame."""
+    from toolgrasp_cli.world.robot.spec import panda_mesh_vertices
+
+    j = model.link_id(link)  # type: ignore[attr-defined]
+    body, cid = model.body, model.cid  # type: ignore[attr-defined]
+    tcp = model.tcp()  # type: ignore[attr-defined]
+    ls = pb.getLinkState(body, j, computeForwardKinematics=True, physicsClientId=cid)
+    R = np.asarray(pb.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+    if not link.startswith("panda"):  # box shapes are given in the link's inertial frame
+        R = np.asarray(pb.getMatrixFromQuaternion(ls[1])).reshape(3, 3)
+        origin = np.asarray(ls[0])
+    else:
+        origin = np.asarray(ls[4])
+    out = []
     mesh = {"panda_hand": "hand", "panda_leftfinger": "finger", "panda_rightfinger": "finger"}
-    for link, box in which.items():
-        j = model.link_id(link)
-        ls = pb.getLinkState(
-            model.body, j, computeForwardKinematics=True, physicsClientId=model.cid
-        )
-        R = np.asarray(pb.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
-        v = _mesh_vertices(mesh.get(link, "link7"))
+    if link.startswith("panda"):
+        v = panda_mesh_vertices(mesh.get(link, "link7"))
         if link == "panda_rightfinger":
             v = v * [-1.0, -1.0, 1.0]  # URDF: the right finger's mesh is turned by pi about z
-        world_pts = v @ R.T + np.asarray(ls[4])
-        local = (world_pts - tcp.p) @ tcp.R
-        c, h = boxes[box]
-        assert np.all(np.abs(local - c) <= h + 1e-6), link
+        out.append(v)
+    else:
+        # PyBullet turns a URDF cylinder into a mesh (dimensions = its scale): its size comes
+        # from the URDF, its frame (in the link's inertial frame) from PyBullet.
+        root = ET.parse(model.spec.urdf).getroot()  # type: ignore[attr-defined]
+        el = next(e for e in root.findall("link") if e.get("name") == link)
+        geoms = [c.find("geometry")[0] for c in el.findall("collision")]  # type: ignore[index]
+        shapes = pb.getCollisionShapeData(body, j, physicsClientId=cid)
+        assert len(shapes) == len(geoms)
+        for shape, geom in zip(shapes, geoms, strict=True):
+            if geom.tag == "cylinder":  # along the shape's z
+                r, h = float(geom.get("radius", "0")), float(geom.get("length", "0"))
+                half = np.array([r, r, h / 2])
+            else:  # box: full extents
+                half = np.asarray(shape[3]) / 2
+            Rs = np.asarray(pb.getMatrixFromQuaternion(shape[6])).reshape(3, 3)
+            corners = np.array(list(itertools.product((-1, 1), repeat=3))) * half
+            out.append(corners @ Rs.T + np.asarray(shape[5]))
+    return [((v @ R.T + origin) - tcp.p) @ tcp.R for v in out]
 
 
 # --------------------------------------------------------------------------- tool paths
@@ -232,26 +269,33 @@ def test_home_is_free_and_outside_the_cell(arm: ArmModel) -> None:
 
 
 def test_plan_to_a_grasp_is_collision_free_and_deterministic(arm: ArmModel) -> None:
-    r = arm.reach_hand(front_grasp(0.18, 0.0, 0.12), opening=0.06)
+    # High under the ceiling, approach turned 34 deg: the straight joint-space motion from home
+    # sweeps the hand through the ceiling board, so the planner has to search.
+    app = np.array([math.cos(0.6), -math.sin(0.6), 0.0])
+    r = arm.reach_hand(hand_from_axes([0.12, 0.0, 0.2], app, [-app[1], app[0], 0.0]), opening=0.06)
     assert r.ok, r.reason
-    goal = r.joints[0]
-    # The straight joint-space motion from home collides: the planner has to search.
-    assert arm._motion_reason(np.asarray(arm.home()), np.asarray(goal), 0.06, [], 0.01) != ""
-    path = arm.plan_to(goal, opening=0.06, seed=3)
+    goal = np.asarray(r.joints[0])
+    home = np.asarray(arm.home())
+    assert "ceiling" in arm._motion_reason(home, goal, 0.06, [], 0.01)
+    box = ObjectBox((0.3, 0.1, 0.05), 0.0, (0.03, 0.03, 0.05))  # an object the path must avoid
+    path = arm.plan_to(goal, opening=0.06, seed=3, obstacles=[box], timeout=5.0)
     assert path is not None and len(path) >= 3
     assert path[0] == pytest.approx(arm.home()) and path[-1] == pytest.approx(goal)
     for a, b in itertools.pairwise(path):
         n = max(1, math.ceil(np.abs(np.subtract(b, a)).max() / 0.01))
         for k in range(n + 1):
             q = np.asarray(a) + (np.asarray(b) - np.asarray(a)) * (k / n)
-            assert arm.is_free(q, opening=0.06) == ""
-    assert arm.plan_to(goal, opening=0.06, seed=3) == path
+            assert arm.is_free(q, opening=0.06, obstacles=[box]) == ""
+    assert arm.plan_to(goal, opening=0.06, seed=3, obstacles=[box], timeout=5.0) == path
 
 
 def test_plan_to_refuses_a_colliding_goal(arm: ArmModel) -> None:
-    q = np.array(arm.home())
-    q[1] = 1.5  # arm thrown forward and down into the shelf
-    assert arm.is_free(q) != ""
+    # The hand 1 cm deep in the cell's floor board: an IK solution, but in collision.
+    hand = front_grasp(0.15, 0.0, -0.01)
+    qs, pe, _ = arm._kin.ik(hand.p, hand.R, np.asarray(arm.spec.seeds))
+    q = qs[int(np.argmin(pe))]
+    assert pe.min() < 0.005
+    assert "floor" in arm.is_free(q) or "hits" in arm.is_free(q)
     assert arm.plan_to(q, timeout=0.5) is None
 
 

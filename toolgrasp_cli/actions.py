@@ -154,7 +154,9 @@ class ToolPathBuilder:
         lx = min(lx, f.ext_x / 2 - 0.01)
         top = f.h + self.drop_flat
         hover = top + p.hover
-        press_to = f.h - 0.01  # the force limit stops the descent on contact, above this
+        # The force limit stops the descent on contact, above this; never aim into the floor
+        # (a 1.5 cm book would put the tip's lower edge below the clearance).
+        press_to = max(f.h - 0.01, self.drop_flat + p.clearance + 0.001)
         ex, ey = lx + direction[0] * dist, direction[1] * dist
         # Only the tip touches the top, so the tool points straight into the shelf (yaw 0)
         # whatever the box's yaw: the wide, flat-gripping hand then stays in the cell's middle.

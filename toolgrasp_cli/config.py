@@ -117,10 +117,10 @@ class RobotConfig(_Model):
     dimensions; ``panda``: the Franka Panda of ``pybullet_data`` (20.4 cm wide hand).
     """
 
-    model: Literal["pr2", "panda"] = "panda"
-    base_position: tuple[Finite, Finite, Finite] = (-0.42, 0.0, -0.40)
+    model: Literal["pr2", "panda"] = "pr2"
+    base_position: tuple[Finite, Finite, Finite] = (-0.62, 0.28, -0.749)
     """The robot's base frame in the shelf frame (m): the PR2's base_link on the room floor."""
-    torso_height: Annotated[float, Field(ge=0.0, le=0.33)] = 0.0
+    torso_height: Annotated[float, Field(ge=0.0, le=0.33)] = 0.1
     """The PR2's torso lift (m, 0..0.33), held while it works; ignored for the Panda."""
     gripper_max_opening: Pos = 0.08
     tool_pitch_deg: Finite = 30.0

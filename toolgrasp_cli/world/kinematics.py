@@ -258,6 +258,21 @@ class Chain:
         return out
 
     # ------------------------------------------------------------------ inverse kinematics
+    def nearest(self, q: ArrayLike, ref: ArrayLike) -> _F:
+        """``q`` with each continuous joint turned by whole turns to lie within pi of ``ref``.
+
+        The IK wraps continuous joints into [-pi, pi); a solution seeded from ``ref`` (the
+        previous pose of a path) may then sit a full turn away, and a joint-space interpolation
+        between the two would spin the joint once around.
+        """
+        out = np.array(q, dtype=float)
+        r = np.asarray(ref, dtype=float)
+        c = self.continuous
+        if c.any():
+            d = out[..., c] - r[..., c]
+            out[..., c] = r[..., c] + (d + math.pi) % (2 * math.pi) - math.pi
+        return out
+
     def clamp(self, q: ArrayLike) -> _F:
         """Joint values within limits: limited joints clipped, continuous ones wrapped to [-pi, pi)."""
         out = np.array(q, dtype=float)

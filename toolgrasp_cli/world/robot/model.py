@@ -137,6 +137,11 @@ class ArmModel:
             self._shelf_aabb.append((bid, name, tuple(lo), tuple(hi)))
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(20150917)))
         self._random_seeds = rng.uniform(self._kin.lower, self._kin.upper, size=(10, self._kin.n))
+        # The planner's bounds: continuous joints one turn either way, since path ends are
+        # unwrapped towards their neighbours (Chain.nearest) and may leave [-pi, pi).
+        turn = np.where(self._kin.continuous, 2 * math.pi, 0.0)
+        self._plan_lower = np.where(self._kin.continuous, -turn, self._kin.lower)
+        self._plan_upper = np.where(self._kin.continuous, turn, self._kin.upper)
         self._cache: OrderedDict[tuple[int, ...], Reach] = OrderedDict()
         self._cache_size = int(cache_size)
         self.stats: dict[str, int] = {"hand_queries": 0, "hand_cache_hits": 0}
@@ -216,6 +221,7 @@ class ArmModel:
                 )
                 if q is None:
                     return Reach(False, f"pose {i}: {why}", tuple(joints))
+                q = self._kin.nearest(q, prev)
                 joints.append(tuple(float(v) for v in q))
                 prev = q
             return Reach(True, "", tuple(joints))
@@ -283,6 +289,7 @@ class ArmModel:
                 qa, why = self._solve(a, [q], opening=opening, tool=None, obstacles=bodies)
                 if qa is None:
                     return Reach(False, f"approach {k}: {why}", tuple(joints))
+                qa = self._kin.nearest(qa, q)  # the straight approach: no full turn of a joint
                 joints.append(tuple(float(v) for v in qa))
             return Reach(True, "", tuple(joints))
         finally:
@@ -378,8 +385,8 @@ class ArmModel:
             valid,
             q_start,
             q_goal,
-            self._kin.lower,
-            self._kin.upper,
+            self._plan_lower,
+            self._plan_upper,
             deadline=deadline,
             seed=seed,
             resolution=resolution,

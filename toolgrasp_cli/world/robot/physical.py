@@ -37,7 +37,13 @@ class PhysicalArm:
             self.spec.urdf, world.robot.base_position, self.spec.tcp_link, self.spec.locked
         )
         self.body = self._arm.body
-        for j in self._arm.finger_joints:
+        # The finger links and what is fixed to them (the PR2's fingertip pads).
+        pads = set(self._arm.finger_joints)
+        for j in range(client.getNumJoints(self.body)):
+            info = client.getJointInfo(self.body, j)
+            if info[2] == pb.JOINT_FIXED and info[16] in pads:
+                pads.add(j)
+        for j in sorted(pads):
             client.changeDynamics(
                 self.body,
                 j,
@@ -173,7 +179,7 @@ class PhysicalArm:
         for k in range(1, n + 1):
             target = Pose.from_matrix(start.p + np.array([0.0, 0.0, dz * k / n]), start.R)
             qs, _, _ = self._kin.ik(target.p, target.R, q[None])
-            q = qs[0]
+            q = self._kin.nearest(qs[0], q)
             for _ in range(steps_per_waypoint):
                 self._command(q)
                 self._step(1)

@@ -18,7 +18,7 @@ import math
 import os
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -86,12 +86,21 @@ class RobotSpec:
     occupies in every configuration (added to the grasp evaluator's hand); None for none."""
     wrist_radius: float = 0.045
     """Half width (m) of the hand's rear parts across the approach (overhead grasps in front)."""
-    extra: Mapping[str, float] = field(default_factory=dict)
+    extra_seeds: tuple[tuple[float, ...], ...] = ()
+    """More IK seeds: solution families the nominal ones do not lead to."""
 
     @property
     def seeds(self) -> NDArray[np.float64]:
-        """The nominal configurations as IK seeds (home first)."""
-        return np.array([self.home, self.ready_grasp, self.ready_tool_edge, self.ready_tool_flat])
+        """The nominal configurations and the extra seeds as IK seeds (home first)."""
+        return np.array(
+            [
+                self.home,
+                self.ready_grasp,
+                self.ready_tool_edge,
+                self.ready_tool_flat,
+                *self.extra_seeds,
+            ]
+        )
 
 
 def robot_spec(world: WorldConfig) -> RobotSpec:
