@@ -1,6 +1,13 @@
 """Closed-loop execution in simulation (paper Sec. IV-C, Fig. 13): perceive, plan, act, perceive
 again, re-plan (or follow the first plan open-loop), until the object is graspable or the step
 budget is spent; then grasp it for real with the arm.
+
+Determinism: the placement variation comes from ``trial_seed(seed, index)`` and the sensor noise
+of the observation after ``step`` actions from ``SeedSequence([seed, index, step])``, where
+``index`` is the placement's configuration index. The noise of a step therefore does not depend
+on what was drawn before it, so an action sequence executed from a (seed, configuration) always
+gives the same outcome, whoever executes it (the planner here, or the rescue benchmark's oracle,
+:mod:`toolgrasp_cli.rescue`).
 """
 
 from __future__ import annotations
@@ -37,6 +44,27 @@ class Placement:
     yaw: float
     label: str
     variation: Variation = field(default_factory=Variation)
+    index: int = 0
+    """Configuration index within a run: with the seed, it keys the placement variation and the
+    per-step sensor noise (see the module docstring)."""
+
+
+def step_rng(seed: int, index: int, step: int) -> np.random.Generator:
+    """The generator of the sensor noise of the observation after ``step`` actions: a function of
+    (seed, configuration index, step) alone, not of the draws made before it."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, index, step])))
+
+
+@dataclass
+class StepResult:
+    """What executing one action did: ``status`` ok / unavailable / invalid, and the observation
+    after it (the observation before it when the action was not executed)."""
+
+    status: str
+    reason: str
+    perception: Perception
+    act_s: float = 0.0
+    tool_path: list[list[float]] = field(default_factory=list)
 
 
 def placement_from_grid(cfg: Config, grid: GridConfig, obj: str, index: int) -> Placement:
@@ -146,22 +174,46 @@ class Executor:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _place(self, pl: Placement, seed: int) -> None:
+    def place(self, pl: Placement, seed: int) -> Perception:
+        """Rebuild the world with the placement's object (variation drawn from
+        ``trial_seed(seed, pl.index)``), let it settle and observe it (step 0)."""
         r = self.runner
         r.grid = r.grid.model_copy(update={"variation": pl.variation})
-        spec = TrialSpec(0, "plan", pl.object, 0, 0, "", 0, pl.x, pl.y, pl.yaw)
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(trial_seed(seed, 0))))
+        spec = TrialSpec(pl.index, "plan", pl.object, 0, 0, "", 0, pl.x, pl.y, pl.yaw)
+        rng = np.random.Generator(
+            np.random.PCG64(np.random.SeedSequence(trial_seed(seed, pl.index)))
+        )
         r.place(pl.object, r.draw(spec, rng)).settle()
-        self._rng = rng
+        self._noise_key = (seed, pl.index)
+        return self.observe(0)
 
-    def _observe(self, k: int) -> Perception:
-        noise = self._rng if self.runner.grid.variation.depth_noise else None
+    def observe(self, k: int) -> Perception:
+        """Perceive the object after ``k`` actions, with that step's own noise (module doc)."""
+        seed, index = self._noise_key
+        noise = step_rng(seed, index, k) if self.runner.grid.variation.depth_noise else None
         return self.runner.world.perceive(noise, k)
+
+    def step(self, action: str, per: Perception, k: int) -> StepResult:
+        """Execute ``action`` as step ``k`` (0-based) on the perceived object ``per`` and observe
+        the result: the one definition of a step, shared by :meth:`run` and the rescue oracle."""
+        r = self.runner
+        assert per.state is not None  # only a perceived object is acted on
+        path, reach = plan_tool_path(r.paths, r.arm, action, per.state)
+        poses = [p.as_list() for p in path]
+        if not reach.ok:
+            return StepResult("unavailable", reach.reason, per, tool_path=poses)
+        t0 = time.perf_counter()
+        try:
+            r.world.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
+            r.world.settle()
+        except PhysicsBlowup as e:
+            return StepResult("invalid", str(e), per, time.perf_counter() - t0, poses)
+        act_s = time.perf_counter() - t0
+        return StepResult("ok", "", self.observe(k + 1), act_s, poses)
 
     def plan(self, pl: Placement, *, seed: int = 0) -> tuple[PlanTree, Any]:
         """Place the object, perceive it and expand the plan tree (no action executed)."""
-        self._place(pl, seed)
-        per = self._observe(0)
+        per = self.place(pl, seed)
         if per.state is None:
             raise ConfigError(f"{pl.label}: the object is not seen by the camera ({per.reason})")
         return self.planner.expand(per.state, per.cloud, self.depth), per
@@ -178,8 +230,7 @@ class Executor:
     ) -> Execution:
         """Execute from a placement; every step is also a trial record (for the MCAP log)."""
         ex = Execution(pl.label, metric, replan, seed)
-        self._place(pl, seed)
-        per = self._observe(0)
+        per = self.place(pl, seed)
         plan: list[str] = []
         for k in range(max_steps + 1):
             if per.state is None:
@@ -192,7 +243,8 @@ class Executor:
                 ex.outcome = f"not graspable after {max_steps} steps"
                 return ex
             if replan or not plan:
-                tree = self.planner.expand(per.state, per.cloud, self.depth)
+                # Plan within the steps left: a plan longer than the budget cannot be finished.
+                tree = self.planner.expand(per.state, per.cloud, min(self.depth, max_steps - k))
                 ex.trees.append(tree)
                 best = tree.best(metric)
                 if best is None:
@@ -236,7 +288,6 @@ class Executor:
         r = self.runner
         state = per.state
         assert state is not None  # the loop only acts on a perceived object
-        path, reach = plan_tool_path(r.paths, r.arm, action, state)
         rec = TrialRecord(
             trial_id=f"plan/{ex.label}/{'replan' if ex.replan else 'open'}/s{k}/{action}",
             dataset="plan",
@@ -249,27 +300,24 @@ class Executor:
             status="ok",
             index=k,
             state=state.to_dict(),
-            tool_path=[p.as_list() for p in path],
             config_digest=r.digest,
             cloud=per.cloud,
             graspable=False,
             grasps=step.grasps,
         )
         ex.records.append(rec)
-        if not reach.ok:
-            step.status, step.reason = "unavailable", reach.reason
-            rec.status, rec.available, rec.reason = "unavailable", False, reach.reason
+        res_step = self.step(action, per, k)
+        rec.tool_path = res_step.tool_path
+        if res_step.status == "unavailable":
+            step.status, step.reason = "unavailable", res_step.reason
+            rec.status, rec.available, rec.reason = "unavailable", False, res_step.reason
             return per
-        t0 = time.perf_counter()
-        try:
-            r.world.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
-            r.world.settle()
-        except PhysicsBlowup as e:
-            step.status, step.reason = "invalid", str(e)
-            rec.status, rec.reason = "invalid", str(e)
+        if res_step.status == "invalid":
+            step.status, step.reason = "invalid", res_step.reason
+            rec.status, rec.reason = "invalid", res_step.reason
             return per
-        rec.timings["act"] = time.perf_counter() - t0
-        after = self._observe(k + 1)
+        rec.timings["act"] = res_step.act_s
+        after = res_step.perception
         if after.state is not None:
             res = r.grasps.evaluate(after.cloud)
             step.state_after, step.grasps_after = after.state.to_dict(), res.count
