@@ -158,7 +158,8 @@ def collect(
 
 
 evaluate_app = typer.Typer(
-    help="The paper's analyses: dataset, regression errors, grasp accuracy.", no_args_is_help=True
+    help="The paper's analyses: dataset, regression errors, grasp accuracy, plans; rescue.",
+    no_args_is_help=True,
 )
 app.add_typer(evaluate_app, name="evaluate")
 
@@ -278,6 +279,86 @@ def evaluate_plans(
         )
         + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if todo else "")
         + f"report: {out_dir / 'planning.md'}"
+    )
+
+
+@evaluate_app.command("rescue")
+@_user_errors
+def evaluate_rescue(
+    model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
+    n: Annotated[int, typer.Option("--n", help="Configurations to draw.")] = 50,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the draws, variation, noise.")] = 0,
+    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path(
+        "reports/rescue"
+    ),
+    objects: Annotated[
+        str, typer.Option("--objects", help="Comma-separated objects, cycled (default: all).")
+    ] = "",
+    depth: Annotated[
+        int, typer.Option("--depth", help="Step budget of the oracle, planner and baselines.")
+    ] = 2,
+    workers: Annotated[int, typer.Option("--workers", help="Worker processes (0: all cores).")] = 0,
+    verify: Annotated[
+        bool,
+        typer.Option(
+            "--verify/--no-verify",
+            help="Check the planner's executed sequences against the oracle's outcomes.",
+        ),
+    ] = True,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+    ] = True,
+    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+) -> None:
+    """Rescue benchmark: the planner against a simulation oracle on drawn configurations."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from toolgrasp_cli.analysis.rescue import run_rescue
+    from toolgrasp_cli.config import ConfigError
+
+    if workers < 0:
+        raise ConfigError(f"--workers: must be 0 (all cores) or more, not {workers}")
+    objs = tuple(o.strip() for o in objects.split(",") if o.strip())
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=not progress,
+        transient=False,
+    ) as bar:
+        task = bar.add_task("rescue", total=n if n > 0 else None)
+
+        def on_progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        res = run_rescue(
+            model_path,
+            out_dir,
+            n=n,
+            seed=seed,
+            objects=objs,
+            depth=depth,
+            workers=workers or None,
+            config_dir=config_dir,
+            verify=verify,
+            on_progress=on_progress,
+        )
+    ratio = "n/a" if res["planner_over_oracle"] is None else f"{res['planner_over_oracle']:.0%}"
+    out.print(
+        f"{res['n']} configurations, {res['ungraspable']} ungraspable at the start; rescued: "
+        f"oracle {res['oracle_rescued']}, planner {res['planner_rescued']} ({ratio} of the "
+        f"oracle), open loop {res['planner_open_loop_rescued']}, a8 {res['a8_rescued']}, "
+        f"random {res['random_rescued']}; {res['seconds_per_configuration']:.1f} s a "
+        f"configuration; report: {out_dir / 'rescue.md'}"
     )
 
 

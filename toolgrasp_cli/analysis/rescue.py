@@ -1,0 +1,255 @@
+"""The rescue benchmark's driver and report (``toolgrasp evaluate rescue``): draws the
+configurations, runs them in parallel worker processes (each with its own world and model), and
+writes ``rescue.csv``, ``timings.csv``, ``summary.json``, ``rescue.png`` and ``rescue.md``.
+
+The science (draws, oracle, baselines, one configuration) lives in :mod:`toolgrasp_cli.rescue`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from toolgrasp_cli.config import ConfigError, load_config
+from toolgrasp_cli.rescue import (
+    RESCUE_COLUMNS,
+    ConfigurationResult,
+    RescueConfiguration,
+    draw_configurations,
+    run_chunk,
+)
+
+SUMMARY_KEYS = (
+    "n",
+    "ungraspable",
+    "oracle_rescued",
+    "planner_rescued",
+    "planner_open_loop_rescued",
+    "a8_rescued",
+    "random_rescued",
+    "planner_over_oracle",
+    "seconds_per_configuration",
+    "wall_seconds",
+    "workers",
+    "depth",
+    "seed",
+    "physical_grasps",
+    "sequences_executed",
+    "planner_inconsistent",
+)
+"""The keys of ``summary.json`` (docs/design.md, "Rescue benchmark", says what each means)."""
+
+CATEGORIES = (
+    ("start graspable", "#4c9f70"),
+    ("rescued by the planner", "#3b75af"),
+    ("rescuable only by the oracle", "#f2a541"),
+    ("unrescuable", "#c44e52"),
+)
+
+
+def _chunks(
+    confs: Sequence[RescueConfiguration], n_workers: int
+) -> list[list[RescueConfiguration]]:
+    """Tasks of at most 5 configurations, about three a worker: a task's world and model are
+    built once for its configurations, and a finished task moves the progress bar."""
+    size = max(1, min(5, math.ceil(len(confs) / (3 * n_workers))))
+    return [list(confs[i : i + size]) for i in range(0, len(confs), size)]
+
+
+def run_rescue(
+    model_path: Path,
+    out_dir: Path,
+    *,
+    n: int,
+    seed: int = 0,
+    objects: Sequence[str] = (),
+    depth: int = 2,
+    workers: int | None = None,
+    config_dir: Path = Path("configs"),
+    verify: bool = True,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run the benchmark on ``n`` drawn configurations and write its outputs to ``out_dir``;
+    returns the summary. Everything is checked (config, objects, model) before any simulation."""
+    from joblib import Parallel, delayed, parallel_config
+
+    from toolgrasp_cli.models import load_model
+
+    if not 1 <= depth <= 3:
+        raise ConfigError(f"--depth: must be 1, 2 or 3 (the oracle executes 10^depth), not {depth}")
+    cfg = load_config(config_dir)
+    confs = draw_configurations(cfg, n, seed, objects)
+    model = load_model(model_path)
+    missing = [a for a in cfg.actions.enabled if a not in model.actions_]
+    if missing:
+        raise ConfigError(
+            f"{model_path}: model does not match the world's actions: missing {', '.join(missing)}"
+        )
+    del model  # each worker loads its own
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(confs)))
+    tasks = [
+        delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify)
+        for c in _chunks(confs, n_workers)
+    ]
+    t0 = time.perf_counter()
+    results: list[ConfigurationResult] = []
+    if n_workers == 1:  # in this process: simplest to debug
+        it: Iterable[list[ConfigurationResult]] = (f(*a, **k) for f, a, k in tasks)
+    else:
+        with parallel_config(backend="loky", n_jobs=n_workers):
+            it = Parallel(return_as="generator_unordered")(tasks)
+    for chunk in it:
+        results.extend(chunk)
+        if on_progress:
+            on_progress(len(results), len(confs))
+    wall = time.perf_counter() - t0
+    results.sort(key=lambda r: int(r.diagnostics["index"]))
+    return write_outputs(results, out_dir, wall_s=wall, workers=n_workers, depth=depth, seed=seed)
+
+
+def summarize(
+    df: pd.DataFrame,
+    diag: pd.DataFrame,
+    *,
+    wall_s: float,
+    workers: int,
+    depth: int,
+    seed: int,
+) -> dict[str, Any]:
+    """The summary's numbers; "rescued" counts only configurations that started ungraspable."""
+    todo = df[~df.start_graspable.astype(bool)]
+    oracle = int(todo.oracle_depth.isin([str(d) for d in range(1, depth + 1)]).sum())
+    planner = int(todo.planner_grasped.astype(bool).sum())
+    consistent = diag["planner_consistent"] if "planner_consistent" in diag else None
+    return {
+        "n": len(df),
+        "ungraspable": len(todo),
+        "oracle_rescued": oracle,
+        "planner_rescued": planner,
+        "planner_open_loop_rescued": int(todo.planner_open_loop_grasped.astype(bool).sum()),
+        "a8_rescued": int(todo.a8_grasped.astype(bool).sum()),
+        "random_rescued": round(float(todo.random_grasped.astype(float).sum()), 3),
+        "planner_over_oracle": round(planner / oracle, 3) if oracle else None,
+        "seconds_per_configuration": round(float(diag.seconds.mean()), 3),
+        "wall_seconds": round(wall_s, 1),
+        "workers": workers,
+        "depth": depth,
+        "seed": seed,
+        "physical_grasps": int(diag.get("physical_grasps", pd.Series(dtype=int)).sum()),
+        "sequences_executed": int(diag.get("sequences_executed", pd.Series(dtype=int)).sum()),
+        "planner_inconsistent": (
+            None if consistent is None else int((~consistent.dropna().astype(bool)).sum())
+        ),
+    }
+
+
+def categories(df: pd.DataFrame) -> pd.DataFrame:
+    """Per object, how many configurations fall in each of :data:`CATEGORIES` (a partition:
+    the planner never rescues what the oracle cannot)."""
+    start = df.start_graspable.astype(bool)
+    planner = ~start & df.planner_grasped.astype(bool)
+    oracle_only = ~start & ~planner & ~df.oracle_depth.isin(["none", "0"])
+    cat = pd.Series("unrescuable", index=df.index)
+    cat[start] = "start graspable"
+    cat[planner] = "rescued by the planner"
+    cat[oracle_only] = "rescuable only by the oracle"
+    table = pd.crosstab(df.object, cat).reindex(columns=[c for c, _ in CATEGORIES], fill_value=0)
+    return table.reindex(list(dict.fromkeys(df.object)))
+
+
+def _figure(table: pd.DataFrame, path: Path, summary: dict[str, Any]) -> None:
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    bottom = pd.Series(0, index=table.index)
+    for name, colour in CATEGORIES:
+        ax.bar(table.index, table[name], bottom=bottom, label=name, color=colour)
+        bottom = bottom + table[name]
+    ax.set_ylabel("configurations")
+    ax.set_title(
+        f"Rescue benchmark: {summary['n']} drawn configurations, depth {summary['depth']} "
+        f"(planner {summary['planner_rescued']} of the oracle's {summary['oracle_rescued']})"
+    )
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _md_table(df: pd.DataFrame) -> str:
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, row in df.iterrows():
+        lines.append("| " + " | ".join("" if pd.isna(v) else str(v) for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) -> str:
+    s = summary
+    ratio = "n/a" if s["planner_over_oracle"] is None else f"{s['planner_over_oracle']:.0%}"
+    rows = [
+        ("configurations drawn", s["n"]),
+        ("starting ungraspable (no physical grasp from the start)", s["ungraspable"]),
+        (
+            f"rescuable by the oracle (some sequence of <= {s['depth']} actions)",
+            s["oracle_rescued"],
+        ),
+        ("rescued by the planner, re-planning", s["planner_rescued"]),
+        ("rescued by the planner, open loop", s["planner_open_loop_rescued"]),
+        (f"rescued by always a8 (up to {s['depth']} times)", s["a8_rescued"]),
+        ("rescued by one random available action (mean of 3 seeds)", s["random_rescued"]),
+        ("planner / oracle", ratio),
+        (
+            "planner runs disagreeing with the oracle on their own sequence",
+            s["planner_inconsistent"],
+        ),
+        ("seconds per configuration (one worker)", s["seconds_per_configuration"]),
+        (f"wall time, {s['workers']} workers (s)", s["wall_seconds"]),
+    ]
+    summary_md = "| quantity | value |\n|---|---|\n" + "".join(f"| {k} | {v} |\n" for k, v in rows)
+    depths = df.oracle_depth.value_counts().reindex(["0", "1", "2", "3", "none"]).dropna()
+    depth_md = ", ".join(f"{k}: {int(v)}" for k, v in depths.items())
+    return (
+        "# Rescue benchmark: the planner against a simulation oracle\n\n"
+        "Configurations no grid contains (a scrambled Sobol sequence over each object's free "
+        "footprint in the cell). The oracle executes every sequence of up to "
+        f"{s['depth']} actions in simulation from the same seed and grades it by a physical "
+        "grasp; the planner (u = p g, re-planning and open loop) and the baselines get the "
+        "same step budget and are graded the same way. Rescued counts only configurations "
+        "that started ungraspable.\n\n"
+        + summary_md
+        + f"\nSmallest rescuing depth found by the oracle: {depth_md}.\n\n"
+        "![rescue](rescue.png)\n\n" + _md_table(table.reset_index())
+    )
+
+
+def write_outputs(
+    results: Sequence[ConfigurationResult],
+    out_dir: Path,
+    *,
+    wall_s: float,
+    workers: int,
+    depth: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Write the CSVs, the summary, the figure and the markdown; returns the summary."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    df = pd.DataFrame([r.row for r in results], columns=list(RESCUE_COLUMNS))
+    diag = pd.DataFrame([r.diagnostics for r in results])
+    df.to_csv(out_dir / "rescue.csv", index=False)
+    diag.to_csv(out_dir / "timings.csv", index=False)
+    summary = summarize(df, diag, wall_s=wall_s, workers=workers, depth=depth, seed=seed)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    table = categories(df)
+    _figure(table, out_dir / "rescue.png", summary)
+    (out_dir / "rescue.md").write_text(_markdown(summary, table, df))
+    return summary

@@ -1,0 +1,482 @@
+"""The rescue benchmark (``toolgrasp evaluate rescue``): what the planner achieves on
+configurations no grid contains, against a simulation oracle.
+
+Configurations are drawn by a scrambled Sobol sequence over each object's free footprint in the
+cell (:func:`draw_configurations`). For each one, :class:`SequenceOracle` executes action
+sequences in the simulated world from the configuration's seed and grades them by a physical
+grasp: the smallest rescuing depth is the oracle's answer. The planner (closed loop and open
+loop) and two baselines are run under the same step budget and graded the same way.
+
+Execution is deterministic for a (seed, configuration, action sequence) (see
+:mod:`toolgrasp_cli.execution`), so the oracle may share the physics of a common prefix between
+sequences: it saves the world after each executed step (PyBullet ``saveState``) and restores it
+for the next continuation, which gives bit-for-bit the state that executing the prefix again
+would (``restoreState`` restores contacts and their warm-starting too; tests check it).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import qmc
+
+from toolgrasp_cli.config import Config, ConfigError
+from toolgrasp_cli.execution import Execution, Executor, Placement, placement_at
+from toolgrasp_cli.grasp_check import execute_best_grasp
+from toolgrasp_cli.perception import Perception
+from toolgrasp_cli.world.client import PhysicsBlowup
+
+RANDOM_SEEDS = 3
+"""Seeds of the "one random available action" baseline per configuration."""
+
+_RANDOM_KEY = 1_000_000
+"""Offset of the random baseline's seed words (step indices never reach it)."""
+
+
+# --------------------------------------------------------------------------- configurations
+@dataclass(frozen=True)
+class RescueConfiguration:
+    """One drawn configuration: an object's nominal box-centre pose (m, deg) in the cell."""
+
+    index: int
+    object: str
+    x: float
+    y: float
+    theta_deg: float
+
+    def placement(self, cfg: Config) -> Placement:
+        """The placement (with the default variation), keyed by this configuration's index."""
+        pl = placement_at(cfg, self.object, self.x, self.y, self.theta_deg)
+        return replace(pl, label=f"rescue:{self.index}:{pl.label}", index=self.index)
+
+
+def _inside(cfg: Config, obj: str, x: float, y: float, theta_deg: float) -> bool:
+    try:
+        placement_at(cfg, obj, x, y, theta_deg)
+    except ConfigError:
+        return False
+    return True
+
+
+def _object_draws(cfg: Config, obj: str, count: int, seed: int) -> list[tuple[float, float, float]]:
+    """The first ``count`` valid Sobol draws (x, y, theta_deg) of one object.
+
+    The Sobol points cover the box of centres where some yaw fits (x within the smaller half
+    extent of the walls, likewise y) and yaw in [-90, 90) deg; a point whose footprint leaves the
+    cell at its yaw is skipped and the next one taken. The engine is scrambled from ``seed`` and
+    the object's position in the config, so an object's draws do not depend on which other
+    objects a run has, and a longer run extends a shorter one.
+    """
+    shelf = cfg.world.shelf
+    half_min = min(cfg.objects[obj].size[:2]) / 2
+    x_lo, x_hi = half_min, shelf.cell_depth - half_min
+    y_max = shelf.cell_width / 2 - half_min
+    key = list(cfg.objects).index(obj)
+    m = max(3, math.ceil(math.log2(max(4 * count, 1))))
+    while True:
+        rng = np.random.default_rng(np.random.SeedSequence([seed, key]))
+        pts = qmc.Sobol(d=3, scramble=True, seed=rng).random_base2(m)
+        out = []
+        for u in pts:
+            x = round(x_lo + (x_hi - x_lo) * float(u[0]), 4)
+            y = round(-y_max + 2 * y_max * float(u[1]), 4)
+            th = round(-90.0 + 180.0 * float(u[2]), 2)
+            if _inside(cfg, obj, x, y, th):
+                out.append((x, y, th))
+                if len(out) == count:
+                    return out
+        m += 1  # too few valid points: a longer prefix of the same sequence
+        if m > 20:
+            raise ConfigError(f"{obj}: no valid placement found in the cell")
+
+
+def draw_configurations(
+    cfg: Config, n: int, seed: int, objects: Sequence[str] = ()
+) -> list[RescueConfiguration]:
+    """``n`` configurations, objects cycled in order (all of the config's by default), each
+    object's poses from its own seeded Sobol sequence; every one inside the cell."""
+    if n < 1:
+        raise ConfigError(f"--n: need at least one configuration, got {n}")
+    objs = list(objects) or list(cfg.objects)
+    for o in objs:
+        if o not in cfg.objects:
+            raise ConfigError(f"--objects: unknown object {o!r} (known: {', '.join(cfg.objects)})")
+    counts = {o: len(range(k, n, len(objs))) for k, o in enumerate(objs)}
+    draws = {o: _object_draws(cfg, o, c, seed) for o, c in counts.items() if c}
+    out = []
+    for i in range(n):
+        o = objs[i % len(objs)]
+        x, y, th = draws[o][i // len(objs)]
+        out.append(RescueConfiguration(i, o, x, y, th))
+    return out
+
+
+# --------------------------------------------------------------------------- the oracle
+@dataclass
+class SequenceNode:
+    """The outcome of executing one action sequence from the configuration's start."""
+
+    actions: tuple[str, ...]
+    status: str
+    """ok (executed, object seen), unavailable, invalid (physics), lost (not seen after)."""
+    reason: str
+    perception: Perception
+    grasps: int = 0
+    """g of the observation after the sequence (0 unless ``status`` is ok)."""
+    state_id: int | None = None
+    grasped: bool | None = None
+    """The physical grasp's result; None until attempted (never attempted when ``grasps`` is 0)."""
+    grasp_reason: str = ""
+
+
+@dataclass
+class OracleStats:
+    sequences: int = 0
+    """Action executions simulated (each step of the tree once)."""
+    grasps: int = 0
+    """Physical grasps attempted."""
+    act_s: float = 0.0
+    grasp_s: float = 0.0
+    replays: int = 0
+    """Times the start was rebuilt to execute a prefix again (after the world was reset)."""
+
+
+class SequenceOracle:
+    """Executes and grades action sequences from one (seed, configuration) in an Executor's
+    world; each sequence's outcome is computed once and cached.
+
+    Each executed node's world is saved (``saveState``); a continuation restores its parent's,
+    and a physical grasp is attempted on a restored state, its arm removed afterwards, so one
+    grasp does not disturb the next sequence. Another user of the world (the planner's runs
+    rebuild it) invalidates the saved states: call :meth:`release` first; a node needed again
+    afterwards is rebuilt by executing its prefix again (deterministic, so the same state).
+    """
+
+    def __init__(self, ex: Executor, pl: Placement, seed: int) -> None:
+        self.ex = ex
+        self.pl = pl
+        self.seed = seed
+        self.actions: tuple[str, ...] = tuple(ex.planner.actions)
+        self.nodes: dict[tuple[str, ...], SequenceNode] = {}
+        self.stats = OracleStats()
+        self._live = False
+        self._root()
+
+    # ------------------------------------------------------------------ world states
+    def _root(self) -> SequenceNode:
+        t0 = time.perf_counter()
+        per = self.ex.place(self.pl, self.seed)
+        self.stats.act_s += time.perf_counter() - t0
+        self._live = True
+        root = self.nodes.get(())
+        if root is None:
+            root = self._node((), "ok", "", per)
+            self.nodes[()] = root
+        root.state_id = self.ex.runner.world.c.saveState()
+        return root
+
+    def _node(
+        self, actions: tuple[str, ...], status: str, reason: str, per: Perception
+    ) -> SequenceNode:
+        if status == "ok" and per.state is None:
+            status, reason = "lost", per.reason
+        g = self.ex.runner.grasps.evaluate(per.cloud).count if status == "ok" else 0
+        return SequenceNode(actions, status, reason, per, g)
+
+    def _restore(self, node: SequenceNode) -> None:
+        """Put the world in the state after ``node``'s sequence (rebuilding it if released)."""
+        if not self._live:
+            self.stats.replays += 1
+            self._root()
+        if node.state_id is None:  # released: execute the prefix again, saving as we go
+            if not node.actions:
+                self._root()
+            else:
+                self._restore(self.nodes[node.actions[:-1]])
+                self._execute(node.actions)
+                return
+        c = self.ex.runner.world.c
+        assert node.state_id is not None
+        c.restoreState(node.state_id)
+
+    def _execute(self, actions: tuple[str, ...]) -> SequenceNode:
+        """Execute the last action of ``actions`` from the current world (its parent's state)."""
+        parent = self.nodes[actions[:-1]]
+        k = len(actions) - 1
+        t0 = time.perf_counter()
+        try:
+            res = self.ex.step(actions[-1], parent.perception, k)
+            status, reason, per = res.status, res.reason, res.perception
+        except PhysicsBlowup as e:  # e.g. the object fell off the shelf while settling
+            status, reason, per = "invalid", str(e), parent.perception
+        self.stats.act_s += time.perf_counter() - t0
+        known = self.nodes.get(actions)
+        if known is None:
+            self.stats.sequences += 1
+            known = self._node(actions, status, reason, per)
+            self.nodes[actions] = known
+        if known.status == "ok":
+            known.state_id = self.ex.runner.world.c.saveState()
+        return known
+
+    def release(self) -> None:
+        """Free the saved states (before another user resets the world); outcomes stay cached."""
+        c = self.ex.runner.world.c
+        for n in self.nodes.values():
+            if n.state_id is not None and self._live:
+                c.removeState(n.state_id)
+            n.state_id = None
+        self._live = False
+
+    # ------------------------------------------------------------------ outcomes
+    def node(self, actions: Sequence[str]) -> SequenceNode:
+        """The outcome of executing ``actions`` from the start (cached). A sequence whose prefix
+        was not executed (unavailable, invalid, lost) shares that prefix's failed node."""
+        actions = tuple(actions)
+        known = self.nodes.get(actions)
+        if known is not None:
+            return known
+        parent = self.node(actions[:-1])
+        if parent.status != "ok":
+            return parent
+        self._restore(parent)
+        return self._execute(actions)
+
+    def grasped(self, actions: Sequence[str]) -> bool:
+        """Whether a physical grasp after ``actions`` lifts the object (attempted once, only
+        where ``g > 0``: with no grasp candidate there is nothing to execute)."""
+        n = self.node(actions)
+        if n.actions != tuple(actions) or n.status != "ok" or n.grasps == 0:
+            return False
+        if n.grasped is None:
+            self._restore(n)
+            w = self.ex.runner.world
+            before = {w.c.getBodyUniqueId(i) for i in range(w.c.getNumBodies())}
+            t0 = time.perf_counter()
+            out = execute_best_grasp(w, self.ex.runner.grasps, n.perception.cloud)
+            self.stats.grasp_s += time.perf_counter() - t0
+            self.stats.grasps += 1
+            n.grasped, n.grasp_reason = out.success, out.reason
+            for i in reversed(range(w.c.getNumBodies())):  # the arm the grasp loaded
+                body = w.c.getBodyUniqueId(i)
+                if body not in before:
+                    w.c.removeBody(body)
+        return bool(n.grasped)
+
+    def search(self, max_depth: int) -> tuple[int | None, tuple[str, ...]]:
+        """The smallest depth (0..``max_depth``) at which some action sequence ends in a
+        successful physical grasp, and one such sequence; ``(None, ())`` if none does.
+
+        Early exits: a depth is searched only if the smaller ones rescue nothing, and within a
+        depth the search stops at the first rescue. Within a depth, prefixes are expanded in
+        order of the grasps observed after them (closest to graspable first) and, under each,
+        the continuations with grasps are tried physically in the same order; which rescue is
+        found first depends on that order, not whether one is.
+        """
+        if self.grasped(()):
+            return 0, ()
+        frontier: list[tuple[str, ...]] = [()]
+        for depth in range(1, max_depth + 1):
+            executed: list[SequenceNode] = []
+            for prefix in frontier:
+                children = [self.node((*prefix, a)) for a in self.actions]
+                ok = [c for c in children if c.status == "ok" and c.actions[:-1] == prefix]
+                for c in sorted(ok, key=self._order):
+                    if c.grasps > 0 and self.grasped(c.actions):
+                        return depth, c.actions
+                executed += ok
+            frontier = [c.actions for c in sorted(executed, key=self._order)]
+        return None, ()
+
+    def _order(self, n: SequenceNode) -> tuple[int, tuple[int, ...]]:
+        return -n.grasps, tuple(self.actions.index(a) for a in n.actions)
+
+    def run_fixed(self, plan: Sequence[str]) -> tuple[bool, tuple[str, ...]]:
+        """The executor's loop with a fixed plan: at each step, if the object has a grasp
+        (``g > 0``) grasp it and stop, else execute the plan's next action. Returns whether the
+        grasp lifted the object and the actions executed."""
+        seq: tuple[str, ...] = ()
+        for k in range(len(plan) + 1):
+            n = self.node(seq)
+            if n.actions != seq or n.status != "ok":
+                return False, seq
+            if n.grasps > 0:
+                return self.grasped(seq), seq
+            if k == len(plan):
+                return False, seq
+            seq = (*seq, plan[k])
+        return False, seq  # pragma: no cover - the loop returns
+
+    def available_at_start(self) -> list[str]:
+        """The actions the geometric check allows at the perceived start (executes them)."""
+        return [a for a in self.actions if self.node((a,)).status != "unavailable"]
+
+
+# --------------------------------------------------------------------------- one configuration
+RESCUE_COLUMNS = (
+    "object",
+    "x",
+    "y",
+    "theta_deg",
+    "start_graspable",
+    "oracle_depth",
+    "oracle_plan",
+    "planner_plan",
+    "planner_grasped",
+    "planner_open_loop_grasped",
+    "a8_grasped",
+    "random_grasped",
+)
+"""The columns of ``rescue.csv``, in order (one row per configuration)."""
+
+
+@dataclass
+class ConfigurationResult:
+    """The benchmark's row for one configuration, with its diagnostics and timings."""
+
+    row: dict[str, Any]
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+def _plan_text(actions: Sequence[str]) -> str:
+    return " ".join(actions)
+
+
+def _attempted(run: Execution) -> tuple[str, ...]:
+    """The actions the planner chose and tried, in order (the last may have been unavailable
+    or have failed in the physics: the run then ended)."""
+    return tuple(s.action for s in run.steps)
+
+
+def _consistent(oracle: SequenceOracle, run: Execution) -> bool:
+    """Whether the planner's run ended as the oracle says its executed sequence ends: a step
+    the planner could not execute fails the same way there, a grasp gives the same result, and
+    where the planner stopped short of a grasp the oracle sees no grasp (or no object)."""
+    seq = _attempted(run)
+    n = oracle.node(seq)
+    if run.steps and run.steps[-1].status != "ok":
+        return n.actions == seq and n.status == run.steps[-1].status
+    if n.actions != seq:
+        return False
+    if run.grasp_success is not None:
+        return n.status == "ok" and n.grasps > 0 and oracle.grasped(seq) == run.grasp_success
+    return n.status == "lost" or n.grasps == 0
+
+
+def evaluate_configuration(
+    ex: Executor, conf: RescueConfiguration, seed: int, depth: int, *, verify: bool = True
+) -> ConfigurationResult:
+    """Start graspability, the oracle, the planner (re-plan and open loop) and the baselines for
+    one configuration, all within ``depth`` steps; ``verify``: also check that the planner's
+    executed sequences end as the oracle says they do (may cost a physical grasp)."""
+    t0 = time.perf_counter()
+    pl = conf.placement(ex.cfg)
+    row: dict[str, Any] = {
+        "object": conf.object,
+        "x": conf.x,
+        "y": conf.y,
+        "theta_deg": conf.theta_deg,
+    }
+    diag: dict[str, Any] = {"index": conf.index, "label": pl.label}
+    try:
+        oracle = SequenceOracle(ex, pl, seed)
+    except PhysicsBlowup as e:  # the placed object did not settle: nothing can be executed
+        row |= {"start_graspable": False, "oracle_depth": "none", "oracle_plan": ""}
+        row |= {"planner_plan": "", "planner_grasped": False, "planner_open_loop_grasped": False}
+        row |= {"a8_grasped": False, "random_grasped": 0.0}
+        diag |= {"error": f"settling: {e}", "seconds": round(time.perf_counter() - t0, 3)}
+        return ConfigurationResult({c: row[c] for c in RESCUE_COLUMNS}, diag)
+    start = oracle.grasped(())
+    row["start_graspable"] = start
+    if start:
+        # Every method checks g at step 0 and grasps the same cloud in the same world: success.
+        row |= {
+            "oracle_depth": "0",
+            "oracle_plan": "",
+            "planner_plan": "",
+            "planner_grasped": True,
+            "planner_open_loop_grasped": True,
+            "a8_grasped": True,
+            "random_grasped": 1.0,
+        }
+        t_oracle = time.perf_counter() - t0
+        t_base = t_plan = t_verify = 0.0
+        diag["planner_consistent"] = True
+    else:
+        d, plan = oracle.search(depth)
+        row["oracle_depth"] = "none" if d is None else str(d)
+        row["oracle_plan"] = _plan_text(plan)
+        t1 = time.perf_counter()
+        t_oracle = t1 - t0
+        a8, a8_seq = oracle.run_fixed(["a8"] * depth)
+        row["a8_grasped"] = a8
+        diag["a8_executed"] = _plan_text(a8_seq)
+        avail = oracle.available_at_start()
+        wins = []
+        for r in range(RANDOM_SEEDS):
+            rng = np.random.default_rng([seed, conf.index, _RANDOM_KEY + r])
+            if avail:
+                wins.append(oracle.run_fixed([str(rng.choice(avail))])[0])
+            else:
+                wins.append(False)
+        row["random_grasped"] = round(float(np.mean(wins)), 4)
+        t2 = time.perf_counter()
+        t_base = t2 - t1
+        oracle.release()
+        runs = {}
+        for replan in (True, False):
+            runs[replan] = ex.run(pl, metric="u", replan=replan, max_steps=depth, seed=seed)
+        t3 = time.perf_counter()
+        t_plan = t3 - t2
+        row["planner_plan"] = _plan_text(_attempted(runs[True]))
+        row["planner_grasped"] = bool(runs[True].grasp_success)
+        row["planner_open_loop_grasped"] = bool(runs[False].grasp_success)
+        diag["planner_outcome"] = runs[True].outcome
+        diag["planner_open_loop_plan"] = _plan_text(_attempted(runs[False]))
+        diag["planner_open_loop_outcome"] = runs[False].outcome
+        if verify:
+            diag["planner_consistent"] = all(_consistent(oracle, r) for r in runs.values())
+        t_verify = time.perf_counter() - t3
+    oracle.release()
+    st = oracle.stats
+    diag |= {
+        "sequences_executed": st.sequences,
+        "physical_grasps": st.grasps,
+        "replays": st.replays,
+        "oracle_s": round(t_oracle, 3),
+        "baselines_s": round(t_base, 3),
+        "planner_s": round(t_plan, 3),
+        "verify_s": round(t_verify, 3),
+        "act_s": round(st.act_s, 3),
+        "grasp_s": round(st.grasp_s, 3),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    return ConfigurationResult({c: row[c] for c in RESCUE_COLUMNS}, diag)
+
+
+def run_chunk(
+    config_dir: str | Path,
+    model_path: str | Path,
+    confs: Sequence[RescueConfiguration],
+    seed: int,
+    depth: int,
+    verify: bool = True,
+) -> list[ConfigurationResult]:
+    """A worker's task: its own config, model and world for a chunk of configurations."""
+    from threadpoolctl import threadpool_limits
+
+    from toolgrasp_cli.config import load_config
+    from toolgrasp_cli.models import load_model
+
+    # One BLAS thread per worker: with several processes, more threads only fight.
+    with threadpool_limits(limits=1):
+        cfg = load_config(config_dir)
+        model = load_model(model_path)
+        with Executor(cfg, model, depth=depth) as ex:
+            return [evaluate_configuration(ex, c, seed, depth, verify=verify) for c in confs]
