@@ -319,12 +319,15 @@ def evaluate_rescue(
         TimeRemainingColumn,
     )
 
-    from toolgrasp_cli.analysis.rescue import run_rescue
+    from toolgrasp_cli.analysis.rescue import prepare_rescue, run_rescue
     from toolgrasp_cli.config import ConfigError
 
     if workers < 0:
         raise ConfigError(f"--workers: must be 0 (all cores) or more, not {workers}")
     objs = tuple(o.strip() for o in objects.split(",") if o.strip())
+    confs = prepare_rescue(
+        model_path, n=n, seed=seed, objects=objs, depth=depth, config_dir=config_dir
+    )
     with Progress(
         "[progress.description]{task.description}",
         BarColumn(),
@@ -335,7 +338,7 @@ def evaluate_rescue(
         disable=not progress,
         transient=False,
     ) as bar:
-        task = bar.add_task("rescue", total=n if n > 0 else None)
+        task = bar.add_task("rescue", total=len(confs))
 
         def on_progress(done: int, total: int) -> None:
             bar.update(task, completed=done, total=total)
@@ -343,9 +346,8 @@ def evaluate_rescue(
         res = run_rescue(
             model_path,
             out_dir,
-            n=n,
+            confs,
             seed=seed,
-            objects=objs,
             depth=depth,
             workers=workers or None,
             config_dir=config_dir,

@@ -67,23 +67,17 @@ def _chunks(
     return [list(confs[i : i + size]) for i in range(0, len(confs), size)]
 
 
-def run_rescue(
+def prepare_rescue(
     model_path: Path,
-    out_dir: Path,
     *,
     n: int,
     seed: int = 0,
     objects: Sequence[str] = (),
     depth: int = 2,
-    workers: int | None = None,
     config_dir: Path = Path("configs"),
-    verify: bool = True,
-    on_progress: Callable[[int, int], None] | None = None,
-) -> dict[str, Any]:
-    """Run the benchmark on ``n`` drawn configurations and write its outputs to ``out_dir``;
-    returns the summary. Everything is checked (config, objects, model) before any simulation."""
-    from joblib import Parallel, delayed, parallel_config
-
+) -> list[RescueConfiguration]:
+    """Check everything (config, options, model file and its actions) before any simulation and
+    draw the configurations; raises :class:`ConfigError` (or the model's errors), one line."""
     from toolgrasp_cli.models import load_model
 
     if not 1 <= depth <= 3:
@@ -96,7 +90,26 @@ def run_rescue(
         raise ConfigError(
             f"{model_path}: model does not match the world's actions: missing {', '.join(missing)}"
         )
-    del model  # each worker loads its own
+    return confs
+
+
+def run_rescue(
+    model_path: Path,
+    out_dir: Path,
+    confs: Sequence[RescueConfiguration],
+    *,
+    seed: int = 0,
+    depth: int = 2,
+    workers: int | None = None,
+    config_dir: Path = Path("configs"),
+    verify: bool = True,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run the benchmark on the configurations :func:`prepare_rescue` drew (each worker
+    process builds its own world and loads its own model) and write the outputs to
+    ``out_dir``; returns the summary."""
+    from joblib import Parallel, delayed, parallel_config
+
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(confs)))
     tasks = [
         delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify)

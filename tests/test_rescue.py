@@ -1,0 +1,258 @@
+"""The rescue benchmark: valid, reproducible Sobol draws; deterministic execution of an action
+sequence for a (seed, configuration) whether the oracle shares prefixes or not; the planner never
+rescues what the oracle cannot and its executed sequence ends as the oracle says; the outputs
+have exactly the documented columns and keys with consistent counts; bad options are refused.
+
+The planner's model is a linear model fitted to synthetic trials (tests/synthetic.py): instant,
+and its a8 pulls objects forward as the simulated ones do, so the planner rescues some of them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from toolgrasp_cli.cli import app
+from toolgrasp_cli.config import Config, ConfigError
+from toolgrasp_cli.execution import Executor
+from toolgrasp_cli.models import ActionModel, save_model
+from toolgrasp_cli.rescue import (
+    RescueConfiguration,
+    SequenceOracle,
+    draw_configurations,
+    evaluate_configuration,
+)
+
+from .synthetic import synthetic_trials
+
+ROOT = Path(__file__).resolve().parents[1]
+
+COLUMNS = [
+    "object",
+    "x",
+    "y",
+    "theta_deg",
+    "start_graspable",
+    "oracle_depth",
+    "oracle_plan",
+    "planner_plan",
+    "planner_grasped",
+    "planner_open_loop_grasped",
+    "a8_grasped",
+    "random_grasped",
+]
+"""rescue.csv's columns as docs/design.md documents them."""
+
+SUMMARY = {
+    "n",
+    "ungraspable",
+    "oracle_rescued",
+    "planner_rescued",
+    "planner_open_loop_rescued",
+    "a8_rescued",
+    "random_rescued",
+    "planner_over_oracle",
+    "seconds_per_configuration",
+    "wall_seconds",
+    "workers",
+    "depth",
+    "seed",
+    "physical_grasps",
+    "sequences_executed",
+    "planner_inconsistent",
+}
+"""summary.json's keys as docs/design.md documents them."""
+
+
+@pytest.fixture(scope="module")
+def model() -> ActionModel:
+    return ActionModel("linear", 0).fit(synthetic_trials("d1", seed=0))
+
+
+@pytest.fixture(scope="module")
+def executor(cfg: Config, model: ActionModel) -> Iterator[Executor]:
+    with Executor(cfg, model) as ex:
+        yield ex
+
+
+# --------------------------------------------------------------------------- draws
+def test_draws_are_inside_the_cell_cycled_and_reproducible(cfg: Config) -> None:
+    a = draw_configurations(cfg, 40, seed=3)
+    assert a == draw_configurations(cfg, 40, seed=3)
+    assert a[:15] == draw_configurations(cfg, 15, seed=3)  # a longer run extends a shorter one
+    assert a != draw_configurations(cfg, 40, seed=4)
+    objs = list(cfg.objects)
+    shelf = cfg.world.shelf
+    for c in a:
+        assert c.object == objs[c.index % len(objs)]
+        hx, hy = cfg.objects[c.object].footprint_half(math.radians(c.theta_deg))
+        assert hx <= c.x <= shelf.cell_depth - hx, c
+        assert abs(c.y) + hy <= shelf.cell_width / 2, c
+        assert -90.0 <= c.theta_deg < 90.0
+        c.placement(cfg)  # the placement check agrees (raises otherwise)
+    # The draws spread over the cell rather than repeating one pose.
+    books = [c for c in a if c.object == "book"]
+    assert len({(c.x, c.y, c.theta_deg) for c in books}) == len(books) == 8
+    assert np.ptp([c.theta_deg for c in a]) > 120
+    # An object alone gets the same poses as in a run with every object.
+    alone = draw_configurations(cfg, 8, seed=3, objects=["book"])
+    assert [(c.x, c.y, c.theta_deg) for c in alone] == [(c.x, c.y, c.theta_deg) for c in books]
+
+
+def test_bad_draw_requests_are_refused(cfg: Config) -> None:
+    with pytest.raises(ConfigError, match="unknown object 'toaster'"):
+        draw_configurations(cfg, 3, 0, ["book", "toaster"])
+    with pytest.raises(ConfigError, match="at least one"):
+        draw_configurations(cfg, 0, 0)
+
+
+# --------------------------------------------------------------------------- determinism
+def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg: Config) -> None:
+    """The oracle's node for (a8, b), reached after other branches and a physical grasp (an arm
+    loaded and removed), equals executing a8 then b from a fresh placement step by step."""
+    pl = RescueConfiguration(5, "book", 0.12, 0.0, 0.0).placement(cfg)
+    oracle = SequenceOracle(executor, pl, seed=7)
+    first = oracle.node(("a8",))
+    assert first.status == "ok" and first.grasps > 0, "a8 pulls the front book over the edge"
+    assert oracle.grasped(("a8",)) in (True, False)
+    assert oracle.stats.grasps == 1
+    oracle.node(("a1",))
+    second = next(a for a in oracle.actions if oracle.node(("a8", a)).status == "ok")
+    node = oracle.node(("a8", second))
+    oracle.release()
+
+    per = executor.place(pl, 7)
+    s1 = executor.step("a8", per, 0)
+    s2 = executor.step(second, s1.perception, 1)
+    assert s2.status == "ok" and s2.perception.state is not None
+    assert node.perception.state is not None
+    assert np.array_equal(node.perception.cloud, s2.perception.cloud)
+    assert np.array_equal(node.perception.state.as_array(), s2.perception.state.as_array())
+    # The noise is the seed's: another seed perceives the same sequence differently.
+    other = SequenceOracle(executor, pl, seed=8).node(("a8",))
+    assert not np.array_equal(other.perception.cloud, first.perception.cloud)
+
+
+def test_the_planner_never_beats_the_oracle(executor: Executor, cfg: Config) -> None:
+    """Where the planner grasps, the oracle found a rescue no deeper than the planner's plan
+    and grades the planner's own sequence the same; where the oracle finds none, the planner
+    fails. Candidates in front of the cell, where a pull rescues flat objects."""
+    candidates = [
+        RescueConfiguration(2, "book", 0.1349, 0.0618, 58.13),
+        RescueConfiguration(3, "pencils", 0.1043, 0.0592, 48.51),
+        RescueConfiguration(4, "book", 0.1197, 0.0266, 10.81),
+    ]
+    planner_wins = 0
+    for conf in candidates:
+        pl = conf.placement(cfg)
+        run = executor.run(pl, metric="u", replan=True, max_steps=2, seed=0)
+        seq = tuple(s.action for s in run.steps)
+        oracle = SequenceOracle(executor, pl, seed=0)
+        depth, plan = oracle.search(2)
+        if run.grasp_success:
+            planner_wins += 1
+            assert depth is not None and depth <= len(seq), (conf, seq, depth)
+            assert oracle.grasped(seq)
+        if depth is None:
+            assert not run.grasp_success
+        else:
+            assert oracle.grasped(plan) and len(plan) == depth
+        if run.grasp_success is not None:  # the planner grasped after seq: same result there
+            assert oracle.grasped(seq) == run.grasp_success
+        oracle.release()
+        row = evaluate_configuration(executor, conf, 0, 2, verify=True)
+        assert row.diagnostics["planner_consistent"] is True
+        assert row.row["planner_grasped"] == bool(run.grasp_success)
+        assert row.row["oracle_depth"] == ("none" if depth is None else str(depth))
+        if planner_wins:
+            break
+    assert planner_wins, "no candidate was rescued by the planner: the test checked nothing"
+
+
+# --------------------------------------------------------------------------- the command
+@pytest.fixture(scope="module")
+def model_file(model: ActionModel, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return save_model(model, tmp_path_factory.mktemp("model") / "synthetic.skops")
+
+
+def _run(*args: str):  # type: ignore[no-untyped-def]
+    return CliRunner().invoke(app, ["evaluate", "rescue", *args])
+
+
+def test_outputs_have_the_documented_columns_and_consistent_counts(
+    model_file: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "rescue"
+    res = _run(
+        *("--model", str(model_file), "--n", "3", "--objects", "book", "--seed", "0"),
+        *("--out", str(out), "--workers", "2", "--no-progress"),
+        *("--config-dir", str(ROOT / "configs")),
+    )
+    assert res.exit_code == 0, res.output
+    df = pd.read_csv(out / "rescue.csv", keep_default_na=False, dtype={"oracle_depth": str})
+    assert list(df.columns) == COLUMNS
+    assert len(df) == 3 and set(df.object) == {"book"}
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s) == SUMMARY
+    assert s["n"] == 3 and s["workers"] == 2 and s["depth"] == 2
+    start = df.start_graspable.astype(bool)
+    assert s["ungraspable"] == 3 - int(start.sum())
+    assert set(df.oracle_depth) <= {"0", "1", "2", "none"}
+    assert ((df.oracle_depth == "0") == start).all()
+    todo = df[~start]
+    rescuable = todo.oracle_depth.isin(["1", "2"])
+    assert s["oracle_rescued"] == int(rescuable.sum())
+    for key, col in (
+        ("planner_rescued", "planner_grasped"),
+        ("planner_open_loop_rescued", "planner_open_loop_grasped"),
+        ("a8_rescued", "a8_grasped"),
+    ):
+        assert s[key] == int(todo[col].astype(bool).sum())
+        assert s[key] <= s["oracle_rescued"]
+        assert not (todo[col].astype(bool) & ~rescuable).any()  # nothing the oracle cannot
+    assert s["random_rescued"] == pytest.approx(todo.random_grasped.sum(), abs=1e-3)
+    assert s["random_rescued"] <= s["oracle_rescued"]
+    assert all(v in (0.0, 0.3333, 0.6667, 1.0) for v in df.random_grasped)
+    if s["oracle_rescued"]:
+        assert s["planner_over_oracle"] == pytest.approx(
+            s["planner_rescued"] / s["oracle_rescued"], abs=1e-3
+        )
+    assert s["planner_inconsistent"] == 0
+    assert s["seconds_per_configuration"] > 0
+    # Every oracle plan has its depth's length.
+    for _, r in todo[rescuable].iterrows():
+        assert len(r.oracle_plan.split()) == int(r.oracle_depth)
+    assert (out / "rescue.png").stat().st_size > 1000
+    assert "![rescue](rescue.png)" in (out / "rescue.md").read_text()
+    timings = pd.read_csv(out / "timings.csv")
+    assert len(timings) == 3 and (timings.seconds > 0).all()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--objects", "book,toaster"], "unknown object 'toaster'"),
+        (["--n", "0"], "--n"),
+        (["--depth", "0"], "--depth"),
+        (["--workers", "-1"], "--workers"),
+        (["--model", "MISSING"], "not found"),
+    ],
+)
+def test_bad_options_are_refused_in_one_line(
+    args: list[str], message: str, model_file: Path, tmp_path: Path
+) -> None:
+    model = str(tmp_path / "none.skops") if "MISSING" in args else str(model_file)
+    args = [a for a in args if a not in ("--model", "MISSING")]
+    out = tmp_path / "r"
+    res = _run("--model", model, "--n", "2", "--out", str(out), *args)
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and lines[0].startswith("error:"), res.output
+    assert not out.exists()
