@@ -39,6 +39,7 @@ def write_report(reports: Path) -> Path:
     acc = _load(reports / "accuracy" / "accuracy.json")
     plan = _load(reports / "planning" / "planning.json")
     reg = _load(reports / "errors" / "regression.json")
+    rescue = _load(reports / "rescue" / "summary.json")
     head = [
         "# toolgrasp: reproduction of Elliott, Valente and Cakmak in simulation\n",
         f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `make reproduce` from real simulated "
@@ -103,6 +104,14 @@ def write_report(reports: Path) -> Path:
                 f"| D1 unrescuable configurations recovered by two-step plans | 18 of 18 | "
                 f"{plan['d1_recovered']} of {plan['d1_unrescuable']} |"
             )
+    if rescue:
+        ratio = rescue.get("planner_over_oracle")
+        head.append(
+            f"| drawn configurations off the grids rescued, planner / oracle (not in the paper) | "
+            f"- | {rescue['planner_rescued']} / {rescue['oracle_rescued']} of "
+            f"{rescue['ungraspable']} ungraspable ({'n/a' if ratio is None else f'{ratio:.0%}'}); "
+            f"always a8 {rescue['a8_rescued']}, one random action {rescue['random_rescued']} |"
+        )
     parts = ["\n".join(head) + "\n", DISCUSSION]
     parts.append(
         _section("Dataset characterization (Sec. IV-A, Figs. 5, 6)", "dataset/dataset.md", reports)
@@ -117,6 +126,11 @@ def write_report(reports: Path) -> Path:
     )
     parts.append(
         _section("Planning (Sec. IV-C, Table II, Figs. 12, 13)", "planning/planning.md", reports)
+    )
+    parts.append(
+        _section(
+            "Rescue benchmark: the planner against a simulation oracle", "rescue/rescue.md", reports
+        )
     )
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))

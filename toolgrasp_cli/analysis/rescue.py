@@ -190,9 +190,10 @@ def _figure(table: pd.DataFrame, path: Path, summary: dict[str, Any]) -> None:
     ax.set_ylabel("configurations")
     ax.set_title(
         f"Rescue benchmark: {summary['n']} drawn configurations, depth {summary['depth']} "
-        f"(planner {summary['planner_rescued']} of the oracle's {summary['oracle_rescued']})"
+        f"(planner {summary['planner_rescued']} of the oracle's {summary['oracle_rescued']})",
+        fontsize=10,
     )
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=4, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
