@@ -117,15 +117,15 @@ def run_rescue(
     ]
     t0 = time.perf_counter()
     results: list[ConfigurationResult] = []
-    if n_workers == 1:  # in this process: simplest to debug
-        it: Iterable[list[ConfigurationResult]] = (f(*a, **k) for f, a, k in tasks)
-    else:
-        with parallel_config(backend="loky", n_jobs=n_workers):
+    with parallel_config(backend="loky", n_jobs=n_workers):
+        if n_workers == 1:  # in this process: simplest to debug
+            it: Iterable[list[ConfigurationResult]] = (f(*a, **k) for f, a, k in tasks)
+        else:
             it = Parallel(return_as="generator_unordered")(tasks)
-    for chunk in it:
-        results.extend(chunk)
-        if on_progress:
-            on_progress(len(results), len(confs))
+        for chunk in it:
+            results.extend(chunk)
+            if on_progress:
+                on_progress(len(results), len(confs))
     wall = time.perf_counter() - t0
     results.sort(key=lambda r: int(r.diagnostics["index"]))
     return write_outputs(results, out_dir, wall_s=wall, workers=n_workers, depth=depth, seed=seed)
