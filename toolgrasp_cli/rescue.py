@@ -256,17 +256,25 @@ class SequenceOracle:
             return False
         if n.grasped is None:
             self._restore(n)
-            w = self.ex.runner.world
-            before = {w.c.getBodyUniqueId(i) for i in range(w.c.getNumBodies())}
+            c = self.ex.runner.world.c
+            bodies = {c.getBodyUniqueId(i) for i in range(c.getNumBodies())}
+            constraints = {c.getConstraintUniqueId(i) for i in range(c.getNumConstraints())}
             t0 = time.perf_counter()
-            out = execute_best_grasp(w, self.ex.runner.grasps, n.perception.cloud)
+            out = execute_best_grasp(
+                self.ex.runner.world, self.ex.runner.grasps, n.perception.cloud
+            )
             self.stats.grasp_s += time.perf_counter() - t0
             self.stats.grasps += 1
             n.grasped, n.grasp_reason = out.success, out.reason
-            for i in reversed(range(w.c.getNumBodies())):  # the arm the grasp loaded
-                body = w.c.getBodyUniqueId(i)
-                if body not in before:
-                    w.c.removeBody(body)
+            # Remove what the grasp added (its arm, any constraint), so a saved state applies.
+            for i in reversed(range(c.getNumConstraints())):
+                uid = c.getConstraintUniqueId(i)
+                if uid not in constraints:
+                    c.removeConstraint(uid)
+            for i in reversed(range(c.getNumBodies())):
+                body = c.getBodyUniqueId(i)
+                if body not in bodies:
+                    c.removeBody(body)
         return bool(n.grasped)
 
     def search(self, max_depth: int) -> tuple[int | None, tuple[str, ...]]:
