@@ -104,6 +104,7 @@ def test_draws_are_inside_the_cell_cycled_and_reproducible(cfg: Config) -> None:
     # An object alone gets the same poses as in a run with every object.
     alone = draw_configurations(cfg, 8, seed=3, objects=["book"])
     assert [(c.x, c.y, c.theta_deg) for c in alone] == [(c.x, c.y, c.theta_deg) for c in books]
+    assert draw_configurations(cfg, 8, seed=3, objects=["book", "book"]) == alone
 
 
 def test_bad_draw_requests_are_refused(cfg: Config) -> None:

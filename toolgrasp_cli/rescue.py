@@ -103,7 +103,7 @@ def draw_configurations(
     object's poses from its own seeded Sobol sequence; every one inside the cell."""
     if n < 1:
         raise ConfigError(f"--n: need at least one configuration, got {n}")
-    objs = list(objects) or list(cfg.objects)
+    objs = list(dict.fromkeys(objects)) or list(cfg.objects)  # an object named twice: once
     for o in objs:
         if o not in cfg.objects:
             raise ConfigError(f"--objects: unknown object {o!r} (known: {', '.join(cfg.objects)})")
