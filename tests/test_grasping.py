@@ -21,6 +21,7 @@ from toolgrasp_cli.grasping import (
     _frame,
     _prism_hits,
     _time_of_impact,
+    grasps_at,
     move_cloud,
     moved_state,
 )
@@ -427,3 +428,23 @@ def test_rendered_clouds(cfg: Config, world: object) -> None:
     assert g("crayons", 0.15, 0.0, 0.0) == 0
     assert g("book", 0.20, 0.0, 0.0) == 0
     assert g("book", 0.015, 0.0, 0.0) > 0
+
+
+def test_grasps_at_a_predicted_state_are_those_of_the_object_moved_there(
+    ev: GraspEvaluator,
+) -> None:
+    """g of a predicted state (the planner's, the accuracy analysis'): the book lying at the front
+    of the cell has no grasp; moved 10 cm towards the robot (25 voxels, so the points stay on the
+    voxel grid) it overhangs the edge, and its moved cloud has exactly the grasps of a cloud
+    seen there."""
+    book = (0.13, 0.21, 0.015)
+    here, there = (
+        ObjectState(0.10, 0.0, 0.0, 0.015, 0.21, 0.13),
+        ObjectState(0.0, 0.0, 0.0, 0.015, 0.21, 0.13),
+    )
+    cloud = box_cloud(0.10, 0.0, 0.0, book)
+    assert grasps_at(ev, cloud, here).count == ev.evaluate(cloud, state=here).count == 0
+    moved = grasps_at(ev, cloud, here, there)
+    seen = ev.evaluate(box_cloud(0.0, 0.0, 0.0, book), state=there)
+    assert moved.count == seen.count > 0
+    assert {g.family for g in moved.grasps} == {"edge"}

@@ -1283,6 +1283,27 @@ def moved_state(
     return ObjectState(after.x, after.y, theta, src.h, src.w, src.d)
 
 
+def grasps_at(
+    evaluator: GraspEvaluator,
+    cloud: ArrayLike,
+    before: ObjectState,
+    after: ObjectState | None = None,
+    obstacles: Sequence[ObjectBox] = (),
+) -> GraspResult:
+    """``g`` of a predicted state (paper Sec. III-G): the perceived cloud moved from ``before``
+    to ``after``, evaluated in the box it was moved into.
+
+    The one function the planner, the grasp-prediction analysis and the benchmarks use. The box
+    is :func:`moved_state`, not a re-fit of the moved cloud: a rigid move carries the fitted box
+    exactly, while a re-fit would add the fit's own error (and its axis choice, near 45 degrees)
+    to every node. With ``after`` None (or equal to ``before``) the cloud is evaluated as seen.
+    """
+    if after is None or np.array_equal(after.as_array(), before.as_array()):
+        return evaluator.evaluate(cloud, obstacles, state=before)
+    moved = move_cloud(cloud, before, after)
+    return evaluator.evaluate(moved, obstacles, state=moved_state(before, after))
+
+
 def move_cloud(
     cloud: ArrayLike,
     before: ObjectState,

@@ -138,10 +138,11 @@ class Planner:
 
     def expand(self, state: ObjectState, cloud: NDArray[np.floating], depth: int = 2) -> PlanTree:
         """Breadth-first expansion to ``depth``; children of one depth are predicted in one
-        batched call per action; ``g`` is evaluated on the root cloud moved to each state."""
+        batched call per action; ``g`` is evaluated on the root cloud moved to each state
+        (:func:`~toolgrasp_cli.grasping.grasps_at`)."""
         import time
 
-        from toolgrasp_cli.grasping import move_cloud
+        from toolgrasp_cli.grasping import grasps_at
 
         if depth < 0:
             raise ValueError(f"depth must be >= 0, got {depth}")
@@ -187,12 +188,8 @@ class Planner:
         tg = time.perf_counter()
         root_cloud = np.asarray(cloud, dtype=float)
         for n in tree.nodes:
-            moved = (
-                root_cloud
-                if n.depth == 0
-                else move_cloud(root_cloud, state, ObjectState.from_array(n.state))
-            )
-            res = self.grasps.evaluate(moved)
+            after = None if n.depth == 0 else ObjectState.from_array(n.state)
+            res = grasps_at(self.grasps, root_cloud, state, after)
             n.g, n.grasp_reason = res.count, res.reason
         tree.timings = {
             "availability_s": t_avail,

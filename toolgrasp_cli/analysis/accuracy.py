@@ -38,7 +38,7 @@ def cloud_grasp_predictor(
     evaluator: Any, clouds: dict[str, NDArray[np.float32]]
 ) -> Callable[[pd.DataFrame, NDArray[np.float64]], NDArray[np.bool_]]:
     """The Fig. 10 hook: move each row's before cloud to its predicted state, count grasps."""
-    from toolgrasp_cli.grasping import move_cloud, moved_state
+    from toolgrasp_cli.grasping import grasps_at
 
     def predict(rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
         out = np.zeros(len(rows), dtype=bool)
@@ -48,8 +48,7 @@ def cloud_grasp_predictor(
             if cloud is None or len(cloud) == 0 or not np.all(np.isfinite(s1)):
                 continue
             a, b = ObjectState.from_array(s0), ObjectState.from_array(s1)
-            moved = move_cloud(cloud, a, b)
-            out[i] = evaluator.evaluate(moved, state=moved_state(a, b)).graspable
+            out[i] = grasps_at(evaluator, cloud, a, b).graspable
         return out
 
     return predict
