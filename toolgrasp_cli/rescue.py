@@ -140,7 +140,9 @@ class OracleStats:
     sequences: int = 0
     """Action executions simulated (each step of the tree once)."""
     grasps: int = 0
-    """Physical grasps attempted."""
+    """Physical grasps attempted (only where g > 0)."""
+    grasps_held: int = 0
+    """Of those, grasps that lifted the object: the precision of g > 0 is held / attempted."""
     act_s: float = 0.0
     grasp_s: float = 0.0
     replays: int = 0
@@ -265,6 +267,7 @@ class SequenceOracle:
             )
             self.stats.grasp_s += time.perf_counter() - t0
             self.stats.grasps += 1
+            self.stats.grasps_held += bool(out.success)
             n.grasped, n.grasp_reason = out.success, out.reason
             # Remove what the grasp added (its arm, any constraint), so a saved state applies.
             for i in reversed(range(c.getNumConstraints())):
@@ -456,6 +459,7 @@ def evaluate_configuration(
     diag |= {
         "sequences_executed": st.sequences,
         "physical_grasps": st.grasps,
+        "physical_grasps_held": st.grasps_held,
         "replays": st.replays,
         "oracle_s": round(t_oracle, 3),
         "baselines_s": round(t_base, 3),

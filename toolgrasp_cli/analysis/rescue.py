@@ -45,6 +45,7 @@ SUMMARY_KEYS = (
     "depth",
     "seed",
     "physical_grasps",
+    "grasp_precision",
     "sequences_executed",
     "planner_inconsistent",
 )
@@ -144,6 +145,8 @@ def summarize(
     todo = df[~df.start_graspable.astype(bool)]
     oracle = int(todo.oracle_depth.isin([str(d) for d in range(1, depth + 1)]).sum())
     planner = int(todo.planner_grasped.astype(bool).sum())
+    attempted = int(diag.get("physical_grasps", pd.Series(dtype=int)).sum())
+    held = int(diag.get("physical_grasps_held", pd.Series(dtype=int)).sum())
     consistent = diag["planner_consistent"] if "planner_consistent" in diag else None
     return {
         "n": len(df),
@@ -159,7 +162,8 @@ def summarize(
         "workers": workers,
         "depth": depth,
         "seed": seed,
-        "physical_grasps": int(diag.get("physical_grasps", pd.Series(dtype=int)).sum()),
+        "physical_grasps": attempted,
+        "grasp_precision": round(held / attempted, 3) if attempted else None,
         "sequences_executed": int(diag.get("sequences_executed", pd.Series(dtype=int)).sum()),
         "planner_inconsistent": (
             None if consistent is None else int((~consistent.dropna().astype(bool)).sum())
