@@ -625,8 +625,13 @@ class GraspEvaluator:
                 )
                 if not r.ok or len(r.joints) < 2:
                     continue
+                # The box of a non-prism (the duck on its card) is loose: a pre-grasp whose
+                # fingertips stop short of the cloud may still lie inside it. Then the box
+                # cannot be an obstacle of the transit (its goal would be in collision); the
+                # last, straight segment from the pre-grasp is the approach already checked.
+                box = extra if not self.arm.is_free(r.joints[1], obstacles=extra) else ()
                 path = self.arm.plan_to(
-                    r.joints[1], obstacles=(*result.obstacles, *extra), timeout=timeout, seed=0
+                    r.joints[1], obstacles=(*result.obstacles, *box), timeout=timeout, seed=0
                 )
                 if path is not None:
                     return g, [*path, r.joints[0]]
@@ -795,7 +800,9 @@ class GraspEvaluator:
             # Centre the fingers on the slice they close on.
             ymin = _footprint_min(xs, ys, s - band, s + band, col)
             ymax = -_footprint_min(xs, -ys, s - band, s + band, col)
-            mid = np.where(np.isfinite(ymin), 0.5 * (ymin + ymax), 0.0)
+            mid = np.zeros_like(ymin)  # rays with no point in the band (+-inf) stay centred
+            seen = np.isfinite(ymin) & np.isfinite(ymax)
+            mid[seen] = 0.5 * (ymin[seen] + ymax[seen])
             shift = np.clip(np.round(mid / ql) * ql, o.lateral_lo, o.lateral_hi)
             U, grp = np.unique(shift, return_inverse=True)
             # Rays (with the neighbour rays of the optional neighbour test).
