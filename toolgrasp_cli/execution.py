@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -28,7 +28,11 @@ from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.planning import Metric, Planner, PlanTree
 from toolgrasp_cli.trials import TrialRunner, TrialSpec, trial_seed
-from toolgrasp_cli.world.client import PhysicsBlowup
+from toolgrasp_cli.world.client import PhysicsBlowup, World
+
+FrameHook = Callable[[str, World], None]
+"""Called by :meth:`Executor.run` with ``"start"``, each executed action's id, and ``"grasp"``
+and the world at that moment (e.g. to render the paper's Fig. 13 strips)."""
 
 if TYPE_CHECKING:
     from toolgrasp_cli.models import ActionModel
@@ -227,10 +231,14 @@ class Executor:
         max_steps: int = 3,
         seed: int = 0,
         grasp: bool = True,
+        on_frame: FrameHook | None = None,
     ) -> Execution:
-        """Execute from a placement; every step is also a trial record (for the MCAP log)."""
+        """Execute from a placement; every step is also a trial record (for the MCAP log).
+        ``on_frame``: called after placing, after each executed action and after the grasp."""
         ex = Execution(pl.label, metric, replan, seed)
         per = self.place(pl, seed)
+        if on_frame is not None:
+            on_frame("start", self.runner.world)
         plan: list[str] = []
         for k in range(max_steps + 1):
             if per.state is None:
@@ -267,6 +275,8 @@ class Executor:
             if step.status != "ok":
                 ex.outcome = f"step {k} ({action}): {step.reason}"
                 return ex
+            if on_frame is not None:
+                on_frame(action, self.runner.world)
             if not replan and not plan:
                 final = self.runner.grasps.evaluate(per.cloud) if per.state is not None else None
                 if final is None or not final.graspable:
@@ -277,6 +287,8 @@ class Executor:
         if grasp:
             outcome = execute_best_grasp(self.runner.world, self.runner.grasps, per.cloud)
             ex.grasp_success = outcome.success
+            if on_frame is not None:
+                on_frame("grasp", self.runner.world)
             ex.outcome = "grasped" if outcome.success else f"grasp failed: {outcome.reason}"
         else:
             ex.outcome = "graspable"

@@ -1,0 +1,197 @@
+"""Pictures of the world for the report: the robot holding the tool at a push and at a pull
+(the paper's Figs. 1 and 3, ``reports/world/``) and one image strip per executed D2 plan (its
+Fig. 13: start, after each action, the grasp, a check mark where the grasp held).
+
+Every picture is a render of the real simulated state (:mod:`toolgrasp_cli.world.render`): the
+arm's pose is the arm model's joint solution for the tool pose, never drawn by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from numpy.typing import NDArray
+
+from toolgrasp_cli.actions import ACTIONS
+from toolgrasp_cli.config import Config, GridConfig, Layout
+from toolgrasp_cli.world.client import World
+from toolgrasp_cli.world.render import (
+    OBLIQUE,
+    View,
+    held_tool_at_contact,
+    pose_arm,
+    render_rgb,
+    to_png,
+)
+
+STRIP_VIEW = View(OBLIQUE.eye, OBLIQUE.target, OBLIQUE.fov_deg, 480, 360)
+"""Strip panels: the oblique view at 480 x 360 (a tenth of a second a frame on one core)."""
+
+
+@dataclass
+class StripRecorder:
+    """An ``Executor.run`` frame hook that renders the world at every frame it is called for."""
+
+    view: View = STRIP_VIEW
+    frames: list[tuple[str, NDArray[np.uint8]]] = field(default_factory=list)
+    render_s: float = 0.0
+
+    def __call__(self, label: str, world: World) -> None:
+        t0 = time.perf_counter()
+        self.frames.append((label, render_rgb(world, self.view)))
+        self.render_s += time.perf_counter() - t0
+
+
+@dataclass(frozen=True)
+class StripRow:
+    """One executed plan: its title, frames in order, and whether the grasp held (None: no
+    grasp was executed)."""
+
+    title: str
+    frames: Sequence[tuple[str, NDArray[np.uint8]]]
+    held: bool | None
+
+
+def _mark(ax: Any, ok: bool) -> None:
+    """A check mark (green) or a cross (red) in the panel's top right corner, drawn as lines
+    (no font needs the glyph)."""
+    kw = {"transform": ax.transAxes, "linewidth": 6, "solid_capstyle": "round"}
+    if ok:
+        ax.plot([0.76, 0.83, 0.95], [0.84, 0.75, 0.95], color="#1a9641", **kw)
+    else:
+        ax.plot([0.78, 0.94], [0.78, 0.95], color="#d7191c", **kw)
+        ax.plot([0.78, 0.94], [0.95, 0.78], color="#d7191c", **kw)
+
+
+def write_strip(path: Path, rows: Sequence[StripRow], *, title: str = "") -> Path:
+    """One row of panels per executed plan (start, each action, the grasp), a mark on the last
+    panel of every row that executed a grasp: a check where it held, a cross where it did not."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    n_cols = max(1, max((len(r.frames) for r in rows), default=1))
+    h, w = rows[0].frames[0][1].shape[:2] if rows and rows[0].frames else (360, 480)
+    panel_w = 2.4
+    fig, axes = plt.subplots(
+        len(rows) or 1,
+        n_cols,
+        figsize=(panel_w * n_cols, panel_w * h / w * (len(rows) or 1) + 0.5 + 0.3 * len(rows)),
+        squeeze=False,
+    )
+    for i, row in enumerate(rows):
+        for j in range(n_cols):
+            ax = axes[i][j]
+            ax.set_axis_off()
+            if j >= len(row.frames):
+                continue
+            label, img = row.frames[j]
+            ax.imshow(img)
+            name = label if label in ("start", "grasp") else f"after {label}"
+            ax.set_title(name, fontsize=9)
+            if j == len(row.frames) - 1 and row.held is not None:
+                _mark(ax, row.held)
+        axes[i][0].text(
+            0.0, 1.18, row.title, transform=axes[i][0].transAxes, fontsize=9, ha="left"
+        )
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------- Figs. 1 and 3
+WORLD_SCENES: tuple[tuple[str, float, float, float, tuple[str, ...]], ...] = (
+    ("crayons", 0.10, 0.0, 0.0, ("a1", "a6", "a4")),
+    ("crayons", 0.10, 0.0, 0.0, ("a8",)),
+    ("book", 0.16, 0.0, 0.3, ("a6", "a1", "a7")),
+    ("book", 0.16, 0.0, 0.3, ("a8",)),
+)
+"""Object, box-centre x, y (m), yaw (rad) and the actions to try in order: the first one the
+arm can reach at its first contact is shown (a push, then a pull, per object)."""
+
+
+def _runner(cfg: Config) -> Any:
+    from toolgrasp_cli.trials import TrialRunner
+
+    grid = GridConfig(
+        name="figures",
+        objects=tuple(cfg.objects),
+        layout={"default": Layout(positions=((0.1, 0.0),), orientations_deg=(0.0,))},
+    )
+    return TrialRunner(cfg, grid)
+
+
+def world_figure(cfg: Config, out_dir: Path, *, view: View = OBLIQUE) -> dict[str, Any]:
+    """``world.png`` (2 x 2: a push and a pull on the crayon box and on the book) and one PNG per
+    panel in ``out_dir``; returns what each panel shows (``world.json``). A panel whose actions
+    all lack an arm solution says so instead of showing a pose."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    panels: list[tuple[str, NDArray[np.uint8] | None, str]] = []
+    info: dict[str, Any] = {"view": view.__dict__, "panels": []}
+    with _runner(cfg) as r:
+        for obj, x, y, yaw, actions in WORLD_SCENES:
+            o = cfg.objects[obj]
+            drawn = {"x": x, "y": y, "yaw": yaw, "mass": o.mass, "friction": o.friction}
+            why: list[str] = []
+            for action in actions:
+                w = r.place(obj, drawn)
+                w.settle()
+                per = w.perceive(None, 0)
+                if per.state is None:
+                    why.append(f"{obj} not perceived: {per.reason}")
+                    break
+                held = held_tool_at_contact(w, r.arm, r.paths, action, per.state)
+                if isinstance(held, str):
+                    why.append(held)
+                    continue
+                pose_arm(w, held)
+                t0 = time.perf_counter()
+                img = render_rgb(w, view)
+                dt = time.perf_counter() - t0
+                spec = ACTIONS[action]
+                title = f"{obj}: {action} {spec.name.replace('_', ' ')}"
+                to_png(str(out_dir / f"{obj}_{action}.png"), img)
+                panels.append((title, img, ""))
+                info["panels"].append(
+                    {
+                        "object": obj,
+                        "action": action,
+                        "kind": spec.kind,
+                        "state": per.state.to_dict(),
+                        "tool_pose": held.pose.as_list(),
+                        "joints": list(held.joints),
+                        "render_s": round(dt, 3),
+                        "skipped": why,
+                    }
+                )
+                break
+            else:
+                panels.append((f"{obj}: {', '.join(actions)}", None, "; ".join(why)))
+                info["panels"].append({"object": obj, "actions": list(actions), "skipped": why})
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9.4), squeeze=False)
+    for ax, (title, img, why_s) in zip(axes.flat, panels, strict=False):
+        ax.set_axis_off()
+        ax.set_title(title, fontsize=11)
+        if img is not None:
+            ax.imshow(img)
+        else:
+            ax.text(0.5, 0.5, f"no arm solution:\n{why_s}", ha="center", va="center", wrap=True)
+    fig.suptitle(
+        "The PR2 holding the tool at its first contact with the object (Figs. 1 and 3)",
+        fontsize=12,
+    )
+    fig.tight_layout()
+    fig.savefig(out_dir / "world.png", dpi=100)
+    plt.close(fig)
+    (out_dir / "world.json").write_text(json.dumps(info, indent=1))
+    return info
