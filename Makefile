@@ -31,6 +31,7 @@ reproduce:
 	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out $(R)/errors --seed $(SEED)
 	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out $(R)/accuracy --seed $(SEED)
 	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out $(R)/planning --seed $(SEED)
+	toolgrasp evaluate world --out $(R)/world
 	toolgrasp evaluate rescue --model models/gp-d1.skops --n 50 --out $(R)/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 

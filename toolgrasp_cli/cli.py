@@ -253,6 +253,10 @@ def evaluate_plans(
     execute: Annotated[
         bool, typer.Option("--execute/--no-execute", help="Execute the u-plans (Fig. 13).")
     ] = True,
+    strips: Annotated[
+        bool,
+        typer.Option("--strips/--no-strips", help="Render a picture strip per execution."),
+    ] = True,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
 ) -> None:
@@ -267,7 +271,13 @@ def evaluate_plans(
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
     with Executor(cfg, model) as ex:
         res = run_planning_report(
-            ex, config_dir, out_dir, seed=seed, d1_unrescuable=todo, execute=execute
+            ex,
+            config_dir,
+            out_dir,
+            seed=seed,
+            d1_unrescuable=todo,
+            execute=execute,
+            strips=strips and execute,
         )
     out.print(
         f"D2: {res['d2_without_one_step_plan']} of 10 without a one-step plan; "
@@ -280,6 +290,23 @@ def evaluate_plans(
         + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if todo else "")
         + f"report: {out_dir / 'planning.md'}"
     )
+
+
+@evaluate_app.command("world")
+@_user_errors
+def evaluate_world(
+    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path(
+        "reports/world"
+    ),
+    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+) -> None:
+    """Pictures of the world: the robot holding the tool at a push and a pull (Figs. 1, 3)."""
+    from toolgrasp_cli.analysis.figures import world_figure
+    from toolgrasp_cli.config import load_config
+
+    info = world_figure(load_config(config_dir), out_dir)
+    shown = ", ".join(f"{p['object']} {p['action']}" for p in info["panels"] if "action" in p)
+    out.print(f"world figure ({shown}): {out_dir / 'world.png'}")
 
 
 @evaluate_app.command("rescue")

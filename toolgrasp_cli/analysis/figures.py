@@ -98,9 +98,7 @@ def write_strip(path: Path, rows: Sequence[StripRow], *, title: str = "") -> Pat
             ax.set_title(name, fontsize=9)
             if j == len(row.frames) - 1 and row.held is not None:
                 _mark(ax, row.held)
-        axes[i][0].text(
-            0.0, 1.18, row.title, transform=axes[i][0].transAxes, fontsize=9, ha="left"
-        )
+        axes[i][0].text(0.0, 1.18, row.title, transform=axes[i][0].transAxes, fontsize=9, ha="left")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
@@ -179,11 +177,11 @@ def world_figure(cfg: Config, out_dir: Path, *, view: View = OBLIQUE) -> dict[st
                 panels.append((f"{obj}: {', '.join(actions)}", None, "; ".join(why)))
                 info["panels"].append({"object": obj, "actions": list(actions), "skipped": why})
     fig, axes = plt.subplots(2, 2, figsize=(12, 9.4), squeeze=False)
-    for ax, (title, img, why_s) in zip(axes.flat, panels, strict=False):
+    for ax, (title, shown, why_s) in zip(axes.flat, panels, strict=False):
         ax.set_axis_off()
         ax.set_title(title, fontsize=11)
-        if img is not None:
-            ax.imshow(img)
+        if shown is not None:
+            ax.imshow(shown)
         else:
             ax.text(0.5, 0.5, f"no arm solution:\n{why_s}", ha="center", va="center", wrap=True)
     fig.suptitle(

@@ -9,6 +9,7 @@ chosen plan executed in physics, open-loop and with re-planning, ending with a p
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -144,22 +145,47 @@ def run_planning_report(
     seed: int = 0,
     d1_unrescuable: Sequence[tuple[str, int]] = (),
     execute: bool = True,
+    strips: bool = False,
 ) -> dict[str, Any]:
     """Table II, Fig. 12, Fig. 13 on the D2 configurations, and two-step recovery of the given
-    D1 configurations (object, configuration index). Writes ``planning.md`` and its tables."""
+    D1 configurations (object, configuration index). Writes ``planning.md`` and its tables;
+    ``strips``: also one picture strip per D2 configuration's executions, ``strips/<test>.png``."""
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = executor.cfg
     rows, exec_rows, runs = [], [], []
+    strip_s = 0.0
     for i, pl in enumerate(d2_placements(cfg, config_dir)):
         name = f"t{i + 1}"
         tree, _ = executor.plan(pl, seed=seed)
         tree.to_json(out_dir / f"tree_{name}.json")
         rows.append(_tree_row(name, pl, tree))
         if execute:
+            strip_rows = []
             for replan in (False, True):
-                run = executor.run(pl, metric="u", replan=replan, seed=seed)
+                recorder = None
+                if strips:
+                    from toolgrasp_cli.analysis.figures import StripRecorder
+
+                    recorder = StripRecorder()
+                run = executor.run(pl, metric="u", replan=replan, seed=seed, on_frame=recorder)
                 runs.append(run)
                 exec_rows.append(_exec_row(name, run))
+                if recorder is not None:
+                    strip_s += recorder.render_s
+                    mode = "re-plan" if replan else "open-loop"
+                    strip_rows.append(
+                        (f"{mode}: {run.outcome}", recorder.frames, run.grasp_success)
+                    )
+            if strips:
+                from toolgrasp_cli.analysis.figures import StripRow, write_strip
+
+                t0 = time.perf_counter()
+                write_strip(
+                    out_dir / "strips" / f"{name}.png",
+                    [StripRow(*r) for r in strip_rows],
+                    title=f"{name} ({pl.label})",
+                )
+                strip_s += time.perf_counter() - t0
     trees = pd.DataFrame(rows)
     table2 = trees[["test", "configuration", "g_now", "plan_u", "plan_g", "plan_p"]].copy()
     table2["paper_u"] = [PAPER_TABLE2[t][0] for t in table2.test]
@@ -191,6 +217,8 @@ def run_planning_report(
         for mode in ("open-loop", "re-plan"):
             sub = fig13[fig13["mode"] == mode]
             result[f"success_{mode}"] = int(sub.grasp_success.fillna(False).astype(bool).sum())
+        if strips:
+            result["strips_s"] = round(strip_s, 1)
     if d1_unrescuable:
         grid = load_grid("d1", cfg, config_dir)
         rec = []
@@ -265,6 +293,15 @@ def _report_md(
     ]
     if exec_rows:
         parts.append("\n## Fig. 13: execution of the u-plans\n\n" + _md(pd.DataFrame(exec_rows)))
+        shown = sorted((out / "strips").glob("t*.png"), key=lambda p: int(p.stem[1:]))
+        if shown:
+            parts.append(
+                "\nEach strip: the start, the world after each executed action and the arm at "
+                "the grasp, open-loop above and re-planning below; a check mark where the grasp "
+                "held, a cross where it did not (no mark: no grasp was executed).\n\n"
+                + "\n".join(f"![{p.stem}](strips/{p.name})" for p in shown)
+                + "\n"
+            )
     if d1:
         parts.append(
             "\n## D1 configurations recovered by two-step plans\n\n"

@@ -112,7 +112,14 @@ def write_report(reports: Path) -> Path:
             f"{rescue['ungraspable']} ungraspable ({'n/a' if ratio is None else f'{ratio:.0%}'}); "
             f"always a8 {rescue['a8_rescued']}, one random action {rescue['random_rescued']} |"
         )
-    parts = ["\n".join(head) + "\n", DISCUSSION]
+    parts = ["\n".join(head) + "\n"]
+    if (reports / "world" / "world.png").is_file():
+        parts.append(
+            "## The world\n\nThe PR2 in front of the shelf cell, holding the tool where it first "
+            "touches the object in a push and in a pull (the paper's Figs. 1 and 3; rendered "
+            "from the simulation by `toolgrasp evaluate world`).\n\n![the world](world/world.png)\n"
+        )
+    parts.append(DISCUSSION)
     parts.append(
         _section("Dataset characterization (Sec. IV-A, Figs. 5, 6)", "dataset/dataset.md", reports)
     )

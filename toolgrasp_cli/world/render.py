@@ -80,8 +80,8 @@ def render_rgb(world: World, view: View = OBLIQUE) -> NDArray[np.uint8]:
             if not data:
                 continue
             saved.append((bid, list(data[0][7])))
-            rgba = GROUND_RGBA if name == "ground" else BACK_RGBA if name == "back" else BOARD_RGBA
-            c.changeVisualShape(bid, -1, rgbaColor=list(rgba))
+            shown = GROUND_RGBA if name == "ground" else BACK_RGBA if name == "back" else BOARD_RGBA
+            c.changeVisualShape(bid, -1, rgbaColor=list(shown))
         vm = c.computeViewMatrix(list(view.eye), list(view.target), list(view.up))
         pm = c.computeProjectionMatrixFOV(
             view.fov_deg, view.width / view.height, view.near, view.far
