@@ -73,36 +73,41 @@ def _mark(ax: Any, ok: bool) -> None:
         ax.plot([0.78, 0.94], [0.95, 0.78], color="#d7191c", **kw)
 
 
-def write_strip(path: Path, rows: Sequence[StripRow], *, title: str = "") -> Path:
+def write_strip(
+    path: Path, rows: Sequence[StripRow], *, title: str = "", panel_px: int = 320
+) -> Path:
     """One row of panels per executed plan (start, each action, the grasp), a mark on the last
-    panel of every row that executed a grasp: a check where it held, a cross where it did not."""
+    panel of every row that executed a grasp: a check where it held, a cross where it did not.
+    Laid out in pixels (panels ``panel_px`` wide, the frames' aspect), so rows line up."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    n_cols = max(1, max((len(r.frames) for r in rows), default=1))
-    h, w = rows[0].frames[0][1].shape[:2] if rows and rows[0].frames else (360, 480)
-    panel_w = 2.4
-    fig, axes = plt.subplots(
-        len(rows) or 1,
-        n_cols,
-        figsize=(panel_w * n_cols, panel_w * h / w * (len(rows) or 1) + 0.5 + 0.3 * len(rows)),
-        squeeze=False,
-    )
+    n_cols = max([1, *(len(r.frames) for r in rows)])
+    first = next((r.frames[0][1] for r in rows if r.frames), None)
+    aspect = first.shape[0] / first.shape[1] if first is not None else 0.75
+    pw, ph = panel_px, round(panel_px * aspect)
+    gap, head, row_head, label = 6, 30 if title else 6, 22, 18
+    row_h = row_head + label + ph + gap
+    W = n_cols * pw + (n_cols + 1) * gap
+    H = head + max(1, len(rows)) * row_h
+    dpi = 100
+    fig = plt.figure(figsize=(W / dpi, H / dpi), dpi=dpi)
+    if title:
+        fig.text(0.5, 1 - 8 / H, title, ha="center", va="top", fontsize=11)
     for i, row in enumerate(rows):
-        for j in range(n_cols):
-            ax = axes[i][j]
+        top = head + i * row_h  # pixels from the top
+        fig.text(gap / W, 1 - (top + 3) / H, row.title, ha="left", va="top", fontsize=9)
+        for j, (name, img) in enumerate(row.frames):
+            x0 = gap + j * (pw + gap)
+            y0 = top + row_head + label  # the panel's top edge
+            ax = fig.add_axes((x0 / W, 1 - (y0 + ph) / H, pw / W, ph / H))
+            ax.imshow(img, interpolation="antialiased")
             ax.set_axis_off()
-            if j >= len(row.frames):
-                continue
-            label, img = row.frames[j]
-            ax.imshow(img)
-            name = label if label in ("start", "grasp") else f"after {label}"
-            ax.set_title(name, fontsize=9)
+            shown = name if name in ("start", "grasp") else f"after {name}"
+            fig.text(
+                (x0 + pw / 2) / W, 1 - (y0 - 3) / H, shown, ha="center", va="bottom", fontsize=9
+            )
             if j == len(row.frames) - 1 and row.held is not None:
                 _mark(ax, row.held)
-        axes[i][0].text(0.0, 1.18, row.title, transform=axes[i][0].transAxes, fontsize=9, ha="left")
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
