@@ -146,3 +146,15 @@ def test_executor_calls_the_frame_hook_at_every_step_without_changing_the_run(
     executed = [s.action for s in seen.steps if s.status == "ok"]
     grasp = ["grasp"] if seen.grasp_success is not None else []
     assert labels == ["start", *executed, *grasp]
+
+
+def test_report_shows_the_world_figure_only_when_it_exists(tmp_path: Path) -> None:
+    from toolgrasp_cli.analysis.report import write_report
+
+    text = write_report(tmp_path).read_text()
+    assert "world/world.png" not in text and "## Where and why" in text
+    (tmp_path / "world").mkdir()
+    plt.imsave(tmp_path / "world" / "world.png", np.zeros((4, 4, 3), np.uint8))
+    text = write_report(tmp_path).read_text()
+    assert "![the world](world/world.png)" in text
+    assert text.index("world/world.png") < text.index("## Where and why")
