@@ -26,6 +26,7 @@ from toolgrasp_cli.actions import ACTIONS
 from toolgrasp_cli.config import Config, GridConfig, Layout
 from toolgrasp_cli.world.client import World
 from toolgrasp_cli.world.render import (
+    FRONT_RIGHT,
     OBLIQUE,
     View,
     held_tool_at_contact,
@@ -34,8 +35,9 @@ from toolgrasp_cli.world.render import (
     to_png,
 )
 
-STRIP_VIEW = View(OBLIQUE.eye, OBLIQUE.target, OBLIQUE.fov_deg, 480, 360)
-"""Strip panels: the oblique view at 480 x 360 (a tenth of a second a frame on one core)."""
+STRIP_VIEW = View(FRONT_RIGHT.eye, FRONT_RIGHT.target, FRONT_RIGHT.fov_deg, 480, 360)
+"""Strip panels: from the front right (the D2 objects stand against the left wall, which hides
+them from the left), 480 x 360 (under a tenth of a second a frame on one core)."""
 
 
 @dataclass

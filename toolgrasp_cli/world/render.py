@@ -43,6 +43,10 @@ OBLIQUE = View(eye=(-0.80, 0.85, 0.58), target=(0.14, 0.0, 0.06), fov_deg=30.0)
 """Front-left-above the cell, left of the robot's head (which hides the cell from further right):
 the cell's inside, the object, the tool and the arm reaching in are all in view."""
 
+FRONT_RIGHT = View(eye=(-0.90, -0.45, 0.65), target=(0.15, 0.02, 0.08), fov_deg=30.0)
+"""Front-right-above the cell: sees along the left wall, where the D2 objects stand (the left wall
+hides them from :data:`OBLIQUE`), with the PR2's arm coming in from the left."""
+
 WIDE = View(eye=(-0.95, 0.85, 0.62), target=(0.10, 0.02, 0.02), fov_deg=42.0)
 """The same side, further out: the bookcase and the robot's torso and head as well."""
 
