@@ -158,3 +158,26 @@ def test_report_shows_the_world_figure_only_when_it_exists(tmp_path: Path) -> No
     text = write_report(tmp_path).read_text()
     assert "![the world](world/world.png)" in text
     assert text.index("world/world.png") < text.index("## Where and why")
+
+
+def test_planning_report_links_this_runs_strips_in_test_order(tmp_path: Path) -> None:
+    import pandas as pd
+
+    from toolgrasp_cli.analysis.planning import _report_md
+
+    (tmp_path / "strips").mkdir()
+    for name in ("t10", "t2", "t1"):
+        plt.imsave(tmp_path / "strips" / f"{name}.png", np.zeros((4, 4, 3), np.uint8))
+    result = {
+        "d2_without_one_step_plan": 1,
+        "d2_two_step_plans_with_grasp": [3, 5],
+        "success_open-loop": 1,
+        "success_re-plan": 2,
+    }
+    table = pd.DataFrame({"test": ["t1"], "plan_u": ["a8"]})
+    rows = [{"test": "t1", "mode": "open-loop", "grasp_success": True}]
+    text = _report_md(result, table, table, rows, (), tmp_path)
+    assert "strips/" not in text  # strips left by another run are not this run's
+    text = _report_md({**result, "strips_s": 1.0}, table, table, rows, (), tmp_path)
+    links = [ln for ln in text.splitlines() if ln.startswith("![t")]
+    assert links == [f"![{t}](strips/{t}.png)" for t in ("t1", "t2", "t10")]

@@ -293,7 +293,9 @@ def _report_md(
     ]
     if exec_rows:
         parts.append("\n## Fig. 13: execution of the u-plans\n\n" + _md(pd.DataFrame(exec_rows)))
-        shown = sorted((out / "strips").glob("t*.png"), key=lambda p: int(p.stem[1:]))
+        # Only this run's strips: a directory left by an earlier run may not match its tables.
+        strips = (out / "strips").glob("t*.png") if "strips_s" in result else ()
+        shown = sorted(strips, key=lambda p: int(p.stem[1:]))
         if shown:
             parts.append(
                 "\nEach strip: the start, the world after each executed action and the arm at "
