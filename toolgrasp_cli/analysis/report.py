@@ -164,7 +164,7 @@ DISCUSSION = """
 - **Grasps.** Candidates follow the PR2 cluster grasp planner (front, side, overhead, and edge
   grasps on what overhangs the front edge). A standing box whose wide face (12-14 cm) faces the
   robot fits no parallel-jaw grasp in the cell: crayons and cat food at 0 degrees are never
-  graspable, and our rotating actions (a2-a5) turn them by 10-30 degrees, short of the 45 needed.
+  graspable, and our rotating actions (a2-a5) turn them by 15-30 degrees, short of the 45 needed.
 - **The tool is pitched** 30 deg tip-down for pushes and 10 deg for pulls so that the arm reaches
   into the cell over the floor board's front edge; pushes on flat objects touch them only near
   the tip.
