@@ -118,7 +118,7 @@ def test_bad_draw_requests_are_refused(cfg: Config) -> None:
 # --------------------------------------------------------------------------- determinism
 def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg: Config) -> None:
     """The oracle's node for (a8, b), reached after other branches and a physical grasp (an arm
-    loaded and removed), equals executing a8 then b from a fresh placement step by step."""
+    loaded into the world), equals executing a8 then b from a fresh placement step by step."""
     pl = RescueConfiguration(5, "book", 0.12, 0.0, 0.0).placement(cfg)
     oracle = SequenceOracle(executor, pl, seed=7)
     first = oracle.node(("a8",))
@@ -128,7 +128,6 @@ def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg
     oracle.node(("a1",))
     second = next(a for a in oracle.actions if oracle.node(("a8", a)).status == "ok")
     node = oracle.node(("a8", second))
-    oracle.release()
 
     per = executor.place(pl, 7)
     s1 = executor.step("a8", per, 0)
@@ -140,6 +139,24 @@ def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg
     # The noise is the seed's: another seed perceives the same sequence differently.
     other = SequenceOracle(executor, pl, seed=8).node(("a8",))
     assert not np.array_equal(other.perception.cloud, first.perception.cloud)
+
+
+def test_an_outcome_does_not_depend_on_what_the_world_ran_before(
+    executor: Executor, cfg: Config
+) -> None:
+    """The cat-food pouch (a compound shape) pushed by a5: the same observation whether a5 is the
+    oracle's first execution or comes after a1 (Bullet's restoreState does not restore the
+    contact caches of compound shapes: with saved states the yaw after a5 differed by 2.5 deg
+    and g went from 0 to 39 here; the world is now rebuilt around the object before each step)."""
+    pl = RescueConfiguration(43, "cat_food", 0.1089, 0.0528, -29.04).placement(cfg)
+    fresh = SequenceOracle(executor, pl, seed=0).node(("a5",))
+    oracle = SequenceOracle(executor, pl, seed=0)
+    assert oracle.node(("a1",)).status == "ok"
+    after = oracle.node(("a5",))
+    assert fresh.status == after.status == "ok"
+    assert fresh.perception.state is not None and after.perception.state is not None
+    assert np.array_equal(fresh.perception.state.as_array(), after.perception.state.as_array())
+    assert fresh.grasps == after.grasps
 
 
 def test_the_planner_never_beats_the_oracle(executor: Executor, cfg: Config) -> None:
@@ -168,7 +185,6 @@ def test_the_planner_never_beats_the_oracle(executor: Executor, cfg: Config) -> 
             assert oracle.grasped(plan) and len(plan) == depth
         if run.grasp_success is not None:  # the planner grasped after seq: same result there
             assert oracle.grasped(seq) == run.grasp_success
-        oracle.release()
         row = evaluate_configuration(executor, conf, 0, 2, verify=True)
         assert row.diagnostics["planner_consistent"] is True
         assert row.row["planner_grasped"] == bool(run.grasp_success)

@@ -207,6 +207,7 @@ class Executor:
         if not reach.ok:
             return StepResult("unavailable", reach.reason, per, tool_path=poses)
         t0 = time.perf_counter()
+        r.world.rebuild_at_rest()  # the step is a function of the object's pose alone
         try:
             r.world.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
             r.world.settle()

@@ -41,6 +41,7 @@ def execute_best_grasp(
     grasp, path = planned
     if not path:
         return GraspOutcome(False, "no arm model to plan with")
+    world.rebuild_at_rest()  # a function of the object's pose, however the world got here
     z0 = float(world.object_pose()[0][2])
     arm = PhysicalArm(world.c, world.cfg.world)
     arm.set_joints(path[0], opening=world.cfg.world.robot.gripper_max_opening)

@@ -30,7 +30,7 @@ from toolgrasp_cli.config import Config, ConfigError
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_at
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
-from toolgrasp_cli.world.client import PhysicsBlowup
+from toolgrasp_cli.world.client import ObjectSnapshot, PhysicsBlowup
 
 RANDOM_SEEDS = 3
 """Seeds of the "one random available action" baseline per configuration."""
@@ -129,7 +129,8 @@ class SequenceNode:
     perception: Perception
     grasps: int = 0
     """g of the observation after the sequence (0 unless ``status`` is ok)."""
-    state_id: int | None = None
+    snapshot: ObjectSnapshot | None = None
+    """The object at rest after the sequence (None unless ``status`` is ok)."""
     grasped: bool | None = None
     """The physical grasp's result; None until attempted (never attempted when ``grasps`` is 0)."""
     grasp_reason: str = ""
@@ -145,19 +146,17 @@ class OracleStats:
     """Of those, grasps that lifted the object: the precision of g > 0 is held / attempted."""
     act_s: float = 0.0
     grasp_s: float = 0.0
-    replays: int = 0
-    """Times the start was rebuilt to execute a prefix again (after the world was reset)."""
 
 
 class SequenceOracle:
     """Executes and grades action sequences from one (seed, configuration) in an Executor's
     world; each sequence's outcome is computed once and cached.
 
-    Each executed node's world is saved (``saveState``); a continuation restores its parent's,
-    and a physical grasp is attempted on a restored state, its arm removed afterwards, so one
-    grasp does not disturb the next sequence. Another user of the world (the planner's runs
-    rebuild it) invalidates the saved states: call :meth:`release` first; a node needed again
-    afterwards is rebuilt by executing its prefix again (deterministic, so the same state).
+    Each executed node keeps the object's snapshot (``World.snapshot``: the object at rest);
+    a continuation, and a physical grasp, start from the world rebuilt around the parent's
+    snapshot (``World.restore``), as the executor's own steps do, so an outcome is a function
+    of the sequence, not of what the world ran before. Another user of the world (the planner's
+    runs) changes nothing the oracle needs.
     """
 
     def __init__(self, ex: Executor, pl: Placement, seed: int) -> None:
@@ -167,7 +166,6 @@ class SequenceOracle:
         self.actions: tuple[str, ...] = tuple(ex.planner.actions)
         self.nodes: dict[tuple[str, ...], SequenceNode] = {}
         self.stats = OracleStats()
-        self._live = False
         self._root()
 
     # ------------------------------------------------------------------ world states
@@ -175,12 +173,9 @@ class SequenceOracle:
         t0 = time.perf_counter()
         per = self.ex.place(self.pl, self.seed)
         self.stats.act_s += time.perf_counter() - t0
-        self._live = True
-        root = self.nodes.get(())
-        if root is None:
-            root = self._node((), "ok", "", per)
-            self.nodes[()] = root
-        root.state_id = self.ex.runner.world.c.saveState()
+        root = self._node((), "ok", "", per)
+        root.snapshot = self.ex.runner.world.snapshot()
+        self.nodes[()] = root
         return root
 
     def _node(
@@ -192,20 +187,9 @@ class SequenceOracle:
         return SequenceNode(actions, status, reason, per, g)
 
     def _restore(self, node: SequenceNode) -> None:
-        """Put the world in the state after ``node``'s sequence (rebuilding it if released)."""
-        if not self._live:
-            self.stats.replays += 1
-            self._root()
-        if node.state_id is None:  # released: execute the prefix again, saving as we go
-            if not node.actions:
-                self._root()
-            else:
-                self._restore(self.nodes[node.actions[:-1]])
-                self._execute(node.actions)
-                return
-        c = self.ex.runner.world.c
-        assert node.state_id is not None
-        c.restoreState(node.state_id)
+        """Rebuild the world around the object as it was after ``node``'s sequence."""
+        assert node.snapshot is not None, "only an executed, ok node has a world to go back to"
+        self.ex.runner.world.restore(node.snapshot)
 
     def _execute(self, actions: tuple[str, ...]) -> SequenceNode:
         """Execute the last action of ``actions`` from the current world (its parent's state)."""
@@ -224,17 +208,8 @@ class SequenceOracle:
             known = self._node(actions, status, reason, per)
             self.nodes[actions] = known
         if known.status == "ok":
-            known.state_id = self.ex.runner.world.c.saveState()
+            known.snapshot = self.ex.runner.world.snapshot()
         return known
-
-    def release(self) -> None:
-        """Free the saved states (before another user resets the world); outcomes stay cached."""
-        c = self.ex.runner.world.c
-        for n in self.nodes.values():
-            if n.state_id is not None and self._live:
-                c.removeState(n.state_id)
-            n.state_id = None
-        self._live = False
 
     # ------------------------------------------------------------------ outcomes
     def node(self, actions: Sequence[str]) -> SequenceNode:
@@ -258,9 +233,6 @@ class SequenceOracle:
             return False
         if n.grasped is None:
             self._restore(n)
-            c = self.ex.runner.world.c
-            bodies = {c.getBodyUniqueId(i) for i in range(c.getNumBodies())}
-            constraints = {c.getConstraintUniqueId(i) for i in range(c.getNumConstraints())}
             t0 = time.perf_counter()
             out = execute_best_grasp(
                 self.ex.runner.world, self.ex.runner.grasps, n.perception.cloud
@@ -269,15 +241,6 @@ class SequenceOracle:
             self.stats.grasps += 1
             self.stats.grasps_held += bool(out.success)
             n.grasped, n.grasp_reason = out.success, out.reason
-            # Remove what the grasp added (its arm, any constraint), so a saved state applies.
-            for i in reversed(range(c.getNumConstraints())):
-                uid = c.getConstraintUniqueId(i)
-                if uid not in constraints:
-                    c.removeConstraint(uid)
-            for i in reversed(range(c.getNumBodies())):
-                body = c.getBodyUniqueId(i)
-                if body not in bodies:
-                    c.removeBody(body)
         return bool(n.grasped)
 
     def search(self, max_depth: int) -> tuple[int | None, tuple[str, ...]]:
@@ -439,7 +402,6 @@ def evaluate_configuration(
         row["random_grasped"] = round(float(np.mean(wins)), 4)
         t2 = time.perf_counter()
         t_base = t2 - t1
-        oracle.release()
         runs = {}
         for replan in (True, False):
             runs[replan] = ex.run(pl, metric="u", replan=replan, max_steps=depth, seed=seed)
@@ -454,13 +416,11 @@ def evaluate_configuration(
         if verify:
             diag["planner_consistent"] = all(_consistent(oracle, r) for r in runs.values())
         t_verify = time.perf_counter() - t3
-    oracle.release()
     st = oracle.stats
     diag |= {
         "sequences_executed": st.sequences,
         "physical_grasps": st.grasps,
         "physical_grasps_held": st.grasps_held,
-        "replays": st.replays,
         "oracle_s": round(t_oracle, 3),
         "baselines_s": round(t_base, 3),
         "planner_s": round(t_plan, 3),

@@ -26,6 +26,18 @@ from toolgrasp_cli.world.shelf import shelf_boxes
 from toolgrasp_cli.world.tool import PARK, Gantry, tool_pose
 
 
+@dataclass(frozen=True)
+class ObjectSnapshot:
+    """The object of a world at rest: name, drawn mass (kg) and friction, pose (position in m,
+    quaternion x, y, z, w)."""
+
+    name: str
+    mass: float
+    friction: float
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
 class PhysicsBlowup(RuntimeError):
     """The simulation left the physical regime (NaN, runaway speed, deep penetration)."""
 
@@ -64,6 +76,8 @@ class World:
         self._visual_links: tuple[tuple[int, ...], list[tuple[int, int]]] | None = None
         self.monitor = Monitor()
         self.sim_time = 0.0
+        self._rest: tuple[ObjectSnapshot, int] | None = None
+        """The snapshot the world was last rebuilt from, and its number of bodies."""
         self.roi = cell_roi(self.camera, cfg.world.shelf)
         self._roi_proj = _gl(_window_projection(self.camera, self.roi))
         self._clip = self.camera.proj @ self.camera.view  # shelf frame -> clip coordinates
@@ -149,6 +163,7 @@ class World:
         self._visual_links = None  # ids restart after resetSimulation
         self.monitor = Monitor()
         self.sim_time = 0.0
+        self._rest = None
 
     def add_object(
         self, name: str, x: float, y: float, yaw: float, *, mass: float, friction: float
@@ -158,11 +173,62 @@ class World:
         self._visual_links = None
         return self.obj
 
+    def snapshot(self) -> ObjectSnapshot:
+        """The object as it is now: what :meth:`restore` needs to rebuild this world."""
+        assert self.obj is not None
+        pos, quat = self.c.getBasePositionAndOrientation(self.obj.body)
+        o = self.obj
+        return ObjectSnapshot(o.name, o.mass, o.friction, tuple(pos), tuple(quat))
+
+    def restore(self, snap: ObjectSnapshot) -> None:
+        """Rebuild the world (shelf, parked tool) with the object of ``snap`` at rest where it was.
+
+        What follows is a function of the snapshot alone, not of the world's history. Bullet's
+        ``restoreState`` does not bring back the contact caches of compound shapes (all our
+        objects are; bullet3 issue 4387), so an action after a restore differed, now and then,
+        from the same action in a world that got there directly. The executor rebuilds before
+        every action and grasp (:meth:`rebuild_at_rest`) and the rescue oracle restores
+        snapshots, so a sequence has one outcome however it was reached.
+        """
+        t = self.sim_time
+        self.reset()
+        self.add_object(
+            snap.name,
+            snap.position[0],
+            snap.position[1],
+            0.0,
+            mass=snap.mass,
+            friction=snap.friction,
+        )
+        assert self.obj is not None
+        self.c.resetBasePositionAndOrientation(self.obj.body, snap.position, snap.orientation)
+        self.sim_time = t
+        self._rest = (self.snapshot(), self.c.getNumBodies())
+
+    def rebuild_at_rest(self) -> None:
+        """:meth:`restore` the world's own :meth:`snapshot` (the object at rest where it is);
+        nothing to do when it is still the world last rebuilt (not stepped since, the object
+        where it was put, no body added): a snapshot read back from Bullet can differ from the one restored in the
+        last bits of the quaternion, and a second rebuild would then move the object by that."""
+        now = self.snapshot()
+        if self._rest is not None:
+            rest, n_bodies = self._rest
+            same = (
+                now.name == rest.name
+                and self.c.getNumBodies() == n_bodies
+                and np.allclose(now.position, rest.position, rtol=0.0, atol=1e-12)
+                and np.allclose(now.orientation, rest.orientation, rtol=0.0, atol=1e-12)
+            )
+            if same:
+                return
+        self.restore(now)
+
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1, *, check_every: int = 4) -> None:
         """Advance ``n`` steps, watching the object for a physics blow-up every ``check_every``
         steps and at the last (``check_every=0``: never)."""
         dt = self.cfg.world.sim.timestep
+        self._rest = None  # stepped: no longer the world as rebuilt (contacts are warm now)
         for i in range(n):
             self.c.stepSimulation()
             self.sim_time += dt
