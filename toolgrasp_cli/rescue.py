@@ -9,9 +9,9 @@ loop) and two baselines are run under the same step budget and graded the same w
 
 Execution is deterministic for a (seed, configuration, action sequence) (see
 :mod:`toolgrasp_cli.execution`), so the oracle may share the physics of a common prefix between
-sequences: it saves the world after each executed step (PyBullet ``saveState``) and restores it
-for the next continuation, which gives bit-for-bit the state that executing the prefix again
-would (``restoreState`` restores contacts and their warm-starting too; tests check it).
+sequences: it keeps the object's snapshot after each executed step and rebuilds the world
+around it for the next continuation (``World.restore``), as the executor rebuilds it before each
+of its own steps, so a prefix shared or executed again gives the same state (tests check it).
 """
 
 from __future__ import annotations
