@@ -141,7 +141,13 @@ def collect(
         raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
     cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
     out = Path(out)
-    done = completed_ids(out)
+    done = completed_ids(out)  # refuses a file that is not a toolgrasp dataset
+    other_grids = sorted({t.split("/", 1)[0] for t in done} - {grid.name})
+    if other_grids:
+        raise ConfigError(
+            f"{out}: holds trials of grid {', '.join(other_grids)}, not {grid.name}; "
+            "use another --out"
+        )
     if done:
         meta = read_metadata(out)
         old = meta.get("config_digest")

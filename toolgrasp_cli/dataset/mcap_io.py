@@ -291,6 +291,8 @@ class _Scan:
     metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
     issues: list[str] = field(default_factory=list)
     is_mcap: bool = True
+    library: str | None = None
+    """The writer named in the MCAP header (``None`` when the header was not read)."""
 
     def problem(self) -> str | None:
         if not self.issues:
@@ -414,6 +416,7 @@ def _walk(data: mmap.mmap, scan: _Scan, keep: frozenset[str]) -> None:
         for rec in batch:
             if isinstance(rec, Header):
                 ours = rec.library.startswith("toolgrasp")
+                scan.library = rec.library
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec.topic
             elif isinstance(rec, Metadata):
@@ -465,6 +468,11 @@ def _collect(path: str | Path, keep: frozenset[str]) -> _Collection:
         main = _scan_file(path, keep)
         if not main.is_mcap:
             raise DatasetError(f"{path}: not an MCAP file ({main.issues[0]})")
+        if main.library is not None and not main.library.startswith("toolgrasp"):
+            raise DatasetError(
+                f"{path}: not a toolgrasp dataset (an MCAP file written by "
+                f"{main.library or 'an unnamed writer'!r}); it is left as it is"
+            )
         scans.append(main)
     scans += [_scan_file(p, keep) for p in shards]
     problems: list[str] = []
