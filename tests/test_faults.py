@@ -82,3 +82,33 @@ def test_dataset_of_another_grid_as_out_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="grid d2"):
         collect("d1", out, actions=["a1"], **KW)
     assert out.read_bytes() == before and not parts_dir(out).exists()
+
+
+# ------------------------------------------------------------------ 2. lock on --out
+def test_second_collection_on_the_same_out_is_refused_and_a_killed_lock_is_not_stale(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "c.mcap"
+    cmd = _cli_cmd(
+        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
+        "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
+    )  # fmt: skip
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and len(completed_ids(out)) < 2:
+            time.sleep(0.05)
+        t0 = time.perf_counter()
+        with pytest.raises(DatasetError, match=f"pid {proc.pid}"):
+            collect("d2", out, actions=["a1"], **KW)
+        assert time.perf_counter() - t0 < 3.0
+        assert proc.poll() is None, "the first collection should still be running"
+    finally:
+        proc.kill()
+        proc.wait()
+    stored = completed_ids(out)
+    assert stored  # kept by the killed run
+    res = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["crayons", "book"])
+    assert res.skipped == len(stored) and res.total_in_file == 40
+    assert load_trials(out).trial_id.is_unique
+    assert not Path(f"{out}.lock").exists() and not parts_dir(out).exists()

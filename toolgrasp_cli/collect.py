@@ -27,7 +27,13 @@ from toolgrasp_cli.config import (
     load_grid,
     resolve_grid_path,
 )
-from toolgrasp_cli.dataset.mcap_io import DatasetWriter, completed_ids, finalize, read_metadata
+from toolgrasp_cli.dataset.mcap_io import (
+    DatasetWriter,
+    collection_lock,
+    completed_ids,
+    finalize,
+    read_metadata,
+)
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.provenance import code_digest
 from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
@@ -141,83 +147,84 @@ def collect(
         raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
     cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
     out = Path(out)
-    done = completed_ids(out)  # refuses a file that is not a toolgrasp dataset
-    other_grids = sorted({t.split("/", 1)[0] for t in done} - {grid.name})
-    if other_grids:
-        raise ConfigError(
-            f"{out}: holds trials of grid {', '.join(other_grids)}, not {grid.name}; "
-            "use another --out"
-        )
-    if done:
-        meta = read_metadata(out)
-        old = meta.get("config_digest")
-        if old and old != cfg.digest():
+    with collection_lock(out):  # a second run on the same --out is refused
+        done = completed_ids(out)  # refuses a file that is not a toolgrasp dataset
+        other_grids = sorted({t.split("/", 1)[0] for t in done} - {grid.name})
+        if other_grids:
             raise ConfigError(
-                f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
-                "use another --out to keep both"
+                f"{out}: holds trials of grid {', '.join(other_grids)}, not {grid.name}; "
+                "use another --out"
             )
-        old_code = meta.get("code_digest")
-        if old_code and old_code != code_digest():
-            warnings.warn(
-                f"{out}: was collected by other code (digest {old_code}, this is "
-                f"{code_digest()}); the trials resumed now mix both (another --out keeps "
-                "them apart)",
-                stacklevel=2,
-            )
-        labelled = meta.get("grasp_labels", "true") == "true"
-        if labelled != grasp_labels:
-            raise ConfigError(
-                f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
-                "resume the same way or use another --out"
-            )
-        if meta.get("seed") not in (None, str(seed)):
-            raise ConfigError(
-                f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
-                "or use another --out"
-            )
-    todo = [s for s in specs if s.trial_id not in done]
-    n_workers = workers or os.cpu_count() or 1
-    size = chunk_size or default_chunk_size(len(todo), n_workers)
-    counts: dict[str, int] = {}
-    ran = 0
-    if todo:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        meta = config_metadata(cfg, seed, grid_path)
-        meta["grasp_labels"] = "true" if grasp_labels else "false"
-        background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
-        tasks = [
-            delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels, background)
-            for c in chunks(todo, size)
-        ]
-        client = None
-        if backend == "dask":
-            from dask.distributed import Client
+        if done:
+            meta = read_metadata(out)
+            old = meta.get("config_digest")
+            if old and old != cfg.digest():
+                raise ConfigError(
+                    f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
+                    "use another --out to keep both"
+                )
+            old_code = meta.get("code_digest")
+            if old_code and old_code != code_digest():
+                warnings.warn(
+                    f"{out}: was collected by other code (digest {old_code}, this is "
+                    f"{code_digest()}); the trials resumed now mix both (another --out keeps "
+                    "them apart)",
+                    stacklevel=2,
+                )
+            labelled = meta.get("grasp_labels", "true") == "true"
+            if labelled != grasp_labels:
+                raise ConfigError(
+                    f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
+                    "resume the same way or use another --out"
+                )
+            if meta.get("seed") not in (None, str(seed)):
+                raise ConfigError(
+                    f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
+                    "or use another --out"
+                )
+        todo = [s for s in specs if s.trial_id not in done]
+        n_workers = workers or os.cpu_count() or 1
+        size = chunk_size or default_chunk_size(len(todo), n_workers)
+        counts: dict[str, int] = {}
+        ran = 0
+        if todo:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            meta = config_metadata(cfg, seed, grid_path)
+            meta["grasp_labels"] = "true" if grasp_labels else "false"
+            background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
+            tasks = [
+                delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels, background)
+                for c in chunks(todo, size)
+            ]
+            client = None
+            if backend == "dask":
+                from dask.distributed import Client
 
-            client = Client(scheduler)
-            ctx = parallel_config(backend="dask")
-        else:
-            ctx = parallel_config(backend="loky", n_jobs=n_workers)
-        try:
-            with (
-                DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer,
-                ctx,
-            ):
-                if n_workers == 1 and backend == "loky":  # in this process: simplest to debug
-                    results: Iterable[list[TrialRecord]] = (f(*a, **k) for f, a, k in tasks)
-                else:
-                    results = Parallel(
-                        n_jobs=n_workers if backend == "loky" else -1,
-                        return_as="generator_unordered",
-                    )(tasks)
-                for recs in results:
-                    for rec in recs:
-                        writer.write(rec)
-                        counts[rec.status] = counts.get(rec.status, 0) + 1
-                        ran += 1
-                        if on_progress:
-                            on_progress(ran, len(todo))
-        finally:
-            if client is not None:
-                client.close()
-    total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(done)
-    return CollectResult(out, len(specs), len(specs) - len(todo), ran, total, counts)
+                client = Client(scheduler)
+                ctx = parallel_config(backend="dask")
+            else:
+                ctx = parallel_config(backend="loky", n_jobs=n_workers)
+            try:
+                with (
+                    DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer,
+                    ctx,
+                ):
+                    if n_workers == 1 and backend == "loky":  # in this process: simplest to debug
+                        results: Iterable[list[TrialRecord]] = (f(*a, **k) for f, a, k in tasks)
+                    else:
+                        results = Parallel(
+                            n_jobs=n_workers if backend == "loky" else -1,
+                            return_as="generator_unordered",
+                        )(tasks)
+                    for recs in results:
+                        for rec in recs:
+                            writer.write(rec)
+                            counts[rec.status] = counts.get(rec.status, 0) + 1
+                            ran += 1
+                            if on_progress:
+                                on_progress(ran, len(todo))
+            finally:
+                if client is not None:
+                    client.close()
+        total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(done)
+        return CollectResult(out, len(specs), len(specs) - len(todo), ran, total, counts)

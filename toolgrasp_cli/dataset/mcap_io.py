@@ -19,6 +19,7 @@ stops at the first bad record, so it would lose every trial after a corrupt chun
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import mmap
 import os
@@ -59,6 +60,7 @@ __all__ = [
     "DatasetError",
     "DatasetWriter",
     "ReadResult",
+    "collection_lock",
     "completed_ids",
     "finalize",
     "load_clouds",
@@ -140,6 +142,44 @@ def _fsync_dir(path: Path) -> None:
     except OSError:
         pass
     finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def collection_lock(path: str | Path) -> Iterator[Path]:
+    """Hold ``<path>.lock`` (an exclusive ``flock``) while one collection writes ``path``.
+
+    A second collection on the same path is refused at once with :class:`DatasetError` naming
+    the holder's pid. The kernel drops the lock when its holder dies, even by ``kill -9``, so it
+    is never stale; the file is removed on release (an inode check makes that race-free).
+    """
+    lock = Path(f"{path}.lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)  # not inherited by workers
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise DatasetError(
+                f"{path}: another collection (pid {holder}) is writing it; wait for it to end "
+                "or use another --out"
+            ) from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file as we opened it: lock the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield lock
+    finally:
+        with contextlib.suppress(OSError):
+            lock.unlink()
         os.close(fd)
 
 
