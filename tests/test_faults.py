@@ -112,3 +112,95 @@ def test_second_collection_on_the_same_out_is_refused_and_a_killed_lock_is_not_s
     assert res.skipped == len(stored) and res.total_in_file == 40
     assert load_trials(out).trial_id.is_unique
     assert not Path(f"{out}.lock").exists() and not parts_dir(out).exists()
+
+
+# ------------------------------------------------------------------ 3. disk full
+class _Disk:
+    """A disk with ``free`` bytes left for the dataset's files: a write past it fails with ENOSPC
+    (as a full file system does), the bytes before it are written."""
+
+    def __init__(self, free: int) -> None:
+        self.free = free
+
+
+class _FullFile:
+    def __init__(self, f: Any, disk: _Disk) -> None:
+        self._f, self._disk = f, disk
+
+    def write(self, b: Any) -> int:
+        n = len(b)
+        if n > self._disk.free:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self._disk.free -= n
+        return int(self._f.write(b))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._f, name)
+
+
+def _fill_disk(monkeypatch: pytest.MonkeyPatch, free: int) -> _Disk:
+    import toolgrasp_cli.dataset.mcap_io as mcap_io
+
+    disk, real = _Disk(free), mcap_io._open_out
+    monkeypatch.setattr(mcap_io, "_open_out", lambda p, fl: _FullFile(real(p, fl), disk))
+    return disk
+
+
+def _leftovers(out: Path) -> list[str]:
+    """Partial files: a merge's ``.mcap.tmp`` and shards without a trial."""
+    left = [p.name for p in out.parent.glob("*.tmp")]
+    for shard in parts_dir(out).glob("shard-*"):
+        if not completed_ids_of_shard(shard):
+            left.append(shard.name)
+    return left
+
+
+def completed_ids_of_shard(shard: Path) -> set[str]:
+    from toolgrasp_cli.dataset.mcap_io import _scan_file
+
+    return {g.trial["trial_id"] for g in _scan_file(shard, frozenset()).groups}
+
+
+def test_disk_full_while_collecting_one_line_nothing_lost_then_resume(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "d.mcap"
+    collect("d2", out, actions=["a1", "a8"], **KW)  # a finished dataset: 4 trials
+    before = out.read_bytes()
+    _fill_disk(monkeypatch, 120_000)  # room for about two more trials (~40 kB each)
+    cmd = ["collect", "d2", "--objects", "crayons", "--actions", "a1,a8,a2,a3,a4,a5"]
+    cmd += ["--out", str(out), "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress"]
+    res = _run(*cmd)
+    _one_line_error(res, "No space left on device", "free space", "resume")
+    assert out.read_bytes() == before
+    stored = completed_ids(out)
+    assert 4 < len(stored) < 12 and not _leftovers(out)
+    monkeypatch.undo()
+    res = _run(*cmd)
+    assert res.exit_code == 0, res.output
+    df = load_trials(out)
+    assert len(df) == 12 and df.trial_id.is_unique and stored <= set(df.trial_id)
+    assert not parts_dir(out).exists() and not _leftovers(out)
+
+
+def test_disk_full_at_the_merge_is_checked_first_and_cleaned(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import toolgrasp_cli.dataset.mcap_io as mcap_io
+
+    out = tmp_path / "d.mcap"
+    collect("d2", out, actions=["a1"], **KW)
+    # Not enough free space for the merge: refused before writing anything.
+    monkeypatch.setattr(mcap_io, "_free_bytes", lambda folder: 1000)
+    with pytest.raises(DatasetError, match="merging the 4 trials needs about"):
+        collect("d2", out, actions=["a1", "a8"], **KW)
+    assert len(completed_ids(out)) == 4 and not _leftovers(out)
+    # The check passed, but the disk fills during the merge: the partial merge is removed.
+    monkeypatch.undo()
+    _fill_disk(monkeypatch, 50_000)
+    with pytest.raises(DatasetError, match="cannot write the merged file"):
+        collect("d2", out, actions=["a1", "a8"], **KW)
+    assert len(completed_ids(out)) == 4 and not _leftovers(out)
+    monkeypatch.undo()
+    res = collect("d2", out, actions=["a1", "a8"], **KW)
+    assert res.ran == 0 and res.total_in_file == 4 and not parts_dir(out).exists()

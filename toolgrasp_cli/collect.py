@@ -28,6 +28,7 @@ from toolgrasp_cli.config import (
     resolve_grid_path,
 )
 from toolgrasp_cli.dataset.mcap_io import (
+    DatasetWriteError,
     DatasetWriter,
     collection_lock,
     completed_ids,
@@ -223,6 +224,13 @@ def collect(
                             ran += 1
                             if on_progress:
                                 on_progress(ran, len(todo))
+            except DatasetWriteError as exc:  # disk full: one line, what is stored is kept
+                raise DatasetWriteError(
+                    f"{out}: cannot write ({os.strerror(exc.errno) if exc.errno else exc}); "
+                    f"{len(completed_ids(out))} trials are stored and kept: free space and run "
+                    "the same command again to resume",
+                    exc.errno,
+                ) from None
             finally:
                 if client is not None:
                     client.close()

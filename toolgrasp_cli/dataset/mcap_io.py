@@ -19,6 +19,7 @@ stops at the first bad record, so it would lose every trial after a corrupt chun
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import mmap
@@ -58,6 +59,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DatasetError",
+    "DatasetWriteError",
     "DatasetWriter",
     "ReadResult",
     "collection_lock",
@@ -101,6 +103,23 @@ _SKIP_OPCODES = {Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT}
 
 class DatasetError(ValueError):
     """A dataset path is missing, is not MCAP, or cannot be finalized; the message is one line."""
+
+
+class DatasetWriteError(DatasetError):
+    """The OS refused a write (disk full, quota, I/O error); what was flushed before is kept."""
+
+    def __init__(self, message: str, errno: int | None = None) -> None:
+        super().__init__(message)
+        self.errno = errno
+
+
+def _open_out(path: Path, flags: int) -> IO[bytes]:
+    """The file an :class:`_McapOut` writes (one place, so tests can make the disk full)."""
+    return os.fdopen(os.open(path, flags, 0o644), "wb")
+
+
+def _free_bytes(folder: Path) -> int:
+    return shutil.disk_usage(folder).free
 
 
 @dataclass
@@ -194,9 +213,11 @@ class _McapOut:
     def __init__(self, path: Path, *, overwrite: bool = False) -> None:
         flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
         self.path = path
-        self._file: IO[bytes] = os.fdopen(os.open(path, flags, 0o644), "wb")
+        self._file: IO[bytes] = _open_out(path, flags)
         self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
+        self.good_size = 0
+        """Bytes known to be written whole: the file ends at a record boundary here."""
         schema_ids = [
             self._writer.register_schema(name, "jsonschema", _schema_bytes(fn))
             for name, fn in _SCHEMAS
@@ -209,7 +230,7 @@ class _McapOut:
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, data)
-        self._file.flush()
+        self.flush()
 
     def add(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
         self._writer.add_message(self._channels[topic], log_time_ns, data, publish_time_ns)
@@ -217,6 +238,7 @@ class _McapOut:
     def flush(self) -> None:
         """End the chunk and push it to the OS: it survives a kill of this process."""
         self._writer.flush()
+        self.good_size = self._file.tell()
 
     def finish(self) -> None:
         self._writer.finish()
@@ -225,7 +247,12 @@ class _McapOut:
         self._file.close()
 
     def abandon(self) -> None:
-        self._file.close()
+        """Close without finishing, then cut what a failed write left after the last flush."""
+        with contextlib.suppress(OSError):  # the buffer's flush fails again on a full disk
+            self._file.close()
+        with contextlib.suppress(OSError):
+            if os.path.getsize(self.path) > self.good_size:
+                os.truncate(self.path, self.good_size)
 
 
 class DatasetWriter:
@@ -254,6 +281,11 @@ class DatasetWriter:
                 break
             except FileExistsError:
                 n += 1
+            except OSError as exc:
+                tmp.unlink(missing_ok=True)
+                raise DatasetWriteError(
+                    f"{tmp}: cannot write ({exc.strerror or exc})", exc.errno
+                ) from None
         self._out: _McapOut | None = out
         self.shard_path = tmp
         self.count = 0
@@ -266,8 +298,26 @@ class DatasetWriter:
             for b in shelf
         ]
         self._shelf_json = dumps(self._shelf)
-        out.metadata(CONFIG_METADATA, dict(metadata))
-        out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
+        try:
+            out.metadata(CONFIG_METADATA, dict(metadata))
+            out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed: keep the trials flushed so far (the shard is cut back to its last
+        whole chunk, and read as an unfinished shard), drop a shard that holds none, and raise
+        :class:`DatasetWriteError`."""
+        out, self._out = self._out, None
+        if out is not None:
+            out.abandon()
+        if self.count == 0:
+            self.shard_path.unlink(missing_ok=True)
+        raise DatasetWriteError(
+            f"{self.shard_path}: cannot write ({exc.strerror or exc}); the {self.count} trials "
+            "written before are kept",
+            exc.errno,
+        ) from None
 
     def write(self, rec: TrialRecord) -> None:
         """Store one trial (clouds, scene, transforms, then the trial JSON) and flush it."""
@@ -279,26 +329,34 @@ class DatasetWriter:
             )
         out = self._out
         t0 = rec.index * NS_PER_TRIAL
-        for after, ns in ((False, t0), (True, t0 + AFTER_OFFSET_NS)):
-            cloud = rec.cloud_after if after else rec.cloud
-            if cloud is not None:
-                topic = "/cloud/after" if after else "/cloud/before"
-                out.add(topic, ns, cloud_json(cloud, ns), ns)
-            out.add("/scene", ns, scene_json(rec, ns, self._shelf_json, after), ns)
-            state = rec.state_after if after else rec.state
-            for msg in tf_msgs(state, ns):
-                out.add("/tf", ns, dumps(msg), ns)
-        out.add("/trial", t0, dumps(rec.to_json_dict()), t0)
-        out.flush()
+        try:
+            for after, ns in ((False, t0), (True, t0 + AFTER_OFFSET_NS)):
+                cloud = rec.cloud_after if after else rec.cloud
+                if cloud is not None:
+                    topic = "/cloud/after" if after else "/cloud/before"
+                    out.add(topic, ns, cloud_json(cloud, ns), ns)
+                out.add("/scene", ns, scene_json(rec, ns, self._shelf_json, after), ns)
+                state = rec.state_after if after else rec.state
+                for msg in tf_msgs(state, ns):
+                    out.add("/tf", ns, dumps(msg), ns)
+            out.add("/trial", t0, dumps(rec.to_json_dict()), t0)
+            out.flush()
+        except OSError as exc:
+            self._fail(exc)
         self.count += 1
 
     def close(self) -> None:
         """Finish the shard and give it its final name; idempotent."""
         if self._out is None:
             return
-        out, self._out = self._out, None
-        out.metadata(SHARD_CLOSED_METADATA, {"closed_at": _now(), "trials": str(self.count)})
-        out.finish()
+        try:
+            self._out.metadata(
+                SHARD_CLOSED_METADATA, {"closed_at": _now(), "trials": str(self.count)}
+            )
+            self._out.finish()
+        except OSError as exc:
+            self._fail(exc)
+        self._out = None
         final = self.shard_path.with_suffix("")  # drop ".tmp"
         os.replace(self.shard_path, final)
         _fsync_dir(final.parent)
@@ -681,17 +739,39 @@ def finalize(path: str | Path) -> int:
     info = _collection_info(col)
     info.update(finalized_at=_now(), trials=str(len(col.groups)))
     tmp = Path(f"{path}.tmp")
-    out = _McapOut(tmp, overwrite=True)
+    tmp.unlink(missing_ok=True)  # a merge killed earlier: its space counts as free
+    # The merged file is about as large as its inputs, which stay until it is complete.
+    needed = sum(p.stat().st_size for p in [path, *col.parts] if p.exists()) + 2**20
+    free = _free_bytes(path.parent)
+    if free < needed:
+        raise DatasetWriteError(
+            f"{path}: merging the {len(col.groups)} trials needs about {needed / 1e6:.1f} MB "
+            f"free in {path.parent}, {free / 1e6:.1f} MB are; the trials are kept in {parts}: "
+            "free space and run the same command again",
+            errno.ENOSPC,
+        )
     try:
-        out.metadata(CONFIG_METADATA, _config(col))
-        out.metadata(COLLECTION_METADATA, info)
-        for g in col.groups:
-            for topic, log_time, publish_time, data in g.raw:
-                out.add(topic, log_time, data, publish_time)
-            out.flush()
-        out.finish()
+        out = _McapOut(tmp, overwrite=True)
+        try:
+            out.metadata(CONFIG_METADATA, _config(col))
+            out.metadata(COLLECTION_METADATA, info)
+            for g in col.groups:
+                for topic, log_time, publish_time, data in g.raw:
+                    out.add(topic, log_time, data, publish_time)
+                out.flush()
+            out.finish()
+        except BaseException:
+            out.abandon()
+            raise
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise DatasetWriteError(
+            f"{path}: cannot write the merged file ({exc.strerror or exc}); the trials are kept "
+            f"in {parts}: free space and run the same command again",
+            exc.errno,
+        ) from None
     except BaseException:
-        out.abandon()
+        tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, path)
     _fsync_dir(path.parent)
