@@ -204,3 +204,46 @@ def test_disk_full_at_the_merge_is_checked_first_and_cleaned(
     monkeypatch.undo()
     res = collect("d2", out, actions=["a1", "a8"], **KW)
     assert res.ran == 0 and res.total_in_file == 4 and not parts_dir(out).exists()
+
+
+# ------------------------------------------------------------------ 4. damaged metadata
+def _config_record_offset(data: bytes) -> int:
+    """Where the ``toolgrasp.config`` metadata record starts (opcode, then its u64 length)."""
+    name = b"toolgrasp.config"
+    at = data.index(len(name).to_bytes(4, "little") + name)
+    assert data[at - 9] == 0x0C  # the METADATA opcode
+    return at - 9
+
+
+def test_resume_checks_every_trials_seed_when_the_metadata_length_is_damaged(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "x.mcap"
+    collect("d2", out, actions=["a1", "a8"], **KW)
+    data = bytearray(out.read_bytes())
+    data[_config_record_offset(data) + 1] ^= 0x01  # one byte of the record's length
+    out.write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="config metadata"):
+        with pytest.raises(ConfigError, match="not collected with --seed 5"):
+            collect("d2", out, actions=["a1", "a8", "a2"], seed=5, **KW)
+    assert len(completed_ids(out)) == 4 and not parts_dir(out).exists()
+
+
+def test_a_damaged_metadata_record_is_detected_by_its_checksum(tmp_path: Path) -> None:
+    from toolgrasp_cli.dataset import read_metadata
+    from toolgrasp_cli.dataset.inspect import summarize
+
+    out = tmp_path / "x.mcap"
+    collect("d2", out, actions=["a1"], **KW)
+    data = out.read_bytes()
+    seed_entry = b"\x04\x00\x00\x00seed\x01\x00\x00\x000"
+    assert data.count(seed_entry) == 1
+    out.write_bytes(data.replace(seed_entry, seed_entry[:-1] + b"5"))  # it now says seed 5
+    assert any("checksum" in p for p in summarize(out).problems)
+    with pytest.warns(UserWarning, match="damaged"):
+        with pytest.raises(ConfigError, match="--seed 5"):
+            collect("d2", out, actions=["a1", "a8"], seed=5, **KW)
+    with pytest.warns(UserWarning, match="damaged"):
+        res = collect("d2", out, actions=["a1", "a8"], seed=0, **KW)
+    assert res.ran == 2 and res.total_in_file == 4
+    assert read_metadata(out)["seed"] == "0" and not summarize(out).problems

@@ -33,11 +33,12 @@ from toolgrasp_cli.dataset.mcap_io import (
     collection_lock,
     completed_ids,
     finalize,
-    read_metadata,
+    parts_dir,
+    read_records,
 )
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.provenance import code_digest
-from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
+from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk, trial_seed
 from toolgrasp_cli.world.client import empty_shelf_window
 from toolgrasp_cli.world.shelf import shelf_boxes
 
@@ -117,6 +118,73 @@ def plan_trials(
     return cfg, grid, grid_path, specs
 
 
+def _check_resume(
+    out: Path, cfg: Config, grid: GridConfig, seed: int, grasp_labels: bool
+) -> set[str]:
+    """The trial ids ``out`` holds, after checking that this run may add to them.
+
+    Refused (one line): a file that is not a toolgrasp dataset, trials of another grid, and
+    trials collected with another config or seed, checked on every trial's own record (its
+    config digest, and its seed against the one this run's seed gives its grid index), not
+    only on the metadata record, which may be damaged (its checksum says so: a warning).
+    """
+    if not out.exists() and not parts_dir(out).exists():
+        return set()
+    res = read_records(out)  # refuses a file that is not a toolgrasp dataset
+    recs = res.records
+    done = {r.trial_id for r in recs}
+    if not done:
+        return done
+    other_grids = sorted({r.dataset for r in recs} - {grid.name})
+    if other_grids:
+        raise ConfigError(
+            f"{out}: holds trials of grid {', '.join(other_grids)}, not {grid.name}; "
+            "use another --out"
+        )
+    for problem in res.problems:
+        if "config metadata" in problem:
+            warnings.warn(
+                f"{problem}; the trials' own digests and seeds were checked", stacklevel=3
+            )
+    meta = res.metadata
+    digest = cfg.digest()
+    old = meta.get("config_digest") or next(
+        (r.config_digest for r in recs if r.config_digest and r.config_digest != digest), None
+    )
+    if old and old != digest:
+        raise ConfigError(
+            f"{out}: was collected with config digest {old}, this config is {digest}; "
+            "use another --out to keep both"
+        )
+    old_code = meta.get("code_digest")
+    if old_code and old_code != code_digest():
+        warnings.warn(
+            f"{out}: was collected by other code (digest {old_code}, this is "
+            f"{code_digest()}); the trials resumed now mix both (another --out keeps "
+            "them apart)",
+            stacklevel=3,
+        )
+    labelled = meta.get("grasp_labels", "true") == "true"
+    if labelled != grasp_labels:
+        raise ConfigError(
+            f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
+            "resume the same way or use another --out"
+        )
+    if meta.get("seed") not in (None, str(seed)):
+        raise ConfigError(
+            f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
+            "or use another --out"
+        )
+    wrong = next((r for r in recs if r.seed != trial_seed(seed, r.index)), None)
+    if wrong is not None:
+        raise ConfigError(
+            f"{out}: trial {wrong.trial_id} was not collected with --seed {seed} (its seed "
+            f"{wrong.seed} does not derive from it); resume with the seed it was collected "
+            "with or use another --out"
+        )
+    return done
+
+
 def collect(
     grid_arg: str,
     out: str | Path,
@@ -149,40 +217,7 @@ def collect(
     cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
     out = Path(out)
     with collection_lock(out):  # a second run on the same --out is refused
-        done = completed_ids(out)  # refuses a file that is not a toolgrasp dataset
-        other_grids = sorted({t.split("/", 1)[0] for t in done} - {grid.name})
-        if other_grids:
-            raise ConfigError(
-                f"{out}: holds trials of grid {', '.join(other_grids)}, not {grid.name}; "
-                "use another --out"
-            )
-        if done:
-            meta = read_metadata(out)
-            old = meta.get("config_digest")
-            if old and old != cfg.digest():
-                raise ConfigError(
-                    f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
-                    "use another --out to keep both"
-                )
-            old_code = meta.get("code_digest")
-            if old_code and old_code != code_digest():
-                warnings.warn(
-                    f"{out}: was collected by other code (digest {old_code}, this is "
-                    f"{code_digest()}); the trials resumed now mix both (another --out keeps "
-                    "them apart)",
-                    stacklevel=2,
-                )
-            labelled = meta.get("grasp_labels", "true") == "true"
-            if labelled != grasp_labels:
-                raise ConfigError(
-                    f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
-                    "resume the same way or use another --out"
-                )
-            if meta.get("seed") not in (None, str(seed)):
-                raise ConfigError(
-                    f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
-                    "or use another --out"
-                )
+        done = _check_resume(out, cfg, grid, seed, grasp_labels)
         todo = [s for s in specs if s.trial_id not in done]
         n_workers = workers or os.cpu_count() or 1
         size = chunk_size or default_chunk_size(len(todo), n_workers)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import hashlib
 import json
 import mmap
 import os
@@ -299,7 +300,7 @@ class DatasetWriter:
         ]
         self._shelf_json = dumps(self._shelf)
         try:
-            out.metadata(CONFIG_METADATA, dict(metadata))
+            out.metadata(CONFIG_METADATA, sealed(metadata))
             out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
         except OSError as exc:
             self._fail(exc)
@@ -595,8 +596,42 @@ def _collect(path: str | Path, keep: frozenset[str]) -> _Collection:
     return _Collection(groups, problems, scans, shards)
 
 
+CHECKSUM_KEY = "metadata_sha256"
+"""Key of the config metadata's own checksum: a damaged record is detected, not trusted."""
+
+
+def _metadata_sha256(meta: dict[str, str]) -> str:
+    body = {k: v for k, v in meta.items() if k != CHECKSUM_KEY}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def sealed(meta: dict[str, str]) -> dict[str, str]:
+    """``meta`` with its checksum (``metadata_sha256``), as the config metadata is written."""
+    return {
+        **{k: v for k, v in meta.items() if k != CHECKSUM_KEY},
+        CHECKSUM_KEY: _metadata_sha256(meta),
+    }
+
+
 def _config(col: _Collection) -> dict[str, str]:
-    return next((m for s in col.scans if (m := s.meta(CONFIG_METADATA)) is not None), {})
+    """The first intact config metadata of the final file and shards (a record whose checksum
+    fails is reported in ``col.problems`` and skipped); empty if there is none."""
+    for s in col.scans:
+        for name, m in s.metadata:
+            if name != CONFIG_METADATA:
+                continue
+            if CHECKSUM_KEY in m and m[CHECKSUM_KEY] != _metadata_sha256(m):
+                col.problems.append(
+                    f"{s.path}: config metadata record is damaged (checksum mismatch); ignored"
+                )
+                continue
+            return m
+    if col.groups:
+        col.problems.append(
+            f"{col.scans[0].path if col.scans else 'dataset'}: no intact config metadata record "
+            "(missing or damaged)"
+        )
+    return {}
 
 
 def _collection_info(col: _Collection) -> dict[str, str]:
@@ -753,7 +788,7 @@ def finalize(path: str | Path) -> int:
     try:
         out = _McapOut(tmp, overwrite=True)
         try:
-            out.metadata(CONFIG_METADATA, _config(col))
+            out.metadata(CONFIG_METADATA, sealed(_config(col)))
             out.metadata(COLLECTION_METADATA, info)
             for g in col.groups:
                 for topic, log_time, publish_time, data in g.raw:
