@@ -247,3 +247,70 @@ def test_a_damaged_metadata_record_is_detected_by_its_checksum(tmp_path: Path) -
         res = collect("d2", out, actions=["a1", "a8"], seed=0, **KW)
     assert res.ran == 2 and res.total_in_file == 4
     assert read_metadata(out)["seed"] == "0" and not summarize(out).problems
+
+
+# ------------------------------------------------------------------ 5. the model pair
+_SAVE_AND_DIE = """
+import os, sys
+sys.path.insert(0, {root!r})
+from tests.test_models import make_trials, nonlinear
+import toolgrasp_cli.models as m
+path, kill_at = sys.argv[1], sys.argv[2]
+df = make_trials(nonlinear, actions=("a1", "a2", "a8"), n_configs=6)
+m.save_model(m.ActionModel("linear", actions=["a1", "a2"]).fit(df), path)  # the old pair
+real_replace, real_write = os.replace, m._write_new
+calls = []
+def replace(a, b):
+    calls.append(b)
+    if kill_at == f"rename{{len(calls)}}":
+        os._exit(9)
+    real_replace(a, b)
+def write_new(p, write):
+    if kill_at == "sidecar" and str(p).endswith(".json.new"):
+        p.write_text('{{"format": "toolgrasp.Act')  # half of it, then killed
+        os._exit(9)
+    real_write(p, write)
+m.os.replace, m._write_new = replace, write_new
+m.save_model(m.ActionModel("linear", actions=["a1", "a2", "a8"]).fit(df), path)
+"""
+
+
+@pytest.mark.parametrize(
+    ("kill_at", "survivor"),
+    [("sidecar", ["a1", "a2"]), ("rename1", ["a1", "a2", "a8"]), ("rename2", ["a1", "a2", "a8"])],
+)
+def test_model_pair_survives_a_kill_during_save(
+    tmp_path: Path, kill_at: str, survivor: list[str]
+) -> None:
+    """Killed while writing the new pair: the old pair loads. Killed after it was complete
+    (before or between the two renames): the new pair loads. Never "tampered"."""
+    from toolgrasp_cli.models import load_model, model_info
+
+    path = tmp_path / "m.skops"
+    script = _SAVE_AND_DIE.format(root=str(ROOT))
+    proc = subprocess.run([sys.executable, "-c", script, str(path), kill_at], env=_env())
+    assert proc.returncode == 9
+    assert model_info(path)["model_sha256_ok"]
+    assert list(load_model(path).actions_) == survivor
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.skops", "m.skops.json"]
+
+
+def test_a_failed_save_keeps_the_old_pair_and_no_temporary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import toolgrasp_cli.models as models
+
+    from .test_models import make_trials, nonlinear
+
+    df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=6)
+    path = models.save_model(models.ActionModel("linear", actions=["a1", "a2"]).fit(df), tmp_path / "m.skops")
+    before = path.read_bytes()
+
+    def full(p: Path, write: Any) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(models, "_write_new", full)
+    with pytest.raises(OSError):
+        models.save_model(models.ActionModel("linear", 1, actions=["a1"]).fit(df), path)
+    assert path.read_bytes() == before and models.load_model(path).kind == "linear"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.skops", "m.skops.json"]

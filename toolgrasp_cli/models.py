@@ -47,11 +47,11 @@ et_box output falls to about one half (trees cannot extrapolate, and say so only
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import platform
-import tempfile
 import warnings
 import zlib
 from collections.abc import Mapping, Sequence
@@ -591,16 +591,60 @@ def sidecar_path(path: str | os.PathLike[str]) -> Path:
     return p.with_name(p.name + ".json")
 
 
-def _atomic_write(path: Path, write: Any) -> None:
-    """Write through a temporary file in the same directory, then rename (never half-written)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+def _pending(path: Path) -> tuple[Path, Path]:
+    """Where :func:`save_model` writes a new model and its metadata before they replace the
+    old pair: hidden files beside them."""
+    side = sidecar_path(path)
+    return path.with_name(f".{path.name}.new"), side.with_name(f".{side.name}.new")
+
+
+def _fsynced(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
     try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    with contextlib.suppress(OSError):
+        _fsynced(folder)
+
+
+def _recover_pair(path: Path) -> None:
+    """Finish or undo a :func:`save_model` that was killed, so the pair on disk is whole.
+
+    A new pair that is complete (its metadata's sha256 matches the new or the renamed model)
+    is moved into place; an incomplete one is removed, leaving the old pair. Leftover
+    temporaries are removed. A read-only folder is left as it is.
+    """
+    model_new, side_new = _pending(path)
+    try:
+        if side_new.exists():
+            try:
+                want = json.loads(side_new.read_text(encoding="utf-8")).get("model_sha256")
+            except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+                want = None
+            if want and model_new.is_file() and _sha256(model_new) == want:
+                os.replace(model_new, path)  # killed before the first rename
+                os.replace(side_new, sidecar_path(path))
+            elif want and path.is_file() and _sha256(path) == want:
+                os.replace(side_new, sidecar_path(path))  # killed between the two renames
+            else:
+                side_new.unlink()  # killed while writing the new pair: the old pair stands
+            _fsync_dir(path.parent)
+        model_new.unlink(missing_ok=True)
+        for old in path.parent.glob(f".{path.name}.*.tmp"):  # older versions' temporaries
+            old.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def _write_new(path: Path, write: Any) -> None:
+    """Write a file of the new pair and push it to the disk."""
+    path.unlink(missing_ok=True)
+    write(path)
+    _fsynced(path)
 
 
 def save_model(
@@ -622,7 +666,8 @@ def save_model(
         raise ModelError("save_model needs a fitted ActionModel")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out, lambda tmp: sio.dump(model, tmp))
+    _recover_pair(out)
+    model_new, side_new = _pending(out)
     datasets = []
     for d in dataset_paths:
         dp = Path(d)
@@ -633,7 +678,7 @@ def save_model(
         "format": _FORMAT,
         "format_version": _FORMAT_VERSION,
         "model_file": out.name,
-        "model_sha256": _sha256(out),
+        "model_sha256": "",
         "versions": _versions(),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "kind": model.kind,
@@ -648,13 +693,32 @@ def save_model(
         "datasets": datasets,
         "extra": dict(extra or {}),
     }
-    text = json.dumps(_json_safe(meta), indent=2, sort_keys=False, allow_nan=False)
-    _atomic_write(sidecar_path(out), lambda tmp: tmp.write_text(text + "\n", encoding="utf-8"))
+    # The old pair stays until the new pair is complete on disk; then two renames, and a kill
+    # between them is finished by the next load or save (``_recover_pair``).
+    try:
+        _write_new(model_new, lambda p: sio.dump(model, p))
+        meta["model_sha256"] = _sha256(model_new)
+        text = json.dumps(_json_safe(meta), indent=2, sort_keys=False, allow_nan=False)
+        _write_new(side_new, lambda p: p.write_text(text + "\n", encoding="utf-8"))
+    except BaseException:
+        model_new.unlink(missing_ok=True)
+        side_new.unlink(missing_ok=True)
+        raise
+    os.replace(model_new, out)
+    os.replace(side_new, sidecar_path(out))
+    _fsync_dir(out.parent)
     return out
 
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+
+
+def _check_file(p: Path) -> None:
+    if p.is_dir():
+        raise ModelFileError(f"model {p} is a directory, not a model file (.skops)")
+    if not p.is_file():
+        raise ModelFileError(f"model file {p} not found")
 
 
 def _read_meta(path: Path) -> dict[str, Any]:
@@ -676,8 +740,8 @@ def model_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     Does not load the model. Raises :class:`ModelFileError` if the file or its metadata is missing.
     """
     p = Path(path)
-    if not p.is_file():
-        raise ModelFileError(f"model file {p} not found")
+    _recover_pair(p)
+    _check_file(p)
     meta = _read_meta(p)
     meta["sidecar"] = str(sidecar_path(p))
     meta["model_sha256_ok"] = _sha256(p) == meta.get("model_sha256")
@@ -697,8 +761,8 @@ def load_model(path: str | os.PathLike[str]) -> ActionModel:
     import skops.io as sio
 
     p = Path(path)
-    if not p.is_file():
-        raise ModelFileError(f"model file {p} not found")
+    _recover_pair(p)
+    _check_file(p)
     meta = _read_meta(p)
     recorded = str(meta.get("versions", {}).get("scikit-learn", ""))
     if recorded.split(".")[0] != sklearn.__version__.split(".")[0]:
