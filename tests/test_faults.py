@@ -314,3 +314,43 @@ def test_a_failed_save_keeps_the_old_pair_and_no_temporary(
         models.save_model(models.ActionModel("linear", 1, actions=["a1"]).fit(df), path)
     assert path.read_bytes() == before and models.load_model(path).kind == "linear"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.skops", "m.skops.json"]
+
+
+# ------------------------------------------------------------------ 6. tracebacks
+@pytest.mark.parametrize("theta", ["inf", "nan", "-inf"])
+def test_plan_refuses_a_non_finite_pose_in_one_line(tmp_path: Path, theta: str) -> None:
+    fake = tmp_path / "m.skops"
+    fake.write_bytes(b"garbage")
+    res = _run("plan", "--model", str(fake), "--object", "book", "--theta-deg", theta)
+    _one_line_error(res, f"--theta-deg: {theta} is not a finite number")
+    res = _run("plan", "--model", str(fake), "--object", "book", "--x", theta)
+    _one_line_error(res, "--x:", "not a finite number")
+
+
+def test_evaluate_dataset_on_a_dataset_without_trials(tmp_path: Path) -> None:
+    from toolgrasp_cli.dataset.mcap_io import DatasetWriter, finalize
+
+    empty = tmp_path / "e.mcap"
+    with DatasetWriter(empty, metadata={"seed": "0"}):
+        pass
+    assert finalize(empty) == 0
+    res = _run("evaluate", "dataset", str(empty), "--out", str(tmp_path / "r"))
+    _one_line_error(res, "e.mcap", "no trials")
+
+
+def test_unreachable_dask_scheduler_is_one_line_within_seconds(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port where nothing listens
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "x.mcap"
+    t0 = time.perf_counter()
+    res = _run(
+        "collect", "d2", "--objects", "crayons", "--actions", "a1", "--out", str(out),
+        "--config-dir", str(CONFIGS), "--backend", "dask",
+        "--scheduler", f"tcp://127.0.0.1:{port}", "--no-progress",
+    )  # fmt: skip
+    assert time.perf_counter() - t0 < 10.0
+    _one_line_error(res, "cannot reach the Dask scheduler", f"127.0.0.1:{port}")
+    assert not out.exists() and not parts_dir(out).exists()

@@ -42,6 +42,9 @@ from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk, tria
 from toolgrasp_cli.world.client import empty_shelf_window
 from toolgrasp_cli.world.shelf import shelf_boxes
 
+SCHEDULER_TIMEOUT_S = 5.0
+"""How long ``--backend dask`` waits to reach its scheduler before it says it cannot."""
+
 
 @dataclass(frozen=True)
 class CollectResult:
@@ -236,7 +239,12 @@ def collect(
             if backend == "dask":
                 from dask.distributed import Client
 
-                client = Client(scheduler)
+                try:  # a few seconds, not distributed's 30 s and an 85-line traceback
+                    client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+                except OSError as exc:
+                    raise ConfigError(
+                        f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})"
+                    ) from None
                 ctx = parallel_config(backend="dask")
             else:
                 ctx = parallel_config(backend="loky", n_jobs=n_workers)

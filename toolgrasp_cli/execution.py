@@ -65,6 +65,9 @@ def placement_at(cfg: Config, obj: str, x: float, y: float, theta_deg: float) ->
     """An object at an explicit pose; refused if it is not in the config or not in the cell."""
     if obj not in cfg.objects:
         raise ConfigError(f"--object: unknown object {obj!r} (known: {', '.join(cfg.objects)})")
+    for name, v in (("--x", x), ("--y", y), ("--theta-deg", theta_deg)):
+        if not math.isfinite(v):
+            raise ConfigError(f"{name}: {v} is not a finite number")
     shelf = cfg.world.shelf
     hx, hy = cfg.objects[obj].footprint_half(math.radians(theta_deg))
     if not (hx <= x <= shelf.cell_depth - hx and abs(y) + hy <= shelf.cell_width / 2):

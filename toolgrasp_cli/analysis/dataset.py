@@ -573,5 +573,11 @@ def run_dataset_report(paths: Sequence[Path], out_dir: Path) -> dict[str, Any]:
     if not paths:
         raise ValueError("no dataset given")
     df = load_trials([Path(p) for p in paths])
+    if len(df) == 0:
+        from toolgrasp_cli.dataset.mcap_io import DatasetError
+
+        raise DatasetError(
+            f"{', '.join(str(p) for p in paths)}: no trials, nothing to characterize"
+        )
     require_grasp_labels(df, ", ".join(str(p) for p in paths), "evaluate dataset")
     return dataset_report(df, Path(out_dir))
