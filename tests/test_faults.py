@@ -303,7 +303,9 @@ def test_a_failed_save_keeps_the_old_pair_and_no_temporary(
     from .test_models import make_trials, nonlinear
 
     df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=6)
-    path = models.save_model(models.ActionModel("linear", actions=["a1", "a2"]).fit(df), tmp_path / "m.skops")
+    path = models.save_model(
+        models.ActionModel("linear", actions=["a1", "a2"]).fit(df), tmp_path / "m.skops"
+    )
     before = path.read_bytes()
 
     def full(p: Path, write: Any) -> None:
@@ -354,3 +356,90 @@ def test_unreachable_dask_scheduler_is_one_line_within_seconds(tmp_path: Path) -
     assert time.perf_counter() - t0 < 10.0
     _one_line_error(res, "cannot reach the Dask scheduler", f"127.0.0.1:{port}")
     assert not out.exists() and not parts_dir(out).exists()
+
+
+# ------------------------------------------------------------------ 7. configs that cannot work
+def _grid(tmp_path: Path, old: str, new: str) -> Path:
+    text = (CONFIGS / "datasets" / "d1.toml").read_text()
+    assert old in text
+    path = tmp_path / "g.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def test_a_huge_grid_is_refused_before_expanding_with_its_size_and_time(tmp_path: Path) -> None:
+    spots = ", ".join(["[0.17, 0.0]"] * 100)
+    yaws = ", ".join(str(float(i)) for i in range(20))
+    grid = tmp_path / "huge.toml"
+    grid.write_text(
+        (CONFIGS / "datasets" / "d1.toml")
+        .read_text()
+        .replace('name = "d1"', 'name = "huge"')
+        .replace("repeats = 1", "repeats = 100")
+        .replace("positions = [[0.10, 0.0], [0.24, 0.0], [0.17, 0.06], [0.17, -0.06]]", f"positions = [{spots}]")
+        .replace("orientations_deg = [0.0, 45.0, 90.0]", f"orientations_deg = [{yaws}]")
+    )  # fmt: skip
+    out = tmp_path / "h.mcap"
+    t0 = time.perf_counter()
+    res = _run("collect", str(grid), "--out", str(out), "--config-dir", str(CONFIGS),
+               "--workers", "2", "--no-progress")  # fmt: skip
+    assert time.perf_counter() - t0 < 5.0
+    _one_line_error(res, "10,000,000 trials", "days on 2 workers", "limit of 50,000", "--yes")
+    assert not out.exists() and not parts_dir(out).exists()
+
+
+def test_yes_lifts_the_grid_size_limit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import toolgrasp_cli.collect as collect_mod
+
+    monkeypatch.setattr(collect_mod.collect, "__kwdefaults__", {
+        **collect_mod.collect.__kwdefaults__, "max_trials": 3})  # fmt: skip
+    out = tmp_path / "y.mcap"
+    cmd = ["collect", "d2", "--objects", "crayons", "--actions", "a1,a8", "--out", str(out),
+           "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress"]  # fmt: skip
+    _one_line_error(_run(*cmd), "4 trials", "limit of 3")
+    res = _run(*cmd, "--yes")
+    assert res.exit_code == 0 and len(completed_ids(out)) == 4, res.output
+
+
+@pytest.mark.parametrize(
+    ("file", "old", "new", "needle"),
+    [
+        ("world.toml", "near = 0.3", "near = 3.5", "'camera': near (3.5 m) must be below far"),
+        ("world.toml", "tip_length = 0.03", "tip_length = 0.2", "'tool': tip_length (0.2 m) is longer"),
+        ("objects.toml", "mass = 0.30", "mass = 3.0", "'crayons': mass 3.0 is outside its own mass_range"),
+        ("objects.toml", "size = [0.038, 0.12, 0.145]", "size = [0.00001, 0.12, 0.145]",
+         "'crayons.size': extent 1e-05 m is below 5 mm"),
+    ],
+)  # fmt: skip
+def test_configs_that_cannot_work_are_refused(
+    tmp_path: Path, file: str, old: str, new: str, needle: str
+) -> None:
+    import shutil
+
+    from toolgrasp_cli.config import load_config
+
+    cdir = tmp_path / "configs"
+    shutil.copytree(CONFIGS, cdir)
+    p = cdir / file
+    assert old in p.read_text()
+    p.write_text(p.read_text().replace(old, new, 1))
+    with pytest.raises(ConfigError) as info:
+        load_config(cdir)
+    msg = str(info.value)
+    assert f"{file}: field {needle}" in msg and "\n" not in msg, msg
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "needle"),
+    [
+        ('objects = ["crayons", "pencils", "book", "cat_food", "bath_toy"]', "objects = []", "objects"),
+        ('name = "d1"', 'name = "../x"', "plain word"),
+    ],
+)  # fmt: skip
+def test_grids_that_cannot_work_are_refused(
+    tmp_path: Path, old: str, new: str, needle: str
+) -> None:
+    from toolgrasp_cli.collect import plan_trials
+
+    with pytest.raises(ConfigError, match=needle):
+        plan_trials(str(_grid(tmp_path, old, new)), CONFIGS)

@@ -108,6 +108,9 @@ def collect(
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
     ] = True,
+    yes: Annotated[
+        bool, typer.Option("--yes", help="Collect a grid above the size limit (50,000 trials).")
+    ] = False,
 ) -> None:
     """Collect (s, a, s') trials over a grid into an MCAP dataset; resumes an interrupted run."""
     from rich.progress import (
@@ -149,6 +152,7 @@ def collect(
             scheduler=scheduler or None,
             grasp_check=grasp_check,
             on_progress=on_progress,
+            **({"max_trials": None} if yes else {}),
         )
     counts = ", ".join(f"{k} {v}" for k, v in sorted(res.status_counts.items())) or "nothing to run"
     out.print(

@@ -46,6 +46,12 @@ SCHEDULER_TIMEOUT_S = 5.0
 """How long ``--backend dask`` waits to reach its scheduler before it says it cannot."""
 
 
+MAX_TRIALS = 50_000
+"""Largest grid ``collect`` runs without ``--yes``: 83 times D1, about an hour on 2 workers."""
+SECONDS_PER_TRIAL_PER_WORKER = 0.075 * 2
+"""D1 with grasp labels: 600 trials in 22.6 s on 2 workers (docs/benchmarks.md)."""
+
+
 @dataclass(frozen=True)
 class CollectResult:
     path: Path
@@ -96,13 +102,45 @@ def config_metadata(cfg: Config, seed: int, grid_path: Path | None = None) -> di
     return meta
 
 
+def estimated_seconds(n_trials: int, n_workers: int) -> float:
+    """Wall-clock seconds a collection of ``n_trials`` takes on ``n_workers`` (D1's rate)."""
+    return n_trials * SECONDS_PER_TRIAL_PER_WORKER / max(1, n_workers)
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
+
+
 def plan_trials(
-    grid_arg: str, config_dir: str | Path, objects: Sequence[str] = (), actions: Sequence[str] = ()
+    grid_arg: str,
+    config_dir: str | Path,
+    objects: Sequence[str] = (),
+    actions: Sequence[str] = (),
+    *,
+    max_trials: int | None = MAX_TRIALS,
+    n_workers: int = 1,
 ) -> tuple[Config, GridConfig, Path, list[TrialSpec]]:
-    """Load and check everything, expand the grid and apply the filters (before any simulation)."""
+    """Load and check everything, expand the grid and apply the filters (before any simulation).
+
+    A grid of more than ``max_trials`` trials (after the filters, counted before it is expanded)
+    is refused with its size and estimated time; ``None`` lifts the limit (``--yes``).
+    """
     cfg = load_config(config_dir)
     grid_path = resolve_grid_path(grid_arg, config_dir)
-    grid = load_grid(grid_path, cfg, config_dir)
+
+    def check_size(g: GridConfig, path: Path) -> None:
+        n = g.size(objects, actions)
+        if max_trials is not None and n > max_trials:
+            raise ConfigError(
+                f"{path}: grid {g.name} has {n:,} trials, about "
+                f"{_duration(estimated_seconds(n, n_workers))} on {n_workers} workers; more than "
+                f"the limit of {max_trials:,}: pass --yes to collect it anyway"
+            )
+
+    grid = load_grid(grid_path, cfg, config_dir, check_size=check_size)
     specs = expand_grid(grid, cfg)
     for o in objects:
         if o not in grid.objects:
@@ -203,11 +241,13 @@ def collect(
     grasp_labels: bool = True,
     chunk_size: int | None = None,
     on_progress: Callable[[int, int], None] | None = None,
+    max_trials: int | None = MAX_TRIALS,
 ) -> CollectResult:
     """Run every trial of the grid that ``out`` does not hold yet; returns what was done.
 
     ``grasp_labels=False`` leaves the graspability fields empty (``None``): the dynamics alone,
     for training models, in about 60 % of the time (the benchmark's perception-and-logging run).
+    A grid larger than ``max_trials`` is refused before it is expanded (``None``: no limit).
     """
     if grasp_check and not grasp_labels:
         raise ConfigError("grasp_check needs grasp_labels: it checks the trials labelled graspable")
@@ -217,12 +257,14 @@ def collect(
         raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
     if backend == "dask" and not scheduler:
         raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
-    cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
+    n_workers = workers or os.cpu_count() or 1
+    cfg, grid, grid_path, specs = plan_trials(
+        grid_arg, config_dir, objects, actions, max_trials=max_trials, n_workers=n_workers
+    )
     out = Path(out)
     with collection_lock(out):  # a second run on the same --out is refused
         done = _check_resume(out, cfg, grid, seed, grasp_labels)
         todo = [s for s in specs if s.trial_id not in done]
-        n_workers = workers or os.cpu_count() or 1
         size = chunk_size or default_chunk_size(len(todo), n_workers)
         counts: dict[str, int] = {}
         ran = 0

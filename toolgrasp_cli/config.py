@@ -12,7 +12,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import tomllib
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -24,6 +26,10 @@ ACTION_IDS: tuple[str, ...] = tuple(f"a{i}" for i in range(1, 11))
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+MIN_OBJECT_EXTENT = 0.005
+"""Smallest object extent (m): below it, a side spans about one depth pixel and one voxel."""
+GRID_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+"""A grid name is a file-name-safe word: it names trial ids, reports and files."""
 
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -94,6 +100,14 @@ class ToolConfig(_Model):
     """Tool speed (m/s) along a path segment."""
     press_speed: Pos = 0.03
 
+    @model_validator(mode="after")
+    def _tip_on_the_tool(self) -> ToolConfig:
+        if self.tip_length > self.length:
+            raise ValueError(
+                f"tip_length ({self.tip_length} m) is longer than the tool ({self.length} m)"
+            )
+        return self
+
 
 class CameraConfig(_Model):
     """A Kinect-like depth camera in front of and above the shelf."""
@@ -108,6 +122,12 @@ class CameraConfig(_Model):
     noise_a: NonNeg = 0.0012
     """Axial noise sigma_z = noise_a + noise_b * (z - 0.4)^2 (Nguyen et al. 2012), metres."""
     noise_b: NonNeg = 0.0019
+
+    @model_validator(mode="after")
+    def _near_below_far(self) -> CameraConfig:
+        if self.near >= self.far:
+            raise ValueError(f"near ({self.near} m) must be below far ({self.far} m)")
+        return self
 
 
 class RobotConfig(_Model):
@@ -176,6 +196,28 @@ class ObjectConfig(_Model):
         if v is not None and v[1] < v[0]:
             raise ValueError(f"upper bound {v[1]} below lower bound {v[0]}")
         return v
+
+    @field_validator("size")
+    @classmethod
+    def _perceivable(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if min(v) < MIN_OBJECT_EXTENT:
+            raise ValueError(
+                f"extent {min(v):g} m is below {MIN_OBJECT_EXTENT * 1000:.0f} mm: too small "
+                "for the depth camera to see"
+            )
+        return v
+
+    @model_validator(mode="after")
+    def _nominal_in_range(self) -> ObjectConfig:
+        for name, value, rng in (
+            ("mass", self.mass, self.mass_range),
+            ("friction", self.friction, self.friction_range),
+        ):
+            if rng is not None and not rng[0] <= value <= rng[1]:
+                raise ValueError(
+                    f"{name} {value} is outside its own {name}_range [{rng[0]}, {rng[1]}]"
+                )
+        return self
 
 
 # --------------------------------------------------------------------------- actions.toml
@@ -265,8 +307,8 @@ class GridConfig(_Model):
 
     name: str
     description: str = ""
-    objects: tuple[str, ...]
-    actions: tuple[str, ...] = ACTION_IDS
+    objects: Annotated[tuple[str, ...], Field(min_length=1)]
+    actions: Annotated[tuple[str, ...], Field(min_length=1)] = ACTION_IDS
     repeats: Annotated[int, Field(ge=1, le=100)] = 1
     layout: dict[str, Layout]
     """Key ``default`` for every object, or an object name to override it."""
@@ -280,6 +322,16 @@ class GridConfig(_Model):
                 raise ValueError(f"unknown action {a!r} (known: a1..a10)")
         return v
 
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if not re.fullmatch(GRID_NAME_PATTERN, v) or ".." in v or len(v) > 64:
+            raise ValueError(
+                f"grid name {v!r} must be a plain word (letters, digits, '_', '.', '-'; no "
+                "'..'): it names trial ids and files"
+            )
+        return v
+
     @model_validator(mode="after")
     def _layout_for_objects(self) -> GridConfig:
         for o in self.objects:
@@ -289,6 +341,15 @@ class GridConfig(_Model):
 
     def layout_of(self, obj: str) -> Layout:
         return self.layout.get(obj) or self.layout["default"]
+
+    def size(self, objects: Sequence[str] = (), actions: Sequence[str] = ()) -> int:
+        """Trials in the grid (or in its ``objects`` x ``actions`` subset), by arithmetic alone."""
+        objs = [o for o in self.objects if not objects or o in objects]
+        n_actions = sum(1 for a in self.actions if not actions or a in actions)
+        n_places = sum(
+            len(lay.positions) * len(lay.orientations_deg) for lay in map(self.layout_of, objs)
+        )
+        return n_places * n_actions * self.repeats
 
 
 class Config(_Model):
@@ -376,10 +437,19 @@ def resolve_grid_path(grid: str, config_dir: str | Path = "configs") -> Path:
     return Path(config_dir) / "datasets" / f"{grid}.toml"
 
 
-def load_grid(grid: str | Path, cfg: Config, config_dir: str | Path = "configs") -> GridConfig:
-    """Load a grid and check it against the objects, actions and cell of ``cfg``."""
+def load_grid(
+    grid: str | Path,
+    cfg: Config,
+    config_dir: str | Path = "configs",
+    *,
+    check_size: Callable[[GridConfig, Path], None] | None = None,
+) -> GridConfig:
+    """Load a grid and check it against the objects, actions and cell of ``cfg``
+    (``check_size`` first: it can refuse a huge grid before its positions are checked)."""
     path = resolve_grid_path(str(grid), config_dir)
     g = _validate(GridConfig, _read_toml(path), path)
+    if check_size is not None:
+        check_size(g, path)
     shelf = cfg.world.shelf
     for o in g.objects:
         if o not in cfg.objects:
