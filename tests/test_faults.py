@@ -443,3 +443,61 @@ def test_grids_that_cannot_work_are_refused(
 
     with pytest.raises(ConfigError, match=needle):
         plan_trials(str(_grid(tmp_path, old, new)), CONFIGS)
+
+
+# ------------------------------------------------------------------ 10. small ones
+def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path: Path) -> None:
+    out = tmp_path / "c.mcap"
+    cmd = _cli_cmd(
+        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
+        "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
+    )  # fmt: skip
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(completed_ids(out)) < 3:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=30)
+    text = stderr.decode()
+    assert proc.returncode == 130, text
+    n = len(completed_ids(out))
+    assert f"interrupted: {n} trials are stored" in text and "run the same command again" in text
+    assert "Traceback" not in text and "build time" not in text
+    # The unfinished collection's warning names a real command, not "finalize".
+    res = _run("inspect", str(out))
+    assert res.exit_code == 0 and "finalize" not in res.output
+    assert "run the same `toolgrasp collect` command again" in res.output
+
+
+def test_inspect_and_evaluate_plans_refuse_a_foreign_or_wrong_file(tmp_path: Path) -> None:
+    foreign = tmp_path / "other.mcap"
+    _foreign_mcap(foreign)
+    _one_line_error(_run("inspect", str(foreign)), "other.mcap", "not a toolgrasp dataset")
+    fake = tmp_path / "m.skops"
+    fake.write_bytes(b"garbage")
+    res = _run("evaluate", "plans", "--model", str(fake), "--d1", str(foreign),
+               "--out", str(tmp_path / "r"), "--config-dir", str(CONFIGS))  # fmt: skip
+    _one_line_error(res, "other.mcap", "not a toolgrasp dataset")
+    d2 = tmp_path / "d2.mcap"
+    collect("d2", d2, actions=["a1"], **KW)
+    res = _run("evaluate", "plans", "--model", str(fake), "--d1", str(d2),
+               "--out", str(tmp_path / "r"), "--config-dir", str(CONFIGS))  # fmt: skip
+    _one_line_error(res, "--d1", "d2.mcap", "no trials of grid d1", "holds d2")
+
+
+def test_a_directory_as_model_says_so(tmp_path: Path) -> None:
+    res = _run("plan", "--model", str(tmp_path), "--object", "book",
+               "--config-dir", str(CONFIGS))  # fmt: skip
+    _one_line_error(res, "is a directory, not a model file")
+
+
+def test_no_pybullet_build_time_on_stderr(tmp_path: Path) -> None:
+    out = tmp_path / "c.mcap"
+    cmd = _cli_cmd(
+        "collect", "d2", "--objects", "crayons", "--actions", "a1", "--out", str(out),
+        "--config-dir", str(CONFIGS), "--workers", "2", "--no-progress",
+    )  # fmt: skip
+    proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "build time" not in proc.stderr and "build time" not in proc.stdout
+    assert proc.stderr == "" and "2 trials in the file" in proc.stdout

@@ -140,25 +140,45 @@ def collect(
         def on_progress(done: int, total: int) -> None:
             bar.update(task, completed=done, total=total)
 
-        res = run_collect(
-            grid,
-            out_path,
-            config_dir=config_dir,
-            workers=workers or None,
-            seed=seed,
-            objects=objs,
-            actions=acts,
-            backend=backend,
-            scheduler=scheduler or None,
-            grasp_check=grasp_check,
-            on_progress=on_progress,
-            **({"max_trials": None} if yes else {}),
-        )
+        try:
+            res = run_collect(
+                grid,
+                out_path,
+                config_dir=config_dir,
+                workers=workers or None,
+                seed=seed,
+                objects=objs,
+                actions=acts,
+                backend=backend,
+                scheduler=scheduler or None,
+                grasp_check=grasp_check,
+                on_progress=on_progress,
+                **({"max_trials": None} if yes else {}),
+            )
+        except KeyboardInterrupt:
+            _interrupted(out_path)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(res.status_counts.items())) or "nothing to run"
     out.print(
         f"{res.path}: {res.total_in_file} trials in the file; ran {res.ran} ({counts}), "
         f"{res.skipped} already there"
     )
+
+
+def _interrupted(out_path: Path) -> None:
+    """Ctrl-C during a collection: say what was kept and how to go on; exit code 130."""
+    from toolgrasp_cli.dataset.mcap_io import completed_ids
+
+    try:
+        n = f"{len(completed_ids(out_path))} trials are"
+    except Exception:  # the message matters more than the count
+        n = "the trials finished so far are"
+    err.print(
+        f"interrupted: {n} stored in {out_path} (and {out_path}.parts); run the same "
+        "command again to resume",
+        highlight=False,
+        soft_wrap=True,
+    )
+    raise typer.Exit(130)
 
 
 evaluate_app = typer.Typer(
@@ -266,8 +286,8 @@ def evaluate_plans(
     from toolgrasp_cli.models import load_model
 
     cfg = load_config(config_dir)
-    model = load_model(model_path)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
+    model = load_model(model_path)
     with Executor(cfg, model) as ex:
         res = run_planning_report(
             ex, config_dir, out_dir, seed=seed, d1_unrescuable=todo, execute=execute
@@ -280,7 +300,7 @@ def evaluate_plans(
             if execute
             else ""
         )
-        + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if todo else "")
+        + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if d1 else "")
         + f"report: {out_dir / 'planning.md'}"
     )
 

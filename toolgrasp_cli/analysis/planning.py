@@ -60,6 +60,16 @@ def unrescuable_configurations(
     from toolgrasp_cli.dataset.table import load_trials, require_grasp_labels
 
     df = load_trials(d1_path)
+    if "dataset" in df.columns:
+        grids = sorted(set(df["dataset"].astype(str)))
+        df = df[df["dataset"] == "d1"]
+    if len(df) == 0:
+        from toolgrasp_cli.dataset.mcap_io import DatasetError
+
+        raise DatasetError(
+            f"--d1 {d1_path}: holds no trials of grid d1"
+            + (f" (it holds {', '.join(grids)})" if "dataset" in df.columns and grids else "")
+        )
     require_grasp_labels(df, str(d1_path), "the D1 two-step recovery")
     grid = load_grid("d1", cfg, config_dir)
     out: list[tuple[str, int]] = []

@@ -578,7 +578,7 @@ def _collect(path: str | Path, keep: frozenset[str]) -> _Collection:
     if shards:
         problems.append(
             f"{path}: collection unfinished ({len(shards)} shards in {parts_dir(path)}); "
-            "finish it by resuming the collection or running finalize"
+            "run the same `toolgrasp collect` command again to finish it (it resumes, then merges)"
         )
     for s in scans:
         if (p := s.problem()) is not None:

@@ -1,6 +1,6 @@
 """The simulated world: shelf, objects, tool, arm model and camera (PyBullet)."""
 
-from toolgrasp_cli.world.bullet import _quiet_stdout
+from toolgrasp_cli.world.bullet import quiet_import
 
-with _quiet_stdout():  # PyBullet prints its build time on import; keep stdout for results
+with quiet_import():  # PyBullet prints its build time (to stderr) on import; keep output clean
     import pybullet  # noqa: F401

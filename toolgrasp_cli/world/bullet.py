@@ -33,6 +33,29 @@ def _quiet_stdout() -> Iterator[None]:
         os.close(saved)
 
 
+@contextmanager
+def quiet_import() -> Iterator[None]:
+    """Silence file descriptors 1 and 2 while PyBullet is imported: its C extension prints
+    "pybullet build time: ..." to stderr, once per process (the driver and every worker)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved: list[tuple[int, int]] = []
+    try:
+        with open(os.devnull, "wb") as null:
+            for fd in (1, 2):
+                try:
+                    saved.append((fd, os.dup(fd)))
+                except OSError:  # no such descriptor: nothing to silence
+                    continue
+                os.dup2(null.fileno(), fd)
+            yield
+    finally:
+        _flush_c_stdio()
+        for fd, copy in saved:
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
 def _flush_c_stdio() -> None:
     try:
         ctypes.CDLL(None).fflush(None)
