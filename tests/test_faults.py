@@ -501,3 +501,48 @@ def test_no_pybullet_build_time_on_stderr(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert "build time" not in proc.stderr and "build time" not in proc.stdout
     assert proc.stderr == "" and "2 trials in the file" in proc.stdout
+
+
+# ------------------------------------------------------------------ 8. workers die with the driver
+def _alive(pids: list[int]) -> list[int]:
+    import psutil
+
+    alive = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                alive.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+def test_loky_workers_and_resource_trackers_exit_when_the_driver_is_killed(
+    tmp_path: Path,
+) -> None:
+    import psutil
+
+    out = tmp_path / "c.mcap"
+    cmd = _cli_cmd(
+        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
+        "--config-dir", str(CONFIGS), "--workers", "2", "--no-progress",
+    )  # fmt: skip
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    children: list[int] = []
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline and len(completed_ids(out)) < 2:
+            time.sleep(0.05)
+        children = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
+        names = " ".join(" ".join(psutil.Process(c).cmdline()) for c in children)
+        assert names.count("LokyProcess") == 2 and "resource_tracker" in names, names
+    finally:
+        proc.kill()
+        proc.wait()
+    deadline = time.time() + 5.0
+    while time.time() < deadline and _alive(children):
+        time.sleep(0.1)
+    left = _alive(children)
+    for pid in left:  # do not leave them running if the test fails
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"still alive 5 s after the driver's kill -9: {left}"

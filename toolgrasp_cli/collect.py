@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import os
+import threading
+import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -62,6 +64,32 @@ class CollectResult:
     status_counts: dict[str, int]
 
 
+_WATCH_THREAD = "toolgrasp-driver-watch"
+WATCH_INTERVAL_S = 0.5
+"""How often a local worker checks that its driver is alive."""
+
+
+def exit_with_driver(driver_pid: int, interval_s: float = WATCH_INTERVAL_S) -> None:
+    """End this worker process when the driver ``driver_pid`` (its parent) dies.
+
+    Loky's workers are the driver's children; after a ``kill -9`` of the driver they would go on
+    simulating, on the cores a resume needs. A daemon thread, started once a process, polls the
+    parent pid and exits the process as soon as it changes (the orphan was re-parented), which
+    also closes the pipes that keep loky's resource trackers alive.
+    """
+    if os.getpid() == driver_pid or os.getppid() != driver_pid:
+        return  # in the driver itself, or not its direct child (e.g. a Dask worker)
+    if any(t.name == _WATCH_THREAD for t in threading.enumerate()):
+        return
+
+    def watch() -> None:
+        while os.getppid() == driver_pid:
+            time.sleep(interval_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name=_WATCH_THREAD, daemon=True).start()
+
+
 def _worker(
     cfg: Config,
     grid: GridConfig,
@@ -70,8 +98,12 @@ def _worker(
     grasp_check: bool,
     grasp_labels: bool,
     background_window: NDArray[np.float32] | None = None,
+    driver_pid: int | None = None,
 ) -> list[TrialRecord]:
     from threadpoolctl import threadpool_limits
+
+    if driver_pid is not None:
+        exit_with_driver(driver_pid)
 
     # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
     with threadpool_limits(limits=1):
@@ -274,7 +306,9 @@ def collect(
             meta["grasp_labels"] = "true" if grasp_labels else "false"
             background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
             tasks = [
-                delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels, background)
+                delayed(_worker)(
+                    cfg, grid, c, seed, grasp_check, grasp_labels, background, os.getpid()
+                )
                 for c in chunks(todo, size)
             ]
             client = None
