@@ -546,3 +546,22 @@ def test_loky_workers_and_resource_trackers_exit_when_the_driver_is_killed(
     for pid in left:  # do not leave them running if the test fails
         os.kill(pid, signal.SIGKILL)
     assert not left, f"still alive 5 s after the driver's kill -9: {left}"
+
+
+# ------------------------------------------------------------------ 9. objects from the config
+def test_dataset_report_has_rows_for_an_object_beyond_the_papers_five(tmp_path: Path) -> None:
+    import pandas as pd
+
+    from toolgrasp_cli.analysis.dataset import dataset_report, fig5a_table
+
+    from .synthetic import synthetic_trials
+
+    df = synthetic_trials("d1", objects=["crayons", "book"])
+    sixth = df[df.object == "crayons"].assign(
+        object="shoebox", trial_id=lambda d: d.trial_id.str.replace("crayons", "shoebox")
+    )
+    df = pd.concat([sixth, df], ignore_index=True)  # a grid that lists it first
+    assert list(fig5a_table(df).index) == ["shoebox", "crayons", "book"]
+    dataset_report(df, tmp_path)
+    report = (tmp_path / "dataset.md").read_text()
+    assert "unrescuable: shoebox" in report and "unrescuable: pencils" in report

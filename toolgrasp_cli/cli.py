@@ -166,7 +166,12 @@ def collect(
 
 def _interrupted(out_path: Path) -> None:
     """Ctrl-C during a collection: say what was kept and how to go on; exit code 130."""
+    import sys
+
     from toolgrasp_cli.dataset.mcap_io import completed_ids
+
+    # Objects the interrupt left half-built (a PyBullet client) complain as they are collected.
+    sys.unraisablehook = lambda _: None
 
     try:
         n = f"{len(completed_ids(out_path))} trials are"

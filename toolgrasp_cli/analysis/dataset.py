@@ -50,6 +50,7 @@ __all__ = [
 ]
 
 OBJECT_ORDER: tuple[str, ...] = ("crayons", "pencils", "book", "cat_food", "bath_toy")
+"""The paper's five objects in its order (tables follow the data's own order, see ``_objects``)."""
 ACTION_NAMES: dict[str, str] = {
     "a1": "front center push",
     "a2": "front side push R",
@@ -99,9 +100,10 @@ def _mask(s: pd.Series, value: bool) -> np.ndarray:
     return s.astype("boolean").eq(value).fillna(False).to_numpy(dtype=bool)
 
 
-def _ordered(values: Any, canonical: Sequence[str]) -> list[str]:
-    present = {str(v) for v in values}
-    return [c for c in canonical if c in present] + sorted(present - set(canonical))
+def _objects(values: Any) -> list[str]:
+    """Objects in the order the data first has them: trials are stored in grid order, so this
+    is the grid's (the config's) order, whatever objects it holds, not a fixed list."""
+    return [str(v) for v in pd.unique(pd.Series(values))]
 
 
 def _action_order(values: Any) -> list[str]:
@@ -156,7 +158,7 @@ def fig5a_table(df: pd.DataFrame) -> pd.DataFrame:
     """Fig. 5(a): trial counts per object (rows) and category (columns), with a total column."""
     d = _prepare(df)
     t = pd.crosstab(d["object"], trial_categories(d)).reindex(
-        index=_ordered(d["object"], OBJECT_ORDER), columns=list(FIG5A_CATEGORIES), fill_value=0
+        index=_objects(d["object"]), columns=list(FIG5A_CATEGORIES), fill_value=0
     )
     t["total"] = t.sum(axis=1)
     t.index.name = "object"
@@ -192,7 +194,7 @@ def configuration_table(df: pd.DataFrame) -> pd.DataFrame:
     cat = np.where(graspable, FIG5B_CATEGORIES[0], cat)
     agg["graspable_before"] = graspable
     agg["category"] = np.where(agg["n_before_known"] == 0, "unknown", cat)
-    order = {o: i for i, o in enumerate(_ordered(agg["object"], OBJECT_ORDER))}
+    order = {o: i for i, o in enumerate(_objects(agg["object"]))}
     agg = agg.sort_values(
         ["dataset", "object", "position", "orientation"],
         key=lambda c: c.map(order) if c.name == "object" else c,
@@ -203,7 +205,7 @@ def configuration_table(df: pd.DataFrame) -> pd.DataFrame:
 def fig5b_table(configs: pd.DataFrame) -> pd.DataFrame:
     """Fig. 5(b): configuration counts per object and category, from :func:`configuration_table`."""
     t = pd.crosstab(configs["object"], configs["category"]).reindex(
-        index=_ordered(configs["object"], OBJECT_ORDER),
+        index=_objects(configs["object"]),
         columns=list(FIG5B_CATEGORIES),
         fill_value=0,
     )
@@ -436,7 +438,8 @@ def _paper_rows(s: dict[str, Any]) -> pd.DataFrame:
             f"{un['total']} ({s['unrescuable_no_action_executed']} with no executed action)",
         )
     )
-    for obj in OBJECT_ORDER:
+    objs = [o for o in un if o != "total"] + [o for o in p_un if o not in un and o != "total"]
+    for obj in objs:
         rows.append((f"  unrescuable: {obj}", str(p_un.get(obj, "–")), str(un.get(obj, "–"))))
     return pd.DataFrame(rows, columns=["quantity", "paper (D1)", "ours"])
 

@@ -614,8 +614,8 @@ def sealed(meta: dict[str, str]) -> dict[str, str]:
 
 
 def _config(col: _Collection) -> dict[str, str]:
-    """The first intact config metadata of the final file and shards (a record whose checksum
-    fails is reported in ``col.problems`` and skipped); empty if there is none."""
+    """The first intact config metadata of the final file and shards, without its checksum (a
+    record whose checksum fails is reported in ``col.problems`` and skipped); empty if none."""
     for s in col.scans:
         for name, m in s.metadata:
             if name != CONFIG_METADATA:
@@ -625,7 +625,7 @@ def _config(col: _Collection) -> dict[str, str]:
                     f"{s.path}: config metadata record is damaged (checksum mismatch); ignored"
                 )
                 continue
-            return m
+            return {k: v for k, v in m.items() if k != CHECKSUM_KEY}
     if col.groups:
         col.problems.append(
             f"{col.scans[0].path if col.scans else 'dataset'}: no intact config metadata record "
