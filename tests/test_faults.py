@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import errno
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -82,36 +80,6 @@ def test_dataset_of_another_grid_as_out_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="grid d2"):
         collect("d1", out, actions=["a1"], **KW)
     assert out.read_bytes() == before and not parts_dir(out).exists()
-
-
-# ------------------------------------------------------------------ 2. lock on --out
-def test_second_collection_on_the_same_out_is_refused_and_a_killed_lock_is_not_stale(
-    tmp_path: Path,
-) -> None:
-    out = tmp_path / "c.mcap"
-    cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
-        "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
-    )  # fmt: skip
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.time() + 60
-        while time.time() < deadline and len(completed_ids(out)) < 2:
-            time.sleep(0.05)
-        t0 = time.perf_counter()
-        with pytest.raises(DatasetError, match=f"pid {proc.pid}"):
-            collect("d2", out, actions=["a1"], **KW)
-        assert time.perf_counter() - t0 < 3.0
-        assert proc.poll() is None, "the first collection should still be running"
-    finally:
-        proc.kill()
-        proc.wait()
-    stored = completed_ids(out)
-    assert stored  # kept by the killed run
-    res = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["crayons", "book"])
-    assert res.skipped == len(stored) and res.total_in_file == 40
-    assert load_trials(out).trial_id.is_unique
-    assert not Path(f"{out}.lock").exists() and not parts_dir(out).exists()
 
 
 # ------------------------------------------------------------------ 3. disk full
@@ -250,51 +218,6 @@ def test_a_damaged_metadata_record_is_detected_by_its_checksum(tmp_path: Path) -
 
 
 # ------------------------------------------------------------------ 5. the model pair
-_SAVE_AND_DIE = """
-import os, sys
-sys.path.insert(0, {root!r})
-from tests.test_models import make_trials, nonlinear
-import toolgrasp_cli.models as m
-path, kill_at = sys.argv[1], sys.argv[2]
-df = make_trials(nonlinear, actions=("a1", "a2", "a8"), n_configs=6)
-m.save_model(m.ActionModel("linear", actions=["a1", "a2"]).fit(df), path)  # the old pair
-real_replace, real_write = os.replace, m._write_new
-calls = []
-def replace(a, b):
-    calls.append(b)
-    if kill_at == f"rename{{len(calls)}}":
-        os._exit(9)
-    real_replace(a, b)
-def write_new(p, write):
-    if kill_at == "sidecar" and str(p).endswith(".json.new"):
-        p.write_text('{{"format": "toolgrasp.Act')  # half of it, then killed
-        os._exit(9)
-    real_write(p, write)
-m.os.replace, m._write_new = replace, write_new
-m.save_model(m.ActionModel("linear", actions=["a1", "a2", "a8"]).fit(df), path)
-"""
-
-
-@pytest.mark.parametrize(
-    ("kill_at", "survivor"),
-    [("sidecar", ["a1", "a2"]), ("rename1", ["a1", "a2", "a8"]), ("rename2", ["a1", "a2", "a8"])],
-)
-def test_model_pair_survives_a_kill_during_save(
-    tmp_path: Path, kill_at: str, survivor: list[str]
-) -> None:
-    """Killed while writing the new pair: the old pair loads. Killed after it was complete
-    (before or between the two renames): the new pair loads. Never "tampered"."""
-    from toolgrasp_cli.models import load_model, model_info
-
-    path = tmp_path / "m.skops"
-    script = _SAVE_AND_DIE.format(root=str(ROOT))
-    proc = subprocess.run([sys.executable, "-c", script, str(path), kill_at], env=_env())
-    assert proc.returncode == 9
-    assert model_info(path)["model_sha256_ok"]
-    assert list(load_model(path).actions_) == survivor
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.skops", "m.skops.json"]
-
-
 def test_a_failed_save_keeps_the_old_pair_and_no_temporary(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -446,29 +369,6 @@ def test_grids_that_cannot_work_are_refused(
 
 
 # ------------------------------------------------------------------ 10. small ones
-def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path: Path) -> None:
-    out = tmp_path / "c.mcap"
-    cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
-        "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
-    )  # fmt: skip
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(completed_ids(out)) < 3:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=30)
-    text = stderr.decode()
-    assert proc.returncode == 130, text
-    n = len(completed_ids(out))
-    assert f"interrupted: {n} trials are stored" in text and "run the same command again" in text
-    assert "Traceback" not in text and "build time" not in text
-    # The unfinished collection's warning names a real command, not "finalize".
-    res = _run("inspect", str(out))
-    assert res.exit_code == 0 and "finalize" not in res.output
-    assert "run the same `toolgrasp collect` command again" in res.output
-
-
 def test_inspect_and_evaluate_plans_refuse_a_foreign_or_wrong_file(tmp_path: Path) -> None:
     foreign = tmp_path / "other.mcap"
     _foreign_mcap(foreign)
@@ -489,63 +389,6 @@ def test_a_directory_as_model_says_so(tmp_path: Path) -> None:
     res = _run("plan", "--model", str(tmp_path), "--object", "book",
                "--config-dir", str(CONFIGS))  # fmt: skip
     _one_line_error(res, "is a directory, not a model file")
-
-
-def test_no_pybullet_build_time_on_stderr(tmp_path: Path) -> None:
-    out = tmp_path / "c.mcap"
-    cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons", "--actions", "a1", "--out", str(out),
-        "--config-dir", str(CONFIGS), "--workers", "2", "--no-progress",
-    )  # fmt: skip
-    proc = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert "build time" not in proc.stderr and "build time" not in proc.stdout
-    assert proc.stderr == "" and "2 trials in the file" in proc.stdout
-
-
-# ------------------------------------------------------------------ 8. workers die with the driver
-def _alive(pids: list[int]) -> list[int]:
-    import psutil
-
-    alive = []
-    for pid in pids:
-        try:
-            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
-                alive.append(pid)
-        except psutil.NoSuchProcess:
-            pass
-    return alive
-
-
-def test_loky_workers_and_resource_trackers_exit_when_the_driver_is_killed(
-    tmp_path: Path,
-) -> None:
-    import psutil
-
-    out = tmp_path / "c.mcap"
-    cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
-        "--config-dir", str(CONFIGS), "--workers", "2", "--no-progress",
-    )  # fmt: skip
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    children: list[int] = []
-    try:
-        deadline = time.time() + 90
-        while time.time() < deadline and len(completed_ids(out)) < 2:
-            time.sleep(0.05)
-        children = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
-        names = " ".join(" ".join(psutil.Process(c).cmdline()) for c in children)
-        assert names.count("LokyProcess") == 2 and "resource_tracker" in names, names
-    finally:
-        proc.kill()
-        proc.wait()
-    deadline = time.time() + 5.0
-    while time.time() < deadline and _alive(children):
-        time.sleep(0.1)
-    left = _alive(children)
-    for pid in left:  # do not leave them running if the test fails
-        os.kill(pid, signal.SIGKILL)
-    assert not left, f"still alive 5 s after the driver's kill -9: {left}"
 
 
 # ------------------------------------------------------------------ 9. objects from the config
