@@ -314,8 +314,7 @@ def test_a_huge_grid_is_refused_before_expanding_with_its_size_and_time(tmp_path
 def test_yes_lifts_the_grid_size_limit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import toolgrasp_cli.collect as collect_mod
 
-    monkeypatch.setattr(collect_mod.collect, "__kwdefaults__", {
-        **collect_mod.collect.__kwdefaults__, "max_trials": 3})  # fmt: skip
+    monkeypatch.setattr(collect_mod, "MAX_TRIALS", 3)  # what the CLI passes without --yes
     out = tmp_path / "y.mcap"
     cmd = ["collect", "d2", "--objects", "crayons", "--actions", "a1,a8", "--out", str(out),
            "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress"]  # fmt: skip

@@ -121,6 +121,7 @@ def collect(
         TimeRemainingColumn,
     )
 
+    from toolgrasp_cli.collect import MAX_TRIALS
     from toolgrasp_cli.collect import collect as run_collect
 
     objs = tuple(o.strip() for o in objects.split(",") if o.strip())
@@ -153,7 +154,7 @@ def collect(
                 scheduler=scheduler or None,
                 grasp_check=grasp_check,
                 on_progress=on_progress,
-                **({"max_trials": None} if yes else {}),
+                max_trials=None if yes else MAX_TRIALS,
             )
         except KeyboardInterrupt:
             _interrupted(out_path)
