@@ -108,6 +108,9 @@ def collect(
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
     ] = True,
+    yes: Annotated[
+        bool, typer.Option("--yes", help="Collect a grid above the size limit (50,000 trials).")
+    ] = False,
 ) -> None:
     """Collect (s, a, s') trials over a grid into an MCAP dataset; resumes an interrupted run."""
     from rich.progress import (
@@ -118,6 +121,7 @@ def collect(
         TimeRemainingColumn,
     )
 
+    from toolgrasp_cli.collect import MAX_TRIALS
     from toolgrasp_cli.collect import collect as run_collect
 
     objs = tuple(o.strip() for o in objects.split(",") if o.strip())
@@ -137,24 +141,50 @@ def collect(
         def on_progress(done: int, total: int) -> None:
             bar.update(task, completed=done, total=total)
 
-        res = run_collect(
-            grid,
-            out_path,
-            config_dir=config_dir,
-            workers=workers or None,
-            seed=seed,
-            objects=objs,
-            actions=acts,
-            backend=backend,
-            scheduler=scheduler or None,
-            grasp_check=grasp_check,
-            on_progress=on_progress,
-        )
+        try:
+            res = run_collect(
+                grid,
+                out_path,
+                config_dir=config_dir,
+                workers=workers or None,
+                seed=seed,
+                objects=objs,
+                actions=acts,
+                backend=backend,
+                scheduler=scheduler or None,
+                grasp_check=grasp_check,
+                on_progress=on_progress,
+                max_trials=None if yes else MAX_TRIALS,
+            )
+        except KeyboardInterrupt:
+            _interrupted(out_path)
     counts = ", ".join(f"{k} {v}" for k, v in sorted(res.status_counts.items())) or "nothing to run"
     out.print(
         f"{res.path}: {res.total_in_file} trials in the file; ran {res.ran} ({counts}), "
         f"{res.skipped} already there"
     )
+
+
+def _interrupted(out_path: Path) -> None:
+    """Ctrl-C during a collection: say what was kept and how to go on; exit code 130."""
+    import sys
+
+    from toolgrasp_cli.dataset.mcap_io import completed_ids
+
+    # Objects the interrupt left half-built (a PyBullet client) complain as they are collected.
+    sys.unraisablehook = lambda _: None
+
+    try:
+        n = f"{len(completed_ids(out_path))} trials are"
+    except Exception:  # the message matters more than the count
+        n = "the trials finished so far are"
+    err.print(
+        f"interrupted: {n} stored in {out_path} (and {out_path}.parts); run the same "
+        "command again to resume",
+        highlight=False,
+        soft_wrap=True,
+    )
+    raise typer.Exit(130)
 
 
 evaluate_app = typer.Typer(
@@ -267,8 +297,8 @@ def evaluate_plans(
     from toolgrasp_cli.models import load_model
 
     cfg = load_config(config_dir)
-    model = load_model(model_path)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
+    model = load_model(model_path)
     with Executor(cfg, model) as ex:
         res = run_planning_report(
             ex,
@@ -287,7 +317,7 @@ def evaluate_plans(
             if execute
             else ""
         )
-        + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if todo else "")
+        + (f"D1 two-step recovery {res['d1_recovered']}/{res['d1_unrescuable']}; " if d1 else "")
         + f"report: {out_dir / 'planning.md'}"
     )
 

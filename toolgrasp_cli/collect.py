@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 import os
+import threading
+import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -27,12 +29,29 @@ from toolgrasp_cli.config import (
     load_grid,
     resolve_grid_path,
 )
-from toolgrasp_cli.dataset.mcap_io import DatasetWriter, completed_ids, finalize, read_metadata
+from toolgrasp_cli.dataset.mcap_io import (
+    DatasetWriteError,
+    DatasetWriter,
+    collection_lock,
+    completed_ids,
+    finalize,
+    parts_dir,
+    read_records,
+)
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.provenance import code_digest
-from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk
+from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk, trial_seed
 from toolgrasp_cli.world.client import empty_shelf_window
 from toolgrasp_cli.world.shelf import shelf_boxes
+
+SCHEDULER_TIMEOUT_S = 5.0
+"""How long ``--backend dask`` waits to reach its scheduler before it says it cannot."""
+
+
+MAX_TRIALS = 50_000
+"""Largest grid ``collect`` runs without ``--yes``: 83 times D1, about an hour on 2 workers."""
+SECONDS_PER_TRIAL_PER_WORKER = 0.075 * 2
+"""D1 with grasp labels: 600 trials in 22.6 s on 2 workers (docs/benchmarks.md)."""
 
 
 @dataclass(frozen=True)
@@ -45,6 +64,32 @@ class CollectResult:
     status_counts: dict[str, int]
 
 
+_WATCH_THREAD = "toolgrasp-driver-watch"
+WATCH_INTERVAL_S = 0.5
+"""How often a local worker checks that its driver is alive."""
+
+
+def exit_with_driver(driver_pid: int, interval_s: float = WATCH_INTERVAL_S) -> None:
+    """End this worker process when the driver ``driver_pid`` (its parent) dies.
+
+    Loky's workers are the driver's children; after a ``kill -9`` of the driver they would go on
+    simulating, on the cores a resume needs. A daemon thread, started once a process, polls the
+    parent pid and exits the process as soon as it changes (the orphan was re-parented), which
+    also closes the pipes that keep loky's resource trackers alive.
+    """
+    if os.getpid() == driver_pid or os.getppid() != driver_pid:
+        return  # in the driver itself, or not its direct child (e.g. a Dask worker)
+    if any(t.name == _WATCH_THREAD for t in threading.enumerate()):
+        return
+
+    def watch() -> None:
+        while os.getppid() == driver_pid:
+            time.sleep(interval_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name=_WATCH_THREAD, daemon=True).start()
+
+
 def _worker(
     cfg: Config,
     grid: GridConfig,
@@ -53,8 +98,12 @@ def _worker(
     grasp_check: bool,
     grasp_labels: bool,
     background_window: NDArray[np.float32] | None = None,
+    driver_pid: int | None = None,
 ) -> list[TrialRecord]:
     from threadpoolctl import threadpool_limits
+
+    if driver_pid is not None:
+        exit_with_driver(driver_pid)
 
     # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
     with threadpool_limits(limits=1):
@@ -85,13 +134,45 @@ def config_metadata(cfg: Config, seed: int, grid_path: Path | None = None) -> di
     return meta
 
 
+def estimated_seconds(n_trials: int, n_workers: int) -> float:
+    """Wall-clock seconds a collection of ``n_trials`` takes on ``n_workers`` (D1's rate)."""
+    return n_trials * SECONDS_PER_TRIAL_PER_WORKER / max(1, n_workers)
+
+
+def _duration(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("hours", 3600.0), ("minutes", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.0f} {unit}"
+    return f"{seconds:.0f} s"
+
+
 def plan_trials(
-    grid_arg: str, config_dir: str | Path, objects: Sequence[str] = (), actions: Sequence[str] = ()
+    grid_arg: str,
+    config_dir: str | Path,
+    objects: Sequence[str] = (),
+    actions: Sequence[str] = (),
+    *,
+    max_trials: int | None = MAX_TRIALS,
+    n_workers: int = 1,
 ) -> tuple[Config, GridConfig, Path, list[TrialSpec]]:
-    """Load and check everything, expand the grid and apply the filters (before any simulation)."""
+    """Load and check everything, expand the grid and apply the filters (before any simulation).
+
+    A grid of more than ``max_trials`` trials (after the filters, counted before it is expanded)
+    is refused with its size and estimated time; ``None`` lifts the limit (``--yes``).
+    """
     cfg = load_config(config_dir)
     grid_path = resolve_grid_path(grid_arg, config_dir)
-    grid = load_grid(grid_path, cfg, config_dir)
+
+    def check_size(g: GridConfig, path: Path) -> None:
+        n = g.size(objects, actions)
+        if max_trials is not None and n > max_trials:
+            raise ConfigError(
+                f"{path}: grid {g.name} has {n:,} trials, about "
+                f"{_duration(estimated_seconds(n, n_workers))} on {n_workers} workers; more than "
+                f"the limit of {max_trials:,}: pass --yes to collect it anyway"
+            )
+
+    grid = load_grid(grid_path, cfg, config_dir, check_size=check_size)
     specs = expand_grid(grid, cfg)
     for o in objects:
         if o not in grid.objects:
@@ -110,6 +191,73 @@ def plan_trials(
     return cfg, grid, grid_path, specs
 
 
+def _check_resume(
+    out: Path, cfg: Config, grid: GridConfig, seed: int, grasp_labels: bool
+) -> set[str]:
+    """The trial ids ``out`` holds, after checking that this run may add to them.
+
+    Refused (one line): a file that is not a toolgrasp dataset, trials of another grid, and
+    trials collected with another config or seed, checked on every trial's own record (its
+    config digest, and its seed against the one this run's seed gives its grid index), not
+    only on the metadata record, which may be damaged (its checksum says so: a warning).
+    """
+    if not out.exists() and not parts_dir(out).exists():
+        return set()
+    res = read_records(out)  # refuses a file that is not a toolgrasp dataset
+    recs = res.records
+    done = {r.trial_id for r in recs}
+    if not done:
+        return done
+    other_grids = sorted({r.dataset for r in recs} - {grid.name})
+    if other_grids:
+        raise ConfigError(
+            f"{out}: holds trials of grid {', '.join(other_grids)}, not {grid.name}; "
+            "use another --out"
+        )
+    for problem in res.problems:
+        if "config metadata" in problem:
+            warnings.warn(
+                f"{problem}; the trials' own digests and seeds were checked", stacklevel=3
+            )
+    meta = res.metadata
+    digest = cfg.digest()
+    old = meta.get("config_digest") or next(
+        (r.config_digest for r in recs if r.config_digest and r.config_digest != digest), None
+    )
+    if old and old != digest:
+        raise ConfigError(
+            f"{out}: was collected with config digest {old}, this config is {digest}; "
+            "use another --out to keep both"
+        )
+    old_code = meta.get("code_digest")
+    if old_code and old_code != code_digest():
+        warnings.warn(
+            f"{out}: was collected by other code (digest {old_code}, this is "
+            f"{code_digest()}); the trials resumed now mix both (another --out keeps "
+            "them apart)",
+            stacklevel=3,
+        )
+    labelled = meta.get("grasp_labels", "true") == "true"
+    if labelled != grasp_labels:
+        raise ConfigError(
+            f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
+            "resume the same way or use another --out"
+        )
+    if meta.get("seed") not in (None, str(seed)):
+        raise ConfigError(
+            f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
+            "or use another --out"
+        )
+    wrong = next((r for r in recs if r.seed != trial_seed(seed, r.index)), None)
+    if wrong is not None:
+        raise ConfigError(
+            f"{out}: trial {wrong.trial_id} was not collected with --seed {seed} (its seed "
+            f"{wrong.seed} does not derive from it); resume with the seed it was collected "
+            "with or use another --out"
+        )
+    return done
+
+
 def collect(
     grid_arg: str,
     out: str | Path,
@@ -125,11 +273,13 @@ def collect(
     grasp_labels: bool = True,
     chunk_size: int | None = None,
     on_progress: Callable[[int, int], None] | None = None,
+    max_trials: int | None = MAX_TRIALS,
 ) -> CollectResult:
     """Run every trial of the grid that ``out`` does not hold yet; returns what was done.
 
     ``grasp_labels=False`` leaves the graspability fields empty (``None``): the dynamics alone,
     for training models, in about 60 % of the time (the benchmark's perception-and-logging run).
+    A grid larger than ``max_trials`` is refused before it is expanded (``None``: no limit).
     """
     if grasp_check and not grasp_labels:
         raise ConfigError("grasp_check needs grasp_labels: it checks the trials labelled graspable")
@@ -139,79 +289,69 @@ def collect(
         raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
     if backend == "dask" and not scheduler:
         raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
-    cfg, grid, grid_path, specs = plan_trials(grid_arg, config_dir, objects, actions)
-    out = Path(out)
-    done = completed_ids(out)
-    if done:
-        meta = read_metadata(out)
-        old = meta.get("config_digest")
-        if old and old != cfg.digest():
-            raise ConfigError(
-                f"{out}: was collected with config digest {old}, this config is {cfg.digest()}; "
-                "use another --out to keep both"
-            )
-        old_code = meta.get("code_digest")
-        if old_code and old_code != code_digest():
-            warnings.warn(
-                f"{out}: was collected by other code (digest {old_code}, this is "
-                f"{code_digest()}); the trials resumed now mix both (another --out keeps "
-                "them apart)",
-                stacklevel=2,
-            )
-        labelled = meta.get("grasp_labels", "true") == "true"
-        if labelled != grasp_labels:
-            raise ConfigError(
-                f"{out}: was collected {'with' if labelled else 'without'} grasp labels; "
-                "resume the same way or use another --out"
-            )
-        if meta.get("seed") not in (None, str(seed)):
-            raise ConfigError(
-                f"{out}: was collected with --seed {meta.get('seed')}; resume with that seed "
-                "or use another --out"
-            )
-    todo = [s for s in specs if s.trial_id not in done]
     n_workers = workers or os.cpu_count() or 1
-    size = chunk_size or default_chunk_size(len(todo), n_workers)
-    counts: dict[str, int] = {}
-    ran = 0
-    if todo:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        meta = config_metadata(cfg, seed, grid_path)
-        meta["grasp_labels"] = "true" if grasp_labels else "false"
-        background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
-        tasks = [
-            delayed(_worker)(cfg, grid, c, seed, grasp_check, grasp_labels, background)
-            for c in chunks(todo, size)
-        ]
-        client = None
-        if backend == "dask":
-            from dask.distributed import Client
+    cfg, grid, grid_path, specs = plan_trials(
+        grid_arg, config_dir, objects, actions, max_trials=max_trials, n_workers=n_workers
+    )
+    out = Path(out)
+    with collection_lock(out):  # a second run on the same --out is refused
+        done = _check_resume(out, cfg, grid, seed, grasp_labels)
+        todo = [s for s in specs if s.trial_id not in done]
+        size = chunk_size or default_chunk_size(len(todo), n_workers)
+        counts: dict[str, int] = {}
+        ran = 0
+        if todo:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            meta = config_metadata(cfg, seed, grid_path)
+            meta["grasp_labels"] = "true" if grasp_labels else "false"
+            background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
+            tasks = [
+                delayed(_worker)(
+                    cfg, grid, c, seed, grasp_check, grasp_labels, background, os.getpid()
+                )
+                for c in chunks(todo, size)
+            ]
+            client = None
+            if backend == "dask":
+                from dask.distributed import Client
 
-            client = Client(scheduler)
-            ctx = parallel_config(backend="dask")
-        else:
-            ctx = parallel_config(backend="loky", n_jobs=n_workers)
-        try:
-            with (
-                DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer,
-                ctx,
-            ):
-                if n_workers == 1 and backend == "loky":  # in this process: simplest to debug
-                    results: Iterable[list[TrialRecord]] = (f(*a, **k) for f, a, k in tasks)
-                else:
-                    results = Parallel(
-                        n_jobs=n_workers if backend == "loky" else -1,
-                        return_as="generator_unordered",
-                    )(tasks)
-                for recs in results:
-                    for rec in recs:
-                        writer.write(rec)
-                        counts[rec.status] = counts.get(rec.status, 0) + 1
-                        ran += 1
-                        if on_progress:
-                            on_progress(ran, len(todo))
-        finally:
-            if client is not None:
-                client.close()
-    total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(done)
-    return CollectResult(out, len(specs), len(specs) - len(todo), ran, total, counts)
+                try:  # a few seconds, not distributed's 30 s and an 85-line traceback
+                    client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+                except OSError as exc:
+                    raise ConfigError(
+                        f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})"
+                    ) from None
+                ctx = parallel_config(backend="dask")
+            else:
+                ctx = parallel_config(backend="loky", n_jobs=n_workers)
+            try:
+                with (
+                    DatasetWriter(out, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as writer,
+                    ctx,
+                ):
+                    if n_workers == 1 and backend == "loky":  # in this process: simplest to debug
+                        results: Iterable[list[TrialRecord]] = (f(*a, **k) for f, a, k in tasks)
+                    else:
+                        results = Parallel(
+                            n_jobs=n_workers if backend == "loky" else -1,
+                            return_as="generator_unordered",
+                        )(tasks)
+                    for recs in results:
+                        for rec in recs:
+                            writer.write(rec)
+                            counts[rec.status] = counts.get(rec.status, 0) + 1
+                            ran += 1
+                            if on_progress:
+                                on_progress(ran, len(todo))
+            except DatasetWriteError as exc:  # disk full: one line, what is stored is kept
+                raise DatasetWriteError(
+                    f"{out}: cannot write ({os.strerror(exc.errno) if exc.errno else exc}); "
+                    f"{len(completed_ids(out))} trials are stored and kept: free space and run "
+                    "the same command again to resume",
+                    exc.errno,
+                ) from None
+            finally:
+                if client is not None:
+                    client.close()
+        total = finalize(out) if (todo or Path(f"{out}.parts").exists()) else len(done)
+        return CollectResult(out, len(specs), len(specs) - len(todo), ran, total, counts)

@@ -19,6 +19,9 @@ stops at the first bad record, so it would lose every trial after a corrupt chun
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
+import hashlib
 import json
 import mmap
 import os
@@ -57,8 +60,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DatasetError",
+    "DatasetWriteError",
     "DatasetWriter",
     "ReadResult",
+    "collection_lock",
     "completed_ids",
     "finalize",
     "load_clouds",
@@ -99,6 +104,23 @@ _SKIP_OPCODES = {Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT}
 
 class DatasetError(ValueError):
     """A dataset path is missing, is not MCAP, or cannot be finalized; the message is one line."""
+
+
+class DatasetWriteError(DatasetError):
+    """The OS refused a write (disk full, quota, I/O error); what was flushed before is kept."""
+
+    def __init__(self, message: str, errno: int | None = None) -> None:
+        super().__init__(message)
+        self.errno = errno
+
+
+def _open_out(path: Path, flags: int) -> IO[bytes]:
+    """The file an :class:`_McapOut` writes (one place, so tests can make the disk full)."""
+    return os.fdopen(os.open(path, flags, 0o644), "wb")
+
+
+def _free_bytes(folder: Path) -> int:
+    return shutil.disk_usage(folder).free
 
 
 @dataclass
@@ -143,6 +165,44 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def collection_lock(path: str | Path) -> Iterator[Path]:
+    """Hold ``<path>.lock`` (an exclusive ``flock``) while one collection writes ``path``.
+
+    A second collection on the same path is refused at once with :class:`DatasetError` naming
+    the holder's pid. The kernel drops the lock when its holder dies, even by ``kill -9``, so it
+    is never stale; the file is removed on release (an inode check makes that race-free).
+    """
+    lock = Path(f"{path}.lock")
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)  # not inherited by workers
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise DatasetError(
+                f"{path}: another collection (pid {holder}) is writing it; wait for it to end "
+                "or use another --out"
+            ) from None
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder removed the file as we opened it: lock the new one
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield lock
+    finally:
+        with contextlib.suppress(OSError):
+            lock.unlink()
+        os.close(fd)
+
+
 # --------------------------------------------------------------------------------------------
 # Writing
 # --------------------------------------------------------------------------------------------
@@ -154,9 +214,11 @@ class _McapOut:
     def __init__(self, path: Path, *, overwrite: bool = False) -> None:
         flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
         self.path = path
-        self._file: IO[bytes] = os.fdopen(os.open(path, flags, 0o644), "wb")
+        self._file: IO[bytes] = _open_out(path, flags)
         self._writer = Writer(self._file, chunk_size=_CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
+        self.good_size = 0
+        """Bytes known to be written whole: the file ends at a record boundary here."""
         schema_ids = [
             self._writer.register_schema(name, "jsonschema", _schema_bytes(fn))
             for name, fn in _SCHEMAS
@@ -169,7 +231,7 @@ class _McapOut:
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, data)
-        self._file.flush()
+        self.flush()
 
     def add(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int) -> None:
         self._writer.add_message(self._channels[topic], log_time_ns, data, publish_time_ns)
@@ -177,6 +239,7 @@ class _McapOut:
     def flush(self) -> None:
         """End the chunk and push it to the OS: it survives a kill of this process."""
         self._writer.flush()
+        self.good_size = self._file.tell()
 
     def finish(self) -> None:
         self._writer.finish()
@@ -185,7 +248,12 @@ class _McapOut:
         self._file.close()
 
     def abandon(self) -> None:
-        self._file.close()
+        """Close without finishing, then cut what a failed write left after the last flush."""
+        with contextlib.suppress(OSError):  # the buffer's flush fails again on a full disk
+            self._file.close()
+        with contextlib.suppress(OSError):
+            if os.path.getsize(self.path) > self.good_size:
+                os.truncate(self.path, self.good_size)
 
 
 class DatasetWriter:
@@ -214,6 +282,11 @@ class DatasetWriter:
                 break
             except FileExistsError:
                 n += 1
+            except OSError as exc:
+                tmp.unlink(missing_ok=True)
+                raise DatasetWriteError(
+                    f"{tmp}: cannot write ({exc.strerror or exc})", exc.errno
+                ) from None
         self._out: _McapOut | None = out
         self.shard_path = tmp
         self.count = 0
@@ -226,8 +299,26 @@ class DatasetWriter:
             for b in shelf
         ]
         self._shelf_json = dumps(self._shelf)
-        out.metadata(CONFIG_METADATA, dict(metadata))
-        out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
+        try:
+            out.metadata(CONFIG_METADATA, sealed(metadata))
+            out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed: keep the trials flushed so far (the shard is cut back to its last
+        whole chunk, and read as an unfinished shard), drop a shard that holds none, and raise
+        :class:`DatasetWriteError`."""
+        out, self._out = self._out, None
+        if out is not None:
+            out.abandon()
+        if self.count == 0:
+            self.shard_path.unlink(missing_ok=True)
+        raise DatasetWriteError(
+            f"{self.shard_path}: cannot write ({exc.strerror or exc}); the {self.count} trials "
+            "written before are kept",
+            exc.errno,
+        ) from None
 
     def write(self, rec: TrialRecord) -> None:
         """Store one trial (clouds, scene, transforms, then the trial JSON) and flush it."""
@@ -239,26 +330,34 @@ class DatasetWriter:
             )
         out = self._out
         t0 = rec.index * NS_PER_TRIAL
-        for after, ns in ((False, t0), (True, t0 + AFTER_OFFSET_NS)):
-            cloud = rec.cloud_after if after else rec.cloud
-            if cloud is not None:
-                topic = "/cloud/after" if after else "/cloud/before"
-                out.add(topic, ns, cloud_json(cloud, ns), ns)
-            out.add("/scene", ns, scene_json(rec, ns, self._shelf_json, after), ns)
-            state = rec.state_after if after else rec.state
-            for msg in tf_msgs(state, ns):
-                out.add("/tf", ns, dumps(msg), ns)
-        out.add("/trial", t0, dumps(rec.to_json_dict()), t0)
-        out.flush()
+        try:
+            for after, ns in ((False, t0), (True, t0 + AFTER_OFFSET_NS)):
+                cloud = rec.cloud_after if after else rec.cloud
+                if cloud is not None:
+                    topic = "/cloud/after" if after else "/cloud/before"
+                    out.add(topic, ns, cloud_json(cloud, ns), ns)
+                out.add("/scene", ns, scene_json(rec, ns, self._shelf_json, after), ns)
+                state = rec.state_after if after else rec.state
+                for msg in tf_msgs(state, ns):
+                    out.add("/tf", ns, dumps(msg), ns)
+            out.add("/trial", t0, dumps(rec.to_json_dict()), t0)
+            out.flush()
+        except OSError as exc:
+            self._fail(exc)
         self.count += 1
 
     def close(self) -> None:
         """Finish the shard and give it its final name; idempotent."""
         if self._out is None:
             return
-        out, self._out = self._out, None
-        out.metadata(SHARD_CLOSED_METADATA, {"closed_at": _now(), "trials": str(self.count)})
-        out.finish()
+        try:
+            self._out.metadata(
+                SHARD_CLOSED_METADATA, {"closed_at": _now(), "trials": str(self.count)}
+            )
+            self._out.finish()
+        except OSError as exc:
+            self._fail(exc)
+        self._out = None
         final = self.shard_path.with_suffix("")  # drop ".tmp"
         os.replace(self.shard_path, final)
         _fsync_dir(final.parent)
@@ -291,6 +390,8 @@ class _Scan:
     metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
     issues: list[str] = field(default_factory=list)
     is_mcap: bool = True
+    library: str | None = None
+    """The writer named in the MCAP header (``None`` when the header was not read)."""
 
     def problem(self) -> str | None:
         if not self.issues:
@@ -414,6 +515,7 @@ def _walk(data: mmap.mmap, scan: _Scan, keep: frozenset[str]) -> None:
         for rec in batch:
             if isinstance(rec, Header):
                 ours = rec.library.startswith("toolgrasp")
+                scan.library = rec.library
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec.topic
             elif isinstance(rec, Metadata):
@@ -465,13 +567,18 @@ def _collect(path: str | Path, keep: frozenset[str]) -> _Collection:
         main = _scan_file(path, keep)
         if not main.is_mcap:
             raise DatasetError(f"{path}: not an MCAP file ({main.issues[0]})")
+        if main.library is not None and not main.library.startswith("toolgrasp"):
+            raise DatasetError(
+                f"{path}: not a toolgrasp dataset (an MCAP file written by "
+                f"{main.library or 'an unnamed writer'!r}); it is left as it is"
+            )
         scans.append(main)
     scans += [_scan_file(p, keep) for p in shards]
     problems: list[str] = []
     if shards:
         problems.append(
             f"{path}: collection unfinished ({len(shards)} shards in {parts_dir(path)}); "
-            "finish it by resuming the collection or running finalize"
+            "run the same `toolgrasp collect` command again to finish it (it resumes, then merges)"
         )
     for s in scans:
         if (p := s.problem()) is not None:
@@ -489,8 +596,42 @@ def _collect(path: str | Path, keep: frozenset[str]) -> _Collection:
     return _Collection(groups, problems, scans, shards)
 
 
+CHECKSUM_KEY = "metadata_sha256"
+"""Key of the config metadata's own checksum: a damaged record is detected, not trusted."""
+
+
+def _metadata_sha256(meta: dict[str, str]) -> str:
+    body = {k: v for k, v in meta.items() if k != CHECKSUM_KEY}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+def sealed(meta: dict[str, str]) -> dict[str, str]:
+    """``meta`` with its checksum (``metadata_sha256``), as the config metadata is written."""
+    return {
+        **{k: v for k, v in meta.items() if k != CHECKSUM_KEY},
+        CHECKSUM_KEY: _metadata_sha256(meta),
+    }
+
+
 def _config(col: _Collection) -> dict[str, str]:
-    return next((m for s in col.scans if (m := s.meta(CONFIG_METADATA)) is not None), {})
+    """The first intact config metadata of the final file and shards, without its checksum (a
+    record whose checksum fails is reported in ``col.problems`` and skipped); empty if none."""
+    for s in col.scans:
+        for name, m in s.metadata:
+            if name != CONFIG_METADATA:
+                continue
+            if CHECKSUM_KEY in m and m[CHECKSUM_KEY] != _metadata_sha256(m):
+                col.problems.append(
+                    f"{s.path}: config metadata record is damaged (checksum mismatch); ignored"
+                )
+                continue
+            return {k: v for k, v in m.items() if k != CHECKSUM_KEY}
+    if col.groups:
+        col.problems.append(
+            f"{col.scans[0].path if col.scans else 'dataset'}: no intact config metadata record "
+            "(missing or damaged)"
+        )
+    return {}
 
 
 def _collection_info(col: _Collection) -> dict[str, str]:
@@ -633,17 +774,39 @@ def finalize(path: str | Path) -> int:
     info = _collection_info(col)
     info.update(finalized_at=_now(), trials=str(len(col.groups)))
     tmp = Path(f"{path}.tmp")
-    out = _McapOut(tmp, overwrite=True)
+    tmp.unlink(missing_ok=True)  # a merge killed earlier: its space counts as free
+    # The merged file is about as large as its inputs, which stay until it is complete.
+    needed = sum(p.stat().st_size for p in [path, *col.parts] if p.exists()) + 2**20
+    free = _free_bytes(path.parent)
+    if free < needed:
+        raise DatasetWriteError(
+            f"{path}: merging the {len(col.groups)} trials needs about {needed / 1e6:.1f} MB "
+            f"free in {path.parent}, {free / 1e6:.1f} MB are; the trials are kept in {parts}: "
+            "free space and run the same command again",
+            errno.ENOSPC,
+        )
     try:
-        out.metadata(CONFIG_METADATA, _config(col))
-        out.metadata(COLLECTION_METADATA, info)
-        for g in col.groups:
-            for topic, log_time, publish_time, data in g.raw:
-                out.add(topic, log_time, data, publish_time)
-            out.flush()
-        out.finish()
+        out = _McapOut(tmp, overwrite=True)
+        try:
+            out.metadata(CONFIG_METADATA, sealed(_config(col)))
+            out.metadata(COLLECTION_METADATA, info)
+            for g in col.groups:
+                for topic, log_time, publish_time, data in g.raw:
+                    out.add(topic, log_time, data, publish_time)
+                out.flush()
+            out.finish()
+        except BaseException:
+            out.abandon()
+            raise
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise DatasetWriteError(
+            f"{path}: cannot write the merged file ({exc.strerror or exc}); the trials are kept "
+            f"in {parts}: free space and run the same command again",
+            exc.errno,
+        ) from None
     except BaseException:
-        out.abandon()
+        tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, path)
     _fsync_dir(path.parent)
