@@ -341,3 +341,19 @@ def test_physical_arm_grasps_and_lifts_a_box(arm: ArmModel, world: WorldConfig) 
         assert c.getBasePositionAndOrientation(box)[0][2] - z_box == pytest.approx(0.05, abs=0.005)
     finally:
         c.disconnect()
+
+
+def test_nominal_states_of_the_grids_are_the_grids_poses() -> None:
+    """The states the base placement was chosen on: every trial of D1 and D2, the box's first
+    axis its longer side, D2's objects against the left wall."""
+    from toolgrasp_cli.world.robot.reachability import nominal_states
+
+    cfg = load_config(CONFIGS)
+    d1, d2 = nominal_states(cfg, "d1"), nominal_states(cfg, "d2")
+    assert len(d1) == 600 and len(d2) == 100
+    for _, s in d1 + d2:
+        assert s.d >= s.w > 0 and s.h > 0
+        assert -math.pi / 2 < s.theta <= math.pi / 2
+    for sp, s in d2:
+        _, hy = cfg.objects[sp.object].footprint_half(sp.yaw)
+        assert s.y + hy == pytest.approx(cfg.world.shelf.cell_width / 2 - sp.wall_gap)

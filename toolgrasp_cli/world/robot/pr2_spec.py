@@ -21,7 +21,13 @@ from numpy.typing import NDArray
 
 from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.world import pr2 as pr2_urdf
-from toolgrasp_cli.world.robot.spec import HandBoxes, HandPart, RobotSpec, subtree_frames
+from toolgrasp_cli.world.robot.spec import (
+    HandBoxes,
+    HandPart,
+    RobotSpec,
+    subtree_frames,
+    urdf_origin,
+)
 
 _PALM = "r_gripper_palm_link"
 _FINGERS = {
@@ -80,13 +86,11 @@ def _collision_shapes(
 ) -> list[tuple[NDArray[np.float64], dict[str, Any], NDArray[np.float64]]]:
     """``(4x4 shape frame in the link frame, createCollisionShape kwargs, half extents of its
     bounding box in the shape frame)`` of a link's box and cylinder collisions."""
-    from toolgrasp_cli.world.robot.spec import _origin
-
     _, root = _urdf()
     el = next(e for e in root.findall("link") if e.get("name") == link)
     out = []
     for col in el.findall("collision"):
-        T = _origin(col.find("origin"))
+        T = urdf_origin(col.find("origin"))
         box, cyl = col.find("geometry/box"), col.find("geometry/cylinder")
         if box is not None:
             half = np.array([float(v) for v in box.get("size", "0 0 0").split()]) / 2

@@ -1,6 +1,7 @@
 """The reachability map used to choose the robot's base placement, and arm timings.
 
-``python -m toolgrasp_cli.world.robot.reachability [configs]`` prints both.
+``python -m toolgrasp_cli.world.robot.reachability [configs]`` prints them and the
+availability of D1's and D2's tool paths at the configured placement.
 """
 
 from __future__ import annotations
@@ -8,13 +9,19 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from toolgrasp_cli.config import WorldConfig
+from toolgrasp_cli.config import Config, WorldConfig
 from toolgrasp_cli.geometry import ToolPose
+from toolgrasp_cli.state import ObjectState, wrap_half_turn
 from toolgrasp_cli.world.robot.hand import hand_from_axes
 from toolgrasp_cli.world.robot.model import ArmModel
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.trials import TrialSpec
 
 
 def reachability_map(world: WorldConfig, *, fine: bool = True) -> dict[str, tuple[int, ...]]:
@@ -60,6 +67,55 @@ def reachability_map(world: WorldConfig, *, fine: bool = True) -> dict[str, tupl
             g[3] += any(arm.reach_hand(h, opening=0.06).ok for h in clear)
         arm._park_boxes()
     return {k: tuple(v) for k, v in out.items()}
+
+
+def nominal_states(cfg: Config, grid_name: str) -> list[tuple[TrialSpec, ObjectState]]:
+    """Every trial of a grid with the nominal state of its object (no variation): the box of
+    the object's size at the grid's pose, its first axis the longer horizontal side."""
+    from toolgrasp_cli.config import load_grid
+    from toolgrasp_cli.trials import expand_grid
+
+    out = []
+    half_w = cfg.world.shelf.cell_width / 2
+    for sp in expand_grid(load_grid(grid_name, cfg), cfg):
+        o = cfg.objects[sp.object]
+        sx, sy, sz = o.size
+        y = sp.y
+        if isinstance(y, str):  # against a wall
+            _, hy = o.footprint_half(sp.yaw)
+            y = (half_w - hy - sp.wall_gap) * (1.0 if y == "left" else -1.0)
+        th, d, w = (sp.yaw, sx, sy) if sx >= sy else (sp.yaw + math.pi / 2, sy, sx)
+        out.append((sp, ObjectState(sp.x, float(y), float(wrap_half_turn(th)), sz, w, d)))
+    return out
+
+
+def placement_availability(cfg: Config, grids: Sequence[str] = ("d1", "d2")) -> dict[str, Any]:
+    """How many of the grids' tool paths the configured robot can follow, on nominal states.
+
+    Geometry only (``plan_tool_path``: IK and collisions at the key poses, the tool swept
+    between them), a few seconds for D1 and D2: the measure the PR2's base placement and torso
+    height were chosen by (docs/design.md, "Robot"). Returns per grid the available count and
+    the total, and the most common reasons (pose index stripped).
+    """
+    from collections import Counter
+
+    from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
+
+    paths = ToolPathBuilder(cfg.world, cfg.actions.params)
+    out: dict[str, Any] = {}
+    why: Counter[str] = Counter()
+    with ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance) as arm:
+        for g in grids:
+            ok = n = 0
+            for sp, s in nominal_states(cfg, g):
+                _, r = plan_tool_path(paths, arm, sp.action, s)
+                n += 1
+                ok += r.ok
+                if not r.ok:
+                    why[r.reason.split(": ", 1)[-1]] += 1
+            out[g] = (ok, n)
+    out["reasons"] = why.most_common(6)
+    return out
 
 
 def _main() -> None:  # pragma: no cover - a measurement, run by hand
@@ -110,6 +166,10 @@ def _main() -> None:  # pragma: no cover - a measurement, run by hand
     print(f"reach_tool_path: median {med(per_pose):.2f} ms per pose (max {max(per_pose):.2f})")
     print(f"reach_hand: uncached median {med(uncached):.2f} ms, cached median {med(cached):.4f} ms")
     print(f"plan_to: median {med(plans):.3f} s, max {max(plans):.3f} s over {len(plans)} goals")
+    for g, v in placement_availability(
+        load_config(sys.argv[1] if len(sys.argv) > 1 else "configs")
+    ).items():
+        print(f"{g}: {v}" if g == "reasons" else f"{g}: {v[0]} of {v[1]} tool paths available")
     for name, (n, tool_ok, hand_ok, ok) in reachability_map(world).items():
         print(
             f"{name}: {ok}/{n} reachable; clear of the shelf: tool {tool_ok}, tool+hand {hand_ok}"

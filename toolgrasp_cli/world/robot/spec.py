@@ -126,7 +126,8 @@ def hand_geometry(world: WorldConfig, opening: float) -> HandBoxes:
 
 
 # --------------------------------------------------------------------------- URDF helpers
-def _origin(el: ET.Element | None) -> NDArray[np.float64]:
+def urdf_origin(el: ET.Element | None) -> NDArray[np.float64]:
+    """The 4x4 transform of an ``<origin>`` element (identity when absent)."""
     T = np.eye(4)
     if el is None:
         return T
@@ -163,7 +164,7 @@ def subtree_frames(
             child = j.find("child")
             if child is None:
                 continue
-            T = out[link] @ _origin(j.find("origin"))
+            T = out[link] @ urdf_origin(j.find("origin"))
             kind, q = j.get("type"), float(values.get(j.get("name", ""), 0.0))
             ax = j.find("axis")
             axis = np.array(
@@ -177,38 +178,6 @@ def subtree_frames(
             name = child.get("link", "")
             out[name] = T @ M
             todo.append(name)
-    return out
-
-
-def urdf_boxes(
-    root: ET.Element,
-    links: Mapping[str, str],
-    base_link: str,
-    tcp_link: str,
-    values: Mapping[str, float],
-) -> HandBoxes:
-    """The box collision shapes of ``links`` (URDF link -> box name prefix) in the TCP frame.
-
-    Only axis-aligned boxes (an origin rotation of multiples of 90 degrees) are expected: the
-    generated PR2 hand is made of them. Several boxes of one link get suffixes ``_0``, ``_1``.
-    """
-    frames = subtree_frames(root, base_link, values)
-    inv_tcp = np.linalg.inv(frames[tcp_link])
-    out: HandBoxes = []
-    by_name = {el.get("name", ""): el for el in root.findall("link")}
-    for link, prefix in links.items():
-        shapes = []
-        for col in by_name[link].findall("collision"):
-            box = col.find("geometry/box")
-            if box is None:
-                continue
-            size = np.array([float(v) for v in box.get("size", "0 0 0").split()])
-            T = inv_tcp @ frames[link] @ _origin(col.find("origin"))
-            R = T[:3, :3]
-            half = np.abs(R) @ (size / 2)  # the AABB of the box in the TCP frame (exact at 90 deg)
-            shapes.append((T[:3, 3].copy(), half))
-        for k, (c, h) in enumerate(shapes):
-            out.append((prefix if len(shapes) == 1 else f"{prefix}_{k}", c, h))
     return out
 
 
