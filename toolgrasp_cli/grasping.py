@@ -470,11 +470,6 @@ class GraspEvaluator:
         if arm is not None and getattr(arm, "margin", 0.0) > p.shelf_clearance:
             p = replace(p, shelf_clearance=float(arm.margin))
         spec = robot_spec(world)
-        p = replace(
-            p,
-            pad_length=spec.pad_length if p.pad_length is None else p.pad_length,
-            pad_half_width=spec.pad_half_width if p.pad_half_width is None else p.pad_half_width,
-        )
         self._wrist_radius = spec.wrist_radius
         self._pad_len = float(p.pad_length if p.pad_length is not None else spec.pad_length)
         self._pad_hw = float(

@@ -206,10 +206,13 @@ class World:
         self._rest = (self.snapshot(), self.c.getNumBodies())
 
     def rebuild_at_rest(self) -> None:
-        """:meth:`restore` the world's own :meth:`snapshot` (the object at rest where it is);
-        nothing to do when it is still the world last rebuilt (not stepped since, the object
-        where it was put, no body added): a snapshot read back from Bullet can differ from the one restored in the
-        last bits of the quaternion, and a second rebuild would then move the object by that."""
+        """:meth:`restore` the world's own :meth:`snapshot` (the object at rest where it is).
+
+        Nothing to do when it is still the world last rebuilt (not stepped since, the object
+        where it was put, no body added): a snapshot read back from Bullet can differ from the
+        one restored in the last bits of the quaternion, and a second rebuild would move the
+        object by that. (The physical arm steps the client itself, hence the pose check.)
+        """
         now = self.snapshot()
         if self._rest is not None:
             rest, n_bodies = self._rest

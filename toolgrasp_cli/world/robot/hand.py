@@ -9,10 +9,8 @@ the TCP frame); ``hand = tool_pose * inverse(tool_in_hand)``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from toolgrasp_cli.geometry import Pose, ToolPose
 
@@ -49,11 +47,6 @@ def hand_from_axes(position: ArrayLike, approach: ArrayLike, closing: ArrayLike)
     y = y / np.linalg.norm(y)
     x = np.cross(y, z)
     return Pose.from_matrix(position, np.column_stack([x, y, z]))
-
-
-def rot_angle(Ra: NDArray[np.float64], Rb: NDArray[np.float64]) -> float:
-    c = (float(np.trace(Ra.T @ Rb)) - 1.0) / 2.0
-    return math.acos(max(-1.0, min(1.0, c)))
 
 
 def lerp_tool(a: ToolPose, b: ToolPose, t: float) -> ToolPose:
