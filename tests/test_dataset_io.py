@@ -470,3 +470,32 @@ def test_inspect_summary(finished: tuple[Path, list[TrialRecord]]) -> None:
     console.print(render(s))
     text = console.export_text()
     assert "Trials per action" in text and "abc123" in text
+
+
+@pytest.mark.parametrize(
+    ("approach", "closing"),
+    [
+        ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+        ((0.0, 0.0, -1.0), (0.0, 1.0, 0.0)),
+        ((0.6, 0.8, 0.0), (0.0, 0.0, 1.0)),
+    ],
+)
+def test_grasp_arrows_point_along_the_approach(
+    approach: tuple[float, float, float], closing: tuple[float, float, float]
+) -> None:
+    """Foxglove draws an arrow along its pose's +x: that must be the grasp's approach (the TCP
+    frame's +z), the head ending at the grasp (a front grasp's arrow pointed down before)."""
+    from toolgrasp_cli.dataset.foxglove import _grasp_arrows
+    from toolgrasp_cli.world.robot import hand_from_axes
+
+    h = hand_from_axes([0.1, 0.0, 0.05], approach, closing)
+    (arrow,) = _grasp_arrows([{"position": list(h.position), "quat": list(h.quat)}])
+    o = arrow["pose"]["orientation"]
+    qx, qy, qz, qw = o["x"], o["y"], o["z"], o["w"]
+    x_axis = np.array(
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qz * qw), 2 * (qx * qz - qy * qw)]
+    )
+    assert np.allclose(x_axis, approach, atol=1e-9)
+    tail = np.array([arrow["pose"]["position"][k] for k in "xyz"])
+    length = arrow["shaft_length"] + arrow["head_length"]
+    assert np.allclose(tail + length * np.asarray(approach), h.position, atol=1e-9)

@@ -144,8 +144,24 @@ def _state_cube(s: dict[str, Any], color: dict[str, float]) -> list[dict[str, An
     ]
 
 
+def _quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
+    """Hamilton product of quaternions (x, y, z, w): the rotation ``a`` then ``b`` in its frame."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+_X_TO_Z = (0.0, -math.sqrt(0.5), 0.0, math.sqrt(0.5))
+"""A quarter turn about y that takes an arrow's +x (Foxglove draws arrows along it) to +z."""
+
+
 def _grasp_arrows(grasps: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Arrows along each grasp's approach (+x of its frame), the head ending at its position."""
+    """Arrows along each grasp's approach (the TCP frame's +z), the head ending at its position."""
     arrows = []
     length = 0.08
     for g in grasps:
@@ -156,12 +172,12 @@ def _grasp_arrows(grasps: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             continue
         qx, qy, qz, qw = q / (np.linalg.norm(q) or 1.0)
         approach = np.array(
-            [1 - 2 * (qy**2 + qz**2), 2 * (qx * qy + qz * qw), 2 * (qx * qz - qy * qw)]
+            [2 * (qx * qz + qy * qw), 2 * (qy * qz - qx * qw), 1 - 2 * (qx**2 + qy**2)]
         )
         tail = p - length * approach
         arrows.append(
             {
-                "pose": pose(tail.tolist(), (qx, qy, qz, qw)),
+                "pose": pose(tail.tolist(), _quat_mul((qx, qy, qz, qw), _X_TO_Z)),
                 "shaft_length": 0.6 * length,
                 "shaft_diameter": 0.004,
                 "head_length": 0.4 * length,
