@@ -105,7 +105,8 @@ def _worker(
     if driver_pid is not None:
         exit_with_driver(driver_pid)
 
-    # One BLAS thread per worker: with several processes, more threads only fight (REFERENCE.md).
+    # One BLAS thread per worker: with several processes, more threads only fight (measured:
+    # two processes ran slower than one).
     with threadpool_limits(limits=1):
         return run_chunk(cfg, grid, specs, seed, grasp_check, grasp_labels, background_window)
 

@@ -308,7 +308,7 @@ class ActionModel(BaseEstimator):
                 jobs.append((a, j, z, targets[:, j], _seed(self.random_state, ai, j)))
 
         if self.n_jobs == 1 or self.kind == "linear":  # OLS fits take microseconds
-            # Matrices of a few dozen rows: threaded BLAS only adds contention (REFERENCE.md).
+            # Matrices of a few dozen rows: threaded BLAS only adds contention.
             with threadpool_limits(1):
                 fitted = [self._fit_one(z, t, seed) for _, _, z, t, seed in jobs]
         else:

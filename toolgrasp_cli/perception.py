@@ -198,8 +198,8 @@ class CameraModel:
         """Pixels (column ``u``, row ``v``) with depth-buffer values -> points (N, 3), shelf frame.
 
         PyBullet's tiny renderer samples pixel (u, v) at its corner, so the NDC coordinates use
-        ``u`` and ``v + 1`` rather than the pixel centre (REFERENCE.md: the centre biases heights
-        by 1-2 mm).
+        ``u`` and ``v + 1`` rather than the pixel centre (measured: the centre biases heights by
+        1-2 mm).
         """
         x_ndc = 2.0 * np.asarray(u, dtype=float) / self.width_px - 1.0
         y_ndc = 1.0 - 2.0 * (np.asarray(v, dtype=float) + 1.0) / self.height_px

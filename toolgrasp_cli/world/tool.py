@@ -1,4 +1,4 @@
-"""The tool and its force-limited 6-DOF gantry (REFERENCE.md: a single force-limited constraint
+"""The tool and its force-limited 6-DOF gantry (measured: a single force-limited constraint
 cannot separate pressing from dragging force, so pulls stall and snap; a gantry can).
 
 The gantry is one multibody: prismatic x, y, z, then revolute yaw (z), pitch (y), roll (x), ending
