@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 from functools import wraps
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -20,6 +20,9 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+if TYPE_CHECKING:
+    from rich.progress import Progress
+
 err = Console(stderr=True, emoji=False)
 out = Console(emoji=False)
 
@@ -64,6 +67,28 @@ def main(
     ] = False,
 ) -> None:
     """toolgrasp: collect trials, train action models, evaluate them, plan tool actions."""
+
+
+def _progress(enabled: bool) -> Progress:
+    """The progress bar of the long commands (on stderr, kept when done)."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err,
+        disable=not enabled,
+        transient=False,
+    )
 
 
 @app.command()
@@ -113,29 +138,13 @@ def collect(
     ] = False,
 ) -> None:
     """Collect (s, a, s') trials over a grid into an MCAP dataset; resumes an interrupted run."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
     from toolgrasp_cli.collect import MAX_TRIALS
     from toolgrasp_cli.collect import collect as run_collect
 
     objs = tuple(o.strip() for o in objects.split(",") if o.strip())
     acts = tuple(a.strip() for a in actions.split(",") if a.strip())
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=err,
-        disable=not progress,
-        transient=False,
-    ) as bar:
+    with _progress(progress) as bar:
         task = bar.add_task(f"collect {grid}", total=None)
 
         def on_progress(done: int, total: int) -> None:
@@ -368,13 +377,6 @@ def evaluate_rescue(
     config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
 ) -> None:
     """Rescue benchmark: the planner against a simulation oracle on drawn configurations."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
 
     from toolgrasp_cli.analysis.rescue import prepare_rescue, run_rescue
     from toolgrasp_cli.config import ConfigError
@@ -385,16 +387,7 @@ def evaluate_rescue(
     confs = prepare_rescue(
         model_path, n=n, seed=seed, objects=objs, depth=depth, config_dir=config_dir
     )
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=err,
-        disable=not progress,
-        transient=False,
-    ) as bar:
+    with _progress(progress) as bar:
         task = bar.add_task("rescue", total=len(confs))
 
         def on_progress(done: int, total: int) -> None:
