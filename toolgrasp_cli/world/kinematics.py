@@ -71,6 +71,43 @@ def _motion(kind: str, axis: _F, value: float) -> _F:
     return T
 
 
+def origin_transform(element: ET.Element, what: str) -> _F:
+    """The 4x4 transform of an element's ``<origin>`` (a joint's, a collision's), identity when
+    absent; ``what`` names the element in errors."""
+    return _origin(element, what)
+
+
+def subtree_frames(root: ET.Element, base_link: str, values: Mapping[str, float]) -> dict[str, _F]:
+    """4x4 frames of ``base_link`` and of every link below it (every branch, not one chain),
+    relative to ``base_link``; movable joints at ``values`` (0 when absent)."""
+    children: dict[str, list[ET.Element]] = {}
+    for j in root.findall("joint"):
+        parent = j.find("parent")
+        if parent is not None:
+            children.setdefault(parent.get("link", ""), []).append(j)
+    out = {base_link: np.eye(4)}
+    todo = [base_link]
+    while todo:
+        link = todo.pop()
+        for j in children.get(link, []):
+            child = j.find("child")
+            if child is None:
+                continue
+            name, kind = j.get("name", ""), j.get("type", "")
+            T = out[link] @ _origin(j, name)
+            if kind in _MOVABLE:
+                ax = j.find("axis")
+                axis = np.asarray(
+                    _floats(
+                        ax.get("xyz") if ax is not None else None, "1 0 0", f"joint {name} axis"
+                    )
+                )
+                T = T @ _motion(kind, axis / np.linalg.norm(axis), float(values.get(name, 0.0)))
+            out[child.get("link", "")] = T
+            todo.append(child.get("link", ""))
+    return out
+
+
 class Chain:
     """A serial kinematic chain of a URDF, from its root link to ``tip_link``.
 

@@ -139,9 +139,8 @@ class ArmModel:
         self._random_seeds = rng.uniform(self._kin.lower, self._kin.upper, size=(10, self._kin.n))
         # The planner's bounds: continuous joints one turn either way, since path ends are
         # unwrapped towards their neighbours (Chain.nearest) and may leave [-pi, pi).
-        turn = np.where(self._kin.continuous, 2 * math.pi, 0.0)
-        self._plan_lower = np.where(self._kin.continuous, -turn, self._kin.lower)
-        self._plan_upper = np.where(self._kin.continuous, turn, self._kin.upper)
+        self._plan_lower = np.where(self._kin.continuous, -2 * math.pi, self._kin.lower)
+        self._plan_upper = np.where(self._kin.continuous, 2 * math.pi, self._kin.upper)
         self._cache: OrderedDict[tuple[int, ...], Reach] = OrderedDict()
         self._cache_size = int(cache_size)
         self.stats: dict[str, int] = {"hand_queries": 0, "hand_cache_hits": 0}

@@ -21,13 +21,8 @@ from numpy.typing import NDArray
 
 from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.world import pr2 as pr2_urdf
-from toolgrasp_cli.world.robot.spec import (
-    HandBoxes,
-    HandPart,
-    RobotSpec,
-    subtree_frames,
-    urdf_origin,
-)
+from toolgrasp_cli.world.kinematics import origin_transform, subtree_frames
+from toolgrasp_cli.world.robot.spec import HandBoxes, HandPart, RobotSpec
 
 _PALM = "r_gripper_palm_link"
 _FINGERS = {
@@ -90,7 +85,7 @@ def _collision_shapes(
     el = next(e for e in root.findall("link") if e.get("name") == link)
     out = []
     for col in el.findall("collision"):
-        T = urdf_origin(col.find("origin"))
+        T = origin_transform(col, f"{link} collision")
         box, cyl = col.find("geometry/box"), col.find("geometry/cylinder")
         if box is not None:
             half = np.array([float(v) for v in box.get("size", "0 0 0").split()]) / 2

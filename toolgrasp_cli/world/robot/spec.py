@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import math
 import os
-import xml.etree.ElementTree as ET
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -27,7 +26,7 @@ import pybullet_data
 from numpy.typing import NDArray
 
 from toolgrasp_cli.config import WorldConfig
-from toolgrasp_cli.geometry import Pose, rot_x, rot_y, rot_z
+from toolgrasp_cli.geometry import Pose, rot_z
 
 HandBoxes = list[tuple[str, NDArray[np.float64], NDArray[np.float64]]]
 """Boxes ``(name, centre, half extents)`` in the TCP frame; names ``palm``, ``finger_*``, others."""
@@ -123,62 +122,6 @@ def _spec(model: str, torso_height: float) -> RobotSpec:
 def hand_geometry(world: WorldConfig, opening: float) -> HandBoxes:
     """Boxes of the configured robot's hand in the TCP frame at ``opening`` (m)."""
     return robot_spec(world).hand_boxes(opening)
-
-
-# --------------------------------------------------------------------------- URDF helpers
-def urdf_origin(el: ET.Element | None) -> NDArray[np.float64]:
-    """The 4x4 transform of an ``<origin>`` element (identity when absent)."""
-    T = np.eye(4)
-    if el is None:
-        return T
-    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
-    rpy = [float(v) for v in el.get("rpy", "0 0 0").split()]
-    T[:3, :3] = rot_z(rpy[2]) @ rot_y(rpy[1]) @ rot_x(rpy[0])
-    T[:3, 3] = xyz
-    return T
-
-
-def _axis_angle(axis: NDArray[np.float64], angle: float) -> NDArray[np.float64]:
-    k = axis / np.linalg.norm(axis)
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K)
-
-
-def subtree_frames(
-    root: ET.Element, base_link: str, values: Mapping[str, float]
-) -> dict[str, NDArray[np.float64]]:
-    """4x4 frames of ``base_link`` and every link below it, relative to ``base_link``.
-
-    Joints move by ``values`` (m or rad; 0 when absent), along or about their axes.
-    """
-    children: dict[str, list[ET.Element]] = {}
-    for j in root.findall("joint"):
-        parent = j.find("parent")
-        if parent is not None:
-            children.setdefault(parent.get("link", ""), []).append(j)
-    out = {base_link: np.eye(4)}
-    todo = [base_link]
-    while todo:
-        link = todo.pop()
-        for j in children.get(link, []):
-            child = j.find("child")
-            if child is None:
-                continue
-            T = out[link] @ urdf_origin(j.find("origin"))
-            kind, q = j.get("type"), float(values.get(j.get("name", ""), 0.0))
-            ax = j.find("axis")
-            axis = np.array(
-                [float(v) for v in (ax.get("xyz", "1 0 0") if ax is not None else "1 0 0").split()]
-            )
-            M = np.eye(4)
-            if kind == "prismatic":
-                M[:3, 3] = axis / np.linalg.norm(axis) * q
-            elif kind in ("revolute", "continuous"):
-                M[:3, :3] = _axis_angle(axis, q)
-            name = child.get("link", "")
-            out[name] = T @ M
-            todo.append(name)
-    return out
 
 
 # --------------------------------------------------------------------------- the Panda
