@@ -52,6 +52,12 @@ class PhysicalArm:
                 rollingFriction=0.0,
                 frictionAnchor=True,
             )
+        # Locked joints (the PR2's torso) are held where the spec puts them; a motor setting
+        # stays until changed, so once is enough.
+        for j, v in self._arm.locked.items():
+            client.setJointMotorControl2(
+                self.body, j, pb.POSITION_CONTROL, targetPosition=v, force=5000.0
+            )
         self._finger_target = world.robot.gripper_max_opening / 2
         self._finger_force = 20.0
         self._q_target: tuple[float, ...] = self.spec.home
@@ -91,10 +97,6 @@ class PhysicalArm:
             positionGains=[0.3] * len(self._q_target),
             velocityGains=[1.0] * len(self._q_target),
         )
-        for j, v in self._arm.locked.items():
-            self.c.setJointMotorControl2(
-                self.body, j, pb.POSITION_CONTROL, targetPosition=v, force=5000.0
-            )
         for j in self._arm.finger_joints:
             self.c.setJointMotorControl2(
                 self.body,

@@ -57,6 +57,10 @@ _ELBOW_UP = (
 12 cm forearm off the cell floor: rare among random seeds (3-5 %), so they are seeds too."""
 
 
+_MAX_OPENING = 2 * pr2_urdf.PR2Params().finger_travel
+"""The fingers' largest gap (m): each finger joint travels half of it."""
+
+
 @functools.cache
 def _urdf() -> tuple[str, ET.Element]:
     path = pr2_urdf.pr2_urdf_path()
@@ -64,7 +68,7 @@ def _urdf() -> tuple[str, ET.Element]:
 
 
 def _finger_values(opening: float) -> dict[str, float]:
-    q = float(np.clip(opening, 0.0, 2 * pr2_urdf.PR2Params().finger_travel)) / 2
+    q = float(np.clip(opening, 0.0, _MAX_OPENING)) / 2
     return {n: q for n in pr2_urdf.PR2_FINGER_JOINTS}
 
 
@@ -116,8 +120,7 @@ def _hand_boxes_cached(
             name = names[link] if k == 0 else f"{names[link]}_{k}"
             out.append((name, tuple(M[:3, 3]), tuple(h)))
     # The wrist flex link, turned by any wrist roll about the approach axis: its enclosing square.
-    frames_flex = _flex_extent()
-    out.append(("flange", *frames_flex))
+    out.append(("flange", *_flex_extent()))
     return tuple(out)
 
 
@@ -164,10 +167,9 @@ def _free_hand() -> tuple[HandPart, ...]:
 
 def _linear_frame(T0: NDArray[np.float64], rate: NDArray[np.float64]) -> Callable[[float], Pose]:
     R, p0 = T0[:3, :3].copy(), T0[:3, 3].copy()
-    travel = 2 * pr2_urdf.PR2Params().finger_travel
 
     def frame(opening: float) -> Pose:
-        return Pose.from_matrix(p0 + rate * float(np.clip(opening, 0.0, travel)), R)
+        return Pose.from_matrix(p0 + rate * float(np.clip(opening, 0.0, _MAX_OPENING)), R)
 
     return frame
 
@@ -194,7 +196,7 @@ def pr2(torso_height: float) -> RobotSpec:
         tcp_link=pr2_urdf.PR2_TCP_LINK,
         arm_joints=pr2_urdf.PR2_ARM_JOINTS,
         finger_joints=pr2_urdf.PR2_FINGER_JOINTS,
-        max_opening=2 * pr2_urdf.PR2Params().finger_travel,
+        max_opening=_MAX_OPENING,
         locked={pr2_urdf.PR2_TORSO_JOINT: float(torso_height)},
         hand_links=frozenset(_HAND),
         self_pairs=tuple(pairs),
