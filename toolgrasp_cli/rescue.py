@@ -196,11 +196,8 @@ class SequenceOracle:
         parent = self.nodes[actions[:-1]]
         k = len(actions) - 1
         t0 = time.perf_counter()
-        try:
-            res = self.ex.step(actions[-1], parent.perception, k)
-            status, reason, per = res.status, res.reason, res.perception
-        except PhysicsBlowup as e:  # e.g. the object fell off the shelf while settling
-            status, reason, per = "invalid", str(e), parent.perception
+        res = self.ex.step(actions[-1], parent.perception, k)  # a blow-up comes back "invalid"
+        status, reason, per = res.status, res.reason, res.perception
         self.stats.act_s += time.perf_counter() - t0
         known = self.nodes.get(actions)
         if known is None:
