@@ -9,7 +9,6 @@ colour afterwards, so what the depth pipeline sees is unchanged.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -47,30 +46,11 @@ FRONT_RIGHT = View(eye=(-0.90, -0.45, 0.65), target=(0.15, 0.02, 0.08), fov_deg=
 """Front-right-above the cell: sees along the left wall, where the D2 objects stand (the left wall
 hides them from :data:`OBLIQUE`), with the PR2's arm coming in from the left."""
 
-WIDE = View(eye=(-0.95, 0.85, 0.62), target=(0.10, 0.02, 0.02), fov_deg=42.0)
-"""The same side, further out: the bookcase and the robot's torso and head as well."""
-
 BOARD_RGBA = (0.86, 0.80, 0.70, 1.0)
 """Shelf boards in RGB pictures: light wood, apart from the objects' orange, green and yellow."""
 BACK_RGBA = (0.68, 0.62, 0.54, 1.0)
 """The back panel, darker so the cell's depth reads."""
 GROUND_RGBA = (0.55, 0.56, 0.58, 1.0)
-
-
-def camera_view(world: World, *, scale: float = 1.0) -> View:
-    """The depth camera's own viewpoint (position, target, field of view of ``world.toml``)."""
-    cam = world.cfg.world.camera
-    w, h = round(cam.width_px * scale), round(cam.height_px * scale)
-    vfov = 2 * math.degrees(math.atan(math.tan(math.radians(cam.hfov_deg) / 2) * h / w))
-    return View(
-        tuple(cam.position),  # type: ignore[arg-type]
-        tuple(cam.target),  # type: ignore[arg-type]
-        vfov,
-        w,
-        h,
-        near=cam.near,
-        far=cam.far,
-    )
 
 
 def render_rgb(world: World, view: View = OBLIQUE) -> NDArray[np.uint8]:
