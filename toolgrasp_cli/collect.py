@@ -222,9 +222,8 @@ def _check_resume(
             )
     meta = res.metadata
     digest = cfg.digest()
-    old = meta.get("config_digest") or next(
-        (r.config_digest for r in recs if r.config_digest and r.config_digest != digest), None
-    )
+    stored = (meta.get("config_digest"), *(r.config_digest for r in recs))
+    old = next((d for d in stored if d and d != digest), None)
     if old and old != digest:
         raise ConfigError(
             f"{out}: was collected with config digest {old}, this config is {digest}; "
