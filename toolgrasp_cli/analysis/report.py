@@ -157,7 +157,7 @@ DISCUSSION = """
   path against the shelf with the arm holding the tool (IK and collisions at the key poses, the
   tool swept between them) and does not execute what it cannot reach. What remains unavailable
   is mostly geometry of the actions, not of the hand: a side push needs room for the tool
-  between the object and a wall, and the hand, which trails the tool by 14-25 cm along its axis,
+  between the object and a wall, and the hand, which trails the tool by 13-31 cm along its axis,
   swings into a wall when the box is turned 45 degrees; top pulls over a 14-19 cm object bring
   the hand to the ceiling. Rates are reported over all trials (an unavailable action leaves the
   object as it was) and over executed trials.

@@ -54,7 +54,8 @@ _ELBOW_UP = (
     (-0.018, -0.196, -3.017, -0.58, -3.123, -0.383, -0.14),  # at (0.30, 0.10, 0.05)
 )
 """Low, deep grasps need the upper arm rolled over (elbow up, wrist flexed down) to keep the
-12 cm forearm off the cell floor: rare among random seeds (3-5 %), so they are seeds too."""
+12 cm forearm off the cell floor: 3-13 % of uniformly random seeds lead to one, so they are
+seeds too."""
 
 
 _MAX_OPENING = 2 * pr2_urdf.PR2Params().finger_travel
