@@ -222,12 +222,14 @@ def test_outputs_have_the_documented_columns_and_consistent_counts(
     assert s["n"] == 3 and s["workers"] == 2 and s["depth"] == 2
     start = df.start_graspable.astype(bool)
     assert s["ungraspable"] == 3 - int(start.sum())
-    if s["physical_grasps"]:  # every configuration starting graspable held one grasp at least
-        assert 0 < s["grasp_precision"] <= 1
-        assert (
-            s["grasp_precision"] * s["physical_grasps"]
-            >= start.sum() - 0.0005 * s["physical_grasps"]
-        )
+    # Every configuration that starts graspable or that the oracle rescues held one grasp.
+    held = int(start.sum()) + int(df.oracle_depth.isin(["1", "2"]).sum())
+    assert s["physical_grasps"] >= held
+    if s["physical_grasps"]:
+        assert 0 <= s["grasp_precision"] <= 1
+        assert s["grasp_precision"] * s["physical_grasps"] >= held - 0.0005 * s["physical_grasps"]
+    else:
+        assert s["grasp_precision"] is None
     assert set(df.oracle_depth) <= {"0", "1", "2", "none"}
     assert ((df.oracle_depth == "0") == start).all()
     todo = df[~start]

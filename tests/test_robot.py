@@ -295,7 +295,7 @@ def test_plan_to_refuses_a_colliding_goal(arm: ArmModel) -> None:
     qs, pe, _ = arm._kin.ik(hand.p, hand.R, np.asarray(arm.spec.seeds))
     q = qs[int(np.argmin(pe))]
     assert pe.min() < 0.005
-    assert "floor" in arm.is_free(q) or "hits" in arm.is_free(q)
+    assert "hits" in arm.is_free(q)
     assert arm.plan_to(q, timeout=0.5) is None
 
 
