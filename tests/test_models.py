@@ -279,7 +279,7 @@ def test_too_few_and_only_invalid_trials_raise() -> None:
         ActionModel("gp", actions=["a1", "a2"]).fit(few)
     bad = df.copy()
     bad.loc[bad["action"] == "a2", "status"] = "invalid"
-    with pytest.raises(ModelError, match=r"action a2: none of its 10 trials is ok"):
+    with pytest.raises(ModelError, match=r"action a2: none of its 10 trials is usable"):
         ActionModel("gp", actions=["a1", "a2"]).fit(bad)
     skipping = ActionModel("linear", actions="available").fit(bad)
     assert skipping.actions_ == ("a1",) and "a2" in skipping.skipped_actions_

@@ -154,6 +154,13 @@ class PerceptionConfig(_Model):
     """Points closer than this to a shelf surface are shelf, not object."""
     min_cluster_points: Annotated[int, Field(ge=1)] = 30
     voxel: Pos = 0.004
+    sight_edge: Pos = 0.006
+    """A point whose ray passes this close to an edge of the cell's opening (measured in the
+    opening's plane) lies on the camera's sight boundary (``perception.hidden_faces``)."""
+    face_band: Pos = 0.004
+    """Points this close to a face of the fitted box are that face's points."""
+    hidden_share: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    """A face is hidden when more than this share of its points lie on the sight boundary."""
 
 
 class WorldConfig(_Model):

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from toolgrasp_cli.models import ActionModel, ModelError, effects_from_frame
+from toolgrasp_cli.models import ActionModel, ModelError, effects_from_frame, usable_trials
 from toolgrasp_cli.state import STATE_FIELDS
 
 __all__ = [
@@ -97,12 +97,6 @@ def per_object(train_df: pd.DataFrame, test_df: pd.DataFrame) -> Iterator[Split]
         yield f"object:{obj}", tr, te
 
 
-def _ok(df: pd.DataFrame) -> pd.DataFrame:
-    after = [f"{f}_after" for f in STATE_FIELDS]
-    finite = np.isfinite(df[after].to_numpy(dtype=float)).all(axis=1)
-    return df[(df["status"] == "ok").to_numpy() & finite]
-
-
 def cross_validated_predictions(
     kind: str,
     splits: Iterable[Split],
@@ -121,7 +115,7 @@ def cross_validated_predictions(
     """
     frames: list[pd.DataFrame] = []
     for name, train_df, test_df in splits:
-        test = _ok(test_df)
+        test = usable_trials(test_df)
         if test.empty:
             continue
         model = ActionModel(

@@ -145,6 +145,20 @@ class Prediction:
 
 
 # --------------------------------------------------------------------------- data helpers
+def usable_trials(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows of a trial table that measure an action's effect: ``ok``, with a finite after
+    state, and with every face of both perceived boxes seen by the camera (``hidden`` and
+    ``hidden_after`` empty; tables of datasets from before that check have neither column).
+    A box with a hidden face holds a lower bound where a measurement should be, so it is kept
+    out of training and of the held-out errors alike."""
+    finite = np.isfinite(df[list(AFTER_FIELDS)].to_numpy(dtype=float)).all(axis=1)
+    use = (df["status"] == "ok").to_numpy() & finite
+    for col in ("hidden", "hidden_after"):
+        if col in df:
+            use &= (df[col].fillna("").astype(str) == "").to_numpy()
+    return df[use]
+
+
 def effects_from_frame(df: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """States ``s`` (N, 6) and wrapped effects ``e = s' - s`` (N, 6) of the rows of a trial table."""
     s = df.loc[:, list(STATE_FIELDS)].to_numpy(dtype=float)
@@ -251,7 +265,8 @@ class ActionModel(BaseEstimator):
         return [str(a) for a in self.actions], True
 
     def fit(self, X: pd.DataFrame, y: None = None) -> ActionModel:
-        """Train one regressor per action and output on the ``ok`` trials of a trial table ``X``.
+        """Train one regressor per action and output on the usable trials of a trial table ``X``
+        (:func:`usable_trials`: ok, every face of the box seen).
 
         Raises :class:`ModelError` naming the action when a required action has no trials, fewer
         than ``min_trials`` ok trials, or only unavailable/invalid trials.
@@ -266,8 +281,7 @@ class ActionModel(BaseEstimator):
         df = X
         requested, strict = self._requested_actions(df)
         action_col = df["action"].astype(str)
-        finite = np.isfinite(df[list(AFTER_FIELDS)].to_numpy(dtype=float)).all(axis=1)
-        ok = df[(df["status"] == "ok").to_numpy() & finite]
+        ok = usable_trials(df)
         ok_action = ok["action"].astype(str)
         trainable: list[str] = []
         skipped: dict[str, str] = {}
@@ -279,7 +293,10 @@ class ActionModel(BaseEstimator):
                     f"action {a}: no trials in the data (train with actions='available' to skip it)"
                 )
             elif n_ok == 0:
-                why = f"action {a}: none of its {n_all} trials is ok (all unavailable or invalid)"
+                why = (
+                    f"action {a}: none of its {n_all} trials is usable "
+                    "(unavailable, invalid, or a face of the box hidden from the camera)"
+                )
             elif n_ok < self.min_trials:
                 why = f"action {a}: only {n_ok} ok trials, at least {self.min_trials} are needed"
             else:

@@ -20,15 +20,18 @@ from toolgrasp_cli.state import ObjectState, wrap_half_turn
 Cloud = NDArray[np.float32]
 
 
-def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectState:
+def fit_box(points: NDArray[np.floating], refine_deg: float = 45.0) -> ObjectState:
     """The smallest box enclosing ``points`` with axes near the principal components of the cloud
     projected on the floor (paper Sec. III-C); ``h`` is the top of the cloud above the floor.
 
     A camera sees only the front and top of an object, so the principal axes of the visible points
-    can be a few degrees off the object's sides; the box would then be too large. The yaw is
-    therefore refined to the smallest enclosing rectangle within ``refine_deg`` of the principal
-    axis (docs/design.md). The first axis gives ``theta`` (wrapped to (-pi/2, pi/2]) and ``d``;
-    the second ``w``. The centre is the middle of the extents, not the centroid.
+    can be far off the object's sides: a box seen at 45 degrees shows two sides of unequal length,
+    an L whose principal axis leans towards the longer arm by up to 20 degrees, and the duck's
+    card behind the duck leaves the axes of the pair to chance. The yaw is therefore the smallest
+    enclosing rectangle within ``refine_deg`` of the principal axis, by default every yaw (a
+    rectangle repeats every quarter turn), ties resolved towards the principal axis
+    (docs/design.md). The first axis gives ``theta`` (wrapped to (-pi/2, pi/2]) and ``d``; the
+    second ``w``. The centre is the middle of the extents, not the centroid.
     """
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 3:
@@ -68,6 +71,65 @@ def fit_box(points: NDArray[np.floating], refine_deg: float = 12.0) -> ObjectSta
         else float(pts[:, 2].max())
     )
     return ObjectState(float(cx), float(cy), theta, h, v1 - v0, u1 - u0)
+
+
+def hidden_faces(
+    points: NDArray[np.floating],
+    state: ObjectState,
+    eye: NDArray[np.floating],
+    shelf: ShelfConfig,
+    *,
+    band: float = 0.004,
+    edge: float = 0.006,
+    share: float = 0.3,
+) -> tuple[str, ...]:
+    """The faces of the box ``state`` fitted to ``points`` that the camera at ``eye`` could not
+    see: where the cloud ends only because the shelf's front frame hides the rest.
+
+    The cell is seen through its open front (the plane ``x = 0``); a board edge of that opening
+    hides what lies beyond it when the camera is outside the board's plane (a camera above the
+    ceiling cannot see the upper back of the cell). A point whose ray passes within ``edge`` of
+    such an edge (about one voxel of the cloud) lies on the sight boundary: the object may go on
+    unseen behind it. A face of the box (the points within ``band`` of it) is *hidden* when such
+    points reach it and the rest of its points, those seen clear of the boundary, span less than
+    ``min_span`` along it: its extent is then a lower bound, not a measurement. Faces are named
+    ``top``, ``+d``/``-d`` (the ends along the first axis, ``theta``) and ``+w``/``-w``.
+    Pure geometry of the camera and the known shelf, never the simulator's truth.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    ex, ey, ez = (float(v) for v in eye)
+    if ex >= 0 or len(pts) == 0:
+        return ()
+    t = -ex / (pts[:, 0] - ex)  # where each point's ray crosses the front plane x = 0
+    y0 = ey + t * (pts[:, 1] - ey)
+    z0 = ez + t * (pts[:, 2] - ez)
+    half, top = shelf.cell_width / 2, shelf.cell_height
+    gaps = [
+        gap
+        for gap, hides in (
+            (top - z0, ez > top),
+            (z0, ez < 0),
+            (half - y0, ey > half),
+            (half + y0, ey < -half),
+        )
+        if hides
+    ]
+    if not gaps:
+        return ()
+    cut = np.minimum.reduce(gaps) < edge
+    if not cut.any():
+        return ()
+    c, s = np.cos(state.theta), np.sin(state.theta)
+    dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
+    u, v, z = dx * c + dy * s, -dx * s + dy * c, pts[:, 2]
+    faces = (  # name, the points on the face, the coordinates along it
+        ("top", z > state.h - band, (u, v)),
+        ("+d", u > state.d / 2 - band, (v, z)),
+        ("-d", u < -state.d / 2 + band, (v, z)),
+        ("+w", v > state.w / 2 - band, (u, z)),
+        ("-w", v < -state.w / 2 + band, (u, z)),
+    )
+    return tuple(f for f, on, _ in faces if on.any() and float(cut[on].mean()) > share)
 
 
 TRIM = 0.01
@@ -577,7 +639,18 @@ class Perceiver:
         if not clusters:
             return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
         target = remove_outliers(clusters[0])  # one object (paper Sec. III-C): the largest cluster
-        return Perception(target, fit_box(target), "", len(clusters))
+        state = fit_box(target)
+        c = self.cfg
+        hidden = hidden_faces(
+            target,
+            state,
+            self._rays[0],
+            self.shelf,
+            band=c.face_band,
+            edge=c.sight_edge,
+            share=c.hidden_share,
+        )
+        return Perception(target, state, "", len(clusters), hidden)
 
 
 @dataclass(frozen=True)
@@ -588,6 +661,9 @@ class Perception:
     state: ObjectState | None
     reason: str = ""
     n_clusters: int = 0
+    hidden: tuple[str, ...] = ()
+    """The faces of the box the camera could not see (:func:`hidden_faces`): its extent there is
+    a lower bound, so a trial with any is kept out of training."""
 
 
 def perceive(

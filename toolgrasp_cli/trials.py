@@ -191,6 +191,7 @@ class TrialRunner:
         if before.state is None:
             return self._invalid(rec, f"before: {before.reason}", t0)
         rec.state = before.state.to_dict()
+        rec.hidden = list(before.hidden)
         rec.cloud = before.cloud
         t2 = time.perf_counter()
         self._label(rec, before, after=False)
@@ -223,6 +224,7 @@ class TrialRunner:
         if after.state is None:
             return self._invalid(rec, f"after: {after.reason}", t0)
         rec.state_after = after.state.to_dict()
+        rec.hidden_after = list(after.hidden)
         rec.cloud_after = after.cloud
         t6 = time.perf_counter()
         self._label(rec, after, after=True)

@@ -257,6 +257,32 @@ def _action_status_table(d: pd.DataFrame) -> pd.DataFrame:
 
 
 # --------------------------------------------------------------------------- summary
+def hidden_faces_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per object: perceived boxes with a face the camera could not see (before and after the
+    action), the ok trials that keeps out of training, and how often each face was hidden."""
+    d = _prepare(df)
+    rows = []
+    for obj in _objects(d["object"]):
+        g = d[d["object"] == obj]
+        before, after = (
+            g[c].fillna("").astype(str) if c in g else pd.Series("", index=g.index)
+            for c in ("hidden", "hidden_after")
+        )
+        either = ((before != "") | (after != "")).to_numpy()
+        faces = pd.concat([before, after]).str.split(",").explode()
+        rows.append(
+            {
+                "object": obj,
+                "trials": len(g),
+                "hidden before": int((before != "").sum()),
+                "hidden after": int((after != "").sum()),
+                "kept out of training": int((either & (g["status"] == "ok").to_numpy()).sum()),
+                **{f: int((faces == f).sum()) for f in ("top", "+d", "-d", "+w", "-w")},
+            }
+        )
+    return pd.DataFrame(rows).set_index("object")
+
+
 def _frac(count: int, total: int) -> dict[str, Any]:
     return {"count": int(count), "total": int(total), "fraction": count / total if total else None}
 
@@ -485,6 +511,7 @@ def dataset_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     a, configs = fig5a_table(d), configuration_table(d)
     b, eff, acts = fig5b_table(configs), effects_table(d), _action_status_table(d)
+    hid = hidden_faces_table(d)
     s = _summary(d, configs, b)
     files = [
         _stacked(
@@ -511,6 +538,7 @@ def dataset_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Any]:
         "configurations": configs,
         "fig6_action_effects": eff,
         "actions_status": acts,
+        "hidden_faces": hid,
     }
     for name, t in tables.items():
         t.to_csv(out / f"{name}.csv", index=name != "configurations")
@@ -550,6 +578,12 @@ def dataset_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Any]:
         _md(_claims(eff), index=False),
         "## Availability by action",
         _md(acts),
+        "## Perception: faces the camera could not see",
+        "A face of a perceived box is hidden when the cloud ends there only because the front "
+        "frame of the cell hides the rest from the camera (docs/design.md); the box's extent "
+        "there is a lower bound, so a trial with such a box, before or after its action, is kept "
+        "out of training and of the held-out errors.",
+        _md(hid),
     ]
     for status, top in s["top_reasons"].items():
         if top:
@@ -564,6 +598,7 @@ def dataset_report(df: pd.DataFrame, out_dir: Path) -> dict[str, Any]:
         for k, r in eff.to_dict("index").items()
     }
     s["actions"] = {str(k): r for k, r in acts.to_dict("index").items()}
+    s["hidden_faces"] = {str(k): r for k, r in hid.to_dict("index").items()}
     s["files"] = [str(f) for f in [*files, out / "dataset.json"]]
     (out / "dataset.json").write_text(json.dumps(s, indent=1, default=int))
     return s

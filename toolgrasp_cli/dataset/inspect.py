@@ -44,6 +44,8 @@ class DatasetSummary:
     became_graspable: int = 0
     lost_graspability: int = 0
     n_ok: int = 0
+    hidden: int = 0
+    """Trials with a perceived box, before or after, that has a face hidden from the camera."""
     problems: list[str] = field(default_factory=list)
 
     @property
@@ -101,6 +103,7 @@ def summarize(path: str | Path) -> DatasetSummary:
         became_graspable=sum(r.graspable is False and r.graspable_after is True for r in ok),
         lost_graspability=sum(r.graspable is True and r.graspable_after is False for r in ok),
         n_ok=len(ok),
+        hidden=sum(bool(r.hidden or r.hidden_after) for r in recs),
         problems=list(res.problems),
     )
 
@@ -150,6 +153,10 @@ def render(summary: DatasetSummary) -> RenderableType:
     grasp.add_row("start graspable", _pct(s.graspable_before, s.n_ok))
     grasp.add_row("ungraspable -> graspable", _pct(s.became_graspable, ungraspable))
     grasp.add_row("graspable -> ungraspable", _pct(s.lost_graspability, s.n_ok))
+    over.add_row(
+        "hidden faces",
+        f"{s.hidden} trials with a box face the camera could not see (kept out of training)",
+    )
     parts: list[RenderableType] = [
         over,
         grasp,

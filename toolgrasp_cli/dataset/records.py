@@ -48,6 +48,11 @@ class TrialRecord:
     """Per-trial variation drawn from the seed: placement, mass, friction, ..."""
     state: dict[str, float] | None = None
     state_after: dict[str, float] | None = None
+    hidden: list[str] = field(default_factory=list)
+    """Faces of the perceived box before the action that the camera could not see (``top``,
+    ``+d``, ``-d``, ``+w``, ``-w``; ``perception.hidden_faces``): a lower bound there, so the
+    trial is kept out of training."""
+    hidden_after: list[str] = field(default_factory=list)
     true_pose: list[float] | None = None
     """Ground-truth object pose before the action: x, y, z, qx, qy, qz, qw (for diagnostics only)."""
     true_pose_after: list[float] | None = None

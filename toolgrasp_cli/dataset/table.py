@@ -2,7 +2,8 @@
 
 States are in metres and radians, with ``NaN`` where a state is missing (an unavailable trial keeps
 its before state but has no after state). Booleans that may be missing use pandas' nullable
-``boolean`` dtype, counts that may be missing ``Int64``. Drawn parameters become ``drawn_<key>``
+``boolean`` dtype, counts that may be missing ``Int64``. ``hidden``/``hidden_after`` name the faces
+of the perceived box the camera could not see, comma-separated (empty: every face seen). Drawn parameters become ``drawn_<key>``
 columns and stage timings ``t_<stage>`` columns.
 """
 
@@ -43,6 +44,8 @@ _LABEL_COLUMNS: dict[str, str] = {
     "grasps_after": "Int64",
     "grasp_success_after": "boolean",
     "grasp_check_reason": "object",
+    "hidden": "object",
+    "hidden_after": "object",
     "n_points": "int64",
     "n_points_after": "int64",
     "config_digest": "object",
@@ -68,6 +71,7 @@ def _row(rec: TrialRecord) -> dict[str, Any]:
     for k in ("graspable", "graspable_after", "grasps", "grasps_after", "grasp_success_after"):
         row[k] = getattr(rec, k)
     row["grasp_check_reason"] = rec.grasp_check_reason
+    row["hidden"], row["hidden_after"] = ",".join(rec.hidden), ",".join(rec.hidden_after)
     row["n_points"] = 0 if rec.cloud is None else len(rec.cloud)
     row["n_points_after"] = 0 if rec.cloud_after is None else len(rec.cloud_after)
     row["config_digest"] = rec.config_digest
