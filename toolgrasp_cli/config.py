@@ -316,16 +316,32 @@ class Layout(_Model):
         return v
 
 
+class Sampling(_Model):
+    """Configurations drawn instead of enumerated (``toolgrasp_cli.sampling``): per object,
+    ``configurations`` poses of a scrambled Sobol sequence over its free footprint in the cell,
+    and at each pose every action of the grid or a seeded subset of them."""
+
+    method: Literal["sobol"] = "sobol"
+    configurations: Annotated[int, Field(ge=1, le=1_000_000)]
+    """Poses per object."""
+    seed: Annotated[int, Field(ge=0)] = 0
+    """The draw's seed: part of the grid (the same file, the same configurations), not of a run."""
+    actions_per_configuration: Annotated[int, Field(ge=1)] | None = None
+    """A seeded subset of the grid's actions at each pose (``None``: all of them)."""
+
+
 class GridConfig(_Model):
-    """A trial grid: objects x positions x orientations x actions x repeats."""
+    """A trial grid: objects x (positions x orientations, or sampled poses) x actions x repeats."""
 
     name: str
     description: str = ""
     objects: Annotated[tuple[str, ...], Field(min_length=1)]
     actions: Annotated[tuple[str, ...], Field(min_length=1)] = ACTION_IDS
     repeats: Annotated[int, Field(ge=1, le=100)] = 1
-    layout: dict[str, Layout]
+    layout: dict[str, Layout] = {}
     """Key ``default`` for every object, or an object name to override it."""
+    sampling: Sampling | None = None
+    """Instead of ``layout``: poses drawn per object."""
     variation: Variation = Variation()
 
     @field_validator("actions")
@@ -348,6 +364,18 @@ class GridConfig(_Model):
 
     @model_validator(mode="after")
     def _layout_for_objects(self) -> GridConfig:
+        if self.sampling is not None:
+            if self.layout:
+                raise ValueError("give either 'layout' (enumerated poses) or 'sampling', not both")
+            k = self.sampling.actions_per_configuration
+            if k is not None and k > len(self.actions):
+                raise ValueError(
+                    f"sampling.actions_per_configuration {k} exceeds the {len(self.actions)} "
+                    "actions of the grid"
+                )
+            return self
+        if not self.layout:
+            raise ValueError("no 'layout' (enumerated poses) and no 'sampling' (drawn poses)")
         for o in self.objects:
             if o not in self.layout and "default" not in self.layout:
                 raise ValueError(f"object {o!r} has no layout and there is no default layout")
@@ -360,6 +388,9 @@ class GridConfig(_Model):
         """Trials in the grid (or in its ``objects`` x ``actions`` subset), by arithmetic alone."""
         objs = [o for o in self.objects if not objects or o in objects]
         n_actions = sum(1 for a in self.actions if not actions or a in actions)
+        if self.sampling is not None:
+            per_pose = min(n_actions, self.sampling.actions_per_configuration or n_actions)
+            return len(objs) * self.sampling.configurations * per_pose * self.repeats
         n_places = sum(
             len(lay.positions) * len(lay.orientations_deg) for lay in map(self.layout_of, objs)
         )

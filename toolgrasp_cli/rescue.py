@@ -16,7 +16,6 @@ of its own steps, so a prefix shared or executed again gives the same state (tes
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -24,12 +23,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import qmc
 
 from toolgrasp_cli.config import Config, ConfigError
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_at
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
+from toolgrasp_cli.sampling import sobol_poses
 from toolgrasp_cli.world.client import ObjectSnapshot, PhysicsBlowup
 
 RANDOM_SEEDS = 3
@@ -56,46 +55,6 @@ class RescueConfiguration:
         return replace(pl, label=f"rescue:{self.index}:{pl.label}", index=self.index)
 
 
-def _inside(cfg: Config, obj: str, x: float, y: float, theta_deg: float) -> bool:
-    try:
-        placement_at(cfg, obj, x, y, theta_deg)
-    except ConfigError:
-        return False
-    return True
-
-
-def _object_draws(cfg: Config, obj: str, count: int, seed: int) -> list[tuple[float, float, float]]:
-    """The first ``count`` valid Sobol draws (x, y, theta_deg) of one object.
-
-    The Sobol points cover the box of centres where some yaw fits (x within the smaller half
-    extent of the walls, likewise y) and yaw in [-90, 90) deg; a point whose footprint leaves the
-    cell at its yaw is skipped and the next one taken. The engine is scrambled from ``seed`` and
-    the object's position in the config, so an object's draws do not depend on which other
-    objects a run has, and a longer run extends a shorter one.
-    """
-    shelf = cfg.world.shelf
-    half_min = min(cfg.objects[obj].size[:2]) / 2
-    x_lo, x_hi = half_min, shelf.cell_depth - half_min
-    y_max = shelf.cell_width / 2 - half_min
-    key = list(cfg.objects).index(obj)
-    m = max(3, math.ceil(math.log2(max(4 * count, 1))))
-    while True:
-        rng = np.random.default_rng(np.random.SeedSequence([seed, key]))
-        pts = qmc.Sobol(d=3, scramble=True, seed=rng).random_base2(m)
-        out = []
-        for u in pts:
-            x = round(x_lo + (x_hi - x_lo) * float(u[0]), 4)
-            y = round(-y_max + 2 * y_max * float(u[1]), 4)
-            th = round(-90.0 + 180.0 * float(u[2]), 2)
-            if _inside(cfg, obj, x, y, th):
-                out.append((x, y, th))
-                if len(out) == count:
-                    return out
-        m += 1  # too few valid points: a longer prefix of the same sequence
-        if m > 20:
-            raise ConfigError(f"{obj}: no valid placement found in the cell")
-
-
 def draw_configurations(
     cfg: Config, n: int, seed: int, objects: Sequence[str] = ()
 ) -> list[RescueConfiguration]:
@@ -108,7 +67,7 @@ def draw_configurations(
         if o not in cfg.objects:
             raise ConfigError(f"--objects: unknown object {o!r} (known: {', '.join(cfg.objects)})")
     counts = {o: len(range(k, n, len(objs))) for k, o in enumerate(objs)}
-    draws = {o: _object_draws(cfg, o, c, seed) for o, c in counts.items() if c}
+    draws = {o: sobol_poses(cfg, o, c, seed) for o, c in counts.items() if c}
     out = []
     for i in range(n):
         o = objs[i % len(objs)]

@@ -21,6 +21,7 @@ from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
+from toolgrasp_cli.sampling import sobol_poses
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
 
@@ -51,31 +52,47 @@ class TrialSpec:
 
 def expand_grid(grid: GridConfig, cfg: Config) -> list[TrialSpec]:
     """All trials of a grid in their canonical order (object, position, orientation, action,
-    repeat). The grid was checked against the cell by ``load_grid``."""
+    repeat). The grid was checked against the cell by ``load_grid``.
+
+    A sampled grid's positions are its drawn poses (``position`` = the pose's index, one
+    ``orientation`` 0), from the Sobol stream of the grid's own seed, never the rescue
+    benchmark's; a seeded subset of actions per pose when the grid asks for one.
+    """
+    places: dict[str, list[tuple[int, int, float, float | str, float, float]]] = {}
+    for obj in grid.objects:
+        if grid.sampling is not None:
+            poses = sobol_poses(cfg, obj, grid.sampling.configurations, grid.sampling.seed, (1,))
+            places[obj] = [
+                (k, 0, x, y, math.radians(th), 0.0) for k, (x, y, th) in enumerate(poses)
+            ]
+            continue
+        lay = grid.layout_of(obj)
+        places[obj] = [
+            (pi, oi, x, y, math.radians(yaw_deg), lay.wall_gap)
+            for pi, (x, y) in enumerate(lay.positions)
+            for oi, yaw_deg in enumerate(lay.orientations_deg)
+        ]
     specs: list[TrialSpec] = []
     for obj in grid.objects:
-        lay = grid.layout_of(obj)
-        for pi, (x, y) in enumerate(lay.positions):
-            for oi, yaw_deg in enumerate(lay.orientations_deg):
-                yaw = math.radians(yaw_deg)
-                for action in grid.actions:
-                    for r in range(grid.repeats):
-                        specs.append(
-                            TrialSpec(
-                                len(specs),
-                                grid.name,
-                                obj,
-                                pi,
-                                oi,
-                                action,
-                                r,
-                                x,
-                                y,
-                                yaw,
-                                lay.wall_gap,
-                            )
-                        )
+        for pi, oi, x, y, yaw, gap in places[obj]:
+            for action in _pose_actions(grid, cfg, obj, pi):
+                for r in range(grid.repeats):
+                    specs.append(
+                        TrialSpec(len(specs), grid.name, obj, pi, oi, action, r, x, y, yaw, gap)
+                    )
     return specs
+
+
+def _pose_actions(grid: GridConfig, cfg: Config, obj: str, pose: int) -> list[str]:
+    """The grid's actions at one pose: all, or a subset drawn from the grid's seed, the object
+    and the pose (in the grid's order)."""
+    k = grid.sampling.actions_per_configuration if grid.sampling is not None else None
+    if grid.sampling is None or k is None or k >= len(grid.actions):
+        return list(grid.actions)
+    obj_key = list(cfg.objects).index(obj)
+    rng = np.random.default_rng(np.random.SeedSequence([grid.sampling.seed, obj_key, 2, pose]))
+    keep = np.sort(rng.choice(len(grid.actions), size=k, replace=False))
+    return [grid.actions[int(i)] for i in keep]
 
 
 def trial_seed(run_seed: int, index: int) -> int:

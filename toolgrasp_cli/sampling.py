@@ -1,0 +1,60 @@
+"""Configurations drawn instead of enumerated: a scrambled Sobol sequence over each object's free
+footprint in the cell. Sampled grids (``[sampling]`` in a grid file) and the rescue benchmark
+draw their poses here, from separate streams of the same seed, so a grid's training
+configurations are never the benchmark's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.stats import qmc
+
+from toolgrasp_cli.config import Config, ConfigError
+
+__all__ = ["fits_in_cell", "sobol_poses"]
+
+
+def fits_in_cell(cfg: Config, obj: str, x: float, y: float, theta_deg: float) -> bool:
+    """Whether ``obj``'s footprint, centred at ``(x, y)`` and turned ``theta_deg``, lies in the
+    cell (touching a wall counts as inside)."""
+    shelf = cfg.world.shelf
+    hx, hy = cfg.objects[obj].footprint_half(math.radians(theta_deg))
+    return hx <= x <= shelf.cell_depth - hx and abs(y) + hy <= shelf.cell_width / 2
+
+
+def sobol_poses(
+    cfg: Config, obj: str, count: int, seed: int, stream: Sequence[int] = ()
+) -> list[tuple[float, float, float]]:
+    """The first ``count`` valid Sobol draws ``(x, y, theta_deg)`` of one object.
+
+    The Sobol points cover the box of centres where some yaw fits (x within the smaller half
+    extent of the walls, likewise y) and yaw in [-90, 90) deg; a point whose footprint leaves the
+    cell at its yaw is skipped and the next one taken. The engine is scrambled from ``seed``, the
+    object's position in the config and ``stream`` (the rescue benchmark's is empty, a sampled
+    grid's is its own), so an object's draws do not depend on which other objects a run has, and
+    a longer run extends a shorter one. Positions are rounded to 0.1 mm, yaws to 0.01 deg.
+    """
+    shelf = cfg.world.shelf
+    half_min = min(cfg.objects[obj].size[:2]) / 2
+    x_lo, x_hi = half_min, shelf.cell_depth - half_min
+    y_max = shelf.cell_width / 2 - half_min
+    key = list(cfg.objects).index(obj)
+    m = max(3, math.ceil(math.log2(max(4 * count, 1))))
+    while True:
+        rng = np.random.default_rng(np.random.SeedSequence([seed, key, *stream]))
+        pts = qmc.Sobol(d=3, scramble=True, seed=rng).random_base2(m)
+        out = []
+        for u in pts:
+            x = round(x_lo + (x_hi - x_lo) * float(u[0]), 4)
+            y = round(-y_max + 2 * y_max * float(u[1]), 4)
+            th = round(-90.0 + 180.0 * float(u[2]), 2)
+            if fits_in_cell(cfg, obj, x, y, th):
+                out.append((x, y, th))
+                if len(out) == count:
+                    return out
+        m += 1  # too few valid points: a longer prefix of the same sequence
+        if m > 24:
+            raise ConfigError(f"{obj}: no valid placement found in the cell")
