@@ -18,13 +18,12 @@ from toolgrasp_cli.grasping import (
     FAMILIES,
     GraspEvaluator,
     GraspParams,
-    _frame,
-    _prism_hits,
-    _time_of_impact,
     grasps_at,
     move_cloud,
     moved_state,
 )
+from toolgrasp_cli.grasping.grasp import tcp_frame
+from toolgrasp_cli.grasping.swept import prism_hits, time_of_impact
 from toolgrasp_cli.perception import fit_box, voxel_downsample
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
 from toolgrasp_cli.world.robot import ObjectBox
@@ -258,7 +257,7 @@ def test_known_state_skips_the_fit_with_the_same_answer(ev: GraspEvaluator) -> N
 @pytest.mark.parametrize("family", ["front", "side", "overhead", "edge"])
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -1.3])
 def test_frames_are_rotations(family: str, yaw: float) -> None:
-    R = _frame(family, yaw)
+    R = tcp_frame(family, yaw)
     assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
     vertical = {"front": 0, "side": 0, "overhead": 2, "edge": 1}[family]
     assert np.isclose(abs(R[2, vertical]), 1.0)
@@ -300,7 +299,7 @@ def test_prism_sweep_test_is_exact() -> None:
     f1 = np.stack([np.cos(a2), np.sin(a2)], 1)
     f2 = np.stack([-np.sin(a2), np.cos(a2)], 1)
     q = rng.uniform(0.01, 0.06, (T, 3))
-    got = _prism_hits(c, e1, e2, h[:, 0], h[:, 1], h[:, 2], v, o, f1, f2, q)
+    got = prism_hits(c, e1, e2, h[:, 0], h[:, 1], h[:, 2], v, o, f1, f2, q)
     args = (c, e1, e2, h, v, o, f1, f2, q)
     for t in range(T):
         assert got[t] == _lp_overlap(t, *args), t
@@ -326,9 +325,9 @@ def test_time_of_impact_agrees_with_the_sweep_test() -> None:
     q = rng.uniform(0.01, 0.05, (T, 3))
     t0 = rng.uniform(-0.2, 0.0, T)
     t1 = rng.uniform(0.0, 0.2, T)
-    t_in = _time_of_impact(c, a, e1, e2, h[:, 0], h[:, 1], h[:, 2], o, f1, f2, q, t0)
+    t_in = time_of_impact(c, a, e1, e2, h[:, 0], h[:, 1], h[:, 2], o, f1, f2, q, t0)
     start = c + t0[:, None] * a
-    swept = _prism_hits(
+    swept = prism_hits(
         start, e1, e2, h[:, 0], h[:, 1], h[:, 2], (t1 - t0)[:, None] * a, o, f1, f2, q
     )
     assert np.array_equal(t_in <= t1, swept)

@@ -1,421 +1,27 @@
-"""Grasp evaluation ``g(s)`` (paper Sec. III-D, III-G): candidate grasps on an object's cloud,
-filtered by the cloud, by the shelf and other objects, and by the arm; ``g(s)`` is their count.
-
-The pipeline follows the PR2 cluster grasp planner (Hsiao et al. 2010) that the paper used, with
-the authors' shelf filter, for the configured robot's hand (``RobotSpec.hand_boxes``):
-
-1. **Candidates** in the frame of the cloud's bounding box (:func:`~toolgrasp_cli.perception.fit_box`):
-   *front* / *side* horizontal approaches along a box axis (or along shelf ``+x``) with the fingers
-   closing horizontally, slid up the object in ``slide_step`` steps; *overhead* approaches straight
-   down, only where the cell leaves room above the object (never inside the 26 cm cell: the hand
-   and wrist need 28 cm) or over what lies in front of it; *edge* approaches along ``+x`` with the
-   fingers closing vertically on what overhangs the shelf's front edge (paper Fig. 11a). Each slide
-   is a ray along the approach, its fingers centred on the slice they close on; the palm is
-   deepened in ``deepen_step`` steps.
-2. **Cloud check**, vectorised over all rays and depths: a hand part collides with the cloud when
-   a point lies in its footprint (across the approach) at or behind its front face, since the hand
-   came along the approach and swept those points; so the first cloud collision of a ray is one
-   reduction per part. The unseen part of the object is the column under each visible point (a
-   height field), so fingers never slip behind a visible face. A depth is kept when no part
-   collides and at least ``min_points`` points lie between the fingertip pads.
-3. **Environment check**: the hand boxes (palm, fingers, flange from
-   :func:`~toolgrasp_cli.world.robot.hand_geometry`, plus the spec's forearm core box) come from outside the
-   cell (``x < exit_x``) against the shelf boards and ``obstacles``: along the approach for front
-   and edge grasps (exact first time of impact per ray), along ``-x`` to the pre-grasp and then
-   along the approach for side and overhead grasps (exact swept-box tests). Every shape is a
-   vertical prism, so the tests are separating-axis tests on horizontal sections plus height
-   ranges. The space between the fingers must not hold a board. Per ray the ``keep_depths``
-   deepest collision-free depths are kept (the cluster planner's back-off grasps).
-4. **Reachability**: :meth:`ArmModel.reach_hand` (IK + arm collision) at the grasp with the
-   pre-grasp as approach, memoised on the pose rounded to ``reach_position_quantum`` /
-   ``reach_angle_quantum_deg`` and computed at the rounded pose; skipped when no arm is given.
-
-Frames: the shelf frame S (``x`` into the shelf from the front edge, ``y`` to the robot's left,
-``z`` up from the cell floor). TCP frame of the hand: ``z`` = approach, ``y`` = closing direction,
-``x = y x z``. Everything is deterministic: no randomness, fixed orders, order-independent caches.
-"""
+"""The grasp evaluator (:class:`GraspEvaluator`): ``g(s)`` of a cloud (see :mod:`toolgrasp_cli.grasping`)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import Pose
+from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_frame
+from toolgrasp_cli.grasping.params import GraspParams
+from toolgrasp_cli.grasping.swept import footprint_min, prism_hits, rows_min, time_of_impact
 from toolgrasp_cli.perception import fit_box, voxel_downsample
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
 from toolgrasp_cli.world.robot import ArmModel, ObjectBox, Reach, robot_spec
 from toolgrasp_cli.world.shelf import shelf_boxes
 
-FAMILIES: tuple[str, ...] = ("front", "side", "overhead", "edge")
-"""Grasp families, in the order of preference used to break ties."""
-
 _FAMILY_BONUS = {"front": 0.3, "edge": 0.2, "side": 0.1, "overhead": 0.0}
 
-
-# --------------------------------------------------------------------------- parameters
-@dataclass(frozen=True)
-class GraspParams:
-    """Parameters of the grasp evaluator (SI units). Defaults and why:
-
-    The cluster planner slides in 2 cm steps (the authors: 1 cm) and deepens in 5 mm steps; it asks
-    15 points in its 1 cm slab between the fingers at about 5 points/cm^2 (~3 cm^2 of surface).
-    Our clouds are voxel-downsampled at ``world.perception.voxel`` (4 mm: 6.25 points/cm^2 on a
-    surface), so ``min_points`` defaults to ``min_contact_area / voxel^2`` = 2.5 cm^2 -> 16 points.
-    """
-
-    slide_step: float = 0.01
-    """Step (m) of the slides along the object (the authors' 1 cm)."""
-    deepen_step: float = 0.005
-    """Step (m) of the palm deepening along the approach (cluster planner: 5 mm)."""
-    keep_depths: int = 3
-    """Per ray, the deepest collision-free depths kept as grasps (cluster planner: 5)."""
-    min_points: int | None = None
-    """Cloud points needed between the pads; None: ``round(min_contact_area / voxel**2)``."""
-    min_contact_area: float = 2.5e-4
-    """Surface (m^2) seen between the pads that counts as a grasp when ``min_points`` is None."""
-    opening: float | None = None
-    """Finger opening (m) for the approach; None: the world's ``gripper_max_opening`` (8 cm)."""
-    pad_length: float | None = None
-    """Length (m) of the fingertip pads along the approach; None: the robot spec's."""
-    pad_half_width: float | None = None
-    """Half width (m) of the pads across the palm; None: the robot spec's."""
-    cloud_clearance: float = 0.002
-    """Hand parts are inflated by this (m) against the cloud (a point this close is a contact)."""
-    shelf_clearance: float = 0.005
-    """Hand parts are inflated by this (m) against the shelf and obstacles (the arm model's default
-    margin, so that the two checks agree; with an arm, the larger of the two is used)."""
-    min_side_height: float = 0.015
-    """Objects lower than this (m) get no horizontal (front/side) grasps: the lowest slide holds
-    the fingers 8 mm above the floor (``shelf_clearance + floor_margin``), so the 17.6 mm pads
-    start 9.7 mm up and would touch a lower object on less than 5 mm."""
-    floor_margin: float = 0.003
-    """Horizontal slides start with the fingers ``shelf_clearance + floor_margin`` above the floor
-    (the extra covers the arm's IK tolerance: a solution may sit a few mm lower)."""
-    slide_top_margin: float = 0.004
-    """Horizontal slides stop this far (m) below the object's top."""
-    edge_margin: float = 0.01
-    """Slides along a horizontal object axis keep this far (m) from the cloud's ends."""
-    max_lateral: float = 0.03
-    """Largest shift (m) of the fingers' centre from the box axis towards the slice's middle."""
-    lateral_step: float = 0.005
-    """Lateral shifts are quantised to this (m) (rays with the same shift are batched)."""
-    box_slack: float = 0.035
-    """Orientations whose cloud is wider across the fingers than ``opening + box_slack`` are not
-    tried (the cluster planner tries side grasps only across box dimensions under its opening;
-    the slack keeps non-prisms whose box is loose, e.g. the duck's head on its 8.5 cm box)."""
-    max_approach_deg: float = 100.0
-    """Horizontal approaches deviating more than this from shelf ``+x`` are not tried."""
-    min_yaw_separation_deg: float = 10.0
-    """The approach along shelf ``+x`` is added to the box-axis approaches only when they all
-    deviate from it by more than this (deg): nearly parallel approaches are the same grasps, and
-    counting both would double ``g`` whenever perception noise turns a box by a degree."""
-    min_overhang: float = 0.005
-    """Points with ``x < -min_overhang`` are the overhanging part for edge grasps."""
-    approach_clearance: float = 0.02
-    """Pre-grasp: back off until the fingertips are this far (m) from the cloud in the hand's
-    footprint."""
-    min_backoff: float = 0.03
-    """Shortest back-off (m) from the grasp to the pre-grasp."""
-    exit_x: float = -0.05
-    """The approach starts where the whole hand is at ``x`` below this (m): outside the cell."""
-    forearm: bool = True
-    """Add the robot spec's forearm core box (behind the flange) to the hand model."""
-    neighbour_shift: float = 0.0
-    """If > 0: a grasp also needs its neighbours shifted by +-this (m) along the slide axis to pass
-    the cloud check (the cluster planner's 2 cm neighbour test). Off by default: on flat objects the
-    vertical neighbours never exist."""
-    reach_position_quantum: float = 0.01
-    """Reachability is memoised on the TCP position rounded to this (m) in x and y (1 mm in z:
-    heights sit on the slide grid already) and computed at the rounded pose."""
-    reach_angle_quantum_deg: float = 2.0
-    """...and on the approach azimuth rounded to this (deg)."""
-    reach_per_ray: bool = True
-    """One reachability query per ray (its deepest grasp) stands for the ray's other depths, which
-    lie within ``(keep_depths - 1) * deepen_step`` (1 cm) along the same approach."""
-    reach_pregrasp: bool = True
-    """Also ask the arm for the pre-grasp (IK and collision there). Off: only the grasp pose (one
-    IK per query instead of two; ~20% less arm time, the same counts on the D1 grid);
-    ``plan``/``confirm`` always check the pre-grasp."""
-    try_flipped: bool = True
-    """Reachability: if the grasp is not reachable, try its twin turned by pi about the approach
-    (the same grasp for a symmetric parallel gripper)."""
-    max_reach_checks: int = 200
-    """At most this many survivors (best first) are checked for reachability per evaluation."""
-    confirm_max: int = 5
-    """``confirm`` tries at most this many grasps (best first) with a full motion plan."""
-    max_points: int = 6000
-    """Larger clouds are voxel-downsampled (at the perception voxel) before evaluation."""
-
-    def __post_init__(self) -> None:
-        for name in ("slide_step", "deepen_step", "pad_length", "pad_half_width", "lateral_step"):
-            if getattr(self, name) is not None and not getattr(self, name) > 0:
-                raise ValueError(f"GraspParams.{name} must be > 0, got {getattr(self, name)}")
-        if self.keep_depths < 1:
-            raise ValueError(f"GraspParams.keep_depths must be >= 1, got {self.keep_depths}")
-        if self.min_points is not None and self.min_points < 1:
-            raise ValueError(f"GraspParams.min_points must be >= 1, got {self.min_points}")
-
-
-# --------------------------------------------------------------------------- results
-@dataclass(frozen=True)
-class Grasp:
-    """One grasp: the TCP pose (shelf frame), its family and what lies between the fingers."""
-
-    pose: Pose
-    family: str
-    width: float
-    """Extent (m) of the cloud slice between the pads, across the fingers."""
-    n_points: int
-    """Cloud points between the fingertip pads."""
-    pregrasp: Pose | None = None
-    """Where the straight approach to ``pose`` starts (backed off along the approach)."""
-    score: float = 0.0
-    """Heuristic quality (higher is better): support, centring, family preference."""
-    ray: int = -1
-    """The candidate ray the grasp lies on (grasps on one ray differ only in depth)."""
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able form (for the MCAP trial record)."""
-        out: dict[str, Any] = {
-            "position": [float(v) for v in self.pose.position],
-            "quat": [float(v) for v in self.pose.quat],
-            "family": self.family,
-            "width": float(self.width),
-            "n_points": int(self.n_points),
-            "score": float(self.score),
-        }
-        if self.pregrasp is not None:
-            out["pregrasp_position"] = [float(v) for v in self.pregrasp.position]
-        return out
-
-
-@dataclass(frozen=True)
-class GraspResult:
-    """The grasps that survived every stage (best first), and the counts after each stage."""
-
-    grasps: tuple[Grasp, ...]
-    reason: str
-    """Why there is no grasp ("" when there is one)."""
-    n_candidates: int
-    """Candidate poses examined (rays x depth steps)."""
-    n_cloud_ok: int
-    """Poses that pass the cloud check (no point in the hand, enough points between the pads)."""
-    n_collision_free: int
-    """Of those, the deepest ``keep_depths`` per ray that are free of the shelf and obstacles."""
-    object_box: ObjectBox | None = None
-    """The bounding box the candidates were built in (None when the cloud was unusable)."""
-    obstacles: tuple[ObjectBox, ...] = ()
-    family_counts: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def count(self) -> int:
-        """``g(s)``: the number of grasps (paper Sec. III-G)."""
-        return len(self.grasps)
-
-    @property
-    def graspable(self) -> bool:
-        return len(self.grasps) > 0
-
-
-# --------------------------------------------------------------------------- geometry helpers
-def _frame(family: str, yaw: float) -> NDArray[np.float64]:
-    """TCP rotation (columns x, y = closing, z = approach) of a family at an azimuth ``yaw``.
-
-    front/side: approach ``(cos, sin, 0)``, fingers close horizontally, ``x`` points down.
-    overhead: approach down, fingers close along ``(cos, sin, 0)``.
-    edge: approach ``(cos, sin, 0)``, fingers close vertically (``y`` up).
-    """
-    c, s = math.cos(yaw), math.sin(yaw)
-    if family in ("front", "side"):
-        return np.array([[0.0, -s, c], [0.0, c, s], [-1.0, 0.0, 0.0]])
-    if family == "overhead":
-        return np.array([[-s, c, 0.0], [c, s, 0.0], [0.0, 0.0, -1.0]])
-    if family == "edge":
-        return np.array([[-s, 0.0, c], [c, 0.0, s], [0.0, 1.0, 0.0]])
-    raise ValueError(f"unknown grasp family {family!r}")
-
-
 _FLIP = np.diag([-1.0, -1.0, 1.0])
-
-
-def _window_min(
-    xs: NDArray[np.float64],
-    vals: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """``min(vals[i] for xs[i] in [lo_j, hi_j])`` per window (inf if empty); ``xs`` sorted."""
-    out = np.full(len(lo), np.inf)
-    if len(xs) == 0 or len(lo) == 0:
-        return out
-    i0 = np.searchsorted(xs, lo, side="left")
-    i1 = np.searchsorted(xs, hi, side="right")
-    ok = i1 > i0
-    if ok.any():
-        ext = np.append(vals, np.inf)
-        idx = np.empty(2 * int(ok.sum()), dtype=np.intp)
-        idx[0::2], idx[1::2] = i0[ok], i1[ok]
-        out[ok] = np.minimum.reduceat(ext, idx)[0::2]
-    return out
-
-
-def _footprint_min(
-    xs: NDArray[np.float64],
-    vals: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    columns: bool,
-) -> NDArray[np.float64]:
-    """Per window: the min of ``vals`` over the points in ``[lo, hi]`` (``xs`` sorted).
-
-    With ``columns``, each point stands for the column from it down to the floor, which lies at
-    ``x = 0`` (TCP ``x`` pointing down, base on the floor): a column meets the window iff
-    ``x <= hi`` and ``lo <= 0``, a prefix query.
-    """
-    if not columns:
-        return _window_min(xs, vals, lo, hi)
-    out = np.full(len(lo), np.inf)
-    if len(xs) == 0:
-        return out
-    pre = np.minimum.accumulate(vals)
-    i = np.searchsorted(xs, hi, side="right") - 1
-    ok = (i >= 0) & (lo <= 1e-12)
-    out[ok] = pre[i[ok]]
-    return out
-
-
-def _time_of_impact(
-    c: NDArray[np.float64],
-    a: NDArray[np.float64],
-    e1: NDArray[np.float64],
-    e2: NDArray[np.float64],
-    h1: NDArray[np.float64],
-    h2: NDArray[np.float64],
-    hz: NDArray[np.float64],
-    o: NDArray[np.float64],
-    f1: NDArray[np.float64],
-    f2: NDArray[np.float64],
-    q: NDArray[np.float64],
-    t0: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """Per row: the first ``t >= t0`` at which the vertical box at ``c + t a`` (``a`` horizontal)
-    touches the static vertical box, or inf. Boxes as in :func:`_prism_hits`.
-
-    A translating box meets a box iff on every separating axis of the pair (the four horizontal
-    face normals, and the vertical) the projections overlap: each axis gives an interval of ``t``,
-    their intersection ``[t_in, t_out]`` is the contact interval.
-    """
-    n_rows = len(c)
-    t_in = np.maximum(t0, -np.inf)
-    t_out = np.full(n_rows, np.inf)
-    ok = np.abs(o[:, 2] - c[:, 2]) <= hz + q[:, 2]
-    d = o[:, :2] - c[:, :2]
-
-    def dot(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-        return u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1]
-
-    a2 = a[:, :2]
-    for n in (e1, e2, f1, f2):
-        r = (
-            h1 * np.abs(dot(n, e1))
-            + h2 * np.abs(dot(n, e2))
-            + q[:, 0] * np.abs(dot(n, f1))
-            + q[:, 1] * np.abs(dot(n, f2))
-        )
-        pn, an = dot(n, d), dot(n, a2)
-        moving = np.abs(an) > 1e-12
-        safe = np.where(moving, an, 1.0)
-        lo = np.where(moving, np.minimum((pn - r) / safe, (pn + r) / safe), -np.inf)
-        hi = np.where(moving, np.maximum((pn - r) / safe, (pn + r) / safe), np.inf)
-        ok &= moving | (np.abs(pn) <= r)
-        t_in = np.maximum(t_in, lo)
-        t_out = np.minimum(t_out, hi)
-    ok &= t_in <= t_out
-    return np.where(ok, t_in, np.inf)
-
-
-def _rows_min(
-    xs: NDArray[np.float64],
-    vals: NDArray[np.float64],
-    rows: NDArray[np.intp],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    columns: bool,
-) -> NDArray[np.float64]:
-    """:func:`_footprint_min` for many value rows at once: window ``j`` reads row ``rows[j]`` of
-    ``vals`` (G, N); ``xs`` (N,) sorted."""
-    G, N = vals.shape
-    out = np.full(len(lo), np.inf)
-    if N == 0 or len(lo) == 0:
-        return out
-    if columns:
-        pre = np.minimum.accumulate(vals, axis=1)
-        i = np.searchsorted(xs, hi, side="right") - 1
-        ok = (i >= 0) & (lo <= 1e-12)
-        out[ok] = pre[rows[ok], i[ok]]
-        return out
-    flat = np.concatenate([vals, np.full((G, 1), np.inf)], axis=1).reshape(-1)
-    i0 = np.searchsorted(xs, lo, side="left")
-    i1 = np.searchsorted(xs, hi, side="right")
-    ok = i1 > i0
-    if ok.any():
-        base = rows[ok] * (N + 1)
-        idx = np.empty(2 * int(ok.sum()), dtype=np.intp)
-        idx[0::2], idx[1::2] = base + i0[ok], base + i1[ok]
-        out[ok] = np.minimum.reduceat(flat, idx)[0::2]
-    return out
-
-
-def _prism_hits(
-    c: NDArray[np.float64],
-    e1: NDArray[np.float64],
-    e2: NDArray[np.float64],
-    h1: NDArray[np.float64],
-    h2: NDArray[np.float64],
-    hz: NDArray[np.float64],
-    v: NDArray[np.float64],
-    o: NDArray[np.float64],
-    f1: NDArray[np.float64],
-    f2: NDArray[np.float64],
-    q: NDArray[np.float64],
-) -> NDArray[np.bool_]:
-    """Exact overlap test, per row, of a vertical box swept along ``v`` and a vertical box.
-
-    Every shape here is a *vertical prism*: the hand boxes of every family have one axis vertical,
-    shelf boards are axis-aligned, objects are boxes yawed about ``z``. The moving box has centre
-    ``c`` (T, 3) at the start, horizontal unit axes ``e1``, ``e2`` (T, 2) with half extents ``h1``,
-    ``h2`` and vertical half extent ``hz``; the static box centre ``o``, horizontal unit axes
-    ``f1``, ``f2`` and half extents ``q`` (T, 3). A sweep with a horizontal or a vertical ``v`` is
-    again a vertical prism, so the shapes overlap iff their height ranges overlap and their
-    horizontal sections do; the sections are 2-D zonotopes (generators: the box axes, plus ``v``),
-    separated iff one of the 5 generator normals separates them. (A sweep with both a horizontal
-    and a vertical component is tested as the prism over its whole height range: conservative.)
-    """
-    zlo = np.minimum(c[:, 2], c[:, 2] + v[:, 2]) - hz
-    zhi = np.maximum(c[:, 2], c[:, 2] + v[:, 2]) + hz
-    hit = (zlo <= o[:, 2] + q[:, 2]) & (zhi >= o[:, 2] - q[:, 2])
-    v2 = v[:, :2]
-    d = o[:, :2] - c[:, :2] - 0.5 * v2
-    nv = np.hypot(v2[:, 0], v2[:, 1])
-    perp = np.where(
-        (nv > 1e-9)[:, None],
-        np.stack([-v2[:, 1], v2[:, 0]], axis=1) / np.maximum(nv, 1e-12)[:, None],
-        0.0,
-    )
-
-    def dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.abs(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])
-
-    for n in (e1, e2, f1, f2, perp):
-        reach = h1 * dot(n, e1) + h2 * dot(n, e2) + q[:, 0] * dot(n, f1) + q[:, 1] * dot(n, f2)
-        hit &= dot(n, d) <= reach + 0.5 * dot(n, v2) + 1e-9
-    return hit
 
 
 @dataclass(frozen=True)
@@ -685,13 +291,13 @@ class GraspEvaluator:
             heights = z_lo + p.slide_step * np.arange(n_h, dtype=float)
             for yaw in sorted(yaws, key=lambda a: (abs(a), a)):
                 fam = "front" if abs(yaw) <= math.pi / 4 + 1e-9 else "side"
-                if self._too_wide(pts, centre, _frame(fam, yaw)):
+                if self._too_wide(pts, centre, tcp_frame(fam, yaw)):
                     continue
                 out.append(
                     _Orientation(
                         fam,
                         yaw,
-                        _frame(fam, yaw),
+                        tcp_frame(fam, yaw),
                         centre,
                         -heights,
                         -s.h / 2,
@@ -707,7 +313,7 @@ class GraspEvaluator:
         if room or front_part:
             for yaw in (th, th + math.pi / 2):
                 yaw = float(wrap_half_turn(yaw))
-                R = _frame("overhead", yaw)
+                R = tcp_frame("overhead", yaw)
                 if self._too_wide(pts, centre, R):
                     continue
                 px = (pts - centre) @ R[:, 0]
@@ -726,7 +332,7 @@ class GraspEvaluator:
             if abs(near) > math.radians(p.min_yaw_separation_deg):
                 yaws.append(near)
             for yaw in yaws:
-                R = _frame("edge", yaw)
+                R = tcp_frame("edge", yaw)
                 px = (over - centre) @ R[:, 0]
                 sl, mid, half = self._slides_over(px)
                 out.append(_Orientation("edge", yaw, R, centre, sl, mid, half, 0.0, self._gap))
@@ -793,8 +399,8 @@ class GraspEvaluator:
             n_poses += J * K
             col = o.vert == 0
             # Centre the fingers on the slice they close on.
-            ymin = _footprint_min(xs, ys, s - band, s + band, col)
-            ymax = -_footprint_min(xs, -ys, s - band, s + band, col)
+            ymin = footprint_min(xs, ys, s - band, s + band, col)
+            ymax = -footprint_min(xs, -ys, s - band, s + band, col)
             mid = np.zeros_like(ymin)  # rays with no point in the band (+-inf) stay centred
             seen = np.isfinite(ymin) & np.isfinite(ymax)
             mid[seen] = 0.5 * (ymin[seen] + ymax[seen])
@@ -809,11 +415,9 @@ class GraspEvaluator:
             for b in range(len(lo3)):
                 m = (YU >= lo3[b, 1]) & (YB <= hi3[b, 1])
                 vals = np.where(m, zs[None, :] - hi3[b, 2], np.inf)
-                coll = np.minimum(
-                    coll, _rows_min(xs, vals, gx, sx + lo3[b, 0], sx + hi3[b, 0], col)
-                )
+                coll = np.minimum(coll, rows_min(xs, vals, gx, sx + lo3[b, 0], sx + hi3[b, 0], col))
             um = (YU >= -self._ymax - cc) & (YB <= self._ymax + cc)
-            zfoot = _rows_min(
+            zfoot = rows_min(
                 xs,
                 np.where(um, zs[None, :], np.inf),
                 grp,
@@ -995,7 +599,7 @@ class GraspEvaluator:
                 hi[:, :, None, :] >= o_lo[None, None, :nk], axis=3
             )
             ri, bi, ki = np.nonzero(near)
-            t_in = _time_of_impact(
+            t_in = time_of_impact(
                 c0[ri, bi],
                 ar[ri],
                 e1[rc[ri]],
@@ -1045,7 +649,7 @@ class GraspEvaluator:
             pi, bi = np.nonzero(part_near)
             si, ki = ps[pi], pk[pi]
             cs = s_c[si]
-            hit = _prism_hits(
+            hit = prism_hits(
                 c0[si, bi],
                 e1[cs],
                 e2[cs],
@@ -1070,7 +674,7 @@ class GraspEvaluator:
             ghi[:, None] >= o_lo[None, :nk], axis=2
         )
         gi, gk = np.nonzero(gnear)
-        ghit = _prism_hits(
+        ghit = prism_hits(
             gc[gi],
             e1[gi],
             e2[gi],
@@ -1203,7 +807,7 @@ class GraspEvaluator:
             self.stats["reach_memo_hits"] += 1
             return hit
         qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
-        R = _frame(FAMILIES[key[0]], key[1] * qa)
+        R = tcp_frame(FAMILIES[key[0]], key[1] * qa)
         pos = np.array([key[2] * qp, key[3] * qp, key[4] * 0.001])
         back = key[5] * qp
         r = Reach(False, "no pose tried")
@@ -1260,124 +864,3 @@ class GraspEvaluator:
                 first_reason = r.reason
         n = len(checked)
         return out, f"none of {n} grasps reachable by the arm (first: {first_reason})"
-
-
-# --------------------------------------------------------------------------- moving clouds
-def _tipped(
-    before: ObjectState, after: ObjectState, tol: float
-) -> tuple[bool, NDArray[np.float64]]:
-    dims_b = np.array([before.d, before.w, before.h])
-    dims_a = np.array([after.d, after.w, after.h])
-    ratio = np.where(dims_b > 1e-6, dims_a / np.maximum(dims_b, 1e-6), 1.0)
-    return bool(np.any(np.abs(ratio - 1.0) > tol)), ratio
-
-
-def moved_state(
-    before: ObjectState, after: ObjectState, *, reshape_tol: float = 0.3
-) -> ObjectState:
-    """The bounding box of ``move_cloud(cloud, before, after)``: ``after``'s position, the yaw
-    ``before.theta`` turned by the wrapped change, and ``before``'s dimensions unless the move
-    re-shapes the cloud (then ``after``'s). Pass it as ``evaluate(..., state=)`` to skip the fit."""
-    dth = float(wrap_half_turn(after.theta - before.theta))
-    tipped, _ = _tipped(before, after, reshape_tol)
-    src = after if tipped else before
-    theta = float(wrap_half_turn(before.theta + dth))
-    return ObjectState(after.x, after.y, theta, src.h, src.w, src.d)
-
-
-def grasps_at(
-    evaluator: GraspEvaluator,
-    cloud: ArrayLike,
-    before: ObjectState,
-    after: ObjectState | None = None,
-    obstacles: Sequence[ObjectBox] = (),
-) -> GraspResult:
-    """``g`` of a predicted state (paper Sec. III-G): the perceived cloud moved from ``before``
-    to ``after``, evaluated in the box it was moved into.
-
-    The one function the planner, the grasp-prediction analysis and the benchmarks use. The box
-    is :func:`moved_state`, not a re-fit of the moved cloud: a rigid move carries the fitted box
-    exactly, while a re-fit would add the fit's own error (and its axis choice, near 45 degrees)
-    to every node. With ``after`` None (or equal to ``before``) the cloud is evaluated as seen.
-    """
-    if after is None or np.array_equal(after.as_array(), before.as_array()):
-        return evaluator.evaluate(cloud, obstacles, state=before)
-    moved = move_cloud(cloud, before, after)
-    return evaluator.evaluate(moved, obstacles, state=moved_state(before, after))
-
-
-def move_cloud(
-    cloud: ArrayLike,
-    before: ObjectState,
-    after: ObjectState,
-    *,
-    reshape_tol: float = 0.3,
-    voxel: float = 0.004,
-) -> NDArray[np.float64]:
-    """Move a cloud from the perceived state ``before`` to a predicted state ``after``.
-
-    Rigid case (paper Sec. III-G): rotate about ``z`` by the wrapped yaw change around the box
-    centre, then translate the centre to ``after``'s ``(x, y)``; heights are kept.
-
-    Tipping (some of h, w, d changes by more than ``reshape_tol``): the points are mapped into the
-    predicted box by scaling each box-frame coordinate (along the first axis by ``d'/d``, the second
-    by ``w'/w``, height by ``h'/h``), so the visible faces of the old box (top, front) land on the
-    faces of the new box. Where a face is stretched its points are replicated along the stretch
-    (only along axes the point is not on the boundary of, so faces stay faces) and the result is
-    voxel-downsampled at ``voxel``, keeping the perception's density.
-    """
-    pts = np.asarray(cloud, dtype=float).reshape(-1, 3)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-    if len(pts) == 0:
-        return pts
-    dth = float(wrap_half_turn(after.theta - before.theta))
-    c, s = math.cos(before.theta), math.sin(before.theta)
-    rel = pts[:, :2] - np.array([before.x, before.y])
-    loc = np.stack([rel @ np.array([c, s]), rel @ np.array([-s, c]), pts[:, 2]], axis=1)
-    tipped, ratio = _tipped(before, after, reshape_tol)
-    if tipped:
-        dims_b = np.array([before.d, before.w, before.h])
-        dims_a = np.array([after.d, after.w, after.h])
-        loc = _reshape(loc, dims_b, dims_a, ratio, voxel)
-    th = before.theta + dth
-    cn, sn = math.cos(th), math.sin(th)
-    out = np.empty_like(loc)
-    out[:, 0] = after.x + cn * loc[:, 0] - sn * loc[:, 1]
-    out[:, 1] = after.y + sn * loc[:, 0] + cn * loc[:, 1]
-    out[:, 2] = loc[:, 2]
-    return out
-
-
-def _reshape(
-    loc: NDArray[np.float64],
-    dims_b: NDArray[np.float64],
-    dims_a: NDArray[np.float64],
-    ratio: NDArray[np.float64],
-    voxel: float,
-) -> NDArray[np.float64]:
-    """Scale box-frame points (u, v, z from the floor) into the predicted box (see move_cloud)."""
-    lo_b = np.array([-dims_b[0] / 2, -dims_b[1] / 2, 0.0])
-    hi_b = np.array([dims_b[0] / 2, dims_b[1] / 2, dims_b[2]])
-    tol = 1.5 * voxel
-    on_lo = np.abs(loc - lo_b) <= tol
-    on_hi = np.abs(loc - hi_b) <= tol
-    inner = ~(on_lo | on_hi)
-    out = loc * ratio
-    lo_a = np.array([-dims_a[0] / 2, -dims_a[1] / 2, 0.0])
-    hi_a = np.array([dims_a[0] / 2, dims_a[1] / 2, dims_a[2]])
-    for ax in range(3):
-        n = math.ceil(ratio[ax] - 1e-9)
-        if n <= 1:
-            continue
-        offs = (np.arange(n) / n) * ratio[ax] * voxel
-        reps = [out]
-        masks = [inner]
-        for o in offs[1:]:
-            extra = out[inner[:, ax]].copy()
-            extra[:, ax] += o
-            reps.append(extra)
-            masks.append(inner[inner[:, ax]])
-        out = np.concatenate(reps)
-        inner = np.concatenate(masks)
-    out = np.clip(out, lo_a, hi_a)
-    return voxel_downsample(out, voxel).astype(float)

@@ -1,0 +1,139 @@
+"""``g`` of a predicted state (paper Sec. III-G): the perceived cloud moved to the state a model
+predicts (:func:`move_cloud`, into the box :func:`moved_state`) and evaluated there
+(:func:`grasps_at`)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from toolgrasp_cli.grasping.evaluator import GraspEvaluator
+from toolgrasp_cli.grasping.grasp import GraspResult
+from toolgrasp_cli.perception import voxel_downsample
+from toolgrasp_cli.state import ObjectState, wrap_half_turn
+from toolgrasp_cli.world.robot import ObjectBox
+
+
+def _tipped(
+    before: ObjectState, after: ObjectState, tol: float
+) -> tuple[bool, NDArray[np.float64]]:
+    """Whether the move re-shapes the box (some dimension changes by more than ``tol``), and the
+    ratios of the dimensions (d, w, h) after to before."""
+    dims_b = np.array([before.d, before.w, before.h])
+    dims_a = np.array([after.d, after.w, after.h])
+    ratio = np.where(dims_b > 1e-6, dims_a / np.maximum(dims_b, 1e-6), 1.0)
+    return bool(np.any(np.abs(ratio - 1.0) > tol)), ratio
+
+
+def moved_state(
+    before: ObjectState, after: ObjectState, *, reshape_tol: float = 0.3
+) -> ObjectState:
+    """The bounding box of ``move_cloud(cloud, before, after)``: ``after``'s position, the yaw
+    ``before.theta`` turned by the wrapped change, and ``before``'s dimensions unless the move
+    re-shapes the cloud (then ``after``'s). Pass it as ``evaluate(..., state=)`` to skip the fit."""
+    dth = float(wrap_half_turn(after.theta - before.theta))
+    tipped, _ = _tipped(before, after, reshape_tol)
+    src = after if tipped else before
+    theta = float(wrap_half_turn(before.theta + dth))
+    return ObjectState(after.x, after.y, theta, src.h, src.w, src.d)
+
+
+def grasps_at(
+    evaluator: GraspEvaluator,
+    cloud: ArrayLike,
+    before: ObjectState,
+    after: ObjectState | None = None,
+    obstacles: Sequence[ObjectBox] = (),
+) -> GraspResult:
+    """``g`` of a predicted state (paper Sec. III-G): the perceived cloud moved from ``before``
+    to ``after``, evaluated in the box it was moved into.
+
+    The one function the planner, the grasp-prediction analysis and the benchmarks use. The box
+    is :func:`moved_state`, not a re-fit of the moved cloud: a rigid move carries the fitted box
+    exactly, while a re-fit would add the fit's own error (and its axis choice, near 45 degrees)
+    to every node. With ``after`` None (or equal to ``before``) the cloud is evaluated as seen.
+    """
+    if after is None or np.array_equal(after.as_array(), before.as_array()):
+        return evaluator.evaluate(cloud, obstacles, state=before)
+    moved = move_cloud(cloud, before, after)
+    return evaluator.evaluate(moved, obstacles, state=moved_state(before, after))
+
+
+def move_cloud(
+    cloud: ArrayLike,
+    before: ObjectState,
+    after: ObjectState,
+    *,
+    reshape_tol: float = 0.3,
+    voxel: float = 0.004,
+) -> NDArray[np.float64]:
+    """Move a cloud from the perceived state ``before`` to a predicted state ``after``.
+
+    Rigid case (paper Sec. III-G): rotate about ``z`` by the wrapped yaw change around the box
+    centre, then translate the centre to ``after``'s ``(x, y)``; heights are kept.
+
+    Tipping (some of h, w, d changes by more than ``reshape_tol``): the points are mapped into the
+    predicted box by scaling each box-frame coordinate (along the first axis by ``d'/d``, the second
+    by ``w'/w``, height by ``h'/h``), so the visible faces of the old box (top, front) land on the
+    faces of the new box. Where a face is stretched its points are replicated along the stretch
+    (only along axes the point is not on the boundary of, so faces stay faces) and the result is
+    voxel-downsampled at ``voxel``, keeping the perception's density.
+    """
+    pts = np.asarray(cloud, dtype=float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        return pts
+    dth = float(wrap_half_turn(after.theta - before.theta))
+    c, s = math.cos(before.theta), math.sin(before.theta)
+    rel = pts[:, :2] - np.array([before.x, before.y])
+    loc = np.stack([rel @ np.array([c, s]), rel @ np.array([-s, c]), pts[:, 2]], axis=1)
+    tipped, ratio = _tipped(before, after, reshape_tol)
+    if tipped:
+        dims_b = np.array([before.d, before.w, before.h])
+        dims_a = np.array([after.d, after.w, after.h])
+        loc = _reshape(loc, dims_b, dims_a, ratio, voxel)
+    th = before.theta + dth
+    cn, sn = math.cos(th), math.sin(th)
+    out = np.empty_like(loc)
+    out[:, 0] = after.x + cn * loc[:, 0] - sn * loc[:, 1]
+    out[:, 1] = after.y + sn * loc[:, 0] + cn * loc[:, 1]
+    out[:, 2] = loc[:, 2]
+    return out
+
+
+def _reshape(
+    loc: NDArray[np.float64],
+    dims_b: NDArray[np.float64],
+    dims_a: NDArray[np.float64],
+    ratio: NDArray[np.float64],
+    voxel: float,
+) -> NDArray[np.float64]:
+    """Scale box-frame points (u, v, z from the floor) into the predicted box (see move_cloud)."""
+    lo_b = np.array([-dims_b[0] / 2, -dims_b[1] / 2, 0.0])
+    hi_b = np.array([dims_b[0] / 2, dims_b[1] / 2, dims_b[2]])
+    tol = 1.5 * voxel
+    on_lo = np.abs(loc - lo_b) <= tol
+    on_hi = np.abs(loc - hi_b) <= tol
+    inner = ~(on_lo | on_hi)
+    out = loc * ratio
+    lo_a = np.array([-dims_a[0] / 2, -dims_a[1] / 2, 0.0])
+    hi_a = np.array([dims_a[0] / 2, dims_a[1] / 2, dims_a[2]])
+    for ax in range(3):
+        n = math.ceil(ratio[ax] - 1e-9)
+        if n <= 1:
+            continue
+        offs = (np.arange(n) / n) * ratio[ax] * voxel
+        reps = [out]
+        masks = [inner]
+        for o in offs[1:]:
+            extra = out[inner[:, ax]].copy()
+            extra[:, ax] += o
+            reps.append(extra)
+            masks.append(inner[inner[:, ax]])
+        out = np.concatenate(reps)
+        inner = np.concatenate(masks)
+    out = np.clip(out, lo_a, hi_a)
+    return voxel_downsample(out, voxel).astype(float)
