@@ -71,7 +71,7 @@ def ev() -> GraspEvaluator:
 def hand_boxes_world(ev: GraspEvaluator, pose) -> list[tuple[np.ndarray, np.ndarray]]:
     """World AABBs of the hand parts at a grasp pose."""
     out = []
-    for c, h in zip(ev._pc, ev._ph, strict=True):
+    for c, h in zip(ev.hand.centres, ev.hand.halves, strict=True):
         ctr = pose.p + pose.R @ c
         ext = np.abs(pose.R) @ h
         out.append((ctr - ext, ctr + ext))
@@ -88,7 +88,7 @@ def test_crayons_narrow_side_graspable_wide_side_not(ev: GraspEvaluator) -> None
     assert all(g.n_points >= ev.min_points for g in narrow.grasps)
     # fingers never below the floor, hand horizontal, approach into the shelf
     for g in narrow.grasps:
-        assert g.pose.p[2] - ev._finger_hx > ev.params.shelf_clearance
+        assert g.pose.p[2] - ev.hand.finger_hx > ev.params.shelf_clearance
         assert g.pose.R[0, 2] > 0.99
     assert not wide.graspable
     assert "collide" in wide.reason  # side approaches: the Panda's wrist meets the walls
@@ -103,7 +103,7 @@ def test_book_deep_not_graspable_overhanging_is(ev: GraspEvaluator) -> None:
     assert {g.family for g in over.grasps} == {"edge"}
     for g in over.grasps:
         assert g.pose.R[2, 1] > 0.99  # fingers close vertically
-        tip_x = g.pose.p[0] + ev._tip * g.pose.R[0, 2]
+        tip_x = g.pose.p[0] + ev.hand.tip * g.pose.R[0, 2]
         assert tip_x < 0.0  # the lower finger stays in front of the floor board
         assert g.width < 0.03
 
@@ -139,7 +139,7 @@ def test_flat_pencils_deep_in_the_cell_only_from_above_or_by_their_front_end(
         if g.family == "front":
             _, palm_hi = boxes[0]
             assert palm_hi[0] < 0.0  # the palm stays in front of the shelf, the fingers reach in
-            assert g.pose.p[2] - ev._finger_hx > ev.params.shelf_clearance
+            assert g.pose.p[2] - ev.hand.finger_hx > ev.params.shelf_clearance
 
 
 def test_overhanging_pencils_get_edge_and_front_grasps(ev: GraspEvaluator) -> None:

@@ -106,3 +106,10 @@ class GraspParams:
             raise ValueError(f"GraspParams.keep_depths must be >= 1, got {self.keep_depths}")
         if self.min_points is not None and self.min_points < 1:
             raise ValueError(f"GraspParams.min_points must be >= 1, got {self.min_points}")
+
+    def contact_points(self, voxel: float) -> int:
+        """Cloud points needed between the pads: ``min_points``, or else ``min_contact_area``
+        sampled at the perception's ``voxel``."""
+        if self.min_points is not None:
+            return int(self.min_points)
+        return int(max(1, round(self.min_contact_area / voxel**2)))

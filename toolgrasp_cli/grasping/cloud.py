@@ -1,0 +1,216 @@
+"""The cloud stage: the usable points of a cloud (:func:`clean_cloud`), and the (ray, depth) poses
+of the candidate rays that the cloud admits (:func:`cloud_check`), vectorised over all rays and
+depths.
+
+A hand part collides with the cloud when a point lies in its footprint (across the approach) at
+or behind its front face, since the hand came along the approach and swept those points; so the
+first cloud collision of a ray is one window reduction per part
+(:mod:`~toolgrasp_cli.grasping.swept`). The unseen part of the object is the column under each
+visible point (a height field), so fingers never slip behind a visible face. A depth is kept when
+no part collides and at least ``min_points`` points lie between the fingertip pads; the fingers of
+a ray are centred on the slice they close on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from toolgrasp_cli.config import ShelfConfig
+from toolgrasp_cli.grasping.candidates import Candidates, Orientation
+from toolgrasp_cli.grasping.hand import HandModel
+from toolgrasp_cli.grasping.params import GraspParams
+from toolgrasp_cli.grasping.swept import footprint_min, rows_min
+from toolgrasp_cli.perception import voxel_downsample
+
+
+def clean_cloud(
+    cloud: ArrayLike, shelf: ShelfConfig, *, min_points: int, max_points: int, voxel: float
+) -> tuple[NDArray[np.float64], str]:
+    """Finite points inside the cell region (overhang allowed), or a reason why not usable.
+
+    A cloud of more than ``max_points`` is voxel-downsampled at ``voxel``."""
+    try:
+        a = np.asarray(cloud, dtype=float)
+    except (TypeError, ValueError):
+        return np.zeros((0, 3)), "cloud is not numeric"
+    if a.size == 0:
+        return np.zeros((0, 3)), "empty cloud"
+    if a.ndim != 2 or a.shape[1] != 3:
+        return np.zeros((0, 3)), f"cloud must be (N, 3), got shape {a.shape}"
+    finite = np.all(np.isfinite(a), axis=1)
+    n_bad = int((~finite).sum())
+    a = a[finite]
+    x, y, z = a[:, 0], a[:, 1], a[:, 2]
+    inside = (
+        (x > -0.15) & (x < shelf.cell_depth) & (np.abs(y) < shelf.cell_width / 2) & (z > -0.005)
+    )
+    inside &= z < shelf.cell_height
+    n_out = int((~inside).sum())
+    a = a[inside]
+    notes = []
+    if n_bad:
+        notes.append(f"{n_bad} non-finite dropped")
+    if n_out:
+        notes.append(f"{n_out} outside the cell dropped")
+    tail = f" ({', '.join(notes)})" if notes else ""
+    if len(a) == 0:
+        return a, ("no points inside the cell" if n_out else "empty cloud") + tail
+    if len(a) < min_points:
+        return a, f"only {len(a)} points{tail}"
+    if len(a) > max_points:
+        a = voxel_downsample(a, voxel).astype(float)
+    return a, ""
+
+
+def cloud_check(
+    pts: NDArray[np.float64],
+    orients: list[Orientation],
+    hand: HandModel,
+    params: GraspParams,
+    min_points: int,
+) -> tuple[Candidates, int]:
+    """Cloud-valid (ray, depth) poses of every orientation, and how many poses were examined.
+
+    Per orientation the points are expressed in the TCP frame of the ray family and sorted
+    along the slide axis; every slide (ray) is then a window of that order. The fingers of a
+    ray are centred on the slice they close on (shift quantised to ``lateral_step``).
+
+    The cloud shows only the surfaces seen from the front and above, so the object is taken to
+    fill the column under every point down to the floor (a height field): a finger never passes
+    behind a visible face into the unseen part of a box. For the slides of horizontal grasps
+    (TCP ``x`` pointing down) a column meets a part's window iff the point is above the window's
+    bottom, a prefix query; for edge grasps (``y`` up) it widens the height test; for overhead
+    grasps (approach down) it changes nothing. Pad counts use the real points only.
+    """
+    p = params
+    cc = p.cloud_clearance
+    step = p.deepen_step
+    tip, pad = hand.tip, hand.pad_length
+    lo3, hi3 = hand.cloud_lo - cc, hand.cloud_hi + cc
+    gap = hand.gap - cc
+    pw = hand.pad_half_width
+    band = hand.finger_hx + cc
+    ql = p.lateral_step
+    nb = p.neighbour_shift
+    parts: list[Candidates] = []
+    n_poses = 0
+    ray_base = 0
+    for oi, o in enumerate(orients):
+        P = (pts - o.base) @ o.R
+        order = np.argsort(P[:, 0], kind="stable")
+        xs, ys, zs = P[order, 0], P[order, 1], P[order, 2]
+        N = len(xs)
+        d0 = float(zs.min()) - tip - cc - 1e-6
+        K = int((float(zs.max()) - tip + pad - d0) / step) + 1
+        deltas = d0 + step * np.arange(K)
+        s = o.slides
+        J = len(s)
+        n_poses += J * K
+        col = o.vert == 0
+        # Centre the fingers on the slice they close on.
+        ymin = footprint_min(xs, ys, s - band, s + band, col)
+        ymax = -footprint_min(xs, -ys, s - band, s + band, col)
+        mid = np.zeros_like(ymin)  # rays with no point in the band (+-inf) stay centred
+        seen = np.isfinite(ymin) & np.isfinite(ymax)
+        mid[seen] = 0.5 * (ymin[seen] + ymax[seen])
+        shift = np.clip(np.round(mid / ql) * ql, o.lateral_lo, o.lateral_hi)
+        U, grp = np.unique(shift, return_inverse=True)
+        # Rays (with the neighbour rays of the optional neighbour test).
+        sx = np.concatenate([s, s - nb, s + nb]) if nb > 0 else s
+        gx = np.concatenate([grp, grp, grp]) if nb > 0 else grp
+        YU = ys[None, :] - U[:, None]  # (G, N): lateral coordinate of each point per shift
+        YB = -U[:, None] * np.ones((1, N)) if o.vert == 1 else YU  # column bottom (edge)
+        coll = np.full(len(sx), np.inf)
+        for b in range(len(lo3)):
+            m = (YU >= lo3[b, 1]) & (YB <= hi3[b, 1])
+            vals = np.where(m, zs[None, :] - hi3[b, 2], np.inf)
+            coll = np.minimum(coll, rows_min(xs, vals, gx, sx + lo3[b, 0], sx + hi3[b, 0], col))
+        um = (YU >= -hand.ymax - cc) & (YB <= hand.ymax + cc)
+        zfoot = rows_min(
+            xs,
+            np.where(um, zs[None, :], np.inf),
+            grp,
+            s - hand.xmax - cc,
+            s + hand.xmax + cc,
+            col,
+        )
+        counts, width = _pad_counts(xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K)
+        ok = (deltas[None, :] < coll[:, None]) & (counts >= min_points)
+        if nb > 0:
+            ok = ok[:J] & ok[J : 2 * J] & ok[2 * J :]
+            counts, width = counts[:J], width[:J]
+        jj, kk = np.nonzero(ok)
+        if len(jj) == 0:
+            ray_base += J
+            continue
+        # Pre-grasp back-off: fingertips approach_clearance before the cloud in the hand's
+        # footprint.
+        d = deltas[kk].astype(np.float64)
+        zf = zfoot[jj]
+        clear = np.where(np.isfinite(zf), zf - tip - p.approach_clearance, d)
+        sl = s[jj]
+        local = np.stack([sl, shift[jj], d], axis=1)
+        parts.append(
+            Candidates(
+                orient=np.full(len(jj), oi),
+                ray=ray_base + jj,
+                pos=o.base + local @ o.R.T,
+                depth_k=kk,
+                depth=d,
+                count=counts[jj, kk],
+                width=width[jj],
+                backoff=np.maximum(d - clear, p.min_backoff),
+                centring=1.0 - np.minimum(1.0, np.abs(sl - o.slide_centre) / o.slide_half),
+            )
+        )
+        ray_base += J
+    return Candidates.join(parts), n_poses
+
+
+def _pad_counts(
+    xs: NDArray[np.float64],
+    ys: NDArray[np.float64],
+    zs: NDArray[np.float64],
+    slides: NDArray[np.float64],
+    shifts: NDArray[np.float64],
+    gap: float,
+    pw: float,
+    tip: float,
+    pad: float,
+    step: float,
+    d0: float,
+    K: int,
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Points between the pads for every (slide, depth), (J, K), via difference arrays; and
+    the width (lateral extent) of the slice between the pads per slide, (J,)."""
+    J = len(slides)
+    counts = np.zeros((J, K), dtype=np.int64)
+    width = np.zeros(J)
+    i0 = np.searchsorted(xs, slides - pw, side="left")
+    i1 = np.searchsorted(xs, slides + pw, side="right")
+    lens = np.maximum(i1 - i0, 0)
+    total = int(lens.sum())
+    if total == 0:
+        return counts, width
+    ray = np.repeat(np.arange(J), lens)
+    idx = np.repeat(i0 - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(total)
+    y = ys[idx]
+    inside = np.abs(y - shifts[ray]) <= gap
+    ray, y, z = ray[inside], y[inside], zs[idx[inside]]
+    if len(ray) == 0:
+        return counts, width
+    # width of the slice: pairs are in ray order, reduce per ray
+    starts = np.flatnonzero(np.concatenate([[True], ray[1:] != ray[:-1]]))
+    width[ray[starts]] = np.maximum.reduceat(y, starts) - np.minimum.reduceat(y, starts)
+    # pad window: tip - pad <= z - delta_k <= tip
+    klo = np.ceil((z - tip - d0) / step - 1e-9).astype(np.int64)
+    khi = np.floor((z - tip + pad - d0) / step + 1e-9).astype(np.int64)
+    klo = np.clip(klo, 0, K)
+    khi = np.clip(khi, -1, K - 1)
+    v = khi >= klo
+    n = J * (K + 1)
+    flat = np.bincount(ray[v] * (K + 1) + klo[v], minlength=n) - np.bincount(
+        ray[v] * (K + 1) + khi[v] + 1, minlength=n
+    )
+    return np.cumsum(flat.reshape(J, K + 1), axis=1)[:, :K], width

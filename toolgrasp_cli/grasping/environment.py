@@ -1,0 +1,355 @@
+"""The environment stage: the hand's way in to each cloud-valid candidate, against the shelf boards
+and the other objects (:class:`Environment`).
+
+The hand boxes (:class:`~toolgrasp_cli.grasping.hand.HandModel`, inflated by ``shelf_clearance``)
+come from outside the cell (``x < exit_x``): along the approach for front and edge grasps (exact
+first time of impact per ray), along ``-x`` to the pre-grasp and then along the approach for side
+and overhead grasps (exact swept-box tests). Every shape is a vertical prism, so the tests are
+separating-axis tests on horizontal sections plus height ranges
+(:mod:`~toolgrasp_cli.grasping.swept`). The space between the fingers must not hold a board. Per
+ray the ``keep_depths`` deepest collision-free depths are kept (the cluster planner's back-off
+grasps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from toolgrasp_cli.config import ShelfConfig
+from toolgrasp_cli.grasping.candidates import Candidates, Orientation
+from toolgrasp_cli.grasping.hand import HandModel
+from toolgrasp_cli.grasping.params import GraspParams
+from toolgrasp_cli.grasping.swept import prism_hits, time_of_impact
+from toolgrasp_cli.world.robot import ObjectBox
+from toolgrasp_cli.world.shelf import shelf_boxes
+
+Hits = tuple[NDArray[np.intp], NDArray[np.intp]]
+"""What a test found: the candidates that collide, and for each the box it meets."""
+
+
+@dataclass(frozen=True, eq=False)
+class _HandPrisms:
+    """Every candidate's hand as vertical prisms in the shelf frame (C candidates, B boxes)."""
+
+    off: NDArray[np.float64]
+    """Box centres relative to the TCP (C, B, 3)."""
+    e1: NDArray[np.float64]
+    """First horizontal axis of the boxes (C, 2)."""
+    e2: NDArray[np.float64]
+    """Second horizontal axis (C, 2)."""
+    h1: NDArray[np.float64]
+    """Half extents along ``e1`` (C, B), inflated by the clearance; ``h2``, ``hz`` likewise."""
+    h2: NDArray[np.float64]
+    hz: NDArray[np.float64]
+    ext: NDArray[np.float64]
+    """Half extents along the shelf axes (C, B, 3)."""
+    a: NDArray[np.float64]
+    """Approach direction (C, 3)."""
+    gap_off: NDArray[np.float64]
+    """Centre of the space between the fingers relative to the TCP (C, 3)."""
+    gap_half: NDArray[np.float64]
+    """Its half extents along ``e1``, ``e2`` and the vertical (C, 3)."""
+
+    @classmethod
+    def of(
+        cls,
+        hand: HandModel,
+        orients: list[Orientation],
+        oi: NDArray[np.int64],
+        clearance: float,
+    ) -> _HandPrisms:
+        """Per orientation: box offsets, horizontal axes and half extents (the hand is a prism
+        for every family); then per candidate, by its orientation ``oi``."""
+        ph = hand.halves + clearance
+        offs, e1s, e2s, h1s, h2s, hzs, gcs, ghs, axs = [], [], [], [], [], [], [], [], []
+        for o in orients:
+            i1, i2 = (i for i in range(3) if i != o.vert)
+            offs.append(hand.centres @ o.R.T)
+            e1s.append(o.R[:2, i1])
+            e2s.append(o.R[:2, i2])
+            h1s.append(ph[:, i1])
+            h2s.append(ph[:, i2])
+            hzs.append(ph[:, o.vert])
+            gcs.append(o.R @ hand.gap_centre)
+            ghs.append([hand.gap_half[i1], hand.gap_half[i2], hand.gap_half[o.vert]])
+            axs.append(o.R[:, 2])
+        e1, e2 = np.stack(e1s)[oi], np.stack(e2s)[oi]
+        h1, h2, hz = np.stack(h1s)[oi], np.stack(h2s)[oi], np.stack(hzs)[oi]
+        ext_xy = np.abs(e1[:, None, :]) * h1[..., None] + np.abs(e2[:, None, :]) * h2[..., None]
+        return cls(
+            off=np.stack(offs)[oi],
+            e1=e1,
+            e2=e2,
+            h1=h1,
+            h2=h2,
+            hz=hz,
+            ext=np.concatenate([ext_xy, hz[..., None]], axis=2),
+            a=np.stack(axs)[oi],
+            gap_off=np.stack(gcs)[oi],
+            gap_half=np.array(ghs)[oi],
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Boxes:
+    """The static boxes: shelf boards, then obstacles, then the target's own box (last)."""
+
+    centre: NDArray[np.float64]
+    half: NDArray[np.float64]
+    f1: NDArray[np.float64]
+    """First horizontal axis of each box (K, 2); ``f2`` the second."""
+    f2: NDArray[np.float64]
+    lo: NDArray[np.float64]
+    """Lower corner of each box's axis-aligned bounds (K, 3); ``hi`` the upper."""
+    hi: NDArray[np.float64]
+    names: list[str]
+    n_env: int
+    """The first ``n_env`` boxes are the shelf and the obstacles (all but the target)."""
+
+
+class Environment:
+    """The shelf boards near the cell, and which candidates the hand reaches past them and the
+    other objects (:meth:`check`)."""
+
+    def __init__(self, shelf: ShelfConfig, hand: HandModel, params: GraspParams) -> None:
+        self.hand = hand
+        self.params = params
+        p = params
+        W, H, D = shelf.cell_width, shelf.cell_height, shelf.cell_depth
+        # Shelf boards near the cell, as oriented boxes (identity rotation).
+        # (the hand reaches at most ~0.35 m beyond the cell: TCP to forearm end plus the palm)
+        lo_r = np.array([p.exit_x - 0.45, -W / 2 - 0.35, -0.35])
+        hi_r = np.array([D + 0.05, W / 2 + 0.35, H + 0.35])
+        boards = [b for b in shelf_boxes(shelf) if np.all(b.lo <= hi_r) and np.all(b.hi >= lo_r)]
+        self.names = tuple(b.name for b in boards)
+        """Names of the boards tested."""
+        self._centres = np.array([b.center for b in boards], dtype=float).reshape(-1, 3)
+        self._halves = np.array([b.half for b in boards], dtype=float).reshape(-1, 3)
+
+    def check(
+        self,
+        cand: Candidates,
+        orients: list[Orientation],
+        box: ObjectBox,
+        obstacles: tuple[ObjectBox, ...],
+    ) -> tuple[NDArray[np.bool_], dict[str, int]]:
+        """Which cloud-valid candidates survive the shelf/obstacle check and the depth selection,
+        and how many candidates each box blocked (by name).
+
+        When the approach points into the shelf (``a_x >= 0.5``: front and edge grasps) the hand
+        comes straight along the approach; otherwise (side, overhead) along ``-x`` to the
+        pre-grasp and then along the approach. The space between the fingers at the grasp must
+        be free of shelf boards and obstacles (else the fingers would close on them).
+        """
+        p = self.params
+        hp = _HandPrisms.of(self.hand, orients, cand.orient, p.shelf_clearance)
+        boxes = self._boxes(box, obstacles)
+        bad = np.zeros(len(cand), dtype=bool)
+        hits: dict[str, int] = {}
+
+        def count(found: Hits, suffix: str = "") -> None:
+            cs, ks = found
+            bad[cs] = True
+            for k_i in ks:
+                key = boxes.names[k_i] + suffix
+                hits[key] = hits.get(key, 0) + 1
+
+        straight = hp.a[:, 0] >= 0.5
+        if straight.any():
+            count(_straight_hits(np.flatnonzero(straight), cand, hp, boxes, p.exit_x))
+        two = np.flatnonzero(~straight)
+        if len(two):
+            count(_two_sweep_hits(two, cand, hp, boxes, p.exit_x))
+        count(_between_fingers(cand, hp, boxes), " between the fingers")
+        return _deepest_per_ray(cand, ~bad, p.keep_depths), hits
+
+    def _boxes(self, box: ObjectBox, obstacles: tuple[ObjectBox, ...]) -> _Boxes:
+        """Shelf boards, obstacles, and the target's own box (tested on side/overhead exits only)."""
+        ob = [*obstacles, box]
+        nsh = len(self._centres)
+        oc = np.concatenate([self._centres, np.array([b.center for b in ob], float)])
+        oh = np.concatenate([self._halves, np.array([b.half for b in ob], float)])
+        yaws = np.array([0.0] * nsh + [b.yaw for b in ob])
+        f1 = np.stack([np.cos(yaws), np.sin(yaws)], axis=1)
+        f2 = np.stack([-np.sin(yaws), np.cos(yaws)], axis=1)
+        oex = np.abs(f1) * oh[:, :1] + np.abs(f2) * oh[:, 1:2]
+        return _Boxes(
+            centre=oc,
+            half=oh,
+            f1=f1,
+            f2=f2,
+            lo=np.concatenate([oc[:, :2] - oex, oc[:, 2:] - oh[:, 2:]], axis=1),
+            hi=np.concatenate([oc[:, :2] + oex, oc[:, 2:] + oh[:, 2:]], axis=1),
+            names=[*self.names, *(["obstacle"] * len(obstacles)), "object"],
+            n_env=nsh + len(obstacles),
+        )
+
+    @staticmethod
+    def reason(n: int, hits: dict[str, int], n_obstacles: int) -> str:
+        """E.g. "all 37 candidates collide with the shelf (most: wall_left, floor)"."""
+        kinds = {"obstacle" if k.startswith("obstacle") else k.split()[0] for k in hits}
+        parts = []
+        if kinds - {"obstacle", "object"}:
+            parts.append("the shelf")
+        if "obstacle" in kinds and n_obstacles:
+            parts.append("other objects")
+        if "object" in kinds:
+            parts.append("the object itself on the way out")
+        what = " or ".join(parts) or "the shelf"
+        top = sorted(hits.items(), key=lambda kv: (-kv[1], kv[0]))[:2]
+        detail = f" (most: {', '.join(k for k, _ in top)})" if top else ""
+        return f"all {n} candidates collide with {what}{detail}"
+
+
+def _straight_hits(
+    ci: NDArray[np.intp], cand: Candidates, hp: _HandPrisms, bx: _Boxes, exit_x: float
+) -> Hits:
+    """Straight approaches ``ci``: every depth of a ray lies on one line, so the deepest
+    collision-free depth is the first time of impact of the moving hand with any box (the target
+    excluded), found exactly per ray; a blocked candidate is named by the box met first."""
+    nk = bx.n_env
+    ray, depth = cand.ray, cand.depth
+    rays, first = np.unique(ray[ci], return_index=True)
+    rc = ci[first]  # one representative candidate per ray
+    r_of = np.searchsorted(rays, ray[ci])
+    t_max = np.full(len(rays), -np.inf)
+    np.maximum.at(t_max, r_of, depth[ci])
+    ar = hp.a[rc]
+    c0 = (cand.pos[rc] - depth[rc][:, None] * ar)[:, None, :] + hp.off[rc]  # (Rn, B, 3) at t = 0
+    ex_r = hp.ext[rc]
+    # the exit: the whole hand at x < exit_x
+    t_exit = ((exit_x - c0[:, :, 0] - ex_r[:, :, 0]) / ar[:, None, 0]).min(axis=1)
+    lo = (
+        np.minimum(
+            c0 + t_exit[:, None, None] * ar[:, None],
+            c0 + t_max[:, None, None] * ar[:, None],
+        )
+        - ex_r
+    )
+    hi = (
+        np.maximum(
+            c0 + t_exit[:, None, None] * ar[:, None],
+            c0 + t_max[:, None, None] * ar[:, None],
+        )
+        + ex_r
+    )
+    near = np.all(lo[:, :, None, :] <= bx.hi[None, None, :nk], axis=3) & np.all(
+        hi[:, :, None, :] >= bx.lo[None, None, :nk], axis=3
+    )
+    ri, bi, ki = np.nonzero(near)
+    t_in = time_of_impact(
+        c0[ri, bi],
+        ar[ri],
+        hp.e1[rc[ri]],
+        hp.e2[rc[ri]],
+        hp.h1[rc[ri], bi],
+        hp.h2[rc[ri], bi],
+        hp.hz[rc[ri], bi],
+        bx.centre[ki],
+        bx.f1[ki],
+        bx.f2[ki],
+        bx.half[ki],
+        t_exit[ri],
+    )
+    free_to = np.full(len(rays), np.inf)
+    np.minimum.at(free_to, ri, t_in)
+    blocked = depth[ci] >= free_to[r_of] - 1e-9
+    # name, per blocked candidate, the box met first on its ray
+    limit = np.isclose(t_in, free_to[ri])
+    first_box = np.full(len(rays), -1)
+    first_box[ri[limit]] = ki[limit]
+    return ci[blocked], first_box[r_of[blocked]]
+
+
+def _two_sweep_hits(
+    two: NDArray[np.intp], cand: Candidates, hp: _HandPrisms, bx: _Boxes, exit_x: float
+) -> Hits:
+    """Side and overhead approaches ``two``: the sweep along ``-x`` from outside the cell to the
+    pre-grasp (also against the target's own box) and the sweep along the approach to the grasp,
+    each tested exactly per candidate."""
+    nk = bx.n_env
+    pos, back, a, off, ext = cand.pos, cand.backoff, hp.a, hp.off, hp.ext
+    pre = pos[two] - back[two][:, None] * a[two]
+    xmax = (pre[:, None, 0] + off[two][:, :, 0] + ext[two][:, :, 0]).max(axis=1)
+    L = np.maximum(0.0, xmax - exit_x)
+    s_c = np.concatenate([two, two])
+    s_start = np.concatenate([pos[two], pre])
+    s_vec = np.concatenate([-back[two][:, None] * a[two], np.outer(L, [-1.0, 0.0, 0.0])])
+    s_target = np.concatenate([np.zeros(len(two), bool), np.ones(len(two), bool)])
+    c0 = s_start[:, None, :] + off[s_c]
+    end = c0 + s_vec[:, None, :]
+    lo = np.minimum(c0, end) - ext[s_c]
+    hi = np.maximum(c0, end) + ext[s_c]
+    # whole hand per sweep first, then the parts of the sweeps near a box
+    near = np.all(lo.min(axis=1)[:, None, :] <= bx.hi[None], axis=2) & np.all(
+        hi.max(axis=1)[:, None, :] >= bx.lo[None], axis=2
+    )
+    near[:, nk:] &= s_target[:, None]
+    ps, pk = np.nonzero(near)
+    part_near = np.all(lo[ps] <= bx.hi[pk][:, None], axis=2) & np.all(
+        hi[ps] >= bx.lo[pk][:, None], axis=2
+    )
+    pi, bi = np.nonzero(part_near)
+    si, ki = ps[pi], pk[pi]
+    cs = s_c[si]
+    hit = prism_hits(
+        c0[si, bi],
+        hp.e1[cs],
+        hp.e2[cs],
+        hp.h1[cs, bi],
+        hp.h2[cs, bi],
+        hp.hz[cs, bi],
+        s_vec[si],
+        bx.centre[ki],
+        bx.f1[ki],
+        bx.f2[ki],
+        bx.half[ki],
+    )
+    return cs[hit], ki[hit]
+
+
+def _between_fingers(cand: Candidates, hp: _HandPrisms, bx: _Boxes) -> Hits:
+    """Candidates whose fingers would close on a board or another object."""
+    nk = bx.n_env
+    e1, e2 = hp.e1, hp.e2
+    gc = cand.pos + hp.gap_off
+    gh = hp.gap_half  # (C, 3): h1, h2, hz
+    gex = np.abs(e1) * gh[:, :1] + np.abs(e2) * gh[:, 1:2]
+    glo = np.concatenate([gc[:, :2] - gex, gc[:, 2:] - gh[:, 2:]], axis=1)
+    ghi = np.concatenate([gc[:, :2] + gex, gc[:, 2:] + gh[:, 2:]], axis=1)
+    gnear = np.all(glo[:, None] <= bx.hi[None, :nk], axis=2) & np.all(
+        ghi[:, None] >= bx.lo[None, :nk], axis=2
+    )
+    gi, gk = np.nonzero(gnear)
+    ghit = prism_hits(
+        gc[gi],
+        e1[gi],
+        e2[gi],
+        gh[gi, 0],
+        gh[gi, 1],
+        gh[gi, 2],
+        np.zeros((len(gi), 3)),
+        bx.centre[gk],
+        bx.f1[gk],
+        bx.f2[gk],
+        bx.half[gk],
+    )
+    return gi[ghit], gk[ghit]
+
+
+def _deepest_per_ray(cand: Candidates, free: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
+    """The ``n`` deepest of the ``free`` candidates on each ray."""
+    k, ray = cand.depth_k, cand.ray
+    idx = np.flatnonzero(free)
+    order = idx[np.lexsort((-k[idx], ray[idx]))]
+    keep = np.zeros(len(cand), dtype=bool)
+    if len(order):
+        r_sorted = ray[order]
+        first_of = np.concatenate([[True], r_sorted[1:] != r_sorted[:-1]])
+        start = np.maximum.accumulate(np.where(first_of, np.arange(len(order)), 0))
+        rank = np.arange(len(order)) - start
+        keep[order[rank < n]] = True
+    return keep

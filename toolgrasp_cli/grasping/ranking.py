@@ -1,0 +1,50 @@
+"""The survivors of the environment stage as grasps (:class:`~toolgrasp_cli.grasping.grasp.Grasp`),
+best first: scored by their support (points between the pads), their centring on the object and
+their family's preference."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from toolgrasp_cli.geometry import Pose
+from toolgrasp_cli.grasping.candidates import Candidates, Orientation
+from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp
+
+FAMILY_BONUS = {"front": 0.3, "edge": 0.2, "side": 0.1, "overhead": 0.0}
+"""Score added per family: front grasps are preferred, then edge, side, overhead."""
+
+
+def ranked_grasps(
+    cand: Candidates, orients: list[Orientation], keep: NDArray[np.bool_], min_points: int
+) -> list[Grasp]:
+    """The kept candidates as grasps (with their pre-grasps), best score first; ties broken by
+    family, ray and depth (deepest first), so the order is total and deterministic."""
+    fam_idx = np.array([FAMILIES.index(o.family) for o in orients])[cand.orient]
+    oidx = cand.orient
+    pos, count, width, back = cand.pos, cand.count, cand.width, cand.backoff
+    ray, k = cand.ray, cand.depth_k
+    support = np.minimum(1.0, count / (2.0 * min_points))
+    bonus = np.array([FAMILY_BONUS[FAMILIES[f]] for f in fam_idx])
+    score = np.round(support + 0.5 * cand.centring + bonus, 9)
+    sel = np.flatnonzero(keep)
+    order = sel[np.lexsort((-k[sel], ray[sel], fam_idx[sel], -score[sel]))]
+    rots = [tuple(tuple(row) for row in o.R.tolist()) for o in orients]
+    out: list[Grasp] = []
+    for i in order:
+        R = orients[int(oidx[i])].R
+        rot = rots[int(oidx[i])]
+        pose = Pose(tuple(pos[i].tolist()), rot)
+        pre = Pose(tuple((pos[i] - back[i] * R[:, 2]).tolist()), rot)
+        out.append(
+            Grasp(
+                pose,
+                FAMILIES[int(fam_idx[i])],
+                float(width[i]),
+                int(count[i]),
+                pre,
+                float(score[i]),
+                int(ray[i]),
+            )
+        )
+    return out

@@ -1,0 +1,167 @@
+"""The reach stage: which grasps the arm reaches (:class:`Reachability`), and the motion plan that
+confirms one.
+
+:meth:`ArmModel.reach_hand` (IK + arm collision) at the grasp with the pre-grasp as approach,
+memoised on the pose rounded to ``reach_position_quantum`` / ``reach_angle_quantum_deg`` and
+computed at the rounded pose, so the answers do not depend on the order of the queries.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from toolgrasp_cli.geometry import Pose
+from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_frame
+from toolgrasp_cli.grasping.params import GraspParams
+from toolgrasp_cli.world.robot import ArmModel, ObjectBox, Reach
+
+_FLIP = np.diag([-1.0, -1.0, 1.0])
+"""A turn by pi about the approach: the same grasp for a symmetric parallel gripper."""
+
+
+class Reachability:
+    """The arm's answers on grasps, memoised on quantised poses (and the obstacles)."""
+
+    def __init__(self, arm: ArmModel, params: GraspParams, opening: float) -> None:
+        self.arm = arm
+        self.params = params
+        self.opening = opening
+        self._memo: dict[tuple[int, ...], Reach] = {}
+        self.stats = {"reach_queries": 0, "reach_memo_hits": 0}
+        """Queries asked, and how many the memo answered."""
+
+    def filter(
+        self, grasps: list[Grasp], obstacles: tuple[ObjectBox, ...]
+    ) -> tuple[list[Grasp], str]:
+        """Grasps the arm reaches (IK + arm collision at grasp and pre-grasp), in their order, and
+        why none is when none is."""
+        p = self.params
+        obs_key = tuple(
+            round(v / 0.001) for b in obstacles for v in (*b.center, b.yaw * 1000, *b.half)
+        )
+        out: list[Grasp] = []
+        first_reason = ""
+        checked = grasps[: p.max_reach_checks]
+        # One query per ray (its deepest grasp) when reach_per_ray: depths differ by <= 1 cm.
+        rep: dict[int, Grasp] = {}
+        if p.reach_per_ray:
+            for g in checked:
+                r0 = rep.get(g.ray)
+                if r0 is None or _along(g) > _along(r0):
+                    rep[g.ray] = g
+        answers: dict[int, Reach] = {}
+        for g in checked:
+            if p.reach_per_ray and g.ray in answers:
+                r = answers[g.ray]
+                if r.ok:
+                    out.append(g)
+                continue
+            r = self._reach(self._key(rep.get(g.ray, g)), obstacles, obs_key)
+            answers[g.ray] = r
+            if r.ok:
+                out.append(g)
+            elif not first_reason:
+                first_reason = r.reason
+        n = len(checked)
+        return out, f"none of {n} grasps reachable by the arm (first: {first_reason})"
+
+    def plan(
+        self, result: GraspResult, *, timeout: float = 2.0
+    ) -> tuple[Grasp, list[tuple[float, ...]]] | None:
+        """The first grasp of ``result`` (best first, at most ``confirm_max``) with a full
+        RRT-Connect plan from home, and its joint path (home -> pre-grasp -> grasp); or None.
+
+        Per grasp: IK at the exact grasp and pre-grasp, then RRT-Connect from home to the
+        pre-grasp with the object's box as an obstacle (so the arm does not sweep through it); the
+        last, straight segment to the grasp is the approach already checked.
+        """
+        extra = (result.object_box,) if result.object_box is not None else ()
+        for g in result.grasps[: self.params.confirm_max]:
+            for pose, pre in self._twins(g):
+                r = self.arm.reach_hand(
+                    pose, opening=self.opening, approach=[pre], obstacles=result.obstacles
+                )
+                if not r.ok or len(r.joints) < 2:
+                    continue
+                # The box of a non-prism (the duck on its card) is loose: a pre-grasp whose
+                # fingertips stop short of the cloud may still lie inside it. Then the box
+                # cannot be an obstacle of the transit (its goal would be in collision); the
+                # last, straight segment from the pre-grasp is the approach already checked.
+                box = extra if not self.arm.is_free(r.joints[1], obstacles=extra) else ()
+                path = self.arm.plan_to(
+                    r.joints[1], obstacles=(*result.obstacles, *box), timeout=timeout, seed=0
+                )
+                if path is not None:
+                    return g, [*path, r.joints[0]]
+        return None
+
+    def _twins(self, g: Grasp) -> list[tuple[Pose, Pose]]:
+        """The grasp and (if ``try_flipped``) its twin turned by pi about the approach."""
+        pre = g.pregrasp if g.pregrasp is not None else g.pose
+        out = [(g.pose, pre)]
+        if self.params.try_flipped:
+            out.append(
+                (
+                    Pose.from_matrix(g.pose.p, g.pose.R @ _FLIP),
+                    Pose.from_matrix(pre.p, pre.R @ _FLIP),
+                )
+            )
+        return out
+
+    def _key(self, g: Grasp) -> tuple[int, ...]:
+        """The quantised pose a grasp is asked at: family, azimuth, position, back-off."""
+        p = self.params
+        qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
+        R = g.pose.R
+        fam = FAMILIES.index(g.family)
+        axis = R[:, 1] if g.family == "overhead" else R[:, 2]
+        yaw = math.atan2(axis[1], axis[0])
+        pre = g.pregrasp if g.pregrasp is not None else g.pose
+        back = float(np.linalg.norm(g.pose.p - pre.p))
+        x, y, z = g.pose.position
+        return (
+            fam,
+            round(yaw / qa),
+            round(x / qp),
+            round(y / qp),
+            round(z / 0.001),
+            round(back / qp),
+        )
+
+    def _reach(
+        self, key: tuple[int, ...], obstacles: tuple[ObjectBox, ...], obs_key: tuple[int, ...]
+    ) -> Reach:
+        """The arm's answer at the pose a key stands for (memoised; computed at that pose)."""
+        p = self.params
+        self.stats["reach_queries"] += 1
+        memo_key = (*key, *obs_key)
+        hit = self._memo.get(memo_key)
+        if hit is not None:
+            self.stats["reach_memo_hits"] += 1
+            return hit
+        qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
+        R = tcp_frame(FAMILIES[key[0]], key[1] * qa)
+        pos = np.array([key[2] * qp, key[3] * qp, key[4] * 0.001])
+        back = key[5] * qp
+        r = Reach(False, "no pose tried")
+        # The twin turned by pi about the approach is tried first: on the D1 grid it is
+        # reachable for 86% of the front grasps against 74% for the canonical frame.
+        for flip in [_FLIP, np.eye(3)] if p.try_flipped else [np.eye(3)]:
+            Rf = R @ flip
+            r = self.arm.reach_hand(
+                Pose.from_matrix(pos, Rf),
+                opening=self.opening,
+                approach=[Pose.from_matrix(pos - back * Rf[:, 2], Rf)] if p.reach_pregrasp else (),
+                obstacles=obstacles,
+            )
+            if r.ok:
+                break
+        self._memo[memo_key] = r
+        return r
+
+
+def _along(g: Grasp) -> float:
+    """How deep the grasp is along its approach (for picking a ray's deepest grasp)."""
+    return float(g.pose.p @ g.pose.R[:, 2])
