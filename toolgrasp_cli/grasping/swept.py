@@ -2,7 +2,7 @@
 
 Against the cloud, a hand part coming along the approach has swept every point in its footprint
 at or behind its front face, so the first collision along a ray is a minimum over a window of
-points sorted along the slide axis (:func:`footprint_min`, :func:`rows_min`). Against boxes (shelf
+points sorted along the slide axis (:func:`rows_min`, :func:`footprint_min`). Against boxes (shelf
 boards, obstacles), every shape is a vertical prism, so a moving hand box is tested by separating
 axes on horizontal sections plus height ranges: the exact first contact of a straight motion
 (:func:`time_of_impact`) and the overlap of a swept box (:func:`prism_hits`).
@@ -12,52 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-
-
-def _window_min(
-    xs: NDArray[np.float64],
-    vals: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """``min(vals[i] for xs[i] in [lo_j, hi_j])`` per window (inf if empty); ``xs`` sorted."""
-    out = np.full(len(lo), np.inf)
-    if len(xs) == 0 or len(lo) == 0:
-        return out
-    i0 = np.searchsorted(xs, lo, side="left")
-    i1 = np.searchsorted(xs, hi, side="right")
-    ok = i1 > i0
-    if ok.any():
-        ext = np.append(vals, np.inf)
-        idx = np.empty(2 * int(ok.sum()), dtype=np.intp)
-        idx[0::2], idx[1::2] = i0[ok], i1[ok]
-        out[ok] = np.minimum.reduceat(ext, idx)[0::2]
-    return out
-
-
-def footprint_min(
-    xs: NDArray[np.float64],
-    vals: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    columns: bool,
-) -> NDArray[np.float64]:
-    """Per window: the min of ``vals`` over the points in ``[lo, hi]`` (``xs`` sorted).
-
-    With ``columns``, each point stands for the column from it down to the floor, which lies at
-    ``x = 0`` (TCP ``x`` pointing down, base on the floor): a column meets the window iff
-    ``x <= hi`` and ``lo <= 0``, a prefix query.
-    """
-    if not columns:
-        return _window_min(xs, vals, lo, hi)
-    out = np.full(len(lo), np.inf)
-    if len(xs) == 0:
-        return out
-    pre = np.minimum.accumulate(vals)
-    i = np.searchsorted(xs, hi, side="right") - 1
-    ok = (i >= 0) & (lo <= 1e-12)
-    out[ok] = pre[i[ok]]
-    return out
 
 
 def time_of_impact(
@@ -118,8 +72,13 @@ def rows_min(
     hi: NDArray[np.float64],
     columns: bool,
 ) -> NDArray[np.float64]:
-    """:func:`footprint_min` for many value rows at once: window ``j`` reads row ``rows[j]`` of
-    ``vals`` (G, N); ``xs`` (N,) sorted."""
+    """Per window ``j``: the min of row ``rows[j]`` of ``vals`` (G, N) over the points in
+    ``[lo_j, hi_j]`` (inf if none); ``xs`` (N,) sorted.
+
+    With ``columns``, each point stands for the column from it down to the floor, which lies at
+    ``x = 0`` (TCP ``x`` pointing down, base on the floor): a column meets the window iff
+    ``x <= hi`` and ``lo <= 0``, a prefix query.
+    """
     G, N = vals.shape
     out = np.full(len(lo), np.inf)
     if N == 0 or len(lo) == 0:
@@ -140,6 +99,17 @@ def rows_min(
         idx[0::2], idx[1::2] = base + i0[ok], base + i1[ok]
         out[ok] = np.minimum.reduceat(flat, idx)[0::2]
     return out
+
+
+def footprint_min(
+    xs: NDArray[np.float64],
+    vals: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    columns: bool,
+) -> NDArray[np.float64]:
+    """:func:`rows_min` of one row of values ``vals`` (N,)."""
+    return rows_min(xs, vals[None, :], np.zeros(len(lo), dtype=np.intp), lo, hi, columns)
 
 
 def prism_hits(
