@@ -34,10 +34,8 @@ def test_shipped_random_grids_are_10k_and_2k_inside_the_cell(cfg: Config) -> Non
     assert all(
         fits_in_cell(cfg, o, x, y, math.degrees(yaw)) for (o, _), (x, y, yaw) in poses.items()
     )
-    # r2k's poses are r10k's first 40 per object: a small run of the same draw.
-    assert {(s.object, s.position, s.x, s.y, s.yaw) for s in small} <= {
-        (s.object, s.position, s.x, s.y, s.yaw) for s in big
-    }
+    # r2k is drawn apart from r10k: a held-out test set of other configurations.
+    assert not {(s.object, s.x, s.y) for s in small} & {(s.object, s.x, s.y) for s in big}
     # Spread over the cell, not clustered: every object's poses reach both halves in x and y,
     # and yaws cover [-90, 90).
     for obj in r10k.objects:

@@ -23,7 +23,13 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from toolgrasp_cli.models import ActionModel, ModelError, effects_from_frame, usable_trials
+from toolgrasp_cli.models import (
+    ActionModel,
+    ModelError,
+    effect_errors,
+    effects_from_frame,
+    usable_trials,
+)
 from toolgrasp_cli.state import STATE_FIELDS
 
 __all__ = [
@@ -108,8 +114,9 @@ def cross_validated_predictions(
     """Fit one model per split and predict its ok test trials.
 
     Returns one row per (split, ok test trial) with the trial's identifying columns, ``fold``,
-    ``kind``, the observed effect ``e_<f>``, the predicted effect ``pe_<f>`` and state ``ps_<f>``
-    (``f`` in x, y, theta, h, w, d), ``confidence`` and ``predicted`` (False when the training side
+    ``kind``, the observed effect ``e_<f>``, the predicted effect ``pe_<f>``, its predictive standard
+    deviation ``sd_<f>`` (observation noise included) and state ``ps_<f>`` (``f`` in x, y, theta,
+    h, w, d), ``confidence`` and ``predicted`` (False when the training side
     had too few ok trials of the test trial's action; its predictions are NaN). Models train with
     ``actions="available"``.
     """
@@ -132,6 +139,7 @@ def cross_validated_predictions(
         s, e = effects_from_frame(test)
         pe = np.full_like(e, np.nan)
         ps = np.full_like(e, np.nan)
+        sd = np.full_like(e, np.nan)
         conf = np.full(len(test), np.nan)
         actions = test["action"].astype(str).to_numpy()
         for a in np.unique(actions):
@@ -140,6 +148,7 @@ def cross_validated_predictions(
             idx = np.flatnonzero(actions == a)
             pred = model.predict(str(a), s[idx])
             pe[idx], ps[idx], conf[idx] = pred.effect, pred.state, pred.confidence
+            sd[idx] = pred.effect_std
         keep = [
             c
             for c in (
@@ -162,12 +171,38 @@ def cross_validated_predictions(
             out[f"e_{f}"] = e[:, i]
             out[f"pe_{f}"] = pe[:, i]
             out[f"ps_{f}"] = ps[:, i]
+            out[f"sd_{f}"] = sd[:, i]
         out["confidence"] = conf
         out["predicted"] = np.isfinite(conf)
         frames.append(out)
     if not frames:
         raise ModelError("no split produced predictions (too few ok trials everywhere?)")
     return pd.concat(frames, ignore_index=True)
+
+
+def calibration(cv: pd.DataFrame) -> pd.DataFrame:
+    """How well the predicted uncertainty covers the held-out errors, per kind and output: the
+    fraction of errors within 1 and 2 predictive standard deviations (a calibrated Gaussian:
+    0.683 and 0.954) and the median of ``|error| / sd``. Theta errors are wrapped."""
+    rows = []
+    for kind, g in cv[cv["predicted"].astype(bool)].groupby("kind", sort=False):
+        e = g[[f"e_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        pe = g[[f"pe_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        sd = g[[f"sd_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        z = np.abs(effect_errors(e, pe)) / np.maximum(sd, 1e-12)
+        for i, f in enumerate(STATE_FIELDS):
+            zi = z[:, i][np.isfinite(z[:, i])]
+            rows.append(
+                {
+                    "kind": kind,
+                    "output": f,
+                    "n": len(zi),
+                    "within_1sd": float((zi <= 1).mean()) if len(zi) else np.nan,
+                    "within_2sd": float((zi <= 2).mean()) if len(zi) else np.nan,
+                    "median_z": float(np.median(zi)) if len(zi) else np.nan,
+                }
+            )
+    return pd.DataFrame(rows)
 
 
 def predicted_states(cv: pd.DataFrame) -> NDArray[np.float64]:

@@ -26,7 +26,7 @@ from toolgrasp_cli.config import Config, ConfigError, GridConfig, Layout, Variat
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
-from toolgrasp_cli.planning import Metric, Planner, PlanTree
+from toolgrasp_cli.planning import GRASP_SAMPLES, Metric, Planner, PlanTree
 from toolgrasp_cli.trials import TrialRunner, TrialSpec, trial_seed
 from toolgrasp_cli.world.client import PhysicsBlowup, World
 
@@ -256,7 +256,12 @@ class Executor:
                 return ex
             if replan or not plan:
                 # Plan within the steps left: a plan longer than the budget cannot be finished.
-                tree = self.planner.expand(per.state, per.cloud, min(self.depth, max_steps - k))
+                tree = self.planner.expand(
+                    per.state,
+                    per.cloud,
+                    min(self.depth, max_steps - k),
+                    grasp_samples=GRASP_SAMPLES if metric == "p_grasp" else None,
+                )
                 ex.trees.append(tree)
                 best = tree.best(metric)
                 if best is None:

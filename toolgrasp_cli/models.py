@@ -95,6 +95,8 @@ KINDS: tuple[str, ...] = ("linear", "gp", "et_box")
 """Model kinds: the paper's two (Sec. III-F) and the box-frame extra-trees (module docstring)."""
 MIN_TRIALS = 5
 """Fewest ``ok`` trials an action needs to be trained (fewer cannot pin a 6-D regression)."""
+GP_MAX_TRIALS = 400
+"""Trials per action beyond which an exact GP trains on a seeded subsample (``ActionModel``)."""
 CONFIDENCE_EPS = 1e-3
 """Lower clip of a per-output confidence, so that a product of confidences never reaches 0."""
 
@@ -226,6 +228,9 @@ class ActionModel(BaseEstimator):
     min_trials: fewest ok trials an action needs.
     n_restarts_optimizer: GP hyper-parameter optimizer restarts (from seeded random starts).
     n_estimators: trees per output of an ``et_box`` model.
+    gp_max_trials: an exact GP is cubic in its trials: a ``gp`` action with more usable trials
+        trains on this many of them, drawn without replacement from ``random_state`` and the
+        action (``n_trials_`` says how many were used; ``None``: all).
     n_jobs: joblib workers over (action, output) fits; the result does not depend on it.
 
     scikit-learn estimators may not take ``**params`` (``get_params`` reads the signature), so the
@@ -241,6 +246,7 @@ class ActionModel(BaseEstimator):
         min_trials: int = MIN_TRIALS,
         n_restarts_optimizer: int = 1,
         n_estimators: int = 100,
+        gp_max_trials: int | None = GP_MAX_TRIALS,
         n_jobs: int = 1,
     ) -> None:
         self.kind = kind
@@ -249,6 +255,7 @@ class ActionModel(BaseEstimator):
         self.min_trials = min_trials
         self.n_restarts_optimizer = n_restarts_optimizer
         self.n_estimators = n_estimators
+        self.gp_max_trials = gp_max_trials
         self.n_jobs = n_jobs
 
     # ---------------------------------------------------------------- fitting
@@ -313,14 +320,21 @@ class ActionModel(BaseEstimator):
         jobs = []
         prepared: dict[str, dict[str, Any]] = {}
         for a in trainable:
-            s, e = effects_from_frame(ok[ok_action == a])
+            ai = ACTION_IDS.index(a) if a in ACTION_IDS else zlib.crc32(a.encode())
+            rows = ok[ok_action == a]
+            cap = self.gp_max_trials
+            if self.kind == "gp" and cap is not None and len(rows) > cap:
+                pick = np.random.default_rng(_seed(self.random_state, ai, 1_000)).choice(
+                    len(rows), size=cap, replace=False
+                )
+                rows = rows.iloc[np.sort(pick)]
+            s, e = effects_from_frame(rows)
             feats, targets = self._features_targets(s, e)
             mean = feats.mean(axis=0)
             scale = feats.std(axis=0)
             scale = np.where(scale > 1e-12, scale, 1.0)
             z = (feats - mean) / scale
             prepared[a] = {"mean": mean, "scale": scale, "z": z, "t": targets, "s": s, "e": e}
-            ai = ACTION_IDS.index(a) if a in ACTION_IDS else zlib.crc32(a.encode())
             for j in range(targets.shape[1]):
                 jobs.append((a, j, z, targets[:, j], _seed(self.random_state, ai, j)))
 

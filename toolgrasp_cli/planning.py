@@ -6,6 +6,12 @@ geometric tool-path and arm check as in collection). Every node carries its conf
 ``p(s_t) = prod_i p(s_i)`` along the path, its graspability ``g(s_t)`` (grasps on the root cloud
 moved rigidly to the predicted state) and the utility ``u = p * g``; the plan is the path to the
 node that maximises the chosen metric (``u``, ``g`` or ``p``) among the nodes predicted graspable.
+
+Beyond the paper, ``p_grasp`` is the probability that a node's state is graspable under the
+models' predictive distribution: states are sampled along the path (each step's effect from a
+Gaussian of the predicted mean and standard deviation, at the sampled state of the step before),
+``g`` is evaluated on each, and ``p_grasp`` is the share with a grasp. It ranks the nodes whose
+``p_grasp`` is above zero, ties going to ``u``.
 """
 
 from __future__ import annotations
@@ -27,8 +33,10 @@ if TYPE_CHECKING:
     from toolgrasp_cli.models import ActionModel
     from toolgrasp_cli.world.robot import ArmModel
 
-Metric = Literal["u", "g", "p"]
-METRICS: tuple[Metric, ...] = ("u", "g", "p")
+Metric = Literal["u", "g", "p", "p_grasp"]
+METRICS: tuple[Metric, ...] = ("u", "g", "p", "p_grasp")
+GRASP_SAMPLES = 16
+"""States sampled per node for ``p_grasp``."""
 
 
 @dataclass
@@ -43,6 +51,8 @@ class Node:
     p: float
     g: int = 0
     grasp_reason: str = ""
+    p_grasp: float | None = None
+    """Probability of a grasp under the predictive distribution (``None``: not estimated)."""
 
     @property
     def depth(self) -> int:
@@ -68,17 +78,24 @@ class PlanTree:
     unavailable: list[tuple[int, str, str]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
 
+    def _candidates(self, metric: Metric) -> list[Node]:
+        """Non-root nodes predicted graspable: ``g > 0``, or ``p_grasp > 0`` for that metric."""
+        if metric == "p_grasp":
+            if any(n.p_grasp is None for n in self.nodes[1:]):
+                raise ValueError("metric p_grasp: this tree was expanded without grasp samples")
+            return [n for n in self.nodes if n.depth > 0 and (n.p_grasp or 0.0) > 0]
+        return [n for n in self.nodes if n.depth > 0 and n.g > 0]
+
     def best(self, metric: Metric = "u") -> Node | None:
-        """The node maximising ``metric`` among non-root nodes predicted graspable (``g > 0``);
-        ties go to the shorter plan, then to the earlier action order. None if no such node."""
-        cands = [n for n in self.nodes if n.depth > 0 and n.g > 0]
-        if not cands:
-            return None
-        return max(cands, key=lambda n: (_score(n, metric), -n.depth, -n.id))
+        """The node maximising ``metric`` among non-root nodes predicted graspable (``g > 0``;
+        ``p_grasp > 0`` for that metric); ties go to ``u``, then the shorter plan, then the
+        earlier action order. None if no such node."""
+        ranked = self.ranked(metric, 1)
+        return ranked[0] if ranked else None
 
     def ranked(self, metric: Metric = "u", k: int = 5) -> list[Node]:
-        cands = [n for n in self.nodes if n.depth > 0 and n.g > 0]
-        cands.sort(key=lambda n: (_score(n, metric), -n.depth, -n.id), reverse=True)
+        cands = self._candidates(metric)
+        cands.sort(key=lambda n: (_score(n, metric), n.u, -n.depth, -n.id), reverse=True)
         return cands[:k]
 
     def best_partial(self) -> Node | None:
@@ -111,6 +128,8 @@ class PlanTree:
 
 
 def _score(n: Node, metric: Metric) -> float:
+    if metric == "p_grasp":
+        return float(n.p_grasp or 0.0)
     return {"u": n.u, "g": float(n.g), "p": n.p}[metric]
 
 
@@ -124,22 +143,39 @@ class Planner:
         arm: ArmModel,
         paths: ToolPathBuilder,
         actions: Sequence[str] | None = None,
+        *,
+        grasp_samples: int = 0,
+        seed: int = 0,
     ) -> None:
+        """``grasp_samples`` > 0: estimate every node's ``p_grasp`` from that many sampled states
+        (drawn from ``seed`` and the root state, so a tree is reproducible)."""
+        if grasp_samples < 0:
+            raise ValueError(f"grasp_samples must be >= 0, got {grasp_samples}")
         self.model = model
         self.grasps = grasps
         self.arm = arm
         self.paths = paths
         self.actions = tuple(actions or model.actions_)
+        self.grasp_samples = grasp_samples
+        self.seed = seed
 
     def available(self, action: str, state: NDArray[np.float64]) -> tuple[bool, str]:
         """Whether the action's tool path is feasible at a (predicted) state: geometry only."""
         _, reach = plan_tool_path(self.paths, self.arm, action, ObjectState.from_array(state))
         return reach.ok, reach.reason
 
-    def expand(self, state: ObjectState, cloud: NDArray[np.floating], depth: int = 2) -> PlanTree:
+    def expand(
+        self,
+        state: ObjectState,
+        cloud: NDArray[np.floating],
+        depth: int = 2,
+        *,
+        grasp_samples: int | None = None,
+    ) -> PlanTree:
         """Breadth-first expansion to ``depth``; children of one depth are predicted in one
         batched call per action; ``g`` is evaluated on the root cloud moved to each state
-        (:func:`~toolgrasp_cli.grasping.grasps_at`)."""
+        (:func:`~toolgrasp_cli.grasping.grasps_at`), and ``p_grasp`` on ``grasp_samples``
+        sampled states of each (``None``: the planner's own number; 0: not estimated)."""
         import time
 
         from toolgrasp_cli.grasping import grasps_at
@@ -151,6 +187,13 @@ class Planner:
         tree = PlanTree([root])
         frontier = [root]
         t_avail = t_pred = 0.0
+        k = self.grasp_samples if grasp_samples is None else grasp_samples
+        if k < 0:
+            raise ValueError(f"grasp_samples must be >= 0, got {k}")
+        rng = np.random.default_rng(
+            np.random.SeedSequence([self.seed, *np.abs(state.as_array() * 1e6).astype(np.int64)])
+        )
+        samples: dict[int, NDArray[np.float64]] = {0: np.tile(state.as_array(), (max(k, 1), 1))}
         for _ in range(depth):
             children: list[Node] = []
             for a in self.actions:
@@ -167,23 +210,29 @@ class Planner:
                 if not ok_nodes:
                     continue
                 pred = self.model.predict(a, np.array([n.state for n in ok_nodes]))
+                drawn = self._sampled(a, [samples[n.id] for n in ok_nodes], rng) if k else None
                 t_pred += time.perf_counter() - tp
-                for n, s2, c in zip(ok_nodes, pred.state, pred.confidence, strict=True):
-                    children.append(
-                        Node(
-                            0,
-                            n.id,
-                            (*n.actions, a),
-                            tuple(float(v) for v in s2),
-                            float(c),
-                            n.p * float(c),
-                        )
+                for i, (n, s2, c) in enumerate(
+                    zip(ok_nodes, pred.state, pred.confidence, strict=True)
+                ):
+                    child = Node(
+                        0,
+                        n.id,
+                        (*n.actions, a),
+                        tuple(float(v) for v in s2),
+                        float(c),
+                        n.p * float(c),
                     )
+                    children.append(child)
+                    if drawn is not None:
+                        samples[id(child)] = drawn[i]
             # Number children in the paper's order: by parent, then action.
             children.sort(key=lambda n: (n.parent or 0, self.actions.index(n.actions[-1])))
             for c in children:
                 c.id = len(tree.nodes)
                 tree.nodes.append(c)
+                if k:
+                    samples[c.id] = samples.pop(id(c))
             frontier = children
         tg = time.perf_counter()
         root_cloud = np.asarray(cloud, dtype=float)
@@ -191,6 +240,12 @@ class Planner:
             after = None if n.depth == 0 else ObjectState.from_array(n.state)
             res = grasps_at(self.grasps, root_cloud, state, after)
             n.g, n.grasp_reason = res.count, res.reason
+            if k and n.depth > 0:
+                hits = [
+                    grasps_at(self.grasps, root_cloud, state, ObjectState.from_array(x)).graspable
+                    for x in samples[n.id]
+                ]
+                n.p_grasp = float(np.mean(hits))
         tree.timings = {
             "availability_s": t_avail,
             "prediction_s": t_pred,
@@ -198,3 +253,17 @@ class Planner:
             "total_s": time.perf_counter() - t0,
         }
         return tree
+
+    def _sampled(
+        self, action: str, parents: list[NDArray[np.float64]], rng: np.random.Generator
+    ) -> NDArray[np.float64]:
+        """Sampled states after ``action`` (P, K, 6): at each parent's K sampled states, the
+        effect drawn from the predicted Gaussian (mean, predictive standard deviation)."""
+        from toolgrasp_cli.state import apply_difference
+
+        at = np.concatenate(parents)  # (P * K, 6)
+        pred = self.model.predict(action, at)
+        effect = pred.effect + pred.effect_std * rng.standard_normal(pred.effect.shape)
+        out = apply_difference(at, effect)
+        out[:, 3:] = np.maximum(out[:, 3:], 1e-3)  # h, w, d: a draw past zero is a flat box
+        return out.reshape(len(parents), -1, at.shape[1])

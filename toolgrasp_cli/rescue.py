@@ -28,6 +28,7 @@ from toolgrasp_cli.config import Config, ConfigError
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_at
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
+from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.sampling import sobol_poses
 from toolgrasp_cli.world.client import ObjectSnapshot, PhysicsBlowup
 
@@ -300,11 +301,18 @@ def _consistent(oracle: SequenceOracle, run: Execution) -> bool:
 
 
 def evaluate_configuration(
-    ex: Executor, conf: RescueConfiguration, seed: int, depth: int, *, verify: bool = True
+    ex: Executor,
+    conf: RescueConfiguration,
+    seed: int,
+    depth: int,
+    *,
+    verify: bool = True,
+    metric: Metric = "u",
 ) -> ConfigurationResult:
-    """Start graspability, the oracle, the planner (re-plan and open loop) and the baselines for
-    one configuration, all within ``depth`` steps; ``verify``: also check that the planner's
-    executed sequences end as the oracle says they do (may cost a physical grasp)."""
+    """Start graspability, the oracle, the planner (re-plan and open loop, ranking plans by
+    ``metric``) and the baselines for one configuration, all within ``depth`` steps; ``verify``:
+    also check that the planner's executed sequences end as the oracle says they do (may cost a
+    physical grasp)."""
     t0 = time.perf_counter()
     pl = conf.placement(ex.cfg)
     row: dict[str, Any] = {
@@ -360,7 +368,7 @@ def evaluate_configuration(
         t_base = t2 - t1
         runs = {}
         for replan in (True, False):
-            runs[replan] = ex.run(pl, metric="u", replan=replan, max_steps=depth, seed=seed)
+            runs[replan] = ex.run(pl, metric=metric, replan=replan, max_steps=depth, seed=seed)
         t3 = time.perf_counter()
         t_plan = t3 - t2
         row["planner_plan"] = _plan_text(_attempted(runs[True]))
@@ -395,6 +403,7 @@ def run_chunk(
     seed: int,
     depth: int,
     verify: bool = True,
+    metric: Metric = "u",
 ) -> list[ConfigurationResult]:
     """A worker's task: its own config, model and world for a chunk of configurations."""
     from threadpoolctl import threadpool_limits
@@ -407,4 +416,7 @@ def run_chunk(
         cfg = load_config(config_dir)
         model = load_model(model_path)
         with Executor(cfg, model, depth=depth) as ex:
-            return [evaluate_configuration(ex, c, seed, depth, verify=verify) for c in confs]
+            return [
+                evaluate_configuration(ex, c, seed, depth, verify=verify, metric=metric)
+                for c in confs
+            ]

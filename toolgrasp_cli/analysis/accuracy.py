@@ -22,12 +22,14 @@ from numpy.typing import NDArray
 
 from toolgrasp_cli.crossval import (
     Split,
+    calibration,
     cross_validated_predictions,
     grouped_kfold,
     leave_one_object_out,
     predicted_states,
     train_test,
 )
+from toolgrasp_cli.models import KINDS
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 PAPER_LOO_ACCURACY = 0.89
@@ -61,6 +63,18 @@ def _evaluate(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd
     return rows
 
 
+def accuracy_row(
+    train: pd.DataFrame,
+    test: pd.DataFrame,
+    kind: str,
+    predict: Callable[..., NDArray[np.bool_]],
+    seed: int = 0,
+) -> dict[str, Any]:
+    """One summary row: ``kind`` trained on ``train``, grasp prediction judged on ``test``."""
+    cv = cross_validated_predictions(kind, train_test(train, test), seed)
+    return _summary(_evaluate(cv, predict), f"train {_name(train)} / test {_name(test)}", kind)
+
+
 def _summary(rows: pd.DataFrame, combo: str, kind: str) -> dict[str, Any]:
     p, o = rows["predicted_graspable"].to_numpy(), rows["observed_graspable"].to_numpy()
     n = len(rows)
@@ -73,12 +87,24 @@ def _summary(rows: pd.DataFrame, combo: str, kind: str) -> dict[str, Any]:
         "fp": int((p & ~o).sum()),
         "fn": int((~p & o).sum()),
         "tn": int((~p & ~o).sum()),
+        "precision": round(float((p & o).sum() / p.sum()), 4) if p.sum() else float("nan"),
+        "recall": round(float((p & o).sum() / o.sum()), 4) if o.sum() else float("nan"),
         "baseline_same_as_before": round(
             float((rows["graspable"].astype(bool).to_numpy() == o).mean()), 4
         )
         if n
         else float("nan"),
     }
+
+
+IN_SAMPLE_MAX_TRIALS = 2000
+"""Above this many training trials, the in-sample and 5-fold rows are left out: on large
+random-configuration data the held-out rows (test set, leave one object out) say the same and
+the grasp evaluations of the extra rows would cost minutes."""
+
+
+def _name(df: pd.DataFrame) -> str:
+    return "+".join(sorted(str(d).upper() for d in df["dataset"].unique())) or "?"
 
 
 def accuracy_from_frames(
@@ -88,21 +114,24 @@ def accuracy_from_frames(
     evaluator: Any,
     out_dir: Path,
     *,
-    kinds: Sequence[str] = ("gp", "linear"),
+    kinds: Sequence[str] = KINDS,
     leave_one_object_out_only: bool = False,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Fig. 10 over train/test combinations; writes PNG, CSV and markdown into ``out_dir``."""
+    """Fig. 10 over train/test combinations for every model kind, with precision, recall, the
+    'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
+    markdown into ``out_dir``."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    a = _name(train)
     combos: list[tuple[str, Callable[[], Iterable[Split]]]] = []
-    if not leave_one_object_out_only:
-        combos.append(("train D1 / test D1 (training)", lambda: [("D1", train, train)]))
-        combos.append(("D1 grouped 5-fold CV", lambda: grouped_kfold(train, 5, seed)))
-        if test is not None:
-            combos.append(("train D1 / test D2", lambda: train_test(train, test)))
-    combos.append(("leave one object out (D1)", lambda: leave_one_object_out(train)))
+    if not leave_one_object_out_only and len(train) <= IN_SAMPLE_MAX_TRIALS:
+        combos.append((f"train {a} / test {a} (training)", lambda: [(a, train, train)]))
+        combos.append((f"{a} grouped 5-fold CV", lambda: grouped_kfold(train, 5, seed)))
+    if not leave_one_object_out_only and test is not None:
+        combos.append((f"train {a} / test {_name(test)}", lambda: train_test(train, test)))
+    combos.append((f"leave one object out ({a})", lambda: leave_one_object_out(train)))
     predict = cloud_grasp_predictor(evaluator, clouds)
-    rows, details = [], []
+    rows, details, calib = [], [], []
     for combo, splits in combos:
         for kind in kinds:
             cv = cross_validated_predictions(kind, splits(), seed)
@@ -110,8 +139,12 @@ def accuracy_from_frames(
             ev["combination"], ev["kind"] = combo, kind
             details.append(ev)
             rows.append(_summary(ev, combo, kind))
+            if "(training)" not in combo:
+                calib.append(calibration(cv).assign(combination=combo))
     table = pd.DataFrame(rows)
     table.to_csv(out_dir / "fig10_accuracy.csv", index=False)
+    cal = pd.concat(calib, ignore_index=True) if calib else pd.DataFrame()
+    cal.to_csv(out_dir / "calibration.csv", index=False)
     detail = pd.concat(details, ignore_index=True) if details else pd.DataFrame()
     keep = [
         "combination",
@@ -132,9 +165,10 @@ def accuracy_from_frames(
         "table": rows,
         "loo_accuracy": {r.kind: r.accuracy for r in loo.itertuples()},
         "paper_loo_accuracy": PAPER_LOO_ACCURACY,
+        "calibration": cal.to_dict("records"),
     }
     (out_dir / "accuracy.json").write_text(json.dumps(result, indent=1))
-    (out_dir / "accuracy.md").write_text(_markdown(table))
+    (out_dir / "accuracy.md").write_text(_markdown(table, cal))
     return result
 
 
@@ -163,23 +197,41 @@ def _figure(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def _markdown(table: pd.DataFrame) -> str:
+def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
     lines = [
         "# Grasp-prediction accuracy (paper Sec. IV-B2, Fig. 10)\n",
         "The before cloud of each held-out ok trial is moved rigidly to the predicted state and "
         "the grasp evaluator decides graspability; it is compared with the graspability observed "
         "after the real action. `baseline` is the accuracy of predicting 'no change' "
-        "(graspable after = graspable before). Paper: 89% leave-one-object-out.\n",
+        "(graspable after = graspable before); precision and recall are those of 'graspable'. "
+        "Paper: 89% leave-one-object-out.\n",
         "![Fig. 10](fig10_accuracy.png)\n",
-        "| combination | model | n | accuracy | paper | baseline | TP | FP | FN | TN |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| combination | model | n | accuracy | paper | baseline | precision | recall | TP | FP "
+        "| FN | TN |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table.itertuples():
         paper = "89%" if str(r.combination).startswith("leave one object out") else ""
         lines.append(
             f"| {r.combination} | {r.kind} | {r.n} | {r.accuracy:.1%} | {paper} | "
-            f"{r.baseline_same_as_before:.1%} | {r.tp} | {r.fp} | {r.fn} | {r.tn} |"
+            f"{r.baseline_same_as_before:.1%} | {r.precision:.1%} | {r.recall:.1%} | {r.tp} | "
+            f"{r.fp} | {r.fn} | {r.tn} |"
         )
+    if len(cal):
+        lines += [
+            "\n## Calibration of the predicted uncertainty\n",
+            "Share of held-out effect errors within 1 and 2 predictive standard deviations "
+            "(observation noise included), over the six outputs (min-max); a calibrated Gaussian "
+            "gives 68.3% and 95.4%.\n",
+            "| combination | model | within 1 sd | within 2 sd | median abs(error)/sd |",
+            "|---|---|---|---|---|",
+        ]
+        for (combo, kind), g in cal.groupby(["combination", "kind"], sort=False):
+            lines.append(
+                f"| {combo} | {kind} | {g.within_1sd.min():.1%}-{g.within_1sd.max():.1%} | "
+                f"{g.within_2sd.min():.1%}-{g.within_2sd.max():.1%} | "
+                f"{g.median_z.min():.2f}-{g.median_z.max():.2f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -189,7 +241,7 @@ def run_accuracy(
     out_dir: Path,
     *,
     config_dir: Path = Path("configs"),
-    kinds: Sequence[str] = ("gp", "linear"),
+    kinds: Sequence[str] = KINDS,
     leave_one_object_out_only: bool = False,
     seed: int = 0,
 ) -> dict[str, Any]:

@@ -22,6 +22,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 
 from toolgrasp_cli.config import ConfigError, load_config
+from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.rescue import (
     RESCUE_COLUMNS,
     ConfigurationResult,
@@ -104,6 +105,7 @@ def run_rescue(
     workers: int | None = None,
     config_dir: Path = Path("configs"),
     verify: bool = True,
+    metric: Metric = "u",
     on_progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark on the configurations :func:`prepare_rescue` drew (each worker
@@ -113,7 +115,7 @@ def run_rescue(
 
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(confs)))
     tasks = [
-        delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify)
+        delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify, metric)
         for c in _chunks(confs, n_workers)
     ]
     t0 = time.perf_counter()
@@ -129,7 +131,9 @@ def run_rescue(
                 on_progress(len(results), len(confs))
     wall = time.perf_counter() - t0
     results.sort(key=lambda r: int(r.diagnostics["index"]))
-    return write_outputs(results, out_dir, wall_s=wall, workers=n_workers, depth=depth, seed=seed)
+    return write_outputs(
+        results, out_dir, wall_s=wall, workers=n_workers, depth=depth, seed=seed, metric=metric
+    )
 
 
 def summarize(
@@ -258,6 +262,7 @@ def write_outputs(
     workers: int,
     depth: int,
     seed: int,
+    metric: str = "u",
 ) -> dict[str, Any]:
     """Write the CSVs, the summary, the figure and the markdown; returns the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -266,6 +271,7 @@ def write_outputs(
     df.to_csv(out_dir / "rescue.csv", index=False)
     diag.to_csv(out_dir / "timings.csv", index=False)
     summary = summarize(df, diag, wall_s=wall_s, workers=workers, depth=depth, seed=seed)
+    summary["metric"] = metric
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     table = categories(df)
     _figure(table, out_dir / "rescue.png", summary)

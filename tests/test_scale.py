@@ -1,0 +1,67 @@
+"""Learning at scale: the calibration report of held-out errors against the predicted spread,
+training prefixes of a sampled dataset, and the exact GP's subsample on large data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from toolgrasp_cli.analysis.scale import prefix_by_size
+from toolgrasp_cli.crossval import calibration
+from toolgrasp_cli.models import ActionModel
+from toolgrasp_cli.state import STATE_FIELDS
+
+from .synthetic import synthetic_trials
+
+
+def _cv(sd_scale: float, n: int = 4000, seed: int = 0) -> pd.DataFrame:
+    """Held-out rows whose errors are Gaussian with the stated sd times ``sd_scale``."""
+    rng = np.random.default_rng(seed)
+    sd = rng.uniform(0.001, 0.02, size=(n, 6))
+    e = rng.normal(0, 0.05, size=(n, 6))
+    pe = e + rng.standard_normal((n, 6)) * sd * sd_scale
+    cols = {"kind": "k", "predicted": True}
+    for i, f in enumerate(STATE_FIELDS):
+        cols |= {f"e_{f}": e[:, i], f"pe_{f}": pe[:, i], f"sd_{f}": sd[:, i]}
+    return pd.DataFrame(cols)
+
+
+def test_calibration_of_a_calibrated_and_an_overconfident_spread() -> None:
+    good = calibration(_cv(1.0)).set_index("output")
+    assert good.loc[list(STATE_FIELDS), "within_1sd"].between(0.65, 0.71).all()
+    assert good.loc[list(STATE_FIELDS), "within_2sd"].between(0.94, 0.97).all()
+    assert good["median_z"].between(0.62, 0.73).all()  # median |z| of a normal: 0.674
+    over = calibration(_cv(3.0)).set_index("output")  # errors three times the stated spread
+    assert (over["within_1sd"] < 0.30).all() and (over["within_2sd"] < 0.55).all()
+
+
+def test_a_prefix_takes_the_first_poses_of_every_object() -> None:
+    rows = [
+        {"object": o, "position": p, "action": a}
+        for o in ("book", "crayons")
+        for p in range(20)
+        for a in ("a1", "a2", "a3")
+    ]
+    df = pd.DataFrame(rows)
+    sub = prefix_by_size(df, 30)
+    assert len(sub) == 30 and set(sub["position"]) == set(range(5))
+    assert set(sub["object"]) == {"book", "crayons"}
+    assert len(prefix_by_size(df, 31)) == 36  # whole poses: the smallest total at least asked
+    assert prefix_by_size(df, 500) is df
+
+
+def test_an_exact_gp_trains_on_a_seeded_subsample_of_a_large_action() -> None:
+    df = synthetic_trials("d1", objects=["book", "crayons"])
+    n_ok = int(((df["status"] == "ok") & (df["action"] == "a1")).sum())
+    assert n_ok > 12
+    m = ActionModel("gp", 0, actions=["a1"], gp_max_trials=10).fit(df)
+    assert m.n_trials_["a1"] == 10
+    again = ActionModel("gp", 0, actions=["a1"], gp_max_trials=10).fit(df)
+    s = df[list(STATE_FIELDS)].to_numpy(dtype=float)[:5]
+    assert np.array_equal(m.predict("a1", s).effect, again.predict("a1", s).effect)
+    full = ActionModel("gp", 0, actions=["a1"], gp_max_trials=None).fit(df)
+    assert full.n_trials_["a1"] == n_ok
+    assert ActionModel("et_box", 0, actions=["a1"], gp_max_trials=10).fit(df).n_trials_[
+        "a1"
+    ] == pytest.approx(n_ok)  # only the exact GP is capped
