@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from toolgrasp_cli.dataset import load_trials
 from toolgrasp_cli.dataset.inspect import render, summarize
@@ -135,32 +135,38 @@ def test_round_trip_with_clouds(finished: tuple[Path, list[TrialRecord]]) -> Non
     assert read_records(path).records[0].cloud is None  # clouds only on request
 
 
-def test_spliced_cloud_json_is_the_encoded_message() -> None:
-    """The writer splices the base64 text into the cloud's JSON instead of encoding it: the
-    bytes must parse to exactly the message ``cloud_msg`` builds."""
-    from toolgrasp_cli.dataset.foxglove import cloud_json, cloud_msg, decode_cloud
+def foxglove_messages(path: Path, topics: list[str]) -> list[tuple[int, Any]]:
+    """``(log_time, message)`` of the given protobuf topics, decoded by mcap's own protobuf
+    decoder from the schemas stored in the file (as Foxglove reads them), not by our code."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [
+            (m.log_time, decoded)
+            for _, _, m, decoded in reader.iter_decoded_messages(topics, log_time_order=False)
+        ]
 
-    cloud = np.random.default_rng(1).normal(size=(257, 3)).astype(np.float32)
-    raw = cloud_json(cloud, 3 * 10**9 + 17)
-    assert json.loads(raw) == cloud_msg(cloud, 3 * 10**9 + 17)
-    np.testing.assert_array_equal(decode_cloud(raw), cloud)
-    assert json.loads(cloud_json(np.zeros((0, 3), np.float32), 0))["data"] == ""
 
-
-def test_spliced_scene_json_is_the_encoded_message(
-    finished: tuple[Path, list[TrialRecord]],
-) -> None:
-    """The writer encodes the shelf's cubes once and splices them into every scene."""
-    from toolgrasp_cli.dataset.foxglove import dumps, scene_json, scene_msg
-
-    _, recs = finished
-    shelf = [{"pose": {"position": {"x": 0.1}}, "size": {"x": 1.0}, "color": {"r": 0.5}}] * 3
-    for rec in recs[:3]:
-        for after in (False, True):
-            raw = scene_json(rec, 5 * 10**9, dumps(shelf), after)
-            assert json.loads(raw) == scene_msg(rec, 5 * 10**9, shelf, after)
-    rec = recs[0]
-    assert json.loads(scene_json(rec, 0, b"[]", False)) == scene_msg(rec, 0, [], False)
+def test_point_clouds_decode_with_their_schema(finished: tuple[Path, list[TrialRecord]]) -> None:
+    """Each stored cloud is a ``foxglove.PointCloud`` of packed float32 x, y, z in the shelf
+    frame, its points the trial's, stamped with its log time."""
+    path, recs = finished
+    for topic, attr, offset in (("/cloud/before", "cloud", 0), ("/cloud/after", "cloud_after", 1)):
+        want = [r for r in recs if getattr(r, attr) is not None]
+        got = foxglove_messages(path, [topic])
+        assert len(got) == len(want) > 0
+        for (t, msg), rec in zip(got, want, strict=True):
+            assert msg.DESCRIPTOR.full_name == "foxglove.PointCloud"
+            assert t == rec.index * 10**9 + offset * 500_000_000
+            assert (msg.timestamp.seconds, msg.timestamp.nanos) == divmod(t, 10**9)
+            assert msg.frame_id == "shelf" and msg.point_stride == 12
+            assert [(f.name, f.offset, f.type) for f in msg.fields] == [
+                ("x", 0, 7),  # 7: FLOAT32 in the schema's enum
+                ("y", 4, 7),
+                ("z", 8, 7),
+            ]
+            pts = np.frombuffer(msg.data, dtype="<f4").reshape(-1, 3)
+            np.testing.assert_array_equal(pts, getattr(rec, attr))
+            assert len(pts) == (50 if offset == 0 else 53)
 
 
 def test_metadata_round_trip(finished: tuple[Path, list[TrialRecord]]) -> None:
@@ -172,72 +178,127 @@ def test_metadata_round_trip(finished: tuple[Path, list[TrialRecord]]) -> None:
     assert res.collection["started_at"] <= res.collection["finished_at"]
 
 
-def test_timeline_and_foxglove_schemas(finished: tuple[Path, list[TrialRecord]]) -> None:
-    """Log times follow the grid index; every message validates against its vendored schema."""
+def test_timeline_and_schemas(finished: tuple[Path, list[TrialRecord]]) -> None:
+    """Log times follow the grid index; the Foxglove channels are protobuf with the SDK's own
+    schemas, and every message decodes with them; ``/trial`` is JSON valid under its schema."""
     jsonschema = pytest.importorskip("jsonschema")
+    import foxglove.messages as fm
+
     path, recs = finished
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None
-        names = {s.name for s in summary.schemas.values()}
-        assert names == {
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == {
             "toolgrasp.Trial",
             "foxglove.PointCloud",
             "foxglove.SceneUpdate",
             "foxglove.FrameTransform",
         }
-        seen: dict[str, list[int]] = {}
-        validators: dict[str, Any] = {}
-        for schema, channel, msg in reader.iter_messages(log_time_order=False):
-            assert schema is not None and schema.encoding == "jsonschema"
-            assert channel.message_encoding == "json"
-            if schema.name not in validators:
-                validators[schema.name] = jsonschema.Draft202012Validator(json.loads(schema.data))
-            validators[schema.name].validate(json.loads(msg.data))
-            seen.setdefault(channel.topic, []).append(msg.log_time)
+        for sdk_type in (fm.PointCloud, fm.SceneUpdate, fm.FrameTransform):
+            sdk = sdk_type.get_schema()
+            stored = schemas[sdk.name]
+            assert (stored.encoding, stored.data) == ("protobuf", sdk.data)
+        encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
+        assert encodings == {
+            "/trial": "json",
+            "/cloud/before": "protobuf",
+            "/cloud/after": "protobuf",
+            "/scene": "protobuf",
+            "/tf": "protobuf",
+        }
+        trial = schemas["toolgrasp.Trial"]
+        assert trial.encoding == "jsonschema"
+        validator = jsonschema.Draft202012Validator(json.loads(trial.data))
+        for _, _, msg in reader.iter_messages(topics=["/trial"]):
+            validator.validate(json.loads(msg.data))
+    seen: dict[str, list[int]] = {"/trial": [m.log_time for m in _messages(path, "/trial")]}
+    for topic in ("/cloud/before", "/cloud/after", "/scene", "/tf"):
+        seen[topic] = [t for t, _ in foxglove_messages(path, [topic])]
     idx = [r.index for r in recs]
     assert seen["/trial"] == [i * 10**9 for i in idx]
     assert seen["/cloud/before"] == [i * 10**9 for i in idx]
     n_after = [r.index for r in recs if r.cloud_after is not None]
     assert seen["/cloud/after"] == [i * 10**9 + 500_000_000 for i in n_after]
-    assert sorted(set(seen["/scene"])) == sorted(
-        t for i in idx for t in (i * 10**9, i * 10**9 + 500_000_000)
-    )
-    # The registered schema is the vendored file.
-    vendored = resources.files("toolgrasp_cli.dataset").joinpath("schemas", "SceneUpdate.json")
-    assert json.loads(vendored.read_text())["title"] == "foxglove.SceneUpdate"
+    both = [t for i in idx for t in (i * 10**9, i * 10**9 + 500_000_000)]
+    assert seen["/scene"] == both
+    assert sorted(set(seen["/tf"])) == both
+
+
+def test_channels_are_as_the_foxglove_sdk_records_them(
+    finished: tuple[Path, list[TrialRecord]], tmp_path: Path
+) -> None:
+    """Our writer registers each Foxglove channel as the SDK's own MCAP recorder does (schema
+    name, encoding and bytes; message encoding), so Foxglove reads them as it reads the SDK's."""
+    import foxglove
+    import foxglove.messages as fm
+    from foxglove.channels import FrameTransformChannel, PointCloudChannel, SceneUpdateChannel
+
+    sdk_file = tmp_path / "sdk.mcap"
+    ctx = foxglove.Context()
+    with foxglove.open_mcap(sdk_file, context=ctx):
+        PointCloudChannel("/cloud/before", context=ctx).log(fm.PointCloud(), log_time=1)
+        SceneUpdateChannel("/scene", context=ctx).log(fm.SceneUpdate(), log_time=1)
+        FrameTransformChannel("/tf", context=ctx).log(fm.FrameTransform(), log_time=1)
+
+    def channels(path: Path) -> dict[str, tuple[str, str, bytes, str]]:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None
+        out = {}
+        for c in summary.channels.values():
+            s = summary.schemas[c.schema_id]
+            out[c.topic] = (s.name, s.encoding, s.data, c.message_encoding)
+        return out
+
+    sdk, ours = channels(sdk_file), channels(finished[0])
+    assert set(sdk) == {"/cloud/before", "/scene", "/tf"}
+    for topic, record in sdk.items():
+        assert ours[topic] == record
+    assert ours["/cloud/after"] == ours["/cloud/before"]
+
+
+def _messages(path: Path, topic: str) -> list[Any]:
+    with open(path, "rb") as f:
+        return [m for _, _, m in make_reader(f).iter_messages(topics=[topic])]
 
 
 def test_scene_content(finished: tuple[Path, list[TrialRecord]]) -> None:
     path, recs = finished
-    with open(path, "rb") as f:
-        scenes = [
-            (m.log_time, json.loads(m.data))
-            for _, _, m in make_reader(f).iter_messages(topics=["/scene"])
-        ]
-        f.seek(0)
-        tfs = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/tf"])]
+    scenes = foxglove_messages(path, ["/scene"])
+    tfs = [m for _, m in foxglove_messages(path, ["/tf"])]
     t, first = scenes[0]
-    ents = {e["id"]: e for e in first["entities"]}
-    assert t == 0 and set(ents) >= {"shelf", "box_before", "tool_path", "grasps"}
-    assert len(ents["shelf"]["cubes"]) == len(SHELF)
-    assert ents["shelf"]["cubes"][0]["size"] == {"x": 0.38, "y": 0.4, "z": 0.02}
-    cube = ents["box_before"]["cubes"][0]
+    assert t == 0 and first.DESCRIPTOR.full_name == "foxglove.SceneUpdate"
+    assert [(d.type, d.id) for d in first.deletions] == [(1, "")]  # ALL: one trial at a time
+    ents = {e.id: e for e in first.entities}
+    assert set(ents) == {"shelf", "box_before", "tool_path", "grasps"}
+    assert {e.frame_id for e in first.entities} == {"shelf"}
+    assert len(ents["shelf"].cubes) == len(SHELF)
+    size = ents["shelf"].cubes[0].size
+    assert (size.x, size.y, size.z) == pytest.approx((0.38, 0.4, 0.02))
+    (cube,) = ents["box_before"].cubes
     s = recs[0].state
     assert s is not None
-    assert cube["size"] == {"x": s["d"], "y": s["w"], "z": s["h"]}
-    assert cube["pose"]["position"] == {"x": s["x"], "y": s["y"], "z": s["h"] / 2}
-    assert math.isclose(
-        2 * math.atan2(cube["pose"]["orientation"]["z"], cube["pose"]["orientation"]["w"]),
-        s["theta"],
-    )
-    assert len(ents["tool_path"]["lines"][0]["points"]) == 2
-    assert len(ents["grasps"]["arrows"]) == 1
-    assert {(m["parent_frame_id"], m["child_frame_id"]) for m in tfs} == {
+    assert (cube.size.x, cube.size.y, cube.size.z) == (s["d"], s["w"], s["h"])
+    p, o = cube.pose.position, cube.pose.orientation
+    assert (p.x, p.y, p.z) == (s["x"], s["y"], s["h"] / 2)
+    assert math.isclose(2 * math.atan2(o.z, o.w), s["theta"])
+    (line,) = ents["tool_path"].lines
+    assert [(q.x, q.y, q.z) for q in line.points] == [tuple(w[:3]) for w in recs[0].tool_path]
+    assert len(ents["grasps"].arrows) == len(recs[0].grasp_list) == 1
+    assert "box_after" not in {e.id for e in scenes[1][1].entities}  # unavailable: no after
+    t, after = scenes[3]  # trial 1 after its action
+    after_ents = {e.id: e for e in after.entities}
+    assert t == 1_500_000_000 and recs[1].state_after is not None
+    assert after_ents["box_after"].cubes[0].pose.position.x == recs[1].state_after["x"]
+    assert not after_ents["grasps"].arrows  # no grasp listed after
+    assert {(m.parent_frame_id, m.child_frame_id) for m in tfs} == {
         ("world", "shelf"),
         ("shelf", "object"),
     }
+    obj = next(m for m in tfs if m.child_frame_id == "object")
+    assert (obj.translation.x, obj.translation.y) == (s["x"], s["y"])
 
 
 def test_table(finished: tuple[Path, list[TrialRecord]], tmp_path: Path) -> None:
@@ -481,21 +542,97 @@ def test_inspect_summary(finished: tuple[Path, list[TrialRecord]]) -> None:
     ],
 )
 def test_grasp_arrows_point_along_the_approach(
-    approach: tuple[float, float, float], closing: tuple[float, float, float]
+    approach: tuple[float, float, float], closing: tuple[float, float, float], tmp_path: Path
 ) -> None:
     """Foxglove draws an arrow along its pose's +x: that must be the grasp's approach (the TCP
-    frame's +z), the head ending at the grasp (a front grasp's arrow pointed down before)."""
-    from toolgrasp_cli.dataset.foxglove import _grasp_arrows
+    frame's +z), the head ending at the grasp (a front grasp's arrow pointed down before).
+    Checked on the stored scene, decoded with its protobuf schema."""
     from toolgrasp_cli.world.robot import hand_from_axes
 
     h = hand_from_axes([0.1, 0.0, 0.05], approach, closing)
-    (arrow,) = _grasp_arrows([{"position": list(h.position), "quat": list(h.quat)}])
-    o = arrow["pose"]["orientation"]
-    qx, qy, qz, qw = o["x"], o["y"], o["z"], o["w"]
+    rec = make_record(0)
+    rec.grasp_list = [{"position": list(h.position), "quat": list(h.quat)}]
+    path = tmp_path / "g.mcap"
+    write_dataset(path, [rec])
+    _, scene = foxglove_messages(parts_dir(path) / "shard-0000.mcap", ["/scene"])[0]
+    (arrow,) = next(e for e in scene.entities if e.id == "grasps").arrows
+    o = arrow.pose.orientation
+    qx, qy, qz, qw = o.x, o.y, o.z, o.w
     x_axis = np.array(
         [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qz * qw), 2 * (qx * qz - qy * qw)]
     )
     assert np.allclose(x_axis, approach, atol=1e-9)
-    tail = np.array([arrow["pose"]["position"][k] for k in "xyz"])
-    length = arrow["shaft_length"] + arrow["head_length"]
+    tail = np.array([arrow.pose.position.x, arrow.pose.position.y, arrow.pose.position.z])
+    length = arrow.shaft_length + arrow.head_length
+    assert length > 0.05
     assert np.allclose(tail + length * np.asarray(approach), h.position, atol=1e-9)
+
+
+LEGACY = Path(__file__).parent / "data" / "legacy-json.mcap"
+"""A dataset as the code before the Foxglove SDK wrote it (commit f5424a4): JSON-encoded Foxglove
+channels with vendored JSON schemas. ``write_dataset`` then ``finalize`` of :func:`legacy_records`,
+by that commit's ``make_record``, which is this one's."""
+
+
+def legacy_records() -> list[TrialRecord]:
+    return [make_record(i, n=8, status="unavailable" if i == 1 else "ok") for i in range(3)]
+
+
+def test_datasets_written_before_are_read(tmp_path: Path) -> None:
+    """Trials and clouds of a JSON-encoded dataset, also when its schema and channel records are
+    lost (the first chunk damaged: the encoding is then told by the message's bytes)."""
+    with open(LEGACY, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    assert {c.message_encoding for c in summary.channels.values()} == {"json"}
+    assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
+    want = legacy_records()
+    res = read_records(LEGACY, with_clouds=True)
+    assert res.problems == [] and res.metadata == META
+    assert [r.to_json_dict() for r in res.records] == [r.to_json_dict() for r in want]
+    for got, rec in zip(res.records, want, strict=True):
+        np.testing.assert_array_equal(got.cloud, rec.cloud)
+        if rec.cloud_after is None:
+            assert got.cloud_after is None
+        else:
+            np.testing.assert_array_equal(got.cloud_after, rec.cloud_after)
+    assert list(load_trials(LEGACY)["trial_id"]) == [r.trial_id for r in want]
+    data = bytearray(LEGACY.read_bytes())
+    start = chunk_spans(LEGACY)[0][0]
+    data[start + 100 : start + 164] = bytes(64)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(data)
+    res = read_records(bad, with_clouds=True)
+    assert [r.trial_id for r in res.records] == [r.trial_id for r in want[1:]]
+    np.testing.assert_array_equal(res.records[1].cloud_after, want[2].cloud_after)
+
+
+def test_merge_re_encodes_datasets_written_before(tmp_path: Path) -> None:
+    """A collection resumed on a JSON-encoded dataset: the merged file has one encoding a topic
+    (protobuf for Foxglove's), and the old trials' messages are those this code writes."""
+    path = tmp_path / "d1.mcap"
+    shutil.copy(LEGACY, path)
+    write_dataset(path, [make_record(i) for i in (3, 4)])
+    assert finalize(path) == 5
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    encodings = {c.topic: c.message_encoding for c in summary.channels.values()}
+    assert encodings == {t: "json" if t == "/trial" else "protobuf" for t in encodings}
+    assert len(encodings) == 5
+    fresh = tmp_path / "fresh.mcap"
+    write_dataset(fresh, legacy_records())
+    finalize(fresh)
+    topics = ["/cloud/before", "/cloud/after", "/scene", "/tf"]
+
+    def stored(p: Path) -> list[tuple[str, int, bytes]]:
+        with open(p, "rb") as f:
+            reader = make_reader(f)
+            return [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages(topics)]
+
+    merged = stored(path)
+    assert len(foxglove_messages(path, topics)) == len(merged)  # every message decodes
+    assert [m for m in merged if m[1] < 3 * 10**9] == stored(fresh)  # the very bytes
+    res = read_records(path, with_clouds=True)
+    assert res.problems == [] and len(res.records) == 5
+    np.testing.assert_array_equal(res.records[2].cloud_after, legacy_records()[2].cloud_after)

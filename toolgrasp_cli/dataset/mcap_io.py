@@ -10,6 +10,10 @@ Per trial, in file order: ``/cloud/before`` and ``/scene`` and ``/tf`` at ``inde
 same three at ``index + 0.5`` s for the after state, and last the ``/trial`` JSON. Writing the trial
 message last means a recovered trial message implies that its clouds were recovered too (chunks are
 read in order), and a trial counts as stored exactly when its ``/trial`` message is complete.
+The Foxglove channels are protobuf, with the Foxglove SDK's schemas (``dataset/foxglove.py``);
+``/trial`` is JSON with the project's own schema (``schemas/toolgrasp.Trial.json``). Files written
+before held JSON-encoded Foxglove channels: they are read as they are, and a merge re-encodes
+their messages, so a finalized file has one encoding a topic.
 
 Reading never trusts the footer: records are walked from the start, each chunk is CRC-checked, and
 after damaged bytes the walk resynchronises on the next well-formed chunk. (``NonSeekingReader``
@@ -34,8 +38,9 @@ from datetime import UTC, datetime
 from importlib import resources
 from io import BytesIO
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any, NamedTuple
 
+import foxglove.messages as fm
 import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
@@ -45,15 +50,14 @@ from mcap.writer import CompressionType, Writer
 from numpy.typing import NDArray
 
 from toolgrasp_cli.dataset.foxglove import (
-    cloud_json,
-    color,
+    cloud_msg,
     decode_cloud,
-    dumps,
-    pose,
-    scene_json,
+    json_to_protobuf,
+    scene_msg,
+    shelf_cubes,
     tf_msgs,
 )
-from toolgrasp_cli.dataset.records import TRIAL_SCHEMA_NAME, TrialRecord
+from toolgrasp_cli.dataset.records import TRIAL_SCHEMA_NAME, TrialRecord, dumps
 
 if TYPE_CHECKING:
     from toolgrasp_cli.world.shelf import BoxGeom
@@ -84,13 +88,9 @@ _CHUNK_SIZE = 64 * 2**20  # larger than any trial: chunks end only at the per-tr
 
 # Schemas and channels are always registered in this order, so ids are fixed: a salvage that lost
 # the first chunk (which carries the schema and channel records) still knows every channel's topic.
-_SCHEMAS: tuple[tuple[str, str], ...] = (
-    (TRIAL_SCHEMA_NAME, "toolgrasp.Trial.json"),
-    ("foxglove.PointCloud", "PointCloud.json"),
-    ("foxglove.SceneUpdate", "SceneUpdate.json"),
-    ("foxglove.FrameTransform", "FrameTransform.json"),
-)
-_CHANNELS: tuple[tuple[str, int], ...] = (  # topic, 1-based index into _SCHEMAS
+# (Files written before, with JSON-encoded Foxglove channels, have the same ids.)
+_FOXGLOVE_TYPES: tuple[type, ...] = (fm.PointCloud, fm.SceneUpdate, fm.FrameTransform)
+_CHANNELS: tuple[tuple[str, int], ...] = (  # topic, 1-based schema id: /trial's, then the above
     ("/trial", 1),
     ("/cloud/before", 2),
     ("/cloud/after", 2),
@@ -98,6 +98,8 @@ _CHANNELS: tuple[tuple[str, int], ...] = (  # topic, 1-based index into _SCHEMAS
     ("/tf", 4),
 )
 _FALLBACK_TOPICS = {i + 1: topic for i, (topic, _) in enumerate(_CHANNELS)}
+_TOPIC_TYPES = {topic: _FOXGLOVE_TYPES[sid - 2] for topic, sid in _CHANNELS if sid > 1}
+"""The SDK message type of each Foxglove topic (``/trial`` is the project's own JSON)."""
 _SHARD_RE = re.compile(r"^shard-(\d+)\.mcap(\.tmp)?$")
 _SKIP_OPCODES = {Opcode.MESSAGE_INDEX, Opcode.ATTACHMENT}
 
@@ -147,9 +149,19 @@ def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
-def _schema_bytes(filename: str) -> bytes:
-    text = resources.files("toolgrasp_cli.dataset").joinpath("schemas", filename).read_text()
-    return json.dumps(json.loads(text), separators=(",", ":")).encode()
+def _trial_schema() -> bytes:
+    """The ``toolgrasp.Trial`` JSON schema, compact (the one schema the project keeps)."""
+    path = resources.files("toolgrasp_cli.dataset").joinpath("schemas", "toolgrasp.Trial.json")
+    return json.dumps(json.loads(path.read_text()), separators=(",", ":")).encode()
+
+
+def _encoding(channel_encoding: str | None, data: bytes) -> str:
+    """A message's encoding: its channel's, or for a message whose channel record was lost (it is
+    ours: fixed ids) what its first byte says: our JSON starts with ``{``, which no protobuf
+    message of ours can (it would open a group in field 15)."""
+    if channel_encoding is not None:
+        return channel_encoding
+    return "json" if data[:1] == b"{" else "protobuf"
 
 
 def _fsync_dir(path: Path) -> None:
@@ -220,12 +232,15 @@ class _McapOut:
         self.good_size = 0
         """Bytes known to be written whole: the file ends at a record boundary here."""
         schema_ids = [
-            self._writer.register_schema(name, "jsonschema", _schema_bytes(fn))
-            for name, fn in _SCHEMAS
+            self._writer.register_schema(TRIAL_SCHEMA_NAME, "jsonschema", _trial_schema())
         ]
+        for t in _FOXGLOVE_TYPES:
+            s = t.get_schema()  # type: ignore[attr-defined]
+            schema_ids.append(self._writer.register_schema(s.name, s.encoding, s.data))
         self._channels: dict[str, int] = {}
-        for topic, schema_index in _CHANNELS:
-            cid = self._writer.register_channel(topic, "json", schema_ids[schema_index - 1])
+        for topic, schema_id in _CHANNELS:
+            encoding = "json" if schema_id == 1 else "protobuf"
+            cid = self._writer.register_channel(topic, encoding, schema_ids[schema_id - 1])
             self._channels[topic] = cid
         assert {v: k for k, v in self._channels.items()} == _FALLBACK_TOPICS
 
@@ -290,15 +305,7 @@ class DatasetWriter:
         self._out: _McapOut | None = out
         self.shard_path = tmp
         self.count = 0
-        self._shelf = [
-            {
-                "pose": pose(b.center),
-                "size": {"x": 2 * b.half[0], "y": 2 * b.half[1], "z": 2 * b.half[2]},
-                "color": color(0.72, 0.6, 0.45, 0.35),
-            }
-            for b in shelf
-        ]
-        self._shelf_json = dumps(self._shelf)
+        self._shelf = shelf_cubes(shelf)
         try:
             out.metadata(CONFIG_METADATA, sealed(metadata))
             out.metadata(SHARD_METADATA, {"shard": tmp.name, "opened_at": _now()})
@@ -335,11 +342,11 @@ class DatasetWriter:
                 cloud = rec.cloud_after if after else rec.cloud
                 if cloud is not None:
                     topic = "/cloud/after" if after else "/cloud/before"
-                    out.add(topic, ns, cloud_json(cloud, ns), ns)
-                out.add("/scene", ns, scene_json(rec, ns, self._shelf_json, after), ns)
+                    out.add(topic, ns, cloud_msg(cloud, ns).encode(), ns)
+                out.add("/scene", ns, scene_msg(rec, ns, self._shelf, after).encode(), ns)
                 state = rec.state_after if after else rec.state
                 for msg in tf_msgs(state, ns):
-                    out.add("/tf", ns, dumps(msg), ns)
+                    out.add("/tf", ns, msg.encode(), ns)
             out.add("/trial", t0, dumps(rec.to_json_dict()), t0)
             out.flush()
         except OSError as exc:
@@ -375,12 +382,23 @@ class DatasetWriter:
 # --------------------------------------------------------------------------------------------
 
 
+class _Raw(NamedTuple):
+    """A message kept as it was stored."""
+
+    topic: str
+    log_time: int
+    publish_time: int
+    data: bytes
+    encoding: str
+    """``json`` or ``protobuf`` (:func:`_encoding`)."""
+
+
 @dataclass
 class _Group:
     """One trial as found in a file: its JSON, and the raw messages kept (file order)."""
 
     trial: dict[str, Any]
-    raw: list[tuple[str, int, int, bytes]]  # topic, log_time, publish_time, data
+    raw: list[_Raw]
 
 
 @dataclass
@@ -505,9 +523,9 @@ def _scan_file(path: Path, keep: frozenset[str]) -> _Scan:
 
 
 def _walk(data: mmap.mmap, scan: _Scan, keep: frozenset[str]) -> None:
-    channels: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}  # id: topic, message encoding
     ours = True  # unless the header names another writer; a lost header still means ours
-    pending: list[tuple[str, int, int, bytes]] = []
+    pending: list[_Raw] = []
     for batch in _records(data, scan):
         if batch is None:
             pending = []
@@ -517,13 +535,15 @@ def _walk(data: mmap.mmap, scan: _Scan, keep: frozenset[str]) -> None:
                 ours = rec.library.startswith("toolgrasp")
                 scan.library = rec.library
             elif isinstance(rec, Channel):
-                channels[rec.id] = rec.topic
+                channels[rec.id] = (rec.topic, rec.message_encoding)
             elif isinstance(rec, Metadata):
                 scan.metadata.append((rec.name, dict(rec.metadata)))
             elif isinstance(rec, Message):
-                topic = channels.get(rec.channel_id) or (
-                    _FALLBACK_TOPICS.get(rec.channel_id) if ours else None
+                known = channels.get(rec.channel_id)
+                topic = (
+                    known[0] if known else _FALLBACK_TOPICS.get(rec.channel_id) if ours else None
                 )
+                encoding = known[1] if known else None
                 if topic == "/trial":
                     try:
                         trial = json.loads(rec.data)
@@ -535,13 +555,14 @@ def _walk(data: mmap.mmap, scan: _Scan, keep: frozenset[str]) -> None:
                         pending = []
                         continue
                     lo = index * NS_PER_TRIAL
-                    mine = [m for m in pending if lo <= m[1] < lo + NS_PER_TRIAL]
+                    mine = [m for m in pending if lo <= m.log_time < lo + NS_PER_TRIAL]
                     if "/trial" in keep:
-                        mine.append((topic, rec.log_time, rec.publish_time, rec.data))
+                        mine.append(_Raw(topic, rec.log_time, rec.publish_time, rec.data, "json"))
                     scan.groups.append(_Group(trial, mine))
                     pending = []
                 elif topic is not None and topic in keep:
-                    pending.append((topic, rec.log_time, rec.publish_time, rec.data))
+                    enc = _encoding(encoding, rec.data)
+                    pending.append(_Raw(topic, rec.log_time, rec.publish_time, rec.data, enc))
 
 
 @dataclass
@@ -659,9 +680,9 @@ def _collection_info(col: _Collection) -> dict[str, str]:
 
 def _clouds(g: _Group) -> dict[str, NDArray[np.float32]]:
     out: dict[str, NDArray[np.float32]] = {}
-    for topic, _, _, data in g.raw:
-        if topic.startswith("/cloud/") and topic not in out:
-            out[topic] = decode_cloud(data)
+    for m in g.raw:
+        if m.topic.startswith("/cloud/") and m.topic not in out:
+            out[m.topic] = decode_cloud(m.data, m.encoding)
     return out
 
 
@@ -791,8 +812,11 @@ def finalize(path: str | Path) -> int:
             out.metadata(CONFIG_METADATA, sealed(_config(col)))
             out.metadata(COLLECTION_METADATA, info)
             for g in col.groups:
-                for topic, log_time, publish_time, data in g.raw:
-                    out.add(topic, log_time, data, publish_time)
+                for raw in g.raw:
+                    data = raw.data
+                    if raw.encoding == "json" and raw.topic in _TOPIC_TYPES:  # written before
+                        data = json_to_protobuf(_TOPIC_TYPES[raw.topic], data)
+                    out.add(raw.topic, raw.log_time, data, raw.publish_time)
                 out.flush()
             out.finish()
         except BaseException:

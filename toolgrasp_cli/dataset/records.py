@@ -1,12 +1,15 @@
 """The trial record: what one ``(s, a, s')`` trial produces, as plain data.
 
 Workers return :class:`TrialRecord` values; the driver writes them to MCAP. Everything except the
-two point clouds is JSON-able (``to_json_dict``); the clouds travel as float32 arrays and are written
-to their own Foxglove ``PointCloud`` channels.
+two point clouds is JSON-able (``to_json_dict``, written with :func:`dumps` as the ``/trial``
+message); the clouds travel as float32 arrays and are written to their own Foxglove ``PointCloud``
+channels.
 """
 
 from __future__ import annotations
 
+import json
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
@@ -18,6 +21,43 @@ Status = Literal["ok", "unavailable", "invalid"]
 TRIAL_SCHEMA_NAME = "toolgrasp.Trial"
 TRIAL_SCHEMA_VERSION = 1
 _CLOUDS = ("cloud", "cloud_after")
+
+
+def _jsonable(v: Any) -> Any:
+    """Plain JSON values: numpy scalars and arrays unwrapped, non-finite floats as ``None``."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _numpy_value(v: Any) -> Any:
+    """``json`` hook for what it cannot encode itself: numpy scalars and arrays."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(f"{type(v).__name__} is not JSON serializable")
+
+
+def dumps(obj: Any) -> bytes:
+    """Compact JSON; numpy values unwrapped; NaN and infinities as ``null`` (JSON has neither).
+
+    The C encoder handles the common case; only a message that holds a non-finite number is
+    walked in Python to replace it.
+    """
+    try:
+        text = json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_numpy_value)
+    except ValueError:  # a NaN or infinity somewhere
+        text = json.dumps(_jsonable(obj), separators=(",", ":"), allow_nan=False)
+    return text.encode()
 
 
 def trial_id(
