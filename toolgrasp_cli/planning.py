@@ -35,6 +35,8 @@ if TYPE_CHECKING:
 
 Metric = Literal["u", "g", "p", "p_grasp"]
 METRICS: tuple[Metric, ...] = ("u", "g", "p", "p_grasp")
+PAPER_METRICS: tuple[Metric, ...] = ("u", "g", "p")
+"""The paper's three (Fig. 12), which every tree supports."""
 GRASP_SAMPLES = 16
 """States sampled per node for ``p_grasp``."""
 
@@ -88,14 +90,15 @@ class PlanTree:
 
     def best(self, metric: Metric = "u") -> Node | None:
         """The node maximising ``metric`` among non-root nodes predicted graspable (``g > 0``;
-        ``p_grasp > 0`` for that metric); ties go to ``u``, then the shorter plan, then the
-        earlier action order. None if no such node."""
+        ``p_grasp > 0`` for that metric); ties go to the shorter plan, then to the earlier
+        action order (for ``p_grasp``, first to the higher ``u``). None if no such node."""
         ranked = self.ranked(metric, 1)
         return ranked[0] if ranked else None
 
     def ranked(self, metric: Metric = "u", k: int = 5) -> list[Node]:
         cands = self._candidates(metric)
-        cands.sort(key=lambda n: (_score(n, metric), n.u, -n.depth, -n.id), reverse=True)
+        tie = (lambda n: n.u) if metric == "p_grasp" else (lambda n: 0.0)
+        cands.sort(key=lambda n: (_score(n, metric), tie(n), -n.depth, -n.id), reverse=True)
         return cands[:k]
 
     def best_partial(self) -> Node | None:

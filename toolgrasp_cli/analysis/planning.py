@@ -23,7 +23,7 @@ import pandas as pd
 
 from toolgrasp_cli.config import Config, load_grid
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid
-from toolgrasp_cli.planning import METRICS, PlanTree
+from toolgrasp_cli.planning import PAPER_METRICS, PlanTree
 
 PAPER_TABLE2 = {
     "t1": ("a6", "a4", "a6"),
@@ -99,7 +99,7 @@ def d2_placements(cfg: Config, config_dir: Path) -> list[Placement]:
 
 def _tree_row(name: str, pl: Placement, tree: PlanTree) -> dict[str, Any]:
     row: dict[str, Any] = {"test": name, "configuration": pl.label, "g_now": tree.nodes[0].g}
-    for m in METRICS:
+    for m in PAPER_METRICS:
         best = tree.best(m)
         row[f"plan_{m}"] = ", ".join(best.actions) if best else "(none)"
     for d in (1, 2):
