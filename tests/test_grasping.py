@@ -184,13 +184,36 @@ def test_bad_clouds_give_a_reason_not_an_exception(
 
 
 def test_noisy_clouds_are_cleaned(ev: GraspEvaluator) -> None:
+    """Non-finite points and points outside the cell (beyond the back, beside a wall, under the
+    floor, over the ceiling) are dropped before the box is fitted: what is evaluated is exactly
+    the clean cloud, so its box and its grasps are the clean cloud's. With sensor noise on the
+    object's points as well, the box stays within 2 mm of the noise-free one."""
     cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
-    clean = ev.evaluate(cloud)
-    dirty = np.concatenate([cloud, [[np.nan, 0, 0], [0.1, np.inf, 0.1], [2.0, 0.0, 0.1]]])
-    assert ev.evaluate(dirty).count == clean.count
-    # degenerate clouds (a point repeated, a line) are evaluated without error
-    for pts in (np.array([[0.1, 0.0, 0.05]] * 50), np.linspace([0.1, 0, 0.01], [0.2, 0, 0.01], 60)):
-        assert isinstance(ev.evaluate(pts).reason, str)
+    junk = np.array(
+        [
+            [np.nan, 0.0, 0.0],
+            [0.1, np.inf, 0.1],
+            [2.0, 0.0, 0.1],
+            [0.15, 0.5, 0.05],
+            [0.15, 0.0, -0.05],
+            [0.15, 0.0, 0.5],
+        ]
+    )
+    dirty = np.concatenate([junk[:3], cloud, junk[3:]])
+    pts, why = ev._clean(dirty)
+    assert why == "" and np.array_equal(pts, cloud)
+    clean, got = ev.evaluate(cloud), ev.evaluate(dirty)
+    assert clean.count > 0 and clean.object_box is not None
+    assert got.object_box == clean.object_box
+    assert [g.to_dict() for g in got.grasps] == [g.to_dict() for g in clean.grasps]
+    noisy = cloud + np.random.default_rng(0).normal(0.0, 0.0015, cloud.shape)
+    box = ev.evaluate(np.concatenate([junk, noisy])).object_box
+    assert box is not None and abs(box.yaw - clean.object_box.yaw) < math.radians(1)
+    assert np.allclose(box.center, clean.object_box.center, atol=0.002)
+    assert np.allclose(box.half, clean.object_box.half, atol=0.002)
+    # A degenerate cloud, a line of points 1 cm above the floor, is too low for any grasp.
+    line = np.linspace([0.1, 0.0, 0.01], [0.2, 0.0, 0.01], 60)
+    assert ev.evaluate(line).reason == "no candidate fits between the fingers"
 
 
 def test_small_turns_and_noise_do_not_change_the_count_much(ev: GraspEvaluator) -> None:
