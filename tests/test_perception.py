@@ -1,5 +1,5 @@
 """Perception from the simulated depth image: the state of box-shaped objects within 5 mm and
-3 degrees of the truth in open positions (issue 2); non-prisms are reported, not asserted."""
+3 degrees of the truth in open positions (issue 2); non-prisms' boxes against their extents."""
 
 from __future__ import annotations
 
@@ -46,13 +46,36 @@ def test_box_state_within_tolerance(
     assert abs(float(wrap_half_turn(s.theta - axis_yaw))) < math.radians(3)
 
 
-@pytest.mark.parametrize("obj", ["cat_food", "bath_toy"])
-def test_non_prisms_are_seen(world: World, cfg: Config, obj: str) -> None:
-    per, pos, _ = _perceive_at(world, cfg, obj, 0.18, 0.0, 0.3, seed=2)
-    assert per.state is not None
-    err = math.hypot(per.state.x - pos[0], per.state.y - pos[1])
-    print(f"{obj}: centre error {err * 1000:.1f} mm")  # reported; the box is loose by design
-    assert err < 0.03
+@pytest.mark.parametrize(
+    ("obj", "thin", "centre_tol", "yaw_tol_deg"),
+    [("cat_food", (0.5, 1.05), 0.01, 3.0), ("bath_toy", (0.88, 1.12), 0.03, None)],
+)
+def test_non_prisms_are_seen_with_their_extents(
+    world: World,
+    cfg: Config,
+    obj: str,
+    thin: tuple[float, float],
+    centre_tol: float,
+    yaw_tol_deg: float | None,
+) -> None:
+    """The box of a non-prism spans what the camera sees of it, its front and top: as tall and
+    as long (within 5 mm) as the object's extents in objects.toml. The pouch's box is thinner
+    than the pouch (its back, thickest at the bottom, is hidden) and its centre is up to 1 cm
+    short of the pouch's; its long axis is the pouch's. The duck's box is loose by design, each
+    floor extent within about 1 cm and its centre within 3 cm; its footprint is nearly square,
+    so its axis is not asserted."""
+    per, pos, true_yaw = _perceive_at(world, cfg, obj, 0.18, 0.0, 0.3, seed=2)
+    s = per.state
+    assert s is not None
+    dx, dy, dz = cfg.objects[obj].size
+    long_, short = max(dx, dy), min(dx, dy)
+    assert abs(s.h - dz) < 0.005
+    assert abs(s.d - long_) < 0.005
+    assert thin[0] * short <= s.w <= thin[1] * short
+    assert math.hypot(s.x - pos[0], s.y - pos[1]) < centre_tol
+    if yaw_tol_deg is not None:
+        axis_yaw = true_yaw if dx >= dy else true_yaw + math.pi / 2
+        assert abs(float(wrap_half_turn(s.theta - axis_yaw))) < math.radians(yaw_tol_deg)
 
 
 def test_empty_cell_sees_nothing(world: World, cfg: Config) -> None:
