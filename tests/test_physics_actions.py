@@ -80,11 +80,23 @@ def test_pull_works_through_friction(world: World, cfg: Config) -> None:
     assert w.monitor.max_penetration < 0.005
 
 
-def test_side_pull_tips_a_tall_box_sometimes_but_is_physical(world: World, cfg: Config) -> None:
-    """A top side pull on the standing crayon box: the box moves the pull's way or tips over,
-    and the height change shows tipping in the state (paper Sec. III-F)."""
-    e, _ = _effect(world, cfg, "crayons", "a9", yaw_deg=90.0)
-    assert e[1] < -0.01 or e[3] < -0.05
+@pytest.mark.parametrize(("action", "sign"), [("a9", -1), ("a10", +1)])
+def test_side_pull_tips_the_standing_crayon_box_over_towards_the_pull(
+    world: World, cfg: Config, action: str, sign: int
+) -> None:
+    """A top side pull across the standing crayon box's thin side (paper Sec. III-F): the box
+    tips over the way it is pulled and lies on its 12 x 14.5 cm face, 3.8 cm high, its long
+    side (its former height) across the shelf; its centre moves the pull's way by more than the
+    pull (the fall adds half its height) and not in depth. (The same outcome for every mass
+    and friction of its variation ranges, and at 16 or 18 cm deep.)"""
+    e, w = _effect(world, cfg, "crayons", action, yaw_deg=90.0)
+    s = _perceive(w, cfg)
+    thin, face_w, height = cfg.objects["crayons"].size
+    assert sign * e[1] > cfg.actions.params.side_pull_distance, e
+    assert abs(e[0]) < 0.01
+    assert s.h == pytest.approx(thin, abs=0.005) and e[3] < -0.1
+    assert s.d == pytest.approx(height, abs=0.005) and s.w == pytest.approx(face_w, abs=0.005)
+    assert abs(math.cos(s.theta)) < math.sin(math.radians(5))  # the long side along y
 
 
 def test_a_physics_blowup_marks_the_trial_invalid(cfg: Config) -> None:
