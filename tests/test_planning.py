@@ -1,21 +1,38 @@
 """The planner on a model trained from real simulated trials: tree shape, p as a product along
 the path, u = p * g, the three metrics, availability from geometry, determinism, depth 3;
-execution with re-planning and its MCAP log."""
+execution with re-planning and its MCAP log; the planning report (Table II, Figs. 12, 13) and
+REPORT.md's planning rows."""
 
 from __future__ import annotations
 
+import json
 import math
+import re
+import shutil
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from toolgrasp_cli.config import Config, ConfigError
+from toolgrasp_cli.analysis.planning import PAPER_TABLE2, run_planning_report
+from toolgrasp_cli.analysis.report import write_report
+from toolgrasp_cli.config import Config, ConfigError, load_config
 from toolgrasp_cli.dataset import load_trials, read_metadata
 from toolgrasp_cli.dataset.mcap_io import load_clouds
-from toolgrasp_cli.execution import Execution, Executor, placement_at, write_execution_log
+from toolgrasp_cli.execution import (
+    Execution,
+    Executor,
+    Placement,
+    placement_at,
+    write_execution_log,
+)
 from toolgrasp_cli.models import ActionModel
 from toolgrasp_cli.planning import Node, Planner, PlanTree
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 @pytest.fixture(scope="module")
@@ -208,3 +225,177 @@ def test_same_seed_same_execution(executor: Executor, cfg: Config) -> None:
     assert [(s.action, s.state_after) for s in a.steps] == [
         (s.action, s.state_after) for s in b.steps
     ]
+
+
+# --------------------------------------------------------------------------- the planning report
+@pytest.fixture(scope="module")
+def two_actions(
+    small_dataset: Path, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[tuple[Path, Executor]]:
+    """A world with a1 and a8 enabled (its grids too) and a GP of those two actions on the small
+    dataset: trees of at most 7 nodes, so the ten D2 configurations plan in a few seconds."""
+    cdir = tmp_path_factory.mktemp("two_actions") / "configs"
+    shutil.copytree(CONFIGS, cdir)
+    for f in (cdir / "actions.toml", cdir / "datasets" / "d1.toml", cdir / "datasets" / "d2.toml"):
+        text = f.read_text()
+        f.write_text(
+            re.sub(r"^(enabled|actions) = \[.*\]$", r'\1 = ["a1", "a8"]', text, flags=re.M)
+        )
+    model = ActionModel("gp", 0, actions=["a1", "a8"]).fit(load_trials(small_dataset))
+    with Executor(load_config(cdir), model) as ex:
+        yield cdir, ex
+
+
+@pytest.fixture(scope="module")
+def planning_report(
+    two_actions: tuple[Path, Executor], tmp_path_factory: pytest.TempPathFactory
+) -> tuple[dict[str, Any], Path]:
+    """Table II and Fig. 12 on the ten D2 configurations (no execution), and the two-step
+    recovery of two D1 configurations (the book 24 cm deep, the crayon box 24 cm deep turned 45
+    deg), written into ``<reports>/planning``."""
+    cdir, ex = two_actions
+    out = tmp_path_factory.mktemp("reports") / "planning"
+    res = run_planning_report(
+        ex, cdir, out, seed=0, d1_unrescuable=[("book", 3), ("crayons", 4)], execute=False
+    )
+    return res, out
+
+
+def test_planning_report_tables_are_the_plan_trees(
+    planning_report: tuple[dict[str, Any], Path],
+) -> None:
+    """Table II's plans are each tree's best node by u, g and p (from the trees written beside
+    it), Fig. 12's counts are the trees' nodes by depth, the summary counts the tables, and the
+    D1 recovery finds the two pulls that bring the book at 24 cm over the front edge, and no
+    two-step plan for the turned crayon box (no a1/a8 plan turns it)."""
+    res, out = planning_report
+    table2 = pd.read_csv(out / "table2_plans.csv")
+    fig12 = pd.read_csv(out / "fig12_plans.csv")
+    objects = ("crayons", "pencils", "book", "cat_food", "bath_toy")
+    assert list(table2.test) == list(fig12.test) == [f"t{i}" for i in range(1, 11)]
+    assert list(table2.configuration) == [f"d2:{o}:{i}" for o in objects for i in (0, 1)]
+    for row, f12 in zip(table2.itertuples(), fig12.itertuples(), strict=True):
+        nodes = json.loads((out / f"tree_{row.test}.json").read_text())["nodes"]
+        cands = [n for n in nodes if n["depth"] > 0 and n["g"] > 0]
+        for m in ("u", "g", "p"):
+            best = max(cands, key=lambda n: (n[m], -n["depth"], -n["id"]), default=None)
+            assert getattr(row, f"plan_{m}") == (", ".join(best["actions"]) if best else "(none)")
+        assert (row.paper_u, row.paper_g, row.paper_p) == PAPER_TABLE2[str(row.test)]
+        assert row.g_now == f12.g_now == nodes[0]["g"]
+        for d in (1, 2):
+            assert getattr(f12, f"nodes_d{d}") == sum(n["depth"] == d for n in nodes)
+            gs = [n["g"] for n in cands if n["depth"] == d]
+            assert getattr(f12, f"plans_with_grasp_d{d}") == len(gs)
+            mean_g = getattr(f12, f"mean_g_d{d}")
+            assert mean_g == pytest.approx(np.mean(gs), abs=0.005) if gs else math.isnan(mean_g)
+    assert res == json.loads((out / "planning.json").read_text())
+    assert res["d2_without_one_step_plan"] == int((fig12.plans_with_grasp_d1 == 0).sum())
+    assert res["d2_two_step_plans_with_grasp"] == list(fig12.plans_with_grasp_d2)
+    assert res["d2_initially_graspable"] == int((table2.g_now > 0).sum())
+    rec = pd.read_csv(out / "d1_two_step_recovery.csv")
+    assert list(rec.configuration) == ["d1:book:3", "d1:crayons:4"]
+    assert list(rec.recovered) == [True, False] and list(rec.best_u) == ["a8, a8", "(none)"]
+    assert rec.two_step_plans_with_grasp[0] > 0 and rec.two_step_plans_with_grasp[1] == 0
+    assert res["d1_unrescuable"] == 2 and res["d1_recovered"] == 1
+    md = (out / "planning.md").read_text()
+    n = res["d2_without_one_step_plan"]
+    assert f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | {n} of 10 |" in md
+    assert f"| 18 of 18 | {res['d1_recovered']} of 2 |" in md
+    for r in table2.itertuples():
+        assert f"| {r.test} | {r.configuration} | {r.g_now} | {r.plan_u} | {r.plan_g} |" in md
+    assert "## Fig. 13" not in md and not (out / "executions.mcap").exists()
+
+
+def test_report_md_carries_the_planning_numbers(
+    planning_report: tuple[dict[str, Any], Path],
+) -> None:
+    """REPORT.md's headline rows take their numbers from planning.json, its Planning section is
+    planning.md with the figure links re-rooted; analyses that did not run say so."""
+    res, out = planning_report
+    text = write_report(out.parent).read_text()
+    head = text[: text.index("## Where and why")]  # the sections repeat some of its rows
+    two = res["d2_two_step_plans_with_grasp"]
+    for line in (
+        "| D2 configurations without a one-step plan with a grasp | 3 of 10 | "
+        f"{res['d2_without_one_step_plan']} of 10 |",
+        f"| D2 two-step plans with a predicted grasp | 10 to 30 of 100 | {min(two)} to {max(two)} |",
+        "| D1 unrescuable configurations recovered by two-step plans | 18 of 18 | "
+        f"{res['d1_recovered']} of 2 |",
+    ):
+        assert line in head, line
+    for line in (
+        "## Planning (Sec. IV-C, Table II, Figs. 12, 13)\n\nFrom [`planning/planning.md`]",
+        "![Fig. 12](planning/fig12_plans.png)",
+        "(not produced: `dataset/dataset.md` is missing)",
+        "(not produced: `rescue/rescue.md` is missing)",
+    ):
+        assert line in text, line
+    assert "executed u-plans" not in head  # nothing was executed
+    assert "# Planning (paper" not in text  # the sub-report's own title is dropped
+
+
+def test_planning_report_rows_take_each_metrics_plan_and_mark_only_held_grasps() -> None:
+    """A Table II row has the plan of each metric (here u, g and p each pick another node) and
+    Fig. 12's means over the nodes predicted graspable; a Fig. 13 row is checked only where the
+    executed grasp held (graspable at the end is not enough)."""
+    from toolgrasp_cli.analysis.planning import _exec_row, _tree_row
+
+    s = (0.1, 0.0, 0.0, 0.02, 0.05, 0.2)
+    tree = PlanTree(
+        [
+            Node(0, None, (), s, 1.0, 1.0, g=0),
+            Node(1, 0, ("a1",), s, 0.2, 0.2, g=10),  # the most grasps (u 2.0)
+            Node(2, 0, ("a8",), s, 0.9, 0.9, g=2),  # the most confident (u 1.8)
+            Node(3, 2, ("a8", "a1"), s, 0.5, 0.45, g=5),  # the highest u, 2.25
+            Node(4, 2, ("a8", "a8"), s, 0.5, 0.45, g=0),
+        ],
+        timings={"total_s": 0.5},
+    )
+    row = _tree_row("t5", Placement("book", 0.1, 0.0, 0.0, "d2:book:0"), tree)
+    assert (row["plan_u"], row["plan_g"], row["plan_p"]) == ("a8, a1", "a1", "a8")
+    assert (row["nodes_d1"], row["plans_with_grasp_d1"], row["mean_g_d1"]) == (2, 2, 6.0)
+    assert row["mean_p_d1"] == pytest.approx(0.55)
+    assert (row["nodes_d2"], row["plans_with_grasp_d2"], row["mean_g_d2"]) == (2, 1, 5.0)
+    failed = Execution("l", "u", False, 0, ["a8"], final_graspable=True, grasp_success=False)
+    held = Execution("l", "u", True, 0, ["a8"], final_graspable=True, grasp_success=True)
+    none = Execution("l", "u", True, 0, outcome="no plan")
+    rows = [_exec_row("t5", r) for r in (failed, held, none)]
+    assert [(r["mode"], r["mark"]) for r in rows] == [
+        ("open-loop", "✗"),
+        ("re-plan", "✓"),
+        ("re-plan", "✗"),
+    ]
+    assert rows[0]["initial_plan"] == "a8" and rows[2]["executed"] == "(none)"
+
+
+def test_planning_report_executes_the_u_plans_and_logs_them(
+    two_actions: tuple[Path, Executor], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With execution (on the first two D2 configurations): Fig. 13 has an open-loop and a
+    re-planning row per configuration, its marks are the grasps' results, the summary counts the
+    grasps that held, and the MCAP log has a record per executed step."""
+    from toolgrasp_cli.analysis import planning as analysis
+
+    cdir, ex = two_actions
+    first = analysis.d2_placements(ex.cfg, cdir)[:2]
+    monkeypatch.setattr(analysis, "d2_placements", lambda cfg, config_dir: first)
+    out = tmp_path / "planning"
+    res = run_planning_report(ex, cdir, out, seed=0, execute=True)
+    fig13 = pd.read_csv(out / "fig13_execution.csv", keep_default_na=False)
+    assert list(zip(fig13.test, fig13["mode"], strict=True)) == [
+        ("t1", "open-loop"),
+        ("t1", "re-plan"),
+        ("t2", "open-loop"),
+        ("t2", "re-plan"),
+    ]
+    held = fig13.grasp_success.astype(str) == "True"
+    assert (fig13.mark == np.where(held, "✓", "✗")).all()
+    assert (held <= (fig13.graspable_at_end.astype(str) == "True")).all()
+    for mode in ("open-loop", "re-plan"):
+        assert res[f"success_{mode}"] == int(held[fig13["mode"] == mode].sum())
+    assert res["success_open-loop"] + res["success_re-plan"] >= 1
+    executed = [a for e in fig13.executed if e != "(none)" for a in e.split(", ")]
+    assert list(load_trials(out / "executions.mcap").action) == executed
+    md = (out / "planning.md").read_text()
+    assert "## Fig. 13" in md
+    assert f"open-loop | 8 of 10 | {res['success_open-loop']} of 10 |" in md
