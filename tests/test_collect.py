@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from toolgrasp_cli.collect import collect, plan_trials
@@ -145,6 +146,50 @@ def test_resume_by_other_code_warns(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     with pytest.warns(UserWarning, match="collected by other code"):
         res = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a2"])
     assert res.ran == 2
+
+
+FRONT_BOOK_GRID = """
+name = "front_book"
+objects = ["book"]
+actions = ["a1", "a8"]
+
+[layout.default]
+positions = [[0.12, 0.0]]  # at 0.10 the 10 cm pull can take it over the edge (invalid)
+orientations_deg = [0.0]
+"""
+
+
+def test_grasp_check_records_the_executed_grasp_where_the_after_state_has_grasps(
+    tmp_path: Path,
+) -> None:
+    """``collect --grasp-check`` on two trials of the book 12 cm deep: a8 pulls it over the
+    edge (as for run seeds 0 to 3), its after-state has grasps and the arm's grasp of it held (no reason recorded, the
+    check timed); a1 pushes it deeper, nothing to grasp, so no grasp is executed. A held grasp
+    is only ever recorded where g > 0."""
+    from typer.testing import CliRunner
+
+    from toolgrasp_cli.cli import app
+
+    grid, out = tmp_path / "front_book.toml", tmp_path / "front_book.mcap"
+    grid.write_text(FRONT_BOOK_GRID)
+    res = CliRunner().invoke(
+        app,
+        [
+            *("collect", str(grid), "--out", str(out), "--config-dir", str(CONFIGS)),
+            *("--workers", "1", "--grasp-check", "--no-progress"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    df = load_trials(out).set_index("action")
+    assert list(df.index) == ["a1", "a8"] and (df.status == "ok").all()
+    pull, push = df.loc["a8"], df.loc["a1"]
+    assert pull.graspable_after and pull.grasps_after > 0
+    assert pull.grasp_success_after and pull.grasp_check_reason == ""
+    assert pull.t_grasp_check > 0
+    assert not push.graspable_after and push.grasps_after == 0
+    assert pd.isna(push.grasp_success_after) and np.isnan(push.t_grasp_check)
+    held = df.grasp_success_after.fillna(False).astype(bool)
+    assert (df.grasps_after[held] > 0).all()
 
 
 def test_bad_backend_is_refused_before_anything_runs(tmp_path: Path) -> None:
