@@ -1,0 +1,240 @@
+"""Fig. 10's grasp-prediction accuracy (``analysis/accuracy.py``) on synthetic trials with grasp
+evaluators whose answers are known, and ``REPORT.md`` assembled from what the analyses wrote
+(``analysis/report.py``; its planning rows are tested in ``test_planning.py``)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from numpy.typing import NDArray
+
+from toolgrasp_cli.analysis.accuracy import accuracy_from_frames, cloud_grasp_predictor
+from toolgrasp_cli.analysis.dataset import dataset_report
+from toolgrasp_cli.analysis.regression import errors_from_frames
+from toolgrasp_cli.analysis.report import write_report
+from toolgrasp_cli.analysis.rescue import write_outputs
+from toolgrasp_cli.grasping import moved_state
+from toolgrasp_cli.rescue import ConfigurationResult
+from toolgrasp_cli.state import STATE_FIELDS, ObjectState
+
+from .synthetic import synthetic_trials
+
+SMALL = {"objects": ("book", "crayons", "bath_toy"), "actions": ("a1", "a8")}
+COMBINATIONS = [
+    "train D1 / test D1 (training)",
+    "D1 grouped 5-fold CV",
+    "train D1 / test D2",
+    "leave one object out (D1)",
+]
+
+
+class Evaluator:
+    """A grasp evaluator with a known answer: every cloud it is given has one grasp (or none);
+    it records the clouds and the boxes it was given."""
+
+    def __init__(self, graspable: bool = True) -> None:
+        self.graspable = graspable
+        self.calls: list[tuple[NDArray[np.float64], ObjectState | None]] = []
+
+    def evaluate(
+        self, cloud: Any, obstacles: Any = (), *, state: ObjectState | None = None
+    ) -> SimpleNamespace:
+        self.calls.append((np.asarray(cloud, dtype=float), state))
+        return SimpleNamespace(graspable=self.graspable)
+
+
+def _cloud(row: pd.Series) -> NDArray[np.float32]:
+    """Points symmetric about the trial's perceived box centre (its footprint's corners and
+    edge middles at half height): their mean is the centre wherever the cloud is moved."""
+    s = ObjectState.from_array(row[list(STATE_FIELDS)].to_numpy(dtype=float))
+    c, n = math.cos(s.theta), math.sin(s.theta)
+    pts = [
+        (s.x + c * u * s.d / 2 - n * v * s.w / 2, s.y + n * u * s.d / 2 + c * v * s.w / 2, s.h / 2)
+        for u in (-1, 0, 1)
+        for v in (-1, 0, 1)
+    ]
+    return np.array(pts, dtype=np.float32)
+
+
+def _labelled(df: pd.DataFrame) -> pd.DataFrame:
+    """The trials Fig. 10 tests: executed, with an after-state and its observed graspability."""
+    after = df[[f"{f}_after" for f in STATE_FIELDS]].to_numpy(dtype=float)
+    keep = (df.status == "ok") & np.isfinite(after).all(axis=1) & df.graspable_after.notna()
+    return df[keep]
+
+
+@pytest.fixture(scope="module")
+def d1() -> pd.DataFrame:
+    return synthetic_trials("d1", seed=0, **SMALL)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def d2() -> pd.DataFrame:
+    return synthetic_trials("d2", seed=0, **SMALL)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def reports(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("reports")
+
+
+@pytest.fixture(scope="module")
+def accuracy(d1: pd.DataFrame, d2: pd.DataFrame, reports: Path) -> tuple[dict[str, Any], Path]:
+    """Fig. 10 with an evaluator that finds a grasp on every cloud, into ``<reports>/accuracy``."""
+    clouds = {str(r.trial_id): _cloud(r) for _, r in pd.concat([d1, d2]).iterrows()}
+    out = reports / "accuracy"
+    return accuracy_from_frames(d1, d2, clouds, Evaluator(), out, kinds=("linear",)), out
+
+
+def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
+    d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path]
+) -> None:
+    """Every cloud has a grasp, so every held-out trial is predicted graspable: TP are the
+    trials observed graspable after the action, FP the others, and the accuracy is the share
+    observed graspable, for every combination; each combination tests each of its trials once
+    (D1's three over D1, D1 -> D2 over D2). The baseline predicts "no change"."""
+    res, out = accuracy
+    table = pd.read_csv(out / "fig10_accuracy.csv")
+    assert list(table.combination) == COMBINATIONS and set(table.kind) == {"linear"}
+    detail = pd.read_csv(out / "fig10_predictions.csv")
+    md = (out / "accuracy.md").read_text()
+    for row in table.itertuples():
+        src = d2 if row.combination == "train D1 / test D2" else d1
+        tested = _labelled(src)
+        seen = detail[detail.combination == row.combination]
+        assert sorted(seen.trial_id) == sorted(tested.trial_id)  # each once
+        observed = tested.graspable_after.astype(bool)
+        pos, n = int(observed.sum()), len(tested)
+        assert pos < n and (pos > 0 or src is d2)  # none of D2's synthetic trials is
+        assert (row.n, row.tp, row.fp, row.fn, row.tn) == (n, pos, n - pos, 0, 0)
+        assert row.accuracy == round(pos / n, 4)
+        same = (tested.graspable.astype(bool) == observed).mean()
+        assert row.baseline_same_as_before == round(float(same), 4)
+        paper = "89%" if row.combination.startswith("leave") else ""
+        assert (
+            f"| {row.combination} | linear | {n} | {row.accuracy:.1%} | {paper} | "
+            f"{row.baseline_same_as_before:.1%} | {pos} | {n - pos} | 0 | 0 |"
+        ) in md
+    loo = table[table.combination == COMBINATIONS[-1]].accuracy.iloc[0]
+    assert res["loo_accuracy"] == {"linear": loo} and res["paper_loo_accuracy"] == 0.89
+    assert json.loads((out / "accuracy.json").read_text()) == res
+    assert (out / "fig10_accuracy.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_trial_without_its_cloud_is_predicted_not_graspable(
+    d1: pd.DataFrame, tmp_path: Path
+) -> None:
+    """Only the book's clouds are given: the book's trials are predicted graspable, the other
+    objects' not (there is nothing to grasp on), and only the book's clouds are evaluated."""
+    book = d1[d1.object == "book"]
+    clouds = {str(r.trial_id): _cloud(r) for _, r in book.iterrows()}
+    ev = Evaluator()
+    res = accuracy_from_frames(
+        d1, None, clouds, ev, tmp_path, kinds=("linear",), leave_one_object_out_only=True
+    )
+    (row,) = res["table"]
+    tested = _labelled(d1)
+    has_cloud = tested.object == "book"
+    observed = tested.graspable_after.astype(bool)
+    assert row["combination"] == COMBINATIONS[-1]
+    assert row["tp"] == int((observed & has_cloud).sum()) > 0
+    assert row["fp"] == int((~observed & has_cloud).sum())
+    assert row["fn"] == int((observed & ~has_cloud).sum()) > 0
+    assert row["tn"] == int((~observed & ~has_cloud).sum())
+    assert len(ev.calls) == int(has_cloud.sum())
+
+
+def test_the_predictor_moves_each_cloud_to_its_predicted_state(d1: pd.DataFrame) -> None:
+    """The Fig. 10 hook evaluates the before cloud moved rigidly to the predicted state, in the
+    box it was moved into; a trial without a finite prediction is not evaluated."""
+    rows = d1[d1.status == "ok"].head(3)
+    before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+    after = before + np.array([-0.05, 0.02, 0.3, 0.0, 0.0, 0.0])
+    after[2] = np.nan
+    ev = Evaluator()
+    clouds = {str(r.trial_id): _cloud(r) for _, r in rows.iterrows()}
+    got = cloud_grasp_predictor(ev, clouds)(rows, after)
+    assert list(got) == [True, True, False] and len(ev.calls) == 2
+    for (cloud, state), s0, s1 in zip(ev.calls, before, after, strict=False):
+        assert np.allclose(cloud[:, :2].mean(axis=0), s1[:2], atol=1e-6)
+        a, b = ObjectState.from_array(s0), ObjectState.from_array(s1)
+        assert state == moved_state(a, b)
+
+
+def _rescue_result(start: bool, depth: str, planner: bool, a8: bool, rnd: float) -> Any:
+    row = {
+        "object": "book",
+        "x": 0.2,
+        "y": 0.0,
+        "theta_deg": 0.0,
+        "start_graspable": start,
+        "oracle_depth": depth,
+        "oracle_plan": "",
+        "planner_plan": "a8",
+        "planner_grasped": planner,
+        "planner_open_loop_grasped": planner,
+        "a8_grasped": a8,
+        "random_grasped": rnd,
+    }
+    diag = {"seconds": 1.0, "physical_grasps": 1, "physical_grasps_held": int(start or planner)}
+    return ConfigurationResult(row, diag | {"sequences_executed": 4, "planner_consistent": True})
+
+
+def test_report_md_puts_each_analysis_numbers_beside_the_papers(
+    d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path], reports: Path
+) -> None:
+    """REPORT.md from the dataset, regression, accuracy and rescue analyses' own outputs: each
+    headline row has the numbers of the inputs, each analysis has its section in order with its
+    figure links re-rooted into its directory; the planning analysis, not run, says so."""
+    dataset_report(d1, reports / "dataset")
+    errors = errors_from_frames(d1, d2, reports / "errors", kinds=("linear",), n_splits=3)
+    (reports / "errors" / "regression.json").write_text(json.dumps(errors.to_dict()))
+    results = [
+        _rescue_result(True, "0", True, True, 1.0),
+        _rescue_result(False, "1", True, False, 0.3333),
+        _rescue_result(False, "2", False, True, 0.6667),
+        _rescue_result(False, "none", False, False, 0.0),
+    ]
+    write_outputs(results, reports / "rescue", wall_s=4.0, workers=2, depth=2, seed=0)
+    text = write_report(reports).read_text()
+    head = text[: text.index("## Where and why")]
+
+    start = d1.graspable.dropna().astype(bool)
+    m = errors.mae["train_d1"]["linear"]
+    loo = accuracy[0]["loo_accuracy"]["linear"]
+    for line in (
+        f"| D1 trials starting graspable | 48.5% (291/600) | "
+        f"{start.mean():.1%} ({int(start.sum())}/{len(start)}) |",
+        f"| D1 trials whose action was unavailable (not executed) | 0 | "
+        f"{int((d1.status == 'unavailable').sum())} of {len(d1)} |",
+        f"linear: x {m['x'][0]:.0f} mm, y {m['y'][0]:.0f} mm, theta {m['theta'][0]:.1f} deg |",
+        f"| grasp-prediction accuracy, leave one object out | 89% | linear {loo:.1%} |",
+        "| - | 1 / 2 of 3 ungraspable (50%); always a8 1, one random action 1.0 |",
+    ):
+        assert line in head, line
+    assert "D2 configurations" not in head  # no planning.json
+    titles = [
+        "## Dataset characterization",
+        "## Regression errors",
+        "## Grasp-prediction accuracy",
+        "## Planning",
+        "## Rescue benchmark",
+    ]
+    at = [text.index(t) for t in titles]
+    assert at == sorted(at) and at[0] > len(head)
+    for line in (
+        "From [`accuracy/accuracy.md`](accuracy/accuracy.md).",
+        "![Fig. 10](accuracy/fig10_accuracy.png)",
+        "![rescue](rescue/rescue.png)",
+        "(not produced: `planning/planning.md` is missing)",
+        (reports / "accuracy" / "accuracy.md").read_text().splitlines()[-1],
+    ):
+        assert line in text, line
+    assert "\n# Grasp-prediction accuracy (paper" not in text  # sub-reports' titles dropped
