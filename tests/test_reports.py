@@ -105,22 +105,24 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
     assert list(table.combination) == COMBINATIONS and set(table.kind) == {"linear"}
     detail = pd.read_csv(out / "fig10_predictions.csv")
     md = (out / "accuracy.md").read_text()
-    for row in table.itertuples():
-        src = d2 if row.combination == "train D1 / test D2" else d1
+    for row in table.to_dict("records"):
+        combo = row["combination"]
+        src = d2 if combo == "train D1 / test D2" else d1
         tested = _labelled(src)
-        seen = detail[detail.combination == row.combination]
+        seen = detail[detail.combination == combo]
         assert sorted(seen.trial_id) == sorted(tested.trial_id)  # each once
         observed = tested.graspable_after.astype(bool)
         pos, n = int(observed.sum()), len(tested)
-        assert pos < n and (pos > 0 or src is d2)  # none of D2's synthetic trials is
-        assert (row.n, row.tp, row.fp, row.fn, row.tn) == (n, pos, n - pos, 0, 0)
-        assert row.accuracy == round(pos / n, 4)
+        assert pos < n and (pos > 0 or src is d2)  # D2's are never graspable after
+        assert [row[k] for k in ("n", "tp", "fp", "fn", "tn")] == [n, pos, n - pos, 0, 0]
+        acc, base = row["accuracy"], row["baseline_same_as_before"]
+        assert acc == round(pos / n, 4)
         same = (tested.graspable.astype(bool) == observed).mean()
-        assert row.baseline_same_as_before == round(float(same), 4)
-        paper = "89%" if row.combination.startswith("leave") else ""
+        assert base == round(float(same), 4)
+        paper = "89%" if combo.startswith("leave") else ""
         assert (
-            f"| {row.combination} | linear | {n} | {row.accuracy:.1%} | {paper} | "
-            f"{row.baseline_same_as_before:.1%} | {pos} | {n - pos} | 0 | 0 |"
+            f"| {combo} | linear | {n} | {acc:.1%} | {paper} | "
+            f"{base:.1%} | {pos} | {n - pos} | 0 | 0 |"
         ) in md
     loo = table[table.combination == COMBINATIONS[-1]].accuracy.iloc[0]
     assert res["loo_accuracy"] == {"linear": loo} and res["paper_loo_accuracy"] == 0.89
