@@ -1,13 +1,17 @@
-"""Shared fixtures: the project's configs and a DIRECT-mode world (one per test module)."""
+"""Shared fixtures: the project's configs, a DIRECT-mode world (one per test module), a small
+simulated dataset, and small synthetic D1 and D2 tables (``d1``, ``d2``: tests/synthetic.py)."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from toolgrasp_cli.config import Config, load_config
+
+from .synthetic import SMALL, synthetic_trials
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
@@ -42,3 +46,13 @@ def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     grid.write_text(text)
     collect(str(grid), out, config_dir=CONFIGS, workers=1, objects=["book", "pencils", "crayons"])
     return out
+
+
+@pytest.fixture(scope="module")
+def d1() -> pd.DataFrame:
+    return synthetic_trials("d1", seed=0, **SMALL)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def d2() -> pd.DataFrame:
+    return synthetic_trials("d2", seed=0, **SMALL)  # type: ignore[arg-type]

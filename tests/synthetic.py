@@ -130,6 +130,11 @@ def _graspable(s: NDArray[np.float64] | None) -> tuple[bool | None, int | None]:
     return ok, int(ok) * (1 + int(100 * max(clearance, 0.0)) + int(overhang) * 3)
 
 
+SMALL = {"objects": ("book", "crayons", "bath_toy"), "actions": ("a1", "a8")}
+"""The subset of the ``d1`` and ``d2`` fixtures (tests/conftest.py): a box standing, a box lying
+flat and a non-prism; a push and a pull."""
+
+
 def synthetic_trials(
     dataset: str = "d1",
     *,

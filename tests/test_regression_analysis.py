@@ -30,24 +30,13 @@ from toolgrasp_cli.crossval import (
 from toolgrasp_cli.models import load_model, model_info
 from toolgrasp_cli.state import STATE_FIELDS
 
-from .synthetic import synthetic_trials
+from .synthetic import SMALL, synthetic_trials
 
 SCHEMA = [
     "trial_id", "dataset", "object", "position", "orientation", "action", "repeat", "status",
     "seed", *STATE_FIELDS, *(f"{f}_after" for f in STATE_FIELDS),
     "graspable", "graspable_after", "grasps", "grasps_after",
 ]  # fmt: skip
-SMALL = {"objects": ("book", "crayons", "bath_toy"), "actions": ("a1", "a8")}
-
-
-@pytest.fixture(scope="module")
-def d1() -> pd.DataFrame:
-    return synthetic_trials("d1", seed=0, **SMALL)  # type: ignore[arg-type]
-
-
-@pytest.fixture(scope="module")
-def d2() -> pd.DataFrame:
-    return synthetic_trials("d2", seed=0, **SMALL)  # type: ignore[arg-type]
 
 
 def test_synthetic_trials_schema_and_determinism() -> None:

@@ -24,9 +24,6 @@ from toolgrasp_cli.grasping import moved_state
 from toolgrasp_cli.rescue import ConfigurationResult
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
-from .synthetic import synthetic_trials
-
-SMALL = {"objects": ("book", "crayons", "bath_toy"), "actions": ("a1", "a8")}
 COMBINATIONS = [
     "train D1 / test D1 (training)",
     "D1 grouped 5-fold CV",
@@ -68,16 +65,6 @@ def _labelled(df: pd.DataFrame) -> pd.DataFrame:
     after = df[[f"{f}_after" for f in STATE_FIELDS]].to_numpy(dtype=float)
     keep = (df.status == "ok") & np.isfinite(after).all(axis=1) & df.graspable_after.notna()
     return df[keep]
-
-
-@pytest.fixture(scope="module")
-def d1() -> pd.DataFrame:
-    return synthetic_trials("d1", seed=0, **SMALL)  # type: ignore[arg-type]
-
-
-@pytest.fixture(scope="module")
-def d2() -> pd.DataFrame:
-    return synthetic_trials("d2", seed=0, **SMALL)  # type: ignore[arg-type]
 
 
 @pytest.fixture(scope="module")
