@@ -107,9 +107,11 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
         same = (tested.graspable.astype(bool) == observed).mean()
         assert base == round(float(same), 4)
         paper = "89%" if combo.startswith("leave") else ""
+        # Everything predicted graspable: precision is the share observed graspable, recall 1.
+        recall = f"{1.0:.1%}" if pos else "-"  # nothing observed graspable: undefined
         assert (
             f"| {combo} | linear | {n} | {acc:.1%} | {paper} | "
-            f"{base:.1%} | {pos} | {n - pos} | 0 | 0 |"
+            f"{base:.1%} | {pos / n:.1%} | {recall} | {pos} | {n - pos} | 0 | 0 |"
         ) in md
     loo = table[table.combination == COMBINATIONS[-1]].accuracy.iloc[0]
     assert res["loo_accuracy"] == {"linear": loo} and res["paper_loo_accuracy"] == 0.89

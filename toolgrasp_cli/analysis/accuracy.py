@@ -87,8 +87,9 @@ def _summary(rows: pd.DataFrame, combo: str, kind: str) -> dict[str, Any]:
         "fp": int((p & ~o).sum()),
         "fn": int((~p & o).sum()),
         "tn": int((~p & ~o).sum()),
-        "precision": round(float((p & o).sum() / p.sum()), 4) if p.sum() else float("nan"),
-        "recall": round(float((p & o).sum() / o.sum()), 4) if o.sum() else float("nan"),
+        # None where undefined (nothing predicted / observed graspable): JSON has no NaN.
+        "precision": round(float((p & o).sum() / p.sum()), 4) if p.sum() else None,
+        "recall": round(float((p & o).sum() / o.sum()), 4) if o.sum() else None,
         "baseline_same_as_before": round(
             float((rows["graspable"].astype(bool).to_numpy() == o).mean()), 4
         )
@@ -197,6 +198,10 @@ def _figure(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
+def _pct(v: float | None) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.1%}"
+
+
 def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
     lines = [
         "# Grasp-prediction accuracy (paper Sec. IV-B2, Fig. 10)\n",
@@ -214,7 +219,7 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
         paper = "89%" if str(r.combination).startswith("leave one object out") else ""
         lines.append(
             f"| {r.combination} | {r.kind} | {r.n} | {r.accuracy:.1%} | {paper} | "
-            f"{r.baseline_same_as_before:.1%} | {r.precision:.1%} | {r.recall:.1%} | {r.tp} | "
+            f"{r.baseline_same_as_before:.1%} | {_pct(r.precision)} | {_pct(r.recall)} | {r.tp} | "
             f"{r.fp} | {r.fn} | {r.tn} |"
         )
     if len(cal):
