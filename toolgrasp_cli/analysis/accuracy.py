@@ -198,8 +198,9 @@ def _figure(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def _pct(v: float | None) -> str:
-    return "-" if v is None or not np.isfinite(v) else f"{v:.1%}"
+def _pct(v: Any) -> str:
+    """A share as a percentage, ``-`` where it is undefined (None or NaN)."""
+    return "-" if v is None or not np.isfinite(float(v)) else f"{float(v):.1%}"
 
 
 def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
