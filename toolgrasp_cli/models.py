@@ -95,7 +95,7 @@ KINDS: tuple[str, ...] = ("linear", "gp", "et_box")
 """Model kinds: the paper's two (Sec. III-F) and the box-frame extra-trees (module docstring)."""
 MIN_TRIALS = 5
 """Fewest ``ok`` trials an action needs to be trained (fewer cannot pin a 6-D regression)."""
-GP_MAX_TRIALS = 400
+GP_MAX_TRIALS = 200
 """Trials per action beyond which an exact GP trains on a seeded subsample (``ActionModel``)."""
 CONFIDENCE_EPS = 1e-3
 """Lower clip of a per-output confidence, so that a product of confidences never reaches 0."""

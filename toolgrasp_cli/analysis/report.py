@@ -139,6 +139,18 @@ def write_report(reports: Path) -> Path:
             "Rescue benchmark: the planner against a simulation oracle", "rescue/rescue.md", reports
         )
     )
+    if (reports / "scale").is_dir():
+        parts.append(
+            _section(
+                "Learning at scale: random-configuration data (beyond the paper)",
+                "scale/accuracy/accuracy.md",
+                reports,
+            )
+        )
+        parts.append(
+            _section("Rescue with the model trained at scale", "scale/rescue/rescue.md", reports)
+        )
+        parts.append(_section("Learning curve", "scale/learning-curve/learning_curve.md", reports))
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))
     return path
@@ -168,9 +180,11 @@ DISCUSSION = """
 - **The tool is pitched** 30 deg tip-down for pushes and 10 deg for pulls so that the arm reaches
   into the cell over the floor board's front edge; pushes on flat objects touch them only near
   the tip.
-- **Perception departs slightly from the paper's box** (docs/design.md): the box's yaw is refined
-  to the smallest enclosing rectangle near the principal axis, because the principal axes of the
-  visible front and top faces can be several degrees off.
+- **Perception departs slightly from the paper's box** (docs/design.md): the box's yaw is the
+  smallest enclosing rectangle over every yaw, because the principal axes of the visible front
+  and top faces can be far off (the duck's card by up to 25 degrees); and a box with a face the
+  camera could not see (above all the cat-food pouch's top, behind the ceiling board's front
+  edge when it stands deep) is marked and kept out of training (the dataset report counts them).
 - **Our D2 stands 14 cm deep against the left wall**; the paper does not give the depth. The
   configurations t1..t10 are ours, not the paper's.
 - The regressors, confidence, planner and utility follow the paper (one regressor per action and
