@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -29,6 +31,7 @@ from toolgrasp_cli.models import (
     save_model,
     sidecar_path,
 )
+from toolgrasp_cli.predictor import PREDICTOR_MEMBER, ActionPredictor, load_predictor
 from toolgrasp_cli.state import STATE_FIELDS, ActionFrame, ObjectState, wrap_half_turn
 
 EffectFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
@@ -306,10 +309,12 @@ def _copy(saved_path: Path, dest: Path) -> Path:
     return out
 
 
-def _refuses(path: Path, match: str) -> None:
-    with pytest.raises(ModelFileError, match=match) as info:
-        load_model(path)
-    assert "\n" not in str(info.value)
+def _refuses(path: Path, match: str, loaders: Sequence[Callable[[Path], object]] = ()) -> None:
+    """Both loaders refuse ``path`` with a one-line message (``loaders``: only those)."""
+    for load in loaders or (load_model, load_predictor):
+        with pytest.raises(ModelFileError, match=match) as info:
+            load(path)
+        assert "\n" not in str(info.value)
 
 
 @pytest.mark.parametrize("kind", ["linear", "gp", "et_box"])
@@ -403,6 +408,86 @@ def test_load_refuses_untrusted_types(
     evil.payload_ = Payload()
     path = save_model(evil, tmp_path / "evil.skops")  # metadata and hash are consistent
     assert any("Payload" in t for t in sio.get_untrusted_types(file=path))
-    _refuses(path, "untrusted types: .*Payload")
+    _refuses(path, "untrusted types: .*Payload", [load_model])
     with zipfile.ZipFile(path) as z:  # the file itself is a well-formed skops archive
         assert "schema.json" in z.namelist()
+    # The predictor never builds the skops objects: it reads numbers, and predicts as the model.
+    fast = load_predictor(path)
+    s = np.array([[0.15, 0.0, 0.3, 0.02, 0.13, 0.21]])
+    np.testing.assert_array_equal(fast.predict("a1", s).effect, model.predict("a1", s).effect)
+
+
+@pytest.mark.parametrize("kind", ["linear", "gp", "et_box"])
+def test_predictor_predicts_as_the_model_bit_for_bit(kind: str, tmp_path: Path) -> None:
+    df = make_trials(nonlinear, actions=("a1", "a8"), n_configs=8)
+    model = ActionModel(kind, 2, actions="available").fit(df)
+    fast = load_predictor(save_model(model, tmp_path / f"{kind}.skops"))
+    assert isinstance(fast, ActionPredictor) and fast.actions_ == model.actions_
+    s, _ = effects_from_frame(df)
+    s = np.vstack([s, s + 0.03])  # off the training states too
+    for a in model.actions_:
+        p, q = model.predict(a, s), fast.predict(a, s)
+        for field in ("effect", "state", "confidence", "output_confidence", "effect_std"):
+            np.testing.assert_array_equal(getattr(p, field), getattr(q, field), err_msg=field)
+    with pytest.raises(ModelError, match="not in this model"):
+        fast.predict("a5", s)
+
+
+def _rewrite_member(path: Path, member: bytes) -> None:
+    """Replace the prediction member of a model file and re-hash it in the metadata, as a
+    forger who controls both files would."""
+    import hashlib
+
+    with zipfile.ZipFile(path) as z:
+        others = [(i, z.read(i)) for i in z.infolist() if i.filename != PREDICTOR_MEMBER]
+    with zipfile.ZipFile(path, "w") as z:
+        for info, data in others:
+            z.writestr(info, data)
+        if member:
+            z.writestr(PREDICTOR_MEMBER, member)
+    meta = json.loads(sidecar_path(path).read_text())
+    meta["model_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    sidecar_path(path).write_text(json.dumps(meta))
+
+
+def test_predictor_refuses_damaged_or_pickled_arrays_and_reads_old_files(
+    saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
+) -> None:
+    import io
+
+    for sub in ("a", "b", "c"):
+        (tmp_path / sub).mkdir()
+    pickled = _copy(saved[0], tmp_path / "a")
+    with zipfile.ZipFile(pickled) as z, np.load(io.BytesIO(z.read(PREDICTOR_MEMBER))) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["a1/feature_mean"] = np.array([Payload()], dtype=object)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)  # allow_pickle: what a forged file would hold
+    _rewrite_member(pickled, buf.getvalue())
+    _refuses(pickled, "prediction arrays are damaged .*pickle", [load_predictor])
+    missing = _copy(saved[0], tmp_path / "b")
+    del arrays["a1/feature_mean"]
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    _rewrite_member(missing, buf.getvalue())
+    _refuses(missing, "prediction arrays are damaged .*a1/feature_mean", [load_predictor])
+    old = _copy(saved[0], tmp_path / "c")  # saved before the member existed: loaded whole
+    _rewrite_member(old, b"")
+    loaded = load_predictor(old)
+    assert isinstance(loaded, ActionModel) and loaded.actions_ == saved[1].actions_
+
+
+def test_predictor_loads_without_scikit_learn(
+    saved: tuple[Path, ActionModel, pd.DataFrame],
+) -> None:
+    """The point of the predictor: ``toolgrasp plan`` does not pay for importing scikit-learn."""
+    code = (
+        "import sys; from toolgrasp_cli.predictor import load_predictor; "
+        f"m = load_predictor({str(saved[0])!r}); m.predict('a1', [0.15, 0, 0.3, 0.02, 0.13, 0.21]); "
+        "heavy = sorted({n.split('.')[0] for n in sys.modules} & {'sklearn', 'skops', 'pandas'}); "
+        "print(','.join(heavy) or 'none')"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip() == "none"

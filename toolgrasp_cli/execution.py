@@ -35,7 +35,7 @@ FrameHook = Callable[[str, World], None]
 and the world at that moment (e.g. to render the paper's Fig. 13 strips)."""
 
 if TYPE_CHECKING:
-    from toolgrasp_cli.models import ActionModel
+    from toolgrasp_cli.predictor import EffectModel
 
 
 @dataclass(frozen=True)
@@ -152,7 +152,7 @@ class Execution:
 class Executor:
     """Runs plans in one simulated world (a :class:`TrialRunner`'s world, arm and evaluator)."""
 
-    def __init__(self, cfg: Config, model: ActionModel, *, depth: int = 2) -> None:
+    def __init__(self, cfg: Config, model: EffectModel, *, depth: int = 2) -> None:
         missing = [a for a in cfg.actions.enabled if a not in model.actions_]
         extra = [a for a in model.actions_ if a not in cfg.actions.enabled]
         if missing or extra:

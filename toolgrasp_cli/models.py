@@ -47,15 +47,13 @@ et_box output falls to about one half (trees cannot extrapolate, and say so only
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import json
 import os
 import platform
 import warnings
+import zipfile
 import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -63,7 +61,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import solve_triangular
 from sklearn.base import BaseEstimator
 from sklearn.ensemble import ExtraTreesRegressor
 from sklearn.exceptions import ConvergenceWarning
@@ -74,7 +71,34 @@ from sklearn.linear_model import LinearRegression
 from threadpoolctl import threadpool_limits
 
 from toolgrasp_cli.config import ACTION_IDS
-from toolgrasp_cli.state import STATE_FIELDS, THETA_INDEX, apply_difference, state_difference
+from toolgrasp_cli.predictor import (
+    BOX_FEATURES,
+    BOX_KINDS,
+    CONFIDENCE_EPS,
+    MODEL_FORMAT,
+    PREDICTOR_MEMBER,
+    ModelError,
+    ModelFileError,
+    Prediction,
+    box_frame,
+    check_action,
+    check_file,
+    check_listed_actions,
+    checked_meta,
+    fsync_dir,
+    fsynced,
+    gp_predict,
+    one_line,
+    pending_pair,
+    predict_effects,
+    predictor_bytes,
+    read_meta,
+    recover_pair,
+    sha256_of,
+    sidecar_path,
+)
+from toolgrasp_cli.predictor import rotate_xy as _rotate_xy
+from toolgrasp_cli.state import STATE_FIELDS, THETA_INDEX, state_difference
 from toolgrasp_cli.state import wrap_half_turn as _wrap
 
 __all__ = [
@@ -95,14 +119,8 @@ KINDS: tuple[str, ...] = ("linear", "gp", "et_box")
 """Model kinds: the paper's two (Sec. III-F) and the box-frame extra-trees (module docstring)."""
 MIN_TRIALS = 5
 """Fewest ``ok`` trials an action needs to be trained (fewer cannot pin a 6-D regression)."""
-CONFIDENCE_EPS = 1e-3
-"""Lower clip of a per-output confidence, so that a product of confidences never reaches 0."""
-
 AFTER_FIELDS: tuple[str, ...] = tuple(f"{f}_after" for f in STATE_FIELDS)
-BOX_FEATURES: tuple[str, ...] = ("x", "y", "yaw_box", "ext_x", "ext_y", "h")
-BOX_KINDS: frozenset[str] = frozenset({"et_box"})
-"""Kinds learned in the box frame."""
-_FORMAT = "toolgrasp.ActionModel"
+_FORMAT = MODEL_FORMAT
 _FORMAT_VERSION = 1
 _ALLOWED_TYPES: frozenset[str] = frozenset(
     {
@@ -119,66 +137,12 @@ _ALLOWED_TYPES: frozenset[str] = frozenset(
 """The only types, beyond those skops trusts by default, that :func:`load_model` accepts."""
 
 
-class ModelError(ValueError):
-    """A model cannot be trained or used as asked (missing action, too few trials, ...)."""
-
-
-class ModelFileError(ValueError):
-    """A model file cannot be loaded safely; the message is one line saying why."""
-
-
-@dataclass(frozen=True)
-class Prediction:
-    """Predicted effects of one action on N states (SI units, theta wrapped to (-pi/2, pi/2])."""
-
-    action: str
-    effect: NDArray[np.float64]
-    """``e = s' - s``, (N, 6)."""
-    state: NDArray[np.float64]
-    """``s' = apply_difference(s, e)``, (N, 6)."""
-    confidence: NDArray[np.float64]
-    """Geometric mean of the per-output confidences, (N,), in (0, 1]."""
-    output_confidence: NDArray[np.float64]
-    """Per-output confidences ``c_j``, (N, 6), in [eps, 1]."""
-    effect_std: NDArray[np.float64]
-    """Predictive standard deviation of each output including the observation noise, (N, 6)."""
-
-
 # --------------------------------------------------------------------------- data helpers
 def effects_from_frame(df: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """States ``s`` (N, 6) and wrapped effects ``e = s' - s`` (N, 6) of the rows of a trial table."""
     s = df.loc[:, list(STATE_FIELDS)].to_numpy(dtype=float)
     s_after = df.loc[:, list(AFTER_FIELDS)].to_numpy(dtype=float)
     return s, state_difference(s_after, s)
-
-
-def box_frame(states: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Vectorized :meth:`ActionFrame.from_state`: features ``(x, y, yaw, ext_x, ext_y, h)`` and yaw.
-
-    The box axes are turned by a multiple of 90 degrees so that ``yaw`` is in (-pi/4, pi/4] and the
-    frame's x axis is the one closest to the shelf's +x (Sec. III-E assigns front/left/right so).
-    """
-    yaw = _wrap(states[:, THETA_INDEX])
-    up = yaw > np.pi / 4
-    down = yaw <= -np.pi / 4
-    swap = up | down
-    yaw = np.where(up, yaw - np.pi / 2, np.where(down, yaw + np.pi / 2, yaw))
-    d, w = states[:, 5], states[:, 4]
-    ext_x = np.where(swap, w, d)
-    ext_y = np.where(swap, d, w)
-    feats = np.column_stack([states[:, 0], states[:, 1], yaw, ext_x, ext_y, states[:, 3]])
-    return feats, yaw
-
-
-def _rotate_xy(
-    e: NDArray[np.float64], yaw: NDArray[np.float64], sign: float
-) -> NDArray[np.float64]:
-    """Rotate columns 0, 1 of ``e`` by ``sign * yaw`` (shelf <-> box frame)."""
-    c, s = np.cos(yaw), sign * np.sin(yaw)
-    out = e.copy()
-    out[:, 0] = c * e[:, 0] - s * e[:, 1]
-    out[:, 1] = s * e[:, 0] + c * e[:, 1]
-    return out
 
 
 def _seed(random_state: int, *keys: int) -> int:
@@ -383,81 +347,40 @@ class ActionModel(BaseEstimator):
         docstring); a single state of shape (6,) gives (6,) arrays and a 0-d confidence. Raises
         :class:`ModelError` for an action the model was not trained on.
         """
-        models = getattr(self, "models_", None)
-        if models is None:
-            raise ModelError("this ActionModel is not fitted yet: call fit(trials) first")
-        if action not in models:
-            raise ModelError(
-                f"action {action!r} is not in this model (trained: {', '.join(self.actions_)})"
-            )
-        s = np.asarray(states, dtype=float)
-        single = s.ndim == 1
-        s = np.atleast_2d(s)
-        if s.shape[1] != len(STATE_FIELDS):
-            raise ModelError(f"states must have shape (N, 6) ordered {STATE_FIELDS}, got {s.shape}")
-        m = models[action]
-        if self.kind in BOX_KINDS:
-            feats, yaw = box_frame(s)
-        else:
-            feats, yaw = s, None
-        z = (feats - m["feature_mean"]) / m["feature_scale"]
-        n_out = len(m["regressors"])
-        mean = np.empty((len(s), n_out))
-        latent_var = np.empty((len(s), n_out))
-        pred_var = np.empty((len(s), n_out))
-        if self.kind == "linear":
-            zi = np.column_stack([np.ones(len(z)), z])
-            lev = np.einsum("ij,jk,ik->i", zi, m["xtx_pinv"], zi)
-            mean[:] = zi @ m["coef"]  # == LinearRegression.predict, without per-call validation
-            latent_var[:] = lev[:, None] * m["residual_var"][None, :]
-            pred_var[:] = latent_var + m["residual_var"][None, :]
-        elif self.kind == "et_box":
-            mean, latent_var, pred_var = _forest_predict(m["forest"], z, n_out)
-        else:
-            for j, reg in enumerate(m["regressors"]):
-                mean[:, j], latent_var[:, j], pred_var[:, j] = _gp_predict(reg, z)
-        tv = m["target_var"]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(tv > 1e-24, latent_var / tv, 0.0)
-        c = np.clip(1.0 - ratio, CONFIDENCE_EPS, 1.0)
-        conf = np.exp(np.mean(np.log(c), axis=1))
-        if yaw is not None:  # box-frame translations back to the shelf frame
-            mean = _rotate_xy(mean, yaw, 1.0)
-            cy, sy = np.cos(yaw) ** 2, np.sin(yaw) ** 2
-            vx, vy = pred_var[:, 0].copy(), pred_var[:, 1].copy()
-            pred_var[:, 0], pred_var[:, 1] = cy * vx + sy * vy, sy * vx + cy * vy
-        mean[:, THETA_INDEX] = _wrap(mean[:, THETA_INDEX])
-        state = apply_difference(s, mean)
-        std = np.sqrt(np.maximum(pred_var, 0.0))
-        if single:
-            return Prediction(action, mean[0], state[0], np.asarray(conf[0]), c[0], std[0])
-        return Prediction(action, mean, state, conf, c, std)
+        check_action(getattr(self, "actions_", None), action)
+        return predict_effects(self.kind, action, self._arrays(action), states)
+
+    def _arrays(self, action: str) -> dict[str, Any]:
+        """One action's fitted arrays as :func:`~toolgrasp_cli.predictor.predict_effects` and the
+        model file's prediction member take them (a GP's numbers read off its regressors)."""
+        m = self.models_[action]
+        if self.kind == "gp":
+            return {**m, "gp": [gp_arrays(reg) for reg in m["regressors"]]}
+        return m
+
+
+def gp_arrays(gp: GaussianProcessRegressor) -> dict[str, Any]:
+    """The fitted numbers of a ``C * RBF + White`` GP that :func:`~toolgrasp_cli.predictor.
+    gp_predict` needs: amplitude, length scales, noise, training inputs, ``alpha``, Cholesky
+    factor ``L`` and the output normalization."""
+    k = gp.kernel_
+    return {
+        "amp": float(k.k1.k1.constant_value),
+        "length_scale": np.asarray(k.k1.k2.length_scale, dtype=float),
+        "noise": float(k.k2.noise_level),
+        "X_train": gp.X_train_,
+        "alpha": gp.alpha_,
+        "L": gp.L_,
+        "y_mean": np.asarray(gp._y_train_mean, dtype=float).reshape(()),
+        "y_std": np.asarray(gp._y_train_std, dtype=float).reshape(()),
+    }
 
 
 def _gp_predict(
     gp: GaussianProcessRegressor, z: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Mean, latent variance and predictive variance of a fitted ``C * RBF + White`` GP.
-
-    The same algebra as ``GaussianProcessRegressor.predict(return_std=True)`` (Rasmussen &
-    Williams Alg. 2.1) written out for our kernel, so that the white-noise part can be separated
-    from the latent variance and a batch costs a few small matrix products (the planner calls this
-    for every node). ``tests/test_models.py`` checks it against ``predict``.
-    """
-    k = gp.kernel_
-    amp = float(k.k1.k1.constant_value)
-    ls = np.asarray(k.k1.k2.length_scale, dtype=float)
-    noise = float(k.k2.noise_level)
-    xt = gp.X_train_ / ls
-    xs = z / ls
-    d2 = (xs**2).sum(1)[:, None] + (xt**2).sum(1)[None, :] - 2.0 * xs @ xt.T
-    kstar = amp * np.exp(-0.5 * np.maximum(d2, 0.0))
-    y_mean = np.asarray(gp._y_train_mean, dtype=float).reshape(())
-    y_std = np.asarray(gp._y_train_std, dtype=float).reshape(())
-    mean = (kstar @ gp.alpha_).reshape(-1) * y_std + y_mean
-    v = solve_triangular(gp.L_, kstar.T, lower=True, check_finite=False)
-    latent = np.maximum(amp - np.einsum("ij,ij->j", v, v), 0.0)
-    return mean, latent * y_std**2, (latent + noise) * y_std**2
+    """:func:`~toolgrasp_cli.predictor.gp_predict` of a fitted regressor."""
+    return gp_predict(gp_arrays(gp), z)
 
 
 def _stack_forests(forests: Sequence[ExtraTreesRegressor]) -> dict[str, Any]:
@@ -487,27 +410,6 @@ def _stack_forests(forests: Sequence[ExtraTreesRegressor]) -> dict[str, Any]:
         "noise": impurity * n / np.maximum(n - 1.0, 1.0),
         "depth": int(max(t.max_depth for t in trees)),
     }
-
-
-def _forest_predict(
-    forest: Mapping[str, Any], z: NDArray[np.float64], n_out: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Mean, across-tree variance and predictive variance of stacked forests, all outputs at once.
-
-    The mean equals ``ExtraTreesRegressor.predict`` (the average of the trees' leaf values);
-    ``tests/test_models.py`` checks it. The predictive variance adds the mean leaf noise.
-    """
-    children, feature, threshold = forest["children"], forest["feature"], forest["threshold"]
-    zf = np.ascontiguousarray(z).ravel()
-    node = np.broadcast_to(forest["roots"], (len(z), len(forest["roots"]))).copy()
-    row = (np.arange(len(z)) * z.shape[1])[:, None]
-    for _ in range(forest["depth"]):  # sklearn sends x[f] <= threshold to the left child
-        go = zf[row + feature[node]] > threshold[node]
-        node = children[2 * node + go]
-    vals = forest["value"][node].reshape(len(z), n_out, -1)
-    noise = forest["noise"][node].reshape(len(z), n_out, -1).mean(axis=2)
-    var = vals.var(axis=2)
-    return vals.mean(axis=2), var, var + noise
 
 
 def _linear_uncertainty(
@@ -547,14 +449,6 @@ def effect_scores(true_e: ArrayLike, pred_e: ArrayLike) -> dict[str, dict[str, f
 
 
 # --------------------------------------------------------------------------- persistence
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _versions() -> dict[str, str]:
     import numpy
     import sklearn
@@ -585,66 +479,23 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-def sidecar_path(path: str | os.PathLike[str]) -> Path:
-    """Where :func:`save_model` puts the metadata of ``path``: ``<path>.json``."""
-    p = Path(path)
-    return p.with_name(p.name + ".json")
-
-
-def _pending(path: Path) -> tuple[Path, Path]:
-    """Where :func:`save_model` writes a new model and its metadata before they replace the
-    old pair: hidden files beside them."""
-    side = sidecar_path(path)
-    return path.with_name(f".{path.name}.new"), side.with_name(f".{side.name}.new")
-
-
-def _fsynced(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _fsync_dir(folder: Path) -> None:
-    with contextlib.suppress(OSError):
-        _fsynced(folder)
-
-
-def _recover_pair(path: Path) -> None:
-    """Finish or undo a :func:`save_model` that was killed, so the pair on disk is whole.
-
-    A new pair that is complete (its metadata's sha256 matches the new or the renamed model)
-    is moved into place; an incomplete one is removed, leaving the old pair. Leftover
-    temporaries are removed. A read-only folder is left as it is.
-    """
-    model_new, side_new = _pending(path)
-    try:
-        if side_new.exists():
-            try:
-                want = json.loads(side_new.read_text(encoding="utf-8")).get("model_sha256")
-            except (OSError, UnicodeDecodeError, ValueError, AttributeError):
-                want = None
-            if want and model_new.is_file() and _sha256(model_new) == want:
-                os.replace(model_new, path)  # killed before the first rename
-                os.replace(side_new, sidecar_path(path))
-            elif want and path.is_file() and _sha256(path) == want:
-                os.replace(side_new, sidecar_path(path))  # killed between the two renames
-            else:
-                side_new.unlink()  # killed while writing the new pair: the old pair stands
-            _fsync_dir(path.parent)
-        model_new.unlink(missing_ok=True)
-        for old in path.parent.glob(f".{path.name}.*.tmp"):  # older versions' temporaries
-            old.unlink(missing_ok=True)
-    except OSError:
-        pass
-
-
 def _write_new(path: Path, write: Any) -> None:
     """Write a file of the new pair and push it to the disk."""
     path.unlink(missing_ok=True)
     write(path)
-    _fsynced(path)
+    fsynced(path)
+
+
+def _dump(model: ActionModel, path: Path) -> None:
+    """The model file: the skops archive of the model, plus its prediction arrays as one more
+    zip member (:data:`~toolgrasp_cli.predictor.PREDICTOR_MEMBER`) for
+    :func:`~toolgrasp_cli.predictor.load_predictor`."""
+    import skops.io as sio
+
+    sio.dump(model, path)
+    member = predictor_bytes(model, {a: model._arrays(a) for a in model.actions_})
+    with zipfile.ZipFile(path, "a") as z:
+        z.writestr(PREDICTOR_MEMBER, member)
 
 
 def save_model(
@@ -656,23 +507,22 @@ def save_model(
 ) -> Path:
     """Write a fitted model with skops and its metadata to ``<path>.json``; returns ``path``.
 
-    The metadata records the library versions, the training datasets (name and sha256), the
+    The file is a skops archive that also carries the model's prediction arrays
+    (:mod:`toolgrasp_cli.predictor`). The metadata records the library versions, the training datasets (name and sha256), the
     actions, features, kind, seed, training scores, creation time and the sha256 of the model file,
     so :func:`load_model` can detect tampering or a version mismatch.
     """
-    import skops.io as sio
-
     if not hasattr(model, "models_"):
         raise ModelError("save_model needs a fitted ActionModel")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    _recover_pair(out)
-    model_new, side_new = _pending(out)
+    recover_pair(out)
+    model_new, side_new = pending_pair(out)
     datasets = []
     for d in dataset_paths:
         dp = Path(d)
         datasets.append(
-            {"name": dp.name, "path": str(dp), "sha256": _sha256(dp) if dp.is_file() else None}
+            {"name": dp.name, "path": str(dp), "sha256": sha256_of(dp) if dp.is_file() else None}
         )
     meta = {
         "format": _FORMAT,
@@ -694,10 +544,10 @@ def save_model(
         "extra": dict(extra or {}),
     }
     # The old pair stays until the new pair is complete on disk; then two renames, and a kill
-    # between them is finished by the next load or save (``_recover_pair``).
+    # between them is finished by the next load or save (``recover_pair``).
     try:
-        _write_new(model_new, lambda p: sio.dump(model, p))
-        meta["model_sha256"] = _sha256(model_new)
+        _write_new(model_new, lambda p: _dump(model, p))
+        meta["model_sha256"] = sha256_of(model_new)
         text = json.dumps(_json_safe(meta), indent=2, sort_keys=False, allow_nan=False)
         _write_new(side_new, lambda p: p.write_text(text + "\n", encoding="utf-8"))
     except BaseException:
@@ -706,32 +556,8 @@ def save_model(
         raise
     os.replace(model_new, out)
     os.replace(side_new, sidecar_path(out))
-    _fsync_dir(out.parent)
+    fsync_dir(out.parent)
     return out
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
-
-
-def _check_file(p: Path) -> None:
-    if p.is_dir():
-        raise ModelFileError(f"model {p} is a directory, not a model file (.skops)")
-    if not p.is_file():
-        raise ModelFileError(f"model file {p} not found")
-
-
-def _read_meta(path: Path) -> dict[str, Any]:
-    side = sidecar_path(path)
-    if not side.is_file():
-        raise ModelFileError(f"metadata {side} not found: a model is saved with its metadata")
-    try:
-        meta = json.loads(side.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelFileError(f"metadata {side} is unreadable ({_one_line(exc)})") from None
-    if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
-        raise ModelFileError(f"metadata {side} is not a {_FORMAT} record")
-    return meta
 
 
 def model_info(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -740,59 +566,40 @@ def model_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     Does not load the model. Raises :class:`ModelFileError` if the file or its metadata is missing.
     """
     p = Path(path)
-    _recover_pair(p)
-    _check_file(p)
-    meta = _read_meta(p)
+    recover_pair(p)
+    check_file(p)
+    meta = read_meta(p)
     meta["sidecar"] = str(sidecar_path(p))
-    meta["model_sha256_ok"] = _sha256(p) == meta.get("model_sha256")
+    meta["model_sha256_ok"] = sha256_of(p) == meta.get("model_sha256")
     return meta
 
 
 def load_model(path: str | os.PathLike[str]) -> ActionModel:
     """Load a model saved by :func:`save_model`, refusing anything unsafe or inconsistent.
 
-    Checks, in order: the file and its metadata exist; the scikit-learn major version matches the
-    recorded one; the file's sha256 matches the metadata (tampered or truncated files); the file
-    contains only types skops trusts plus an explicit allow list (``_ALLOWED_TYPES``); the loaded
-    object is an :class:`ActionModel` with exactly the recorded actions. Any failure raises
-    :class:`ModelFileError` with a one-line message.
+    Checks, in order: those of :func:`~toolgrasp_cli.predictor.checked_meta` (the file and its
+    metadata exist, the scikit-learn major version matches the recorded one, the file's sha256
+    matches the metadata: tampered or truncated files); the file contains only types skops trusts
+    plus an explicit allow list (``_ALLOWED_TYPES``); the loaded object is an :class:`ActionModel`
+    with exactly the recorded actions. Any failure raises :class:`ModelFileError` with a one-line
+    message. :func:`~toolgrasp_cli.predictor.load_predictor` loads what prediction needs, faster.
     """
-    import sklearn
     import skops.io as sio
 
     p = Path(path)
-    _recover_pair(p)
-    _check_file(p)
-    meta = _read_meta(p)
-    recorded = str(meta.get("versions", {}).get("scikit-learn", ""))
-    if recorded.split(".")[0] != sklearn.__version__.split(".")[0]:
-        raise ModelFileError(
-            f"model {p} was saved with scikit-learn {recorded or '?'}, this is "
-            f"{sklearn.__version__} (different major version): retrain it with `toolgrasp train`"
-        )
-    if _sha256(p) != meta.get("model_sha256"):
-        raise ModelFileError(
-            f"model file {p} does not match the sha256 in its metadata (tampered or truncated): "
-            "restore or retrain it"
-        )
+    meta = checked_meta(p)
     try:
         types = sio.get_untrusted_types(file=p)
     except Exception as exc:
-        raise ModelFileError(f"model file {p} is corrupted ({_one_line(exc)})") from None
+        raise ModelFileError(f"model file {p} is corrupted ({one_line(exc)})") from None
     untrusted = sorted(set(types) - _ALLOWED_TYPES)
     if untrusted:
         raise ModelFileError(f"model file {p} contains untrusted types: {', '.join(untrusted)}")
     try:
         model = sio.load(p, trusted=sorted(types))
     except Exception as exc:
-        raise ModelFileError(f"model file {p} cannot be loaded ({_one_line(exc)})") from None
+        raise ModelFileError(f"model file {p} cannot be loaded ({one_line(exc)})") from None
     if not isinstance(model, ActionModel) or not hasattr(model, "models_"):
         raise ModelFileError(f"model file {p} does not hold a fitted ActionModel")
-    listed = [str(a) for a in meta.get("actions", [])]
-    extra_listed = sorted(set(listed) - set(model.actions_))
-    if extra_listed or len(listed) != len(model.actions_):
-        raise ModelFileError(
-            f"metadata of {p} lists actions {', '.join(extra_listed) or listed} that the model "
-            f"does not have (model: {', '.join(model.actions_)})"
-        )
+    check_listed_actions(p, meta, model.actions_)
     return model

@@ -24,7 +24,7 @@ from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 if TYPE_CHECKING:
     from toolgrasp_cli.grasping import GraspEvaluator
-    from toolgrasp_cli.models import ActionModel
+    from toolgrasp_cli.predictor import EffectModel
     from toolgrasp_cli.world.robot import ArmModel
 
 Metric = Literal["u", "g", "p"]
@@ -119,7 +119,7 @@ class Planner:
 
     def __init__(
         self,
-        model: ActionModel,
+        model: EffectModel,
         grasps: GraspEvaluator,
         arm: ArmModel,
         paths: ToolPathBuilder,

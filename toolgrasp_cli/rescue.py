@@ -441,11 +441,11 @@ def run_chunk(
     from threadpoolctl import threadpool_limits
 
     from toolgrasp_cli.config import load_config
-    from toolgrasp_cli.models import load_model
+    from toolgrasp_cli.predictor import load_predictor
 
     # One BLAS thread per worker: with several processes, more threads only fight.
     with threadpool_limits(limits=1):
         cfg = load_config(config_dir)
-        model = load_model(model_path)
+        model = load_predictor(model_path)
         with Executor(cfg, model, depth=depth) as ex:
             return [evaluate_configuration(ex, c, seed, depth, verify=verify) for c in confs]

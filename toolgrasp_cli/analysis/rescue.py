@@ -79,13 +79,13 @@ def prepare_rescue(
 ) -> list[RescueConfiguration]:
     """Check everything (config, options, model file and its actions) before any simulation and
     draw the configurations; raises :class:`ConfigError` (or the model's errors), one line."""
-    from toolgrasp_cli.models import load_model
+    from toolgrasp_cli.predictor import load_predictor
 
     if not 1 <= depth <= 3:
         raise ConfigError(f"--depth: must be 1, 2 or 3 (the oracle executes 10^depth), not {depth}")
     cfg = load_config(config_dir)
     confs = draw_configurations(cfg, n, seed, objects)
-    model = load_model(model_path)
+    model = load_predictor(model_path)
     missing = [a for a in cfg.actions.enabled if a not in model.actions_]
     if missing:
         raise ConfigError(

@@ -1,0 +1,519 @@
+"""Prediction with a trained action model, and its model file's checks, without scikit-learn.
+
+Why a separate module: ``toolgrasp plan`` only predicts, and importing scikit-learn and skops to
+rebuild the fitted estimators costs more than expanding the plan tree. Every prediction of
+:class:`toolgrasp_cli.models.ActionModel` is already plain array algebra (:func:`predict_effects`:
+the GP posterior written out, the stacked trees, the OLS leverage), so :func:`save_model
+<toolgrasp_cli.models.save_model>` also stores those arrays in the model file, as one ``.npz``
+member (:data:`PREDICTOR_MEMBER`) of the skops zip archive, and :func:`load_predictor` reads them
+back with numpy alone (``allow_pickle=False``: numbers and text only, nothing is executed) after
+the same checks as :func:`~toolgrasp_cli.models.load_model`: the file and its metadata exist, the
+scikit-learn major version matches, the sha256 of the whole file (that member included) matches
+the metadata, and the actions listed in the metadata are the model's. The result is an
+:class:`ActionPredictor` whose predictions equal the full model's bit for bit (both call
+:func:`predict_effects` on the same arrays; ``tests/test_models.py`` checks it).
+
+A file written before the member existed still loads, through the full
+:func:`~toolgrasp_cli.models.load_model`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from toolgrasp_cli.state import STATE_FIELDS, THETA_INDEX, apply_difference
+from toolgrasp_cli.state import wrap_half_turn as _wrap
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.models import ActionModel
+
+__all__ = [
+    "CONFIDENCE_EPS",
+    "PREDICTOR_MEMBER",
+    "ActionPredictor",
+    "EffectModel",
+    "ModelError",
+    "ModelFileError",
+    "Prediction",
+    "load_predictor",
+    "predict_effects",
+]
+
+CONFIDENCE_EPS = 1e-3
+"""Lower clip of a per-output confidence, so that a product of confidences never reaches 0."""
+BOX_FEATURES: tuple[str, ...] = ("x", "y", "yaw_box", "ext_x", "ext_y", "h")
+BOX_KINDS: frozenset[str] = frozenset({"et_box"})
+"""Kinds learned in the box frame."""
+PREDICTOR_MEMBER = "toolgrasp_predictor.npz"
+"""The zip member of a model file that holds the prediction arrays (module docstring)."""
+MODEL_FORMAT = "toolgrasp.ActionModel"
+"""The ``format`` of a model's metadata record."""
+_PREDICTOR_FORMAT = "toolgrasp.ActionPredictor"
+_PREDICTOR_VERSION = 1
+_REQUIRED: Mapping[str, tuple[str, ...]] = {
+    "common": ("feature_mean", "feature_scale", "target_var"),
+    "linear": ("xtx_pinv", "residual_var", "coef"),
+    "gp": ("amp", "length_scale", "noise", "X_train", "alpha", "L", "y_mean", "y_std"),
+    "forest": ("roots", "children", "feature", "threshold", "value", "noise", "depth"),
+}
+"""The arrays of one action's entry: always ``common``, then those of its kind (``gp``: per
+output, ``forest``: et_box's stacked trees)."""
+
+
+class ModelError(ValueError):
+    """A model cannot be trained or used as asked (missing action, too few trials, ...)."""
+
+
+class ModelFileError(ValueError):
+    """A model file cannot be loaded safely; the message is one line saying why."""
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Predicted effects of one action on N states (SI units, theta wrapped to (-pi/2, pi/2])."""
+
+    action: str
+    effect: NDArray[np.float64]
+    """``e = s' - s``, (N, 6)."""
+    state: NDArray[np.float64]
+    """``s' = apply_difference(s, e)``, (N, 6)."""
+    confidence: NDArray[np.float64]
+    """Geometric mean of the per-output confidences, (N,), in (0, 1]."""
+    output_confidence: NDArray[np.float64]
+    """Per-output confidences ``c_j``, (N, 6), in [eps, 1]."""
+    effect_std: NDArray[np.float64]
+    """Predictive standard deviation of each output including the observation noise, (N, 6)."""
+
+
+class EffectModel(Protocol):
+    """What the planner and the executor use of a model: its actions and its predictions."""
+
+    @property
+    def actions_(self) -> tuple[str, ...]: ...
+
+    def predict(self, action: str, states: ArrayLike) -> Prediction: ...
+
+
+# --------------------------------------------------------------------------- the algebra
+def box_frame(states: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Vectorized :meth:`ActionFrame.from_state`: features ``(x, y, yaw, ext_x, ext_y, h)`` and yaw.
+
+    The box axes are turned by a multiple of 90 degrees so that ``yaw`` is in (-pi/4, pi/4] and the
+    frame's x axis is the one closest to the shelf's +x (Sec. III-E assigns front/left/right so).
+    """
+    yaw = _wrap(states[:, THETA_INDEX])
+    up = yaw > np.pi / 4
+    down = yaw <= -np.pi / 4
+    swap = up | down
+    yaw = np.where(up, yaw - np.pi / 2, np.where(down, yaw + np.pi / 2, yaw))
+    d, w = states[:, 5], states[:, 4]
+    ext_x = np.where(swap, w, d)
+    ext_y = np.where(swap, d, w)
+    feats = np.column_stack([states[:, 0], states[:, 1], yaw, ext_x, ext_y, states[:, 3]])
+    return feats, yaw
+
+
+def rotate_xy(e: NDArray[np.float64], yaw: NDArray[np.float64], sign: float) -> NDArray[np.float64]:
+    """Rotate columns 0, 1 of ``e`` by ``sign * yaw`` (shelf <-> box frame)."""
+    c, s = np.cos(yaw), sign * np.sin(yaw)
+    out = e.copy()
+    out[:, 0] = c * e[:, 0] - s * e[:, 1]
+    out[:, 1] = s * e[:, 0] + c * e[:, 1]
+    return out
+
+
+def gp_predict(
+    gp: Mapping[str, Any], z: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean, latent variance and predictive variance of a fitted ``C * RBF + White`` GP.
+
+    ``gp`` holds the fitted numbers (:data:`_REQUIRED` ``["gp"]``; taken from a
+    ``GaussianProcessRegressor`` by :func:`toolgrasp_cli.models.gp_arrays`). The same algebra as
+    ``GaussianProcessRegressor.predict(return_std=True)`` (Rasmussen & Williams Alg. 2.1) written
+    out for our kernel, so that the white-noise part can be separated from the latent variance
+    and a batch costs a few small matrix products (the planner calls this for every node).
+    ``tests/test_models.py`` checks it against ``predict``.
+    """
+    from scipy.linalg import solve_triangular
+
+    amp = float(gp["amp"])
+    ls = np.asarray(gp["length_scale"], dtype=float)
+    noise = float(gp["noise"])
+    xt = gp["X_train"] / ls
+    xs = z / ls
+    d2 = (xs**2).sum(1)[:, None] + (xt**2).sum(1)[None, :] - 2.0 * xs @ xt.T
+    kstar = amp * np.exp(-0.5 * np.maximum(d2, 0.0))
+    y_mean = np.asarray(gp["y_mean"], dtype=float).reshape(())
+    y_std = np.asarray(gp["y_std"], dtype=float).reshape(())
+    mean = (kstar @ gp["alpha"]).reshape(-1) * y_std + y_mean
+    v = solve_triangular(gp["L"], kstar.T, lower=True, check_finite=False)
+    latent = np.maximum(amp - np.einsum("ij,ij->j", v, v), 0.0)
+    return mean, latent * y_std**2, (latent + noise) * y_std**2
+
+
+def forest_predict(
+    forest: Mapping[str, Any], z: NDArray[np.float64], n_out: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Mean, across-tree variance and predictive variance of stacked forests, all outputs at once.
+
+    The mean equals ``ExtraTreesRegressor.predict`` (the average of the trees' leaf values);
+    ``tests/test_models.py`` checks it. The predictive variance adds the mean leaf noise.
+    """
+    children, feature, threshold = forest["children"], forest["feature"], forest["threshold"]
+    zf = np.ascontiguousarray(z).ravel()
+    node = np.broadcast_to(forest["roots"], (len(z), len(forest["roots"]))).copy()
+    row = (np.arange(len(z)) * z.shape[1])[:, None]
+    for _ in range(int(forest["depth"])):  # sklearn sends x[f] <= threshold to the left child
+        go = zf[row + feature[node]] > threshold[node]
+        node = children[2 * node + go]
+    vals = forest["value"][node].reshape(len(z), n_out, -1)
+    noise = forest["noise"][node].reshape(len(z), n_out, -1).mean(axis=2)
+    var = vals.var(axis=2)
+    return vals.mean(axis=2), var, var + noise
+
+
+def predict_effects(kind: str, action: str, m: Mapping[str, Any], states: ArrayLike) -> Prediction:
+    """Predict the effect of ``action`` on ``states`` (N, 6) from one action's fitted arrays ``m``.
+
+    Effects, predicted states ``apply_difference(s, e)`` and confidences
+    (:mod:`toolgrasp_cli.models` docstring); a single state of shape (6,) gives (6,) arrays and a
+    0-d confidence.
+    """
+    s = np.asarray(states, dtype=float)
+    single = s.ndim == 1
+    s = np.atleast_2d(s)
+    if s.shape[1] != len(STATE_FIELDS):
+        raise ModelError(f"states must have shape (N, 6) ordered {STATE_FIELDS}, got {s.shape}")
+    if kind in BOX_KINDS:
+        feats, yaw = box_frame(s)
+    else:
+        feats, yaw = s, None
+    z = (feats - m["feature_mean"]) / m["feature_scale"]
+    n_out = len(m["target_var"])
+    mean = np.empty((len(s), n_out))
+    latent_var = np.empty((len(s), n_out))
+    pred_var = np.empty((len(s), n_out))
+    if kind == "linear":
+        zi = np.column_stack([np.ones(len(z)), z])
+        lev = np.einsum("ij,jk,ik->i", zi, m["xtx_pinv"], zi)
+        mean[:] = zi @ m["coef"]  # == LinearRegression.predict, without per-call validation
+        latent_var[:] = lev[:, None] * m["residual_var"][None, :]
+        pred_var[:] = latent_var + m["residual_var"][None, :]
+    elif kind in BOX_KINDS:
+        mean, latent_var, pred_var = forest_predict(m["forest"], z, n_out)
+    else:
+        for j, gp in enumerate(m["gp"]):
+            mean[:, j], latent_var[:, j], pred_var[:, j] = gp_predict(gp, z)
+    tv = m["target_var"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(tv > 1e-24, latent_var / tv, 0.0)
+    c = np.clip(1.0 - ratio, CONFIDENCE_EPS, 1.0)
+    conf = np.exp(np.mean(np.log(c), axis=1))
+    if yaw is not None:  # box-frame translations back to the shelf frame
+        mean = rotate_xy(mean, yaw, 1.0)
+        cy, sy = np.cos(yaw) ** 2, np.sin(yaw) ** 2
+        vx, vy = pred_var[:, 0].copy(), pred_var[:, 1].copy()
+        pred_var[:, 0], pred_var[:, 1] = cy * vx + sy * vy, sy * vx + cy * vy
+    mean[:, THETA_INDEX] = _wrap(mean[:, THETA_INDEX])
+    state = apply_difference(s, mean)
+    std = np.sqrt(np.maximum(pred_var, 0.0))
+    if single:
+        return Prediction(action, mean[0], state[0], np.asarray(conf[0]), c[0], std[0])
+    return Prediction(action, mean, state, conf, c, std)
+
+
+def check_action(actions: Sequence[str] | None, action: str) -> None:
+    """Refuse a prediction from an unfitted model or for an action it was not trained on."""
+    if actions is None:
+        raise ModelError("this ActionModel is not fitted yet: call fit(trials) first")
+    if action not in actions:
+        raise ModelError(f"action {action!r} is not in this model (trained: {', '.join(actions)})")
+
+
+class ActionPredictor:
+    """The prediction half of a saved :class:`~toolgrasp_cli.models.ActionModel`: its kind,
+    actions and fitted arrays, predicting exactly as the full model does."""
+
+    def __init__(
+        self,
+        kind: str,
+        models: Mapping[str, Mapping[str, Any]],
+        *,
+        feature_names: Sequence[str] = STATE_FIELDS,
+        input_features: Sequence[str] = STATE_FIELDS,
+    ) -> None:
+        self.kind = kind
+        self.models_ = dict(models)
+        self.actions_: tuple[str, ...] = tuple(models)
+        self.feature_names_ = tuple(feature_names)
+        self.input_features_ = tuple(input_features)
+
+    def predict(self, action: str, states: ArrayLike) -> Prediction:
+        """As :meth:`ActionModel.predict <toolgrasp_cli.models.ActionModel.predict>`."""
+        check_action(self.actions_, action)
+        return predict_effects(self.kind, action, self.models_[action], states)
+
+
+# --------------------------------------------------------------------------- arrays <-> npz
+def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, Any]) -> bytes:
+    """The :data:`PREDICTOR_MEMBER` of a model: its arrays per action (``entries``, laid out as
+    :data:`_REQUIRED` says) and a small JSON header, as an uncompressed ``.npz``."""
+    flat: dict[str, NDArray[Any]] = {}
+    for a, m in entries.items():
+        for name in _REQUIRED["common"]:
+            flat[f"{a}/{name}"] = np.asarray(m[name])
+        if model.kind == "linear":
+            for name in _REQUIRED["linear"]:
+                flat[f"{a}/{name}"] = np.asarray(m[name])
+        elif model.kind in BOX_KINDS:
+            for name in _REQUIRED["forest"]:
+                flat[f"{a}/forest/{name}"] = np.asarray(m["forest"][name])
+        else:
+            for j, gp in enumerate(m["gp"]):
+                for name in _REQUIRED["gp"]:
+                    flat[f"{a}/gp/{j}/{name}"] = np.asarray(gp[name])
+    header = {
+        "format": _PREDICTOR_FORMAT,
+        "version": _PREDICTOR_VERSION,
+        "kind": model.kind,
+        "actions": list(entries),
+        "feature_names": list(model.feature_names_),
+        "input_features": list(model.input_features_),
+    }
+    flat["__header__"] = np.asarray(json.dumps(header))
+    buf = io.BytesIO()
+    np.savez(buf, allow_pickle=False, **flat)
+    return buf.getvalue()
+
+
+def _numeric(arr: NDArray[Any], key: str) -> NDArray[Any]:
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"{key} is not a numeric array ({arr.dtype})")
+    return arr
+
+
+def predictor_from_bytes(raw: bytes) -> ActionPredictor:
+    """Rebuild an :class:`ActionPredictor` from :func:`predictor_bytes`; ``ValueError`` (or
+    ``KeyError``) if anything is missing, extra or not a plain numeric array."""
+    with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    header = json.loads(str(arrays.pop("__header__")))
+    if header.get("format") != _PREDICTOR_FORMAT or header.get("version") != _PREDICTOR_VERSION:
+        raise ValueError(f"not a {_PREDICTOR_FORMAT} v{_PREDICTOR_VERSION} record")
+    kind = str(header["kind"])
+    used: set[str] = set()
+
+    def take(key: str) -> NDArray[Any]:
+        used.add(key)
+        return _numeric(arrays[key], key)
+
+    models: dict[str, dict[str, Any]] = {}
+    for a in map(str, header["actions"]):
+        m: dict[str, Any] = {name: take(f"{a}/{name}") for name in _REQUIRED["common"]}
+        if kind == "linear":
+            m.update({name: take(f"{a}/{name}") for name in _REQUIRED["linear"]})
+        elif kind in BOX_KINDS:
+            m["forest"] = {name: take(f"{a}/forest/{name}") for name in _REQUIRED["forest"]}
+            m["forest"]["depth"] = int(m["forest"]["depth"])
+        elif kind == "gp":
+            m["gp"] = [
+                {name: take(f"{a}/gp/{j}/{name}") for name in _REQUIRED["gp"]}
+                for j in range(len(m["target_var"]))
+            ]
+        else:
+            raise ValueError(f"unknown model kind {kind!r}")
+        models[a] = m
+    if set(arrays) - used:
+        raise ValueError(f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
+    return ActionPredictor(
+        kind,
+        models,
+        feature_names=header["feature_names"],
+        input_features=header["input_features"],
+    )
+
+
+# --------------------------------------------------------------------------- model files
+def sha256_of(path: Path) -> str:
+    """The sha256 of a file, read in 1 MiB chunks."""
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sidecar_path(path: str | os.PathLike[str]) -> Path:
+    """Where :func:`~toolgrasp_cli.models.save_model` puts the metadata of ``path``:
+    ``<path>.json``."""
+    p = Path(path)
+    return p.with_name(p.name + ".json")
+
+
+def pending_pair(path: Path) -> tuple[Path, Path]:
+    """Where :func:`~toolgrasp_cli.models.save_model` writes a new model and its metadata before
+    they replace the old pair: hidden files beside them."""
+    side = sidecar_path(path)
+    return path.with_name(f".{path.name}.new"), side.with_name(f".{side.name}.new")
+
+
+def fsynced(path: Path) -> None:
+    """Push a file (or a folder's entries) to the disk."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_dir(folder: Path) -> None:
+    """:func:`fsynced` for a folder, where the platform allows it."""
+    with contextlib.suppress(OSError):
+        fsynced(folder)
+
+
+def recover_pair(path: Path) -> None:
+    """Finish or undo a :func:`~toolgrasp_cli.models.save_model` that was killed, so the pair on
+    disk is whole.
+
+    A new pair that is complete (its metadata's sha256 matches the new or the renamed model)
+    is moved into place; an incomplete one is removed, leaving the old pair. Leftover
+    temporaries are removed. A read-only folder is left as it is.
+    """
+    model_new, side_new = pending_pair(path)
+    try:
+        if side_new.exists():
+            try:
+                want = json.loads(side_new.read_text(encoding="utf-8")).get("model_sha256")
+            except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+                want = None
+            if want and model_new.is_file() and sha256_of(model_new) == want:
+                os.replace(model_new, path)  # killed before the first rename
+                os.replace(side_new, sidecar_path(path))
+            elif want and path.is_file() and sha256_of(path) == want:
+                os.replace(side_new, sidecar_path(path))  # killed between the two renames
+            else:
+                side_new.unlink()  # killed while writing the new pair: the old pair stands
+            fsync_dir(path.parent)
+        model_new.unlink(missing_ok=True)
+        for old in path.parent.glob(f".{path.name}.*.tmp"):  # older versions' temporaries
+            old.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one short line: its type and message."""
+    return " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+
+
+def check_file(p: Path) -> None:
+    """Refuse a model path that is a folder or does not exist."""
+    if p.is_dir():
+        raise ModelFileError(f"model {p} is a directory, not a model file (.skops)")
+    if not p.is_file():
+        raise ModelFileError(f"model file {p} not found")
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    """A model's metadata record, refused unless it is a readable toolgrasp model record."""
+    side = sidecar_path(path)
+    if not side.is_file():
+        raise ModelFileError(f"metadata {side} not found: a model is saved with its metadata")
+    try:
+        meta = json.loads(side.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelFileError(f"metadata {side} is unreadable ({one_line(exc)})") from None
+    if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+        raise ModelFileError(f"metadata {side} is not a {MODEL_FORMAT} record")
+    return meta
+
+
+def sklearn_version() -> str:
+    """The installed scikit-learn's version, read without importing it (that takes a second)."""
+    try:
+        return version("scikit-learn")
+    except PackageNotFoundError:  # pragma: no cover - a dependency
+        return "?"
+
+
+def checked_meta(p: Path) -> dict[str, Any]:
+    """The checks both loaders make before reading a model file; returns its metadata.
+
+    In order: an interrupted save is finished or undone; the file and its metadata exist; the
+    scikit-learn major version matches the recorded one; the file's sha256 matches the metadata
+    (tampered or truncated files). Any failure raises :class:`ModelFileError`, one line.
+    """
+    recover_pair(p)
+    check_file(p)
+    meta = read_meta(p)
+    recorded = str(meta.get("versions", {}).get("scikit-learn", ""))
+    installed = sklearn_version()
+    if recorded.split(".")[0] != installed.split(".")[0]:
+        raise ModelFileError(
+            f"model {p} was saved with scikit-learn {recorded or '?'}, this is "
+            f"{installed} (different major version): retrain it with `toolgrasp train`"
+        )
+    if sha256_of(p) != meta.get("model_sha256"):
+        raise ModelFileError(
+            f"model file {p} does not match the sha256 in its metadata (tampered or truncated): "
+            "restore or retrain it"
+        )
+    return meta
+
+
+def check_listed_actions(p: Path, meta: Mapping[str, Any], actions: Sequence[str]) -> None:
+    """Refuse a model whose metadata lists other actions than the model has."""
+    listed = [str(a) for a in meta.get("actions", [])]
+    extra_listed = sorted(set(listed) - set(actions))
+    if extra_listed or len(listed) != len(actions):
+        raise ModelFileError(
+            f"metadata of {p} lists actions {', '.join(extra_listed) or listed} that the model "
+            f"does not have (model: {', '.join(actions)})"
+        )
+
+
+def load_predictor(path: str | os.PathLike[str]) -> EffectModel:
+    """Load what prediction needs of a model saved by :func:`~toolgrasp_cli.models.save_model`,
+    without scikit-learn: the checks of :func:`checked_meta`, then the arrays of
+    :data:`PREDICTOR_MEMBER` (numbers only) and the recorded actions against them.
+
+    A file without that member (saved by an older version) is loaded whole by
+    :func:`~toolgrasp_cli.models.load_model`, which makes the skops type checks.
+    """
+    p = Path(path)
+    meta = checked_meta(p)
+    try:
+        with zipfile.ZipFile(p) as z:
+            raw = z.read(PREDICTOR_MEMBER) if PREDICTOR_MEMBER in z.namelist() else None
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise ModelFileError(f"model file {p} is corrupted ({one_line(exc)})") from None
+    if raw is None:
+        from toolgrasp_cli.models import load_model
+
+        return load_model(p)
+    try:
+        pred = predictor_from_bytes(raw)
+    except (ValueError, KeyError, TypeError, OSError, zipfile.BadZipFile) as exc:
+        raise ModelFileError(
+            f"model file {p}: its prediction arrays are damaged ({one_line(exc)})"
+        ) from None
+    if pred.kind != meta.get("kind"):
+        raise ModelFileError(
+            f"model file {p} holds a {pred.kind} model, its metadata says {meta.get('kind')}"
+        )
+    check_listed_actions(p, meta, pred.actions_)
+    return pred
