@@ -103,6 +103,69 @@ def _ok(df: pd.DataFrame) -> pd.DataFrame:
     return df[(df["status"] == "ok").to_numpy() & finite]
 
 
+def _split_predictions(
+    kind: str,
+    name: str,
+    train_df: pd.DataFrame,
+    test_df: pd.DataFrame,
+    random_state: int,
+    n_restarts_optimizer: int,
+    n_jobs: int,
+) -> pd.DataFrame | None:
+    """One split of :func:`cross_validated_predictions`; None when it has nothing to predict or
+    too few trials to train on."""
+    test = _ok(test_df)
+    if test.empty:
+        return None
+    model = ActionModel(
+        kind,
+        random_state,
+        actions="available",
+        n_restarts_optimizer=n_restarts_optimizer,
+        n_jobs=n_jobs,
+    )
+    try:
+        model.fit(train_df)
+    except ModelError:
+        return None
+    s, e = effects_from_frame(test)
+    pe = np.full_like(e, np.nan)
+    ps = np.full_like(e, np.nan)
+    conf = np.full(len(test), np.nan)
+    actions = test["action"].astype(str).to_numpy()
+    for a in np.unique(actions):
+        if a not in model.actions_:
+            continue
+        idx = np.flatnonzero(actions == a)
+        pred = model.predict(str(a), s[idx])
+        pe[idx], ps[idx], conf[idx] = pred.effect, pred.state, pred.confidence
+    keep = [
+        c
+        for c in (
+            "trial_id",
+            *CONFIG_COLUMNS,
+            "action",
+            "repeat",
+            "graspable",
+            "graspable_after",
+            "grasps",
+            "grasps_after",
+            *STATE_FIELDS,
+        )
+        if c in test
+    ]
+    out = test[keep].reset_index(drop=True).copy()
+    out.insert(0, "fold", name)
+    out.insert(1, "kind", kind)
+    for i, f in enumerate(STATE_FIELDS):
+        out[f"e_{f}"] = e[:, i]
+        out[f"pe_{f}"] = pe[:, i]
+        out[f"ps_{f}"] = ps[:, i]
+    out["confidence"] = conf
+    out["predicted"] = np.isfinite(conf)
+    return out
+
+
 def cross_validated_predictions(
     kind: str,
     splits: Iterable[Split],
@@ -110,8 +173,9 @@ def cross_validated_predictions(
     *,
     n_restarts_optimizer: int = 1,
     n_jobs: int = 1,
+    on_split: Callable[[], None] | None = None,
 ) -> pd.DataFrame:
-    """Fit one model per split and predict its ok test trials.
+    """Fit one model per split and predict its ok test trials; ``on_split()`` after each split.
 
     Returns one row per (split, ok test trial) with the trial's identifying columns, ``fold``,
     ``kind``, the observed effect ``e_<f>``, the predicted effect ``pe_<f>`` and state ``ps_<f>``
@@ -121,56 +185,13 @@ def cross_validated_predictions(
     """
     frames: list[pd.DataFrame] = []
     for name, train_df, test_df in splits:
-        test = _ok(test_df)
-        if test.empty:
-            continue
-        model = ActionModel(
-            kind,
-            random_state,
-            actions="available",
-            n_restarts_optimizer=n_restarts_optimizer,
-            n_jobs=n_jobs,
+        frame = _split_predictions(
+            kind, name, train_df, test_df, random_state, n_restarts_optimizer, n_jobs
         )
-        try:
-            model.fit(train_df)
-        except ModelError:
-            continue
-        s, e = effects_from_frame(test)
-        pe = np.full_like(e, np.nan)
-        ps = np.full_like(e, np.nan)
-        conf = np.full(len(test), np.nan)
-        actions = test["action"].astype(str).to_numpy()
-        for a in np.unique(actions):
-            if a not in model.actions_:
-                continue
-            idx = np.flatnonzero(actions == a)
-            pred = model.predict(str(a), s[idx])
-            pe[idx], ps[idx], conf[idx] = pred.effect, pred.state, pred.confidence
-        keep = [
-            c
-            for c in (
-                "trial_id",
-                *CONFIG_COLUMNS,
-                "action",
-                "repeat",
-                "graspable",
-                "graspable_after",
-                "grasps",
-                "grasps_after",
-                *STATE_FIELDS,
-            )
-            if c in test
-        ]
-        out = test[keep].reset_index(drop=True).copy()
-        out.insert(0, "fold", name)
-        out.insert(1, "kind", kind)
-        for i, f in enumerate(STATE_FIELDS):
-            out[f"e_{f}"] = e[:, i]
-            out[f"pe_{f}"] = pe[:, i]
-            out[f"ps_{f}"] = ps[:, i]
-        out["confidence"] = conf
-        out["predicted"] = np.isfinite(conf)
-        frames.append(out)
+        if frame is not None:
+            frames.append(frame)
+        if on_split is not None:
+            on_split()
     if not frames:
         raise ModelError("no split produced predictions (too few ok trials everywhere?)")
     return pd.concat(frames, ignore_index=True)

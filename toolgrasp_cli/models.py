@@ -75,6 +75,7 @@ from toolgrasp_cli.predictor import (
     BOX_FEATURES,
     BOX_KINDS,
     CONFIDENCE_EPS,
+    KINDS,
     MODEL_FORMAT,
     PREDICTOR_MEMBER,
     ModelError,
@@ -98,6 +99,7 @@ from toolgrasp_cli.predictor import (
     sidecar_path,
 )
 from toolgrasp_cli.predictor import rotate_xy as _rotate_xy
+from toolgrasp_cli.progress import ProgressHook, counted
 from toolgrasp_cli.state import STATE_FIELDS, THETA_INDEX, state_difference
 from toolgrasp_cli.state import wrap_half_turn as _wrap
 
@@ -115,8 +117,6 @@ __all__ = [
     "save_model",
 ]
 
-KINDS: tuple[str, ...] = ("linear", "gp", "et_box")
-"""Model kinds: the paper's two (Sec. III-F) and the box-frame extra-trees (module docstring)."""
 MIN_TRIALS = 5
 """Fewest ``ok`` trials an action needs to be trained (fewer cannot pin a 6-D regression)."""
 AFTER_FIELDS: tuple[str, ...] = tuple(f"{f}_after" for f in STATE_FIELDS)
@@ -214,11 +214,18 @@ class ActionModel(BaseEstimator):
             )
         return [str(a) for a in self.actions], True
 
-    def fit(self, X: pd.DataFrame, y: None = None) -> ActionModel:
+    def fit(
+        self,
+        X: pd.DataFrame,
+        y: None = None,
+        *,
+        on_progress: ProgressHook | None = None,
+    ) -> ActionModel:
         """Train one regressor per action and output on the ``ok`` trials of a trial table ``X``.
 
         Raises :class:`ModelError` naming the action when a required action has no trials, fewer
-        than ``min_trials`` ok trials, or only unavailable/invalid trials.
+        than ``min_trials`` ok trials, or only unavailable/invalid trials. ``on_progress(done,
+        total)`` is called as the (action, output) regressors are fitted.
         """
         if self.kind not in KINDS:
             raise ModelError(f"unknown model kind {self.kind!r}; choose one of {', '.join(KINDS)}")
@@ -274,13 +281,15 @@ class ActionModel(BaseEstimator):
         if self.n_jobs == 1 or self.kind == "linear":  # OLS fits take microseconds
             # Matrices of a few dozen rows: threaded BLAS only adds contention.
             with threadpool_limits(1):
-                fitted = [self._fit_one(z, t, seed) for _, _, z, t, seed in jobs]
+                serial = (self._fit_one(z, t, seed) for _, _, z, t, seed in jobs)
+                fitted = counted(serial, len(jobs), on_progress)
         else:
             from joblib import Parallel, delayed
 
-            fitted = Parallel(n_jobs=self.n_jobs)(
+            parallel = Parallel(n_jobs=self.n_jobs, return_as="generator")(
                 delayed(self._fit_one)(z, t, seed) for _, _, z, t, seed in jobs
             )
+            fitted = counted(parallel, len(jobs), on_progress)
         by_action: dict[str, list[Any]] = {a: [] for a in trainable}
         for (a, _, _, _, _), reg in zip(jobs, fitted, strict=True):
             by_action[a].append(reg)

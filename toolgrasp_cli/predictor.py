@@ -42,6 +42,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CONFIDENCE_EPS",
+    "KINDS",
     "PREDICTOR_MEMBER",
     "ActionPredictor",
     "EffectModel",
@@ -52,6 +53,9 @@ __all__ = [
     "predict_effects",
 ]
 
+KINDS: tuple[str, ...] = ("linear", "gp", "et_box")
+"""Model kinds: the paper's two (Sec. III-F) and the box-frame extra-trees
+(:mod:`toolgrasp_cli.models` docstring)."""
 CONFIDENCE_EPS = 1e-3
 """Lower clip of a per-output confidence, so that a product of confidences never reaches 0."""
 BOX_FEATURES: tuple[str, ...] = ("x", "y", "yaw_box", "ext_x", "ext_y", "h")

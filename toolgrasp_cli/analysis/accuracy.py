@@ -28,6 +28,7 @@ from toolgrasp_cli.crossval import (
     predicted_states,
     train_test,
 )
+from toolgrasp_cli.progress import ProgressHook, step_counter
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 PAPER_LOO_ACCURACY = 0.89
@@ -91,8 +92,11 @@ def accuracy_from_frames(
     kinds: Sequence[str] = ("gp", "linear"),
     leave_one_object_out_only: bool = False,
     seed: int = 0,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
-    """Fig. 10 over train/test combinations; writes PNG, CSV and markdown into ``out_dir``."""
+    """Fig. 10 over train/test combinations; writes PNG, CSV and markdown into ``out_dir``.
+    ``on_progress(done, total)``: after each fitted split of each kind, and after the grasp
+    predictions of each combination and kind."""
     out_dir.mkdir(parents=True, exist_ok=True)
     combos: list[tuple[str, Callable[[], Iterable[Split]]]] = []
     if not leave_one_object_out_only:
@@ -102,11 +106,15 @@ def accuracy_from_frames(
             combos.append(("train D1 / test D2", lambda: train_test(train, test)))
     combos.append(("leave one object out (D1)", lambda: leave_one_object_out(train)))
     predict = cloud_grasp_predictor(evaluator, clouds)
+    split_lists = [(combo, list(splits())) for combo, splits in combos]
+    n_splits = sum(len(these) for _, these in split_lists)
+    step = step_counter((n_splits + len(split_lists)) * len(kinds), on_progress)
     rows, details = [], []
-    for combo, splits in combos:
+    for combo, these in split_lists:
         for kind in kinds:
-            cv = cross_validated_predictions(kind, splits(), seed)
+            cv = cross_validated_predictions(kind, these, seed, on_split=step)
             ev = _evaluate(cv, predict)
+            step()
             ev["combination"], ev["kind"] = combo, kind
             details.append(ev)
             rows.append(_summary(ev, combo, kind))
@@ -192,6 +200,7 @@ def run_accuracy(
     kinds: Sequence[str] = ("gp", "linear"),
     leave_one_object_out_only: bool = False,
     seed: int = 0,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10."""
     from toolgrasp_cli.config import load_config
@@ -223,4 +232,5 @@ def run_accuracy(
             kinds=kinds,
             leave_one_object_out_only=leave_one_object_out_only,
             seed=seed,
+            on_progress=on_progress,
         )

@@ -24,6 +24,7 @@ import pandas as pd
 from toolgrasp_cli.config import Config, load_grid
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid
 from toolgrasp_cli.planning import METRICS, PlanTree
+from toolgrasp_cli.progress import ProgressHook, step_counter
 
 PAPER_TABLE2 = {
     "t1": ("a6", "a4", "a6"),
@@ -156,15 +157,19 @@ def run_planning_report(
     d1_unrescuable: Sequence[tuple[str, int]] = (),
     execute: bool = True,
     strips: bool = False,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """Table II, Fig. 12, Fig. 13 on the D2 configurations, and two-step recovery of the given
     D1 configurations (object, configuration index). Writes ``planning.md`` and its tables;
-    ``strips``: also one picture strip per D2 configuration's executions, ``strips/<test>.png``."""
+    ``strips``: also one picture strip per D2 configuration's executions, ``strips/<test>.png``.
+    ``on_progress(done, total)``: after each configuration (D2's, then D1's)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg = executor.cfg
     rows, exec_rows, runs = [], [], []
     strip_s = 0.0
-    for i, pl in enumerate(d2_placements(cfg, config_dir)):
+    placements = d2_placements(cfg, config_dir)
+    step = step_counter(len(placements) + len(d1_unrescuable), on_progress)
+    for i, pl in enumerate(placements):
         name = f"t{i + 1}"
         tree, _ = executor.plan(pl, seed=seed)
         tree.to_json(out_dir / f"tree_{name}.json")
@@ -196,6 +201,7 @@ def run_planning_report(
                     title=f"{name} ({pl.label})",
                 )
                 strip_s += time.perf_counter() - t0
+        step()
     trees = pd.DataFrame(rows)
     table2 = trees[["test", "configuration", "g_now", "plan_u", "plan_g", "plan_p"]].copy()
     table2["paper_u"] = [PAPER_TABLE2[t][0] for t in table2.test]
@@ -246,6 +252,7 @@ def run_planning_report(
                     "best_u": ", ".join(best.actions) if (best := tree.best("u")) else "(none)",
                 }
             )
+            step()
         d1 = pd.DataFrame(rec)
         _write(d1, out_dir, "d1_two_step_recovery")
         result["d1_unrescuable"] = len(d1)

@@ -37,6 +37,7 @@ from toolgrasp_cli.crossval import (
     train_test,
 )
 from toolgrasp_cli.models import ActionModel, effect_errors, save_model
+from toolgrasp_cli.progress import ProgressHook, step_counter
 from toolgrasp_cli.state import STATE_FIELDS
 
 __all__ = [
@@ -237,6 +238,7 @@ def errors_from_frames(
     n_splits: int = 5,
     n_restarts_optimizer: int = 1,
     n_jobs: int = 1,
+    on_progress: ProgressHook | None = None,
 ) -> RegressionReport:
     """Run every regression-error analysis on trial tables (D1 = ``train_df``, D2 = ``test_df``).
 
@@ -244,6 +246,7 @@ def errors_from_frames(
     unit, mae, se, n), ``regression_errors.md``, ``cv_predictions.csv`` (every test prediction,
     with ``analysis`` and ``kind`` columns), ``fig7_errors.png``, and with a test set
     ``fig8_by_action.png``, ``fig9a_by_object.png``, ``fig9b_per_object.png``.
+    ``on_progress(done, total)``: after each fitted and tested split of each kind.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -258,15 +261,18 @@ def errors_from_frames(
         split_sets["d1_d2"] = lambda: train_test(train_df, test_df)
         split_sets["per_object"] = lambda: per_object(train_df, test_df)
 
+    splits = {analysis: list(make()) for analysis, make in split_sets.items()}
+    step = step_counter(sum(map(len, splits.values())) * len(kinds), on_progress)
     preds: list[pd.DataFrame] = []
-    for analysis, make in split_sets.items():
+    for analysis, these in splits.items():
         for kind in kinds:
             cv = cross_validated_predictions(
                 kind,
-                make(),
+                these,
                 seed,
                 n_restarts_optimizer=n_restarts_optimizer,
                 n_jobs=n_jobs,
+                on_split=step,
             )
             cv.insert(0, "analysis", analysis)
             preds.append(cv)
@@ -390,12 +396,20 @@ def run_errors(
     seed: int = 0,
     n_splits: int = 5,
     n_jobs: int = 1,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """``toolgrasp evaluate`` regression errors: load datasets, run :func:`errors_from_frames`."""
     train_df = load_frames(train_paths)
     test_df = load_frames(test_paths) if test_paths else None
     report = errors_from_frames(
-        train_df, test_df, out_dir, kinds=kinds, seed=seed, n_splits=n_splits, n_jobs=n_jobs
+        train_df,
+        test_df,
+        out_dir,
+        kinds=kinds,
+        seed=seed,
+        n_splits=n_splits,
+        n_jobs=n_jobs,
+        on_progress=on_progress,
     )
     return report.to_dict()
 
@@ -408,15 +422,16 @@ def run_train(
     *,
     actions: str | Sequence[str] = "all",
     n_jobs: int = -1,
+    on_progress: ProgressHook | None = None,
 ) -> Path:
     """``toolgrasp train``: fit an :class:`ActionModel` on the ok trials of the datasets and save it.
 
-    ``n_jobs=-1`` fits the (action, output) regressors on all cores (GP on D1: about 5 s on two
-    cores instead of about 10 s); the model does not depend on it. The metadata records the
-    dataset files and their sha256.
+    ``n_jobs=-1`` fits the (action, output) regressors on all cores; the model does not depend
+    on it. The metadata records the dataset files and their sha256. ``on_progress(done, total)``: as regressors are fitted.
     """
     df = load_frames(dataset_paths)
-    model = ActionModel(kind, seed, actions=actions, n_jobs=n_jobs).fit(df)
+    model = ActionModel(kind, seed, actions=actions, n_jobs=n_jobs)
+    model.fit(df, on_progress=on_progress)
     return save_model(
         model,
         out,

@@ -1,0 +1,38 @@
+"""Progress hooks of the long steps (training, cross-validation, planning reports).
+
+A long function takes ``on_progress(done, total)`` (:data:`ProgressHook`) and calls it as its
+steps finish; the command line turns the calls into a progress bar. Nothing here is heavy to
+import.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any
+
+ProgressHook = Callable[[int, int], None]
+"""``on_progress(done, total)``."""
+
+
+def step_counter(total: int, on_progress: ProgressHook | None) -> Callable[[], None]:
+    """A callback that counts the steps of a ``total`` and reports ``on_progress(done, total)``
+    after each one."""
+    done = 0
+
+    def step() -> None:
+        nonlocal done
+        done += 1
+        if on_progress is not None:
+            on_progress(done, total)
+
+    return step
+
+
+def counted(items: Iterable[Any], total: int, on_progress: ProgressHook | None) -> list[Any]:
+    """The items as a list, reporting ``on_progress(done, total)`` as each one arrives."""
+    step = step_counter(total, on_progress)
+    out: list[Any] = []
+    for item in items:
+        out.append(item)
+        step()
+    return out
