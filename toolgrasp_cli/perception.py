@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sklearn.cluster import KMeans
 
 from toolgrasp_cli.config import CameraConfig, PerceptionConfig, ShelfConfig
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
@@ -378,7 +377,9 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     groups = groups[: cfg.n_clusters_max]
     if len(groups) <= 1:
         parts = [points.compress(point_labels == groups[0], axis=0)] if groups else []
-    else:
+    else:  # scikit-learn only here: importing it costs every start-up about a second
+        from sklearn.cluster import KMeans
+
         init = np.stack([points[point_labels == g].mean(axis=0) for g in groups])
         km = KMeans(n_clusters=len(groups), init=init, n_init=1, random_state=seed % 2**32)
         km.fit(points)
