@@ -25,14 +25,14 @@ bench:
 reproduce:
 	toolgrasp collect d1 --out datasets/d1.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect d2 --out datasets/d2.mcap --workers $(WORKERS) --seed $(SEED)
-	toolgrasp train datasets/d1.mcap --model gp --out models/gp-d1.skops --seed $(SEED)
-	toolgrasp train datasets/d1.mcap --model linear --out models/lr-d1.skops --seed $(SEED)
-	toolgrasp evaluate dataset datasets/d1.mcap --out $(R)/dataset
-	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out $(R)/errors --seed $(SEED)
-	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out $(R)/accuracy --seed $(SEED)
-	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out $(R)/planning --seed $(SEED)
-	toolgrasp evaluate world --out $(R)/world
-	toolgrasp evaluate rescue --model models/gp-d1.skops --n 50 --out $(R)/rescue --seed $(SEED) --workers $(WORKERS)
+	toolgrasp train datasets/d1.mcap --kind gp --out models/gp-d1.skops --seed $(SEED)
+	toolgrasp train datasets/d1.mcap --kind linear --out models/lr-d1.skops --seed $(SEED)
+	toolgrasp evaluate dataset datasets/d1.mcap --out-dir $(R)/dataset
+	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/errors --seed $(SEED)
+	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/accuracy --seed $(SEED)
+	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning --seed $(SEED)
+	toolgrasp evaluate world --out-dir $(R)/world
+	toolgrasp evaluate rescue --model models/gp-d1.skops --n 50 --out-dir $(R)/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 
 clean:

@@ -1,17 +1,26 @@
-"""The command line: bad input gives one line on stderr naming what is wrong and exit code 2;
-nothing is simulated when the config is refused."""
+"""The command line: one face for every command (names, help, flags, a last line with the
+time); bad input gives one line on stderr naming what is wrong and exit code 2; nothing is
+simulated when the config is refused; ``plan`` starts without the heavy libraries."""
 
 from __future__ import annotations
 
+import json
 import shutil
+import subprocess
+import sys
+import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
+import typer
 from typer.testing import CliRunner
 
 from toolgrasp_cli.cli import app
+from toolgrasp_cli.config import Config
 
 ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
 runner = CliRunner()
 
 
@@ -19,10 +28,155 @@ def _run(*args: str):  # type: ignore[no-untyped-def]
     return runner.invoke(app, list(args))
 
 
-def test_version_and_help() -> None:
-    assert _run("--version").exit_code == 0
-    res = _run("--help")
-    assert res.exit_code == 0 and "collect" in res.output and "plan" in res.output
+def _commands() -> dict[str, Any]:
+    """Every command (typer's click objects) by its path, e.g. ``"evaluate errors"``."""
+    found: dict[str, Any] = {}
+
+    def walk(cmd: Any, path: str) -> None:
+        if hasattr(cmd, "commands"):
+            for name, sub in cmd.commands.items():
+                walk(sub, f"{path} {name}".strip())
+        else:
+            found[path] = cmd
+
+    walk(typer.main.get_command(app), "")
+    return found
+
+
+def test_version_is_the_packages_and_a_flag() -> None:
+    res = _run("--version")
+    want = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    assert res.exit_code == 0 and res.output == f"toolgrasp {want}\n"
+    help_text = _run("--help").output
+    line = next(ln for ln in help_text.splitlines() if "--version" in ln)
+    assert "Print the version" in line and "<bool>" not in line
+
+
+def test_help_lists_every_command_and_every_option_says_what_it_is() -> None:
+    commands = _commands()
+    assert set(commands) == {
+        "collect", "train", "inspect", "plan", "report", "evaluate dataset", "evaluate errors",
+        "evaluate accuracy", "evaluate plans", "evaluate world", "evaluate rescue",
+    }  # fmt: skip
+    top = _run("--help").output
+    assert all(name.split()[0] in top for name in commands)
+    for name, cmd in commands.items():
+        for param in cmd.params:
+            assert getattr(param, "help", None), f"{name}: {param.name} has no help"
+        res = _run(*name.split(), "--help")
+        assert res.exit_code == 0 and "<bool>" not in res.output, (name, res.output)
+
+
+def test_each_option_name_means_one_thing() -> None:
+    """``--kind``/``--kinds``: model kinds; ``--model``: a model file; ``--out``: an output file;
+    ``--out-dir``: an output folder (defaulting to where ``toolgrasp report`` looks)."""
+    seen: set[str] = set()
+    for name, cmd in _commands().items():
+        for p in cmd.params:
+            if p.param_type_name != "option":
+                continue
+            opt = p.opts[0]
+            seen.add(opt)
+            if opt == "--model":
+                assert p.required and "model file" in (p.help or ""), name
+            elif opt in ("--kind", "--kinds"):
+                assert "kind" in (p.help or "") and isinstance(p.default, str), name
+            elif opt == "--out":
+                assert p.default is None and "file" in (p.help or ""), name
+            elif opt == "--out-dir":
+                assert "Folder" in (p.help or "") and str(p.default).startswith("reports"), name
+    assert {"--model", "--kind", "--kinds", "--out", "--out-dir"} <= seen
+    assert "--models" not in seen
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["train", "d.mcap", "--model", "gp"],
+        ["evaluate", "errors", "--train", "d.mcap", "--models", "gp"],
+        ["evaluate", "dataset", "d.mcap", "--out", "r"],
+    ],
+)
+def test_old_spellings_are_refused(args: list[str]) -> None:
+    res = _run(*args)
+    assert res.exit_code == 2 and "No such option" in res.output, res.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "d.mcap", "--kind", "svm"], "--kind: 'svm' is not one model kind of"),
+        (["train", "d.mcap", "--kind", "gp,linear"], "--kind: 'gp,linear' is not one model"),
+        (["evaluate", "errors", "--train", "d.mcap", "--kinds", "gp,svm"], "--kinds: 'gp,svm'"),
+        (["evaluate", "accuracy", "--train", "d.mcap", "--kinds", ""], "--kinds: ''"),
+    ],
+)
+def test_bad_kinds_are_refused_before_anything_is_read(args: list[str], message: str) -> None:
+    res = _run(*args)
+    lines = res.output.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
+
+
+@pytest.fixture(scope="module")
+def linear_model(small_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``toolgrasp train --kind linear`` with the default ``--out``, in a folder of its own."""
+    folder = tmp_path_factory.mktemp("train")
+    cmd = [sys.executable, "-m", "toolgrasp_cli.cli", "train", str(small_dataset)]
+    res = subprocess.run(
+        [*cmd, "--kind", "linear", "--no-progress"],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+    path = folder / "models" / "linear.skops"
+    assert res.stdout.strip() == f"linear model: {Path('models') / 'linear.skops'}"
+    assert res.stderr.strip().splitlines()[-1].startswith("toolgrasp train: done in ")
+    return path
+
+
+def test_plan_starts_without_heavy_libraries_and_plans_as_the_full_model(
+    linear_model: Path, tmp_path: Path, cfg: Config
+) -> None:
+    """``plan`` reads the model's prediction arrays (no scikit-learn, skops, pandas or
+    matplotlib is imported) and its tree is the one the full model gives, node for node."""
+    from toolgrasp_cli.execution import Executor, placement_at
+    from toolgrasp_cli.models import load_model
+
+    tree_json = tmp_path / "tree.json"
+    code = (
+        "import sys; from toolgrasp_cli.cli import app\n"
+        "try:\n    app(sys.argv[1:])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "heavy = {n.split('.')[0] for n in sys.modules} & {'sklearn', 'skops', 'pandas', "
+        "'matplotlib', 'dask'}\nprint('heavy:', ','.join(sorted(heavy)) or 'none')"
+    )
+    args = ["plan", "--model", str(linear_model), "--object", "book", "--x", "0.12"]
+    args += ["--theta-deg", "20", "--tree-json", str(tree_json), "--config-dir", str(CONFIGS)]
+    res = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "heavy: none" in res.stdout and "plans by u" in res.stdout, res.stdout
+    assert res.stderr.strip().splitlines()[-1].startswith("toolgrasp plan: done in ")
+    got = json.loads(tree_json.read_text())
+    with Executor(cfg, load_model(linear_model)) as ex:
+        tree, _ = ex.plan(placement_at(cfg, "book", 0.12, 0.0, 20.0), seed=0)
+    want = json.loads(tree.to_json())
+    assert got["nodes"] == want["nodes"] and got["unavailable"] == want["unavailable"]
+
+
+def test_plan_says_when_every_action_is_unavailable_and_why(
+    linear_model: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from toolgrasp_cli.planning import Planner
+
+    def nothing(self: Planner, action: str, state: object) -> tuple[bool, str]:
+        return False, "no arm solution" if action == "a8" else "tool path collides with a wall"
+
+    monkeypatch.setattr(Planner, "available", nothing)
+    res = _run("plan", "--model", str(linear_model), "--object", "book", "--x", "0.12")
+    assert res.exit_code == 0, res.output
+    assert "every action is unavailable at the perceived state" in res.output
+    assert "a1, a2, a3, a4, a5, a6, a7, a9, a10: tool path collides with a wall" in res.output
+    assert "a8: no arm solution" in res.output and "predicted graspable" not in res.output
 
 
 def test_bad_config_refused_before_simulation(tmp_path: Path) -> None:
@@ -94,8 +248,8 @@ def test_analyses_of_grasps_refuse_a_dataset_without_labels(tmp_path: Path) -> N
     kw = {"config_dir": ROOT / "configs", "workers": 1, "objects": ["book"], "actions": ["a1"]}
     collect("d2", data, grasp_labels=False, **kw)  # type: ignore[arg-type]
     for cmd in (
-        ["evaluate", "dataset", str(data), "--out", str(tmp_path / "r")],
-        ["evaluate", "accuracy", "--train", str(data), "--out", str(tmp_path / "a")],
+        ["evaluate", "dataset", str(data), "--out-dir", str(tmp_path / "r")],
+        ["evaluate", "accuracy", "--train", str(data), "--out-dir", str(tmp_path / "a")],
     ):
         res = _run(*cmd)
         assert res.exit_code == 2, res.output

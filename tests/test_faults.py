@@ -259,7 +259,7 @@ def test_evaluate_dataset_on_a_dataset_without_trials(tmp_path: Path) -> None:
     with DatasetWriter(empty, metadata={"seed": "0"}):
         pass
     assert finalize(empty) == 0
-    res = _run("evaluate", "dataset", str(empty), "--out", str(tmp_path / "r"))
+    res = _run("evaluate", "dataset", str(empty), "--out-dir", str(tmp_path / "r"))
     _one_line_error(res, "e.mcap", "no trials")
 
 
@@ -375,12 +375,12 @@ def test_inspect_and_evaluate_plans_refuse_a_foreign_or_wrong_file(tmp_path: Pat
     fake = tmp_path / "m.skops"
     fake.write_bytes(b"garbage")
     res = _run("evaluate", "plans", "--model", str(fake), "--d1", str(foreign),
-               "--out", str(tmp_path / "r"), "--config-dir", str(CONFIGS))  # fmt: skip
+               "--out-dir", str(tmp_path / "r"), "--config-dir", str(CONFIGS))  # fmt: skip
     _one_line_error(res, "other.mcap", "not a toolgrasp dataset")
     d2 = tmp_path / "d2.mcap"
     collect("d2", d2, actions=["a1"], **KW)
     res = _run("evaluate", "plans", "--model", str(fake), "--d1", str(d2),
-               "--out", str(tmp_path / "r"), "--config-dir", str(CONFIGS))  # fmt: skip
+               "--out-dir", str(tmp_path / "r"), "--config-dir", str(CONFIGS))  # fmt: skip
     _one_line_error(res, "--d1", "d2.mcap", "no trials of grid d1", "holds d2")
 
 

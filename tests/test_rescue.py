@@ -210,7 +210,7 @@ def test_outputs_have_the_documented_columns_and_consistent_counts(
     out = tmp_path / "rescue"
     res = _run(
         *("--model", str(model_file), "--n", "3", "--objects", "book", "--seed", "0"),
-        *("--out", str(out), "--workers", "2", "--no-progress"),
+        *("--out-dir", str(out), "--workers", "2", "--no-progress"),
         *("--config-dir", str(ROOT / "configs")),
     )
     assert res.exit_code == 0, res.output
@@ -277,7 +277,7 @@ def test_bad_options_are_refused_in_one_line(
     model = str(tmp_path / "none.skops") if "MISSING" in args else str(model_file)
     args = [a for a in args if a not in ("--model", "MISSING")]
     out = tmp_path / "r"
-    res = _run("--model", model, "--n", "2", "--out", str(out), *args)
+    res = _run("--model", model, "--n", "2", "--out-dir", str(out), *args)
     assert res.exit_code == 2, res.output
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and lines[0].startswith("error:"), res.output

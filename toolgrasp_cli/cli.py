@@ -1,17 +1,55 @@
-"""The ``toolgrasp`` command line: thin wrappers, no science (that lives in the modules)."""
+"""The ``toolgrasp`` command line: thin wrappers, no science (that lives in the modules).
+
+One face for every command: a model kind is ``--kind``/``--kinds``, a model file ``--model``, an
+output file ``--out``, an output folder ``--out-dir``. Results go to stdout; progress bars, the
+errors and a last line with the elapsed time go to stderr. Heavy modules are imported inside the
+commands that need them, so that ``toolgrasp plan`` starts fast.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import wraps
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
+from typer.core import TyperCommand, TyperGroup
 
 from toolgrasp_cli import __version__
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
+
+    from toolgrasp_cli.config import Config
+    from toolgrasp_cli.execution import Executor, Placement
+    from toolgrasp_cli.planning import Metric, PlanTree
+    from toolgrasp_cli.progress import ProgressHook
+
+
+class _FlagHelp:
+    """Shows ``--help`` as the flag it is (typer prints ``<bool>`` beside it, as if it took a
+    value)."""
+
+    def get_help_option(self, ctx: Any) -> Any:
+        opt = super().get_help_option(ctx)  # type: ignore[misc]
+        if opt is not None:
+            opt.metavar = ""
+        return opt
+
+
+class _Command(_FlagHelp, TyperCommand):
+    """A toolgrasp command."""
+
+
+class _Group(_FlagHelp, TyperGroup):
+    """A toolgrasp command group."""
+
 
 app = typer.Typer(
     name="toolgrasp",
@@ -19,51 +57,116 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    cls=_Group,
 )
-if TYPE_CHECKING:
-    from rich.progress import Progress
 
 err = Console(stderr=True, emoji=False)
 out = Console(emoji=False)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+_USER_ERRORS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("toolgrasp_cli.config", ("ConfigError",)),
+    ("toolgrasp_cli.dataset.mcap_io", ("DatasetError",)),
+    ("toolgrasp_cli.predictor", ("ModelError", "ModelFileError")),
+)
+"""The project's expected errors (bad config, damaged dataset, unusable model), by module."""
 
-def _user_errors(fn: F) -> F:
-    """Turn the project's expected errors (bad config, damaged file, ...) into one line on stderr
-    and exit code 2, instead of a traceback."""
+
+def _is_user_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is one of :data:`_USER_ERRORS` (or a missing file). Only modules already
+    imported are looked at: an error class whose module was never imported cannot have been
+    raised, and importing them here would cost ``plan`` its start-up time."""
+    types: list[type[BaseException]] = [FileNotFoundError]
+    for module, names in _USER_ERRORS:
+        mod = sys.modules.get(module)
+        if mod is not None:
+            types += [getattr(mod, n) for n in names]
+    return isinstance(exc, tuple(types))
+
+
+def _elapsed(seconds: float) -> str:
+    """``4.2 s`` or ``3 min 12 s``."""
+    if seconds < 60:
+        return f"{seconds:.1f} s"
+    minutes, rest = divmod(round(seconds), 60)
+    return f"{minutes} min {rest} s"
+
+
+def _command(fn: F) -> F:
+    """A command's common face: the project's expected errors become one line on stderr and
+    exit code 2 instead of a traceback; a finished command ends with its elapsed time (stderr)."""
+    name = fn.__name__.replace("_", " ")
 
     @wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from toolgrasp_cli.config import ConfigError
-        from toolgrasp_cli.dataset.mcap_io import DatasetError
-
-        errors: tuple[type[BaseException], ...] = (ConfigError, DatasetError, FileNotFoundError)
+        t0 = time.perf_counter()
         try:
-            from toolgrasp_cli.models import ModelError, ModelFileError
-
-            errors += (ModelError, ModelFileError)
-        except ImportError:  # pragma: no cover - models are optional at import time
-            pass
-        try:
-            return fn(*args, **kwargs)
-        except errors as e:
+            result = fn(*args, **kwargs)
+        except Exception as e:
+            if not _is_user_error(e):
+                raise
             err.print(f"[red]error:[/red] {e}", highlight=False, soft_wrap=True)
             raise typer.Exit(2) from None
+        err.print(
+            f"toolgrasp {name}: done in {_elapsed(time.perf_counter() - t0)}",
+            highlight=False,
+            style="dim",
+        )
+        return result
 
     return wrapper  # type: ignore[return-value]
 
 
 def _version(value: bool) -> None:
     if value:
-        out.print(f"toolgrasp {__version__}")
+        out.print(f"toolgrasp {__version__}", highlight=False)
         raise typer.Exit()
+
+
+def _flag(*decls: str, help: str) -> Any:
+    """A boolean option shown as a flag (without typer's ``<bool>``, as if it took a value)."""
+    return typer.Option(*decls, metavar="", help=help)
+
+
+def _kinds(text: str, option: str = "--kinds", *, single: bool = False) -> tuple[str, ...]:
+    """The model kinds of ``option`` (comma-separated), checked before anything is trained."""
+    from toolgrasp_cli.config import ConfigError
+    from toolgrasp_cli.predictor import KINDS
+
+    kinds = tuple(dict.fromkeys(_names(text)))
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds or (single and len(kinds) > 1):
+        what = "one model kind" if single else "model kinds"
+        raise ConfigError(f"{option}: {text!r} is not {what} of {', '.join(KINDS)}")
+    return kinds
+
+
+def _names(text: str) -> tuple[str, ...]:
+    """A comma-separated list option (``--objects``, ``--actions``)."""
+    return tuple(o.strip() for o in text.split(",") if o.strip())
+
+
+ConfigDir = Annotated[
+    Path,
+    typer.Option("--config-dir", help="Folder of the world, objects, actions and grids (TOML)."),
+]
+ShowProgress = Annotated[bool, _flag("--progress/--no-progress", help="Show a progress bar.")]
+OutDir = Annotated[
+    Path, typer.Option("--out-dir", help="Folder the report is written into (created if missing).")
+]
+ModelFile = Annotated[
+    Path, typer.Option("--model", help="A trained model file (.skops, from toolgrasp train).")
+]
 
 
 @app.callback()
 def main(
     version: Annotated[
-        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version.")
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, metavar="", help="Print the version."
+        ),
     ] = False,
 ) -> None:
     """toolgrasp: collect trials, train action models, evaluate them, plan tool actions."""
@@ -91,8 +194,21 @@ def _progress(enabled: bool) -> Progress:
     )
 
 
-@app.command()
-@_user_errors
+@contextmanager
+def _bar(enabled: bool, description: str, total: int | None = None) -> Iterator[ProgressHook]:
+    """A progress bar for one long step; yields the ``on_progress(done, total)`` hook the
+    step's function takes."""
+    with _progress(enabled) as bar:
+        task = bar.add_task(description, total=total)
+
+        def on_progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        yield on_progress
+
+
+@app.command(cls=_Command)
+@_command
 def collect(
     grid: Annotated[
         str,
@@ -100,12 +216,16 @@ def collect(
             help="Grid name in <config-dir>/datasets/ (d1, d2) or a path to a grid TOML."
         ),
     ],
-    out_path: Annotated[Path, typer.Option("--out", help="Dataset file (.mcap).")] = Path(
-        "datasets/out.mcap"
-    ),
-    config_dir: Annotated[
-        Path, typer.Option("--config-dir", help="World, objects, actions and grids.")
-    ] = Path("configs"),
+    out_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Dataset file to write (.mcap); an interrupted run resumes into it. "
+            "Default: datasets/<grid>.mcap.",
+            show_default=False,
+        ),
+    ] = None,
+    config_dir: ConfigDir = Path("configs"),
     workers: Annotated[
         int, typer.Option("--workers", min=0, help="Worker processes (0: all cores).")
     ] = 0,
@@ -126,15 +246,13 @@ def collect(
     ] = "",
     grasp_check: Annotated[
         bool,
-        typer.Option(
+        _flag(
             "--grasp-check", help="Execute the best grasp of graspable after-states with the arm."
         ),
     ] = False,
-    progress: Annotated[
-        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
-    ] = True,
+    progress: ShowProgress = True,
     yes: Annotated[
-        bool, typer.Option("--yes", help="Collect a grid above the size limit (50,000 trials).")
+        bool, _flag("--yes", help="Collect a grid above the size limit (50,000 trials).")
     ] = False,
 ) -> None:
     """Collect (s, a, s') trials over a grid into an MCAP dataset; resumes an interrupted run."""
@@ -142,14 +260,8 @@ def collect(
     from toolgrasp_cli.collect import MAX_TRIALS
     from toolgrasp_cli.collect import collect as run_collect
 
-    objs = tuple(o.strip() for o in objects.split(",") if o.strip())
-    acts = tuple(a.strip() for a in actions.split(",") if a.strip())
-    with _progress(progress) as bar:
-        task = bar.add_task(f"collect {grid}", total=None)
-
-        def on_progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
+    out_path = out_path or Path("datasets") / f"{Path(grid).stem}.mcap"
+    with _bar(progress, f"collect {grid}") as on_progress:
         try:
             res = run_collect(
                 grid,
@@ -157,8 +269,8 @@ def collect(
                 config_dir=config_dir,
                 workers=workers or None,
                 seed=seed,
-                objects=objs,
-                actions=acts,
+                objects=_names(objects),
+                actions=_names(actions),
                 backend=backend,
                 scheduler=scheduler or None,
                 grasp_check=grasp_check,
@@ -176,8 +288,6 @@ def collect(
 
 def _interrupted(out_path: Path) -> None:
     """Ctrl-C during a collection: say what was kept and how to go on; exit code 130."""
-    import sys
-
     from toolgrasp_cli.dataset.mcap_io import completed_ids
 
     # Objects the interrupt left half-built (a PyBullet client) complain as they are collected.
@@ -199,21 +309,23 @@ def _interrupted(out_path: Path) -> None:
 evaluate_app = typer.Typer(
     help="The paper's analyses: dataset, regression errors, grasp accuracy, plans; rescue.",
     no_args_is_help=True,
+    cls=_Group,
 )
 app.add_typer(evaluate_app, name="evaluate")
 
 
-@evaluate_app.command("dataset")
-@_user_errors
+@evaluate_app.command("dataset", cls=_Command)
+@_command
 def evaluate_dataset(
     paths: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
-    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    out_dir: OutDir = Path("reports/dataset"),
 ) -> None:
     """Dataset characterization as the paper's Fig. 5 and Fig. 6, with its numbers beside ours."""
     from toolgrasp_cli.analysis.dataset import run_dataset_report
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    res = run_dataset_report(paths, out_dir)
+    with err.status("characterizing the dataset"):
+        res = run_dataset_report(paths, out_dir)
     sg = res["start_graspable"]["over_all"]
     out.print(
         f"{res['n_trials']} trials; start graspable {sg['fraction']:.1%} (paper 48.5%); "
@@ -221,94 +333,107 @@ def evaluate_dataset(
     )
 
 
-@evaluate_app.command("errors")
-@_user_errors
+@evaluate_app.command("errors", cls=_Command)
+@_command
 def evaluate_errors(
     train: Annotated[list[Path], typer.Option("--train", help="Training dataset(s).")],
     test: Annotated[
         list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")
     ] = None,
-    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    out_dir: OutDir = Path("reports/errors"),
     kinds: Annotated[
-        str, typer.Option("--models", help="Comma-separated model kinds.")
+        str, typer.Option("--kinds", help="Comma-separated model kinds (gp, linear, et_box).")
     ] = "gp,linear,et_box",
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the cross-validation folds and the models.")
+    ] = 0,
+    progress: ShowProgress = True,
 ) -> None:
     """Regression errors as the paper's Figs. 7, 8, 9 (GP vs linear, by action and object)."""
-    from toolgrasp_cli.analysis.regression import run_errors
-
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ks = tuple(k.strip() for k in kinds.split(",") if k.strip())
     import json
 
-    res = run_errors(train, test or [], out_dir, kinds=ks, seed=seed, n_jobs=-1)
+    from toolgrasp_cli.analysis.regression import run_errors
+
+    ks = _kinds(kinds)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with _bar(progress, "fit and test models") as on_progress:
+        res = run_errors(
+            train, test or [], out_dir, kinds=ks, seed=seed, n_jobs=-1, on_progress=on_progress
+        )
     (out_dir / "regression.json").write_text(json.dumps(res, indent=1, default=str))
     out.print(f"regression errors: {out_dir / 'regression_errors.md'}")
 
 
-@evaluate_app.command("accuracy")
-@_user_errors
+@evaluate_app.command("accuracy", cls=_Command)
+@_command
 def evaluate_accuracy(
     train: Annotated[list[Path], typer.Option("--train", help="Training dataset(s).")],
     test: Annotated[
         list[Path] | None, typer.Option("--test", help="Test dataset(s), e.g. D2.")
     ] = None,
-    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    out_dir: OutDir = Path("reports/accuracy"),
     loo: Annotated[
-        bool, typer.Option("--leave-one-object-out", help="Only the leave-one-object-out folds.")
+        bool, _flag("--leave-one-object-out", help="Only the leave-one-object-out folds.")
     ] = False,
     kinds: Annotated[
-        str, typer.Option("--models", help="Comma-separated model kinds.")
+        str, typer.Option("--kinds", help="Comma-separated model kinds (gp, linear, et_box).")
     ] = "gp,linear",
-    seed: Annotated[int, typer.Option("--seed")] = 0,
-    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the cross-validation folds and the models.")
+    ] = 0,
+    config_dir: ConfigDir = Path("configs"),
+    progress: ShowProgress = True,
 ) -> None:
     """Grasp-prediction accuracy as the paper's Fig. 10 (moved before cloud vs observed)."""
     from toolgrasp_cli.analysis.accuracy import run_accuracy
 
-    ks = tuple(k.strip() for k in kinds.split(",") if k.strip())
-    res = run_accuracy(
-        train,
-        test or [],
-        out_dir,
-        config_dir=config_dir,
-        kinds=ks,
-        leave_one_object_out_only=loo,
-        seed=seed,
-    )
+    ks = _kinds(kinds)
+    with _bar(progress, "fit models, predict grasps") as on_progress:
+        res = run_accuracy(
+            train,
+            test or [],
+            out_dir,
+            config_dir=config_dir,
+            kinds=ks,
+            leave_one_object_out_only=loo,
+            seed=seed,
+            on_progress=on_progress,
+        )
     loo_acc = ", ".join(f"{k} {v:.1%}" for k, v in res["loo_accuracy"].items())
     out.print(f"leave-one-object-out accuracy: {loo_acc} (paper 89%); {out_dir / 'accuracy.md'}")
 
 
-@evaluate_app.command("plans")
-@_user_errors
+@evaluate_app.command("plans", cls=_Command)
+@_command
 def evaluate_plans(
-    model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
+    model_path: ModelFile,
     d1: Annotated[
         Path | None,
         typer.Option("--d1", help="D1 dataset: recover its unrescuable configurations."),
     ] = None,
-    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path("reports"),
+    out_dir: OutDir = Path("reports/planning"),
     execute: Annotated[
-        bool, typer.Option("--execute/--no-execute", help="Execute the u-plans (Fig. 13).")
+        bool, _flag("--execute/--no-execute", help="Execute the u-plans (Fig. 13).")
     ] = True,
     strips: Annotated[
-        bool,
-        typer.Option("--strips/--no-strips", help="Render a picture strip per execution."),
+        bool, _flag("--strips/--no-strips", help="Render a picture strip per execution.")
     ] = True,
-    seed: Annotated[int, typer.Option("--seed")] = 0,
-    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the placement variation and sensor noise.")
+    ] = 0,
+    config_dir: ConfigDir = Path("configs"),
+    progress: ShowProgress = True,
 ) -> None:
     """Planning analyses: Table II, Figs. 12 and 13 on D2, and D1's unrescuable configurations."""
     from toolgrasp_cli.analysis.planning import run_planning_report, unrescuable_configurations
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.execution import Executor
-    from toolgrasp_cli.models import load_model
+    from toolgrasp_cli.predictor import load_predictor
 
     cfg = load_config(config_dir)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
-    model = load_model(model_path)
-    with Executor(cfg, model) as ex:
+    model = load_predictor(model_path)
+    with Executor(cfg, model) as ex, _bar(progress, "plan configurations") as on_progress:
         res = run_planning_report(
             ex,
             config_dir,
@@ -317,6 +442,7 @@ def evaluate_plans(
             d1_unrescuable=todo,
             execute=execute,
             strips=strips and execute,
+            on_progress=on_progress,
         )
     out.print(
         f"D2: {res['d2_without_one_step_plan']} of 10 without a one-step plan; "
@@ -331,32 +457,31 @@ def evaluate_plans(
     )
 
 
-@evaluate_app.command("world")
-@_user_errors
+@evaluate_app.command("world", cls=_Command)
+@_command
 def evaluate_world(
-    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path(
-        "reports/world"
-    ),
-    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+    out_dir: OutDir = Path("reports/world"),
+    config_dir: ConfigDir = Path("configs"),
 ) -> None:
     """Pictures of the world: the robot holding the tool at a push and a pull (Figs. 1, 3)."""
     from toolgrasp_cli.analysis.figures import world_figure
     from toolgrasp_cli.config import load_config
 
-    info = world_figure(load_config(config_dir), out_dir)
+    with err.status("rendering the world"):
+        info = world_figure(load_config(config_dir), out_dir)
     shown = ", ".join(f"{p['object']} {p['action']}" for p in info["panels"] if "action" in p)
     out.print(f"world figure ({shown}): {out_dir / 'world.png'}")
 
 
-@evaluate_app.command("rescue")
-@_user_errors
+@evaluate_app.command("rescue", cls=_Command)
+@_command
 def evaluate_rescue(
-    model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
+    model_path: ModelFile,
     n: Annotated[int, typer.Option("--n", help="Configurations to draw.")] = 50,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the draws, variation, noise.")] = 0,
-    out_dir: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path(
-        "reports/rescue"
-    ),
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the draws, placement variation and noise.")
+    ] = 0,
+    out_dir: OutDir = Path("reports/rescue"),
     objects: Annotated[
         str, typer.Option("--objects", help="Comma-separated objects, cycled (default: all).")
     ] = "",
@@ -366,15 +491,13 @@ def evaluate_rescue(
     workers: Annotated[int, typer.Option("--workers", help="Worker processes (0: all cores).")] = 0,
     verify: Annotated[
         bool,
-        typer.Option(
+        _flag(
             "--verify/--no-verify",
             help="Check the planner's executed sequences against the oracle's outcomes.",
         ),
     ] = True,
-    progress: Annotated[
-        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
-    ] = True,
-    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+    progress: ShowProgress = True,
+    config_dir: ConfigDir = Path("configs"),
 ) -> None:
     """Rescue benchmark: the planner against a simulation oracle on drawn configurations."""
 
@@ -383,16 +506,10 @@ def evaluate_rescue(
 
     if workers < 0:
         raise ConfigError(f"--workers: must be 0 (all cores) or more, not {workers}")
-    objs = tuple(o.strip() for o in objects.split(",") if o.strip())
     confs = prepare_rescue(
-        model_path, n=n, seed=seed, objects=objs, depth=depth, config_dir=config_dir
+        model_path, n=n, seed=seed, objects=_names(objects), depth=depth, config_dir=config_dir
     )
-    with _progress(progress) as bar:
-        task = bar.add_task("rescue", total=len(confs))
-
-        def on_progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
+    with _bar(progress, "rescue", total=len(confs)) as on_progress:
         res = run_rescue(
             model_path,
             out_dir,
@@ -414,11 +531,11 @@ def evaluate_rescue(
     )
 
 
-@app.command()
-@_user_errors
+@app.command(cls=_Command)
+@_command
 def report(
     reports: Annotated[
-        Path, typer.Argument(help="The reports directory make reproduce filled.")
+        Path, typer.Argument(help="The reports folder the analyses filled (make reproduce).")
     ] = Path("reports"),
 ) -> None:
     """Assemble reports/REPORT.md from the analyses, the paper's numbers beside ours."""
@@ -428,26 +545,39 @@ def report(
     out.print(f"report: {path}")
 
 
-@app.command()
-@_user_errors
+@app.command(cls=_Command)
+@_command
 def train(
     datasets: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
-    model: Annotated[str, typer.Option("--model", help="gp, linear or et_box.")] = "gp",
-    out_path: Annotated[Path, typer.Option("--out", help="Model file (.skops).")] = Path(
-        "models/gp.skops"
-    ),
-    seed: Annotated[int, typer.Option("--seed")] = 0,
+    kind: Annotated[str, typer.Option("--kind", help="Model kind: gp, linear or et_box.")] = "gp",
+    out_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Model file to write (.skops, and its .json metadata). Default: "
+            "models/<kind>.skops.",
+            show_default=False,
+        ),
+    ] = None,
+    seed: Annotated[
+        int,
+        typer.Option("--seed", help="Seed of the GP optimizer restarts and of the trees."),
+    ] = 0,
+    progress: ShowProgress = True,
 ) -> None:
     """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
+    (kind,) = _kinds(kind, "--kind", single=True)
     from toolgrasp_cli.analysis.regression import run_train
 
+    out_path = out_path or Path("models") / f"{kind}.skops"
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    path = run_train(datasets, model, out_path, seed)
-    out.print(f"{model} model: {path}")
+    with _bar(progress, f"train {kind}") as on_progress:
+        path = run_train(datasets, kind, out_path, seed, on_progress=on_progress)
+    out.print(f"{kind} model: {path}")
 
 
-@app.command()
-@_user_errors
+@app.command(cls=_Command)
+@_command
 def inspect(
     path: Annotated[Path, typer.Argument(help="A dataset (.mcap) or a model (.skops).")],
 ) -> None:
@@ -467,10 +597,10 @@ def inspect(
     out.print(render(summary))
 
 
-@app.command()
-@_user_errors
+@app.command(cls=_Command)
+@_command
 def plan(
-    model_path: Annotated[Path, typer.Option("--model", help="A trained model (.skops).")],
+    model_path: ModelFile,
     config: Annotated[
         str, typer.Option("--config", help="GRID:OBJECT:INDEX, e.g. d2:crayons:0.")
     ] = "",
@@ -482,36 +612,29 @@ def plan(
     theta_deg: Annotated[float, typer.Option("--theta-deg", help="Yaw of the object (deg).")] = 0.0,
     depth: Annotated[int, typer.Option("--depth", min=0, max=4, help="Plan tree depth.")] = 2,
     metric: Annotated[str, typer.Option("--metric", help="u (p*g), g or p.")] = "u",
-    execute: Annotated[
-        bool, typer.Option("--execute", help="Execute in simulation, then grasp.")
-    ] = False,
+    execute: Annotated[bool, _flag("--execute", help="Execute in simulation, then grasp.")] = False,
     replan: Annotated[
-        bool, typer.Option("--replan/--no-replan", help="Re-plan after every action.")
+        bool, _flag("--replan/--no-replan", help="Re-plan after every action (with --execute).")
     ] = True,
     max_steps: Annotated[
         int, typer.Option("--max-steps", min=1, help="Step budget when executing.")
     ] = 3,
     seed: Annotated[
-        int, typer.Option("--seed", help="Seed of the placement variation and noise.")
+        int, typer.Option("--seed", help="Seed of the placement variation and sensor noise.")
     ] = 0,
     tree_json: Annotated[
-        Path | None, typer.Option("--tree-json", help="Write the whole tree as JSON.")
+        Path | None, typer.Option("--tree-json", help="Write the whole tree to this JSON file.")
     ] = None,
-    log: Annotated[Path | None, typer.Option("--log", help="MCAP log of the execution.")] = None,
-    config_dir: Annotated[Path, typer.Option("--config-dir")] = Path("configs"),
+    log: Annotated[
+        Path | None, typer.Option("--log", help="Write an MCAP log of the execution here.")
+    ] = None,
+    config_dir: ConfigDir = Path("configs"),
 ) -> None:
     """Plan tool actions that make an object graspable (and optionally execute them)."""
-    from rich.table import Table
-
     from toolgrasp_cli.config import ConfigError, load_config, load_grid
-    from toolgrasp_cli.execution import (
-        Executor,
-        placement_at,
-        placement_from_grid,
-        write_execution_log,
-    )
-    from toolgrasp_cli.models import load_model
+    from toolgrasp_cli.execution import Executor, placement_at, placement_from_grid
     from toolgrasp_cli.planning import METRICS
+    from toolgrasp_cli.predictor import load_predictor
 
     if metric not in METRICS:
         raise ConfigError(f"--metric: {metric!r} is not one of u, g, p")
@@ -526,7 +649,7 @@ def plan(
         pl = placement_at(cfg, obj, x, y, theta_deg)
     else:
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
-    model = load_model(model_path)
+    model = load_predictor(model_path)
     with Executor(cfg, model, depth=depth) as ex:
         tree, per = ex.plan(pl, seed=seed)
         if tree_json:
@@ -537,32 +660,75 @@ def plan(
             f"h={s.h * 1000:.0f} w={s.w * 1000:.0f} d={s.d * 1000:.0f} mm; "
             f"{len(tree.nodes)} nodes, g(now)={tree.nodes[0].g}, {tree.timings['total_s']:.2f} s"
         )
-        best = tree.best(metric)
-        if best is None:
-            partial = tree.best_partial()
-            out.print(
-                "[yellow]no node of the tree is predicted graspable[/yellow]"
-                + (
-                    f"; most confident partial plan: {', '.join(partial.actions)} "
-                    f"(p={partial.p:.3f})"
-                    if partial
-                    else ""
-                )
-            )
-        else:
-            table = Table(title=f"plans by {metric} (best first)")
-            for col in ("plan", "p", "g", "u"):
-                table.add_column(col, justify="right" if col != "plan" else "left")
-            for n in tree.ranked(metric, 6):
-                table.add_row(", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}")
-            out.print(table)
+        _print_plans(tree, metric, depth)
         if execute:
-            run = ex.run(pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed)
-            steps = " -> ".join(s.action for s in run.steps) or "(none)"
-            out.print(f"executed: {steps}; {run.outcome}")
-            if log:
-                write_execution_log(log, cfg, [run], seed)
-                out.print(f"log: {log}")
+            _execute(
+                ex, cfg, pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed, log=log
+            )
+
+
+def _print_plans(tree: PlanTree, metric: Metric, depth: int) -> None:
+    """The best plans by ``metric``, or why there is none."""
+    from rich.table import Table
+
+    if tree.best(metric) is not None:
+        table = Table(title=f"plans by {metric} (best first)")
+        for col in ("plan", "p", "g", "u"):
+            table.add_column(col, justify="right" if col != "plan" else "left")
+        for n in tree.ranked(metric, 6):
+            table.add_row(", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}")
+        out.print(table)
+    elif depth == 0:
+        out.print("[yellow]--depth 0 expands nothing: no plan[/yellow]")
+    elif len(tree.nodes) == 1:
+        why = "; ".join(
+            f"{', '.join(actions)}: {reason}" for reason, actions in tree.unavailable_at(0).items()
+        )
+        out.print(
+            f"[yellow]no plan: every action is unavailable at the perceived state[/yellow] ({why})",
+            highlight=False,
+            soft_wrap=True,
+        )
+    else:
+        partial = tree.best_partial()
+        out.print(
+            "[yellow]no node of the tree is predicted graspable[/yellow]"
+            + (
+                f"; most confident partial plan: {', '.join(partial.actions)} (p={partial.p:.3f})"
+                if partial
+                else ""
+            )
+        )
+
+
+def _execute(
+    ex: Executor,
+    cfg: Config,
+    pl: Placement,
+    *,
+    metric: Metric,
+    replan: bool,
+    max_steps: int,
+    seed: int,
+    log: Path | None,
+) -> None:
+    """``plan --execute``: run the plan in simulation (a status line per executed action)."""
+    from toolgrasp_cli.execution import write_execution_log
+
+    with err.status("executing the plan") as status:
+
+        def on_frame(what: str, _world: Any) -> None:
+            if what not in ("start", "grasp"):
+                status.update(f"executed {what}; perceiving, then re-planning or grasping")
+
+        run = ex.run(
+            pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed, on_frame=on_frame
+        )
+    steps = " -> ".join(s.action for s in run.steps) or "(none)"
+    out.print(f"executed: {steps}; {run.outcome}")
+    if log:
+        write_execution_log(log, cfg, [run], seed)
+        out.print(f"log: {log}")
 
 
 if __name__ == "__main__":

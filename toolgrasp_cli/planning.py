@@ -86,6 +86,15 @@ class PlanTree:
         cands = [n for n in self.nodes if n.depth > 0]
         return max(cands, key=lambda n: (n.p, -n.depth, -n.id)) if cands else None
 
+    def unavailable_at(self, node: int = 0) -> dict[str, list[str]]:
+        """Why actions were not expanded at one node: each reason and the actions it ruled out
+        (in action order)."""
+        out: dict[str, list[str]] = {}
+        for i, a, why in self.unavailable:
+            if i == node:
+                out.setdefault(why or "unavailable", []).append(a)
+        return out
+
     def count_with_grasp(self, depth: int) -> int:
         return sum(1 for n in self.nodes if n.depth == depth and n.g > 0)
 
