@@ -195,6 +195,18 @@ def _progress(enabled: bool) -> Progress:
 
 
 @contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """One BLAS thread while planning: the planner's matrices have a few dozen rows, and on busy
+    cores threads mostly wait for each other (the results do not depend on it). The rescue
+    workers do the same."""
+    import scipy.linalg  # noqa: F401  # scipy's own BLAS is loaded now, so the limit covers it
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+@contextmanager
 def _bar(enabled: bool, description: str, total: int | None = None) -> Iterator[ProgressHook]:
     """A progress bar for one long step; yields the ``on_progress(done, total)`` hook the
     step's function takes."""
@@ -433,7 +445,11 @@ def evaluate_plans(
     cfg = load_config(config_dir)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
     model = load_predictor(model_path)
-    with Executor(cfg, model) as ex, _bar(progress, "plan configurations") as on_progress:
+    with (
+        _one_blas_thread(),
+        Executor(cfg, model) as ex,
+        _bar(progress, "plan configurations") as on_progress,
+    ):
         res = run_planning_report(
             ex,
             config_dir,
@@ -650,7 +666,7 @@ def plan(
     else:
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
     model = load_predictor(model_path)
-    with Executor(cfg, model, depth=depth) as ex:
+    with _one_blas_thread(), Executor(cfg, model, depth=depth) as ex:
         tree, per = ex.plan(pl, seed=seed)
         if tree_json:
             tree.to_json(tree_json)
