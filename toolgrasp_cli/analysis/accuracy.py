@@ -30,6 +30,7 @@ from toolgrasp_cli.crossval import (
     train_test,
 )
 from toolgrasp_cli.models import KINDS
+from toolgrasp_cli.progress import ProgressHook, step_counter
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 PAPER_LOO_ACCURACY = 0.89
@@ -118,10 +119,12 @@ def accuracy_from_frames(
     kinds: Sequence[str] = KINDS,
     leave_one_object_out_only: bool = False,
     seed: int = 0,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """Fig. 10 over train/test combinations for every model kind, with precision, recall, the
     'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
-    markdown into ``out_dir``."""
+    markdown into ``out_dir``. ``on_progress(done, total)``: after each fitted split of each
+    kind, and after the grasp predictions of each combination and kind."""
     out_dir.mkdir(parents=True, exist_ok=True)
     a = _name(train)
     combos: list[tuple[str, Callable[[], Iterable[Split]]]] = []
@@ -132,11 +135,15 @@ def accuracy_from_frames(
         combos.append((f"train {a} / test {_name(test)}", lambda: train_test(train, test)))
     combos.append((f"leave one object out ({a})", lambda: leave_one_object_out(train)))
     predict = cloud_grasp_predictor(evaluator, clouds)
+    split_lists = [(combo, list(splits())) for combo, splits in combos]
+    n_splits = sum(len(these) for _, these in split_lists)
+    step = step_counter((n_splits + len(split_lists)) * len(kinds), on_progress)
     rows, details, calib = [], [], []
-    for combo, splits in combos:
+    for combo, these in split_lists:
         for kind in kinds:
-            cv = cross_validated_predictions(kind, splits(), seed)
+            cv = cross_validated_predictions(kind, these, seed, on_split=step)
             ev = _evaluate(cv, predict)
+            step()
             ev["combination"], ev["kind"] = combo, kind
             details.append(ev)
             rows.append(_summary(ev, combo, kind))
@@ -250,6 +257,7 @@ def run_accuracy(
     kinds: Sequence[str] = KINDS,
     leave_one_object_out_only: bool = False,
     seed: int = 0,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10."""
     from toolgrasp_cli.config import load_config
@@ -281,4 +289,5 @@ def run_accuracy(
             kinds=kinds,
             leave_one_object_out_only=leave_one_object_out_only,
             seed=seed,
+            on_progress=on_progress,
         )
