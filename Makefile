@@ -1,10 +1,10 @@
-# toolgrasp: make install | test | lint | bench | reproduce
+# toolgrasp: make install | test | lint | bench | reproduce | scale
 PY ?= python
 WORKERS ?= 0
 SEED ?= 0
 R ?= reports
 
-.PHONY: install test lint bench reproduce clean
+.PHONY: install test lint bench reproduce scale clean
 
 install:
 	$(PY) -m pip install -e '.[dev]'
@@ -33,6 +33,19 @@ reproduce:
 	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning --seed $(SEED)
 	toolgrasp evaluate world --out-dir $(R)/world
 	toolgrasp evaluate rescue --model models/gp-d1.skops --n 50 --out-dir $(R)/rescue --seed $(SEED) --workers $(WORKERS)
+	toolgrasp report $(R)
+
+# Beyond the paper: 10,000 trials at random configurations (resumes what is there), the
+# recommended model trained on them, all kinds compared on 2,000 held-out random trials, the
+# rescue benchmark with it (the paper's u and p_grasp), the learning curve; adds to REPORT.md.
+scale:
+	toolgrasp collect r10k --out datasets/r10k.mcap --workers $(WORKERS) --seed $(SEED)
+	toolgrasp collect r2k --out datasets/r2k.mcap --workers $(WORKERS) --seed $(SEED)
+	toolgrasp train datasets/r10k.mcap --kind et_box --out models/et_box-r10k.skops --seed $(SEED)
+	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/accuracy --seed $(SEED)
+	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --out-dir $(R)/scale/rescue --seed $(SEED) --workers $(WORKERS)
+	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --metric p_grasp --out-dir $(R)/scale/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
+	toolgrasp evaluate learning-curve --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/learning-curve --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 
 clean:

@@ -22,6 +22,7 @@ from toolgrasp_cli.grasping import (
     move_cloud,
     moved_state,
 )
+from toolgrasp_cli.grasping.cloud import clean_cloud
 from toolgrasp_cli.grasping.grasp import tcp_frame
 from toolgrasp_cli.grasping.swept import prism_hits, time_of_impact
 from toolgrasp_cli.perception import fit_box, voxel_downsample
@@ -199,7 +200,13 @@ def test_noisy_clouds_are_cleaned(ev: GraspEvaluator) -> None:
         ]
     )
     dirty = np.concatenate([junk[:3], cloud, junk[3:]])
-    pts, why = ev._clean(dirty)
+    pts, why = clean_cloud(
+        dirty,
+        ev.world.shelf,
+        min_points=ev.min_points,
+        max_points=ev.params.max_points,
+        voxel=ev._voxel,
+    )
     assert why == "" and np.array_equal(pts, cloud)
     clean, got = ev.evaluate(cloud), ev.evaluate(dirty)
     assert clean.count > 0 and clean.object_box is not None

@@ -64,6 +64,7 @@ SUMMARY = {
     "workers",
     "depth",
     "seed",
+    "metric",
     "physical_grasps",
     "grasp_precision",
     "sequences_executed",
@@ -218,7 +219,7 @@ def test_outputs_have_the_documented_columns_and_consistent_counts(
     assert list(df.columns) == COLUMNS
     assert len(df) == 3 and set(df.object) == {"book"}
     s = json.loads((out / "summary.json").read_text())
-    assert set(s) == SUMMARY
+    assert set(s) == SUMMARY and s["metric"] == "u"
     assert s["n"] == 3 and s["workers"] == 2 and s["depth"] == 2
     start = df.start_graspable.astype(bool)
     assert s["ungraspable"] == 3 - int(start.sum())

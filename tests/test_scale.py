@@ -65,3 +65,30 @@ def test_an_exact_gp_trains_on_a_seeded_subsample_of_a_large_action() -> None:
     assert ActionModel("et_box", 0, actions=["a1"], gp_max_trials=10).fit(df).n_trials_[
         "a1"
     ] == pytest.approx(n_ok)  # only the exact GP is capped
+
+
+def test_a_far_extrapolated_state_has_no_grasp_and_costs_nothing(cfg, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A linear model far from its data predicts boxes metres away or of negative size: g is 0
+    with the reason, without moving the cloud there (the voxel grid of such a cloud is huge)."""
+    from toolgrasp_cli.grasping import GraspEvaluator, grasps_at, predicted
+    from toolgrasp_cli.state import ObjectState
+
+    ev = GraspEvaluator(cfg.world)
+    before = ObjectState(0.05, 0.0, 0.0, 0.015, 0.13, 0.21)
+    u, v = np.meshgrid(np.linspace(-0.1, 0.1, 40), np.linspace(-0.06, 0.06, 25))
+    cloud = np.column_stack([0.05 + u.ravel(), v.ravel(), np.full(u.size, 0.015)])
+    ok = grasps_at(ev, cloud, before, ObjectState(0.04, 0.0, 0.0, 0.015, 0.13, 0.21))
+    assert ok.reason == "" or "predicted state" not in ok.reason
+
+    def no_move(*_: object, **__: object) -> None:
+        raise AssertionError("the cloud was moved to an implausible state")
+
+    monkeypatch.setattr(predicted, "move_cloud", no_move)
+    for after, needle in (
+        (ObjectState(300.0, -40.0, 0.0, 0.015, 0.13, 0.21), "beyond the cell"),
+        (ObjectState(0.1, 0.0, 0.0, -0.02, 0.13, 0.21), "at or below zero"),
+        (ObjectState(0.1, 0.0, 0.0, 0.015, 0.13, float("nan")), "not finite"),
+        (ObjectState(0.1, 0.0, 0.0, 0.015, 0.13, 50.0), "beyond the cell"),
+    ):
+        res = grasps_at(ev, cloud, before, after)
+        assert res.count == 0 and needle in res.reason

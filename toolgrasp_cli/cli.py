@@ -389,14 +389,16 @@ def evaluate_accuracy(
     ] = False,
     kinds: Annotated[
         str, typer.Option("--kinds", help="Comma-separated model kinds (gp, linear, et_box).")
-    ] = "gp,linear",
+    ] = "linear,gp,et_box",
     seed: Annotated[
         int, typer.Option("--seed", help="Seed of the cross-validation folds and the models.")
     ] = 0,
     config_dir: ConfigDir = Path("configs"),
     progress: ShowProgress = True,
 ) -> None:
-    """Grasp-prediction accuracy as the paper's Fig. 10 (moved before cloud vs observed)."""
+    """Grasp-prediction accuracy as the paper's Fig. 10 (moved before cloud vs observed), for
+    every model kind, with precision, recall, the 'no change' baseline and the calibration of
+    each kind's predicted spread."""
     from toolgrasp_cli.analysis.accuracy import run_accuracy
 
     ks = _kinds(kinds)
@@ -512,6 +514,12 @@ def evaluate_rescue(
             help="Check the planner's executed sequences against the oracle's outcomes.",
         ),
     ] = True,
+    metric: Annotated[
+        str,
+        typer.Option(
+            "--metric", help="The planner's ranking: u (the paper's, default) or p_grasp."
+        ),
+    ] = "u",
     progress: ShowProgress = True,
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
@@ -519,9 +527,12 @@ def evaluate_rescue(
 
     from toolgrasp_cli.analysis.rescue import prepare_rescue, run_rescue
     from toolgrasp_cli.config import ConfigError
+    from toolgrasp_cli.planning import METRICS
 
     if workers < 0:
         raise ConfigError(f"--workers: must be 0 (all cores) or more, not {workers}")
+    if metric not in METRICS:
+        raise ConfigError(f"--metric: {metric!r} is not one of {', '.join(METRICS)}")
     confs = prepare_rescue(
         model_path, n=n, seed=seed, objects=_names(objects), depth=depth, config_dir=config_dir
     )
@@ -535,6 +546,7 @@ def evaluate_rescue(
             workers=workers or None,
             config_dir=config_dir,
             verify=verify,
+            metric=metric,
             on_progress=on_progress,
         )
     ratio = "n/a" if res["planner_over_oracle"] is None else f"{res['planner_over_oracle']:.0%}"
@@ -545,6 +557,59 @@ def evaluate_rescue(
         f"random {res['random_rescued']}; {res['seconds_per_configuration']:.1f} s a "
         f"configuration; report: {out_dir / 'rescue.md'}"
     )
+
+
+@evaluate_app.command("learning-curve", cls=_Command)
+@_command
+def evaluate_learning_curve(
+    train: Annotated[list[Path], typer.Option("--train", help="Random-configuration dataset(s).")],
+    test: Annotated[
+        list[Path], typer.Option("--test", help="Held-out random-configuration dataset(s).")
+    ],
+    sizes: Annotated[
+        str, typer.Option("--sizes", help="Comma-separated training-set sizes (trials).")
+    ] = "600,2000,5000,10000",
+    kind: Annotated[
+        str, typer.Option("--kind", help="Model kind (et_box, gp, linear).")
+    ] = "et_box",
+    rescue_n: Annotated[
+        int,
+        typer.Option("--rescue-n", help="evaluate rescue configurations per size (0: skip)."),
+    ] = 50,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the models and the rescue.")] = 0,
+    workers: Annotated[int, typer.Option("--workers", help="Worker processes (0: all cores).")] = 0,
+    out_dir: OutDir = Path("reports/scale/learning-curve"),
+    config_dir: ConfigDir = Path("configs"),
+) -> None:
+    """Grasp-prediction accuracy and rescue success against the training-set size (models
+    trained on the first poses of every object of the training dataset)."""
+    from toolgrasp_cli.analysis.scale import run_learning_curve
+    from toolgrasp_cli.config import ConfigError
+
+    (kind,) = _kinds(kind, "--kind", single=True)
+    try:
+        ns = [int(v) for v in sizes.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--sizes: {sizes!r} is not a comma-separated list of integers") from None
+    if rescue_n < 0 or workers < 0:
+        raise ConfigError("--rescue-n and --workers must be 0 or more")
+    res = run_learning_curve(
+        train,
+        test,
+        out_dir,
+        sizes=ns,
+        kind=kind,
+        seed=seed,
+        rescue_n=rescue_n,
+        workers=workers or None,
+        config_dir=config_dir,
+    )
+    cells = "; ".join(
+        f"{r['trials']} trials: accuracy {r['accuracy']:.1%} (no change {r['baseline']:.1%})"
+        + (f", planner/oracle {r['planner_over_oracle']}" if "planner_over_oracle" in r else "")
+        for r in res["rows"]
+    )
+    out.print(f"{cells}; report: {out_dir / 'learning_curve.md'}")
 
 
 @app.command(cls=_Command)
@@ -565,7 +630,15 @@ def report(
 @_command
 def train(
     datasets: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
-    kind: Annotated[str, typer.Option("--kind", help="Model kind: gp, linear or et_box.")] = "gp",
+    kind: Annotated[
+        str,
+        typer.Option(
+            "--kind",
+            help="Model kind: et_box (recommended: trains on 10^4 trials in well under a "
+            "minute, with a spread), gp (the paper's; an exact GP on at most 200 trials an "
+            "action) or linear.",
+        ),
+    ] = "et_box",
     out_path: Annotated[
         Path | None,
         typer.Option(
@@ -627,7 +700,14 @@ def plan(
     y: Annotated[float, typer.Option("--y", help="Box centre y (m, shelf frame).")] = 0.0,
     theta_deg: Annotated[float, typer.Option("--theta-deg", help="Yaw of the object (deg).")] = 0.0,
     depth: Annotated[int, typer.Option("--depth", min=0, max=4, help="Plan tree depth.")] = 2,
-    metric: Annotated[str, typer.Option("--metric", help="u (p*g), g or p.")] = "u",
+    metric: Annotated[
+        str,
+        typer.Option(
+            "--metric",
+            help="u (p*g), g or p (the paper's), or p_grasp: the probability of a grasp under "
+            "the predictive distribution, from sampled states.",
+        ),
+    ] = "u",
     execute: Annotated[bool, _flag("--execute", help="Execute in simulation, then grasp.")] = False,
     replan: Annotated[
         bool, _flag("--replan/--no-replan", help="Re-plan after every action (with --execute).")
@@ -649,11 +729,11 @@ def plan(
     """Plan tool actions that make an object graspable (and optionally execute them)."""
     from toolgrasp_cli.config import ConfigError, load_config, load_grid
     from toolgrasp_cli.execution import Executor, placement_at, placement_from_grid
-    from toolgrasp_cli.planning import METRICS
+    from toolgrasp_cli.planning import GRASP_SAMPLES, METRICS
     from toolgrasp_cli.predictor import load_predictor
 
     if metric not in METRICS:
-        raise ConfigError(f"--metric: {metric!r} is not one of u, g, p")
+        raise ConfigError(f"--metric: {metric!r} is not one of {', '.join(METRICS)}")
     cfg = load_config(config_dir)
     if config:
         parts = config.split(":")
@@ -667,7 +747,9 @@ def plan(
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
     model = load_predictor(model_path)
     with _one_blas_thread(), Executor(cfg, model, depth=depth) as ex:
-        tree, per = ex.plan(pl, seed=seed)
+        tree, per = ex.plan(
+            pl, seed=seed, grasp_samples=GRASP_SAMPLES if metric == "p_grasp" else 0
+        )
         if tree_json:
             tree.to_json(tree_json)
         s = per.state
@@ -689,10 +771,12 @@ def _print_plans(tree: PlanTree, metric: Metric, depth: int) -> None:
 
     if tree.best(metric) is not None:
         table = Table(title=f"plans by {metric} (best first)")
-        for col in ("plan", "p", "g", "u"):
+        cols = ("plan", "p", "g", "u", *(("p_grasp",) if metric == "p_grasp" else ()))
+        for col in cols:
             table.add_column(col, justify="right" if col != "plan" else "left")
         for n in tree.ranked(metric, 6):
-            table.add_row(", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}")
+            cells = [", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}"]
+            table.add_row(*cells, *([f"{n.p_grasp:.2f}"] if metric == "p_grasp" else []))
         out.print(table)
     elif depth == 0:
         out.print("[yellow]--depth 0 expands nothing: no plan[/yellow]")

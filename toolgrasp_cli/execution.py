@@ -219,12 +219,16 @@ class Executor:
         act_s = time.perf_counter() - t0
         return StepResult("ok", "", self.observe(k + 1), act_s, poses)
 
-    def plan(self, pl: Placement, *, seed: int = 0) -> tuple[PlanTree, Any]:
-        """Place the object, perceive it and expand the plan tree (no action executed)."""
+    def plan(
+        self, pl: Placement, *, seed: int = 0, grasp_samples: int | None = None
+    ) -> tuple[PlanTree, Any]:
+        """Place the object, perceive it and expand the plan tree (no action executed);
+        ``grasp_samples``: states sampled a node for ``p_grasp`` (``None``: the planner's)."""
         per = self.place(pl, seed)
         if per.state is None:
             raise ConfigError(f"{pl.label}: the object is not seen by the camera ({per.reason})")
-        return self.planner.expand(per.state, per.cloud, self.depth), per
+        tree = self.planner.expand(per.state, per.cloud, self.depth, grasp_samples=grasp_samples)
+        return tree, per
 
     def run(
         self,

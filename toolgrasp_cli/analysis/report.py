@@ -150,6 +150,13 @@ def write_report(reports: Path) -> Path:
         parts.append(
             _section("Rescue with the model trained at scale", "scale/rescue/rescue.md", reports)
         )
+        parts.append(
+            _section(
+                "Rescue with the model trained at scale, ranked by p_grasp",
+                "scale/rescue-p_grasp/rescue.md",
+                reports,
+            )
+        )
         parts.append(_section("Learning curve", "scale/learning-curve/learning_curve.md", reports))
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))

@@ -45,6 +45,7 @@ SUMMARY_KEYS = (
     "workers",
     "depth",
     "seed",
+    "metric",
     "physical_grasps",
     "grasp_precision",
     "sequences_executed",

@@ -58,8 +58,38 @@ def grasps_at(
     """
     if after is None or np.array_equal(after.as_array(), before.as_array()):
         return evaluator.evaluate(cloud, obstacles, state=before)
+    why = _implausible(after, evaluator)
+    if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
+        return GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
     moved = move_cloud(cloud, before, after)
     return evaluator.evaluate(moved, obstacles, state=moved_state(before, after))
+
+
+PLAUSIBLE_MARGIN = 0.25
+"""How far (m) a predicted box may reach beyond the cell and still be evaluated."""
+
+
+def _implausible(s: ObjectState, evaluator: GraspEvaluator) -> str:
+    """Why a predicted state is no object the cell can hold ('' when it is plausible): a
+    non-finite value, an extent at or below zero, or a box beyond ``PLAUSIBLE_MARGIN`` of the
+    cell. Moving a cloud there would only cost time (a far extrapolation can make the moved
+    cloud's voxel grid enormous)."""
+    v = s.as_array()
+    if not np.all(np.isfinite(v)):
+        return "is not finite"
+    if min(s.h, s.w, s.d) <= 0:
+        return f"has an extent at or below zero (h {s.h:.3f}, w {s.w:.3f}, d {s.d:.3f} m)"
+    shelf = evaluator.world.shelf
+    m = PLAUSIBLE_MARGIN
+    reach = max(s.w, s.d)
+    if (
+        not -m - reach < s.x < shelf.cell_depth + m + reach
+        or abs(s.y) > shelf.cell_width / 2 + m + reach
+        or s.h > shelf.cell_height + m
+        or reach > max(shelf.cell_depth, shelf.cell_width) + m
+    ):
+        return f"lies beyond the cell (x {s.x:.2f}, y {s.y:.2f} m, extents {reach:.2f} m)"
+    return ""
 
 
 def move_cloud(
