@@ -109,7 +109,7 @@ def test_depth_three_finds_the_three_pulls_that_depth_two_cannot(
     prediction from its parent's, and p is the product of the step confidences along the path."""
     per = executor.place(placement_at(cfg, "book", 0.30, 0.0, 0.0), seed=0)
     assert per.state is not None
-    r = executor.runner
+    r = executor.session
     model = executor.planner.model
     planner = Planner(model, r.grasps, r.arm, r.paths, actions=("a1", "a8"))
     two = planner.expand(per.state, per.cloud, 2)

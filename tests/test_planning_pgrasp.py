@@ -38,7 +38,7 @@ def setup(cfg: Config, small_dataset: Path):  # type: ignore[no-untyped-def]
 
 
 def _planner(ex: Executor, model: Any, samples: int, seed: int = 0) -> Planner:
-    r = ex.runner
+    r = ex.session
     return Planner(model, r.grasps, r.arm, r.paths, grasp_samples=samples, seed=seed)
 
 

@@ -22,12 +22,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from toolgrasp_cli.actions import plan_tool_path
-from toolgrasp_cli.config import Config, ConfigError, GridConfig, Layout, Variation
+from toolgrasp_cli.config import Config, ConfigError, GridConfig, Variation
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.planning import GRASP_SAMPLES, Metric, Planner, PlanTree
-from toolgrasp_cli.trials import TrialRunner, TrialSpec, trial_seed
+from toolgrasp_cli.session import Session
+from toolgrasp_cli.trials import trial_seed
 from toolgrasp_cli.world.client import PhysicsBlowup, World
 
 FrameHook = Callable[[str, World], None]
@@ -150,7 +151,7 @@ class Execution:
 
 
 class Executor:
-    """Runs plans in one simulated world (a :class:`TrialRunner`'s world, arm and evaluator)."""
+    """Runs plans in one simulated world (a :class:`Session`: world, arm and evaluator)."""
 
     def __init__(self, cfg: Config, model: EffectModel, *, depth: int = 2) -> None:
         missing = [a for a in cfg.actions.enabled if a not in model.actions_]
@@ -162,18 +163,15 @@ class Executor:
                 + ("; " if missing and extra else "")
                 + (f"unknown {', '.join(extra)}" if extra else "")
             )
-        grid = GridConfig(
-            name="plan",
-            objects=tuple(cfg.objects),
-            layout={"default": Layout(positions=((0.1, 0.0),), orientations_deg=(0.0,))},
-        )
         self.cfg = cfg
-        self.runner = TrialRunner(cfg, grid)
-        self.planner = Planner(model, self.runner.grasps, self.runner.arm, self.runner.paths)
+        self.session = Session(cfg)
+        s = self.session
+        self.planner = Planner(model, s.grasps, s.arm, s.paths)
         self.depth = depth
+        self._variation = Variation()  # the last placement's: whether observations are noisy
 
     def close(self) -> None:
-        self.runner.close()
+        self.session.close()
 
     def __enter__(self) -> Executor:
         return self
@@ -184,26 +182,26 @@ class Executor:
     def place(self, pl: Placement, seed: int) -> Perception:
         """Rebuild the world with the placement's object (variation drawn from
         ``trial_seed(seed, pl.index)``), let it settle and observe it (step 0)."""
-        r = self.runner
-        r.grid = r.grid.model_copy(update={"variation": pl.variation})
-        spec = TrialSpec(pl.index, "plan", pl.object, 0, 0, "", 0, pl.x, pl.y, pl.yaw)
+        s = self.session
         rng = np.random.Generator(
             np.random.PCG64(np.random.SeedSequence(trial_seed(seed, pl.index)))
         )
-        r.place(pl.object, r.draw(spec, rng)).settle()
+        drawn = s.draw(pl.object, pl.x, pl.y, pl.yaw, pl.variation, rng)
+        s.place(pl.object, drawn).settle()
+        self._variation = pl.variation
         self._noise_key = (seed, pl.index)
         return self.observe(0)
 
     def observe(self, k: int) -> Perception:
         """Perceive the object after ``k`` actions, with that step's own noise (module doc)."""
         seed, index = self._noise_key
-        noise = step_rng(seed, index, k) if self.runner.grid.variation.depth_noise else None
-        return self.runner.world.perceive(noise, k)
+        noise = step_rng(seed, index, k) if self._variation.depth_noise else None
+        return self.session.world.perceive(noise, k)
 
     def step(self, action: str, per: Perception, k: int) -> StepResult:
         """Execute ``action`` as step ``k`` (0-based) on the perceived object ``per`` and observe
         the result: the one definition of a step, shared by :meth:`run` and the rescue oracle."""
-        r = self.runner
+        r = self.session
         assert per.state is not None  # only a perceived object is acted on
         path, reach = plan_tool_path(r.paths, r.arm, action, per.state)
         poses = [p.as_list() for p in path]
@@ -246,13 +244,13 @@ class Executor:
         ex = Execution(pl.label, metric, replan, seed)
         per = self.place(pl, seed)
         if on_frame is not None:
-            on_frame("start", self.runner.world)
+            on_frame("start", self.session.world)
         plan: list[str] = []
         for k in range(max_steps + 1):
             if per.state is None:
                 ex.outcome = f"object lost: {per.reason}"
                 return ex
-            now = self.runner.grasps.evaluate(per.cloud)
+            now = self.session.grasps.evaluate(per.cloud)
             if now.graspable:
                 break
             if k == max_steps:
@@ -289,19 +287,19 @@ class Executor:
                 ex.outcome = f"step {k} ({action}): {step.reason}"
                 return ex
             if on_frame is not None:
-                on_frame(action, self.runner.world)
+                on_frame(action, self.session.world)
             if not replan and not plan:
-                final = self.runner.grasps.evaluate(per.cloud) if per.state is not None else None
+                final = self.session.grasps.evaluate(per.cloud) if per.state is not None else None
                 if final is None or not final.graspable:
                     ex.outcome = "the plan ended and the object is not graspable"
                     return ex
                 break
         ex.final_graspable = True
         if grasp:
-            outcome = execute_best_grasp(self.runner.world, self.runner.grasps, per.cloud)
+            outcome = execute_best_grasp(self.session.world, self.session.grasps, per.cloud)
             ex.grasp_success = outcome.success
             if on_frame is not None:
-                on_frame("grasp", self.runner.world)
+                on_frame("grasp", self.session.world)
             ex.outcome = "grasped" if outcome.success else f"grasp failed: {outcome.reason}"
         else:
             ex.outcome = "graspable"
@@ -310,7 +308,7 @@ class Executor:
     def _act(
         self, ex: Execution, step: Step, per: Perception, action: str, seed: int, k: int
     ) -> Perception:
-        r = self.runner
+        r = self.session
         state = per.state
         assert state is not None  # the loop only acts on a perceived object
         rec = TrialRecord(

@@ -134,7 +134,7 @@ class SequenceOracle:
         per = self.ex.place(self.pl, self.seed)
         self.stats.act_s += time.perf_counter() - t0
         root = self._node((), "ok", "", per)
-        root.snapshot = self.ex.runner.world.snapshot()
+        root.snapshot = self.ex.session.world.snapshot()
         self.nodes[()] = root
         return root
 
@@ -143,13 +143,13 @@ class SequenceOracle:
     ) -> SequenceNode:
         if status == "ok" and per.state is None:
             status, reason = "lost", per.reason
-        g = self.ex.runner.grasps.evaluate(per.cloud).count if status == "ok" else 0
+        g = self.ex.session.grasps.evaluate(per.cloud).count if status == "ok" else 0
         return SequenceNode(actions, status, reason, per, g)
 
     def _restore(self, node: SequenceNode) -> None:
         """Rebuild the world around the object as it was after ``node``'s sequence."""
         assert node.snapshot is not None, "only an executed, ok node has a world to go back to"
-        self.ex.runner.world.restore(node.snapshot)
+        self.ex.session.world.restore(node.snapshot)
 
     def _execute(self, actions: tuple[str, ...]) -> SequenceNode:
         """Execute the last action of ``actions`` from the current world (its parent's state)."""
@@ -165,7 +165,7 @@ class SequenceOracle:
             known = self._node(actions, status, reason, per)
             self.nodes[actions] = known
         if known.status == "ok":
-            known.snapshot = self.ex.runner.world.snapshot()
+            known.snapshot = self.ex.session.world.snapshot()
         return known
 
     # ------------------------------------------------------------------ outcomes
@@ -192,7 +192,7 @@ class SequenceOracle:
             self._restore(n)
             t0 = time.perf_counter()
             out = execute_best_grasp(
-                self.ex.runner.world, self.ex.runner.grasps, n.perception.cloud
+                self.ex.session.world, self.ex.session.grasps, n.perception.cloud
             )
             self.stats.grasp_s += time.perf_counter() - t0
             self.stats.grasps += 1

@@ -16,12 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolgrasp_cli import __version__
-from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
+from toolgrasp_cli.actions import plan_tool_path
 from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.sampling import sobol_poses
+from toolgrasp_cli.session import Session
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
 
@@ -101,7 +102,7 @@ def trial_seed(run_seed: int, index: int) -> int:
 
 
 class TrialRunner:
-    """Runs trials in one process: owns one World, one arm model and one grasp evaluator."""
+    """Runs a grid's trials in one process, in one :class:`Session` (world, arm, evaluator)."""
 
     def __init__(
         self,
@@ -113,22 +114,14 @@ class TrialRunner:
         background_window: NDArray[np.float32] | None = None,
     ) -> None:
         """``background_window``: see :class:`World` (given by a collection's driver)."""
-        from toolgrasp_cli.grasping import GraspEvaluator
-        from toolgrasp_cli.world.robot import ArmModel
-
         self.cfg = cfg
         self.grid = grid
-        self.world = World(cfg, background_window=background_window)
-        self.arm = ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance)
-        self.grasps = GraspEvaluator(cfg.world, self.arm)
-        self.paths = ToolPathBuilder(cfg.world, cfg.actions.params)
+        self.session = Session(cfg, background_window=background_window)
         self.grasp_check = grasp_check
         self.grasp_labels = grasp_labels
-        self.digest = cfg.digest()
 
     def close(self) -> None:
-        self.world.close()
-        self.arm.close()
+        self.session.close()
 
     def __enter__(self) -> TrialRunner:
         return self
@@ -137,46 +130,19 @@ class TrialRunner:
         self.close()
 
     # ------------------------------------------------------------------ one trial
-    def draw(self, spec: TrialSpec, rng: np.random.Generator) -> dict[str, float]:
-        """Per-trial variation: placement error, mass and friction (paper: real trials vary)."""
+    def _draw(self, spec: TrialSpec, rng: np.random.Generator) -> dict[str, float]:
+        """The trial's placement with the grid's variation (see :meth:`Session.draw`)."""
         var = self.grid.variation
-        obj = self.cfg.objects[spec.object]
-        yaw = spec.yaw + math.radians(rng.normal(0.0, var.orientation_error_deg))
-        dx = rng.normal(0.0, var.position_error)
-        dy = rng.normal(0.0, var.position_error)
-        if isinstance(spec.y, str):
-            sign = 1.0 if spec.y == "left" else -1.0
-            wall = self.cfg.world.shelf.cell_width / 2
-            y = sign * (wall - obj.footprint_half(yaw)[1] - spec.wall_gap - abs(dy))
-        else:
-            y = spec.y + dy
-        mass_lo, mass_hi = obj.mass_range or (obj.mass, obj.mass)
-        fr_lo, fr_hi = obj.friction_range or (obj.friction, obj.friction)
-        mass = rng.uniform(mass_lo, mass_hi) * rng.uniform(var.mass_scale.lo, var.mass_scale.hi)
-        friction = rng.uniform(fr_lo, fr_hi) * rng.uniform(
-            var.friction_scale.lo, var.friction_scale.hi
+        return self.session.draw(
+            spec.object, spec.x, spec.y, spec.yaw, var, rng, wall_gap=spec.wall_gap
         )
-        return {"x": spec.x + dx, "y": y, "yaw": yaw, "mass": mass, "friction": friction}
-
-    def place(self, obj: str, drawn: dict[str, float]) -> World:
-        """Rebuild the world with the object placed as drawn (not yet settled)."""
-        w = self.world
-        w.reset()
-        w.add_object(
-            obj,
-            drawn["x"],
-            drawn["y"],
-            drawn["yaw"],
-            mass=drawn["mass"],
-            friction=drawn["friction"],
-        )
-        return w
 
     def run(self, spec: TrialSpec, run_seed: int) -> TrialRecord:
         """Run one trial; never raises for physics or perception trouble (the record says)."""
         seed = trial_seed(run_seed, spec.index)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
-        drawn = self.draw(spec, rng)
+        s = self.session
+        drawn = self._draw(spec, rng)
         noise_rng = rng if self.grid.variation.depth_noise else None
         rec = TrialRecord(
             trial_id=spec.trial_id,
@@ -190,11 +156,11 @@ class TrialRunner:
             status="ok",
             index=spec.index,
             drawn=drawn,
-            config_digest=self.digest,
+            config_digest=self.session.digest,
             code_version=__version__,
         )
         t0 = time.perf_counter()
-        w = self.place(spec.object, drawn)
+        w = self.session.place(spec.object, drawn)
         try:
             w.settle()
         except PhysicsBlowup as e:
@@ -202,7 +168,7 @@ class TrialRunner:
             return self._invalid(rec, f"settling: {e}", t0)
         rec.true_pose = _pose_list(w)
         t1 = time.perf_counter()
-        before = self.world.perceive(noise_rng, seed)
+        before = w.perceive(noise_rng, seed)
         rec.timings["build_settle"] = t1 - t0
         rec.timings["perceive"] = time.perf_counter() - t1
         if before.state is None:
@@ -215,7 +181,7 @@ class TrialRunner:
         rec.timings["grasp"] = time.perf_counter() - t2
 
         t3 = time.perf_counter()
-        path, reach = plan_tool_path(self.paths, self.arm, spec.action, before.state)
+        path, reach = plan_tool_path(s.paths, s.arm, spec.action, before.state)
         rec.tool_path = [p.as_list() for p in path]
         rec.timings["availability"] = time.perf_counter() - t3
         if not reach.ok:
@@ -236,7 +202,7 @@ class TrialRunner:
             return self._invalid(rec, blowup, t0)
         rec.true_pose_after = _pose_list(w)
         t5 = time.perf_counter()
-        after = self.world.perceive(noise_rng, seed + 1)
+        after = w.perceive(noise_rng, seed + 1)
         rec.timings["perceive"] += time.perf_counter() - t5
         if after.state is None:
             return self._invalid(rec, f"after: {after.reason}", t0)
@@ -248,7 +214,7 @@ class TrialRunner:
         rec.timings["grasp"] += time.perf_counter() - t6
         if self.grasp_check and rec.graspable_after:
             t7 = time.perf_counter()
-            outcome = execute_best_grasp(self.world, self.grasps, after.cloud)
+            outcome = execute_best_grasp(w, s.grasps, after.cloud)
             rec.grasp_success_after, rec.grasp_check_reason = outcome.success, outcome.reason
             rec.timings["grasp_check"] = time.perf_counter() - t7
         rec.timings["total"] = time.perf_counter() - t0
@@ -261,14 +227,15 @@ class TrialRunner:
         Returns the simulated time."""
         seed = trial_seed(run_seed, spec.index)
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))
-        w = self.place(spec.object, self.draw(spec, rng))
+        s = self.session
+        w = s.place(spec.object, self._draw(spec, rng))
         try:
             w.settle()
             dx, dy, dz = self.cfg.objects[spec.object].size
             pos, quat = w.object_pose()
             yaw = w.c.getEulerFromQuaternion(quat)[2]
-            s = ObjectState(pos[0], pos[1], yaw, dz, dy, dx)
-            path, _ = plan_tool_path(self.paths, self.arm, spec.action, s)
+            state = ObjectState(pos[0], pos[1], yaw, dz, dy, dx)
+            path, _ = plan_tool_path(s.paths, s.arm, spec.action, state)
             if act:
                 w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
                 w.settle()
@@ -279,7 +246,7 @@ class TrialRunner:
     def _label(self, rec: TrialRecord, per: Perception, *, after: bool) -> None:
         if not self.grasp_labels:  # the fields stay None: "not evaluated"
             return
-        res = self.grasps.evaluate(per.cloud)
+        res = self.session.grasps.evaluate(per.cloud)
         if after:
             rec.graspable_after, rec.grasps_after = res.graspable, res.count
             rec.grasp_list_after = [g.to_dict() for g in res.grasps]

@@ -23,7 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolgrasp_cli.actions import ACTIONS
-from toolgrasp_cli.config import Config, GridConfig, Layout
+from toolgrasp_cli.config import Config
+from toolgrasp_cli.session import Session
 from toolgrasp_cli.world.client import World
 from toolgrasp_cli.world.render import (
     FRONT_RIGHT,
@@ -125,17 +126,6 @@ WORLD_SCENES: tuple[tuple[str, float, float, float, tuple[str, ...]], ...] = (
 arm can reach at its first contact is shown (a push, then a pull, per object)."""
 
 
-def _runner(cfg: Config) -> Any:
-    from toolgrasp_cli.trials import TrialRunner
-
-    grid = GridConfig(
-        name="figures",
-        objects=tuple(cfg.objects),
-        layout={"default": Layout(positions=((0.1, 0.0),), orientations_deg=(0.0,))},
-    )
-    return TrialRunner(cfg, grid)
-
-
 def world_figure(cfg: Config, out_dir: Path, *, view: View = OBLIQUE) -> dict[str, Any]:
     """``world.png`` (2 x 2: a push and a pull on the crayon box and on the book) and one PNG per
     panel in ``out_dir``; returns what each panel shows (``world.json``). A panel whose actions
@@ -143,7 +133,7 @@ def world_figure(cfg: Config, out_dir: Path, *, view: View = OBLIQUE) -> dict[st
     out_dir.mkdir(parents=True, exist_ok=True)
     panels: list[tuple[str, NDArray[np.uint8] | None, str]] = []
     info: dict[str, Any] = {"view": view.__dict__, "panels": []}
-    with _runner(cfg) as r:
+    with Session(cfg) as r:
         for obj, x, y, yaw, actions in WORLD_SCENES:
             o = cfg.objects[obj]
             drawn = {"x": x, "y": y, "yaw": yaw, "mass": o.mass, "friction": o.friction}
