@@ -32,7 +32,7 @@ from toolgrasp_cli.dataset.mcap_io import (
     read_records,
 )
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
-from toolgrasp_cli.world.shelf import BoxGeom
+from toolgrasp_cli.geometry import BoxGeom
 
 SHELF = [
     BoxGeom("floor", (0.19, 0.0, -0.01), (0.19, 0.2, 0.01)),

@@ -1,4 +1,5 @@
-"""Rigid poses and the tool's frame: plain numpy, shared by physics, the arm model and grasping.
+"""Rigid poses, boxes and the tool's frame: plain numpy, shared by physics, the arm model, grasping
+and the dataset layer (which logs the shelf's boxes without depending on the world).
 
 Tool frame ``T`` (docs/design.md): origin at the centre of the tool's tip end face; ``+x_T`` runs
 along the tool from the handle to the tip (the body occupies ``x_T in [-length, 0]``); ``y_T``
@@ -53,6 +54,23 @@ def quat_from_matrix(R: ArrayLike) -> tuple[float, float, float, float]:
         w, x = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s
         y, z = (m[1, 2] + m[2, 1]) / s, 0.25 * s
     return (float(x), float(y), float(z), float(w))
+
+
+@dataclass(frozen=True)
+class BoxGeom:
+    """An axis-aligned box: centre and half extents (m) in the shelf frame."""
+
+    name: str
+    center: tuple[float, float, float]
+    half: tuple[float, float, float]
+
+    @property
+    def lo(self) -> NDArray[np.float64]:
+        return np.asarray(self.center) - np.asarray(self.half)
+
+    @property
+    def hi(self) -> NDArray[np.float64]:
+        return np.asarray(self.center) + np.asarray(self.half)
 
 
 @dataclass(frozen=True)

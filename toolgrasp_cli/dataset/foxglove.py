@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from toolgrasp_cli.dataset.records import TrialRecord
-    from toolgrasp_cli.world.shelf import BoxGeom
+    from toolgrasp_cli.geometry import BoxGeom
 
 _NS_PER_S = 1_000_000_000
 FRAME = "shelf"

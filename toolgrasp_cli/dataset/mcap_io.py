@@ -60,7 +60,7 @@ from toolgrasp_cli.dataset.foxglove import (
 from toolgrasp_cli.dataset.records import TRIAL_SCHEMA_NAME, TrialRecord, dumps
 
 if TYPE_CHECKING:
-    from toolgrasp_cli.world.shelf import BoxGeom
+    from toolgrasp_cli.geometry import BoxGeom
 
 __all__ = [
     "DatasetError",

@@ -6,29 +6,8 @@ evaluator's obstacle set, so the three can never disagree about where the shelf 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
-from numpy.typing import NDArray
-
 from toolgrasp_cli.config import ShelfConfig
-
-
-@dataclass(frozen=True)
-class BoxGeom:
-    """An axis-aligned box: centre and half extents (m) in the shelf frame."""
-
-    name: str
-    center: tuple[float, float, float]
-    half: tuple[float, float, float]
-
-    @property
-    def lo(self) -> NDArray[np.float64]:
-        return np.asarray(self.center) - np.asarray(self.half)
-
-    @property
-    def hi(self) -> NDArray[np.float64]:
-        return np.asarray(self.center) + np.asarray(self.half)
+from toolgrasp_cli.geometry import BoxGeom
 
 
 def _box(name: str, lo: tuple[float, float, float], hi: tuple[float, float, float]) -> BoxGeom:

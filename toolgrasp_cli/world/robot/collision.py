@@ -13,10 +13,9 @@ from numpy.typing import NDArray
 from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.config import WorldConfig
-from toolgrasp_cli.geometry import Pose, rot_z
+from toolgrasp_cli.geometry import BoxGeom, Pose, rot_z
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.robot.spec import HandPart
-from toolgrasp_cli.world.shelf import BoxGeom
 
 
 @dataclass(frozen=True)
