@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 import pytest
-from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.config import WorldConfig, load_config
 from toolgrasp_cli.geometry import Pose, ToolPose
 from toolgrasp_cli.state import ObjectState
+from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.robot import (
     GRIP_FROM_END,
     ArmModel,
@@ -301,7 +301,7 @@ def test_plan_to_refuses_a_colliding_goal(arm: ArmModel) -> None:
 
 # --------------------------------------------------------------------------- physics
 def test_physical_arm_grasps_and_lifts_a_box(arm: ArmModel, world: WorldConfig) -> None:
-    c = BulletClient(connection_mode=pb.DIRECT)
+    c = connect_direct()
     try:
         c.setGravity(0.0, 0.0, -9.81)
         c.setTimeStep(world.sim.timestep)

@@ -1,4 +1,6 @@
-"""Creating PyBullet clients: the one place that connects, so every client is explicit."""
+"""Creating PyBullet clients: the one place that imports PyBullet and connects, so every client
+is explicit and the import and connection print nothing.
+"""
 
 from __future__ import annotations
 
@@ -7,10 +9,6 @@ import os
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from pybullet_utils.bullet_client import BulletClient
 
 
 @contextmanager
@@ -34,7 +32,7 @@ def _quiet_stdout() -> Iterator[None]:
 
 
 @contextmanager
-def quiet_import() -> Iterator[None]:
+def _quiet_import() -> Iterator[None]:
     """Silence file descriptors 1 and 2 while PyBullet is imported: its C extension prints
     "pybullet build time: ..." to stderr, once per process (the driver and every worker)."""
     sys.stdout.flush()
@@ -63,10 +61,21 @@ def _flush_c_stdio() -> None:
         pass
 
 
-def connect_direct() -> BulletClient:
+with _quiet_import():  # PyBullet prints its build time (to stderr) on import; keep output clean
+    import pybullet as pb
+    from pybullet_utils.bullet_client import BulletClient
+
+
+class Client(BulletClient):
+    """A PyBullet client that says which physics server it talks to."""
+
+    @property
+    def client_id(self) -> int:
+        """The physics client id that pybullet's module-level functions take (``physicsClientId``)."""
+        return int(self._client)
+
+
+def connect_direct() -> Client:
     """A new DIRECT-mode (headless) PyBullet client."""
     with _quiet_stdout():
-        import pybullet as pb
-        from pybullet_utils.bullet_client import BulletClient
-
-        return BulletClient(connection_mode=pb.DIRECT)
+        return Client(connection_mode=pb.DIRECT)

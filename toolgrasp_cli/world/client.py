@@ -65,7 +65,7 @@ class World:
         given; a collection renders it once for all its workers)."""
         self.cfg = cfg
         self.c = connect_direct()
-        self._cid: int = self.c._client
+        self._cid: int = self.c.client_id
         self._open = True
         self.camera = CameraModel.from_config(cfg.world.camera)
         self._view = _gl(self.camera.view)

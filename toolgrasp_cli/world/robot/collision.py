@@ -15,6 +15,7 @@ from pybullet_utils.bullet_client import BulletClient
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import BoxGeom, Pose, rot_z
 from toolgrasp_cli.state import ObjectState
+from toolgrasp_cli.world.bullet import Client
 from toolgrasp_cli.world.robot.spec import HandPart
 
 
@@ -104,8 +105,8 @@ class FreeHand:
     The same shapes as the URDF links, so a hand pose can be refused before any IK.
     """
 
-    def __init__(self, c: BulletClient, parts: Sequence[HandPart]) -> None:
-        self.c, self.cid = c, c._client
+    def __init__(self, c: Client, parts: Sequence[HandPart]) -> None:
+        self.c, self.cid = c, c.client_id
         shapes: dict[tuple[object, ...], int] = {}
         self.parts: list[tuple[int, HandPart]] = []
         for part in parts:

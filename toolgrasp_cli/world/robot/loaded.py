@@ -7,9 +7,9 @@ from collections.abc import Sequence
 import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
-from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.geometry import Pose
+from toolgrasp_cli.world.bullet import Client
 from toolgrasp_cli.world.robot.spec import RobotSpec
 
 Joints = Sequence[float] | NDArray[np.float64]
@@ -22,10 +22,10 @@ class LoadedArm:
     the arm; the physical arm (``physical.py``) drives it with motors on top of this.
     """
 
-    def __init__(self, c: BulletClient, spec: RobotSpec, base_position: Sequence[float]) -> None:
+    def __init__(self, c: Client, spec: RobotSpec, base_position: Sequence[float]) -> None:
         self.c = c
         self.spec = spec
-        self.cid: int = c._client
+        self.cid: int = c.client_id
         self.body: int = c.loadURDF(
             spec.urdf,
             basePosition=[float(v) for v in base_position],

@@ -94,7 +94,7 @@ class ArmModel:
         self.margin = float(margin)
         self.tool_margin = float(tool_margin)
         self._c = connect_direct()
-        self._cid: int = self._c._client
+        self._cid: int = self._c.client_id
         self.spec = robot_spec(world)
         self._arm = LoadedArm(self._c, self.spec, world.robot.base_position)
         self._kin = Chain(

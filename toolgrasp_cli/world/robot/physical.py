@@ -7,10 +7,10 @@ from collections.abc import Sequence
 
 import numpy as np
 import pybullet as pb
-from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import Pose
+from toolgrasp_cli.world.bullet import Client
 from toolgrasp_cli.world.kinematics import Chain
 from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
 from toolgrasp_cli.world.robot.spec import robot_spec
@@ -26,9 +26,7 @@ class PhysicalArm:
     world (it collides, and the camera sees it).
     """
 
-    def __init__(
-        self, client: BulletClient, world: WorldConfig, *, finger_friction: float = 1.5
-    ) -> None:
+    def __init__(self, client: Client, world: WorldConfig, *, finger_friction: float = 1.5) -> None:
         self.c = client
         self.world = world
         self.spec = robot_spec(world)
