@@ -22,6 +22,8 @@ from toolgrasp_cli.analysis.dataset import (
 )
 from toolgrasp_cli.state import STATE_FIELDS
 
+from .tables import has_row
+
 D1 = Path(__file__).resolve().parents[1] / "datasets" / "d1.mcap"
 NA = pd.NA
 
@@ -137,7 +139,7 @@ def test_summary_fractions_and_files(small: pd.DataFrame, tmp_path: Path) -> Non
         assert (tmp_path / name).stat().st_size > 0, name
     assert json.loads((tmp_path / "dataset.json").read_text())["n_trials"] == 12
     md = (tmp_path / "dataset.md").read_text()
-    assert "| quantity | paper (D1) | ours |" in md and "48.5% (291/600)" in md
+    assert has_row(md, "quantity", "paper (D1)", "ours") and "48.5% (291/600)" in md
     assert pd.read_csv(tmp_path / "fig5a_trials_by_graspability.csv").shape[0] == 2
 
 

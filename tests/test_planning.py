@@ -32,6 +32,8 @@ from toolgrasp_cli.execution import (
 from toolgrasp_cli.models import ActionModel
 from toolgrasp_cli.planning import Node, Planner, PlanTree
 
+from .tables import has_row
+
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
@@ -299,10 +301,12 @@ def test_planning_report_tables_are_the_plan_trees(
     assert res["d1_unrescuable"] == 2 and res["d1_recovered"] == 1
     md = (out / "planning.md").read_text()
     n = res["d2_without_one_step_plan"]
-    assert f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | {n} of 10 |" in md
-    assert f"| 18 of 18 | {res['d1_recovered']} of 2 |" in md
+    assert has_row(
+        md, "D2 configurations without a one-step plan with a grasp", "3 of 10", f"{n} of 10"
+    )
+    assert has_row(md, "18 of 18", f"{res['d1_recovered']} of 2")
     for r in table2.itertuples():
-        assert f"| {r.test} | {r.configuration} | {r.g_now} | {r.plan_u} | {r.plan_g} |" in md
+        assert has_row(md, *map(str, (r.test, r.configuration, r.g_now, r.plan_u, r.plan_g)))
     assert "## Fig. 13" not in md and not (out / "executions.mcap").exists()
 
 
@@ -315,14 +319,24 @@ def test_report_md_carries_the_planning_numbers(
     text = write_report(out.parent).read_text()
     head = text[: text.index("## Where and why")]  # the sections repeat some of its rows
     two = res["d2_two_step_plans_with_grasp"]
-    for line in (
-        "| D2 configurations without a one-step plan with a grasp | 3 of 10 | "
-        f"{res['d2_without_one_step_plan']} of 10 |",
-        f"| D2 two-step plans with a predicted grasp | 10 to 30 of 100 | {min(two)} to {max(two)} |",
-        "| D1 unrescuable configurations recovered by two-step plans | 18 of 18 | "
-        f"{res['d1_recovered']} of 2 |",
+    for row in (
+        (
+            "D2 configurations without a one-step plan with a grasp",
+            "3 of 10",
+            f"{res['d2_without_one_step_plan']} of 10",
+        ),
+        (
+            "D2 two-step plans with a predicted grasp",
+            "10 to 30 of 100",
+            f"{min(two)} to {max(two)}",
+        ),
+        (
+            "D1 unrescuable configurations recovered by two-step plans",
+            "18 of 18",
+            f"{res['d1_recovered']} of 2",
+        ),
     ):
-        assert line in head, line
+        assert has_row(head, *row), row
     for line in (
         "## Planning (Sec. IV-C, Table II, Figs. 12, 13)\n\nFrom [`planning/planning.md`]",
         "![Fig. 12](planning/fig12_plans.png)",
@@ -398,4 +412,9 @@ def test_planning_report_executes_the_u_plans_and_logs_them(
     assert list(load_trials(out / "executions.mcap").action) == executed
     md = (out / "planning.md").read_text()
     assert "## Fig. 13" in md
-    assert f"open-loop | 8 of 10 | {res['success_open-loop']} of 10 |" in md
+    assert has_row(
+        md,
+        "u-plans that ended in a successful grasp, open-loop",
+        "8 of 10",
+        f"{res['success_open-loop']} of 10",
+    )

@@ -17,12 +17,15 @@ from numpy.typing import NDArray
 
 from toolgrasp_cli.analysis.accuracy import accuracy_from_frames, cloud_grasp_predictor
 from toolgrasp_cli.analysis.dataset import dataset_report
+from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.analysis.regression import errors_from_frames
 from toolgrasp_cli.analysis.report import write_report
 from toolgrasp_cli.analysis.rescue import write_outputs
 from toolgrasp_cli.grasping import moved_state
 from toolgrasp_cli.rescue import ConfigurationResult
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
+
+from .tables import has_row, table_rows
 
 COMBINATIONS = [
     "train D1 / test D1 (training)",
@@ -109,10 +112,11 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
         paper = "89%" if combo.startswith("leave") else ""
         # Everything predicted graspable: precision is the share observed graspable, recall 1.
         recall = f"{1.0:.1%}" if pos else "-"  # nothing observed graspable: undefined
-        assert (
-            f"| {combo} | linear | {n} | {acc:.1%} | {paper} | "
-            f"{base:.1%} | {pos / n:.1%} | {recall} | {pos} | {n - pos} | 0 | 0 |"
-        ) in md
+        assert has_row(
+            md,
+            *(combo, "linear", str(n), f"{acc:.1%}", paper, f"{base:.1%}", f"{pos / n:.1%}"),
+            *(recall, str(pos), str(n - pos), "0", "0"),
+        )
     loo = table[table.combination == COMBINATIONS[-1]].accuracy.iloc[0]
     assert res["loo_accuracy"] == {"linear": loo} and res["paper_loo_accuracy"] == 0.89
     assert json.loads((out / "accuracy.json").read_text()) == res
@@ -200,16 +204,25 @@ def test_report_md_puts_each_analysis_numbers_beside_the_papers(
     start = d1.graspable.dropna().astype(bool)
     m = errors.mae["train_d1"]["linear"]
     loo = accuracy[0]["loo_accuracy"]["linear"]
-    for line in (
-        f"| D1 trials starting graspable | 48.5% (291/600) | "
-        f"{start.mean():.1%} ({int(start.sum())}/{len(start)}) |",
-        f"| D1 trials whose action was unavailable (not executed) | 0 | "
-        f"{int((d1.status == 'unavailable').sum())} of {len(d1)} |",
-        f"linear: x {m['x'][0]:.0f} mm, y {m['y'][0]:.0f} mm, theta {m['theta'][0]:.1f} deg |",
-        f"| grasp-prediction accuracy, leave one object out | 89% | linear {loo:.1%} |",
-        "| - | 1 / 2 of 3 ungraspable (50%); always a8 1, one random action 1.0 |",
+    for row in (
+        (
+            "D1 trials starting graspable",
+            "48.5% (291/600)",
+            f"{start.mean():.1%} ({int(start.sum())}/{len(start)})",
+        ),
+        (
+            "D1 trials whose action was unavailable (not executed)",
+            "0",
+            f"{int((d1.status == 'unavailable').sum())} of {len(d1)}",
+        ),
+        ("grasp-prediction accuracy, leave one object out", "89%", f"linear {loo:.1%}"),
+        ("-", "1 / 2 of 3 ungraspable (50%); always a8 1, one random action 1.0"),
     ):
-        assert line in head, line
+        assert has_row(head, *row), row
+    training = next(r for r in table_rows(head) if r[0] == "D1 training error")
+    assert training[2] == (
+        f"linear: x {m['x'][0]:.0f} mm, y {m['y'][0]:.0f} mm, theta {m['theta'][0]:.1f} deg"
+    )
     assert "D2 configurations" not in head  # no planning.json
     titles = [
         "## Dataset characterization",
@@ -229,3 +242,13 @@ def test_report_md_puts_each_analysis_numbers_beside_the_papers(
     ):
         assert line in text, line
     assert "\n# Grasp-prediction accuracy (paper" not in text  # sub-reports' titles dropped
+
+
+def test_markdown_tables_keep_the_cells_as_the_analysis_wrote_them() -> None:
+    """Tabulate is told not to parse numbers: a "0.50" string stays, counts stay integers,
+    floats take the given format and a missing value the given mark."""
+    df = pd.DataFrame({"a": ["0.50", "2.00"], "n": [1, 2], "f": [1.25, np.nan]})
+    md = markdown_table(df, float_format=".1f", missing="–")
+    assert table_rows(md) == [("a", "n", "f"), ("0.50", "1", "1.2"), ("2.00", "2", "–")]
+    rows = markdown_table([("q", 3), ("r", 0.5)], ["quantity", "value"])
+    assert table_rows(rows)[1:] == [("q", "3"), ("r", "0.5")]

@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.crossval import (
     Split,
     calibration,
@@ -210,6 +211,15 @@ def _pct(v: Any) -> str:
     return "-" if v is None or not np.isfinite(float(v)) else f"{float(v):.1%}"
 
 
+_ACCURACY_COLUMNS = (
+    "combination", "model", "n", "accuracy", "paper", "baseline", "precision", "recall",
+    "TP", "FP", "FN", "TN",
+)  # fmt: skip
+_CALIBRATION_COLUMNS = (
+    "combination", "model", "within 1 sd", "within 2 sd", "median abs(error)/sd",
+)  # fmt: skip
+
+
 def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
     lines = [
         "# Grasp-prediction accuracy (paper Sec. IV-B2, Fig. 10)\n",
@@ -219,32 +229,43 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
         "(graspable after = graspable before); precision and recall are those of 'graspable'. "
         "Paper: 89% leave-one-object-out.\n",
         "![Fig. 10](fig10_accuracy.png)\n",
-        "| combination | model | n | accuracy | paper | baseline | precision | recall | TP | FP "
-        "| FN | TN |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in table.itertuples():
-        paper = "89%" if str(r.combination).startswith("leave one object out") else ""
-        lines.append(
-            f"| {r.combination} | {r.kind} | {r.n} | {r.accuracy:.1%} | {paper} | "
-            f"{r.baseline_same_as_before:.1%} | {_pct(r.precision)} | {_pct(r.recall)} | {r.tp} | "
-            f"{r.fp} | {r.fn} | {r.tn} |"
+    rows = [
+        (
+            r.combination,
+            r.kind,
+            r.n,
+            f"{r.accuracy:.1%}",
+            "89%" if str(r.combination).startswith("leave one object out") else "",
+            f"{r.baseline_same_as_before:.1%}",
+            _pct(r.precision),
+            _pct(r.recall),
+            r.tp,
+            r.fp,
+            r.fn,
+            r.tn,
         )
+        for r in table.itertuples()
+    ]
+    lines.append(markdown_table(rows, _ACCURACY_COLUMNS))
     if len(cal):
         lines += [
             "\n## Calibration of the predicted uncertainty\n",
             "Share of held-out effect errors within 1 and 2 predictive standard deviations "
             "(observation noise included), over the six outputs (min-max); a calibrated Gaussian "
             "gives 68.3% and 95.4%.\n",
-            "| combination | model | within 1 sd | within 2 sd | median abs(error)/sd |",
-            "|---|---|---|---|---|",
         ]
-        for (combo, kind), g in cal.groupby(["combination", "kind"], sort=False):
-            lines.append(
-                f"| {combo} | {kind} | {g.within_1sd.min():.1%}-{g.within_1sd.max():.1%} | "
-                f"{g.within_2sd.min():.1%}-{g.within_2sd.max():.1%} | "
-                f"{g.median_z.min():.2f}-{g.median_z.max():.2f} |"
+        spans = [
+            (
+                combo,
+                kind,
+                f"{g.within_1sd.min():.1%}-{g.within_1sd.max():.1%}",
+                f"{g.within_2sd.min():.1%}-{g.within_2sd.max():.1%}",
+                f"{g.median_z.min():.2f}-{g.median_z.max():.2f}",
             )
+            for (combo, kind), g in cal.groupby(["combination", "kind"], sort=False)
+        ]
+        lines.append(markdown_table(spans, _CALIBRATION_COLUMNS))
     return "\n".join(lines) + "\n"
 
 

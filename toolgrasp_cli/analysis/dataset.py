@@ -32,6 +32,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from toolgrasp_cli.analysis import paper
+from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.state import STATE_FIELDS, state_difference
 
 __all__ = [
@@ -404,20 +405,8 @@ def _fig6(eff: pd.DataFrame, path: Path) -> Path:
 
 # --------------------------------------------------------------------------- markdown
 def _md(df: pd.DataFrame, index: bool = True) -> str:
-    t = df.reset_index() if index else df
-    cols = [str(c) for c in t.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    for row in t.itertuples(index=False):
-        cells = [
-            "–"
-            if isinstance(v, float) and np.isnan(v)
-            else f"{v:.1f}"
-            if isinstance(v, float)
-            else str(v)
-            for v in row
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    """The dataset report's tables: the index as columns, floats to 0.1, missing as a dash."""
+    return markdown_table(df.reset_index() if index else df, float_format=".1f", missing="–") + "\n"
 
 
 def _effects_cells(eff: pd.DataFrame) -> pd.DataFrame:

@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import Config, load_grid
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid
 from toolgrasp_cli.planning import PAPER_METRICS, PlanTree
@@ -41,17 +42,9 @@ PAPER_TABLE2 = {
 """Paper Table II: plans chosen by u, g and p for its ten D2 test configurations."""
 
 
-def _md(df: pd.DataFrame) -> str:
-    cols = [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for _, row in df.iterrows():
-        lines.append("| " + " | ".join("" if pd.isna(v) else str(v) for v in row) + " |")
-    return "\n".join(lines) + "\n"
-
-
 def _write(df: pd.DataFrame, out: Path, stem: str) -> None:
     df.to_csv(out / f"{stem}.csv", index=False)
-    (out / f"{stem}.md").write_text(_md(df))
+    (out / f"{stem}.md").write_text(markdown_table(df) + "\n")
 
 
 def unrescuable_configurations(
@@ -274,6 +267,51 @@ def run_planning_report(
     return result
 
 
+def _paper_rows(result: dict[str, Any], executed: bool, d1: bool) -> list[tuple[str, str, str]]:
+    """The planning report's paper-vs-ours rows (executions and D1 recovery when they ran)."""
+    two = result["d2_two_step_plans_with_grasp"]
+    rows = [
+        (
+            "D2 configurations without a one-step plan with a grasp",
+            "3 of 10",
+            f"{result['d2_without_one_step_plan']} of 10",
+        ),
+        (
+            "two-step plans (of at most 100) with a predicted grasp",
+            "10 to 30",
+            f"{min(two)} to {max(two)}",
+        ),
+    ]
+    if executed:
+        rows += [
+            (
+                "u-plans that ended in a successful grasp, open-loop",
+                "8 of 10",
+                f"{result.get('success_open-loop')} of 10",
+            ),
+            (
+                "... with re-planning",
+                "9 of 10 (t1 recovered)",
+                f"{result.get('success_re-plan')} of 10",
+            ),
+        ]
+    if d1:
+        rows += [
+            (
+                "D1 configurations no single action rescues, recovered by two-step plans",
+                "18 of 18",
+                f"{result.get('d1_recovered')} of {result.get('d1_unrescuable')}",
+            ),
+            (
+                "two-step plans per recovered configuration (mean)",
+                "7.4",
+                f"{result.get('d1_mean_two_step_plans')}",
+            ),
+            ("predicted grasps of those plans (mean)", "2.7", f"{result.get('d1_mean_grasps')}"),
+        ]
+    return rows
+
+
 def _report_md(
     result: dict[str, Any],
     table2: pd.DataFrame,
@@ -287,29 +325,16 @@ def _report_md(
         "The ten D2 configurations (each object against the left wall in two orientations) are "
         "t1..t10 in grid order; the paper's t1..t10 are its own configurations, so plans are "
         "compared in kind, not one by one.\n",
-        "| quantity | paper | ours |\n|---|---|---|\n"
-        f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | {result['d2_without_one_step_plan']} of 10 |\n"
-        f"| two-step plans (of at most 100) with a predicted grasp | 10 to 30 | "
-        f"{min(result['d2_two_step_plans_with_grasp'])} to {max(result['d2_two_step_plans_with_grasp'])} |\n"
-        + (
-            f"| u-plans that ended in a successful grasp, open-loop | 8 of 10 | {result.get('success_open-loop')} of 10 |\n"
-            f"| ... with re-planning | 9 of 10 (t1 recovered) | {result.get('success_re-plan')} of 10 |\n"
-            if exec_rows
-            else ""
+        markdown_table(
+            _paper_rows(result, bool(exec_rows), bool(d1)), ["quantity", "paper", "ours"]
         )
-        + (
-            f"| D1 configurations no single action rescues, recovered by two-step plans | 18 of 18 | "
-            f"{result.get('d1_recovered')} of {result.get('d1_unrescuable')} |\n"
-            f"| two-step plans per recovered configuration (mean) | 7.4 | {result.get('d1_mean_two_step_plans')} |\n"
-            f"| predicted grasps of those plans (mean) | 2.7 | {result.get('d1_mean_grasps')} |\n"
-            if d1
-            else ""
-        ),
-        "\n## Table II: plans chosen by u, g and p\n\n" + _md(table2),
-        "\n## Fig. 12\n\n![Fig. 12](fig12_plans.png)\n\n" + _md(fig12),
+        + "\n",
+        "\n## Table II: plans chosen by u, g and p\n\n" + markdown_table(table2) + "\n",
+        "\n## Fig. 12\n\n![Fig. 12](fig12_plans.png)\n\n" + markdown_table(fig12) + "\n",
     ]
     if exec_rows:
-        parts.append("\n## Fig. 13: execution of the u-plans\n\n" + _md(pd.DataFrame(exec_rows)))
+        execs = markdown_table(pd.DataFrame(exec_rows))
+        parts.append("\n## Fig. 13: execution of the u-plans\n\n" + execs + "\n")
         # Only this run's strips: a directory left by an earlier run may not match its tables.
         strips = (out / "strips").glob("t*.png") if "strips_s" in result else ()
         shown = sorted(strips, key=lambda p: int(p.stem[1:]))

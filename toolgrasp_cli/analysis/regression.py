@@ -29,6 +29,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from toolgrasp_cli.analysis import paper
+from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.crossval import (
     cross_validated_predictions,
     grouped_kfold,
@@ -178,12 +179,8 @@ def _fig_breakdown(
 
 # --------------------------------------------------------------------------- markdown
 def _md_table(df: pd.DataFrame) -> str:
-    cols = list(df.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    for row in df.itertuples(index=False):
-        cells = [f"{v:.1f}" if isinstance(v, float) else str(v) for v in row]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    """The regression report's tables: errors to 0.1 (mm, degrees)."""
+    return markdown_table(df, float_format=".1f", missing="–")
 
 
 def _action_key(a: str) -> int:

@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from toolgrasp_cli.analysis.markdown import markdown_table
+
 
 def _load(path: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.is_file() else None
@@ -45,18 +47,36 @@ def write_report(reports: Path) -> Path:
         f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `make reproduce` from real simulated "
         "physics (PyBullet): every number below comes from trials collected in this run.\n",
         "## Headline numbers: paper vs ours\n",
-        "| analysis | paper | ours |",
-        "|---|---|---|",
     ]
+    rows: list[tuple[str, str, str]] = []
     if ds:
-        head += [
-            f"| D1 trials starting graspable | 48.5% (291/600) | {_pct(ds['start_graspable']['over_all'])} |",
-            f"| D1 ungraspable starts made graspable by one action | 14.5% (45/309) | "
-            f"{_pct(ds['rescued']['over_all'])} over all, {_pct(ds['rescued']['over_ok'])} over executed |",
-            f"| D1 trials graspable -> not graspable | 9% (54/600) | {_pct(ds['destroyed']['over_all'])} |",
-            f"| D1 configurations no single action rescues | 18 (pencils 6, book 11, cat food 1) | "
-            f"{ds['unrescuable']['total']} ({_per_object(ds['unrescuable'])}) |",
-            f"| D1 trials whose action was unavailable (not executed) | 0 | {ds['status'].get('unavailable', 0)} of {ds['n_trials']} |",
+        rows += [
+            (
+                "D1 trials starting graspable",
+                "48.5% (291/600)",
+                _pct(ds["start_graspable"]["over_all"]),
+            ),
+            (
+                "D1 ungraspable starts made graspable by one action",
+                "14.5% (45/309)",
+                f"{_pct(ds['rescued']['over_all'])} over all, "
+                f"{_pct(ds['rescued']['over_ok'])} over executed",
+            ),
+            (
+                "D1 trials graspable -> not graspable",
+                "9% (54/600)",
+                _pct(ds["destroyed"]["over_all"]),
+            ),
+            (
+                "D1 configurations no single action rescues",
+                "18 (pencils 6, book 11, cat food 1)",
+                f"{ds['unrescuable']['total']} ({_per_object(ds['unrescuable'])})",
+            ),
+            (
+                "D1 trials whose action was unavailable (not executed)",
+                "0",
+                f"{ds['status'].get('unavailable', 0)} of {ds['n_trials']}",
+            ),
         ]
     if reg:
         mae = reg.get("mae", {})
@@ -81,37 +101,54 @@ def write_report(reports: Path) -> Path:
                     if "D2" in label
                     else "(not reported)"
                 )
-                head.append(f"| {label} | {paper} | {'; '.join(cells)} |")
+                rows.append((label, paper, "; ".join(cells)))
     if acc:
         loo = ", ".join(f"{k} {v:.1%}" for k, v in acc["loo_accuracy"].items())
-        head.append(f"| grasp-prediction accuracy, leave one object out | 89% | {loo} |")
+        rows.append(("grasp-prediction accuracy, leave one object out", "89%", loo))
     if plan:
-        head.append(
-            f"| D2 configurations without a one-step plan with a grasp | 3 of 10 | "
-            f"{plan['d2_without_one_step_plan']} of 10 |"
+        rows.append(
+            (
+                "D2 configurations without a one-step plan with a grasp",
+                "3 of 10",
+                f"{plan['d2_without_one_step_plan']} of 10",
+            )
         )
         two = plan["d2_two_step_plans_with_grasp"]
-        head.append(
-            f"| D2 two-step plans with a predicted grasp | 10 to 30 of 100 | {min(two)} to {max(two)} |"
+        rows.append(
+            (
+                "D2 two-step plans with a predicted grasp",
+                "10 to 30 of 100",
+                f"{min(two)} to {max(two)}",
+            )
         )
         if "success_open-loop" in plan:
-            head.append(
-                f"| executed u-plans ending in a grasp (open-loop / re-planning) | 8 / 9 of 10 | "
-                f"{plan['success_open-loop']} / {plan['success_re-plan']} of 10 |"
+            rows.append(
+                (
+                    "executed u-plans ending in a grasp (open-loop / re-planning)",
+                    "8 / 9 of 10",
+                    f"{plan['success_open-loop']} / {plan['success_re-plan']} of 10",
+                )
             )
         if "d1_unrescuable" in plan:
-            head.append(
-                f"| D1 unrescuable configurations recovered by two-step plans | 18 of 18 | "
-                f"{plan['d1_recovered']} of {plan['d1_unrescuable']} |"
+            rows.append(
+                (
+                    "D1 unrescuable configurations recovered by two-step plans",
+                    "18 of 18",
+                    f"{plan['d1_recovered']} of {plan['d1_unrescuable']}",
+                )
             )
     if rescue:
         ratio = rescue.get("planner_over_oracle")
-        head.append(
-            f"| drawn configurations off the grids rescued, planner / oracle (not in the paper) | "
-            f"- | {rescue['planner_rescued']} / {rescue['oracle_rescued']} of "
-            f"{rescue['ungraspable']} ungraspable ({'n/a' if ratio is None else f'{ratio:.0%}'}); "
-            f"always a8 {rescue['a8_rescued']}, one random action {rescue['random_rescued']} |"
+        rows.append(
+            (
+                "drawn configurations off the grids rescued, planner / oracle (not in the paper)",
+                "-",
+                f"{rescue['planner_rescued']} / {rescue['oracle_rescued']} of "
+                f"{rescue['ungraspable']} ungraspable ({'n/a' if ratio is None else f'{ratio:.0%}'}); "
+                f"always a8 {rescue['a8_rescued']}, one random action {rescue['random_rescued']}",
+            )
         )
+    head.append(markdown_table(rows, ["analysis", "paper", "ours"]))
     parts = ["\n".join(head) + "\n"]
     if (reports / "world" / "world.png").is_file():
         parts.append(

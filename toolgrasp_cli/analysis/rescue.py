@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import pandas as pd
 
+from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import ConfigError, load_config
 from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.rescue import (
@@ -208,14 +209,6 @@ def _figure(table: pd.DataFrame, path: Path, summary: dict[str, Any]) -> None:
     plt.close(fig)
 
 
-def _md_table(df: pd.DataFrame) -> str:
-    cols = [str(c) for c in df.columns]
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for _, row in df.iterrows():
-        lines.append("| " + " | ".join("" if pd.isna(v) else str(v) for v in row) + " |")
-    return "\n".join(lines) + "\n"
-
-
 def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) -> str:
     s = summary
     ratio = "n/a" if s["planner_over_oracle"] is None else f"{s['planner_over_oracle']:.0%}"
@@ -238,7 +231,7 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
         ("seconds per configuration (one worker)", s["seconds_per_configuration"]),
         (f"wall time, {s['workers']} workers (s)", s["wall_seconds"]),
     ]
-    summary_md = "| quantity | value |\n|---|---|\n" + "".join(f"| {k} | {v} |\n" for k, v in rows)
+    summary_md = markdown_table([(k, str(v)) for k, v in rows], ["quantity", "value"]) + "\n"
     depths = df.oracle_depth.value_counts().reindex(["0", "1", "2", "3", "none"]).dropna()
     depth_md = ", ".join(f"{k}: {int(v)}" for k, v in depths.items())
     return (
@@ -251,7 +244,7 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
         "that started ungraspable.\n\n"
         + summary_md
         + f"\nSmallest rescuing depth found by the oracle: {depth_md}.\n\n"
-        "![rescue](rescue.png)\n\n" + _md_table(table.reset_index())
+        "![rescue](rescue.png)\n\n" + markdown_table(table.reset_index()) + "\n"
     )
 
 
