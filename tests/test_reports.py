@@ -21,10 +21,12 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.analysis.regression import errors_from_frames
 from toolgrasp_cli.analysis.report import write_report
 from toolgrasp_cli.analysis.rescue import write_outputs
+from toolgrasp_cli.config import load_config
 from toolgrasp_cli.grasping import moved_state
 from toolgrasp_cli.rescue import ConfigurationResult
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
+from .conftest import CONFIGS
 from .tables import has_row, table_rows
 
 COMBINATIONS = [
@@ -41,6 +43,7 @@ class Evaluator:
 
     def __init__(self, graspable: bool = True) -> None:
         self.graspable = graspable
+        self.world = load_config(CONFIGS).world  # the cell a predicted state must lie near
         self.calls: list[tuple[NDArray[np.float64], ObjectState | None]] = []
 
     def evaluate(
