@@ -51,7 +51,8 @@ SCHEDULER_TIMEOUT_S = 5.0
 MAX_TRIALS = 50_000
 """Largest grid ``collect`` runs without ``--yes``: 83 times D1, about an hour on 2 workers."""
 SECONDS_PER_TRIAL_PER_WORKER = 0.075 * 2
-"""D1 with grasp labels: 600 trials in 22.6 s on 2 workers (docs/benchmarks.md)."""
+"""Seconds a trial with grasp labels takes one worker, from D1's collection on 2 workers
+(docs/benchmarks.md): the rate behind :func:`estimated_seconds`."""
 
 
 @dataclass(frozen=True)
@@ -304,7 +305,7 @@ def collect(
             out.parent.mkdir(parents=True, exist_ok=True)
             meta = config_metadata(cfg, seed, grid_path)
             meta["grasp_labels"] = "true" if grasp_labels else "false"
-            background = empty_shelf_window(cfg)  # once here, not once a task (34 ms each)
+            background = empty_shelf_window(cfg)  # once here, not once a task (docs/benchmarks.md)
             tasks = [
                 delayed(_worker)(
                     cfg, grid, c, seed, grasp_check, grasp_labels, background, os.getpid()

@@ -392,7 +392,7 @@ class World:
         but the shelf, whose depth is the background): the bounding boxes of the links that
         have a visual shape, projected, with a margin; ``None`` if none is in the window. A box
         reaching behind the camera gives the whole window. (Raw PyBullet calls: this runs every
-        frame, and the client wrapper's overhead was a third of it.)"""
+        frame, where the client wrapper's per-call overhead counts; docs/benchmarks.md.)"""
         cid, cam = self._cid, self.camera
         r0, r1, c0, c1 = self.roi
         h, w = r1 - r0, c1 - c0
