@@ -65,7 +65,7 @@ class World:
         given; a collection renders it once for all its workers)."""
         self.cfg = cfg
         self.c = connect_direct()
-        self._cid: int = self.c._client
+        self._cid: int = self.c.client_id
         self._open = True
         self.camera = CameraModel.from_config(cfg.world.camera)
         self._view = _gl(self.camera.view)
@@ -392,7 +392,7 @@ class World:
         but the shelf, whose depth is the background): the bounding boxes of the links that
         have a visual shape, projected, with a margin; ``None`` if none is in the window. A box
         reaching behind the camera gives the whole window. (Raw PyBullet calls: this runs every
-        frame, and the client wrapper's overhead was a third of it.)"""
+        frame, where the client wrapper's per-call overhead counts; docs/benchmarks.md.)"""
         cid, cam = self._cid, self.camera
         r0, r1, c0, c1 = self.roi
         h, w = r1 - r0, c1 - c0
