@@ -23,11 +23,14 @@ from toolgrasp_cli.analysis.report import write_report
 from toolgrasp_cli.analysis.rescue import write_outputs
 from toolgrasp_cli.config import load_config
 from toolgrasp_cli.grasping import moved_state
+from toolgrasp_cli.grasping.predicted import implausible
 from toolgrasp_cli.rescue import ConfigurationResult
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 from .conftest import CONFIGS
 from .tables import has_row, table_rows
+
+SHELF = load_config(CONFIGS).world.shelf
 
 COMBINATIONS = [
     "train D1 / test D1 (training)",
@@ -89,9 +92,9 @@ def accuracy(d1: pd.DataFrame, d2: pd.DataFrame, reports: Path) -> tuple[dict[st
 def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
     d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path]
 ) -> None:
-    """Every cloud has a grasp, so every held-out trial is predicted graspable: TP are the
-    trials observed graspable after the action, FP the others, and the accuracy is the share
-    observed graspable, for every combination; each combination tests each of its trials once
+    """Every cloud has a grasp, so every held-out trial is predicted graspable unless its
+    predicted state is no box the cell can hold (a linear extrapolation: never evaluated): TP
+    are the others observed graspable after the action, FP the rest, for every combination; each combination tests each of its trials once
     (D1's three over D1, D1 -> D2 over D2). The baseline predicts "no change"."""
     res, out = accuracy
     table = pd.read_csv(out / "fig10_accuracy.csv")
@@ -107,18 +110,30 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
         observed = tested.graspable_after.astype(bool)
         pos, n = int(observed.sum()), len(tested)
         assert pos < n and (pos > 0 or src is d2)  # D2's are never graspable after
-        assert [row[k] for k in ("n", "tp", "fp", "fn", "tn")] == [n, pos, n - pos, 0, 0]
+        ps = seen[[f"ps_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        off = np.array([bool(implausible(ObjectState.from_array(v), SHELF)) for v in ps])
+        assert (seen.predicted_graspable.to_numpy() == ~off).all()
+        obs = seen.observed_graspable.to_numpy()
+        tp, fn = int((obs & ~off).sum()), int((obs & off).sum())
+        fp, tn = int((~obs & ~off).sum()), int((~obs & off).sum())
+        assert tp + fn == pos and [row[k] for k in ("n", "tp", "fp", "fn", "tn")] == [
+            n,
+            tp,
+            fp,
+            fn,
+            tn,
+        ]
         acc, base = row["accuracy"], row["baseline_same_as_before"]
-        assert acc == round(pos / n, 4)
+        assert acc == round((tp + tn) / n, 4)
         same = (tested.graspable.astype(bool) == observed).mean()
         assert base == round(float(same), 4)
         paper = "89%" if combo.startswith("leave") else ""
-        # Everything predicted graspable: precision is the share observed graspable, recall 1.
-        recall = f"{1.0:.1%}" if pos else "-"  # nothing observed graspable: undefined
+        precision = f"{tp / (tp + fp):.1%}" if tp + fp else "-"
+        recall = f"{tp / pos:.1%}" if pos else "-"  # nothing observed graspable: undefined
         assert has_row(
             md,
-            *(combo, "linear", str(n), f"{acc:.1%}", paper, f"{base:.1%}", f"{pos / n:.1%}"),
-            *(recall, str(pos), str(n - pos), "0", "0"),
+            *(combo, "linear", str(n), f"{acc:.1%}", paper, f"{base:.1%}", precision),
+            *(recall, str(tp), str(fp), str(fn), str(tn)),
         )
     loo = table[table.combination == COMBINATIONS[-1]].accuracy.iloc[0]
     assert res["loo_accuracy"] == {"linear": loo} and res["paper_loo_accuracy"] == 0.89

@@ -166,6 +166,7 @@ def accuracy_from_frames(
         "observed_graspable",
         "predicted_graspable",
         "confidence",
+        *(f"ps_{f}" for f in STATE_FIELDS),
     ]
     detail[[c for c in keep if c in detail]].to_csv(out_dir / "fig10_predictions.csv", index=False)
     _figure(table, out_dir / "fig10_accuracy.png")

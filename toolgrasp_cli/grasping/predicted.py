@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from toolgrasp_cli.config import ShelfConfig
 from toolgrasp_cli.grasping.evaluator import GraspEvaluator
 from toolgrasp_cli.grasping.grasp import GraspResult
 from toolgrasp_cli.perception import voxel_downsample
@@ -58,7 +59,7 @@ def grasps_at(
     """
     if after is None or np.array_equal(after.as_array(), before.as_array()):
         return evaluator.evaluate(cloud, obstacles, state=before)
-    why = _implausible(after, evaluator)
+    why = implausible(after, evaluator.world.shelf)
     if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
         return GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
     moved = move_cloud(cloud, before, after)
@@ -69,7 +70,7 @@ PLAUSIBLE_MARGIN = 0.25
 """How far (m) a predicted box may reach beyond the cell and still be evaluated."""
 
 
-def _implausible(s: ObjectState, evaluator: GraspEvaluator) -> str:
+def implausible(s: ObjectState, shelf: ShelfConfig) -> str:
     """Why a predicted state is no object the cell can hold ('' when it is plausible): a
     non-finite value, an extent at or below zero, or a box beyond ``PLAUSIBLE_MARGIN`` of the
     cell. Moving a cloud there would only cost time (a far extrapolation can make the moved
@@ -79,7 +80,6 @@ def _implausible(s: ObjectState, evaluator: GraspEvaluator) -> str:
         return "is not finite"
     if min(s.h, s.w, s.d) <= 0:
         return f"has an extent at or below zero (h {s.h:.3f}, w {s.w:.3f}, d {s.d:.3f} m)"
-    shelf = evaluator.world.shelf
     m = PLAUSIBLE_MARGIN
     reach = max(s.w, s.d)
     if (
