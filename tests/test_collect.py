@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -146,6 +147,11 @@ def test_resume_by_other_code_warns(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     with pytest.warns(UserWarning, match="collected by other code"):
         res = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a2"])
     assert res.ran == 2
+    # Nothing left to run: no trial would mix the two codes, so nothing to warn of.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        again = collect("d2", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a2"])
+    assert again.ran == 0
 
 
 FRONT_BOOK_GRID = """

@@ -194,9 +194,15 @@ def plan_trials(
 
 
 def _check_resume(
-    out: Path, cfg: Config, grid: GridConfig, seed: int, grasp_labels: bool
+    out: Path,
+    cfg: Config,
+    grid: GridConfig,
+    seed: int,
+    grasp_labels: bool,
+    wanted: Sequence[str] = (),
 ) -> set[str]:
-    """The trial ids ``out`` holds, after checking that this run may add to them.
+    """The trial ids ``out`` holds, after checking that this run may add to them (``wanted``:
+    the ids this run asks for; other code is warned of only when some of them are to run).
 
     Refused (one line): a file that is not a toolgrasp dataset, trials of another grid, and
     trials collected with another config or seed, checked on every trial's own record (its
@@ -231,7 +237,7 @@ def _check_resume(
             "use another --out to keep both"
         )
     old_code = meta.get("code_digest")
-    if old_code and old_code != code_digest():
+    if old_code and old_code != code_digest() and not done.issuperset(wanted):
         warnings.warn(
             f"{out}: was collected by other code (digest {old_code}, this is "
             f"{code_digest()}); the trials resumed now mix both (another --out keeps "
@@ -296,7 +302,7 @@ def collect(
     )
     out = Path(out)
     with collection_lock(out):  # a second run on the same --out is refused
-        done = _check_resume(out, cfg, grid, seed, grasp_labels)
+        done = _check_resume(out, cfg, grid, seed, grasp_labels, [s.trial_id for s in specs])
         todo = [s for s in specs if s.trial_id not in done]
         size = chunk_size or default_chunk_size(len(todo), n_workers)
         counts: dict[str, int] = {}
