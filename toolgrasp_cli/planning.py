@@ -207,7 +207,7 @@ class Planner:
         )
         samples: dict[int, NDArray[np.float64]] = {0: np.tile(state.as_array(), (max(k, 1), 1))}
         for _ in range(depth):
-            children: list[Node] = []
+            children: list[tuple[Node, NDArray[np.float64] | None]] = []
             for a in self.actions:
                 ta = time.perf_counter()
                 ok_nodes = []
@@ -235,17 +235,15 @@ class Planner:
                         float(c),
                         n.p * float(c),
                     )
-                    children.append(child)
-                    if drawn is not None:
-                        samples[id(child)] = drawn[i]
+                    children.append((child, None if drawn is None else drawn[i]))
             # Number children in the paper's order: by parent, then action.
-            children.sort(key=lambda n: (n.parent or 0, self.actions.index(n.actions[-1])))
-            for c in children:
+            children.sort(key=lambda cs: (cs[0].parent or 0, self.actions.index(cs[0].actions[-1])))
+            for c, drawn_c in children:
                 c.id = len(tree.nodes)
                 tree.nodes.append(c)
-                if k:
-                    samples[c.id] = samples.pop(id(c))
-            frontier = children
+                if drawn_c is not None:
+                    samples[c.id] = drawn_c
+            frontier = [c for c, _ in children]
         tg = time.perf_counter()
         root_cloud = np.asarray(cloud, dtype=float)
         for n in tree.nodes:
