@@ -78,9 +78,9 @@ def hidden_faces(
     eye: NDArray[np.floating],
     shelf: ShelfConfig,
     *,
-    band: float = 0.004,
-    edge: float = 0.006,
-    share: float = 0.3,
+    band: float,
+    edge: float,
+    share: float,
 ) -> tuple[str, ...]:
     """The faces of the box ``state`` fitted to ``points`` that the camera at ``eye`` could not
     see: where the cloud ends only because the shelf's front frame hides the rest.
@@ -88,12 +88,12 @@ def hidden_faces(
     The cell is seen through its open front (the plane ``x = 0``); a board edge of that opening
     hides what lies beyond it when the camera is outside the board's plane (a camera above the
     ceiling cannot see the upper back of the cell). A point whose ray passes within ``edge`` of
-    such an edge (about one voxel of the cloud) lies on the sight boundary: the object may go on
-    unseen behind it. A face of the box (the points within ``band`` of it) is *hidden* when such
-    points reach it and the rest of its points, those seen clear of the boundary, span less than
-    ``min_span`` along it: its extent is then a lower bound, not a measurement. Faces are named
-    ``top``, ``+d``/``-d`` (the ends along the first axis, ``theta``) and ``+w``/``-w``.
-    Pure geometry of the camera and the known shelf, never the simulator's truth.
+    such an edge (in that plane; about one voxel of the cloud) lies on the sight boundary: the
+    object may go on unseen behind it. A face of the box (the points within ``band`` of it) is
+    *hidden* when more than ``share`` of its points lie on that boundary: its extent is then a
+    lower bound, not a measurement. Faces are named ``top``, ``+d``/``-d`` (the ends along the
+    first axis, ``theta``) and ``+w``/``-w``. Pure geometry of the camera and the known shelf,
+    never the simulator's truth; the defaults are ``[perception]`` in ``configs/world.toml``.
     """
     pts = np.asarray(points, dtype=np.float64)
     ex, ey, ez = (float(v) for v in eye)
@@ -121,14 +121,14 @@ def hidden_faces(
     c, s = np.cos(state.theta), np.sin(state.theta)
     dx, dy = pts[:, 0] - state.x, pts[:, 1] - state.y
     u, v, z = dx * c + dy * s, -dx * s + dy * c, pts[:, 2]
-    faces = (  # name, the points on the face, the coordinates along it
-        ("top", z > state.h - band, (u, v)),
-        ("+d", u > state.d / 2 - band, (v, z)),
-        ("-d", u < -state.d / 2 + band, (v, z)),
-        ("+w", v > state.w / 2 - band, (u, z)),
-        ("-w", v < -state.w / 2 + band, (u, z)),
+    faces = (  # name, the points on the face
+        ("top", z > state.h - band),
+        ("+d", u > state.d / 2 - band),
+        ("-d", u < -state.d / 2 + band),
+        ("+w", v > state.w / 2 - band),
+        ("-w", v < -state.w / 2 + band),
     )
-    return tuple(f for f, on, _ in faces if on.any() and float(cut[on].mean()) > share)
+    return tuple(f for f, on in faces if on.any() and float(cut[on].mean()) > share)
 
 
 TRIM = 0.01
