@@ -237,7 +237,7 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
             r.kind,
             r.n,
             f"{r.accuracy:.1%}",
-            "89%" if str(r.combination).startswith("leave one object out") else "",
+            "89%" if str(r.combination) == "leave one object out (D1)" else "",  # the paper's D1
             f"{r.baseline_same_as_before:.1%}",
             _pct(r.precision),
             _pct(r.recall),
