@@ -107,3 +107,26 @@ def test_the_shipped_grids_have_the_papers_sizes(cdir: Path) -> None:
     cfg = load_config(cdir)
     assert len(expand_grid(load_grid("d1", cfg, cdir), cfg)) == 600
     assert len(expand_grid(load_grid("d2", cfg, cdir), cfg)) == 100
+
+
+def test_code_defaults_are_the_shipped_toml() -> None:
+    """A model built without a file (``WorldConfig()``, ``ActionsConfig()``) holds what the
+    shipped TOML files say, field for field, so the two cannot tell different stories."""
+    from pydantic import BaseModel
+
+    from toolgrasp_cli.config import ActionsConfig, WorldConfig
+
+    shipped = load_config(Path(__file__).resolve().parents[1] / "configs")
+
+    def differ(a: object, b: object, path: str) -> list[str]:
+        if isinstance(a, BaseModel) and isinstance(b, BaseModel):
+            return [
+                d
+                for k in type(a).model_fields
+                for d in differ(getattr(a, k), getattr(b, k), f"{path}.{k}")
+            ]
+        return [] if a == b else [f"{path}: code {a!r}, toml {b!r}"]
+
+    found = differ(WorldConfig(), shipped.world, "world")
+    found += differ(ActionsConfig(), shipped.actions, "actions")
+    assert not found, found

@@ -114,8 +114,8 @@ class CameraConfig(_Model):
 
     position: tuple[Finite, Finite, Finite] = (-0.75, 0.0, 0.52)
     target: tuple[Finite, Finite, Finite] = (0.20, 0.0, 0.04)
-    width_px: Annotated[int, Field(ge=16, le=4096)] = 320
-    height_px: Annotated[int, Field(ge=16, le=4096)] = 240
+    width_px: Annotated[int, Field(ge=16, le=4096)] = 640
+    height_px: Annotated[int, Field(ge=16, le=4096)] = 480
     hfov_deg: Annotated[float, Field(gt=1, lt=170)] = 58.0
     near: Pos = 0.3
     far: Pos = 3.0
@@ -244,7 +244,7 @@ class ActionParams(_Model):
     """Distance (m) from the side face where a side push starts (less room there)."""
     push_pitch_deg: Annotated[float, Field(ge=0, le=80)] = 30.0
     """Tool pitch (tip down) for pushes: the arm reaches in over the floor's front edge."""
-    pull_pitch_deg: Annotated[float, Field(ge=0, le=80)] = 30.0
+    pull_pitch_deg: Annotated[float, Field(ge=0, le=80)] = 10.0
     """Tool pitch for pulls: lower leaves room above tall objects, higher presses better."""
     push_distance: Pos = 0.06
     """How far (m) past the face a push goes (authors: 0.06)."""
@@ -259,7 +259,7 @@ class ActionParams(_Model):
     """For side corner pushes: how far (m) past the front edge the tool tip reaches."""
     beyond_back: Pos = 0.02
     """For side surface pushes: how far (m) past the back edge the tool tip reaches."""
-    pull_distance: Pos = 0.08
+    pull_distance: Pos = 0.10
     side_pull_distance: Pos = 0.06
     pull_contact_offset: Finite = 0.02
     """Where the tip presses on the top, along x from the box centre (m, + = deeper)."""
