@@ -69,7 +69,7 @@ def test_an_exact_gp_trains_on_a_seeded_subsample_of_a_large_action() -> None:
 
 def test_a_far_extrapolated_state_has_no_grasp_and_costs_nothing(cfg, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A linear model far from its data predicts boxes metres away or of negative size: g is 0
-    with the reason, without moving the cloud there (the voxel grid of such a cloud is huge)."""
+    with the reason, without moving the cloud there."""
     from toolgrasp_cli.grasping import GraspEvaluator, grasps_at, predicted
     from toolgrasp_cli.state import ObjectState
 
@@ -92,3 +92,29 @@ def test_a_far_extrapolated_state_has_no_grasp_and_costs_nothing(cfg, monkeypatc
     ):
         res = grasps_at(ev, cloud, before, after)
         assert res.count == 0 and needle in res.reason
+
+
+def test_the_learning_curve_measures_each_prefix_once(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Each size's prefix goes to the accuracy measure once, sizes sorted and deduplicated; with
+    no rescue no model file is written (the accuracy trains its own)."""
+    from toolgrasp_cli.analysis.scale import learning_curve
+
+    df = pd.DataFrame(
+        [{"object": o, "position": p} for o in ("book", "crayons") for p in range(10)]
+    )
+    seen: list[int] = []
+
+    def accuracy_of(sub: pd.DataFrame) -> dict[str, float]:
+        seen.append(len(sub))
+        return {"n": 7, "accuracy": 0.5 + len(sub) / 100, "baseline_same_as_before": 0.4,
+                "precision": 0.6, "recall": 0.7}  # fmt: skip
+
+    res = learning_curve(df, [8, 4, 8, 100], tmp_path, kind="et_box", seed=0,
+                         accuracy_of=accuracy_of, rescue_of=None)  # fmt: skip
+    assert seen == [4, 8, 20]
+    assert [r["trials"] for r in res["rows"]] == [4, 8, 20]
+    assert [r["accuracy"] for r in res["rows"]] == [0.54, 0.58, 0.7]
+    assert not (tmp_path / "models").exists()
+    table = pd.read_csv(tmp_path / "learning_curve.csv")
+    assert list(table["size"]) == [4, 8, 100] and "planner_over_oracle" not in table
+    assert (tmp_path / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"

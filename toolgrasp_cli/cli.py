@@ -729,7 +729,7 @@ def plan(
     """Plan tool actions that make an object graspable (and optionally execute them)."""
     from toolgrasp_cli.config import ConfigError, load_config, load_grid
     from toolgrasp_cli.execution import Executor, placement_at, placement_from_grid
-    from toolgrasp_cli.planning import GRASP_SAMPLES, METRICS
+    from toolgrasp_cli.planning import METRICS
     from toolgrasp_cli.predictor import load_predictor
 
     if metric not in METRICS:
@@ -747,9 +747,7 @@ def plan(
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
     model = load_predictor(model_path)
     with _one_blas_thread(), Executor(cfg, model, depth=depth) as ex:
-        tree, per = ex.plan(
-            pl, seed=seed, grasp_samples=GRASP_SAMPLES if metric == "p_grasp" else 0
-        )
+        tree, per = ex.plan(pl, seed=seed, metric=metric)
         if tree_json:
             tree.to_json(tree_json)
         s = per.state

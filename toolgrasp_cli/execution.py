@@ -26,7 +26,7 @@ from toolgrasp_cli.config import Config, ConfigError, GridConfig, Variation
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
-from toolgrasp_cli.planning import GRASP_SAMPLES, Metric, Planner, PlanTree
+from toolgrasp_cli.planning import Metric, Planner, PlanTree, grasp_samples_for
 from toolgrasp_cli.session import Session
 from toolgrasp_cli.trials import trial_seed
 from toolgrasp_cli.world.client import PhysicsBlowup, World
@@ -217,15 +217,15 @@ class Executor:
         act_s = time.perf_counter() - t0
         return StepResult("ok", "", self.observe(k + 1), act_s, poses)
 
-    def plan(
-        self, pl: Placement, *, seed: int = 0, grasp_samples: int | None = None
-    ) -> tuple[PlanTree, Any]:
+    def plan(self, pl: Placement, *, seed: int = 0, metric: Metric = "u") -> tuple[PlanTree, Any]:
         """Place the object, perceive it and expand the plan tree (no action executed);
-        ``grasp_samples``: states sampled a node for ``p_grasp`` (``None``: the planner's)."""
+        the tree can be ranked by ``metric`` (``p_grasp`` samples states at every node)."""
         per = self.place(pl, seed)
         if per.state is None:
             raise ConfigError(f"{pl.label}: the object is not seen by the camera ({per.reason})")
-        tree = self.planner.expand(per.state, per.cloud, self.depth, grasp_samples=grasp_samples)
+        tree = self.planner.expand(
+            per.state, per.cloud, self.depth, grasp_samples=grasp_samples_for(metric)
+        )
         return tree, per
 
     def run(
@@ -262,7 +262,7 @@ class Executor:
                     per.state,
                     per.cloud,
                     min(self.depth, max_steps - k),
-                    grasp_samples=GRASP_SAMPLES if metric == "p_grasp" else None,
+                    grasp_samples=grasp_samples_for(metric),
                 )
                 ex.trees.append(tree)
                 best = tree.best(metric)

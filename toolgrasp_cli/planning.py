@@ -41,6 +41,12 @@ GRASP_SAMPLES = 16
 """States sampled per node for ``p_grasp``."""
 
 
+def grasp_samples_for(metric: Metric) -> int | None:
+    """The samples a node a tree needs to be ranked by ``metric`` (``None``: the planner's own
+    number): ``p_grasp`` needs sampled states, the paper's metrics none."""
+    return GRASP_SAMPLES if metric == "p_grasp" else None
+
+
 @dataclass
 class Node:
     """One node of the plan tree."""

@@ -46,7 +46,6 @@ def prefix_by_size(df: pd.DataFrame, size: int) -> pd.DataFrame:
 
 def learning_curve(
     train: pd.DataFrame,
-    test: pd.DataFrame,
     sizes: Sequence[int],
     out_dir: Path,
     *,
@@ -56,26 +55,19 @@ def learning_curve(
     rescue_of: Callable[[Path], dict[str, Any]] | None,
     train_paths: Sequence[Path] = (),
 ) -> dict[str, Any]:
-    """Train ``kind`` on each prefix size of ``train``, save it under ``out_dir/models``, and
-    measure it with ``accuracy_of(train_prefix)`` (a summary row of grasp-prediction accuracy
-    on ``test``) and ``rescue_of(model_path)`` (a rescue summary; ``None``: skipped). Writes
-    ``learning_curve.csv``, ``.json``, ``.md`` and ``.png``."""
+    """For each prefix size of ``train``: ``accuracy_of(train_prefix)`` (a summary row of
+    grasp-prediction accuracy on the held-out data, from a ``kind`` model it trains) and, unless
+    ``rescue_of`` is None, ``rescue_of(model_path)`` (a rescue summary) with a ``kind`` model
+    trained here and saved under ``out_dir/models`` (the rescue workers load it from a file).
+    Writes ``learning_curve.csv``, ``.json``, ``.md`` and ``.png``."""
     from toolgrasp_cli.models import ActionModel, save_model
 
     if not sizes or any(n < 1 for n in sizes):
         raise ConfigError(f"--sizes: need positive training-set sizes, got {list(sizes)}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "models").mkdir(exist_ok=True)
     rows = []
     for n in sorted(set(sizes)):
         sub = prefix_by_size(train, n)
-        model = ActionModel(kind, seed, actions="available").fit(sub)
-        path = save_model(
-            model,
-            out_dir / "models" / f"{kind}-{len(sub)}.skops",
-            dataset_paths=train_paths,
-            extra={"training_prefix_trials": len(sub)},
-        )
         acc = accuracy_of(sub)
         row: dict[str, Any] = {
             "size": n,
@@ -87,6 +79,13 @@ def learning_curve(
             "recall": acc["recall"],
         }
         if rescue_of is not None:
+            (out_dir / "models").mkdir(exist_ok=True)
+            path = save_model(
+                ActionModel(kind, seed, actions="available").fit(sub),
+                out_dir / "models" / f"{kind}-{len(sub)}.skops",
+                dataset_paths=train_paths,
+                extra={"training_prefix_trials": len(sub)},
+            )
             r = rescue_of(path)
             row |= {
                 "ungraspable": r["ungraspable"],
@@ -197,7 +196,6 @@ def run_learning_curve(
         predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds)
         return learning_curve(
             train,
-            test,
             sizes,
             out_dir,
             kind=kind,

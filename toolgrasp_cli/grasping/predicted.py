@@ -73,8 +73,8 @@ PLAUSIBLE_MARGIN = 0.25
 def implausible(s: ObjectState, shelf: ShelfConfig) -> str:
     """Why a predicted state is no object the cell can hold ('' when it is plausible): a
     non-finite value, an extent at or below zero, or a box beyond ``PLAUSIBLE_MARGIN`` of the
-    cell. Moving a cloud there would only cost time (a far extrapolation can make the moved
-    cloud's voxel grid enormous)."""
+    cell. There is nothing to grasp there, and moving a cloud there and evaluating it only
+    costs time (a linear model's leave-one-object-out folds predict such states)."""
     v = s.as_array()
     if not np.all(np.isfinite(v)):
         return "is not finite"
