@@ -1,10 +1,10 @@
-# toolgrasp: make install | test | lint | bench | reproduce | scale
+# toolgrasp: make install | test | lint | bench | reproduce | scale | params
 PY ?= python
 WORKERS ?= 0
 SEED ?= 0
 R ?= reports
 
-.PHONY: install test lint bench reproduce scale clean
+.PHONY: install test lint bench reproduce scale params clean
 
 install:
 	$(PY) -m pip install -e '.[dev]'
@@ -46,6 +46,16 @@ scale:
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --out-dir $(R)/scale/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --metric p_grasp --out-dir $(R)/scale/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate learning-curve --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/learning-curve --seed $(SEED) --workers $(WORKERS)
+	toolgrasp report $(R)
+
+# Beyond the paper: parameterized actions. 10,000 trials with each action's parameters drawn
+# over their ranges (resumes what is there), a model on (s, theta_a), what the parameters do,
+# and the rescue benchmark with the parameterized planner beside the fixed one; adds to REPORT.md.
+params:
+	toolgrasp collect r10k-params --out datasets/r10k-params.mcap --workers $(WORKERS) --seed $(SEED)
+	toolgrasp train datasets/r10k-params.mcap --kind et_box --out models/et_box-r10k-params.skops --seed $(SEED)
+	toolgrasp evaluate parameters datasets/r10k-params.mcap --out-dir $(R)/params
+	toolgrasp evaluate rescue --model models/et_box-r10k-params.skops --n 50 --parameterized --out-dir $(R)/params/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 
 clean:

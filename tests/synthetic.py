@@ -203,3 +203,40 @@ def synthetic_trials(
         *("graspable", "graspable_after", "grasps", "grasps_after"),
     ]
     return pd.DataFrame(rows, columns=columns)
+
+
+DISTANCE_PARAMETER: dict[str, str] = {
+    **dict.fromkeys(("a1", "a2", "a3", "a6", "a7"), "push_distance"),
+    **dict.fromkeys(("a4", "a5"), "corner_push_distance"),
+    "a8": "pull_distance",
+    **dict.fromkeys(("a9", "a10"), "side_pull_distance"),
+}
+"""The parameter that scales each action's move in :func:`with_parameters`."""
+
+
+def with_parameters(
+    df: pd.DataFrame, parameters: dict[str, dict[str, object]], seed: int = 0
+) -> pd.DataFrame:
+    """A parameterized copy of a synthetic table: every trial's action parameters drawn
+    uniformly over ``parameters`` (``Config.actions.parameters``: ranges with ``lo``/``hi``)
+    as ``param_<name>`` columns, and the move of each executed trial scaled by its distance
+    parameter over the range's middle, so a longer push or pull moves the object further (the
+    relation a parameterized model must learn). Graspability follows the moved state."""
+    rng = np.random.default_rng(seed)
+    out = df.copy()
+    for i, row in out.iterrows():
+        ranges = parameters.get(str(row["action"]), {})
+        for name, r in ranges.items():
+            lo, hi = float(r.lo), float(r.hi)  # type: ignore[attr-defined]
+            out.loc[i, f"param_{name}"] = round(float(rng.uniform(lo, hi)), 4)
+        dist = DISTANCE_PARAMETER.get(str(row["action"]))
+        if row["status"] != "ok" or dist not in ranges:
+            continue
+        r = ranges[dist]
+        ratio = float(out.loc[i, f"param_{dist}"]) / ((float(r.lo) + float(r.hi)) / 2)  # type: ignore[attr-defined]
+        for f in ("x", "y"):
+            out.loc[i, f"{f}_after"] = row[f] + (row[f"{f}_after"] - row[f]) * ratio
+        moved = out.loc[i, [f"{f}_after" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        g2, n2 = _graspable(moved)
+        out.loc[i, "graspable_after"], out.loc[i, "grasps_after"] = g2, n2
+    return out

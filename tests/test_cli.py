@@ -169,7 +169,9 @@ def test_plan_says_when_every_action_is_unavailable_and_why(
 ) -> None:
     from toolgrasp_cli.planning import Planner
 
-    def nothing(self: Planner, action: str, state: object) -> tuple[bool, str]:
+    def nothing(
+        self: Planner, action: str, state: object, params: object = None
+    ) -> tuple[bool, str]:
         return False, "no arm solution" if action == "a8" else "tool path collides with a wall"
 
     monkeypatch.setattr(Planner, "available", nothing)

@@ -129,4 +129,7 @@ def test_code_defaults_are_the_shipped_toml() -> None:
 
     found = differ(WorldConfig(), shipped.world, "world")
     found += differ(ActionsConfig(), shipped.actions, "actions")
-    assert not found, found
+    # The one exception: parameter ranges are opt-in (a config without them has only fixed
+    # actions), so their code default is none; the shipped file declares them.
+    assert found == [f for f in found if f.startswith("actions.parameters:")], found
+    assert len(found) == 1 and shipped.actions.parameters, found

@@ -69,8 +69,9 @@ SUMMARY = {
     "grasp_precision",
     "sequences_executed",
     "planner_inconsistent",
+    "parameterized",
 }
-"""summary.json's keys as docs/design.md documents them."""
+"""summary.json's keys as docs/design.md documents them (a run without ``--parameterized``)."""
 
 
 @pytest.fixture(scope="module")

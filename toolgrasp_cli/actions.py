@@ -19,11 +19,11 @@ Conventions (docs/design.md):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from toolgrasp_cli.config import ActionParams, WorldConfig
+from toolgrasp_cli.config import ACTION_PARAM_FIELDS, ActionParams, WorldConfig
 from toolgrasp_cli.geometry import ToolPose
 from toolgrasp_cli.state import ActionFrame, ObjectState
 
@@ -71,24 +71,33 @@ class ToolPathBuilder:
         # Lowest point of the tip end face below the tip centre: on edge (pushes) / flat (pulls).
         self.drop_edge = self.tool.width / 2 * math.cos(self.push_pitch)
         self.drop_flat = self.tool.thickness / 2 * math.cos(self.pull_pitch)
-        self._builders: dict[str, Callable[[ActionFrame], list[ToolPose]]] = {
-            "a1": lambda f: self._front_push(f, 0.0),
-            "a2": lambda f: self._front_push(f, -1.0),
-            "a3": lambda f: self._front_push(f, +1.0),
-            "a4": lambda f: self._side_push(f, -1.0, corner=True),
-            "a5": lambda f: self._side_push(f, +1.0, corner=True),
-            "a6": lambda f: self._side_push(f, -1.0, corner=False),
-            "a7": lambda f: self._side_push(f, +1.0, corner=False),
-            "a8": lambda f: self._pull(f, (-1.0, 0.0), self.p.pull_distance),
-            "a9": lambda f: self._pull(f, (0.0, -1.0), self.p.side_pull_distance),
-            "a10": lambda f: self._pull(f, (0.0, +1.0), self.p.side_pull_distance),
+        self._builders: dict[str, Callable[[ActionFrame, ActionParams], list[ToolPose]]] = {
+            "a1": lambda f, p: self._front_push(f, p, 0.0),
+            "a2": lambda f, p: self._front_push(f, p, -1.0),
+            "a3": lambda f, p: self._front_push(f, p, +1.0),
+            "a4": lambda f, p: self._side_push(f, p, -1.0, corner=True),
+            "a5": lambda f, p: self._side_push(f, p, +1.0, corner=True),
+            "a6": lambda f, p: self._side_push(f, p, -1.0, corner=False),
+            "a7": lambda f, p: self._side_push(f, p, +1.0, corner=False),
+            "a8": lambda f, p: self._pull(f, p, (-1.0, 0.0), p.pull_distance),
+            "a9": lambda f, p: self._pull(f, p, (0.0, -1.0), p.side_pull_distance),
+            "a10": lambda f, p: self._pull(f, p, (0.0, +1.0), p.side_pull_distance),
         }
 
-    def path(self, action: str, state: ObjectState) -> list[ToolPose]:
-        """Waypoints of ``action`` on the box of ``state``, in the shelf frame."""
+    def path(
+        self, action: str, state: ObjectState, params: Mapping[str, float] | None = None
+    ) -> list[ToolPose]:
+        """Waypoints of ``action`` on the box of ``state``, in the shelf frame; ``params``
+        overrides nominal parameters the action reads (a parameterized action)."""
         if action not in self._builders:
             raise KeyError(f"unknown action {action!r} (known: {', '.join(ACTIONS)})")
-        return self._builders[action](ActionFrame.from_state(state))
+        p = self.p
+        if params:
+            wrong = sorted(set(params) - ACTION_PARAM_FIELDS[action])
+            if wrong:
+                raise KeyError(f"{action} does not read parameter(s) {', '.join(wrong)}")
+            p = p.model_copy(update={k: float(v) for k, v in params.items()})
+        return self._builders[action](ActionFrame.from_state(state), p)
 
     # ------------------------------------------------------------------ helpers
     def _pose(
@@ -107,17 +116,16 @@ class ToolPathBuilder:
         pitch = self.pull_pitch if roll == 0.0 else self.push_pitch
         return ToolPose(float(p[0]), float(p[1]), float(p[2]), yaw, pitch, roll, **kw)
 
-    def _push_z(self, f: ActionFrame, drop: float) -> float:
+    def _push_z(self, f: ActionFrame, p: ActionParams, drop: float) -> float:
         """Tip height for a push: a fraction of the box height, capped, clear of the floor."""
-        z = min(self.p.push_height, self.p.push_height_fraction * f.h)
-        return max(z, drop + self.p.clearance + 0.001)
+        z = min(p.push_height, p.push_height_fraction * f.h)
+        return max(z, drop + p.clearance + 0.001)
 
     # ------------------------------------------------------------------ families
-    def _front_push(self, f: ActionFrame, side: float) -> list[ToolPose]:
+    def _front_push(self, f: ActionFrame, p: ActionParams, side: float) -> list[ToolPose]:
         """a1-a3: approach the front face, push past it by ``push_distance`` along x, revert."""
         r = math.pi / 2
-        p = self.p
-        z = self._push_z(f, self.drop_edge)
+        z = self._push_z(f, p, self.drop_edge)
         ly = side * max(f.ext_y / 2 - p.side_inset, f.ext_y / 4)
         x0 = -f.ext_x / 2 - p.approach_gap
         x1 = -f.ext_x / 2 + p.push_distance
@@ -127,12 +135,13 @@ class ToolPathBuilder:
             self._pose(f, x0, ly, z, r),
         ]
 
-    def _side_push(self, f: ActionFrame, direction: float, *, corner: bool) -> list[ToolPose]:
+    def _side_push(
+        self, f: ActionFrame, p: ActionParams, direction: float, *, corner: bool
+    ) -> list[ToolPose]:
         """a4-a7: the tool, beside the box on the side opposite ``direction``, moves along y past
         the side surface by ``push_distance``; near the front edge (corner) or reaching past the
         back edge (surface), then reverts."""
-        p = self.p
-        z = self._push_z(f, self.drop_edge)
+        z = self._push_z(f, p, self.drop_edge)
         half_t = self.tool.thickness / 2
         start_side = -direction  # the tool starts on the side it pushes from
         y0 = start_side * (f.ext_y / 2 + p.side_approach_gap + half_t)
@@ -146,10 +155,11 @@ class ToolPathBuilder:
             self._pose(f, lx, y0, z, r),
         ]
 
-    def _pull(self, f: ActionFrame, direction: tuple[float, float], dist: float) -> list[ToolPose]:
+    def _pull(
+        self, f: ActionFrame, p: ActionParams, direction: tuple[float, float], dist: float
+    ) -> list[ToolPose]:
         """a8-a10: hover above the top at the centre in y, press down until contact, drag along
         ``direction`` (box-frame axes) by ``dist``, lift off."""
-        p = self.p
         lx = p.pull_contact_offset if direction[0] < 0 else 0.0
         lx = min(lx, f.ext_x / 2 - 0.01)
         top = f.h + self.drop_flat
@@ -169,7 +179,11 @@ class ToolPathBuilder:
 
 
 def plan_tool_path(
-    paths: ToolPathBuilder, arm: ArmModel, action: str, state: ObjectState
+    paths: ToolPathBuilder,
+    arm: ArmModel,
+    action: str,
+    state: ObjectState,
+    params: Mapping[str, float] | None = None,
 ) -> tuple[list[ToolPose], Reach]:
     """The action's tool path on ``state`` and whether the arm can follow it without collision
     (paper Sec. III-E: otherwise the action is unavailable). Geometry only, no physics step, so
@@ -178,5 +192,5 @@ def plan_tool_path(
 
     if state.h <= 0 or state.w <= 0 or state.d <= 0:
         return [], Reach(False, "the box has a non-positive dimension")
-    path = paths.path(action, state)
+    path = paths.path(action, state, params)
     return path, arm.reach_tool_path(path, ObjectBox.from_state(state))

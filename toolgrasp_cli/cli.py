@@ -520,6 +520,14 @@ def evaluate_rescue(
             "--metric", help="The planner's ranking: u (the paper's, default) or p_grasp."
         ),
     ] = "u",
+    parameterized: Annotated[
+        bool,
+        _flag(
+            "--parameterized",
+            help="Also run the parameterized planner (it chooses each action's parameters); "
+            "the model must be trained on a parameterized dataset, e.g. r10k-params.",
+        ),
+    ] = False,
     progress: ShowProgress = True,
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
@@ -534,7 +542,13 @@ def evaluate_rescue(
     if metric not in METRICS:
         raise ConfigError(f"--metric: {metric!r} is not one of {', '.join(METRICS)}")
     confs = prepare_rescue(
-        model_path, n=n, seed=seed, objects=_names(objects), depth=depth, config_dir=config_dir
+        model_path,
+        n=n,
+        seed=seed,
+        objects=_names(objects),
+        depth=depth,
+        config_dir=config_dir,
+        parameterized=parameterized,
     )
     with _bar(progress, "rescue", total=len(confs)) as on_progress:
         res = run_rescue(
@@ -547,15 +561,42 @@ def evaluate_rescue(
             config_dir=config_dir,
             verify=verify,
             metric=metric,
+            parameterized=parameterized,
             on_progress=on_progress,
         )
     ratio = "n/a" if res["planner_over_oracle"] is None else f"{res['planner_over_oracle']:.0%}"
+    if parameterized:
+        out.print(
+            f"parameterized planner: rescued {res['param_planner_rescued']} (open loop "
+            f"{res['param_planner_open_loop_rescued']}), {res['param_beyond_oracle']} where no "
+            f"fixed plan can; mean steps {res['param_steps_mean']} vs fixed "
+            f"{res['fixed_steps_mean']} on the {res['both_rescued']} both rescued"
+        )
     out.print(
         f"{res['n']} configurations, {res['ungraspable']} ungraspable at the start; rescued: "
         f"oracle {res['oracle_rescued']}, planner {res['planner_rescued']} ({ratio} of the "
         f"oracle), open loop {res['planner_open_loop_rescued']}, a8 {res['a8_rescued']}, "
         f"random {res['random_rescued']}; {res['seconds_per_configuration']:.1f} s a "
         f"configuration; report: {out_dir / 'rescue.md'}"
+    )
+
+
+@evaluate_app.command("parameters", cls=_Command)
+@_command
+def evaluate_parameters(
+    dataset: Annotated[
+        Path,
+        typer.Argument(help="A parameterized dataset (.mcap), e.g. datasets/r10k-params.mcap."),
+    ],
+    out_dir: OutDir = Path("reports/params"),
+) -> None:
+    """What the action parameters do: parameter -> effect correlations and figures."""
+    from toolgrasp_cli.analysis.params import run_parameters
+
+    res = run_parameters(dataset, out_dir)
+    out.print(
+        f"{res['trials']} usable trials, {res['pairs']} (action, parameter) pairs; report: "
+        f"{out_dir / 'parameters.md'}"
     )
 
 
@@ -724,6 +765,15 @@ def plan(
     log: Annotated[
         Path | None, typer.Option("--log", help="Write an MCAP log of the execution here.")
     ] = None,
+    parameterized: Annotated[
+        bool,
+        _flag(
+            "--parameterized",
+            help="Choose each action's parameters (push/pull distance, height, contact offset) "
+            "within actions.toml [parameters]; needs a model trained on a parameterized "
+            "dataset (e.g. r10k-params).",
+        ),
+    ] = False,
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
     """Plan tool actions that make an object graspable (and optionally execute them)."""
@@ -746,7 +796,10 @@ def plan(
     else:
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
     model = load_predictor(model_path)
-    with _one_blas_thread(), Executor(cfg, model, depth=depth) as ex:
+    with (
+        _one_blas_thread(),
+        Executor(cfg, model, depth=depth, parameterized=parameterized) as ex,
+    ):
         tree, per = ex.plan(pl, seed=seed, metric=metric)
         if tree_json:
             tree.to_json(tree_json)
@@ -765,7 +818,10 @@ def plan(
 
 def _print_plans(tree: PlanTree, metric: Metric, depth: int) -> None:
     """The best plans by ``metric``, or why there is none."""
+    from rich.markup import escape
     from rich.table import Table
+
+    from toolgrasp_cli.planning import step_text
 
     if tree.best(metric) is not None:
         table = Table(title=f"plans by {metric} (best first)")
@@ -773,7 +829,8 @@ def _print_plans(tree: PlanTree, metric: Metric, depth: int) -> None:
         for col in cols:
             table.add_column(col, justify="right" if col != "plan" else "left")
         for n in tree.ranked(metric, 6):
-            cells = [", ".join(n.actions), f"{n.p:.3f}", str(n.g), f"{n.u:.2f}"]
+            plan_text = escape(", ".join(step_text(a, th) for a, th in n.steps))
+            cells = [plan_text, f"{n.p:.3f}", str(n.g), f"{n.u:.2f}"]
             table.add_row(*cells, *([f"{n.p_grasp:.2f}"] if metric == "p_grasp" else []))
         out.print(table)
     elif depth == 0:
@@ -811,7 +868,10 @@ def _execute(
     log: Path | None,
 ) -> None:
     """``plan --execute``: run the plan in simulation (a status line per executed action)."""
+    from rich.markup import escape
+
     from toolgrasp_cli.execution import write_execution_log
+    from toolgrasp_cli.planning import step_text
 
     with err.status("executing the plan") as status:
 
@@ -822,8 +882,8 @@ def _execute(
         run = ex.run(
             pl, metric=metric, replan=replan, max_steps=max_steps, seed=seed, on_frame=on_frame
         )
-    steps = " -> ".join(s.action for s in run.steps) or "(none)"
-    out.print(f"executed: {steps}; {run.outcome}")
+    steps = " -> ".join(step_text(s.action, s.params) for s in run.steps) or "(none)"
+    out.print(escape(f"executed: {steps}; {run.outcome}"))
     if log:
         write_execution_log(log, cfg, [run], seed)
         out.print(f"log: {log}")

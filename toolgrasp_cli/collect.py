@@ -13,7 +13,7 @@ import os
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -200,14 +200,17 @@ def _check_resume(
     seed: int,
     grasp_labels: bool,
     wanted: Sequence[str] = (),
+    params: Mapping[str, Mapping[str, float]] | None = None,
 ) -> set[str]:
     """The trial ids ``out`` holds, after checking that this run may add to them (``wanted``:
-    the ids this run asks for; other code is warned of only when some of them are to run).
+    the ids this run asks for; other code is warned of only when some of them are to run;
+    ``params``: the action parameters this run draws, by trial id).
 
     Refused (one line): a file that is not a toolgrasp dataset, trials of another grid, and
     trials collected with another config or seed, checked on every trial's own record (its
-    config digest, and its seed against the one this run's seed gives its grid index), not
-    only on the metadata record, which may be damaged (its checksum says so: a warning).
+    config digest, its seed against the one this run's seed gives its grid index, and its
+    action parameters against the ones this run draws for it), not only on the metadata
+    record, which may be damaged (its checksum says so: a warning).
     """
     if not out.exists() and not parts_dir(out).exists():
         return set()
@@ -262,6 +265,15 @@ def _check_resume(
             f"{wrong.seed} does not derive from it); resume with the seed it was collected "
             "with or use another --out"
         )
+    if params is not None:
+        for r in recs:
+            want = params.get(r.trial_id)
+            if want is not None and dict(r.params) != dict(want):
+                raise ConfigError(
+                    f"{out}: trial {r.trial_id} was collected with action parameters "
+                    f"{dict(r.params) or 'nominal'}, this config draws {dict(want) or 'nominal'} "
+                    "(actions.toml [parameters] changed?); use another --out"
+                )
     return done
 
 
@@ -302,7 +314,15 @@ def collect(
     )
     out = Path(out)
     with collection_lock(out):  # a second run on the same --out is refused
-        done = _check_resume(out, cfg, grid, seed, grasp_labels, [s.trial_id for s in specs])
+        done = _check_resume(
+            out,
+            cfg,
+            grid,
+            seed,
+            grasp_labels,
+            [s.trial_id for s in specs],
+            {s.trial_id: dict(s.params) for s in specs},
+        )
         todo = [s for s in specs if s.trial_id not in done]
         size = chunk_size or default_chunk_size(len(todo), n_workers)
         counts: dict[str, int] = {}

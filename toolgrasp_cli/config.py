@@ -22,6 +22,24 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 ACTION_IDS: tuple[str, ...] = tuple(f"a{i}" for i in range(1, 11))
 """The ten tool actions of the paper, in its order (Sec. III-E)."""
+ACTION_PARAM_FIELDS: dict[str, frozenset[str]] = {
+    **dict.fromkeys(("a1",), frozenset({"push_distance", "push_height", "approach_gap"})),
+    **dict.fromkeys(
+        ("a2", "a3"), frozenset({"push_distance", "push_height", "approach_gap", "side_inset"})
+    ),
+    **dict.fromkeys(
+        ("a4", "a5"),
+        frozenset({"corner_push_distance", "push_height", "corner_inset", "side_approach_gap"}),
+    ),
+    **dict.fromkeys(
+        ("a6", "a7"),
+        frozenset({"push_distance", "push_height", "beyond_back", "side_approach_gap"}),
+    ),
+    "a8": frozenset({"pull_distance", "pull_contact_offset", "hover"}),
+    **dict.fromkeys(("a9", "a10"), frozenset({"side_pull_distance", "hover"})),
+}
+"""The :class:`ActionParams` fields each action's tool path reads (``actions.ToolPathBuilder``):
+the ones ``[parameters.<action>]`` may vary."""
 
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -273,7 +291,12 @@ class ActionParams(_Model):
 
 class ActionsConfig(_Model):
     params: ActionParams = ActionParams()
+    """The nominal parameters: the fixed actions of the paper (D1, D2)."""
     enabled: tuple[str, ...] = ACTION_IDS
+    parameters: dict[str, dict[str, Range]] = {}
+    """Per action, the continuous parameters a parameterized grid draws and a parameterized
+    planner chooses, each with its range ``[lo, hi]``; the nominal value (``params``) must lie
+    in it. An action without an entry has no free parameter."""
 
     @field_validator("enabled")
     @classmethod
@@ -282,6 +305,35 @@ class ActionsConfig(_Model):
             if a not in ACTION_IDS:
                 raise ValueError(f"unknown action {a!r} (known: a1..a10)")
         return v
+
+    @model_validator(mode="after")
+    def _parameters_read_by_their_action(self) -> ActionsConfig:
+        for a, ranges in self.parameters.items():
+            if a not in ACTION_IDS:
+                raise ValueError(f"parameters.{a}: unknown action (known: a1..a10)")
+            for name, rng in ranges.items():
+                if name not in ACTION_PARAM_FIELDS[a]:
+                    raise ValueError(
+                        f"parameters.{a}.{name}: {a} does not read {name!r} (it reads "
+                        f"{', '.join(sorted(ACTION_PARAM_FIELDS[a]))})"
+                    )
+                nominal = getattr(self.params, name)
+                if not rng.lo <= nominal <= rng.hi or rng.hi <= rng.lo:
+                    raise ValueError(
+                        f"parameters.{a}.{name}: the range [{rng.lo}, {rng.hi}] must be wider "
+                        f"than a point and hold the nominal params.{name} = {nominal}"
+                    )
+                if rng.lo <= 0 and name != "pull_contact_offset":
+                    raise ValueError(f"parameters.{a}.{name}: lo must be above 0, got {rng.lo}")
+        return self
+
+    def free_parameters(self, action: str) -> tuple[str, ...]:
+        """The action's declared parameters, in the order of its ``[parameters]`` table."""
+        return tuple(self.parameters.get(action, {}))
+
+    def nominal(self, action: str) -> tuple[float, ...]:
+        """The nominal values of :meth:`free_parameters`."""
+        return tuple(float(getattr(self.params, n)) for n in self.free_parameters(action))
 
 
 # --------------------------------------------------------------------------- datasets/*.toml
@@ -328,6 +380,9 @@ class Sampling(_Model):
     """The draw's seed: part of the grid (the same file, the same configurations), not of a run."""
     actions_per_configuration: Annotated[int, Field(ge=1)] | None = None
     """A seeded subset of the grid's actions at each pose (``None``: all of them)."""
+    parameters: bool = False
+    """Draw every trial's action parameters over their ranges (``actions.toml``
+    ``[parameters]``), from a Sobol sequence of the grid's seed, instead of the nominal ones."""
 
 
 class GridConfig(_Model):
@@ -341,7 +396,7 @@ class GridConfig(_Model):
     layout: dict[str, Layout] = {}
     """Key ``default`` for every object, or an object name to override it."""
     sampling: Sampling | None = None
-    """Instead of ``layout``: poses drawn per object."""
+    """Instead of ``layout``: poses (and, if asked, action parameters) drawn per object."""
     variation: Variation = Variation()
 
     @field_validator("actions")
@@ -406,8 +461,13 @@ class Config(_Model):
     root: str = ""
 
     def digest(self) -> str:
-        """A short hash of the config content, recorded with every dataset and model."""
-        blob = json.dumps(self.model_dump(mode="json", exclude={"root"}), sort_keys=True)
+        """A short hash of the config content, recorded with every dataset and model.
+
+        The parameter ranges (``actions.parameters``) are left out: they change no fixed-action
+        trial, and a parameterized trial records the values it was drawn with, which resuming
+        checks trial by trial (``collect``), as it checks the seeds."""
+        dump = self.model_dump(mode="json", exclude={"root": True, "actions": {"parameters"}})
+        blob = json.dumps(dump, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

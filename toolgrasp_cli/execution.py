@@ -26,7 +26,15 @@ from toolgrasp_cli.config import Config, ConfigError, GridConfig, Variation
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
-from toolgrasp_cli.planning import Metric, Planner, PlanTree, grasp_samples_for
+from toolgrasp_cli.planning import (
+    CANDIDATES,
+    Metric,
+    Planner,
+    PlanTree,
+    grasp_samples_for,
+    step_text,
+)
+from toolgrasp_cli.planning import Step as PlanStep
 from toolgrasp_cli.session import Session
 from toolgrasp_cli.trials import trial_seed
 from toolgrasp_cli.world.client import PhysicsBlowup, World
@@ -123,6 +131,8 @@ class Step:
     plan_g: int
     plan_u: float
     action: str
+    params: dict[str, float] = field(default_factory=dict)
+    """The action's parameters (parameterized planning; empty: nominal)."""
     state_after: dict[str, float] | None = None
     grasps_after: int | None = None
     status: str = "ok"
@@ -153,7 +163,18 @@ class Execution:
 class Executor:
     """Runs plans in one simulated world (a :class:`Session`: world, arm and evaluator)."""
 
-    def __init__(self, cfg: Config, model: EffectModel, *, depth: int = 2) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        model: EffectModel,
+        *,
+        depth: int = 2,
+        parameterized: bool = False,
+        candidates: int = CANDIDATES,
+    ) -> None:
+        """``parameterized``: plan with the actions' parameters (``planning`` module docstring),
+        ``candidates`` vectors per node and action; refused (``ConfigError``) for a model whose
+        actions take no parameters."""
         missing = [a for a in cfg.actions.enabled if a not in model.actions_]
         extra = [a for a in model.actions_ if a not in cfg.actions.enabled]
         if missing or extra:
@@ -166,7 +187,29 @@ class Executor:
         self.cfg = cfg
         self.session = Session(cfg)
         s = self.session
+        if parameterized and not getattr(model, "params_", None):
+            raise ConfigError(
+                "--parameterized: this model's actions take no parameters (it was trained on "
+                "fixed-action trials); train one on a parameterized dataset, e.g. r10k-params"
+            )
         self.planner = Planner(model, s.grasps, s.arm, s.paths)
+        """The fixed-action planner (a model that takes parameters plans at the nominal ones)."""
+        self.param_planner: Planner | None = None
+        """With ``parameterized``: the planner that chooses parameters."""
+        if parameterized:
+            try:
+                self.param_planner = Planner(
+                    model,
+                    s.grasps,
+                    s.arm,
+                    s.paths,
+                    parameters=cfg.actions.parameters,
+                    candidates=candidates,
+                )
+            except ValueError as e:
+                self.session.close()
+                raise ConfigError(str(e)) from None
+        self.parameterized = parameterized
         self.depth = depth
         self._variation = Variation()  # the last placement's: whether observations are noisy
 
@@ -198,12 +241,15 @@ class Executor:
         noise = step_rng(seed, index, k) if self._variation.depth_noise else None
         return self.session.world.perceive(noise, k)
 
-    def step(self, action: str, per: Perception, k: int) -> StepResult:
-        """Execute ``action`` as step ``k`` (0-based) on the perceived object ``per`` and observe
-        the result: the one definition of a step, shared by :meth:`run` and the rescue oracle."""
+    def step(
+        self, action: str, per: Perception, k: int, params: dict[str, float] | None = None
+    ) -> StepResult:
+        """Execute ``action`` (at ``params``, nominal if empty) as step ``k`` (0-based) on the
+        perceived object ``per`` and observe the result: the one definition of a step, shared
+        by :meth:`run` and the rescue oracle."""
         r = self.session
         assert per.state is not None  # only a perceived object is acted on
-        path, reach = plan_tool_path(r.paths, r.arm, action, per.state)
+        path, reach = plan_tool_path(r.paths, r.arm, action, per.state, params)
         poses = [p.as_list() for p in path]
         if not reach.ok:
             return StepResult("unavailable", reach.reason, per, tool_path=poses)
@@ -217,13 +263,27 @@ class Executor:
         act_s = time.perf_counter() - t0
         return StepResult("ok", "", self.observe(k + 1), act_s, poses)
 
-    def plan(self, pl: Placement, *, seed: int = 0, metric: Metric = "u") -> tuple[PlanTree, Any]:
+    def planner_for(self, parameterized: bool | None = None) -> Planner:
+        """The parameterized planner (``parameterized``, default: as built) or the fixed one."""
+        want = self.parameterized if parameterized is None else parameterized
+        if want and self.param_planner is None:
+            raise ConfigError("this executor was built without parameterized planning")
+        return self.param_planner if want and self.param_planner is not None else self.planner
+
+    def plan(
+        self,
+        pl: Placement,
+        *,
+        seed: int = 0,
+        metric: Metric = "u",
+        parameterized: bool | None = None,
+    ) -> tuple[PlanTree, Any]:
         """Place the object, perceive it and expand the plan tree (no action executed);
         the tree can be ranked by ``metric`` (``p_grasp`` samples states at every node)."""
         per = self.place(pl, seed)
         if per.state is None:
             raise ConfigError(f"{pl.label}: the object is not seen by the camera ({per.reason})")
-        tree = self.planner.expand(
+        tree = self.planner_for(parameterized).expand(
             per.state, per.cloud, self.depth, grasp_samples=grasp_samples_for(metric)
         )
         return tree, per
@@ -238,14 +298,17 @@ class Executor:
         seed: int = 0,
         grasp: bool = True,
         on_frame: FrameHook | None = None,
+        parameterized: bool | None = None,
     ) -> Execution:
         """Execute from a placement; every step is also a trial record (for the MCAP log).
-        ``on_frame``: called after placing, after each executed action and after the grasp."""
+        ``on_frame``: called after placing, after each executed action and after the grasp.
+        ``parameterized``: plan with chosen parameters (default: as the executor was built)."""
+        planner = self.planner_for(parameterized)
         ex = Execution(pl.label, metric, replan, seed)
         per = self.place(pl, seed)
         if on_frame is not None:
             on_frame("start", self.session.world)
-        plan: list[str] = []
+        plan: list[PlanStep] = []
         for k in range(max_steps + 1):
             if per.state is None:
                 ex.outcome = f"object lost: {per.reason}"
@@ -258,7 +321,7 @@ class Executor:
                 return ex
             if replan or not plan:
                 # Plan within the steps left: a plan longer than the budget cannot be finished.
-                tree = self.planner.expand(
+                tree = planner.expand(
                     per.state,
                     per.cloud,
                     min(self.depth, max_steps - k),
@@ -275,12 +338,20 @@ class Executor:
                         else ""
                     )
                     return ex
-                plan = list(best.actions)
+                plan = best.steps
                 chosen = (best.p, best.g, best.u)
                 if not ex.initial_plan:
-                    ex.initial_plan = list(plan)
-            action = plan.pop(0)
-            step = Step(k, per.state.to_dict(), now.count, [action, *plan], *chosen, action)
+                    ex.initial_plan = [step_text(a, th) for a, th in plan]
+            action, params = plan.pop(0)
+            step = Step(
+                k,
+                per.state.to_dict(),
+                now.count,
+                [step_text(action, params), *(step_text(a, th) for a, th in plan)],
+                *chosen,
+                action,
+                params,
+            )
             ex.steps.append(step)
             per = self._act(ex, step, per, action, seed, k)
             if step.status != "ok":
@@ -323,13 +394,14 @@ class Executor:
             status="ok",
             index=k,
             state=state.to_dict(),
+            params=dict(step.params),
             config_digest=r.digest,
             cloud=per.cloud,
             graspable=False,
             grasps=step.grasps,
         )
         ex.records.append(rec)
-        res_step = self.step(action, per, k)
+        res_step = self.step(action, per, k, step.params)
         rec.tool_path = res_step.tool_path
         if res_step.status == "unavailable":
             step.status, step.reason = "unavailable", res_step.reason

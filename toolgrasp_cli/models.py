@@ -89,6 +89,7 @@ from toolgrasp_cli.predictor import (
     fsync_dir,
     fsynced,
     gp_predict,
+    graspable_probability,
     one_line,
     pending_pair,
     predict_effects,
@@ -153,6 +154,70 @@ def usable_trials(df: pd.DataFrame) -> pd.DataFrame:
         if col in df:
             use &= (df[col].fillna("").astype(str) == "").to_numpy()
     return df[use]
+
+
+def action_parameters(rows: pd.DataFrame, action: str) -> tuple[str, ...]:
+    """The parameters (``param_<name>`` columns, names without the prefix) that every usable
+    trial of ``action`` in ``rows`` carries: the inputs a model of it takes beside the state.
+    A mix (some trials with a parameter, some without: a parameterized dataset with a fixed
+    one) is refused, since the fixed trials' values are not recorded."""
+    names = []
+    for col in sorted(c for c in rows.columns if c.startswith("param_")):
+        have = np.isfinite(rows[col].to_numpy(dtype=float))
+        if have.all() and len(rows):
+            names.append(col.removeprefix("param_"))
+        elif have.any():
+            raise ModelError(
+                f"action {action}: {int(have.sum())} of its {len(rows)} usable trials have "
+                f"{col} and the others none (a parameterized dataset mixed with a fixed-action "
+                "one): train on one kind"
+            )
+    return tuple(names)
+
+
+def fit_graspability(df: pd.DataFrame, random_state: int = 0) -> dict[str, Any] | None:
+    """A learned ``P(g(s) > 0)`` from the grasp labels of a trial table (``None`` without them).
+
+    Every perceived state with a label is an example: the before state of each trial (ok or
+    unavailable) and the after state of each usable one, boxes with a hidden face left out.
+    Extremely randomized trees (50, leaves of at least 3) regress the 0/1 label on the box-frame
+    features; the planner ranks the parameter candidates of an action with it, then evaluates
+    the real ``g`` on the chosen ones only (``docs/models.md``).
+    """
+    if "graspable" not in df or df["graspable"].isna().all():
+        return None
+    seen = df["status"].isin(["ok", "unavailable"]).to_numpy().copy()
+    if "hidden" in df:
+        seen &= (df["hidden"].fillna("").astype(str) == "").to_numpy()
+    before = df[seen & df["graspable"].notna().to_numpy()]
+    after = usable_trials(df)
+    after = after[after["graspable_after"].notna()]
+    s = np.vstack(
+        [
+            before[list(STATE_FIELDS)].to_numpy(dtype=float),
+            after[list(AFTER_FIELDS)].to_numpy(dtype=float),
+        ]
+    )
+    y = np.concatenate(
+        [before["graspable"].to_numpy(dtype=float), after["graspable_after"].to_numpy(dtype=float)]
+    )
+    keep = np.isfinite(s).all(axis=1)
+    s, y = s[keep], y[keep]
+    if len(s) < MIN_TRIALS:
+        return None
+    feats, _ = box_frame(s)
+    mean, scale = feats.mean(axis=0), feats.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    et = ExtraTreesRegressor(
+        n_estimators=50, min_samples_leaf=3, random_state=_seed(random_state, 99_999)
+    ).fit((feats - mean) / scale, y)
+    return {
+        "feature_mean": mean,
+        "feature_scale": scale,
+        "forest": _stack_forests([et]),
+        "n_states": np.asarray(len(s)),
+        "positive_share": np.asarray(float(y.mean())),
+    }
 
 
 def effects_from_frame(df: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -291,6 +356,7 @@ class ActionModel(BaseEstimator):
 
         jobs = []
         prepared: dict[str, dict[str, Any]] = {}
+        params_by_action: dict[str, tuple[str, ...]] = {}
         for a in trainable:
             ai = ACTION_IDS.index(a) if a in ACTION_IDS else zlib.crc32(a.encode())
             rows = ok[ok_action == a]
@@ -301,12 +367,24 @@ class ActionModel(BaseEstimator):
                 )
                 rows = rows.iloc[np.sort(pick)]
             s, e = effects_from_frame(rows)
+            names = action_parameters(rows, a)
+            params_by_action[a] = names
+            theta = rows[[f"param_{n}" for n in names]].to_numpy(dtype=float)
             feats, targets = self._features_targets(s, e)
+            feats = np.column_stack([feats, theta])
             mean = feats.mean(axis=0)
             scale = feats.std(axis=0)
             scale = np.where(scale > 1e-12, scale, 1.0)
             z = (feats - mean) / scale
-            prepared[a] = {"mean": mean, "scale": scale, "z": z, "t": targets, "s": s, "e": e}
+            prepared[a] = {
+                "mean": mean,
+                "scale": scale,
+                "z": z,
+                "t": targets,
+                "s": s,
+                "e": e,
+                "theta": theta,
+            }
             for j in range(targets.shape[1]):
                 jobs.append((a, j, z, targets[:, j], _seed(self.random_state, ai, j)))
 
@@ -347,12 +425,27 @@ class ActionModel(BaseEstimator):
         self.input_features_: tuple[str, ...] = (
             BOX_FEATURES if self.kind in BOX_KINDS else STATE_FIELDS
         )
+        self.params_: dict[str, tuple[str, ...]] = {a: n for a, n in params_by_action.items() if n}
         self.n_trials_: dict[str, int] = {a: int(self.models_[a]["n_trials"]) for a in trainable}
         self.training_scores_: dict[str, dict[str, dict[str, float]]] = {
-            a: effect_scores(prepared[a]["e"], self.predict(a, prepared[a]["s"]).effect)
+            a: effect_scores(
+                prepared[a]["e"],
+                self.predict(
+                    a, prepared[a]["s"], prepared[a]["theta"] if a in self.params_ else None
+                ).effect,
+            )
             for a in trainable
         }
+        # Only the parameterized planner ranks by it: fixed-action models stay as they were.
+        self.graspability_: dict[str, Any] | None = (
+            fit_graspability(df, self.random_state) if self.params_ else None
+        )
         return self
+
+    def graspable_probability(self, states: ArrayLike) -> NDArray[np.float64]:
+        """The learned probability that ``g(s) > 0`` at each state (N, 6): the planner's cheap
+        ranking of parameter candidates (:func:`~toolgrasp_cli.predictor.graspable_probability`)."""
+        return graspable_probability(getattr(self, "graspability_", None), states)
 
     def _features_targets(
         self, s: NDArray[np.float64], e: NDArray[np.float64]
@@ -381,15 +474,19 @@ class ActionModel(BaseEstimator):
             return gp.fit(z, t)
 
     # ---------------------------------------------------------------- prediction
-    def predict(self, action: str, states: ArrayLike) -> Prediction:
+    def predict(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> Prediction:
         """Predict the effect of ``action`` on ``states`` (N, 6) in one batched call.
 
         Returns effects, predicted states ``apply_difference(s, e)`` and confidences (module
-        docstring); a single state of shape (6,) gives (6,) arrays and a 0-d confidence. Raises
-        :class:`ModelError` for an action the model was not trained on.
+        docstring); a single state of shape (6,) gives (6,) arrays and a 0-d confidence.
+        ``params``: the action's parameters (N, P) or (P,), in the order of ``params_[action]``,
+        for an action trained on a parameterized dataset. Raises :class:`ModelError` for an
+        action the model was not trained on, or parameters it does not take.
         """
         check_action(getattr(self, "actions_", None), action)
-        return predict_effects(self.kind, action, self._arrays(action), states)
+        return predict_effects(self.kind, action, self._arrays(action), states, params)
 
     def _arrays(self, action: str) -> dict[str, Any]:
         """One action's fitted arrays as :func:`~toolgrasp_cli.predictor.predict_effects` and the

@@ -7,6 +7,15 @@ geometric tool-path and arm check as in collection). Every node carries its conf
 moved rigidly to the predicted state) and the utility ``u = p * g``; the plan is the path to the
 node that maximises the chosen metric (``u``, ``g`` or ``p``) among the nodes predicted graspable.
 
+Parameterized planning (beyond the paper, its Sec. V extension): an action whose model takes
+parameters gets, at every node, ``candidates`` parameter vectors (the nominal one first, then a
+scrambled Sobol sequence over the ranges of ``actions.toml`` ``[parameters]``), predicted in one
+batched call for all the nodes of a depth; each is ranked by its confidence times the model's
+learned probability that the predicted state is graspable (cheap, unlike ``g``), the nominal
+vector first when no candidate is likely graspable; availability (the arm's check on the tool
+path at those parameters) is checked in that order for the best few, and the first available
+one becomes the child. ``g`` is then evaluated on the chosen children only, as for fixed actions.
+
 Beyond the paper, ``p_grasp`` is the probability that a node's state is graspable under the
 models' predictive distribution: states are sampled along the path (each step's effect from a
 Gaussian of the predicted mean and standard deviation, at the sampled state of the step before),
@@ -17,7 +26,8 @@ Gaussian of the predicted mean and standard deviation, at the sampled state of t
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -26,11 +36,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
+from toolgrasp_cli.config import Range
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 if TYPE_CHECKING:
     from toolgrasp_cli.grasping import GraspEvaluator
-    from toolgrasp_cli.predictor import EffectModel
+    from toolgrasp_cli.predictor import EffectModel, Prediction
     from toolgrasp_cli.world.robot import ArmModel
 
 Metric = Literal["u", "g", "p", "p_grasp"]
@@ -39,6 +50,39 @@ PAPER_METRICS: tuple[Metric, ...] = ("u", "g", "p")
 """The paper's three (Fig. 12), which every tree supports."""
 GRASP_SAMPLES = 16
 """States sampled per node for ``p_grasp``."""
+CANDIDATES = 32
+"""Parameter vectors tried per node and parameterized action (the nominal one included)."""
+AVAILABILITY_CHECKS = 3
+"""Best-ranked candidates whose availability is checked per node and action before the action
+counts as unavailable there."""
+LIKELY_GRASPABLE = 0.05
+"""Below this learned graspability for every candidate, a node's action keeps its nominal
+parameters (no candidate is known to be better)."""
+Step = tuple[str, dict[str, float]]
+"""One step of a plan: the action and its parameters (empty: the nominal action)."""
+
+
+def step_text(action: str, params: dict[str, float] | None = None) -> str:
+    """A step as one word: ``a8`` or ``a8[pull_distance=0.132,pull_contact_offset=0.012]``."""
+    if not params:
+        return action
+    return action + "[" + ",".join(f"{k}={v:.6g}" for k, v in params.items()) + "]"
+
+
+def parse_step(word: str) -> Step:
+    """The inverse of :func:`step_text` (``ValueError`` for a malformed word)."""
+    if "[" not in word:
+        return word, {}
+    action, _, rest = word.partition("[")
+    if not rest.endswith("]"):
+        raise ValueError(f"malformed plan step {word!r}")
+    params = {}
+    for item in rest[:-1].split(","):
+        name, eq, value = item.partition("=")
+        if not eq:
+            raise ValueError(f"malformed plan step {word!r}")
+        params[name] = float(value)
+    return action, params
 
 
 def grasp_samples_for(metric: Metric) -> int | None:
@@ -61,10 +105,18 @@ class Node:
     grasp_reason: str = ""
     p_grasp: float | None = None
     """Probability of a grasp under the predictive distribution (``None``: not estimated)."""
+    params: tuple[dict[str, float], ...] = ()
+    """The chosen parameters of each step (parameterized planning; ``{}``: nominal)."""
 
     @property
     def depth(self) -> int:
         return len(self.actions)
+
+    @property
+    def steps(self) -> list[Step]:
+        """The plan to this node: (action, parameters) per step."""
+        params = self.params or tuple({} for _ in self.actions)
+        return [(a, dict(p)) for a, p in zip(self.actions, params, strict=True)]
 
     @property
     def u(self) -> float:
@@ -164,11 +216,19 @@ class Planner:
         *,
         grasp_samples: int = 0,
         seed: int = 0,
+        parameters: Mapping[str, Mapping[str, Range]] | None = None,
+        candidates: int = CANDIDATES,
     ) -> None:
         """``grasp_samples`` > 0: estimate every node's ``p_grasp`` from that many sampled states
-        (drawn from ``seed`` and the root state, so a tree is reproducible)."""
+        (drawn from ``seed`` and the root state, so a tree is reproducible). ``parameters``
+        (``actions.toml`` ``[parameters]``): plan with parameterized actions, choosing among
+        ``candidates`` vectors per node and action (module docstring); the model must take the
+        parameters and have a learned graspability. Without it, an action whose model takes
+        parameters runs at the nominal ones."""
         if grasp_samples < 0:
             raise ValueError(f"grasp_samples must be >= 0, got {grasp_samples}")
+        if candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {candidates}")
         self.model = model
         self.grasps = grasps
         self.arm = arm
@@ -176,11 +236,107 @@ class Planner:
         self.actions = tuple(actions or model.actions_)
         self.grasp_samples = grasp_samples
         self.seed = seed
+        self.model_params: dict[str, tuple[str, ...]] = dict(getattr(model, "params_", {}) or {})
+        self.parameterized = parameters is not None
+        self._candidates: dict[str, tuple[tuple[str, ...], NDArray[np.float64]]] = {}
+        for i, a in enumerate(self.actions):
+            self._candidates[a] = self._candidate_set(a, i, parameters, candidates)
 
-    def available(self, action: str, state: NDArray[np.float64]) -> tuple[bool, str]:
+    def _candidate_set(
+        self,
+        action: str,
+        index: int,
+        parameters: Mapping[str, Mapping[str, Range]] | None,
+        count: int,
+    ) -> tuple[tuple[str, ...], NDArray[np.float64]]:
+        """The action's parameter names (the model's order) and its candidate vectors (K, P):
+        the nominal vector, then (parameterized planning) ``count - 1`` scrambled Sobol points
+        over the configured ranges, from the planner's seed and the action."""
+        names = self.model_params.get(action, ())
+        nominal = np.array([[float(getattr(self.paths.p, n)) for n in names]])
+        if not names or parameters is None or count == 1:
+            return names, nominal.reshape(1, len(names))
+        ranges = parameters.get(action, {})
+        missing = [n for n in names if n not in ranges]
+        if missing:
+            raise ValueError(
+                f"action {action}: the model takes parameter(s) {', '.join(missing)} that "
+                "actions.toml [parameters] gives no range for"
+            )
+        if not hasattr(self.model, "graspable_probability") or (
+            getattr(self.model, "graspability_", True) is None
+        ):
+            raise ValueError(
+                "parameterized planning needs a model with a learned graspability (train it on "
+                "a parameterized dataset with grasp labels)"
+            )
+        from scipy.stats import qmc
+
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 5, index]))
+        m = max(1, math.ceil(math.log2(count - 1)))
+        u = qmc.Sobol(d=len(names), scramble=True, seed=rng).random_base2(m)[: count - 1]
+        lo = np.array([ranges[n].lo for n in names])
+        hi = np.array([ranges[n].hi for n in names])
+        return names, np.vstack([nominal, lo + (hi - lo) * u])
+
+    def available(
+        self, action: str, state: NDArray[np.float64], params: Mapping[str, float] | None = None
+    ) -> tuple[bool, str]:
         """Whether the action's tool path is feasible at a (predicted) state: geometry only."""
-        _, reach = plan_tool_path(self.paths, self.arm, action, ObjectState.from_array(state))
+        _, reach = plan_tool_path(
+            self.paths, self.arm, action, ObjectState.from_array(state), params
+        )
         return reach.ok, reach.reason
+
+    def _choose(self, action: str, frontier: list[Node], tree: PlanTree) -> list[tuple[Node, int]]:
+        """Per frontier node, the candidate (index into the action's set) that becomes its
+        child, or none (the action is unavailable there: recorded in ``tree``); all nodes'
+        candidates predicted in one batched call (module docstring)."""
+        cand = self._candidates[action][1]
+        k = len(cand)
+        if k == 1:
+            order = np.zeros((len(frontier), 1), dtype=int)
+        else:
+            states = np.repeat(np.array([n.state for n in frontier]), k, axis=0)
+            pred = self.model.predict(action, states, np.tile(cand, (len(frontier), 1)))
+            likely = self.model.graspable_probability(pred.state)  # type: ignore[attr-defined]
+            score = (pred.confidence * likely).reshape(len(frontier), k)
+            order = np.argsort(-score, axis=1, kind="stable")
+            hopeless = likely.reshape(len(frontier), k).max(axis=1) < LIKELY_GRASPABLE
+            order[hopeless] = np.arange(k)  # nominal first where nothing is likely graspable
+        out = []
+        for n, row in zip(frontier, order, strict=True):
+            first_why = ""
+            for j in row[:AVAILABILITY_CHECKS]:
+                ok, why = self.available(action, np.asarray(n.state), self._params(action, j))
+                if ok:
+                    out.append((n, int(j)))
+                    break
+                first_why = first_why or why
+            else:
+                tree.unavailable.append((n.id, action, first_why))
+        return out
+
+    def _predict(
+        self, action: str, states: NDArray[np.float64], theta: NDArray[np.float64] | None
+    ) -> Prediction:
+        """The model's prediction, with parameters only for an action that takes them."""
+        if theta is None:
+            return self.model.predict(action, states)
+        return self.model.predict(action, states, theta)
+
+    def _params(self, action: str, j: int) -> dict[str, float]:
+        """Candidate ``j`` of an action as parameters (``{}`` for the nominal vector of fixed
+        planning, so fixed plans read as the paper's)."""
+        names, cand = self._candidates[action]
+        if not names or (j == 0 and not self.parameterized):
+            return {}
+        return {n: round(float(v), 4) for n, v in zip(names, cand[j], strict=True)}
+
+    def _theta(self, action: str, j: NDArray[np.int64]) -> NDArray[np.float64] | None:
+        """The model input of candidates ``j`` (None: the action takes no parameters)."""
+        names, cand = self._candidates[action]
+        return cand[j] if names else None
 
     def expand(
         self,
@@ -216,19 +372,18 @@ class Planner:
             children: list[tuple[Node, NDArray[np.float64] | None]] = []
             for a in self.actions:
                 ta = time.perf_counter()
-                ok_nodes = []
-                for n in frontier:
-                    ok, why = self.available(a, np.asarray(n.state))
-                    if ok:
-                        ok_nodes.append(n)
-                    else:
-                        tree.unavailable.append((n.id, a, why))
+                chosen = self._choose(a, frontier, tree) if frontier else []
                 tp = time.perf_counter()
                 t_avail += tp - ta
-                if not ok_nodes:
+                if not chosen:
                     continue
-                pred = self.model.predict(a, np.array([n.state for n in ok_nodes]))
-                drawn = self._sampled(a, [samples[n.id] for n in ok_nodes], rng) if k else None
+                ok_nodes = [n for n, _ in chosen]
+                picks = np.array([j for _, j in chosen], dtype=np.int64)
+                theta = self._theta(a, picks)
+                pred = self._predict(a, np.array([n.state for n in ok_nodes]), theta)
+                drawn = (
+                    self._sampled(a, [samples[n.id] for n in ok_nodes], rng, theta) if k else None
+                )
                 t_pred += time.perf_counter() - tp
                 for i, (n, s2, c) in enumerate(
                     zip(ok_nodes, pred.state, pred.confidence, strict=True)
@@ -240,6 +395,7 @@ class Planner:
                         tuple(float(v) for v in s2),
                         float(c),
                         n.p * float(c),
+                        params=(*(n.params or ({},) * n.depth), self._params(a, int(picks[i]))),
                     )
                     children.append((child, None if drawn is None else drawn[i]))
             # Number children in the paper's order: by parent, then action.
@@ -271,14 +427,20 @@ class Planner:
         return tree
 
     def _sampled(
-        self, action: str, parents: list[NDArray[np.float64]], rng: np.random.Generator
+        self,
+        action: str,
+        parents: list[NDArray[np.float64]],
+        rng: np.random.Generator,
+        theta: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Sampled states after ``action`` (P, K, 6): at each parent's K sampled states, the
-        effect drawn from the predicted Gaussian (mean, predictive standard deviation)."""
+        effect drawn from the predicted Gaussian (mean, predictive standard deviation), at the
+        parent's chosen parameters ``theta`` (P, n) where the action takes some."""
         from toolgrasp_cli.state import apply_difference
 
         at = np.concatenate(parents)  # (P * K, 6)
-        pred = self.model.predict(action, at)
+        rows = None if theta is None else np.repeat(theta, [len(x) for x in parents], axis=0)
+        pred = self._predict(action, at, rows)
         effect = pred.effect + pred.effect_std * rng.standard_normal(pred.effect.shape)
         out = apply_difference(at, effect)
         out[:, 3:] = np.maximum(out[:, 3:], 1e-3)  # h, w, d: a draw past zero is a flat box

@@ -48,7 +48,9 @@ __all__ = [
     "EffectModel",
     "ModelError",
     "ModelFileError",
+    "ParameterizedModel",
     "Prediction",
+    "graspable_probability",
     "load_predictor",
     "predict_effects",
 ]
@@ -67,11 +69,14 @@ MODEL_FORMAT = "toolgrasp.ActionModel"
 """The ``format`` of a model's metadata record."""
 _PREDICTOR_FORMAT = "toolgrasp.ActionPredictor"
 _PREDICTOR_VERSION = 1
+_GRASP_KEY = "__graspability__"
+"""The prefix of the learned graspability's arrays in :data:`PREDICTOR_MEMBER` (no action id)."""
 _REQUIRED: Mapping[str, tuple[str, ...]] = {
     "common": ("feature_mean", "feature_scale", "target_var"),
     "linear": ("xtx_pinv", "residual_var", "coef"),
     "gp": ("amp", "length_scale", "noise", "X_train", "alpha", "L", "y_mean", "y_std"),
     "forest": ("roots", "children", "feature", "threshold", "value", "noise", "depth"),
+    "graspability": ("feature_mean", "feature_scale", "n_states", "positive_share"),
 }
 """The arrays of one action's entry: always ``common``, then those of its kind (``gp``: per
 output, ``forest``: et_box's stacked trees)."""
@@ -108,7 +113,19 @@ class EffectModel(Protocol):
     @property
     def actions_(self) -> tuple[str, ...]: ...
 
-    def predict(self, action: str, states: ArrayLike) -> Prediction: ...
+    def predict(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> Prediction: ...
+
+
+class ParameterizedModel(EffectModel, Protocol):
+    """A model some of whose actions take parameters, with the learned graspability the
+    parameterized planner ranks candidates by."""
+
+    @property
+    def params_(self) -> Mapping[str, tuple[str, ...]]: ...
+
+    def graspable_probability(self, states: ArrayLike) -> NDArray[np.float64]: ...
 
 
 # --------------------------------------------------------------------------- the algebra
@@ -189,12 +206,19 @@ def forest_predict(
     return vals.mean(axis=2), var, var + noise
 
 
-def predict_effects(kind: str, action: str, m: Mapping[str, Any], states: ArrayLike) -> Prediction:
+def predict_effects(
+    kind: str,
+    action: str,
+    m: Mapping[str, Any],
+    states: ArrayLike,
+    params: ArrayLike | None = None,
+) -> Prediction:
     """Predict the effect of ``action`` on ``states`` (N, 6) from one action's fitted arrays ``m``.
 
     Effects, predicted states ``apply_difference(s, e)`` and confidences
     (:mod:`toolgrasp_cli.models` docstring); a single state of shape (6,) gives (6,) arrays and a
-    0-d confidence.
+    0-d confidence. ``params`` (N, P) or (P,): the action's parameters, which a model trained on
+    a parameterized dataset takes as inputs beside the state (its features beyond the six).
     """
     s = np.asarray(states, dtype=float)
     single = s.ndim == 1
@@ -205,6 +229,19 @@ def predict_effects(kind: str, action: str, m: Mapping[str, Any], states: ArrayL
         feats, yaw = box_frame(s)
     else:
         feats, yaw = s, None
+    n_params = len(m["feature_mean"]) - feats.shape[1]
+    if n_params:
+        if params is None:
+            raise ModelError(f"action {action} of this model takes {n_params} parameters")
+        theta = np.asarray(params, dtype=float)
+        if theta.shape not in ((n_params,), (len(s), n_params)):
+            raise ModelError(
+                f"action {action}: parameters must have shape ({n_params},) or "
+                f"({len(s)}, {n_params}), got {theta.shape}"
+            )
+        feats = np.column_stack([feats, np.broadcast_to(theta, (len(s), n_params))])
+    elif params is not None and np.size(params):
+        raise ModelError(f"action {action} of this model takes no parameters")
     z = (feats - m["feature_mean"]) / m["feature_scale"]
     n_out = len(m["target_var"])
     mean = np.empty((len(s), n_out))
@@ -239,6 +276,19 @@ def predict_effects(kind: str, action: str, m: Mapping[str, Any], states: ArrayL
     return Prediction(action, mean, state, conf, c, std)
 
 
+def graspable_probability(g: Mapping[str, Any] | None, states: ArrayLike) -> NDArray[np.float64]:
+    """The learned ``P(g(s) > 0)`` at states (N, 6) from the arrays of
+    :func:`~toolgrasp_cli.models.fit_graspability`; a model trained without grasp labels has
+    none (:class:`ModelError`)."""
+    if g is None:
+        raise ModelError("this model has no learned graspability (trained without grasp labels)")
+    s = np.atleast_2d(np.asarray(states, dtype=float))
+    feats, _ = box_frame(s)
+    z = (feats - g["feature_mean"]) / g["feature_scale"]
+    mean, _, _ = forest_predict(g["forest"], z, 1)
+    return np.clip(mean[:, 0], 0.0, 1.0)
+
+
 def check_action(actions: Sequence[str] | None, action: str) -> None:
     """Refuse a prediction from an unfitted model or for an action it was not trained on."""
     if actions is None:
@@ -258,17 +308,28 @@ class ActionPredictor:
         *,
         feature_names: Sequence[str] = STATE_FIELDS,
         input_features: Sequence[str] = STATE_FIELDS,
+        params: Mapping[str, Sequence[str]] | None = None,
+        graspability: Mapping[str, Any] | None = None,
     ) -> None:
         self.kind = kind
         self.models_ = dict(models)
         self.actions_: tuple[str, ...] = tuple(models)
         self.feature_names_ = tuple(feature_names)
         self.input_features_ = tuple(input_features)
+        self.params_: dict[str, tuple[str, ...]] = {a: tuple(n) for a, n in (params or {}).items()}
+        self.graspability_ = graspability
 
-    def predict(self, action: str, states: ArrayLike) -> Prediction:
+    def predict(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> Prediction:
         """As :meth:`ActionModel.predict <toolgrasp_cli.models.ActionModel.predict>`."""
         check_action(self.actions_, action)
-        return predict_effects(self.kind, action, self.models_[action], states)
+        return predict_effects(self.kind, action, self.models_[action], states, params)
+
+    def graspable_probability(self, states: ArrayLike) -> NDArray[np.float64]:
+        """As :meth:`ActionModel.graspable_probability
+        <toolgrasp_cli.models.ActionModel.graspable_probability>`."""
+        return graspable_probability(self.graspability_, states)
 
 
 # --------------------------------------------------------------------------- arrays <-> npz
@@ -289,6 +350,12 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
             for j, gp in enumerate(m["gp"]):
                 for name in _REQUIRED["gp"]:
                     flat[f"{a}/gp/{j}/{name}"] = np.asarray(gp[name])
+    grasp = getattr(model, "graspability_", None)
+    if grasp is not None:
+        for name in _REQUIRED["graspability"]:
+            flat[f"{_GRASP_KEY}/{name}"] = np.asarray(grasp[name])
+        for name in _REQUIRED["forest"]:
+            flat[f"{_GRASP_KEY}/forest/{name}"] = np.asarray(grasp["forest"][name])
     header = {
         "format": _PREDICTOR_FORMAT,
         "version": _PREDICTOR_VERSION,
@@ -296,6 +363,8 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
         "actions": list(entries),
         "feature_names": list(model.feature_names_),
         "input_features": list(model.input_features_),
+        "params": {a: list(n) for a, n in getattr(model, "params_", {}).items()},
+        "graspability": grasp is not None,
     }
     flat["__header__"] = np.asarray(json.dumps(header))
     buf = io.BytesIO()
@@ -340,6 +409,13 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
         else:
             raise ValueError(f"unknown model kind {kind!r}")
         models[a] = m
+    grasp: dict[str, Any] | None = None
+    if header.get("graspability"):
+        grasp = {name: take(f"{_GRASP_KEY}/{name}") for name in _REQUIRED["graspability"]}
+        grasp["forest"] = {
+            name: take(f"{_GRASP_KEY}/forest/{name}") for name in _REQUIRED["forest"]
+        }
+        grasp["forest"]["depth"] = int(grasp["forest"]["depth"])
     if set(arrays) - used:
         raise ValueError(f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
     return ActionPredictor(
@@ -347,6 +423,8 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
         models,
         feature_names=header["feature_names"],
         input_features=header["input_features"],
+        params={str(a): [str(n) for n in v] for a, v in header.get("params", {}).items()},
+        graspability=grasp,
     )
 
 

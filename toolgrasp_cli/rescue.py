@@ -28,7 +28,7 @@ from toolgrasp_cli.config import Config, ConfigError
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_at
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
-from toolgrasp_cli.planning import Metric
+from toolgrasp_cli.planning import Metric, parse_step, step_text
 from toolgrasp_cli.sampling import sobol_poses
 from toolgrasp_cli.world.client import ObjectSnapshot, PhysicsBlowup
 
@@ -156,7 +156,8 @@ class SequenceOracle:
         parent = self.nodes[actions[:-1]]
         k = len(actions) - 1
         t0 = time.perf_counter()
-        res = self.ex.step(actions[-1], parent.perception, k)  # a blow-up comes back "invalid"
+        action, params = parse_step(actions[-1])  # a word: a parameterized step has its values
+        res = self.ex.step(action, parent.perception, k, params)  # a blow-up: "invalid"
         status, reason, per = res.status, res.reason, res.perception
         self.stats.act_s += time.perf_counter() - t0
         known = self.nodes.get(actions)
@@ -226,7 +227,7 @@ class SequenceOracle:
         return None, ()
 
     def _order(self, n: SequenceNode) -> tuple[int, tuple[int, ...]]:
-        return -n.grasps, tuple(self.actions.index(a) for a in n.actions)
+        return -n.grasps, tuple(self.actions.index(parse_step(a)[0]) for a in n.actions)
 
     def run_fixed(self, plan: Sequence[str]) -> tuple[bool, tuple[str, ...]]:
         """The executor's loop with a fixed plan: at each step, if the object has a grasp
@@ -265,6 +266,13 @@ RESCUE_COLUMNS = (
     "random_grasped",
 )
 """The columns of ``rescue.csv``, in order (one row per configuration)."""
+PARAM_COLUMNS = (
+    "param_planner_plan",
+    "param_planner_grasped",
+    "param_planner_open_loop_grasped",
+)
+"""The columns a parameterized run adds (``--parameterized``): the parameterized planner's
+plan (each step with its chosen values) and outcomes, re-planning and open loop."""
 
 
 @dataclass
@@ -280,9 +288,10 @@ def _plan_text(actions: Sequence[str]) -> str:
 
 
 def _attempted(run: Execution) -> tuple[str, ...]:
-    """The actions the planner chose and tried, in order (the last may have been unavailable
-    or have failed in the physics: the run then ended)."""
-    return tuple(s.action for s in run.steps)
+    """The steps the planner chose and tried, in order, as words (:func:`step_text`: a
+    parameterized step carries its values); the last may have been unavailable or have failed
+    in the physics: the run then ended."""
+    return tuple(step_text(s.action, s.params) for s in run.steps)
 
 
 def _consistent(oracle: SequenceOracle, run: Execution) -> bool:
@@ -328,8 +337,10 @@ def evaluate_configuration(
         row |= {"start_graspable": False, "oracle_depth": "none", "oracle_plan": ""}
         row |= {"planner_plan": "", "planner_grasped": False, "planner_open_loop_grasped": False}
         row |= {"a8_grasped": False, "random_grasped": 0.0}
+        if ex.parameterized:
+            row |= dict.fromkeys(PARAM_COLUMNS, False) | {"param_planner_plan": ""}
         diag |= {"error": f"settling: {e}", "seconds": round(time.perf_counter() - t0, 3)}
-        return ConfigurationResult({c: row[c] for c in RESCUE_COLUMNS}, diag)
+        return ConfigurationResult({c: row[c] for c in _columns(ex)}, diag)
     start = oracle.grasped(())
     row["start_graspable"] = start
     if start:
@@ -343,6 +354,8 @@ def evaluate_configuration(
             "a8_grasped": True,
             "random_grasped": 1.0,
         }
+        if ex.parameterized:
+            row |= dict.fromkeys(PARAM_COLUMNS, True) | {"param_planner_plan": ""}
         t_oracle = time.perf_counter() - t0
         t_base = t_plan = t_verify = 0.0
         diag["planner_consistent"] = True
@@ -366,9 +379,11 @@ def evaluate_configuration(
         row["random_grasped"] = round(float(np.mean(wins)), 4)
         t2 = time.perf_counter()
         t_base = t2 - t1
-        runs = {}
+        runs: dict[Any, Execution] = {}
         for replan in (True, False):
-            runs[replan] = ex.run(pl, metric=metric, replan=replan, max_steps=depth, seed=seed)
+            runs[replan] = ex.run(
+                pl, metric=metric, replan=replan, max_steps=depth, seed=seed, parameterized=False
+            )
         t3 = time.perf_counter()
         t_plan = t3 - t2
         row["planner_plan"] = _plan_text(_attempted(runs[True]))
@@ -377,9 +392,30 @@ def evaluate_configuration(
         diag["planner_outcome"] = runs[True].outcome
         diag["planner_open_loop_plan"] = _plan_text(_attempted(runs[False]))
         diag["planner_open_loop_outcome"] = runs[False].outcome
+        if ex.parameterized:
+            param_runs = {
+                replan: ex.run(
+                    pl,
+                    metric=metric,
+                    replan=replan,
+                    max_steps=depth,
+                    seed=seed,
+                    parameterized=True,
+                )
+                for replan in (True, False)
+            }
+            row["param_planner_plan"] = _plan_text(_attempted(param_runs[True]))
+            row["param_planner_grasped"] = bool(param_runs[True].grasp_success)
+            row["param_planner_open_loop_grasped"] = bool(param_runs[False].grasp_success)
+            diag["param_planner_outcome"] = param_runs[True].outcome
+            diag["param_planner_open_loop_plan"] = _plan_text(_attempted(param_runs[False]))
+            diag["param_planner_open_loop_outcome"] = param_runs[False].outcome
+            diag["param_planner_s"] = round(time.perf_counter() - t3, 3)
+            runs |= {("param", r): v for r, v in param_runs.items()}
+        t4 = time.perf_counter()
         if verify:
             diag["planner_consistent"] = all(_consistent(oracle, r) for r in runs.values())
-        t_verify = time.perf_counter() - t3
+        t_verify = time.perf_counter() - t4
     st = oracle.stats
     diag |= {
         "sequences_executed": st.sequences,
@@ -393,7 +429,11 @@ def evaluate_configuration(
         "grasp_s": round(st.grasp_s, 3),
         "seconds": round(time.perf_counter() - t0, 3),
     }
-    return ConfigurationResult({c: row[c] for c in RESCUE_COLUMNS}, diag)
+    return ConfigurationResult({c: row[c] for c in _columns(ex)}, diag)
+
+
+def _columns(ex: Executor) -> tuple[str, ...]:
+    return (*RESCUE_COLUMNS, *PARAM_COLUMNS) if ex.parameterized else RESCUE_COLUMNS
 
 
 def run_chunk(
@@ -404,8 +444,10 @@ def run_chunk(
     depth: int,
     verify: bool = True,
     metric: Metric = "u",
+    parameterized: bool = False,
 ) -> list[ConfigurationResult]:
-    """A worker's task: its own config, model and world for a chunk of configurations."""
+    """A worker's task: its own config, model and world for a chunk of configurations
+    (``parameterized``: the parameterized planner runs too)."""
     from threadpoolctl import threadpool_limits
 
     from toolgrasp_cli.config import load_config
@@ -415,7 +457,7 @@ def run_chunk(
     with threadpool_limits(limits=1):
         cfg = load_config(config_dir)
         model = load_predictor(model_path)
-        with Executor(cfg, model, depth=depth) as ex:
+        with Executor(cfg, model, depth=depth, parameterized=parameterized) as ex:
             return [
                 evaluate_configuration(ex, c, seed, depth, verify=verify, metric=metric)
                 for c in confs

@@ -14,7 +14,7 @@ from scipy.stats import qmc
 
 from toolgrasp_cli.config import Config, ConfigError
 
-__all__ = ["fits_in_cell", "sobol_poses"]
+__all__ = ["fits_in_cell", "sobol_parameters", "sobol_poses"]
 
 
 def fits_in_cell(cfg: Config, obj: str, x: float, y: float, theta_deg: float) -> bool:
@@ -58,3 +58,31 @@ def sobol_poses(
         m += 1  # too few valid points: a longer prefix of the same sequence
         if m > 24:
             raise ConfigError(f"{obj}: no valid placement found in the cell")
+
+
+def sobol_parameters(
+    cfg: Config, obj: str, action: str, count: int, seed: int
+) -> list[dict[str, float]]:
+    """The action parameters of ``count`` trials of one object and action: a scrambled Sobol
+    sequence over the action's ranges (``actions.toml`` ``[parameters]``), point ``k`` for the
+    object's pose ``k``; ``{}`` each for an action without parameters.
+
+    The engine is scrambled from ``seed``, the object's and the action's place in the config and
+    a stream of its own (3), so it is independent of the pose draw; values are rounded to 0.1 mm.
+    """
+    names = cfg.actions.free_parameters(action)
+    if not names or count <= 0:
+        return [{} for _ in range(max(count, 0))]
+    ranges = cfg.actions.parameters[action]
+    key = list(cfg.objects).index(obj)
+    akey = list(cfg.actions.parameters).index(action)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, key, 3, akey]))
+    m = max(1, math.ceil(math.log2(count)))
+    pts = qmc.Sobol(d=len(names), scramble=True, seed=rng).random_base2(m)[:count]
+    return [
+        {
+            n: round(ranges[n].lo + (ranges[n].hi - ranges[n].lo) * float(u[i]), 4)
+            for i, n in enumerate(names)
+        }
+        for u in pts
+    ]

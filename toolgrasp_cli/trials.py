@@ -21,7 +21,7 @@ from toolgrasp_cli.config import Config, GridConfig
 from toolgrasp_cli.dataset.records import TrialRecord, trial_id
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.perception import Perception
-from toolgrasp_cli.sampling import sobol_poses
+from toolgrasp_cli.sampling import sobol_parameters, sobol_poses
 from toolgrasp_cli.session import Session
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.client import PhysicsBlowup, World
@@ -43,6 +43,8 @@ class TrialSpec:
     """Box centre y, or "left"/"right": against that wall."""
     yaw: float
     wall_gap: float = 0.002
+    params: tuple[tuple[str, float], ...] = ()
+    """Action parameters drawn for this trial (name, value); empty: the nominal action."""
 
     @property
     def trial_id(self) -> str:
@@ -75,13 +77,26 @@ def expand_grid(grid: GridConfig, cfg: Config) -> list[TrialSpec]:
         ]
     specs: list[TrialSpec] = []
     for obj in grid.objects:
+        drawn = _drawn_parameters(grid, cfg, obj, len(places[obj]))
         for pi, oi, x, y, yaw, gap in places[obj]:
             for action in _pose_actions(grid, cfg, obj, pi):
+                params = tuple(drawn[action][pi].items()) if drawn else ()
                 for r in range(grid.repeats):
                     specs.append(
-                        TrialSpec(len(specs), grid.name, obj, pi, oi, action, r, x, y, yaw, gap)
+                        TrialSpec(
+                            len(specs), grid.name, obj, pi, oi, action, r, x, y, yaw, gap, params
+                        )
                     )
     return specs
+
+
+def _drawn_parameters(
+    grid: GridConfig, cfg: Config, obj: str, poses: int
+) -> dict[str, list[dict[str, float]]]:
+    """Per action, the parameters of each pose of a grid that draws them (empty otherwise)."""
+    if grid.sampling is None or not grid.sampling.parameters:
+        return {}
+    return {a: sobol_parameters(cfg, obj, a, poses, grid.sampling.seed) for a in grid.actions}
 
 
 def _pose_actions(grid: GridConfig, cfg: Config, obj: str, pose: int) -> list[str]:
@@ -156,6 +171,7 @@ class TrialRunner:
             status="ok",
             index=spec.index,
             drawn=drawn,
+            params=dict(spec.params),
             config_digest=self.session.digest,
             code_version=__version__,
         )
@@ -181,7 +197,7 @@ class TrialRunner:
         rec.timings["grasp"] = time.perf_counter() - t2
 
         t3 = time.perf_counter()
-        path, reach = plan_tool_path(s.paths, s.arm, spec.action, before.state)
+        path, reach = plan_tool_path(s.paths, s.arm, spec.action, before.state, dict(spec.params))
         rec.tool_path = [p.as_list() for p in path]
         rec.timings["availability"] = time.perf_counter() - t3
         if not reach.ok:
@@ -235,7 +251,7 @@ class TrialRunner:
             pos, quat = w.object_pose()
             yaw = w.c.getEulerFromQuaternion(quat)[2]
             state = ObjectState(pos[0], pos[1], yaw, dz, dy, dx)
-            path, _ = plan_tool_path(s.paths, s.arm, spec.action, state)
+            path, _ = plan_tool_path(s.paths, s.arm, spec.action, state, dict(spec.params))
             if act:
                 w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
                 w.settle()

@@ -195,6 +195,21 @@ def write_report(reports: Path) -> Path:
             )
         )
         parts.append(_section("Learning curve", "scale/learning-curve/learning_curve.md", reports))
+    if (reports / "params").is_dir():
+        parts.append(
+            _section(
+                "Parameterized actions (beyond the paper, its Sec. V extension)",
+                "params/parameters.md",
+                reports,
+            )
+        )
+        parts.append(
+            _section(
+                "Rescue with parameterized actions: chosen parameters against fixed ones",
+                "params/rescue/rescue.md",
+                reports,
+            )
+        )
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))
     return path

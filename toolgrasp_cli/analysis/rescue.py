@@ -25,6 +25,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import ConfigError, load_config
 from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.rescue import (
+    PARAM_COLUMNS,
     RESCUE_COLUMNS,
     ConfigurationResult,
     RescueConfiguration,
@@ -51,8 +52,20 @@ SUMMARY_KEYS = (
     "grasp_precision",
     "sequences_executed",
     "planner_inconsistent",
+    "parameterized",
 )
-"""The keys of ``summary.json`` (docs/design.md, "Rescue benchmark", says what each means)."""
+"""The keys of ``summary.json`` (docs/design.md, "Rescue benchmark", says what each means); a
+parameterized run adds :data:`PARAM_SUMMARY_KEYS`."""
+PARAM_SUMMARY_KEYS = (
+    "param_planner_rescued",
+    "param_planner_open_loop_rescued",
+    "param_over_oracle",
+    "param_beyond_oracle",
+    "param_missed_fixed",
+    "both_rescued",
+    "fixed_steps_mean",
+    "param_steps_mean",
+)
 
 CATEGORIES = (
     ("start graspable", "#4c9f70"),
@@ -79,6 +92,7 @@ def prepare_rescue(
     objects: Sequence[str] = (),
     depth: int = 2,
     config_dir: Path = Path("configs"),
+    parameterized: bool = False,
 ) -> list[RescueConfiguration]:
     """Check everything (config, options, model file and its actions) before any simulation and
     draw the configurations; raises :class:`ConfigError` (or the model's errors), one line."""
@@ -94,6 +108,11 @@ def prepare_rescue(
         raise ConfigError(
             f"{model_path}: model does not match the world's actions: missing {', '.join(missing)}"
         )
+    if parameterized and not getattr(model, "params_", None):
+        raise ConfigError(
+            f"--parameterized: {model_path} takes no action parameters (trained on fixed-action "
+            "trials); train a model on a parameterized dataset, e.g. r10k-params"
+        )
     return confs
 
 
@@ -108,16 +127,18 @@ def run_rescue(
     config_dir: Path = Path("configs"),
     verify: bool = True,
     metric: Metric = "u",
+    parameterized: bool = False,
     on_progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark on the configurations :func:`prepare_rescue` drew (each worker
     process builds its own world and loads its own model) and write the outputs to
-    ``out_dir``; returns the summary."""
+    ``out_dir``; returns the summary. ``parameterized``: the parameterized planner runs beside
+    the fixed-action one (the same model at its nominal parameters)."""
     from joblib import Parallel, delayed, parallel_config
 
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(confs)))
     tasks = [
-        delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify, metric)
+        delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify, metric, parameterized)
         for c in _chunks(confs, n_workers)
     ]
     t0 = time.perf_counter()
@@ -136,6 +157,36 @@ def run_rescue(
     return write_outputs(
         results, out_dir, wall_s=wall, workers=n_workers, depth=depth, seed=seed, metric=metric
     )
+
+
+def parameterized_summary(df: pd.DataFrame, depth: int) -> dict[str, Any]:
+    """What a parameterized run adds to the summary: the parameterized planner's rescues
+    (re-planning, open loop), its share of the fixed-action oracle's, the rescues beyond that
+    oracle, and the mean plan length of the fixed and the parameterized planner over the
+    configurations both rescued."""
+    todo = df[~df.start_graspable.astype(bool)]
+    oracle_ok = todo.oracle_depth.isin([str(d) for d in range(1, depth + 1)])
+    fixed = todo.planner_grasped.astype(bool)
+    param = todo.param_planner_grasped.astype(bool)
+    both = todo[fixed & param]
+
+    def steps(col: str) -> float | None:
+        n = both[col].fillna("").astype(str).map(lambda t: len(t.split()))
+        return round(float(n.mean()), 3) if len(n) else None
+
+    oracle = int(oracle_ok.sum())
+    return {
+        "param_planner_rescued": int(param.sum()),
+        "param_planner_open_loop_rescued": int(
+            todo.param_planner_open_loop_grasped.astype(bool).sum()
+        ),
+        "param_over_oracle": round(int(param.sum()) / oracle, 3) if oracle else None,
+        "param_beyond_oracle": int((param & ~oracle_ok).sum()),
+        "param_missed_fixed": int((fixed & ~param).sum()),
+        "both_rescued": len(both),
+        "fixed_steps_mean": steps("planner_plan"),
+        "param_steps_mean": steps("param_planner_plan"),
+    }
 
 
 def summarize(
@@ -224,6 +275,30 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
         (f"rescued by always a8 (up to {s['depth']} times)", s["a8_rescued"]),
         ("rescued by one random available action (mean of 3 seeds)", s["random_rescued"]),
         ("planner / oracle", ratio),
+        *(
+            [
+                ("rescued by the parameterized planner, re-planning", s["param_planner_rescued"]),
+                (
+                    "rescued by the parameterized planner, open loop",
+                    s["param_planner_open_loop_rescued"],
+                ),
+                ("parameterized planner / fixed-action oracle", s["param_over_oracle"]),
+                (
+                    "rescued by the parameterized planner where no fixed plan can",
+                    s["param_beyond_oracle"],
+                ),
+                (
+                    "rescued by the fixed planner, not by the parameterized one",
+                    s["param_missed_fixed"],
+                ),
+                (
+                    f"mean steps, fixed / parameterized (the {s['both_rescued']} both rescued)",
+                    f"{s['fixed_steps_mean']} / {s['param_steps_mean']}",
+                ),
+            ]
+            if s.get("parameterized")
+            else []
+        ),
         (
             "planner runs disagreeing with the oracle on their own sequence",
             s["planner_inconsistent"],
@@ -248,6 +323,28 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
     )
 
 
+def action_use(df: pd.DataFrame) -> pd.DataFrame:
+    """Per action, how often it is a step of the plans that rescued a configuration: the fixed
+    planner's and the parameterized planner's (which actions gained from their parameters)."""
+    from toolgrasp_cli.planning import parse_step
+
+    todo = df[~df.start_graspable.astype(bool)]
+    counts: dict[str, dict[str, int]] = {}
+    for col, won, name in (
+        ("planner_plan", "planner_grasped", "fixed planner"),
+        ("param_planner_plan", "param_planner_grasped", "parameterized planner"),
+    ):
+        for plan in todo[todo[won].astype(bool)][col].astype(str):
+            for word in plan.split():
+                a = parse_step(word)[0]
+                counts.setdefault(a, {}).setdefault(name, 0)
+                counts[a][name] += 1
+    table = pd.DataFrame(counts).T.reindex(columns=["fixed planner", "parameterized planner"])
+    table = table.fillna(0).astype(int)
+    table = table.loc[sorted(table.index, key=lambda a: int(a.removeprefix("a")))]
+    return table.rename_axis("action").reset_index()
+
+
 def write_outputs(
     results: Sequence[ConfigurationResult],
     out_dir: Path,
@@ -260,14 +357,25 @@ def write_outputs(
 ) -> dict[str, Any]:
     """Write the CSVs, the summary, the figure and the markdown; returns the summary."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    df = pd.DataFrame([r.row for r in results], columns=list(RESCUE_COLUMNS))
+    parameterized = bool(results) and PARAM_COLUMNS[0] in results[0].row
+    columns = [*RESCUE_COLUMNS, *(PARAM_COLUMNS if parameterized else ())]
+    df = pd.DataFrame([r.row for r in results], columns=columns)
     diag = pd.DataFrame([r.diagnostics for r in results])
     df.to_csv(out_dir / "rescue.csv", index=False)
     diag.to_csv(out_dir / "timings.csv", index=False)
     summary = summarize(df, diag, wall_s=wall_s, workers=workers, depth=depth, seed=seed)
     summary["metric"] = metric
+    summary["parameterized"] = parameterized
+    if parameterized:
+        summary |= parameterized_summary(df, depth)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     table = categories(df)
     _figure(table, out_dir / "rescue.png", summary)
-    (out_dir / "rescue.md").write_text(_markdown(summary, table, df))
+    text = _markdown(summary, table, df)
+    if parameterized:
+        text += (
+            "\nSteps of the rescuing plans, per action (which actions gained from choosing "
+            "their parameters):\n\n" + markdown_table(action_use(df)) + "\n"
+        )
+    (out_dir / "rescue.md").write_text(text)
     return summary

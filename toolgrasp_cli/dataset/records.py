@@ -86,6 +86,9 @@ class TrialRecord:
     """Why a trial is unavailable or invalid (empty when ok)."""
     drawn: dict[str, float] = field(default_factory=dict)
     """Per-trial variation drawn from the seed: placement, mass, friction, ..."""
+    params: dict[str, float] = field(default_factory=dict)
+    """The action's parameters where a parameterized grid drew them (``actions.toml``
+    ``[parameters]``); empty: the nominal action."""
     state: dict[str, float] | None = None
     state_after: dict[str, float] | None = None
     hidden: list[str] = field(default_factory=list)

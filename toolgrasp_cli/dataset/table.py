@@ -3,8 +3,11 @@
 States are in metres and radians, with ``NaN`` where a state is missing (an unavailable trial keeps
 its before state but has no after state). Booleans that may be missing use pandas' nullable
 ``boolean`` dtype, counts that may be missing ``Int64``. ``hidden``/``hidden_after`` name the faces
-of the perceived box the camera could not see, comma-separated (empty: every face seen). Drawn parameters become ``drawn_<key>``
-columns and stage timings ``t_<stage>`` columns.
+of the perceived box the camera could not see, comma-separated (empty: every face seen). Drawn
+variation becomes ``drawn_<key>`` columns, the action parameters a parameterized grid drew
+``param_<name>`` columns (``NaN`` where a trial's action has no such parameter, and in tables of
+fixed-action datasets, which have no ``param_`` column), and stage timings ``t_<stage>``
+columns.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ _LABEL_COLUMNS: dict[str, str] = {
 }
 _STATE_COLUMNS = [*STATE_FIELDS, *(f"{k}_after" for k in STATE_FIELDS)]
 TABLE_COLUMNS: tuple[str, ...] = (*_ID_COLUMNS, *_STATE_COLUMNS, *_LABEL_COLUMNS)
-"""The columns every trial table has (``drawn_*`` and ``t_*`` columns come on top)."""
+"""The columns every trial table has (``drawn_*``, ``param_*`` and ``t_*`` columns come on top)."""
 
 
 def _state_values(state: dict[str, Any] | None, suffix: str) -> dict[str, float]:
@@ -78,6 +81,8 @@ def _row(rec: TrialRecord) -> dict[str, Any]:
     row["code_version"] = rec.code_version
     for k, v in rec.drawn.items():
         row[f"drawn_{k}"] = np.nan if v is None else float(v)
+    for k, v in rec.params.items():
+        row[f"param_{k}"] = np.nan if v is None else float(v)
     for k, v in rec.timings.items():
         row[f"t_{k}"] = np.nan if v is None else float(v)
     return row

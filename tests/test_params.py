@@ -1,0 +1,354 @@
+"""Parameterized actions: their ranges in the config, the tool paths and physics at drawn
+parameters, the sampled grid and its records, models on (s, theta_a), the planner that chooses
+parameters, and ``evaluate rescue --parameterized``."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from toolgrasp_cli.actions import ToolPathBuilder
+from toolgrasp_cli.cli import app
+from toolgrasp_cli.config import Config, ConfigError, load_config, load_grid
+from toolgrasp_cli.execution import Executor, placement_at
+from toolgrasp_cli.models import ActionModel, ModelError, save_model
+from toolgrasp_cli.planning import parse_step, step_text
+from toolgrasp_cli.predictor import load_predictor
+from toolgrasp_cli.sampling import sobol_parameters
+from toolgrasp_cli.state import ObjectState, state_difference
+from toolgrasp_cli.trials import expand_grid
+from toolgrasp_cli.world.client import World
+
+from .synthetic import synthetic_trials, with_parameters
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+
+
+# --------------------------------------------------------------------------- config
+def _configs_with(tmp_path: Path, old: str, new: str) -> Path:
+    cdir = tmp_path / "configs"
+    shutil.copytree(CONFIGS, cdir)
+    text = (cdir / "actions.toml").read_text()
+    assert old in text
+    (cdir / "actions.toml").write_text(text.replace(old, new))
+    return cdir
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        (
+            "pull_distance = { lo = 0.03, hi = 0.16 }",
+            "pull_distance = { lo = 0.03, hi = 0.08 }",
+            r"parameters.a8.pull_distance: the range \[0.03, 0.08\] must .* hold the nominal",
+        ),
+        (
+            "[parameters.a9]\nside_pull_distance",
+            "[parameters.a9]\npush_height = { lo = 0.01, hi = 0.05 }\nside_pull_distance",
+            "parameters.a9.push_height: a9 does not read 'push_height'",
+        ),
+        ("[parameters.a10]", "[parameters.a11]", "parameters.a11: unknown action"),
+    ],
+)
+def test_bad_parameter_ranges_are_refused(tmp_path: Path, old: str, new: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_config(_configs_with(tmp_path, old, new))
+
+
+def test_ranges_do_not_change_the_config_digest(tmp_path: Path, cfg: Config) -> None:
+    """Fixed-action datasets stay valid: the ranges change none of their trials."""
+    wider = load_config(
+        _configs_with(
+            tmp_path,
+            "pull_distance = { lo = 0.03, hi = 0.16 }",
+            "pull_distance = { lo = 0.02, hi = 0.18 }",
+        )
+    )
+    assert wider.actions.parameters["a8"]["pull_distance"].hi == 0.18
+    assert wider.digest() == cfg.digest()
+    assert cfg.actions.nominal("a8") == (cfg.actions.params.pull_distance, 0.02)
+
+
+# --------------------------------------------------------------------------- paths and physics
+def test_a_path_at_drawn_parameters_moves_the_tool_that_far(cfg: Config) -> None:
+    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    s = ObjectState(0.18, 0.0, 0.0, 0.015, 0.21, 0.13)
+    nominal = b.path("a8", s)
+    assert b.path("a8", s, {}) == nominal
+    drag = {}
+    for dist in (0.04, 0.15):
+        p = b.path("a8", s, {"pull_distance": dist})
+        drag[dist] = p[1].x - p[2].x
+        assert drag[dist] == pytest.approx(dist, abs=1e-9)
+    tall = ObjectState(0.18, 0.0, 0.0, 0.145, 0.038, 0.12)
+    lo, hi = (b.path("a1", tall, {"push_height": h})[0].z for h in (0.02, 0.045))
+    assert hi - lo == pytest.approx(0.025)
+    # On the 15 mm book both heights give the lowest tip the floor allows (the height is capped
+    # at a fraction of the box's, and kept clear of the floor).
+    assert len({b.path("a1", s, {"push_height": h})[0].z for h in (0.012, 0.05)}) == 1
+    with pytest.raises(KeyError, match="a1 does not read parameter"):
+        b.path("a1", s, {"pull_distance": 0.1})
+
+
+def test_a_longer_pull_pulls_the_book_further(world: World, cfg: Config) -> None:
+    """Real physics: the book follows the tool by about the drawn pull distance."""
+    moved = {}
+    for dist in (0.05, 0.14):
+        world.reset()
+        world.add_object("book", 0.20, 0.0, 0.0, mass=cfg.objects["book"].mass, friction=1.0)
+        world.settle()
+        before = world.perceive().state
+        assert before is not None
+        path = ToolPathBuilder(cfg.world, cfg.actions.params).path(
+            "a8", before, {"pull_distance": dist}
+        )
+        world.run_tool_path(path, press_force=cfg.actions.params.press_force)
+        world.settle()
+        after = world.perceive().state
+        assert after is not None
+        moved[dist] = -state_difference(after.as_array(), before.as_array())[0]
+    assert moved[0.05] == pytest.approx(0.05, rel=0.3)
+    assert moved[0.14] == pytest.approx(0.14, rel=0.3)
+
+
+# --------------------------------------------------------------------------- sampled grids
+def test_drawn_parameters_cover_their_ranges_and_are_reproducible(cfg: Config) -> None:
+    a = sobol_parameters(cfg, "book", "a2", 64, seed=3)
+    assert a == sobol_parameters(cfg, "book", "a2", 64, seed=3)
+    assert a != sobol_parameters(cfg, "book", "a2", 64, seed=4)
+    assert a != sobol_parameters(cfg, "crayons", "a2", 64, seed=3)
+    ranges = cfg.actions.parameters["a2"]
+    for name, r in ranges.items():
+        v = np.array([p[name] for p in a])
+        assert r.lo <= v.min() and v.max() <= r.hi
+        # Low discrepancy: every quarter of the range holds some of the 64 draws.
+        assert len(set(np.floor((v - r.lo) / (r.hi - r.lo) * 4).clip(0, 3))) == 4, name
+    assert sobol_parameters(cfg, "book", "a1", 3, seed=0)[0].keys() == ranges.keys() - {
+        "side_inset"
+    }
+
+
+def test_a_parameterized_grid_gives_every_trial_its_parameters(cfg: Config) -> None:
+    grid = load_grid("r10k-params", cfg, CONFIGS)
+    specs = expand_grid(grid, cfg)
+    assert len(specs) == 10_000
+    for s in specs[:40]:
+        assert dict(s.params).keys() == cfg.actions.parameters[s.action].keys()
+    assert all(not s.params for s in expand_grid(load_grid("r10k", cfg, CONFIGS), cfg)[:40])
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two book poses x (a1, a8) with drawn parameters, simulated."""
+    from toolgrasp_cli.collect import collect
+
+    folder = tmp_path_factory.mktemp("params")
+    grid = folder / "tiny.toml"
+    text = (CONFIGS / "datasets" / "r10k-params.toml").read_text()
+    text = text.replace('name = "r10k-params"', 'name = "tiny-params"')
+    text = text.replace("configurations = 200", "configurations = 2")
+    text = text.replace(
+        'actions = ["a1", "a2", "a3", "a4", "a5", "a6", "a7", "a8", "a9", "a10"]',
+        'actions = ["a1", "a8"]',
+    )
+    grid.write_text(text)
+    out = folder / "tiny.mcap"
+    collect(str(grid), out, config_dir=CONFIGS, workers=1, objects=["book"])
+    return out
+
+
+def test_collected_trials_store_their_parameters(collected: Path, cfg: Config) -> None:
+    from toolgrasp_cli.dataset import load_trials
+
+    df = load_trials(collected)
+    assert len(df) == 4
+    a8 = df[df.action == "a8"]
+    assert a8["param_pull_distance"].notna().all() and a8["param_push_distance"].isna().all()
+    lo, hi = (
+        cfg.actions.parameters["a8"]["pull_distance"].lo,
+        cfg.actions.parameters["a8"]["pull_distance"].hi,
+    )
+    assert a8["param_pull_distance"].between(lo, hi).all()
+    # The executed path is the one at the drawn parameters.
+    from toolgrasp_cli.dataset.mcap_io import read_records
+
+    for rec in read_records(collected).records:
+        if rec.action == "a8" and rec.tool_path:
+            (x1, y1), (x2, y2) = rec.tool_path[1][:2], rec.tool_path[2][:2]
+            drag = math.hypot(x2 - x1, y2 - y1)  # along the box's -x, at its yaw
+            assert drag == pytest.approx(rec.params["pull_distance"], abs=1e-6)
+
+
+def test_resuming_with_other_ranges_is_refused(collected: Path, tmp_path: Path) -> None:
+    from toolgrasp_cli.collect import collect
+
+    cdir = _configs_with(
+        tmp_path,
+        "pull_distance = { lo = 0.03, hi = 0.16 }",
+        "pull_distance = { lo = 0.03, hi = 0.12 }",
+    )
+    grid = collected.parent / "tiny.toml"
+    with pytest.raises(ConfigError, match="was collected with action parameters"):
+        collect(str(grid), collected, config_dir=cdir, workers=1, objects=["book"])
+
+
+# --------------------------------------------------------------------------- models
+@pytest.fixture(scope="module")
+def param_table(cfg: Config) -> pd.DataFrame:
+    base = synthetic_trials("d1", seed=0, repeats=3)
+    return with_parameters(base, cfg.actions.parameters, seed=0)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def param_model(param_table: pd.DataFrame) -> ActionModel:
+    return ActionModel("et_box", 0, n_estimators=30).fit(param_table)
+
+
+def test_a_parameterized_model_learns_what_the_parameter_does(
+    param_model: ActionModel, cfg: Config
+) -> None:
+    assert param_model.params_["a8"] == ("pull_contact_offset", "pull_distance")
+    assert param_model.graspability_ is not None
+    s = np.tile([0.2, 0.0, 0.0, 0.015, 0.21, 0.13], (1, 1))
+    short = param_model.predict("a8", s, [0.02, 0.04]).effect[0, 0]
+    long = param_model.predict("a8", s, [0.02, 0.15]).effect[0, 0]
+    assert long < short < 0  # a longer pull: a larger move towards the robot
+    with pytest.raises(ModelError, match="takes 2 parameters"):
+        param_model.predict("a8", s)
+    with pytest.raises(ModelError, match=r"shape \(2,\) or \(1, 2\)"):
+        param_model.predict("a8", s, [0.1])
+    p = param_model.graspable_probability(s)
+    assert p.shape == (1,) and 0 <= p[0] <= 1
+
+
+def test_a_fixed_and_a_parameterized_table_do_not_mix(
+    param_table: pd.DataFrame,
+) -> None:
+    mixed = pd.concat([param_table, synthetic_trials("d2", seed=0)], ignore_index=True)
+    with pytest.raises(ModelError, match="mixed with a fixed-action one"):
+        ActionModel("et_box", 0, n_estimators=5).fit(mixed)
+
+
+def test_the_model_file_keeps_parameters_and_graspability(
+    param_model: ActionModel, tmp_path: Path
+) -> None:
+    path = save_model(param_model, tmp_path / "p.skops")
+    pred = load_predictor(path)
+    assert pred.params_ == param_model.params_  # type: ignore[attr-defined]
+    s = np.array([[0.2, 0.05, 0.3, 0.015, 0.21, 0.13], [0.12, -0.05, 0.0, 0.145, 0.038, 0.12]])
+    th = np.array([[0.0, 0.06], [0.03, 0.12]])
+    assert np.array_equal(pred.predict("a8", s, th).state, param_model.predict("a8", s, th).state)
+    assert np.array_equal(
+        pred.graspable_probability(s),  # type: ignore[attr-defined]
+        param_model.graspable_probability(s),
+    )
+
+
+# --------------------------------------------------------------------------- planning
+def test_plan_steps_read_back() -> None:
+    for word in (
+        "a8",
+        "a8[pull_contact_offset=0.0268,pull_distance=0.1323]",
+        "a10[side_pull_distance=-0.0005]",
+    ):
+        assert step_text(*parse_step(word)) == word
+    with pytest.raises(ValueError, match="malformed"):
+        parse_step("a8[pull_distance]")
+
+
+@pytest.fixture(scope="module")
+def param_executor(cfg: Config, param_model: ActionModel) -> Iterator[Executor]:
+    with Executor(cfg, param_model, parameterized=True, candidates=16) as ex:
+        yield ex
+
+
+def test_the_parameterized_planner_chooses_values_in_range(
+    param_executor: Executor, cfg: Config
+) -> None:
+    pl = placement_at(cfg, "book", 0.12, 0.0, 0.0)  # a long pull makes it overhang
+    tree, _ = param_executor.plan(pl, parameterized=True)
+    children = [n for n in tree.nodes if n.depth > 0]
+    assert children
+    for n in children:
+        for a, th in n.steps:
+            ranges = cfg.actions.parameters[a]
+            assert th.keys() == ranges.keys(), (a, th)
+            for name, v in th.items():
+                assert ranges[name].lo - 1e-9 <= v <= ranges[name].hi + 1e-9
+
+    # Not every chosen vector is the nominal one: the candidates were ranked.
+    def nominal(a: str) -> dict[str, float]:
+        return dict(zip(cfg.actions.free_parameters(a), cfg.actions.nominal(a), strict=True))
+
+    assert any(th != nominal(a) for n in children for a, th in n.steps)
+    fixed, _ = param_executor.plan(pl, parameterized=False)
+    assert all(not th for n in fixed.nodes[1:] for _, th in n.steps)
+    js = json.loads(tree.to_json())
+    assert any(node["params"] for node in js["nodes"][1:])
+
+
+def test_parameterized_planning_needs_a_parameterized_model(cfg: Config) -> None:
+    fixed = ActionModel("linear", 0).fit(synthetic_trials("d1", seed=0))
+    with pytest.raises(ConfigError, match="take no parameters"):
+        Executor(cfg, fixed, parameterized=True)
+
+
+# --------------------------------------------------------------------------- rescue
+def test_rescue_runs_both_planners_and_says_what_each_did(
+    param_model: ActionModel, tmp_path: Path
+) -> None:
+    path = save_model(param_model, tmp_path / "p.skops")
+    out = tmp_path / "rescue"
+    res = CliRunner().invoke(
+        app,
+        [
+            "evaluate", "rescue", "--model", str(path), "--n", "2", "--objects", "book",
+            "--out-dir", str(out), "--workers", "1", "--no-progress", "--parameterized",
+            "--config-dir", str(CONFIGS),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    df = pd.read_csv(out / "rescue.csv", keep_default_na=False)
+    assert list(df.columns[-3:]) == [
+        "param_planner_plan",
+        "param_planner_grasped",
+        "param_planner_open_loop_grasped",
+    ]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["parameterized"] is True and s["planner_inconsistent"] == 0
+    todo = df[~df.start_graspable.astype(bool)]
+    assert s["param_planner_rescued"] == int(todo.param_planner_grasped.astype(bool).sum())
+    for plan in todo.param_planner_plan:
+        for word in str(plan).split():
+            action, th = parse_step(word)
+            assert action in param_model.actions_ and th  # every step carries its values
+    assert "parameterized planner" in (out / "rescue.md").read_text()
+
+
+def test_rescue_parameterized_refuses_a_fixed_model(tmp_path: Path) -> None:
+    fixed = save_model(
+        ActionModel("linear", 0).fit(synthetic_trials("d1", seed=0)), tmp_path / "f.skops"
+    )
+    res = CliRunner().invoke(
+        app,
+        [
+            "evaluate",
+            "rescue",
+            "--model",
+            str(fixed),
+            "--parameterized",
+            "--config-dir",
+            str(CONFIGS),
+        ],
+    )
+    assert res.exit_code != 0
+    assert "takes no action parameters" in res.output
