@@ -194,12 +194,23 @@ def forest_predict(
     ``tests/test_models.py`` checks it. The predictive variance adds the mean leaf noise.
     """
     children, feature, threshold = forest["children"], forest["feature"], forest["threshold"]
+    n_trees = len(forest["roots"])
     zf = np.ascontiguousarray(z).ravel()
-    node = np.broadcast_to(forest["roots"], (len(z), len(forest["roots"]))).copy()
-    row = (np.arange(len(z)) * z.shape[1])[:, None]
-    for _ in range(int(forest["depth"])):  # sklearn sends x[f] <= threshold to the left child
-        go = zf[row + feature[node]] > threshold[node]
-        node = children[2 * node + go]
+    cur = np.tile(forest["roots"], len(z))  # path k: row k // n_trees, tree k % n_trees
+    row = np.repeat(np.arange(len(z)) * z.shape[1], n_trees)
+    path = np.arange(len(cur))
+    leaf = cur.copy()
+    for step in range(int(forest["depth"])):  # sklearn sends x[f] <= threshold to the left child
+        nxt = children[2 * cur + (zf[row + feature[cur]] > threshold[cur])]
+        if step % 4 == 3:  # every few levels, drop the paths that reached their leaf
+            done = nxt == cur
+            if done.any():
+                leaf[path[done]] = nxt[done]
+                keep = ~done
+                path, nxt, row = path[keep], nxt[keep], row[keep]
+        cur = nxt
+    leaf[path] = cur
+    node = leaf.reshape(len(z), n_trees)
     vals = forest["value"][node].reshape(len(z), n_out, -1)
     noise = forest["noise"][node].reshape(len(z), n_out, -1).mean(axis=2)
     var = vals.var(axis=2)

@@ -282,7 +282,10 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
                     "rescued by the parameterized planner, open loop",
                     s["param_planner_open_loop_rescued"],
                 ),
-                ("parameterized planner / fixed-action oracle", s["param_over_oracle"]),
+                (
+                    "parameterized planner / fixed-action oracle",
+                    "n/a" if s["param_over_oracle"] is None else f"{s['param_over_oracle']:.0%}",
+                ),
                 (
                     "rescued by the parameterized planner where no fixed plan can",
                     s["param_beyond_oracle"],
@@ -373,9 +376,26 @@ def write_outputs(
     _figure(table, out_dir / "rescue.png", summary)
     text = _markdown(summary, table, df)
     if parameterized:
+        todo = df[~df.start_graspable.astype(bool)]
+        per_object = pd.DataFrame(
+            {
+                "ungraspable": todo.groupby("object", sort=False).size(),
+                "fixed-action oracle": todo.oracle_depth.isin(["1", "2", "3"])
+                .groupby(todo.object, sort=False)
+                .sum(),
+                "fixed planner": todo.planner_grasped.astype(bool)
+                .groupby(todo.object, sort=False)
+                .sum(),
+                "parameterized planner": todo.param_planner_grasped.astype(bool)
+                .groupby(todo.object, sort=False)
+                .sum(),
+            }
+        )
         text += (
-            "\nSteps of the rescuing plans, per action (which actions gained from choosing "
-            "their parameters):\n\n" + markdown_table(action_use(df)) + "\n"
+            "\nRescued per object (the figure's categories are the fixed planner's):\n\n"
+            + markdown_table(per_object.rename_axis("object").reset_index())
+            + "\n\nSteps of the rescuing plans, per action (which actions gained from "
+            "choosing their parameters):\n\n" + markdown_table(action_use(df)) + "\n"
         )
     (out_dir / "rescue.md").write_text(text)
     return summary

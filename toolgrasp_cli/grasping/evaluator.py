@@ -56,6 +56,11 @@ class GraspEvaluator:
             return {"reach_queries": 0, "reach_memo_hits": 0}
         return self._reach.stats
 
+    def clear_memo(self) -> None:
+        """Forget the memoised reachability answers (a benchmark's cold start)."""
+        if self._reach is not None:
+            self._reach.clear()
+
     def evaluate(
         self,
         cloud: ArrayLike,

@@ -32,6 +32,10 @@ class Reachability:
         self.stats = {"reach_queries": 0, "reach_memo_hits": 0}
         """Queries asked, and how many the memo answered."""
 
+    def clear(self) -> None:
+        """Forget every memoised answer (the statistics stay)."""
+        self._memo.clear()
+
     def filter(
         self, grasps: list[Grasp], obstacles: tuple[ObjectBox, ...]
     ) -> tuple[list[Grasp], str]:
