@@ -352,3 +352,18 @@ def test_rescue_parameterized_refuses_a_fixed_model(tmp_path: Path) -> None:
     )
     assert res.exit_code != 0
     assert "takes no action parameters" in res.output
+
+
+def test_cross_validation_predicts_each_trial_at_its_own_parameters(
+    param_table: pd.DataFrame,
+) -> None:
+    from toolgrasp_cli.crossval import cross_validated_predictions, leave_one_object_out
+
+    small = param_table[param_table.object.isin(["book", "pencils", "crayons"])]
+    cv = cross_validated_predictions("et_box", leave_one_object_out(small))
+    a8 = cv[cv.action == "a8"]
+    assert len(a8) and a8["predicted"].all() and a8["pe_x"].notna().all()
+    # The longer pulls are predicted to move the object further towards the robot.
+    pulls = small[small.status == "ok"].set_index("trial_id")["param_pull_distance"]
+    d = pulls.reindex(a8["trial_id"]).to_numpy()
+    assert np.corrcoef(d, a8["pe_x"].to_numpy())[0, 1] < -0.3

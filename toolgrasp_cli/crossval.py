@@ -138,7 +138,16 @@ def _split_predictions(
         if a not in model.actions_:
             continue
         idx = np.flatnonzero(actions == a)
-        pred = model.predict(str(a), s[idx])
+        theta = None
+        names = getattr(model, "params_", {}).get(str(a), ())
+        if names:  # a parameterized model predicts each trial at its own drawn parameters
+            cols = [f"param_{n}" for n in names]
+            if any(c not in test for c in cols):
+                continue  # test trials without them (a fixed-action set): nothing to predict
+            theta = test.iloc[idx][cols].to_numpy(dtype=float)
+            drawn = np.isfinite(theta).all(axis=1)
+            idx, theta = idx[drawn], theta[drawn]
+        pred = model.predict(str(a), s[idx], theta)
         pe[idx], ps[idx], conf[idx] = pred.effect, pred.state, pred.confidence
         sd[idx] = pred.effect_std
     keep = [

@@ -184,14 +184,14 @@ class Executor:
                 + ("; " if missing and extra else "")
                 + (f"unknown {', '.join(extra)}" if extra else "")
             )
-        self.cfg = cfg
-        self.session = Session(cfg)
-        s = self.session
         if parameterized and not getattr(model, "params_", None):
             raise ConfigError(
                 "--parameterized: this model's actions take no parameters (it was trained on "
                 "fixed-action trials); train one on a parameterized dataset, e.g. r10k-params"
             )
+        self.cfg = cfg
+        self.session = Session(cfg)
+        s = self.session
         self.planner = Planner(model, s.grasps, s.arm, s.paths)
         """The fixed-action planner (a model that takes parameters plans at the nominal ones)."""
         self.param_planner: Planner | None = None
