@@ -55,6 +55,7 @@ params:
 	toolgrasp collect r10k-params --out datasets/r10k-params.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp train datasets/r10k-params.mcap --kind et_box --out models/et_box-r10k-params.skops --seed $(SEED)
 	toolgrasp evaluate parameters datasets/r10k-params.mcap --out-dir $(R)/params
+	toolgrasp evaluate accuracy --train datasets/r10k-params.mcap --kinds et_box --out-dir $(R)/params/accuracy --seed $(SEED)
 	toolgrasp evaluate rescue --model models/et_box-r10k-params.skops --n 50 --parameterized --out-dir $(R)/params/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 

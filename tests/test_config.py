@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import shutil
+
+import numpy as np
 from pathlib import Path
 
 import pytest
 
 from toolgrasp_cli.config import ConfigError, load_config, load_grid
 from toolgrasp_cli.trials import expand_grid
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -133,3 +137,52 @@ def test_code_defaults_are_the_shipped_toml() -> None:
     # actions), so their code default is none; the shipped file declares them.
     assert found == [f for f in found if f.startswith("actions.parameters:")], found
     assert len(found) == 1 and shipped.actions.parameters, found
+
+
+def test_every_moved_number_is_read_from_the_toml(tmp_path: Path) -> None:
+    """The numbers that used to live in code (grasp evaluator, IK tolerances, planner step,
+    gantry gains, object friction, clustering and outlier removal, the grasp-check lift) reach
+    their users from the files: change each in a copy of the shipped configs and see it used."""
+    import pybullet as pb
+
+    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.perception import cluster, remove_outliers
+    from toolgrasp_cli.world.client import World
+    from toolgrasp_cli.world.robot import ArmModel
+
+    cdir = tmp_path / "configs"
+    shutil.copytree(ROOT / "configs", cdir)
+    w = cdir / "world.toml"
+    text = w.read_text()
+    for old, new in (
+        ("min_contact_area = 0.00025", "min_contact_area = 0.0005"),
+        ("ik_position_tolerance = 0.005", "ik_position_tolerance = 0.002"),
+        ("plan_resolution = 0.04", "plan_resolution = 0.02"),
+        ("object_spinning_friction = 0.002", "object_spinning_friction = 0.004"),
+        ("position_gain = 0.3", "position_gain = 0.4"),
+        ("outlier_radius = 0.012", "outlier_radius = 0.002"),
+        ("cluster_cell = 0.015", "cluster_cell = 0.001"),
+        ("check_lift = 0.05", "check_lift = 0.04"),
+    ):
+        assert old in text, old
+        text = text.replace(old, new)
+    w.write_text(text)
+    cfg = load_config(cdir)
+    assert GraspEvaluator(cfg.world).min_points == 31  # 5 cm^2 at the 4 mm voxel
+    with ArmModel(cfg.world) as arm:
+        assert arm.pos_tol == 0.002 and arm.plan_resolution == 0.02
+    with World(cfg) as world:
+        world.reset()
+        world.add_object("book", 0.2, 0.0, 0.0, mass=0.2, friction=1.0)
+        assert world.obj is not None
+        assert pb.getDynamicsInfo(world.obj.body, -1, physicsClientId=world.c._client)[7] == 0.004
+        assert world.tool is not None and world.tool.cfg.position_gain == 0.4
+    # Points 5 mm apart: each has neighbours within 12 mm (the shipped radius), none within 2 mm.
+    grid = np.stack(np.meshgrid(*[np.arange(4) * 0.005] * 3), -1).reshape(-1, 3).astype(np.float32)
+    assert len(remove_outliers(grid, 0.012, 3)) == len(grid)
+    assert len(remove_outliers(grid, cfg.world.perception.outlier_radius, 3)) == 0
+    # A 1 mm occupancy grid splits the same points into separate groups.
+    assert len(cluster(grid, load_config(ROOT / "configs").world.perception)) == 1
+    many = cfg.world.perception.model_copy(update={"min_cluster_points": 1})
+    assert len(cluster(grid, many)) == cfg.world.perception.n_clusters_max
+    assert cfg.world.grasping.check_lift == 0.04

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from toolgrasp_cli.config import Config
-from toolgrasp_cli.grasp_check import LIFT, execute_best_grasp
+from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.grasping import GraspEvaluator
 from toolgrasp_cli.perception import Perception
 from toolgrasp_cli.world.client import World
@@ -41,8 +41,9 @@ def test_the_grasp_of_the_overhanging_book_lifts_it(
     out = execute_best_grasp(world, ev, per.cloud)
     rise = float(world.object_pose()[0][2]) - z0
     assert out.success and out.reason == ""
-    assert out.lift == pytest.approx(rise, abs=1e-3) and out.lift > 0.6 * LIFT
-    assert rise < LIFT + 0.005
+    lift = cfg.world.grasping.check_lift  # the shipped config's 5 cm
+    assert out.lift == pytest.approx(rise, abs=1e-3) and out.lift > 0.6 * lift
+    assert rise < lift + 0.005
 
 
 def test_an_ungraspable_object_is_not_touched(

@@ -334,13 +334,15 @@ def evaluate_dataset(
 ) -> None:
     """Dataset characterization as the paper's Fig. 5 and Fig. 6, with its numbers beside ours."""
     from toolgrasp_cli.analysis.dataset import run_dataset_report
+    from toolgrasp_cli.analysis.paper import D1_START_GRASPABLE
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with err.status("characterizing the dataset"):
         res = run_dataset_report(paths, out_dir)
     sg = res["start_graspable"]["over_all"]
     out.print(
-        f"{res['n_trials']} trials; start graspable {sg['fraction']:.1%} (paper 48.5%); "
+        f"{res['n_trials']} trials; start graspable {sg['fraction']:.1%} "
+        f"(paper {D1_START_GRASPABLE.percent}%); "
         f"report: {out_dir / 'dataset.md'}"
     )
 
@@ -413,8 +415,13 @@ def evaluate_accuracy(
             seed=seed,
             on_progress=on_progress,
         )
+    from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
+
     loo_acc = ", ".join(f"{k} {v:.1%}" for k, v in res["loo_accuracy"].items())
-    out.print(f"leave-one-object-out accuracy: {loo_acc} (paper 89%); {out_dir / 'accuracy.md'}")
+    out.print(
+        f"leave-one-object-out accuracy: {loo_acc} (paper {GRASP_ACCURACY_LOO.value:g}%); "
+        f"{out_dir / 'accuracy.md'}"
+    )
 
 
 @evaluate_app.command("plans", cls=_Command)

@@ -16,9 +16,6 @@ from toolgrasp_cli.grasping import GraspEvaluator
 from toolgrasp_cli.world.client import World
 from toolgrasp_cli.world.robot import PhysicalArm
 
-LIFT = 0.05
-"""How far (m) the gripper lifts the object (issue 3: 5 cm)."""
-
 
 @dataclass(frozen=True)
 class GraspOutcome:
@@ -49,13 +46,14 @@ def execute_best_grasp(
     width = arm.close_gripper()
     if width < 0.002:
         return GraspOutcome(False, "the fingers closed on nothing")
-    arm.lift(LIFT)
+    lift = world.cfg.world.grasping.check_lift
+    arm.lift(lift)
     world.step(round(0.3 / world.cfg.world.sim.timestep), check_every=0)
     rise = float(world.object_pose()[0][2]) - z0
-    ok = rise > 0.6 * LIFT
+    ok = rise > 0.6 * lift
     why = (
         ""
         if ok
-        else f"object rose {rise * 1000:.0f} mm of {LIFT * 1000:.0f} ({grasp.family} grasp)"
+        else f"object rose {rise * 1000:.0f} mm of {lift * 1000:.0f} ({grasp.family} grasp)"
     )
     return GraspOutcome(ok, why, rise)

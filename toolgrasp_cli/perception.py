@@ -420,15 +420,15 @@ along the axes in some order, that is by at most 3 cell widths."""
 def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     """k-means clusters of the cropped cloud (paper Sec. III-C), largest first.
 
-    k is the number of spatially separate groups of points (connected components of a 1.5 cm
-    occupancy grid, at most ``n_clusters_max``); k-means, started from those groups' centroids,
+    k is the number of spatially separate groups of points (connected components of an
+    occupancy grid of ``cluster_cell``, 1.5 cm, at most ``n_clusters_max``); k-means, started from those groups' centroids,
     then assigns the points. With one object on the shelf, as in the paper, k is 1.
     """
     from scipy import ndimage
 
     if len(points) < cfg.min_cluster_points:
         return []
-    cell = 0.015
+    cell = cfg.cluster_cell
     flat, shape = _cell_index(np.floor((points - _col_range(points)[0]) / cell).astype(np.int64))
     grid = np.zeros(int(shape.prod()), dtype=bool)
     grid[flat] = True
@@ -639,7 +639,9 @@ class Perceiver:
         clusters = cluster(down, self.cfg, seed=seed)
         if not clusters:
             return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
-        target = remove_outliers(clusters[0])  # one object (paper Sec. III-C): the largest cluster
+        # One object (paper Sec. III-C): the largest cluster.
+        pc = self.cfg
+        target = remove_outliers(clusters[0], pc.outlier_radius, pc.outlier_min_neighbours)
         state = fit_box(target)
         c = self.cfg
         hidden = hidden_faces(

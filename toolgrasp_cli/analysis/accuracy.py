@@ -21,6 +21,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from toolgrasp_cli.analysis.markdown import markdown_table
+from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
 from toolgrasp_cli.crossval import (
     Split,
     calibration,
@@ -237,7 +238,10 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
             r.kind,
             r.n,
             f"{r.accuracy:.1%}",
-            "89%" if str(r.combination) == "leave one object out (D1)" else "",  # the paper's D1
+            # the paper's D1 number
+            f"{GRASP_ACCURACY_LOO.value:g}%"
+            if str(r.combination) == "leave one object out (D1)"
+            else "",
             f"{r.baseline_same_as_before:.1%}",
             _pct(r.precision),
             _pct(r.recall),

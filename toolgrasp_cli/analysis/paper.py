@@ -1,8 +1,7 @@
 """The paper's reported numbers, as data, for "paper vs ours" tables.
 
 Elliott, Valente and Cakmak, "Making Objects Graspable in Confined Environments through Push and
-Pull Manipulation with a Tool" (shared/seeds/000_36fb2cc9177728d4.txt). Each value carries where
-in the paper it comes from. The paper prints few numbers: most of its results are bar charts
+Pull Manipulation with a Tool". Each value carries where in the paper it comes from. The paper prints few numbers: most of its results are bar charts
 (Figs. 7-10, 12) without printed values; what it says about them in words is kept as ``note`` text
 or as approximate values flagged ``approximate=True``.
 """
@@ -18,6 +17,7 @@ __all__ = [
     "D1_DESTROYED",
     "D1_RESCUED",
     "D1_START_GRASPABLE",
+    "D1_UNAVAILABLE",
     "DATASETS",
     "EXECUTION",
     "FIG12",
@@ -86,6 +86,9 @@ D1_DESTROYED: Final = PaperFraction(
     "Sec. IV-A",
     "graspable initial states made ungraspable by the action (the paper says 'configurations' "
     "but counts over the 600 trials)",
+)
+D1_UNAVAILABLE: Final = PaperFraction(
+    0, 600, 0.0, "Sec. IV-A", "the paper's robot executed every D1 trial (none unavailable)"
 )
 D1_CONFIGURATIONS_WITHOUT_ONE_STEP_RESCUE: Final = MappingProxyType(
     {"total": 18, "pencils": 6, "book": 11, "cat_food": 1, "crayons": 0, "bath_toy": 0}
@@ -175,6 +178,7 @@ EXECUTION: Final = MappingProxyType(
     {
         "plans_executed": 10,
         "succeeded_first_try": 8,
+        "succeeded_with_replanning": 9,
         "failed_first_try": ("t1", "t4"),
         "t1": "a6 meant to rotate the crayons failed near the shelf; re-planning repeated a6 "
         "and succeeded",

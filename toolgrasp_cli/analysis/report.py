@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from toolgrasp_cli.analysis import paper as P
 from toolgrasp_cli.analysis.markdown import markdown_table
 
 
@@ -21,6 +22,11 @@ def _pct(d: dict[str, Any]) -> str:
 
 def _per_object(counts: dict[str, int]) -> str:
     return ", ".join(f"{k} {v}" for k, v in counts.items() if k != "total")
+
+
+def _paper(f: P.PaperFraction) -> str:
+    """A fraction as the paper prints it: ``48.5% (291/600)``."""
+    return f"{f.percent:g}% ({f.count}/{f.total})"
 
 
 def _section(title: str, rel: str, reports: Path) -> str:
@@ -49,32 +55,42 @@ def write_report(reports: Path) -> Path:
         "## Headline numbers: paper vs ours\n",
     ]
     rows: list[tuple[str, str, str]] = []
+    none = P.D1_CONFIGURATIONS_WITHOUT_ONE_STEP_RESCUE
+    lin = P.LINEAR_D1_ERROR
+    lo_hi = P.FIG12["two_step_plans_with_grasp_range"]
+    assert isinstance(lo_hi, tuple)
+    recovered = P.TWO_STEP_RECOVERY_D1["recovered"]
+    assert isinstance(recovered, P.PaperFraction)
     if ds:
         rows += [
             (
                 "D1 trials starting graspable",
-                "48.5% (291/600)",
+                _paper(P.D1_START_GRASPABLE),
                 _pct(ds["start_graspable"]["over_all"]),
             ),
             (
                 "D1 ungraspable starts made graspable by one action",
-                "14.5% (45/309)",
+                _paper(P.D1_RESCUED),
                 f"{_pct(ds['rescued']['over_all'])} over all, "
                 f"{_pct(ds['rescued']['over_ok'])} over executed",
             ),
             (
                 "D1 trials graspable -> not graspable",
-                "9% (54/600)",
+                _paper(P.D1_DESTROYED),
                 _pct(ds["destroyed"]["over_all"]),
             ),
             (
                 "D1 configurations no single action rescues",
-                "18 (pencils 6, book 11, cat food 1)",
+                f"{none['total']} ("
+                + ", ".join(
+                    f"{k.replace('_', ' ')} {v}" for k, v in none.items() if k != "total" and v
+                )
+                + ")",
                 f"{ds['unrescuable']['total']} ({_per_object(ds['unrescuable'])})",
             ),
             (
                 "D1 trials whose action was unavailable (not executed)",
-                "0",
+                str(P.D1_UNAVAILABLE.count),
                 f"{ds['status'].get('unavailable', 0)} of {ds['n_trials']}",
             ),
         ]
@@ -95,7 +111,8 @@ def write_report(reports: Path) -> Path:
                             f"theta {m['theta'][0]:.1f} deg"
                         )
                 paper = (
-                    "linear about 10 mm in x, y and 10 deg; GP very small"
+                    f"linear about {lin['x'].value:g} mm in x, y and {lin['theta'].value:g} "
+                    "deg; GP very small"
                     if "training" in label
                     else "GP larger than linear (over-fitting)"
                     if "D2" in label
@@ -104,12 +121,13 @@ def write_report(reports: Path) -> Path:
                 rows.append((label, paper, "; ".join(cells)))
     if acc:
         loo = ", ".join(f"{k} {v:.1%}" for k, v in acc["loo_accuracy"].items())
-        rows.append(("grasp-prediction accuracy, leave one object out", "89%", loo))
+        paper_loo = f"{P.GRASP_ACCURACY_LOO.value:g}%"
+        rows.append(("grasp-prediction accuracy, leave one object out", paper_loo, loo))
     if plan:
         rows.append(
             (
                 "D2 configurations without a one-step plan with a grasp",
-                "3 of 10",
+                f"{P.FIG12['without_one_step_plan_with_grasp']} of {P.FIG12['configurations']}",
                 f"{plan['d2_without_one_step_plan']} of 10",
             )
         )
@@ -117,7 +135,7 @@ def write_report(reports: Path) -> Path:
         rows.append(
             (
                 "D2 two-step plans with a predicted grasp",
-                "10 to 30 of 100",
+                f"{lo_hi[0]} to {lo_hi[1]} of {P.FIG12['two_step_candidates']}",
                 f"{min(two)} to {max(two)}",
             )
         )
@@ -125,7 +143,9 @@ def write_report(reports: Path) -> Path:
             rows.append(
                 (
                     "executed u-plans ending in a grasp (open-loop / re-planning)",
-                    "8 / 9 of 10",
+                    f"{P.EXECUTION['succeeded_first_try']} / "
+                    f"{P.EXECUTION['succeeded_with_replanning']} of "
+                    f"{P.EXECUTION['plans_executed']}",
                     f"{plan['success_open-loop']} / {plan['success_re-plan']} of 10",
                 )
             )
@@ -133,7 +153,7 @@ def write_report(reports: Path) -> Path:
             rows.append(
                 (
                     "D1 unrescuable configurations recovered by two-step plans",
-                    "18 of 18",
+                    f"{recovered.count} of {recovered.total}",
                     f"{plan['d1_recovered']} of {plan['d1_unrescuable']}",
                 )
             )
@@ -200,6 +220,13 @@ def write_report(reports: Path) -> Path:
             _section(
                 "Parameterized actions (beyond the paper, its Sec. V extension)",
                 "params/parameters.md",
+                reports,
+            )
+        )
+        parts.append(
+            _section(
+                "Accuracy of the parameterized model (leave one object out)",
+                "params/accuracy/accuracy.md",
                 reports,
             )
         )

@@ -4,7 +4,6 @@ package composed in order (see :mod:`toolgrasp_cli.grasping`)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -35,10 +34,10 @@ class GraspEvaluator:
     ) -> None:
         self.world = world
         self.arm = arm
-        p = params if params is not None else GraspParams()
+        p = params if params is not None else world.grasping
         if arm is not None and getattr(arm, "margin", 0.0) > p.shelf_clearance:
             # the hand keeps the arm model's margin, so that the two checks agree
-            p = replace(p, shelf_clearance=float(arm.margin))
+            p = p.model_copy(update={"shelf_clearance": float(arm.margin)})
         self.params = p
         self.hand = HandModel.of(world, p)
         """The hand's boxes in the TCP frame, at the approach opening."""

@@ -169,7 +169,9 @@ class World:
         self, name: str, x: float, y: float, yaw: float, *, mass: float, friction: float
     ) -> SpawnedObject:
         obj_cfg: ObjectConfig = self.cfg.objects[name]
-        self.obj = spawn_object(self.c, name, obj_cfg, x, y, yaw, mass=mass, friction=friction)
+        self.obj = spawn_object(
+            self.c, name, obj_cfg, x, y, yaw, mass=mass, friction=friction, sim=self.cfg.world.sim
+        )
         self._visual_links = None
         return self.obj
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import pybullet as pb
 from pybullet_utils.bullet_client import BulletClient
 
-from toolgrasp_cli.config import ObjectConfig
+from toolgrasp_cli.config import ObjectConfig, SimConfig
 
 Part = tuple[str, tuple[float, float, float], tuple[float, float, float]]
 """(kind, dims, offset): kind "box" (dims = half extents) or "sphere" (dims[0] = radius)."""
@@ -96,8 +96,10 @@ def spawn_object(
     *,
     mass: float,
     friction: float,
+    sim: SimConfig,
 ) -> SpawnedObject:
-    """Create the object resting on the cell floor with its bounding-box centre at (x, y)."""
+    """Create the object resting on the cell floor with its bounding-box centre at (x, y);
+    damping and spinning/rolling friction from ``sim``."""
     parts = object_parts(obj)
     kinds = [pb.GEOM_BOX if k == "box" else pb.GEOM_SPHERE for k, _, _ in parts]
     half = [list(d) if k == "box" else [0.0, 0.0, 0.0] for k, d, _ in parts]
@@ -126,10 +128,10 @@ def spawn_object(
         body,
         -1,
         lateralFriction=friction,
-        spinningFriction=0.002,
-        rollingFriction=0.0005,
+        spinningFriction=sim.object_spinning_friction,
+        rollingFriction=sim.object_rolling_friction,
         restitution=0.0,
-        linearDamping=0.04,
-        angularDamping=0.04,
+        linearDamping=sim.object_linear_damping,
+        angularDamping=sim.object_angular_damping,
     )
     return SpawnedObject(body, name, mass, friction)

@@ -122,8 +122,8 @@ class Gantry:
             targetPositions=pose.as_list(),
             targetVelocities=[0.0] * 6,
             forces=self._forces,
-            positionGains=[0.3] * 6,
-            velocityGains=[1.0] * 6,
+            positionGains=[self.cfg.position_gain] * 6,
+            velocityGains=[self.cfg.velocity_gain] * 6,
         )
 
     def press(self, pose: ToolPose, force: float, speed: float) -> None:
@@ -138,8 +138,8 @@ class Gantry:
             targetPositions=[q[i] for i in idx],
             targetVelocities=[0.0] * 5,
             forces=[self._forces[i] for i in idx],
-            positionGains=[0.3] * 5,
-            velocityGains=[1.0] * 5,
+            positionGains=[self.cfg.position_gain] * 5,
+            velocityGains=[self.cfg.velocity_gain] * 5,
         )
         self.c.setJointMotorControl2(
             self.body, 2, pb.VELOCITY_CONTROL, targetVelocity=-speed, force=force

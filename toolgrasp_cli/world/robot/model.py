@@ -17,8 +17,9 @@ hold it. IK ignores collisions and keeps the joints within the URDF limits.
 IK: from the seed (the previous pose of a path, or a nominal pose of the spec), PyBullet's solver
 polished by a batched numpy damped-least-squares IK (DLS alone for a robot with locked joints);
 if that fails or collides, the batched IK from fixed seeds yields up to four distinct solutions,
-each collision-checked. Accepted when forward kinematics puts the TCP within ``POS_TOL`` (5 mm)
-and ``ROT_TOL`` (3 deg) of the target.
+each collision-checked. Accepted when forward kinematics puts the TCP within
+``[robot] ik_position_tolerance`` (5 mm) and ``ik_rotation_tolerance_deg`` (3 deg) of the
+target.
 
 Every ``ArmModel`` uses one explicit client, nothing lives at module level, and the same query
 gives the same answer whatever was asked before (seeds are fixed per query).
@@ -62,12 +63,6 @@ from toolgrasp_cli.world.robot.planner import rrt_connect
 from toolgrasp_cli.world.robot.spec import robot_spec
 from toolgrasp_cli.world.shelf import shelf_boxes
 
-POS_TOL = 0.005
-"""IK acceptance: TCP position error (m) measured by forward kinematics."""
-
-ROT_TOL = math.radians(3.0)
-"""IK acceptance: TCP orientation error (rad)."""
-
 
 class ArmModel:
     """Kinematic model of the arm + hand (+ tool when held) in its OWN PyBullet DIRECT client.
@@ -92,6 +87,10 @@ class ArmModel:
     ) -> None:
         self.world = world
         self.margin = float(margin)
+        self.pos_tol = float(world.robot.ik_position_tolerance)
+        """IK acceptance: TCP position error (m) measured by forward kinematics."""
+        self.rot_tol = math.radians(world.robot.ik_rotation_tolerance_deg)
+        """IK acceptance: TCP orientation error (rad)."""
         self.tool_margin = float(tool_margin)
         self._c = connect_direct()
         self._cid: int = self._c.client_id
@@ -144,11 +143,11 @@ class ArmModel:
         self._cache: OrderedDict[tuple[int, ...], Reach] = OrderedDict()
         self._cache_size = int(cache_size)
         self.stats: dict[str, int] = {"hand_queries": 0, "hand_cache_hits": 0}
-        self.plan_resolution = 0.04
+        self.plan_resolution = float(world.robot.plan_resolution)
         """Joint-space step (rad, L2) between validity checks along planner motions."""
-        self.plan_margin = self.margin + 0.005
+        self.plan_margin = self.margin + float(world.robot.plan_extra_margin)
         """Clearance (m) the planner's states keep; the final path is verified at ``margin``."""
-        self.plan_range = 1.0
+        self.plan_range = float(world.robot.plan_range)
         """RRT-Connect's extension length (rad); 0 = OMPL's default (a fifth of the extent)."""
 
     # ------------------------------------------------------------------ lifecycle
@@ -420,7 +419,7 @@ class ArmModel:
                 q = arm.ik_step(target, 20)
                 arm.set_arm(q)
         qs, pe, re = self._kin.ik(target.p, target.R, q[None], iters=12 if self._bullet_ik else 40)
-        if pe[0] < POS_TOL and re[0] < ROT_TOL:
+        if pe[0] < self.pos_tol and re[0] < self.rot_tol:
             return qs[0], float(pe[0]), float(re[0])
         return None, float(pe[0]), float(re[0])
 
@@ -431,7 +430,7 @@ class ArmModel:
         S = np.vstack([*seeds, self._ready, self._random_seeds])
         qs, pe, re = self._kin.ik(target.p, target.R, S)
         out: list[NDArray[np.float64]] = []
-        for k in np.flatnonzero((pe < POS_TOL) & (re < ROT_TOL)):
+        for k in np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol)):
             if all(np.abs(qs[k] - o).max() > 0.05 for o in out):
                 out.append(qs[k])
         b = int(np.argmin(pe + 0.1 * re))
@@ -478,7 +477,7 @@ class ArmModel:
         if first:
             return None, first
         pe, re = min(pe, pe2), min(re, re2)
-        if pe >= POS_TOL:
+        if pe >= self.pos_tol:
             return None, f"IK error {pe:.3f} m"
         return None, f"IK orientation error {math.degrees(re):.1f} deg"
 
