@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import shutil
-
-import numpy as np
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from toolgrasp_cli.config import ConfigError, load_config, load_grid
