@@ -57,6 +57,7 @@ params:
 	toolgrasp evaluate parameters datasets/r10k-params.mcap --out-dir $(R)/params
 	toolgrasp evaluate accuracy --train datasets/r10k-params.mcap --kinds et_box --out-dir $(R)/params/accuracy --seed $(SEED)
 	toolgrasp evaluate rescue --model models/et_box-r10k-params.skops --n 50 --parameterized --out-dir $(R)/params/rescue --seed $(SEED) --workers $(WORKERS)
+	toolgrasp evaluate rescue --model models/et_box-r10k-params.skops --n 50 --parameterized --metric p_grasp --out-dir $(R)/params/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 
 clean:

@@ -367,3 +367,30 @@ def test_cross_validation_predicts_each_trial_at_its_own_parameters(
     pulls = small[small.status == "ok"].set_index("trial_id")["param_pull_distance"]
     d = pulls.reindex(a8["trial_id"]).to_numpy()
     assert np.corrcoef(d, a8["pe_x"].to_numpy())[0, 1] < -0.3
+
+
+def test_evaluate_parameters_reports_a_parameterized_dataset_and_refuses_a_fixed_one(
+    collected: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "params"
+    res = CliRunner().invoke(app, ["evaluate", "parameters", str(collected), "--out-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    assert (out / "parameters.png").stat().st_size > 1000
+    assert "Spearman" in (out / "parameters.md").read_text()
+    # Two trials an action are too few for a correlation: the table has its columns, no rows.
+    table = pd.read_csv(out / "parameters.csv")
+    assert table.empty and list(table.columns[-3:]) == ["rho_dx", "rho_dy", "rho_dtheta"]
+
+    from toolgrasp_cli.analysis.params import correlations, effects_with_parameters
+    from toolgrasp_cli.dataset.mcap_io import DatasetError
+
+    fixed = synthetic_trials("d1", seed=0)
+    with pytest.raises(DatasetError, match="no action parameters"):
+        effects_with_parameters(fixed)
+    table = correlations(effects_with_parameters(with_parameters(fixed, _ranges())))
+    a8 = table[(table.action == "a8") & (table.parameter == "pull_distance")].iloc[0]
+    assert a8.rho_dx < -0.3  # a longer pull: a larger move towards the robot
+
+
+def _ranges():  # type: ignore[no-untyped-def]
+    return load_config(CONFIGS).actions.parameters

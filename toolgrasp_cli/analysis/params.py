@@ -62,7 +62,8 @@ def effects_with_parameters(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def correlations(ok: pd.DataFrame) -> pd.DataFrame:
-    """Per action and parameter: the trials and the Spearman correlation with each effect."""
+    """Per action and parameter with at least 10 trials: the trials, the drawn range and the
+    Spearman correlation with each effect."""
     from scipy.stats import spearmanr
 
     rows: list[dict[str, Any]] = []
@@ -83,7 +84,8 @@ def correlations(ok: pd.DataFrame) -> pd.DataFrame:
                 rho = spearmanr(v[have], g[eff].to_numpy(dtype=float)[have]).statistic
                 row[f"rho_{eff}"] = round(float(rho), 3)
             rows.append(row)
-    out = pd.DataFrame(rows)
+    columns = ["action", "parameter", "trials", "range", *(f"rho_{e}" for e, _ in EFFECTS)]
+    out = pd.DataFrame(rows, columns=columns)
     if len(out):  # the paper's action order, a1..a10
         rank = out["action"].str.removeprefix("a").astype(int)
         out = out.assign(_rank=rank).sort_values(["_rank", "parameter"]).drop(columns="_rank")

@@ -237,6 +237,14 @@ def write_report(reports: Path) -> Path:
                 reports,
             )
         )
+        if (reports / "params" / "rescue-p_grasp").is_dir():
+            parts.append(
+                _section(
+                    "Rescue with parameterized actions, ranked by p_grasp",
+                    "params/rescue-p_grasp/rescue.md",
+                    reports,
+                )
+            )
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))
     return path
