@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.stats import qmc
 
-from toolgrasp_cli.config import Config, ConfigError
+from toolgrasp_cli.config import ACTION_IDS, Config, ConfigError
 
 __all__ = ["fits_in_cell", "sobol_parameters", "sobol_poses"]
 
@@ -67,15 +67,16 @@ def sobol_parameters(
     sequence over the action's ranges (``actions.toml`` ``[parameters]``), point ``k`` for the
     object's pose ``k``; ``{}`` each for an action without parameters.
 
-    The engine is scrambled from ``seed``, the object's and the action's place in the config and
-    a stream of its own (3), so it is independent of the pose draw; values are rounded to 0.1 mm.
+    The engine is scrambled from ``seed``, the object's place in the config, the action's among
+    a1..a10 and a stream of its own (3), so it is independent of the pose draw; values are
+    rounded to 0.1 mm.
     """
     names = cfg.actions.free_parameters(action)
     if not names or count <= 0:
         return [{} for _ in range(max(count, 0))]
     ranges = cfg.actions.parameters[action]
     key = list(cfg.objects).index(obj)
-    akey = list(cfg.actions.parameters).index(action)
+    akey = ACTION_IDS.index(action)  # stable whatever else [parameters] declares
     rng = np.random.default_rng(np.random.SeedSequence([seed, key, 3, akey]))
     m = max(1, math.ceil(math.log2(count)))
     pts = qmc.Sobol(d=len(names), scramble=True, seed=rng).random_base2(m)[:count]
