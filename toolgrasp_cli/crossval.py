@@ -78,7 +78,7 @@ def grouped_kfold(df: pd.DataFrame, n_splits: int = 5, seed: int = 0) -> Iterato
 
 
 def leave_one_object_out(df: pd.DataFrame) -> Iterator[Split]:
-    """Train on all objects but one, test on that one (the paper's 89% analysis, Sec. IV-B2)."""
+    """Train on all objects but one, test on that one (the paper's grasp-accuracy analysis, Sec. IV-B2)."""
     for obj in sorted(df["object"].astype(str).unique()):
         mask = (df["object"].astype(str) == obj).to_numpy()
         yield f"loo:{obj}", df[~mask], df[mask]

@@ -229,7 +229,7 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
         "the grasp evaluator decides graspability; it is compared with the graspability observed "
         "after the real action. `baseline` is the accuracy of predicting 'no change' "
         "(graspable after = graspable before); precision and recall are those of 'graspable'. "
-        "Paper: 89% leave-one-object-out.\n",
+        f"Paper: {GRASP_ACCURACY_LOO.value:g}% leave-one-object-out.\n",
         "![Fig. 10](fig10_accuracy.png)\n",
     ]
     rows = [

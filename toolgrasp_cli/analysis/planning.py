@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from toolgrasp_cli.analysis import paper as P
 from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import Config, load_grid
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid
@@ -268,17 +269,24 @@ def run_planning_report(
 
 
 def _paper_rows(result: dict[str, Any], executed: bool, d1: bool) -> list[tuple[str, str, str]]:
-    """The planning report's paper-vs-ours rows (executions and D1 recovery when they ran)."""
+    """The planning report's paper-vs-ours rows (executions and D1 recovery when they ran); the
+    paper's numbers from :mod:`toolgrasp_cli.analysis.paper`."""
+    fig12, ex, rec = P.FIG12, P.EXECUTION, P.TWO_STEP_RECOVERY_D1
+    lo_hi, recovered = fig12["two_step_plans_with_grasp_range"], rec["recovered"]
+    means, grasps = rec["mean_two_step_plans"], rec["mean_grasps"]
+    assert isinstance(lo_hi, tuple) and isinstance(recovered, P.PaperFraction)
+    assert isinstance(means, Mapping) and isinstance(grasps, Mapping)
+    n_conf, n_exec = fig12["configurations"], ex["plans_executed"]
     two = result["d2_two_step_plans_with_grasp"]
     rows = [
         (
             "D2 configurations without a one-step plan with a grasp",
-            "3 of 10",
+            f"{fig12['without_one_step_plan_with_grasp']} of {n_conf}",
             f"{result['d2_without_one_step_plan']} of 10",
         ),
         (
-            "two-step plans (of at most 100) with a predicted grasp",
-            "10 to 30",
+            f"two-step plans (of at most {fig12['two_step_candidates']}) with a predicted grasp",
+            f"{lo_hi[0]} to {lo_hi[1]}",
             f"{min(two)} to {max(two)}",
         ),
     ]
@@ -286,12 +294,12 @@ def _paper_rows(result: dict[str, Any], executed: bool, d1: bool) -> list[tuple[
         rows += [
             (
                 "u-plans that ended in a successful grasp, open-loop",
-                "8 of 10",
+                f"{ex['succeeded_first_try']} of {n_exec}",
                 f"{result.get('success_open-loop')} of 10",
             ),
             (
                 "... with re-planning",
-                "9 of 10 (t1 recovered)",
+                f"{ex['succeeded_with_replanning']} of {n_exec} (t1 recovered)",
                 f"{result.get('success_re-plan')} of 10",
             ),
         ]
@@ -299,15 +307,19 @@ def _paper_rows(result: dict[str, Any], executed: bool, d1: bool) -> list[tuple[
         rows += [
             (
                 "D1 configurations no single action rescues, recovered by two-step plans",
-                "18 of 18",
+                f"{recovered.count} of {recovered.total}",
                 f"{result.get('d1_recovered')} of {result.get('d1_unrescuable')}",
             ),
             (
                 "two-step plans per recovered configuration (mean)",
-                "7.4",
+                f"{means['all']:g}",
                 f"{result.get('d1_mean_two_step_plans')}",
             ),
-            ("predicted grasps of those plans (mean)", "2.7", f"{result.get('d1_mean_grasps')}"),
+            (
+                "predicted grasps of those plans (mean)",
+                f"{grasps['all']:g}",
+                f"{result.get('d1_mean_grasps')}",
+            ),
         ]
     return rows
 

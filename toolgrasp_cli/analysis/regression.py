@@ -9,7 +9,7 @@ its standard error, per model kind, for:
 ``d1_d2``      trained on D1, tested on D2 (Fig. 7 right), also by action (Fig. 8) and by object
                (Fig. 9a);
 ``per_object`` one model per object, trained on its D1 trials, tested on its D2 (Fig. 9b);
-``loo_object`` leave-one-object-out on D1 (the split of the paper's 89% grasp accuracy).
+``loo_object`` leave-one-object-out on D1 (the split of the paper's grasp accuracy).
 
 Writes PNG bar charts with standard-error bars, CSV and markdown tables and the cross-validated
 predictions (the input of the grasp-accuracy analysis, see
