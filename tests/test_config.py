@@ -175,7 +175,17 @@ def test_every_moved_number_is_read_from_the_toml(tmp_path: Path) -> None:
         world.add_object("book", 0.2, 0.0, 0.0, mass=0.2, friction=1.0)
         assert world.obj is not None
         assert pb.getDynamicsInfo(world.obj.body, -1, physicsClientId=world.c._client)[7] == 0.004
-        assert world.tool is not None and world.tool.cfg.position_gain == 0.4
+        assert world.tool is not None
+        gains: list[object] = []
+        servo = world.tool.c.setJointMotorControlArray
+
+        def spy(*args: object, **kw: object) -> object:
+            gains.append(kw.get("positionGains"))
+            return servo(*args, **kw)
+
+        world.tool.c.setJointMotorControlArray = spy  # type: ignore[method-assign]
+        world.tool.hold(world.tool.pose())
+        assert gains == [[0.4] * 6]  # the gantry servos with the file's gain
     # Points 5 mm apart: each has neighbours within 12 mm (the shipped radius), none within 2 mm.
     grid = np.stack(np.meshgrid(*[np.arange(4) * 0.005] * 3), -1).reshape(-1, 3).astype(np.float32)
     assert len(remove_outliers(grid, 0.012, 3)) == len(grid)

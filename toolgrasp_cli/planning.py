@@ -26,7 +26,6 @@ Gaussian of the predicted mean and standard deviation, at the sampled state of t
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -270,11 +269,9 @@ class Planner:
                 "parameterized planning needs a model with a learned graspability (train it on "
                 "a parameterized dataset with grasp labels)"
             )
-        from scipy.stats import qmc
+        from toolgrasp_cli.sampling import sobol_points
 
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 5, index]))
-        m = max(1, math.ceil(math.log2(count - 1)))
-        u = qmc.Sobol(d=len(names), scramble=True, seed=rng).random_base2(m)[: count - 1]
+        u = sobol_points(len(names), count - 1, (self.seed, 5, index))
         lo = np.array([ranges[n].lo for n in names])
         hi = np.array([ranges[n].hi for n in names])
         return names, np.vstack([nominal, lo + (hi - lo) * u])

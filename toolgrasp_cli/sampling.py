@@ -10,11 +10,12 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.stats import qmc
 
 from toolgrasp_cli.config import ACTION_IDS, Config, ConfigError
 
-__all__ = ["fits_in_cell", "sobol_parameters", "sobol_poses"]
+__all__ = ["fits_in_cell", "sobol_parameters", "sobol_points", "sobol_poses"]
 
 
 def fits_in_cell(cfg: Config, obj: str, x: float, y: float, theta_deg: float) -> bool:
@@ -60,6 +61,14 @@ def sobol_poses(
             raise ConfigError(f"{obj}: no valid placement found in the cell")
 
 
+def sobol_points(d: int, count: int, words: Sequence[int]) -> NDArray[np.float64]:
+    """The first ``count`` points (count, d) in [0, 1) of a ``d``-dimensional Sobol sequence
+    scrambled from ``SeedSequence(words)`` (drawn as the shortest power-of-two prefix)."""
+    rng = np.random.default_rng(np.random.SeedSequence(list(words)))
+    m = max(1, math.ceil(math.log2(max(count, 1))))
+    return qmc.Sobol(d=d, scramble=True, seed=rng).random_base2(m)[:count]
+
+
 def sobol_parameters(
     cfg: Config, obj: str, action: str, count: int, seed: int
 ) -> list[dict[str, float]]:
@@ -77,9 +86,7 @@ def sobol_parameters(
     ranges = cfg.actions.parameters[action]
     key = list(cfg.objects).index(obj)
     akey = ACTION_IDS.index(action)  # stable whatever else [parameters] declares
-    rng = np.random.default_rng(np.random.SeedSequence([seed, key, 3, akey]))
-    m = max(1, math.ceil(math.log2(count)))
-    pts = qmc.Sobol(d=len(names), scramble=True, seed=rng).random_base2(m)[:count]
+    pts = sobol_points(len(names), count, (seed, key, 3, akey))
     return [
         {
             n: round(ranges[n].lo + (ranges[n].hi - ranges[n].lo) * float(u[i]), 4)
