@@ -7,8 +7,9 @@ or behind its front face, since the hand came along the approach and swept those
 first cloud collision of a ray is one window reduction per part
 (:mod:`~toolgrasp_cli.grasping.swept`). The unseen part of the object is the column under each
 visible point (a height field), so fingers never slip behind a visible face. A depth is kept when
-no part collides and at least ``min_points`` points lie between the fingertip pads; the fingers of
-a ray are centred on the slice they close on.
+no part collides, at least ``min_points`` points lie between the fingertip pads and the pads hold
+the widest part of the slice they reach (``contact_depth``, ``max_contact_slope_deg``); the fingers
+of a ray are centred on the slice they close on.
 """
 
 from __future__ import annotations
@@ -93,6 +94,7 @@ def cloud_check(
     band = hand.finger_hx + cc
     ql = p.lateral_step
     nb = p.neighbour_shift
+    taper = p.contact_depth * float(np.tan(np.radians(p.max_contact_slope_deg)))
     parts: list[Candidates] = []
     n_poses = 0
     ray_base = 0
@@ -135,7 +137,9 @@ def cloud_check(
             s + hand.xmax + cc,
             col,
         )
-        counts, width = _pad_counts(xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K)
+        counts, width = _pad_counts(
+            xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K, p.contact_depth, taper
+        )
         ok = (deltas[None, :] < coll[:, None]) & (counts >= min_points)
         if nb > 0:
             ok = ok[:J] & ok[J : 2 * J] & ok[2 * J :]
@@ -181,9 +185,15 @@ def _pad_counts(
     step: float,
     d0: float,
     K: int,
+    contact_depth: float = 0.0,
+    taper: float = 0.0,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Points between the pads for every (slide, depth), (J, K), via difference arrays; and
-    the width (lateral extent) of the slice between the pads per slide, (J,)."""
+    the width (lateral extent) of the slice between the pads per slide, (J,).
+
+    With ``contact_depth`` > 0 the count is zeroed where the pads do not hold the widest part of
+    what they reach (:func:`_holds_widest`): the slice still widens at the tips, so they would
+    close on a surface facing the hand and the squeeze would push the object out."""
     J = len(slides)
     counts = np.zeros((J, K), dtype=np.int64)
     width = np.zeros(J)
@@ -196,6 +206,21 @@ def _pad_counts(
     ray = np.repeat(np.arange(J), lens)
     idx = np.repeat(i0 - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(total)
     y = ys[idx]
+    if contact_depth > 0:
+        # out to taper beyond the finger faces, so that a slice widening past them shows
+        wide = np.abs(y - shifts[ray]) <= gap + taper
+        held = _holds_widest(
+            ray[wide],
+            y[wide] - shifts[ray[wide]],
+            zs[idx[wide]],
+            J,
+            K,
+            tip,
+            contact_depth,
+            taper,
+            step,
+            d0,
+        )
     inside = np.abs(y - shifts[ray]) <= gap
     ray, y, z = ray[inside], y[inside], zs[idx[inside]]
     if len(ray) == 0:
@@ -213,4 +238,46 @@ def _pad_counts(
     flat = np.bincount(ray[v] * (K + 1) + klo[v], minlength=n) - np.bincount(
         ray[v] * (K + 1) + khi[v] + 1, minlength=n
     )
-    return np.cumsum(flat.reshape(J, K + 1), axis=1)[:, :K], width
+    counts = np.cumsum(flat.reshape(J, K + 1), axis=1)[:, :K]
+    if contact_depth > 0:
+        counts[~held] = 0
+    return counts, width
+
+
+def _holds_widest(
+    ray: NDArray[np.int64],
+    yl: NDArray[np.float64],
+    z: NDArray[np.float64],
+    J: int,
+    K: int,
+    tip: float,
+    contact_depth: float,
+    taper: float,
+    step: float,
+    d0: float,
+) -> NDArray[np.bool_]:
+    """(J, K): whether the pads hold the widest part of what they reach. Either on both sides of
+    the closing axis the outermost point the fingers reach (along the approach:
+    ``z - delta_k <= tip``) is within ``taper`` of the outermost one reached ``contact_depth``
+    behind the tips (both contacts flat), or on at least one side the slice widens by at most
+    ``taper`` from ``contact_depth / 2`` behind the tips to as far beyond them (that pad lands
+    flush on a face; the squeeze turns the object against it, as on the corner of a box, rather
+    than pushing it out along the approach, as on the front of a ball). ``yl``: lateral offset of
+    each point from the pads' centre."""
+
+    def reach_max(v: NDArray[np.float64], back: float) -> NDArray[np.float64]:
+        # the first depth step at which a point lies at or behind (tip - back)
+        k = np.ceil((z - tip + back - d0) / step - 1e-9).astype(np.int64)
+        m = np.full((J, K + 1), -np.inf)
+        np.maximum.at(m, (ray, np.clip(k, 0, K)), v)
+        return np.maximum.accumulate(m, axis=1)[:, :K]
+
+    both = np.ones((J, K), dtype=bool)
+    one = np.zeros((J, K), dtype=bool)
+    h = 0.5 * contact_depth
+    for v in (yl, -yl):
+        # held flat: the outermost point reached is already reached contact_depth behind the tips
+        both &= reach_max(v, contact_depth) >= reach_max(v, 0.0) - taper
+        # flush: the surface around the tips (h behind to h beyond) is within the slope
+        one |= reach_max(v, h) >= reach_max(v, -h) - taper
+    return both | one
