@@ -4,8 +4,9 @@ plan (``confirm``), and over a depth-2 plan tree of 111 predicted states.
 Targets: at most 5 ms per state without the arm; under 1 s for the 111 states of a plan tree.
 Clouds are perceived in the simulated world (the five objects on the D1 grid, noise-free). Times
 are wall clock and, where marked ``cpu``, CPU time of this process (stable when other jobs share
-the cores). The plan tree's states are evaluated by ``grasps_at`` (the moved box given), as the planner
-knows them; per-state figures are reported both with the box fitted and given.
+the cores). The plan tree's states are evaluated by ``grasps_at_many`` (the moved box given,
+the arm's IK batched over the tree), as the planner does; per-state figures are reported both
+with the box fitted and given.
 Run: ``python benchmarks/run.py --only grasping`` (or ``python benchmarks/bench_grasping.py``).
 """
 
@@ -80,12 +81,11 @@ def _tree(root: ObjectState) -> list[ObjectState]:
 def _time_tree(
     ev: GraspEvaluator, cloud: np.ndarray, root: ObjectState, states: list[ObjectState]
 ) -> tuple[float, list[int]]:
-    from toolgrasp_cli.grasping import grasps_at
+    from toolgrasp_cli.grasping import grasps_at_many
 
     t = time.perf_counter()
-    g = []
-    for s in states:
-        g.append(grasps_at(ev, cloud, root, None if s is root else s).count)
+    moves = [(cloud, root, None if s is root else s) for s in states]
+    g = [r.count for r in grasps_at_many(ev, moves)]  # one batch, as the planner asks
     return time.perf_counter() - t, g
 
 

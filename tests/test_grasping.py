@@ -495,3 +495,40 @@ def test_pads_must_hold_the_widest_part_of_the_slice() -> None:
     flat = np.full_like(z, 0.02)  # a box's sides
     assert held(np.concatenate([flat, -flat]), np.concatenate([z, z]))
     assert held(np.concatenate([flat, -r]), np.concatenate([z, z]))  # one flush side
+
+
+@pytest.mark.slow
+def test_a_batch_of_states_is_evaluated_as_one_by_one() -> None:
+    """grasps_at_many (the planner's one call for a whole tree) gives each move the result a
+    fresh evaluator gives it alone, grasps and reasons alike: states that fail before the arm
+    (no cloud, an implausible prediction, walls), states whose grasps the arm thins out, and a
+    state asked twice."""
+    from toolgrasp_cli.grasping import grasps_at_many
+    from toolgrasp_cli.world.robot import ArmModel
+
+    world = WorldConfig()
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    s = fit_box(cloud)
+
+    def at(x: float, y: float, d: float = s.d) -> ObjectState:
+        return ObjectState(x, y, s.theta, s.h, s.w, d)
+
+    moves = [
+        (cloud, s, None),
+        (cloud, s, at(0.05, 0.0)),
+        (cloud, s, at(0.33, 0.07)),
+        (cloud, s, at(0.2, 0.14)),  # against the left wall
+        (cloud, s, at(0.1, 0.0, -1.0)),  # implausible
+        (np.zeros((0, 3)), s, None),
+        (cloud, s, at(0.05, 0.0)),
+    ]
+    with ArmModel(world) as arm:
+        batch = grasps_at_many(GraspEvaluator(world, arm), moves)
+    alone = []
+    for m in moves:
+        with ArmModel(world) as arm:
+            alone.append(grasps_at(GraspEvaluator(world, arm), *m))
+    assert batch == alone
+    assert [r.graspable for r in batch] == [True, True, True, False, False, False, True]
+    assert any(0 < r.count < r.n_collision_free for r in batch)  # the arm's stage did work
+    assert batch[4].reason.startswith("predicted state") and batch[5].reason == "empty cloud"

@@ -14,7 +14,7 @@ import pytest
 from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.geometry import rot_z
-from toolgrasp_cli.world.kinematics import Chain
+from toolgrasp_cli.world.kinematics import Chain, IKRequest
 from toolgrasp_cli.world.pr2 import PR2_ARM_JOINTS, PR2_TCP_LINK, PR2_TORSO_JOINT, pr2_urdf_path
 
 PANDA = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
@@ -203,6 +203,29 @@ def test_ik_batched_targets_and_prismatic_dof(tmp_path: Path) -> None:
     p, R, _, _ = chain.fk(goals)
     _, pos, rot = chain.ik(p, R, goals + rng.normal(scale=0.05, size=goals.shape))
     assert pos.max() < 1e-3 and rot.max() < math.radians(0.5)
+
+
+def test_ik_groups_answer_each_request_as_ik_alone(pr2: str) -> None:
+    """One batch of independent requests (one seed or many, different step budgets, reachable
+    and unreachable targets) gives every request exactly what ik() gives it alone: the arm's
+    reachability answers must not depend on what else was asked in the same batch."""
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(8)
+    p, R, _, _ = chain.fk(chain.random_q(rng, 24))
+    p[::5] += 2.0  # out of reach: these run to their step budget
+    requests = [
+        IKRequest(p[k], R[k], chain.random_q(rng, 1 if k % 3 else 12), (40, 80, 7)[k % 3])
+        for k in range(len(p))
+    ]
+    alone = [chain.ik(r.p_target, r.R_target, r.seeds, iters=r.iters) for r in requests]
+    batch = chain.ik_groups(requests)
+    assert len(batch) == len(requests)
+    for a, b in zip(alone, batch, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+    converged = [bool(a[1].min() < 1e-4) for a in alone]
+    assert any(converged) and not all(converged)
+    assert chain.ik_groups([]) == []
 
 
 def test_continuous_joints_wrap_in_ik(pr2: str) -> None:

@@ -55,6 +55,9 @@ class Evaluator:
         self.calls.append((np.asarray(cloud, dtype=float), state))
         return SimpleNamespace(graspable=self.graspable)
 
+    def evaluate_many(self, clouds: Any, obstacles: Any = ()) -> list[SimpleNamespace]:
+        return [self.evaluate(c, obstacles, state=s) for c, s in clouds]
+
 
 def _cloud(row: pd.Series) -> NDArray[np.float32]:
     """Points symmetric about the trial's perceived box centre (its footprint's corners and

@@ -19,6 +19,7 @@ from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.robot import (
     GRIP_FROM_END,
     ArmModel,
+    HandQuery,
     ObjectBox,
     PhysicalArm,
     Reach,
@@ -255,6 +256,36 @@ def test_reach_hand_is_cached_and_order_independent(arm: ArmModel, world: WorldC
         rb = other.reach_hand(b, opening=0.05)
         assert other.reach_hand(a, opening=0.05) == ra
     assert arm.reach_hand(b, opening=0.05) == rb
+
+
+def test_reach_hands_answers_as_reach_hand_one_by_one(arm: ArmModel, world: WorldConfig) -> None:
+    """The batched query gives each pose the answer (reason and joints) a fresh model gives it
+    alone, shares answers between repeated poses, and fills the same memo."""
+    poses = [
+        front_grasp(x, y, z)
+        for x, y, z in [(0.12, 0.0, 0.06), (0.30, 0.1, 0.12), (0.05, -0.15, 0.2), (0.6, 0.0, 0.1)]
+    ]
+    queries = [
+        HandQuery(h, 0.06, (Pose.from_matrix(h.p - np.array([0.08, 0.0, 0.0]), h.R),))
+        for h in poses
+    ]
+    queries.append(queries[0])
+    obj = (ObjectBox((0.2, 0.0, 0.06), 0.0, (0.03, 0.06, 0.06)),)
+    with ArmModel(world) as batched:
+        replies = batched.reach_hands(queries, obj)
+        assert batched.stats == {"hand_queries": 5, "hand_cache_hits": 1}
+        assert replies[4] is replies[0]
+        for q, r in zip(queries, replies, strict=True):
+            with ArmModel(world) as alone:
+                assert (
+                    alone.reach_hand(q.hand, opening=q.opening, approach=q.approach, obstacles=obj)
+                    == r
+                )
+            assert (
+                batched.reach_hand(q.hand, opening=q.opening, approach=q.approach, obstacles=obj)
+                is r
+            )
+    assert {r.ok for r in replies} == {True, False}
 
 
 # --------------------------------------------------------------------------- planning

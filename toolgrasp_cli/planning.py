@@ -349,7 +349,7 @@ class Planner:
         sampled states of each (``None``: the planner's own number; 0: not estimated)."""
         import time
 
-        from toolgrasp_cli.grasping import grasps_at
+        from toolgrasp_cli.grasping import grasps_at_many
 
         if depth < 0:
             raise ValueError(f"depth must be >= 0, got {depth}")
@@ -405,16 +405,20 @@ class Planner:
             frontier = [c for c, _ in children]
         tg = time.perf_counter()
         root_cloud = np.asarray(cloud, dtype=float)
-        for n in tree.nodes:
-            after = None if n.depth == 0 else ObjectState.from_array(n.state)
-            res = grasps_at(self.grasps, root_cloud, state, after)
+        # Every node's state, then (for p_grasp) every sampled state, as one batch of moves.
+        moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]] = [
+            (root_cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state))
+            for n in tree.nodes
+        ]
+        sampled = [n for n in tree.nodes if k and n.depth > 0]
+        for n in sampled:
+            moves += [(root_cloud, state, ObjectState.from_array(x)) for x in samples[n.id]]
+        results = grasps_at_many(self.grasps, moves)
+        for n, res in zip(tree.nodes, results, strict=False):
             n.g, n.grasp_reason = res.count, res.reason
-            if k and n.depth > 0:
-                hits = [
-                    grasps_at(self.grasps, root_cloud, state, ObjectState.from_array(x)).graspable
-                    for x in samples[n.id]
-                ]
-                n.p_grasp = float(np.mean(hits))
+        rest = iter(results[len(tree.nodes) :])
+        for n in sampled:
+            n.p_grasp = float(np.mean([next(rest).graspable for _ in samples[n.id]]))
         tree.timings = {
             "availability_s": t_avail,
             "prediction_s": t_pred,

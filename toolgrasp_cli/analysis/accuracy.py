@@ -43,17 +43,20 @@ def cloud_grasp_predictor(
     evaluator: Any, clouds: dict[str, NDArray[np.float32]]
 ) -> Callable[[pd.DataFrame, NDArray[np.float64]], NDArray[np.bool_]]:
     """The Fig. 10 hook: move each row's before cloud to its predicted state, count grasps."""
-    from toolgrasp_cli.grasping import grasps_at
+    from toolgrasp_cli.grasping import grasps_at_many
 
     def predict(rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
         out = np.zeros(len(rows), dtype=bool)
         before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+        where, moves = [], []
         for i, (tid, s0, s1) in enumerate(zip(rows["trial_id"], before, states, strict=True)):
             cloud = clouds.get(str(tid))
             if cloud is None or len(cloud) == 0 or not np.all(np.isfinite(s1)):
                 continue
-            a, b = ObjectState.from_array(s0), ObjectState.from_array(s1)
-            out[i] = grasps_at(evaluator, cloud, a, b).graspable
+            where.append(i)
+            moves.append((cloud, ObjectState.from_array(s0), ObjectState.from_array(s1)))
+        for i, r in zip(where, grasps_at_many(evaluator, moves), strict=True):
+            out[i] = r.graspable
         return out
 
     return predict

@@ -16,7 +16,7 @@ randomness, fixed orders, order-independent caches.
 from toolgrasp_cli.grasping.evaluator import GraspEvaluator
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.grasping.predicted import grasps_at, move_cloud, moved_state
+from toolgrasp_cli.grasping.predicted import grasps_at, grasps_at_many, move_cloud, moved_state
 
 __all__ = [
     "FAMILIES",
@@ -25,6 +25,7 @@ __all__ = [
     "GraspParams",
     "GraspResult",
     "grasps_at",
+    "grasps_at_many",
     "move_cloud",
     "moved_state",
 ]

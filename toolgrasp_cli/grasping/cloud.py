@@ -268,9 +268,10 @@ def _holds_widest(
     def reach_max(v: NDArray[np.float64], back: float) -> NDArray[np.float64]:
         # the first depth step at which a point lies at or behind (tip - back)
         k = np.ceil((z - tip + back - d0) / step - 1e-9).astype(np.int64)
-        m = np.full((J, K + 1), -np.inf)
-        np.maximum.at(m, (ray, np.clip(k, 0, K)), v)
-        return np.maximum.accumulate(m, axis=1)[:, :K]
+        m = np.full(J * (K + 1), -np.inf)
+        # one flat index: numpy's fast indexed loop (a (ray, k) tuple takes the slow path)
+        np.maximum.at(m, ray * (K + 1) + np.clip(k, 0, K), v)
+        return np.maximum.accumulate(m.reshape(J, K + 1), axis=1)[:, :K]
 
     both = np.ones((J, K), dtype=bool)
     one = np.zeros((J, K), dtype=bool)

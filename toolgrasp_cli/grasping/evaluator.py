@@ -3,7 +3,8 @@ package composed in order (see :mod:`toolgrasp_cli.grasping`)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -20,6 +21,10 @@ from toolgrasp_cli.grasping.reach import Reachability
 from toolgrasp_cli.perception import fit_box
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.robot import ArmModel, ObjectBox
+
+_BATCH = 256
+"""States whose reach stage :meth:`GraspEvaluator.evaluate_many` runs as one batch: a plan
+tree's 111 at once; bounds what a long batch (e.g. p_grasp's sampled states) holds."""
 
 
 class GraspEvaluator:
@@ -74,8 +79,57 @@ class GraspEvaluator:
         to, :func:`~toolgrasp_cli.grasping.predicted.moved_state`); otherwise it is fitted
         (:func:`fit_box`).
         """
-        p = self.params
+        return self.evaluate_many([(cloud, state)], obstacles)[0]
+
+    def evaluate_many(
+        self,
+        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        obstacles: Sequence[ObjectBox] = (),
+    ) -> list[GraspResult]:
+        """:meth:`evaluate` of several (cloud, state) pairs among the same ``obstacles``, with
+        the same results: the arm's reach stage runs once for all of them, its IK batched
+        (:meth:`Reachability.filter_many <toolgrasp_cli.grasping.reach.Reachability.filter_many>`)
+        (e.g. the 111 states of a plan tree)."""
         obstacles = tuple(obstacles)
+        out: list[GraspResult] = []
+        it = iter(clouds)
+        while chunk := list(itertools.islice(it, _BATCH)):  # bounded memory for long batches
+            out += self._evaluate_chunk(chunk, obstacles)
+        return out
+
+    def _evaluate_chunk(
+        self,
+        clouds: Sequence[tuple[ArrayLike, ObjectState | None]],
+        obstacles: tuple[ObjectBox, ...],
+    ) -> list[GraspResult]:
+        staged = [self._before_reach(cloud, obstacles, state) for cloud, state in clouds]
+        pending = [s for s in staged if not isinstance(s, GraspResult)]
+        if self._reach is not None and pending:
+            reached = self._reach.filter_many([s[0] for s in pending], obstacles)
+        else:
+            reached = [(s[0], "") for s in pending]
+        out: list[GraspResult] = []
+        answers = iter(zip(pending, reached, strict=True))
+        for s in staged:
+            if isinstance(s, GraspResult):
+                out.append(s)
+                continue
+            (_, n_poses, n_cloud, n_free, box), (grasps, why) = next(answers)
+            if not grasps:
+                out.append(GraspResult((), why, n_poses, n_cloud, n_free, box, obstacles))
+                continue
+            fam = {f: sum(1 for g in grasps if g.family == f) for f in FAMILIES}
+            out.append(
+                GraspResult(tuple(grasps), "", n_poses, n_cloud, n_free, box, obstacles, fam)
+            )
+        return out
+
+    def _before_reach(
+        self, cloud: ArrayLike, obstacles: tuple[ObjectBox, ...], state: ObjectState | None
+    ) -> GraspResult | tuple[list[Grasp], int, int, int, ObjectBox]:
+        """The stages before the arm's: a final result when one of them leaves no grasp, else
+        the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box)."""
+        p = self.params
         pts, why = clean_cloud(
             cloud,
             self.world.shelf,
@@ -110,13 +164,7 @@ class GraspEvaluator:
         if n_free == 0:
             why = self.environment.reason(n_cloud, hits, len(obstacles))
             return GraspResult((), why, n_poses, n_cloud, 0, box, obstacles)
-        grasps = ranked_grasps(cand, orients, keep, self.min_points)
-        if self._reach is not None:
-            grasps, why = self._reach.filter(grasps, obstacles)
-            if not grasps:
-                return GraspResult((), why, n_poses, n_cloud, n_free, box, obstacles)
-        fam = {f: sum(1 for g in grasps if g.family == f) for f in FAMILIES}
-        return GraspResult(tuple(grasps), "", n_poses, n_cloud, n_free, box, obstacles, fam)
+        return ranked_grasps(cand, orients, keep, self.min_points), n_poses, n_cloud, n_free, box
 
     def confirm(self, result: GraspResult, *, timeout: float = 2.0) -> Grasp | None:
         """The first grasp (best first) with a full RRT-Connect plan from home, or None.

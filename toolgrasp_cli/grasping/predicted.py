@@ -5,7 +5,7 @@ predicts (:func:`move_cloud`, into the box :func:`moved_state`) and evaluated th
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -57,13 +57,37 @@ def grasps_at(
     exactly, while a re-fit would add the fit's own error (and its axis choice, near 45 degrees)
     to every node. With ``after`` None (or equal to ``before``) the cloud is evaluated as seen.
     """
-    if after is None or np.array_equal(after.as_array(), before.as_array()):
-        return evaluator.evaluate(cloud, obstacles, state=before)
-    why = implausible(after, evaluator.world.shelf)
-    if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
-        return GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
-    moved = move_cloud(cloud, before, after)
-    return evaluator.evaluate(moved, obstacles, state=moved_state(before, after))
+    return grasps_at_many(evaluator, [(cloud, before, after)], obstacles)[0]
+
+
+def grasps_at_many(
+    evaluator: GraspEvaluator,
+    moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
+    obstacles: Sequence[ObjectBox] = (),
+) -> list[GraspResult]:
+    """:func:`grasps_at` of several (cloud, before, after) moves, with the same results, as one
+    :meth:`GraspEvaluator.evaluate_many` (the arm's IK batched over all of them)."""
+    out: list[GraspResult | None] = [None] * len(moves)
+    where: list[int] = []
+
+    def staged() -> Iterator[tuple[ArrayLike, ObjectState | None]]:
+        # lazily: a tree's moved clouds are not all held at once
+        for i, (cloud, before, after) in enumerate(moves):
+            if after is None or np.array_equal(after.as_array(), before.as_array()):
+                where.append(i)
+                yield cloud, before
+                continue
+            why = implausible(after, evaluator.world.shelf)
+            if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
+                out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
+                continue
+            where.append(i)
+            yield move_cloud(cloud, before, after), moved_state(before, after)
+
+    results = evaluator.evaluate_many(staged(), obstacles)
+    for i, r in zip(where, results, strict=True):
+        out[i] = r
+    return [r for r in out if r is not None]
 
 
 PLAUSIBLE_MARGIN = 0.25

@@ -9,13 +9,14 @@ computed at the rounded pose, so the answers do not depend on the order of the q
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_frame
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.world.robot import ArmModel, ObjectBox, Reach
+from toolgrasp_cli.world.robot import ArmModel, HandQuery, ObjectBox, Reach
 
 _FLIP = np.diag([-1.0, -1.0, 1.0])
 """A turn by pi about the approach: the same grasp for a symmetric parallel gripper."""
@@ -41,35 +42,61 @@ class Reachability:
     ) -> tuple[list[Grasp], str]:
         """Grasps the arm reaches (IK + arm collision at grasp and pre-grasp), in their order, and
         why none is when none is."""
+        out, reason = self.filter_many([grasps], obstacles)[0]
+        return out, reason
+
+    def filter_many(
+        self, lists: Sequence[list[Grasp]], obstacles: tuple[ObjectBox, ...]
+    ) -> list[tuple[list[Grasp], str]]:
+        """:meth:`filter` of several grasp lists among the same obstacles (e.g. a plan tree's
+        states), with the same answers and memo; the arm's IK for all of them runs as one batch
+        (:meth:`ArmModel.reach_hands`)."""
         p = self.params
         obs_key = tuple(
             round(v / 0.001) for b in obstacles for v in (*b.center, b.yaw * 1000, *b.half)
         )
-        out: list[Grasp] = []
-        first_reason = ""
-        checked = grasps[: p.max_reach_checks]
-        # One query per ray (its deepest grasp) when reach_per_ray: depths differ by <= 1 cm.
-        rep: dict[int, Grasp] = {}
-        if p.reach_per_ray:
+        # The quantised poses each list asks, in the order a one-by-one pass would ask them.
+        asked: list[list[tuple[int, ...]]] = []
+        for grasps in lists:
+            checked = grasps[: p.max_reach_checks]
+            # One query per ray (its deepest grasp) when reach_per_ray: depths differ by <= 1 cm.
+            rep: dict[int, Grasp] = {}
+            if p.reach_per_ray:
+                for g in checked:
+                    r0 = rep.get(g.ray)
+                    if r0 is None or _along(g) > _along(r0):
+                        rep[g.ray] = g
+            keys, seen = [], set()
             for g in checked:
-                r0 = rep.get(g.ray)
-                if r0 is None or _along(g) > _along(r0):
-                    rep[g.ray] = g
-        answers: dict[int, Reach] = {}
-        for g in checked:
-            if p.reach_per_ray and g.ray in answers:
-                r = answers[g.ray]
+                if p.reach_per_ray and g.ray in seen:
+                    continue
+                seen.add(g.ray)
+                keys.append(self._key(rep.get(g.ray, g)))
+            asked.append(keys)
+        answers = self._reach_all([k for keys in asked for k in keys], obstacles, obs_key)
+        results: list[tuple[list[Grasp], str]] = []
+        for grasps, keys in zip(lists, asked, strict=True):
+            checked = grasps[: p.max_reach_checks]
+            by_ray: dict[int, Reach] = {}
+            todo = iter(keys)
+            kept: list[Grasp] = []
+            first_reason = ""
+            for g in checked:
+                if p.reach_per_ray and g.ray in by_ray:
+                    if by_ray[g.ray].ok:
+                        kept.append(g)
+                    continue
+                r = answers[(*next(todo), *obs_key)]
+                by_ray[g.ray] = r
                 if r.ok:
-                    out.append(g)
-                continue
-            r = self._reach(self._key(rep.get(g.ray, g)), obstacles, obs_key)
-            answers[g.ray] = r
-            if r.ok:
-                out.append(g)
-            elif not first_reason:
-                first_reason = r.reason
-        n = len(checked)
-        return out, f"none of {n} grasps reachable by the arm (first: {first_reason})"
+                    kept.append(g)
+                elif not first_reason:
+                    first_reason = r.reason
+            n = len(checked)
+            results.append(
+                (kept, f"none of {n} grasps reachable by the arm (first: {first_reason})")
+            )
+        return results
 
     def plan(
         self, result: GraspResult, *, timeout: float = 2.0
@@ -134,36 +161,48 @@ class Reachability:
             round(back / qp),
         )
 
-    def _reach(
-        self, key: tuple[int, ...], obstacles: tuple[ObjectBox, ...], obs_key: tuple[int, ...]
-    ) -> Reach:
-        """The arm's answer at the pose a key stands for (memoised; computed at that pose)."""
+    def _reach_all(
+        self,
+        keys: list[tuple[int, ...]],
+        obstacles: tuple[ObjectBox, ...],
+        obs_key: tuple[int, ...],
+    ) -> dict[tuple[int, ...], Reach]:
+        """The arm's answers at the poses the keys stand for (memoised; computed at those poses),
+        by memo key. A pose is tried as the twin turned by pi about the approach first: on the
+        D1 grid it is reachable for 86% of the front grasps against 74% for the canonical frame.
+        """
         p = self.params
-        self.stats["reach_queries"] += 1
-        memo_key = (*key, *obs_key)
-        hit = self._memo.get(memo_key)
-        if hit is not None:
-            self.stats["reach_memo_hits"] += 1
-            return hit
+        found: dict[tuple[int, ...], Reach] = {}
+        missing: dict[tuple[int, ...], None] = {}  # in the order first asked
+        for key in keys:
+            self.stats["reach_queries"] += 1
+            memo_key = (*key, *obs_key)
+            hit = self._memo.get(memo_key, found.get(memo_key))
+            if hit is not None or memo_key in missing:
+                self.stats["reach_memo_hits"] += 1
+                if hit is not None:
+                    found[memo_key] = hit
+                continue
+            missing[memo_key] = None
         qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
-        R = tcp_frame(FAMILIES[key[0]], key[1] * qa)
-        pos = np.array([key[2] * qp, key[3] * qp, key[4] * 0.001])
-        back = key[5] * qp
-        r = Reach(False, "no pose tried")
-        # The twin turned by pi about the approach is tried first: on the D1 grid it is
-        # reachable for 86% of the front grasps against 74% for the canonical frame.
-        for flip in [_FLIP, np.eye(3)] if p.try_flipped else [np.eye(3)]:
-            Rf = R @ flip
-            r = self.arm.reach_hand(
-                Pose.from_matrix(pos, Rf),
-                opening=self.opening,
-                approach=[Pose.from_matrix(pos - back * Rf[:, 2], Rf)] if p.reach_pregrasp else (),
-                obstacles=obstacles,
-            )
-            if r.ok:
+        frames = [_FLIP, np.eye(3)] if p.try_flipped else [np.eye(3)]
+        for flip in frames:  # every pose not reached yet, in the next frame
+            if not missing:
                 break
-        self._memo[memo_key] = r
-        return r
+            queries = []
+            for key in missing:
+                R = tcp_frame(FAMILIES[key[0]], key[1] * qa) @ flip
+                pos = np.array([key[2] * qp, key[3] * qp, key[4] * 0.001])
+                back = key[5] * qp
+                pre = (Pose.from_matrix(pos - back * R[:, 2], R),) if p.reach_pregrasp else ()
+                queries.append(HandQuery(Pose.from_matrix(pos, R), self.opening, pre))
+            replies = self.arm.reach_hands(queries, obstacles)
+            for key, r in zip(missing, replies, strict=True):
+                found[key] = r
+            missing = {k: None for k, r in zip(missing, replies, strict=True) if not r.ok}
+        for key in found:
+            self._memo.setdefault(key, found[key])
+        return found
 
 
 def _along(g: Grasp) -> float:

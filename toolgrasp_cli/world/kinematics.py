@@ -20,9 +20,11 @@ in the world, like PyBullet's ``loadURDF(basePosition=...)`` places the root lin
 
 from __future__ import annotations
 
+import itertools
 import math
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,6 +34,16 @@ from toolgrasp_cli.geometry import Pose, rot_x, rot_y, rot_z
 _F = NDArray[np.float64]
 _MOVABLE = ("revolute", "continuous", "prismatic")
 _SUPPORTED = ("fixed", *_MOVABLE)
+
+
+class IKRequest(NamedTuple):
+    """One IK query of :meth:`Chain.ik_groups`: the target (position (3,) and rotation (3, 3), or
+    one per seed) and the seeds (K, n), run for at most ``iters`` DLS steps."""
+
+    p_target: ArrayLike
+    R_target: ArrayLike
+    seeds: ArrayLike
+    iters: int = 80
 
 
 def _floats(text: str | None, default: str, what: str) -> list[float]:
@@ -332,26 +344,70 @@ class Chain:
         """DLS IK from every seed at once, joints clamped to limits (see :meth:`clamp`) every step.
 
         ``p_target`` (3,) and ``R_target`` (3, 3), or one per seed ((K, 3), (K, 3, 3)). Returns
-        joints (K, n), position errors (m) and orientation errors (rad) per seed.
+        joints (K, n), position errors (m) and orientation errors (rad) per seed. The seeds stop
+        together: when all have converged, or when one has after 30 steps, or after ``iters``.
         """
-        q = self.clamp(np.atleast_2d(np.asarray(seeds, dtype=float)))
-        pt = np.asarray(p_target, dtype=float)
-        Rt = np.asarray(R_target, dtype=float)
-        RtT = np.swapaxes(Rt, -1, -2)
-        if RtT.ndim == 2:
-            RtT = RtT[None]
+        (out,) = self.ik_groups(
+            [IKRequest(p_target, R_target, seeds, iters)], damping=damping, rot_weight=rot_weight
+        )
+        return out
+
+    def ik_groups(
+        self, requests: Sequence[IKRequest], *, damping: float = 0.02, rot_weight: float = 0.3
+    ) -> list[tuple[_F, _F, _F]]:
+        """Several independent :meth:`ik` calls as one batch: each request's answer is the one
+        :meth:`ik` gives it alone, bit for bit (every row runs the same arithmetic, and a request
+        stops on its own rule), but the per-step cost of numpy is paid once for all of them.
+
+        Why: the arm's reachability asks hundreds of small IK queries per plan tree, and at one
+        seed a query costs the interpreter's overhead of some 40 array operations per step.
+        """
+        if not requests:
+            return []
+        sizes, pts, rts, qs, own = [], [], [], [], []
+        for r in requests:
+            q0 = np.atleast_2d(np.asarray(r.seeds, dtype=float))
+            k = q0.shape[0]
+            pt = np.asarray(r.p_target, dtype=float)
+            RtT = np.swapaxes(np.asarray(r.R_target, dtype=float), -1, -2)
+            own.append(RtT if RtT.ndim == 3 else RtT[None])
+            sizes.append(k)
+            qs.append(q0)
+            pts.append(np.broadcast_to(pt, (k, 3)))
+            rts.append(np.broadcast_to(RtT, (k, 3, 3)))
+        size = np.asarray(sizes)
+        gid = np.repeat(np.arange(len(requests)), size)
+        limit = np.asarray([r.iters for r in requests])
+        q = self.clamp(np.vstack(qs))
+        pt_all = np.vstack(pts)
+        RtT_all = np.concatenate(rts)
         eye = np.eye(6) * damping**2
         rev = (~self.prismatic)[None, :, None]
-        for it in range(iters):
-            p, R, axes, pts = self.fk(q)
+        running = limit > 0
+        for it in range(int(limit.max(initial=0))):
+            running &= limit > it
+            rows = np.flatnonzero(running[gid])
+            if len(rows) == 0:
+                break
+            qa, pt, RtT = q[rows], pt_all[rows], RtT_all[rows]
+            p, R, axes, jpts = self.fk(qa)
             e_p = pt - p
             # Orientation error 0.5 * sum_i (r_i x r_i*) over the columns (Siciliano et al. 3.85).
             # (columns of R as rows, so that the cross product runs over the last axis)
             e_r = 0.5 * _cross(R.transpose(0, 2, 1), RtT).sum(axis=1)
             done = ((e_p * e_p).sum(axis=1) < 1e-8) & ((e_r * e_r).sum(axis=1) < 1e-6)
-            if done.all() or (done.any() and it >= 30):
-                break
-            lin = _cross(axes, p[:, None, :] - pts)
+            g = gid[rows]
+            n_done = np.bincount(g, weights=done, minlength=len(requests))
+            stop = (n_done == size) | ((n_done > 0) & (it >= 30))
+            stop &= running
+            if stop.any():
+                running &= ~stop
+                keep = ~stop[g]
+                rows, qa, p, axes, jpts = rows[keep], qa[keep], p[keep], axes[keep], jpts[keep]
+                e_p, e_r, done = e_p[keep], e_r[keep], done[keep]
+                if len(rows) == 0:
+                    continue
+            lin = _cross(axes, p[:, None, :] - jpts)
             if self._has_prismatic:
                 lin = np.where(rev, lin, axes)
                 ang = np.where(rev, axes, 0.0)
@@ -364,11 +420,17 @@ class Chain:
             step = np.abs(dq).max(axis=1, keepdims=True)
             dq *= np.minimum(1.0, 0.4 / np.maximum(step, 1e-12))
             dq[done] = 0.0
-            q = self.clamp(q + dq)
+            q[rows] = self.clamp(qa + dq)
         p, R, _, _ = self.fk(q)
-        pos_err = np.linalg.norm(p - pt, axis=1)
-        cos = (np.einsum("kij,kij->k", R, np.swapaxes(RtT, -1, -2)) - 1.0) / 2.0
-        return q, pos_err, np.arccos(np.clip(cos, -1.0, 1.0))
+        pos_err = np.linalg.norm(p - pt_all, axis=1)
+        out = []
+        for (a, b), RtT in zip(
+            itertools.pairwise(np.cumsum([0, *sizes]).tolist()), own, strict=True
+        ):
+            # per request with its own target (einsum sums a broadcast operand in another order)
+            cos = (np.einsum("kij,kij->k", R[a:b], np.swapaxes(RtT, -1, -2)) - 1.0) / 2.0
+            out.append((q[a:b], pos_err[a:b], np.arccos(np.clip(cos, -1.0, 1.0))))
+        return out
 
     def random_q(self, rng: np.random.Generator, k: int) -> _F:
         """``k`` joint vectors drawn uniformly within the limits (a source of IK seeds)."""

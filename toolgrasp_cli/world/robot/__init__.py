@@ -19,7 +19,7 @@ queries), ``physical`` (the arm in a physics world), ``reachability`` (the base-
 
 from toolgrasp_cli.world.robot.collision import ObjectBox, Reach
 from toolgrasp_cli.world.robot.hand import GRIP_FROM_END, hand_from_axes, tool_in_hand_pose
-from toolgrasp_cli.world.robot.model import ArmModel
+from toolgrasp_cli.world.robot.model import ArmModel, HandQuery
 from toolgrasp_cli.world.robot.physical import PhysicalArm
 from toolgrasp_cli.world.robot.reachability import reachability_map
 from toolgrasp_cli.world.robot.spec import RobotSpec, hand_geometry, robot_spec
@@ -27,6 +27,7 @@ from toolgrasp_cli.world.robot.spec import RobotSpec, hand_geometry, robot_spec
 __all__ = [
     "GRIP_FROM_END",
     "ArmModel",
+    "HandQuery",
     "ObjectBox",
     "PhysicalArm",
     "Reach",

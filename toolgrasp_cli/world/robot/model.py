@@ -31,7 +31,8 @@ import itertools
 import math
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
+from typing import NamedTuple, TypeVar, cast
 
 import numpy as np
 import pybullet as pb
@@ -40,7 +41,7 @@ from numpy.typing import NDArray
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import Pose, ToolPose
 from toolgrasp_cli.world.bullet import connect_direct
-from toolgrasp_cli.world.kinematics import Chain
+from toolgrasp_cli.world.kinematics import Chain, IKRequest
 from toolgrasp_cli.world.robot.collision import (
     NO_TURN,
     PARK,
@@ -62,6 +63,21 @@ from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
 from toolgrasp_cli.world.robot.planner import rrt_connect
 from toolgrasp_cli.world.robot.spec import robot_spec
 from toolgrasp_cli.world.shelf import shelf_boxes
+
+_T = TypeVar("_T")
+_IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+"""What :meth:`Chain.ik_groups` answers a request: joints, position and orientation errors."""
+_Steps = Generator[IKRequest, _IKAnswer, _T]
+"""A query's computation as a generator: it yields IK requests and returns its answer."""
+
+
+class HandQuery(NamedTuple):
+    """One query of :meth:`ArmModel.reach_hands`: the TCP pose, the finger opening (m) and the
+    approach poses (e.g. the pre-grasp)."""
+
+    hand: Pose
+    opening: float
+    approach: tuple[Pose, ...] = ()
 
 
 class ArmModel:
@@ -243,55 +259,87 @@ class ArmModel:
         computation uses the quantised pose, so answers never depend on the order of the queries.
         Reasons name ``grasp`` or ``approach k``.
         """
-        self.stats["hand_queries"] += 1
-        key_hand = pose_key(hand)
-        key = (
-            *key_hand,
-            round(opening / 0.001),
-            *(k for a in approach for k in pose_key(a)),
-            -1,
-            *(k for b in obstacles for k in box_key(b)),
-        )
-        hit = self._cache.get(key)
-        if hit is not None:
-            self._cache.move_to_end(key)
-            self.stats["hand_cache_hits"] += 1
-            return hit
-        result = self._reach_hand(
-            pose_from_key(key_hand),
-            round(opening / 0.001) * 0.001,
-            [pose_from_key(pose_key(a)) for a in approach],
-            [box_from_key(box_key(b)) for b in obstacles],
-        )
-        self._cache[key] = result
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
-        return result
+        return self.reach_hands([HandQuery(hand, opening, tuple(approach))], obstacles)[0]
 
-    def _reach_hand(
-        self, hand: Pose, opening: float, approach: list[Pose], obstacles: list[ObjectBox]
-    ) -> Reach:
-        bodies = [self._place_box(b, f"obstacle {k}") for k, b in enumerate(obstacles)]
-        try:
-            q, why = self._solve(
-                hand,
-                [np.asarray(self.spec.ready_grasp)],
-                opening=opening,
-                tool=None,
-                obstacles=bodies,
+    def reach_hands(
+        self, queries: Sequence[HandQuery], obstacles: Sequence[ObjectBox] = ()
+    ) -> list[Reach]:
+        """:meth:`reach_hand` for several queries among the same ``obstacles``, with the same
+        answers (and memo), their IK run as one batch (:meth:`Chain.ik_groups`): a plan tree's
+        grasps cost the interpreter's overhead of each IK step once, not once per grasp."""
+        out: list[Reach | None] = [None] * len(queries)
+        todo: dict[tuple[int, ...], list[int]] = {}
+        obs_key = tuple(k for b in obstacles for k in box_key(b))
+        for i, qr in enumerate(queries):
+            self.stats["hand_queries"] += 1
+            key_hand = pose_key(qr.hand)
+            key = (
+                *key_hand,
+                round(qr.opening / 0.001),
+                *(k for a in qr.approach for k in pose_key(a)),
+                -1,
+                *obs_key,
             )
-            if q is None:
-                return Reach(False, f"grasp: {why}")
-            joints = [tuple(float(v) for v in q)]
-            for k, a in enumerate(approach):
-                qa, why = self._solve(a, [q], opening=opening, tool=None, obstacles=bodies)
-                if qa is None:
-                    return Reach(False, f"approach {k}: {why}", tuple(joints))
-                qa = self._kin.nearest(qa, q)  # the straight approach: no full turn of a joint
-                joints.append(tuple(float(v) for v in qa))
-            return Reach(True, "", tuple(joints))
-        finally:
-            self._park_boxes()
+            hit = self._cache.get(key)
+            if hit is not None:
+                self._cache.move_to_end(key)
+                self.stats["hand_cache_hits"] += 1
+                out[i] = hit
+            elif key in todo:  # asked one after the other, the second would find the first
+                self.stats["hand_cache_hits"] += 1
+                todo[key].append(i)
+            else:
+                todo[key] = [i]
+        if todo:
+            bodies = [
+                self._place_box(box_from_key(box_key(b)), f"obstacle {k}")
+                for k, b in enumerate(obstacles)
+            ]
+            try:
+                steps = []
+                for idx in todo.values():
+                    qr = queries[idx[0]]
+                    steps.append(
+                        self._reach_hand_steps(
+                            pose_from_key(pose_key(qr.hand)),
+                            round(qr.opening / 0.001) * 0.001,
+                            [pose_from_key(pose_key(a)) for a in qr.approach],
+                            bodies,
+                        )
+                    )
+                results = self._run_batched(steps)
+            finally:
+                self._park_boxes()
+            for (key, idx), r in zip(todo.items(), results, strict=True):
+                self._cache[key] = r
+                if len(self._cache) > self._cache_size:
+                    self._cache.popitem(last=False)
+                for i in idx:
+                    out[i] = r
+        return [r for r in out if r is not None]
+
+    def _reach_hand_steps(
+        self, hand: Pose, opening: float, approach: list[Pose], bodies: list[Obstacle]
+    ) -> _Steps[Reach]:
+        q, why = yield from self._solve_steps(
+            hand,
+            [np.asarray(self.spec.ready_grasp)],
+            opening=opening,
+            tool=None,
+            obstacles=bodies,
+        )
+        if q is None:
+            return Reach(False, f"grasp: {why}")
+        joints = [tuple(float(v) for v in q)]
+        for k, a in enumerate(approach):
+            qa, why = yield from self._solve_steps(
+                a, [q], opening=opening, tool=None, obstacles=bodies
+            )
+            if qa is None:
+                return Reach(False, f"approach {k}: {why}", tuple(joints))
+            qa = self._kin.nearest(qa, q)  # the straight approach: no full turn of a joint
+            joints.append(tuple(float(v) for v in qa))
+        return Reach(True, "", tuple(joints))
 
     def is_free(
         self,
@@ -406,9 +454,40 @@ class ArmModel:
                 return why
         return ""
 
+    def _run(self, steps: _Steps[_T]) -> _T:
+        """Drive one query's steps, each IK request answered on its own."""
+        try:
+            req = next(steps)
+            while True:
+                req = steps.send(self._kin.ik_groups([req])[0])
+        except StopIteration as stop:
+            return cast(_T, stop.value)
+
+    def _run_batched(self, queries: Sequence[_Steps[_T]]) -> list[_T]:
+        """Drive several queries' steps side by side: the IK requests pending at each round go
+        to the chain as one batch. Each query sets the arm, hand and tool bodies it checks
+        itself, so interleaving them changes no answer."""
+        results: list[_T | None] = [None] * len(queries)
+        pending: list[tuple[int, IKRequest]] = []
+        for i, q in enumerate(queries):
+            try:
+                pending.append((i, next(q)))
+            except StopIteration as stop:
+                results[i] = stop.value
+        while pending:
+            answers = self._kin.ik_groups([req for _, req in pending])
+            nxt: list[tuple[int, IKRequest]] = []
+            for (i, _), ans in zip(pending, answers, strict=True):
+                try:
+                    nxt.append((i, queries[i].send(ans)))
+                except StopIteration as stop:
+                    results[i] = stop.value
+            pending = nxt
+        return cast(list[_T], results)
+
     def _fast_ik(
         self, target: Pose, seed: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64] | None, float, float]:
+    ) -> Generator[IKRequest, _IKAnswer, tuple[NDArray[np.float64] | None, float, float]]:
         """PyBullet's IK from one seed (a few rounds), polished by DLS to ~0.1 mm; DLS alone for a
         robot with locked joints (PyBullet's IK would move them)."""
         arm = self._arm
@@ -418,17 +497,17 @@ class ArmModel:
             for _ in range(3):
                 q = arm.ik_step(target, 20)
                 arm.set_arm(q)
-        qs, pe, re = self._kin.ik(target.p, target.R, q[None], iters=12 if self._bullet_ik else 40)
+        qs, pe, re = yield IKRequest(target.p, target.R, q[None], 12 if self._bullet_ik else 40)
         if pe[0] < self.pos_tol and re[0] < self.rot_tol:
             return qs[0], float(pe[0]), float(re[0])
         return None, float(pe[0]), float(re[0])
 
     def _batch_ik(
         self, target: Pose, seeds: list[NDArray[np.float64]]
-    ) -> tuple[list[NDArray[np.float64]], float, float]:
+    ) -> Generator[IKRequest, _IKAnswer, tuple[list[NDArray[np.float64]], float, float]]:
         """Batched DLS from ``seeds`` plus fixed ones: distinct solutions in seed order."""
         S = np.vstack([*seeds, self._ready, self._random_seeds])
-        qs, pe, re = self._kin.ik(target.p, target.R, S)
+        qs, pe, re = yield IKRequest(target.p, target.R, S, 80)
         out: list[NDArray[np.float64]] = []
         for k in np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol)):
             if all(np.abs(qs[k] - o).max() > 0.05 for o in out):
@@ -446,7 +525,30 @@ class ArmModel:
         obstacles: list[Obstacle],
         max_checks: int = 4,
     ) -> tuple[NDArray[np.float64] | None, str]:
-        """A collision-free IK solution for the TCP at ``target``, or None and the reason.
+        """A collision-free IK solution for the TCP at ``target``, or None and the reason
+        (:meth:`_solve_steps`, its IK answered at once)."""
+        return self._run(
+            self._solve_steps(
+                target,
+                seeds,
+                opening=opening,
+                tool=tool,
+                obstacles=obstacles,
+                max_checks=max_checks,
+            )
+        )
+
+    def _solve_steps(
+        self,
+        target: Pose,
+        seeds: list[NDArray[np.float64]],
+        *,
+        opening: float,
+        tool: Pose | None,
+        obstacles: list[Obstacle],
+        max_checks: int = 4,
+    ) -> _Steps[tuple[NDArray[np.float64] | None, str]]:
+        """The steps of :meth:`_solve`: they yield their IK requests and receive the answers.
 
         The rigid hand is tested first (no IK needed); then the fast IK from the first seed; if it
         fails or collides, up to ``max_checks`` distinct solutions of the batched IK.
@@ -456,14 +558,14 @@ class ArmModel:
             return None, why
         tried: list[NDArray[np.float64]] = []
         first = ""
-        q, pe, re = self._fast_ik(target, seeds[0])
+        q, pe, re = yield from self._fast_ik(target, seeds[0])
         if q is not None:
             why = self._check_arm(q, opening, tool, obstacles)
             if not why:
                 return q, ""
             tried.append(q)
             first = why
-        cands, pe2, re2 = self._batch_ik(target, seeds)
+        cands, pe2, re2 = yield from self._batch_ik(target, seeds)
         for q in cands:
             if len(tried) >= max_checks:
                 break
