@@ -169,12 +169,13 @@ def test_plan_says_when_every_action_is_unavailable_and_why(
 ) -> None:
     from toolgrasp_cli.planning import Planner
 
-    def nothing(
-        self: Planner, action: str, state: object, params: object = None
-    ) -> tuple[bool, str]:
-        return False, "no arm solution" if action == "a8" else "tool path collides with a wall"
+    def nothing(self: Planner, queries: list[tuple[str, object, object]]) -> list[tuple[bool, str]]:
+        return [
+            (False, "no arm solution" if a == "a8" else "tool path collides with a wall")
+            for a, _, _ in queries
+        ]
 
-    monkeypatch.setattr(Planner, "available", nothing)
+    monkeypatch.setattr(Planner, "available_many", nothing)
     res = _run("plan", "--model", str(linear_model), "--object", "book", "--x", "0.12")
     assert res.exit_code == 0, res.output
     assert "every action is unavailable at the perceived state" in res.output

@@ -91,6 +91,41 @@ def test_same_seed_same_plan(executor: Executor, cfg: Config) -> None:
     assert np.allclose([n.p for n in t1.nodes], [n.p for n in t2.nodes])
 
 
+def test_batched_checks_build_the_tree_one_by_one_checks_build(
+    executor: Executor, cfg: Config, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The planner checks a level's availability and evaluates the whole tree's g in batches;
+    with every check and every g asked one at a time the tree is the same, node for node,
+    reasons for unavailable actions included."""
+    from toolgrasp_cli import grasping
+
+    pl = placement_at(cfg, "crayons", 0.19, -0.07, 45.0)
+    batched, _ = executor.plan(pl, seed=2)
+    batch_available = Planner.available_many
+    batch_evaluate = grasping.GraspEvaluator.evaluate_many
+    with monkeypatch.context() as m:
+        m.setattr(
+            Planner,
+            "available_many",
+            lambda self, qs: [batch_available(self, [q])[0] for q in qs],
+        )
+        m.setattr(
+            grasping.GraspEvaluator,
+            "evaluate_many",
+            lambda self, clouds, obstacles=(): [
+                batch_evaluate(self, [c], obstacles)[0] for c in clouds
+            ],
+        )
+        executor.session.grasps.clear_memo()
+        alone, _ = executor.plan(pl, seed=2)
+    fields = [(n.id, n.parent, n.actions, n.state, n.p, n.g, n.grasp_reason) for n in batched.nodes]
+    assert fields == [
+        (n.id, n.parent, n.actions, n.state, n.p, n.g, n.grasp_reason) for n in alone.nodes
+    ]
+    assert batched.unavailable == alone.unavailable and batched.unavailable
+    assert any(n.g > 0 for n in batched.nodes)
+
+
 def _path(tree: PlanTree, node: Node) -> list[Node]:
     """The nodes from the root's child down to ``node``."""
     by_id = {n.id: n for n in tree.nodes}

@@ -230,6 +230,27 @@ def test_reach_tool_path_is_deterministic(arm: ArmModel, world: WorldConfig) -> 
         assert other.reach_tool_path(path) == first
 
 
+def test_reach_tool_paths_answer_as_one_by_one(tool_arm: ArmModel) -> None:
+    """The batched check (every action at every node of a plan level at once) gives each path
+    the answer it gets alone, each against its own object box: a push into one box is not
+    blocked by another path's box standing in its way."""
+    box = ObjectBox((0.2, 0.0, 0.04), 0.0, (0.05, 0.04, 0.04))
+    start = ToolPose(0.08, 0.0, 0.03, 0.0, PITCH, EDGE)
+    touching = ToolPose(0.16, 0.0, 0.03, 0.0, PITCH, EDGE, contact=True)
+    through = ToolPose(0.30, 0.0, 0.03, 0.0, PITCH, EDGE)
+    far = ObjectBox((0.3, 0.1, 0.04), 0.0, (0.03, 0.03, 0.04))
+    paths: list[tuple[list[ToolPose], ObjectBox | None]] = [
+        ([start, touching, start], box),
+        ([start, through], box),
+        ([start, through], far),  # the first path's box is not this one's obstacle
+        ([ToolPose(0.2, 0.20, 0.1, 0.0, PITCH, EDGE)], None),
+        ([ToolPose(0.06, 0.05, 0.03, 0.2, PITCH, EDGE)], None),
+    ]
+    batch = tool_arm.reach_tool_paths(paths)
+    assert batch == [tool_arm.reach_tool_path(p, b) for p, b in paths]
+    assert [r.ok for r in batch] == [True, False, True, False, True]
+
+
 # --------------------------------------------------------------------------- grasps
 def test_front_grasp_in_the_middle_is_reachable(arm: ArmModel) -> None:
     pre = front_grasp(0.04, 0.0, 0.06)

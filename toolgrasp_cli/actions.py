@@ -19,7 +19,7 @@ Conventions (docs/design.md):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -188,9 +188,31 @@ def plan_tool_path(
     """The action's tool path on ``state`` and whether the arm can follow it without collision
     (paper Sec. III-E: otherwise the action is unavailable). Geometry only, no physics step, so
     collection, planning (on predicted states) and execution share this one check."""
+
+    return plan_tool_paths(paths, arm, [(action, state, params)])[0]
+
+
+def plan_tool_paths(
+    paths: ToolPathBuilder,
+    arm: ArmModel,
+    queries: Sequence[tuple[str, ObjectState, Mapping[str, float] | None]],
+) -> list[tuple[list[ToolPose], Reach]]:
+    """:func:`plan_tool_path` of several (action, state, params) queries, with the same answers,
+    the arm's IK batched over them (:meth:`ArmModel.reach_tool_paths`): a planner checks every
+    action at every node of a level at once."""
     from toolgrasp_cli.world.robot import ObjectBox, Reach
 
-    if state.h <= 0 or state.w <= 0 or state.d <= 0:
-        return [], Reach(False, "the box has a non-positive dimension")
-    path = paths.path(action, state, params)
-    return path, arm.reach_tool_path(path, ObjectBox.from_state(state))
+    out: list[tuple[list[ToolPose], Reach] | None] = [None] * len(queries)
+    todo: list[int] = []
+    built: list[list[ToolPose]] = []
+    for i, (action, state, params) in enumerate(queries):
+        if state.h <= 0 or state.w <= 0 or state.d <= 0:
+            out[i] = [], Reach(False, "the box has a non-positive dimension")
+            continue
+        todo.append(i)
+        built.append(paths.path(action, state, params))
+    boxes = [ObjectBox.from_state(queries[i][1]) for i in todo]
+    reached = arm.reach_tool_paths(list(zip(built, boxes, strict=True)))
+    for i, path, reach in zip(todo, built, reached, strict=True):
+        out[i] = path, reach
+    return [r for r in out if r is not None]

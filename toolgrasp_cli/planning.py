@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
+from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_paths
 from toolgrasp_cli.config import Range
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
@@ -280,20 +280,33 @@ class Planner:
         self, action: str, state: NDArray[np.float64], params: Mapping[str, float] | None = None
     ) -> tuple[bool, str]:
         """Whether the action's tool path is feasible at a (predicted) state: geometry only."""
-        _, reach = plan_tool_path(
-            self.paths, self.arm, action, ObjectState.from_array(state), params
-        )
-        return reach.ok, reach.reason
+        return self.available_many([(action, state, params)])[0]
 
-    def _choose(self, action: str, frontier: list[Node], tree: PlanTree) -> list[tuple[Node, int]]:
-        """Per frontier node, the candidate (index into the action's set) that becomes its
-        child, or none (the action is unavailable there: recorded in ``tree``); all nodes'
-        candidates predicted in one batched call (module docstring)."""
-        cand = self._candidates[action][1]
-        k = len(cand)
-        if k == 1:
-            order = np.zeros((len(frontier), 1), dtype=int)
-        else:
+    def available_many(
+        self, queries: Sequence[tuple[str, NDArray[np.float64], Mapping[str, float] | None]]
+    ) -> list[tuple[bool, str]]:
+        """:meth:`available` of several (action, state, params) queries, the arm's IK batched."""
+        found = plan_tool_paths(
+            self.paths,
+            self.arm,
+            [(a, ObjectState.from_array(s), params) for a, s, params in queries],
+        )
+        return [(reach.ok, reach.reason) for _, reach in found]
+
+    def _choose(self, frontier: list[Node], tree: PlanTree) -> dict[str, list[tuple[Node, int]]]:
+        """Per action and frontier node, the candidate (index into the action's set) that
+        becomes the node's child, or none (the action is unavailable there: recorded in
+        ``tree``). Each action's candidates at all nodes are predicted in one batched call; then
+        availability is checked in rounds, every (node, action) pair still open at once
+        (:func:`~toolgrasp_cli.actions.plan_tool_paths`): first each pair's best candidate,
+        then the next best where that was unavailable (module docstring)."""
+        orders: dict[str, NDArray[np.int64]] = {}
+        for action in self.actions:
+            cand = self._candidates[action][1]
+            k = len(cand)
+            if k == 1:
+                orders[action] = np.zeros((len(frontier), 1), dtype=np.int64)
+                continue
             states = np.repeat(np.array([n.state for n in frontier]), k, axis=0)
             pred = self.model.predict(action, states, np.tile(cand, (len(frontier), 1)))
             likely = self.model.graspable_probability(pred.state)  # type: ignore[attr-defined]
@@ -301,17 +314,32 @@ class Planner:
             order = np.argsort(-score, axis=1, kind="stable")
             hopeless = likely.reshape(len(frontier), k).max(axis=1) < LIKELY_GRASPABLE
             order[hopeless] = np.arange(k)  # nominal first where nothing is likely graspable
-        out = []
-        for n, row in zip(frontier, order, strict=True):
-            first_why = ""
-            for j in row[:AVAILABILITY_CHECKS]:
-                ok, why = self.available(action, np.asarray(n.state), self._params(action, j))
+            orders[action] = order
+        pairs = [(a, i) for a in self.actions for i in range(len(frontier))]
+        chosen: dict[tuple[str, int], int] = {}
+        first_why: dict[tuple[str, int], str] = {}
+        for r in range(AVAILABILITY_CHECKS):
+            open_ = [(a, i) for a, i in pairs if (a, i) not in chosen and orders[a].shape[1] > r]
+            if not open_:
+                break
+            picks = [int(orders[a][i, r]) for a, i in open_]
+            answers = self.available_many(
+                [
+                    (a, np.asarray(frontier[i].state), self._params(a, j))
+                    for (a, i), j in zip(open_, picks, strict=True)
+                ]
+            )
+            for pair, j, (ok, why) in zip(open_, picks, answers, strict=True):
                 if ok:
-                    out.append((n, int(j)))
-                    break
-                first_why = first_why or why
+                    chosen[pair] = j
+                elif pair not in first_why:
+                    first_why[pair] = why
+        out: dict[str, list[tuple[Node, int]]] = {a: [] for a in self.actions}
+        for a, i in pairs:
+            if (a, i) in chosen:
+                out[a].append((frontier[i], chosen[a, i]))
             else:
-                tree.unavailable.append((n.id, action, first_why))
+                tree.unavailable.append((frontier[i].id, a, first_why[a, i]))
         return out
 
     def _predict(
@@ -367,11 +395,12 @@ class Planner:
         samples: dict[int, NDArray[np.float64]] = {0: np.tile(state.as_array(), (max(k, 1), 1))}
         for _ in range(depth):
             children: list[tuple[Node, NDArray[np.float64] | None]] = []
+            ta = time.perf_counter()
+            level = self._choose(frontier, tree) if frontier else {}
+            t_avail += time.perf_counter() - ta
             for a in self.actions:
-                ta = time.perf_counter()
-                chosen = self._choose(a, frontier, tree) if frontier else []
+                chosen = level.get(a, [])
                 tp = time.perf_counter()
-                t_avail += tp - ta
                 if not chosen:
                     continue
                 ok_nodes = [n for n, _ in chosen]

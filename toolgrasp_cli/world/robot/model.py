@@ -207,40 +207,56 @@ class ArmModel:
         2 deg) against the shelf, and against the object when neither end is a contact pose. The
         first failure is returned with its reason.
         """
-        obstacles = [] if object_box is None else [self._place_box(object_box, "object")]
+        return self.reach_tool_paths([(poses, object_box)])[0]
+
+    def reach_tool_paths(
+        self, paths: Sequence[tuple[Sequence[ToolPose], ObjectBox | None]]
+    ) -> list[Reach]:
+        """:meth:`reach_tool_path` of several (poses, object box) pairs, with the same answers,
+        their IK run as one batch (e.g. every action at every node of a plan tree's level).
+        Each path is checked against its own box only; the boxes of the others stand elsewhere
+        in this model's client, where no check looks."""
         try:
-            joints: list[tuple[float, ...]] = []
-            prev: NDArray[np.float64] | None = None
-            for i, tp in enumerate(poses):
-                if i > 0:
-                    a = poses[i - 1]
-                    why = self._sweep_tool(a, tp, [] if a.contact or tp.contact else obstacles)
-                    if why:
-                        return Reach(False, f"segment {i - 1}-{i}: {why}", tuple(joints))
-                why = self._tool_free(tp.pose(), [] if tp.contact else obstacles)
-                if why:
-                    return Reach(False, f"pose {i}: {why}", tuple(joints))
-                if prev is None:
-                    edge = abs(math.sin(tp.roll)) > math.sqrt(0.5)
-                    prev = np.asarray(
-                        self.spec.ready_tool_edge if edge else self.spec.ready_tool_flat
-                    )
-                seeds = [prev]
-                q, why = self._solve(
-                    self.hand_for_tool(tp),
-                    seeds,
-                    opening=self._tool_opening,
-                    tool=tp.pose(),
-                    obstacles=[] if tp.contact else obstacles,
+            steps = [
+                self._tool_path_steps(
+                    poses, [] if box is None else [self._place_box(box, "object")]
                 )
-                if q is None:
-                    return Reach(False, f"pose {i}: {why}", tuple(joints))
-                q = self._kin.nearest(q, prev)
-                joints.append(tuple(float(v) for v in q))
-                prev = q
-            return Reach(True, "", tuple(joints))
+                for poses, box in paths
+            ]
+            return self._run_batched(steps)
         finally:
             self._park_boxes()
+
+    def _tool_path_steps(
+        self, poses: Sequence[ToolPose], obstacles: list[Obstacle]
+    ) -> _Steps[Reach]:
+        joints: list[tuple[float, ...]] = []
+        prev: NDArray[np.float64] | None = None
+        for i, tp in enumerate(poses):
+            if i > 0:
+                a = poses[i - 1]
+                why = self._sweep_tool(a, tp, [] if a.contact or tp.contact else obstacles)
+                if why:
+                    return Reach(False, f"segment {i - 1}-{i}: {why}", tuple(joints))
+            why = self._tool_free(tp.pose(), [] if tp.contact else obstacles)
+            if why:
+                return Reach(False, f"pose {i}: {why}", tuple(joints))
+            if prev is None:
+                edge = abs(math.sin(tp.roll)) > math.sqrt(0.5)
+                prev = np.asarray(self.spec.ready_tool_edge if edge else self.spec.ready_tool_flat)
+            q, why = yield from self._solve_steps(
+                self.hand_for_tool(tp),
+                [prev],
+                opening=self._tool_opening,
+                tool=tp.pose(),
+                obstacles=[] if tp.contact else obstacles,
+            )
+            if q is None:
+                return Reach(False, f"pose {i}: {why}", tuple(joints))
+            q = self._kin.nearest(q, prev)
+            joints.append(tuple(float(v) for v in q))
+            prev = q
+        return Reach(True, "", tuple(joints))
 
     def reach_hand(
         self,
