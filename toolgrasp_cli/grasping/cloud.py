@@ -265,20 +265,21 @@ def _holds_widest(
     than pushing it out along the approach, as on the front of a ball). ``yl``: lateral offset of
     each point from the pads' centre."""
 
-    def reach_max(v: NDArray[np.float64], back: float) -> NDArray[np.float64]:
-        # the first depth step at which a point lies at or behind (tip - back)
-        k = np.ceil((z - tip + back - d0) / step - 1e-9).astype(np.int64)
-        m = np.full(J * (K + 1), -np.inf)
-        # one flat index: numpy's fast indexed loop (a (ray, k) tuple takes the slow path)
-        np.maximum.at(m, ray * (K + 1) + np.clip(k, 0, K), v)
-        return np.maximum.accumulate(m.reshape(J, K + 1), axis=1)[:, :K]
-
-    both = np.ones((J, K), dtype=bool)
-    one = np.zeros((J, K), dtype=bool)
     h = 0.5 * contact_depth
-    for v in (yl, -yl):
-        # held flat: the outermost point reached is already reached contact_depth behind the tips
-        both &= reach_max(v, contact_depth) >= reach_max(v, 0.0) - taper
-        # flush: the surface around the tips (h behind to h beyond) is within the slope
-        one |= reach_max(v, h) >= reach_max(v, -h) - taper
+    backs = np.array([contact_depth, 0.0, h, -h])
+    # the first depth step at which a point lies at or behind (tip - back), for every back
+    k = np.clip(np.ceil((z[None, :] - tip + backs[:, None] - d0) / step - 1e-9), 0, K)
+    n = len(z)
+    # the outermost point reached per (side, back, ray, depth): one flat index, so that
+    # numpy's fast indexed loop runs once for the 2 sides x 4 backs
+    chan = np.arange(8)[:, None] * J + np.tile(ray, (8, 1))
+    flat = chan * (K + 1) + np.tile(k.astype(np.int64), (2, 1))
+    vals = np.concatenate([np.broadcast_to(yl, (4, n)), np.broadcast_to(-yl, (4, n))])
+    m = np.full(8 * J * (K + 1), -np.inf)
+    np.maximum.at(m, flat.ravel(), vals.ravel())
+    reach = np.maximum.accumulate(m.reshape(2, 4, J, K + 1), axis=3)[..., :K]
+    # held flat: the outermost point reached is already reached contact_depth behind the tips;
+    # flush: the surface around the tips (h behind to h beyond) is within the slope
+    both = np.all(reach[:, 0] >= reach[:, 1] - taper, axis=0)
+    one = np.any(reach[:, 2] >= reach[:, 3] - taper, axis=0)
     return both | one
