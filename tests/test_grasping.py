@@ -22,7 +22,7 @@ from toolgrasp_cli.grasping import (
     move_cloud,
     moved_state,
 )
-from toolgrasp_cli.grasping.cloud import _holds_widest, clean_cloud
+from toolgrasp_cli.grasping.cloud import clean_cloud
 from toolgrasp_cli.grasping.grasp import tcp_frame
 from toolgrasp_cli.grasping.swept import prism_hits, time_of_impact
 from toolgrasp_cli.perception import fit_box, voxel_downsample
@@ -477,24 +477,6 @@ def test_grasps_at_a_predicted_state_are_those_of_the_object_moved_there(
     seen = ev.evaluate(box_cloud(0.0, 0.0, 0.0, book), state=there)
     assert moved.count == seen.count > 0
     assert {g.family for g in moved.grasps} == {"edge"}
-
-
-def test_pads_must_hold_the_widest_part_of_the_slice() -> None:
-    """The front of a ball (widening at the tips on both sides) is refused; a box's flat sides,
-    and a corner with one flush side, are held (cloud._holds_widest)."""
-    z = np.linspace(0.0, 0.03, 61)
-    tip, step, d0, K, k = 0.004, 0.001, -0.02, 60, 26  # at k the tips reach z = 0.01
-    taper = 0.008 * np.tan(np.radians(35.0))
-
-    def held(yl: np.ndarray, zz: np.ndarray) -> bool:
-        ray = np.zeros(len(yl), dtype=np.int64)
-        return bool(_holds_widest(ray, yl, zz, 1, K, tip, 0.008, taper, step, d0)[0, k])
-
-    r = np.sqrt(np.maximum(0.03**2 - (z - 0.03) ** 2, 0.0))  # a ball's front half, pole at 0
-    assert not held(np.concatenate([r, -r]), np.concatenate([z, z]))
-    flat = np.full_like(z, 0.02)  # a box's sides
-    assert held(np.concatenate([flat, -flat]), np.concatenate([z, z]))
-    assert held(np.concatenate([flat, -r]), np.concatenate([z, z]))  # one flush side
 
 
 @pytest.mark.slow

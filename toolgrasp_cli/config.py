@@ -235,18 +235,6 @@ class GraspingConfig(_Model):
     """Length (m) of the fingertip pads along the approach; None: the robot spec's."""
     pad_half_width: Pos | None = None
     """Half width (m) of the pads across the palm; None: the robot spec's."""
-    contact_depth: Finite = 0.008
-    """The pads must hold the widest part of the slice they close on: on both sides of the
-    closing axis the outermost point the fingers reach is already reached this far (m, 2 voxels)
-    behind the tips, or on one side the slice is flat from half this behind the tips to half
-    this beyond them (that pad lands flush; a box's corner turns against it). A slice that still
-    widens at the tips on both sides (the front of a ball, whose widest part lies beyond the
-    tips) is touched by the tip corners on surfaces facing the hand, and the squeeze pushes it
-    out along the approach (bath_toy: 10 of 34 best grasps). 0 turns the test off."""
-    max_contact_slope_deg: Finite = 35.0
-    """How much the slice may still widen over ``contact_depth`` before the tips on either side:
-    ``contact_depth * tan(this)`` (a contact normal this far from the closing axis, within the
-    friction cone of the rubber pads; 35 deg -> 5.6 mm over 8 mm)."""
     cloud_clearance: Finite = 0.002
     """Hand parts are inflated by this (m) against the cloud (a point this close is a contact)."""
     shelf_clearance: Finite = 0.005

@@ -7,9 +7,8 @@ or behind its front face, since the hand came along the approach and swept those
 first cloud collision of a ray is one window reduction per part
 (:mod:`~toolgrasp_cli.grasping.swept`). The unseen part of the object is the column under each
 visible point (a height field), so fingers never slip behind a visible face. A depth is kept when
-no part collides, at least ``min_points`` points lie between the fingertip pads and the pads hold
-the widest part of the slice they reach (``contact_depth``, ``max_contact_slope_deg``); the fingers
-of a ray are centred on the slice they close on.
+no part collides and at least ``min_points`` points lie between the fingertip pads; the fingers of
+a ray are centred on the slice they close on.
 """
 
 from __future__ import annotations
@@ -94,7 +93,6 @@ def cloud_check(
     band = hand.finger_hx + cc
     ql = p.lateral_step
     nb = p.neighbour_shift
-    taper = p.contact_depth * float(np.tan(np.radians(p.max_contact_slope_deg)))
     parts: list[Candidates] = []
     n_poses = 0
     ray_base = 0
@@ -137,9 +135,7 @@ def cloud_check(
             s + hand.xmax + cc,
             col,
         )
-        counts, width = _pad_counts(
-            xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K, p.contact_depth, taper
-        )
+        counts, width = _pad_counts(xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K)
         ok = (deltas[None, :] < coll[:, None]) & (counts >= min_points)
         if nb > 0:
             ok = ok[:J] & ok[J : 2 * J] & ok[2 * J :]
@@ -185,15 +181,9 @@ def _pad_counts(
     step: float,
     d0: float,
     K: int,
-    contact_depth: float = 0.0,
-    taper: float = 0.0,
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
     """Points between the pads for every (slide, depth), (J, K), via difference arrays; and
-    the width (lateral extent) of the slice between the pads per slide, (J,).
-
-    With ``contact_depth`` > 0 the count is zeroed where the pads do not hold the widest part of
-    what they reach (:func:`_holds_widest`): the slice still widens at the tips, so they would
-    close on a surface facing the hand and the squeeze would push the object out."""
+    the width (lateral extent) of the slice between the pads per slide, (J,)."""
     J = len(slides)
     counts = np.zeros((J, K), dtype=np.int64)
     width = np.zeros(J)
@@ -206,21 +196,6 @@ def _pad_counts(
     ray = np.repeat(np.arange(J), lens)
     idx = np.repeat(i0 - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens) + np.arange(total)
     y = ys[idx]
-    if contact_depth > 0:
-        # out to taper beyond the finger faces, so that a slice widening past them shows
-        wide = np.abs(y - shifts[ray]) <= gap + taper
-        held = _holds_widest(
-            ray[wide],
-            y[wide] - shifts[ray[wide]],
-            zs[idx[wide]],
-            J,
-            K,
-            tip,
-            contact_depth,
-            taper,
-            step,
-            d0,
-        )
     inside = np.abs(y - shifts[ray]) <= gap
     ray, y, z = ray[inside], y[inside], zs[idx[inside]]
     if len(ray) == 0:
@@ -238,48 +213,4 @@ def _pad_counts(
     flat = np.bincount(ray[v] * (K + 1) + klo[v], minlength=n) - np.bincount(
         ray[v] * (K + 1) + khi[v] + 1, minlength=n
     )
-    counts = np.cumsum(flat.reshape(J, K + 1), axis=1)[:, :K]
-    if contact_depth > 0:
-        counts[~held] = 0
-    return counts, width
-
-
-def _holds_widest(
-    ray: NDArray[np.int64],
-    yl: NDArray[np.float64],
-    z: NDArray[np.float64],
-    J: int,
-    K: int,
-    tip: float,
-    contact_depth: float,
-    taper: float,
-    step: float,
-    d0: float,
-) -> NDArray[np.bool_]:
-    """(J, K): whether the pads hold the widest part of what they reach. Either on both sides of
-    the closing axis the outermost point the fingers reach (along the approach:
-    ``z - delta_k <= tip``) is within ``taper`` of the outermost one reached ``contact_depth``
-    behind the tips (both contacts flat), or on at least one side the slice widens by at most
-    ``taper`` from ``contact_depth / 2`` behind the tips to as far beyond them (that pad lands
-    flush on a face; the squeeze turns the object against it, as on the corner of a box, rather
-    than pushing it out along the approach, as on the front of a ball). ``yl``: lateral offset of
-    each point from the pads' centre."""
-
-    h = 0.5 * contact_depth
-    backs = np.array([contact_depth, 0.0, h, -h])
-    # the first depth step at which a point lies at or behind (tip - back), for every back
-    k = np.clip(np.ceil((z[None, :] - tip + backs[:, None] - d0) / step - 1e-9), 0, K)
-    n = len(z)
-    # the outermost point reached per (side, back, ray, depth): one flat index, so that
-    # numpy's fast indexed loop runs once for the 2 sides x 4 backs
-    chan = np.arange(8)[:, None] * J + np.tile(ray, (8, 1))
-    flat = chan * (K + 1) + np.tile(k.astype(np.int64), (2, 1))
-    vals = np.concatenate([np.broadcast_to(yl, (4, n)), np.broadcast_to(-yl, (4, n))])
-    m = np.full(8 * J * (K + 1), -np.inf)
-    np.maximum.at(m, flat.ravel(), vals.ravel())
-    reach = np.maximum.accumulate(m.reshape(2, 4, J, K + 1), axis=3)[..., :K]
-    # held flat: the outermost point reached is already reached contact_depth behind the tips;
-    # flush: the surface around the tips (h behind to h beyond) is within the slope
-    both = np.all(reach[:, 0] >= reach[:, 1] - taper, axis=0)
-    one = np.any(reach[:, 2] >= reach[:, 3] - taper, axis=0)
-    return both | one
+    return np.cumsum(flat.reshape(J, K + 1), axis=1)[:, :K], width
