@@ -341,6 +341,33 @@ def test_plan_to_a_grasp_is_collision_free_and_deterministic(arm: ArmModel) -> N
     assert arm.plan_to(goal, opening=0.06, seed=3, obstacles=[box], timeout=5.0) == path
 
 
+def test_motion_plans_are_bounded_by_checks_not_by_the_clock() -> None:
+    """RRT-Connect's budget is a number of validity checks: a slow checker (a busy machine)
+    finds the same path as a fast one, and a search without a way through stops after its
+    budget, however long that took."""
+    import time
+
+    from toolgrasp_cli.world.robot.planner import rrt_connect
+
+    def wall(q: np.ndarray) -> bool:  # a wall across the square with a gap at the top
+        return not (abs(q[0]) < 0.1 and q[1] < 0.8)
+
+    def slow(q: np.ndarray) -> bool:
+        time.sleep(2e-5)
+        return wall(q)
+
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    start, goal = np.array([-0.9, -0.9]), np.array([0.9, -0.9])
+    kw = {"seed": 4, "resolution": 0.02}
+    fast_path, fast_spent = rrt_connect(wall, start, goal, lo, hi, max_checks=50_000, **kw)
+    slow_path, slow_spent = rrt_connect(slow, start, goal, lo, hi, max_checks=50_000, **kw)
+    assert fast_path is not None and len(fast_path) >= 3
+    assert slow_path == fast_path and slow_spent == fast_spent < 50_000
+    closed = lambda q: not abs(q[0]) < 0.1  # noqa: E731  (no gap: no path)
+    none, spent = rrt_connect(closed, start, goal, lo, hi, max_checks=3_000, **kw)
+    assert none is None and 3_000 <= spent < 3_100
+
+
 def test_plan_to_refuses_a_colliding_goal(arm: ArmModel) -> None:
     # The hand 1 cm deep in the cell's floor board: an IK solution, but in collision.
     hand = front_grasp(0.15, 0.0, -0.01)

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import time
 from collections import OrderedDict
 from collections.abc import Generator, Sequence
 from typing import NamedTuple, TypeVar, cast
@@ -63,6 +62,11 @@ from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
 from toolgrasp_cli.world.robot.planner import rrt_connect
 from toolgrasp_cli.world.robot.spec import robot_spec
 from toolgrasp_cli.world.shelf import shelf_boxes
+
+PLAN_CHECKS_PER_SECOND = 15_000
+"""Validity checks a second of a motion plan's budget: RRT-Connect's searches on the
+development machine ran 11,900-13,800 checks a second (the PR2 among the shelf boards), so the
+2 s budgets of the grasp plans are what they were in wall time there, now counted in checks."""
 
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
@@ -390,11 +394,11 @@ class ArmModel:
         ``plan_margin`` clearance (``margin`` near the start and goal), motions checked every
         ``plan_resolution`` rad, and the simplified path is re-checked every 0.01 rad at
         ``margin`` (if that fails, the search is repeated at half the resolution). OMPL's random
-        generator is seeded with ``seed`` and the path is simplified to convergence (not for a
-        time budget): the same query gives the same path, unless the search itself runs into
-        ``timeout``. Returns the
-        waypoints (start ... goal), or None when there is no path within ``timeout`` s or the
-        start or goal is in collision.
+        generator is seeded with ``seed`` and the path is simplified to convergence. ``timeout``
+        is a budget of validity checks, ``PLAN_CHECKS_PER_SECOND`` a second (what the
+        development machine's searches do a second), not of wall time: the same query gives the
+        same path on any machine under any load. Returns the waypoints (start ... goal), or None
+        when there is no path within the budget or the start or goal is in collision.
         """
         q_start = np.asarray(self.home() if start is None else start, dtype=float)
         q_goal = np.asarray(joints, dtype=float)
@@ -407,10 +411,13 @@ class ArmModel:
                 return None
             if not self._motion_reason(q_start, q_goal, width, bodies, 0.01):
                 return [tuple(map(float, q_start)), tuple(map(float, q_goal))]
-            deadline = time.perf_counter() + float(timeout)
+            budget = round(float(timeout) * PLAN_CHECKS_PER_SECOND)
             resolution = self.plan_resolution
             while True:
-                path = self._rrt_connect(q_start, q_goal, width, bodies, deadline, seed, resolution)
+                path, spent = self._rrt_connect(
+                    q_start, q_goal, width, bodies, budget, seed, resolution
+                )
+                budget -= spent
                 if path is None:
                     return None
                 bad = any(
@@ -431,11 +438,12 @@ class ArmModel:
         q_goal: NDArray[np.float64],
         width: float,
         bodies: list[Obstacle],
-        deadline: float,
+        max_checks: int,
         seed: int,
         resolution: float,
-    ) -> list[tuple[float, ...]] | None:
-        """One RRT-Connect query; states keep ``plan_margin`` clearance, ``margin`` near the ends."""
+    ) -> tuple[list[tuple[float, ...]] | None, int]:
+        """One RRT-Connect query within ``max_checks`` validity checks (the path or None, and the
+        checks spent); states keep ``plan_margin`` clearance, ``margin`` near the ends."""
         ends = np.stack([q_start, q_goal])
 
         def valid(q: NDArray[np.float64]) -> bool:
@@ -449,7 +457,7 @@ class ArmModel:
             q_goal,
             self._plan_lower,
             self._plan_upper,
-            deadline=deadline,
+            max_checks=max_checks,
             seed=seed,
             resolution=resolution,
             extension=self.plan_range,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -17,27 +16,30 @@ def rrt_connect(
     lower: NDArray[np.float64],
     upper: NDArray[np.float64],
     *,
-    deadline: float,
+    max_checks: int,
     seed: int,
     resolution: float,
     extension: float = 0.0,
-) -> list[tuple[float, ...]] | None:
+) -> tuple[list[tuple[float, ...]] | None, int]:
     """A simplified RRT-Connect path from ``q_start`` to ``q_goal`` within the joint bounds.
 
     ``valid(q)`` tells whether a configuration is free; motions are checked every
     ``resolution`` (rad, L2); ``extension`` is RRT-Connect's range (0: OMPL's default, a fifth of
     the extent). OMPL's generator is seeded with ``seed`` and the path is simplified to
-    convergence, not for a time budget, so the same query gives the same path unless the search
-    itself runs into ``deadline`` (``time.perf_counter`` seconds). None when no path was found.
+    convergence, not for a time budget. The search stops after ``max_checks`` validity checks,
+    not after a time: a wall-clock budget made the answer depend on how busy the machine was
+    (a search that succeeds after 2.1 s on quiet cores fails on loaded ones), and the same
+    query must give the same path everywhere. Returns the path (None when none was found) and
+    the checks spent.
     """
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
 
-    budget = deadline - time.perf_counter()
-    if budget <= 0:
-        return None
+    if max_checks <= 0:
+        return None, 0
     n = len(q_start)
+    spent = [0]
     ou.setLogLevel(ou.LOG_NONE)  # setSeed complains once sampling has started; harmless
     ou.RNG.setSeed(int(seed) % (2**31 - 2) + 1)
     ou.setLogLevel(ou.LOG_WARN)
@@ -50,6 +52,7 @@ def rrt_connect(
     ss = og.SimpleSetup(space)
 
     def check(state: Any) -> bool:
+        spent[0] += 1
         return valid(np.fromiter((state[i] for i in range(n)), float, n))
 
     ss.setStateValidityChecker(check)
@@ -65,7 +68,8 @@ def rrt_connect(
         planner.setRange(extension)
     ss.setPlanner(planner)
     out: list[tuple[float, ...]] | None = None
-    if ss.solve(budget) and ss.haveExactSolutionPath():
+    ptc = ob.PlannerTerminationCondition(lambda: spent[0] >= max_checks)
+    if ss.solve(ptc) and ss.haveExactSolutionPath():
         path = ss.getSolutionPath()
         ss.getPathSimplifier().simplifyMax(path)
         out = [
@@ -73,5 +77,5 @@ def rrt_connect(
         ]
         out[0], out[-1] = tuple(map(float, q_start)), tuple(map(float, q_goal))
         del path
-    del ss, si, space, planner, s0, s1, bounds
-    return out
+    del ss, si, space, planner, s0, s1, bounds, ptc
+    return out, spent[0]
