@@ -19,7 +19,9 @@ polished by a batched numpy damped-least-squares IK (DLS alone for a robot with 
 if that fails or collides, the batched IK from fixed seeds yields up to four distinct solutions,
 each collision-checked. Accepted when forward kinematics puts the TCP within
 ``[robot] ik_position_tolerance`` (5 mm) and ``ik_rotation_tolerance_deg`` (3 deg) of the
-target.
+target. A query is written as steps that yield their IK problems (:meth:`ArmModel._solve_steps`);
+:meth:`ArmModel.reach_hands` and :meth:`ArmModel.reach_tool_paths` run many side by side, their
+IK batched by :meth:`Chain.ik_groups`, each answer the one the query gets alone.
 
 Every ``ArmModel`` uses one explicit client, nothing lives at module level, and the same query
 gives the same answer whatever was asked before (seeds are fixed per query).
@@ -478,18 +480,9 @@ class ArmModel:
                 return why
         return ""
 
-    def _run(self, steps: _Steps[_T]) -> _T:
-        """Drive one query's steps, each IK request answered on its own."""
-        try:
-            req = next(steps)
-            while True:
-                req = steps.send(self._kin.ik_groups([req])[0])
-        except StopIteration as stop:
-            return cast(_T, stop.value)
-
     def _run_batched(self, queries: Sequence[_Steps[_T]]) -> list[_T]:
-        """Drive several queries' steps side by side: the IK requests pending at each round go
-        to the chain as one batch. Each query sets the arm, hand and tool bodies it checks
+        """Drive the steps of one query or several side by side: the IK requests pending at each
+        round go to the chain as one batch. Each query sets the arm, hand and tool bodies it checks
         itself, so interleaving them changes no answer."""
         results: list[_T | None] = [None] * len(queries)
         pending: list[tuple[int, IKRequest]] = []
@@ -539,29 +532,6 @@ class ArmModel:
         b = int(np.argmin(pe + 0.1 * re))
         return out, float(pe[b]), float(re[b])
 
-    def _solve(
-        self,
-        target: Pose,
-        seeds: list[NDArray[np.float64]],
-        *,
-        opening: float,
-        tool: Pose | None,
-        obstacles: list[Obstacle],
-        max_checks: int = 4,
-    ) -> tuple[NDArray[np.float64] | None, str]:
-        """A collision-free IK solution for the TCP at ``target``, or None and the reason
-        (:meth:`_solve_steps`, its IK answered at once)."""
-        return self._run(
-            self._solve_steps(
-                target,
-                seeds,
-                opening=opening,
-                tool=tool,
-                obstacles=obstacles,
-                max_checks=max_checks,
-            )
-        )
-
     def _solve_steps(
         self,
         target: Pose,
@@ -572,7 +542,8 @@ class ArmModel:
         obstacles: list[Obstacle],
         max_checks: int = 4,
     ) -> _Steps[tuple[NDArray[np.float64] | None, str]]:
-        """The steps of :meth:`_solve`: they yield their IK requests and receive the answers.
+        """A collision-free IK solution for the TCP at ``target``, or None and the reason, as
+        steps that yield their IK requests and receive the answers (:meth:`_run_batched`).
 
         The rigid hand is tested first (no IK needed); then the fast IK from the first seed; if it
         fails or collides, up to ``max_checks`` distinct solutions of the batched IK.
