@@ -115,7 +115,7 @@ class GraspEvaluator:
                 out.append(s)
                 continue
             (_, n_poses, n_cloud, n_free, box), (grasps, why) = next(answers)
-            if not grasps:
+            if not grasps and self._reach is not None:
                 out.append(GraspResult((), why, n_poses, n_cloud, n_free, box, obstacles))
                 continue
             fam = {f: sum(1 for g in grasps if g.family == f) for f in FAMILIES}

@@ -67,8 +67,9 @@ from toolgrasp_cli.world.shelf import shelf_boxes
 
 PLAN_CHECKS_PER_SECOND = 15_000
 """Validity checks a second of a motion plan's budget: RRT-Connect's searches on the
-development machine ran 11,900-13,800 checks a second (the PR2 among the shelf boards), so the
-2 s budgets of the grasp plans are what they were in wall time there, now counted in checks."""
+development machine ran 11,900-13,800 checks a second (the PR2 among the shelf boards), so a
+grasp plan's 2 s budget (30,000 checks) is a little more than it had there in wall time, now
+counted in checks."""
 
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
