@@ -363,7 +363,10 @@ def test_motion_plans_are_bounded_by_checks_not_by_the_clock() -> None:
     slow_path, slow_spent = rrt_connect(slow, start, goal, lo, hi, max_checks=50_000, **kw)
     assert fast_path is not None and len(fast_path) >= 3
     assert slow_path == fast_path and slow_spent == fast_spent < 50_000
-    closed = lambda q: not abs(q[0]) < 0.1  # noqa: E731  (no gap: no path)
+
+    def closed(q: np.ndarray) -> bool:  # the wall without its gap: no path
+        return not abs(q[0]) < 0.1
+
     none, spent = rrt_connect(closed, start, goal, lo, hi, max_checks=3_000, **kw)
     assert none is None and 3_000 <= spent < 3_100
 
