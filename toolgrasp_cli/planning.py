@@ -21,6 +21,11 @@ models' predictive distribution: states are sampled along the path (each step's 
 Gaussian of the predicted mean and standard deviation, at the sampled state of the step before),
 ``g`` is evaluated on each, and ``p_grasp`` is the share with a grasp. It ranks the nodes whose
 ``p_grasp`` is above zero, ties going to ``u``.
+
+The arm's work is batched, with the answers of one query at a time: a depth's availability
+checks for every (node, action) pair at once (:meth:`Planner.available_many`, in rounds of each
+pair's next-best candidate), and ``g`` of every node and every ``p_grasp`` sample in one
+:func:`~toolgrasp_cli.grasping.grasps_at_many` call after the tree is grown.
 """
 
 from __future__ import annotations
