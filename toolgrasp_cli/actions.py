@@ -188,7 +188,6 @@ def plan_tool_path(
     """The action's tool path on ``state`` and whether the arm can follow it without collision
     (paper Sec. III-E: otherwise the action is unavailable). Geometry only, no physics step, so
     collection, planning (on predicted states) and execution share this one check."""
-
     return plan_tool_paths(paths, arm, [(action, state, params)])[0]
 
 

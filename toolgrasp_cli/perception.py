@@ -421,8 +421,9 @@ def cluster(points: Cloud, cfg: PerceptionConfig, seed: int = 0) -> list[Cloud]:
     """k-means clusters of the cropped cloud (paper Sec. III-C), largest first.
 
     k is the number of spatially separate groups of points (connected components of an
-    occupancy grid of ``cluster_cell``, 1.5 cm, at most ``n_clusters_max``); k-means, started from those groups' centroids,
-    then assigns the points. With one object on the shelf, as in the paper, k is 1.
+    occupancy grid of ``cluster_cell``, 1.5 cm, at most ``n_clusters_max``); k-means, started
+    from those groups' centroids, then assigns the points. With one object on the shelf, as in
+    the paper, k is 1.
     """
     from scipy import ndimage
 
@@ -640,10 +641,9 @@ class Perceiver:
         if not clusters:
             return Perception(np.zeros((0, 3), np.float32), None, "no object seen in the cell", 0)
         # One object (paper Sec. III-C): the largest cluster.
-        pc = self.cfg
-        target = remove_outliers(clusters[0], pc.outlier_radius, pc.outlier_min_neighbours)
-        state = fit_box(target)
         c = self.cfg
+        target = remove_outliers(clusters[0], c.outlier_radius, c.outlier_min_neighbours)
+        state = fit_box(target)
         hidden = hidden_faces(
             target,
             state,

@@ -379,37 +379,13 @@ def evaluate_configuration(
         row["random_grasped"] = round(float(np.mean(wins)), 4)
         t2 = time.perf_counter()
         t_base = t2 - t1
-        runs: dict[Any, Execution] = {}
-        for replan in (True, False):
-            runs[replan] = ex.run(
-                pl, metric=metric, replan=replan, max_steps=depth, seed=seed, parameterized=False
-            )
+        runs: dict[Any, Execution] = dict(
+            _planner_runs(ex, pl, metric, depth, seed, row, diag, parameterized=False)
+        )
         t3 = time.perf_counter()
         t_plan = t3 - t2
-        row["planner_plan"] = _plan_text(_attempted(runs[True]))
-        row["planner_grasped"] = bool(runs[True].grasp_success)
-        row["planner_open_loop_grasped"] = bool(runs[False].grasp_success)
-        diag["planner_outcome"] = runs[True].outcome
-        diag["planner_open_loop_plan"] = _plan_text(_attempted(runs[False]))
-        diag["planner_open_loop_outcome"] = runs[False].outcome
         if ex.parameterized:
-            param_runs = {
-                replan: ex.run(
-                    pl,
-                    metric=metric,
-                    replan=replan,
-                    max_steps=depth,
-                    seed=seed,
-                    parameterized=True,
-                )
-                for replan in (True, False)
-            }
-            row["param_planner_plan"] = _plan_text(_attempted(param_runs[True]))
-            row["param_planner_grasped"] = bool(param_runs[True].grasp_success)
-            row["param_planner_open_loop_grasped"] = bool(param_runs[False].grasp_success)
-            diag["param_planner_outcome"] = param_runs[True].outcome
-            diag["param_planner_open_loop_plan"] = _plan_text(_attempted(param_runs[False]))
-            diag["param_planner_open_loop_outcome"] = param_runs[False].outcome
+            param_runs = _planner_runs(ex, pl, metric, depth, seed, row, diag, parameterized=True)
             diag["param_planner_s"] = round(time.perf_counter() - t3, 3)
             runs |= {("param", r): v for r, v in param_runs.items()}
         t4 = time.perf_counter()
@@ -430,6 +406,40 @@ def evaluate_configuration(
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return ConfigurationResult({c: row[c] for c in _columns(ex)}, diag)
+
+
+def _planner_runs(
+    ex: Executor,
+    pl: Placement,
+    metric: Metric,
+    depth: int,
+    seed: int,
+    row: dict[str, Any],
+    diag: dict[str, Any],
+    *,
+    parameterized: bool,
+) -> dict[bool, Execution]:
+    """The fixed or the parameterized planner run with re-planning and open loop, their plans
+    and outcomes written into ``row`` and ``diag`` (``param_`` columns for the latter)."""
+    runs = {
+        replan: ex.run(
+            pl,
+            metric=metric,
+            replan=replan,
+            max_steps=depth,
+            seed=seed,
+            parameterized=parameterized,
+        )
+        for replan in (True, False)
+    }
+    pre = "param_" if parameterized else ""
+    row[f"{pre}planner_plan"] = _plan_text(_attempted(runs[True]))
+    row[f"{pre}planner_grasped"] = bool(runs[True].grasp_success)
+    row[f"{pre}planner_open_loop_grasped"] = bool(runs[False].grasp_success)
+    diag[f"{pre}planner_outcome"] = runs[True].outcome
+    diag[f"{pre}planner_open_loop_plan"] = _plan_text(_attempted(runs[False]))
+    diag[f"{pre}planner_open_loop_outcome"] = runs[False].outcome
+    return runs
 
 
 def _columns(ex: Executor) -> tuple[str, ...]:

@@ -159,13 +159,18 @@ def run_rescue(
     )
 
 
+def _rescuing_depths(depth: int) -> list[str]:
+    """The ``oracle_depth`` values of a start the oracle rescues with at most ``depth`` steps."""
+    return [str(d) for d in range(1, depth + 1)]
+
+
 def parameterized_summary(df: pd.DataFrame, depth: int) -> dict[str, Any]:
     """What a parameterized run adds to the summary: the parameterized planner's rescues
     (re-planning, open loop), its share of the fixed-action oracle's, the rescues beyond that
     oracle, and the mean plan length of the fixed and the parameterized planner over the
     configurations both rescued."""
     todo = df[~df.start_graspable.astype(bool)]
-    oracle_ok = todo.oracle_depth.isin([str(d) for d in range(1, depth + 1)])
+    oracle_ok = todo.oracle_depth.isin(_rescuing_depths(depth))
     fixed = todo.planner_grasped.astype(bool)
     param = todo.param_planner_grasped.astype(bool)
     both = todo[fixed & param]
@@ -200,7 +205,7 @@ def summarize(
 ) -> dict[str, Any]:
     """The summary's numbers; "rescued" counts only configurations that started ungraspable."""
     todo = df[~df.start_graspable.astype(bool)]
-    oracle = int(todo.oracle_depth.isin([str(d) for d in range(1, depth + 1)]).sum())
+    oracle = int(todo.oracle_depth.isin(_rescuing_depths(depth)).sum())
     planner = int(todo.planner_grasped.astype(bool).sum())
     attempted = int(diag.get("physical_grasps", pd.Series(dtype=int)).sum())
     held = int(diag.get("physical_grasps_held", pd.Series(dtype=int)).sum())
@@ -380,7 +385,7 @@ def write_outputs(
         per_object = pd.DataFrame(
             {
                 "ungraspable": todo.groupby("object", sort=False).size(),
-                "fixed-action oracle": todo.oracle_depth.isin(["1", "2", "3"])
+                "fixed-action oracle": todo.oracle_depth.isin(_rescuing_depths(depth))
                 .groupby(todo.object, sort=False)
                 .sum(),
                 "fixed planner": todo.planner_grasped.astype(bool)

@@ -364,23 +364,23 @@ class Chain:
         """
         if not requests:
             return []
-        sizes, pts, rts, qs, own = [], [], [], [], []
+        sizes, pts, qs, own = [], [], [], []
         for r in requests:
             q0 = np.atleast_2d(np.asarray(r.seeds, dtype=float))
             k = q0.shape[0]
-            pt = np.asarray(r.p_target, dtype=float)
             RtT = np.swapaxes(np.asarray(r.R_target, dtype=float), -1, -2)
-            own.append(RtT if RtT.ndim == 3 else RtT[None])
+            own.append(RtT if RtT.ndim == 3 else RtT[None])  # (1 or k, 3, 3)
             sizes.append(k)
             qs.append(q0)
-            pts.append(np.broadcast_to(pt, (k, 3)))
-            rts.append(np.broadcast_to(RtT, (k, 3, 3)))
+            pts.append(np.broadcast_to(np.asarray(r.p_target, dtype=float), (k, 3)))
         size = np.asarray(sizes)
         gid = np.repeat(np.arange(len(requests)), size)
         limit = np.asarray([r.iters for r in requests])
         q = self.clamp(np.vstack(qs))
         pt_all = np.vstack(pts)
-        RtT_all = np.concatenate(rts)
+        RtT_all = np.concatenate(
+            [np.broadcast_to(o, (k, 3, 3)) for o, k in zip(own, sizes, strict=True)]
+        )
         eye = np.eye(6) * damping**2
         rev = (~self.prismatic)[None, :, None]
         running = limit > 0
