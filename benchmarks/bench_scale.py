@@ -39,11 +39,16 @@ def run() -> dict[str, float]:
     states, _ = effects_from_frame(ok)
     batch = states[np.random.default_rng(0).integers(len(states), size=111)]
     for kind, m in models.items():
-        best = float("inf")
-        for _ in range(20):
-            t0 = time.perf_counter()
+
+        def tree_of_predictions(m: ActionModel = m) -> None:  # a depth-2 tree: 1 + 10 per action
             for a in m.actions_:
                 m.predict(a, batch[: 1 + 10 * (a != m.actions_[0])])
+
+        tree_of_predictions()  # warm: the first pass pages the model's arrays in
+        best = float("inf")
+        for _ in range(50):
+            t0 = time.perf_counter()
+            tree_of_predictions()
             best = min(best, time.perf_counter() - t0)
         out[f"{kind}_111_predictions_ms"] = round(best * 1e3, 3)
     out |= _p_grasp_trees(models["et_box"])

@@ -30,8 +30,14 @@ from toolgrasp_cli.models import (
     model_info,
     save_model,
     sidecar_path,
+    usable_trials,
 )
-from toolgrasp_cli.predictor import PREDICTOR_MEMBER, ActionPredictor, load_predictor
+from toolgrasp_cli.predictor import (
+    PREDICTOR_MEMBER,
+    ActionPredictor,
+    forest_predict,
+    load_predictor,
+)
 from toolgrasp_cli.state import STATE_FIELDS, ActionFrame, ObjectState, wrap_half_turn
 
 EffectFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
@@ -207,7 +213,8 @@ def test_fast_forest_and_linear_predictions_match_sklearn() -> None:
     entry = et.models_["a1"]
     feats, yaw = box_frame(s)
     z = (feats - entry["feature_mean"]) / entry["feature_scale"]
-    ref = np.column_stack([r.predict(z) for r in entry["regressors"]])
+    (forest,) = entry["regressors"]  # one forest for all outputs, fitted on scaled targets
+    ref = forest.predict(z) * entry["target_scale"]
     c, sn = np.cos(yaw), np.sin(yaw)
     ref_x, ref_y = c * ref[:, 0] - sn * ref[:, 1], sn * ref[:, 0] + c * ref[:, 1]
     p = et.predict("a1", s)
@@ -220,6 +227,36 @@ def test_fast_forest_and_linear_predictions_match_sklearn() -> None:
     ref = np.column_stack([r.predict(z) for r in entry["regressors"]])
     ref[:, 2] = wrap_half_turn(ref[:, 2])
     np.testing.assert_allclose(lin.predict("a1", s).effect, ref, atol=1e-12)
+
+
+def test_forest_leaf_noise_is_each_outputs_variance_in_the_leaf() -> None:
+    """One forest predicts all six outputs, so each leaf's noise is measured per output from the
+    training rows that reach it (sklearn keeps only their mean over the outputs)."""
+    df = make_trials(nonlinear, n_configs=20)
+    et = ActionModel("et_box", actions=["a1"], n_estimators=3).fit(df)
+    entry = et.models_["a1"]
+    rows = usable_trials(df)
+    rows = rows[rows["action"] == "a1"]
+    s, e = effects_from_frame(rows)
+    feats, t = et._features_targets(s, e)
+    z = ((feats - entry["feature_mean"]) / entry["feature_scale"]).astype(np.float32)
+    (forest,) = entry["regressors"]
+    stacked = entry["forest"]
+    checked = 0
+    for root, est in zip(stacked["roots"], forest.estimators_, strict=True):
+        leaf = est.apply(z)
+        for node in np.unique(leaf):
+            here = t[leaf == node]
+            if len(here) < 2:
+                continue
+            np.testing.assert_allclose(
+                stacked["noise"][root + node], here.var(axis=0, ddof=1), rtol=1e-9, atol=1e-15
+            )
+            np.testing.assert_allclose(stacked["value"][root + node], here.mean(axis=0), atol=1e-12)
+            checked += 1
+    assert checked > 10
+    _, latent, total = forest_predict(stacked, z.astype(float), 6)
+    assert np.all(total >= latent) and np.any(total > latent)
 
 
 def test_box_frame_matches_action_frame() -> None:

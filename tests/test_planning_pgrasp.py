@@ -18,14 +18,20 @@ from toolgrasp_cli.planning import Planner
 
 
 class _ScaledSpread:
-    """The trained model with its predictive standard deviations scaled by ``k``."""
+    """The trained model with its predictive standard deviations scaled by ``k``, or replaced by
+    ``std`` (one per output)."""
 
-    def __init__(self, model: ActionModel, k: float) -> None:
-        self.model, self.k, self.actions_ = model, k, model.actions_
+    def __init__(self, model: ActionModel, k: float, std: Any = None) -> None:
+        self.model, self.k, self.std, self.actions_ = model, k, std, model.actions_
 
     def predict(self, action: str, states: Any) -> Prediction:
         p = self.model.predict(action, states)
-        return dataclasses.replace(p, effect_std=p.effect_std * self.k)
+        std = (
+            p.effect_std * self.k
+            if self.std is None
+            else np.broadcast_to(self.std, p.effect_std.shape)
+        )
+        return dataclasses.replace(p, effect_std=std)
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +67,12 @@ def test_p_grasp_is_a_reproducible_share_and_falls_with_the_spread(setup) -> Non
     assert all(s is not None and s * 16 == round(s * 16) for s in shares)  # k of 16 samples
     pulled = next(n for n in trees[0].nodes if n.actions == ("a8",))
     assert pulled.g > 0 and pulled.p_grasp is not None and pulled.p_grasp > 0.5
-    # A spread ten times wider scatters the pulled book's samples: fewer of them have a grasp.
-    wide = _planner(ex, _ScaledSpread(model, 10.0), 16, seed=3).expand(per.state, per.cloud, 1)
+    # A spread as wide as the pull (10 cm, 30 degrees) scatters the pulled book's samples, some
+    # back to where it was ungraspable: fewer of them have a grasp.
+    spread = [0.10, 0.03, np.radians(30.0), 0.0, 0.0, 0.0]
+    wide = _planner(ex, _ScaledSpread(model, 1.0, spread), 16, seed=3).expand(
+        per.state, per.cloud, 1
+    )
     wide_pulled = next(n for n in wide.nodes if n.actions == ("a8",))
     assert wide_pulled.p_grasp is not None and wide_pulled.p_grasp < pulled.p_grasp
     best = trees[0].best("p_grasp")

@@ -210,9 +210,13 @@ def forest_predict(
                 path, nxt, row = path[keep], nxt[keep], row[keep]
         cur = nxt
     leaf[path] = cur
-    node = leaf.reshape(len(z), n_trees)
-    vals = forest["value"][node].reshape(len(z), n_out, -1)
-    noise = forest["noise"][node].reshape(len(z), n_out, -1).mean(axis=2)
+    # A node's value holds k outputs: the trees form n_out / k groups (one forest per output,
+    # k = 1; or one forest for all, k = n_out), output g k + j is output j of group g.
+    value, leaf_noise = forest["value"], forest["noise"]
+    k = 1 if value.ndim == 1 else value.shape[1]
+    shape = (len(z), n_out // k, n_trees * k // n_out, k)
+    vals = value[leaf].reshape(shape).transpose(0, 1, 3, 2).reshape(len(z), n_out, -1)
+    noise = leaf_noise[leaf].reshape(shape).mean(axis=2).reshape(len(z), n_out)
     var = vals.var(axis=2)
     return vals.mean(axis=2), var, var + noise
 
