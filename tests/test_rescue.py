@@ -26,6 +26,7 @@ from toolgrasp_cli.models import ActionModel, save_model
 from toolgrasp_cli.rescue import (
     RescueConfiguration,
     SequenceOracle,
+    _consistent,
     draw_configurations,
     evaluate_configuration,
 )
@@ -69,6 +70,8 @@ SUMMARY = {
     "grasp_precision",
     "sequences_executed",
     "planner_inconsistent",
+    "planner_after_failed_grasp",
+    "planner_rescued_after_failed_grasp",
     "parameterized",
 }
 """summary.json's keys as docs/design.md documents them (a run without ``--parameterized``)."""
@@ -119,28 +122,71 @@ def test_bad_draw_requests_are_refused(cfg: Config) -> None:
 
 # --------------------------------------------------------------------------- determinism
 def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg: Config) -> None:
-    """The oracle's node for (a8, b), reached after other branches and a physical grasp (an arm
-    loaded into the world), equals executing a8 then b from a fresh placement step by step."""
+    """The oracle's node for (a1, b), reached after other branches and a physical grasp (an arm
+    loaded into the world), equals executing a1 then b from a fresh placement step by step."""
     pl = RescueConfiguration(5, "book", 0.12, 0.0, 0.0).placement(cfg)
     oracle = SequenceOracle(executor, pl, seed=7)
-    first = oracle.node(("a8",))
-    assert first.status == "ok" and first.grasps > 0, "a8 pulls the front book over the edge"
+    pulled = oracle.node(("a8",))
+    assert pulled.status == "ok" and pulled.grasps > 0, "a8 pulls the front book over the edge"
     assert oracle.grasped(("a8",)) in (True, False)
     assert oracle.stats.grasps == 1
-    oracle.node(("a1",))
-    second = next(a for a in oracle.actions if oracle.node(("a8", a)).status == "ok")
-    node = oracle.node(("a8", second))
+    first = oracle.node(("a1",))
+    assert first.status == "ok" and first.grasps == 0, "a1 pushes the book deeper: no grasp"
+    second = next(a for a in oracle.actions if oracle.node(("a1", a)).status == "ok")
+    node = oracle.node(("a1", second))
+    assert node.actions == ("a1", second)
 
     per = executor.place(pl, 7)
-    s1 = executor.step("a8", per, 0)
+    s1 = executor.step("a1", per, 0)
     s2 = executor.step(second, s1.perception, 1)
     assert s2.status == "ok" and s2.perception.state is not None
     assert node.perception.state is not None
     assert np.array_equal(node.perception.cloud, s2.perception.cloud)
     assert np.array_equal(node.perception.state.as_array(), s2.perception.state.as_array())
     # The noise is the seed's: another seed perceives the same sequence differently.
-    other = SequenceOracle(executor, pl, seed=8).node(("a8",))
+    other = SequenceOracle(executor, pl, seed=8).node(("a1",))
     assert not np.array_equal(other.perception.cloud, first.perception.cloud)
+
+
+def test_a_run_goes_on_from_where_a_failed_grasp_left_the_object(
+    executor: Executor, cfg: Config
+) -> None:
+    """The packaged bath toy at the start of rescue configuration 19 (seed 0) has grasps, but
+    the one tried does not hold: the oracle's sequences and the planner's run both go on from
+    where the fingers left it (observed again), and a grasp that holds ends a sequence."""
+    pl = RescueConfiguration(19, "bath_toy", 0.0683, 0.0740, 40.88).placement(cfg)
+    oracle = SequenceOracle(executor, pl, seed=0)
+    root = oracle.node(())
+    assert root.grasps > 0 and oracle.grasped(()) is False, "this start's grasp fails"
+    assert root.after_failed is not None
+    snap, seen = root.after_failed
+    assert snap is not None and seen.state is not None and root.perception.state is not None
+    moved = np.abs(seen.state.as_array() - root.perception.state.as_array())
+    assert moved.max() > 0, "the failed grasp left the object elsewhere (or saw it anew)"
+    action = next(a for a in oracle.actions if oracle.node((a,)).status == "ok")
+    after = oracle.node((action,))
+    # The same sequence executed by hand: place, grasp (fails), go on, act.
+    from toolgrasp_cli.grasp_check import execute_best_grasp
+
+    per = executor.place(pl, 0)
+    assert not execute_best_grasp(
+        executor.session.world, executor.session.grasps, per.cloud
+    ).success
+    per = executor.after_failed_grasp(0)
+    step = executor.step(action, per, 0)
+    assert step.status == "ok" and step.perception.state is not None
+    assert after.perception.state is not None
+    assert np.array_equal(step.perception.cloud, after.perception.cloud)
+    # The planner's run tries the start's grasp, then plans from where it left the object.
+    run = executor.run(pl, max_steps=2, seed=0)
+    assert run.failed_grasps[:1] == [0] and run.steps, run.outcome
+    assert _consistent(oracle, run)
+    # A grasp that holds ends a sequence: its continuations are that node.
+    held = next(
+        (n for n in list(oracle.nodes.values()) if n.grasps > 0 and oracle.grasped(n.actions)), None
+    )
+    if held is not None:
+        assert oracle.node((*held.actions, "a1")) is held
 
 
 def test_an_outcome_does_not_depend_on_what_the_world_ran_before(

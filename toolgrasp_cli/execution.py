@@ -1,6 +1,7 @@
 """Closed-loop execution in simulation (paper Sec. IV-C, Fig. 13): perceive, plan, act, perceive
 again, re-plan (or follow the first plan open-loop), until the object is graspable or the step
-budget is spent; then grasp it for real with the arm.
+budget is spent; then grasp it for real with the arm. A grasp that does not hold leaves the
+object where the fingers put it, and the run goes on from there with the steps it has left.
 
 Determinism: the placement variation comes from ``trial_seed(seed, index)`` and the sensor noise
 of the observation after ``step`` actions from ``SeedSequence([seed, index, step])``, where
@@ -149,6 +150,9 @@ class Execution:
     steps: list[Step] = field(default_factory=list)
     final_graspable: bool = False
     grasp_success: bool | None = None
+    """The last grasp's result (None: no grasp was attempted)."""
+    failed_grasps: list[int] = field(default_factory=list)
+    """The steps (actions executed before) at which a grasp did not hold and the run went on."""
     outcome: str = ""
     trees: list[PlanTree] = field(default_factory=list, repr=False)
     records: list[TrialRecord] = field(default_factory=list, repr=False)
@@ -301,7 +305,12 @@ class Executor:
         parameterized: bool | None = None,
     ) -> Execution:
         """Execute from a placement; every step is also a trial record (for the MCAP log).
-        ``on_frame``: called after placing, after each executed action and after the grasp.
+
+        At every state the run reaches with ``g > 0`` the object is grasped (``grasp``); a grasp
+        that does not hold leaves the object where the fingers put it (:meth:`after_failed_grasp`)
+        and the run goes on from there with the actions it has left: re-planning (or, open
+        loop, the rest of its one plan), never grasping twice between two actions.
+        ``on_frame``: called after placing, after each executed action and after each grasp.
         ``parameterized``: plan with chosen parameters (default: as the executor was built)."""
         planner = self.planner_for(parameterized)
         ex = Execution(pl.label, metric, replan, seed)
@@ -309,20 +318,44 @@ class Executor:
         if on_frame is not None:
             on_frame("start", self.session.world)
         plan: list[PlanStep] = []
-        for k in range(max_steps + 1):
-            if per.state is None:
+        planned = False  # open loop plans once
+        grasped_here = False  # a grasp failed since the last action: act before grasping again
+        k = 0
+        while True:
+            state = per.state
+            if state is None:
                 ex.outcome = f"object lost: {per.reason}"
                 return ex
             now = self.session.grasps.evaluate(per.cloud)
-            if now.graspable:
-                break
+            if now.graspable and not grasped_here:
+                ex.final_graspable = True
+                if not grasp:
+                    ex.outcome = "graspable"
+                    return ex
+                outcome = execute_best_grasp(self.session.world, self.session.grasps, per.cloud)
+                ex.grasp_success = outcome.success
+                if on_frame is not None:
+                    on_frame("grasp", self.session.world)
+                if outcome.success:
+                    ex.outcome = "grasped"
+                    return ex
+                ex.failed_grasps.append(k)
+                if k == max_steps or (planned and not replan and not plan):
+                    ex.outcome = f"grasp failed: {outcome.reason}"
+                    return ex
+                grasped_here = True
+                per = self.after_failed_grasp(k)
+                continue
+            if planned and not replan and not plan:
+                ex.outcome = "the plan ended and the object is not graspable"
+                return ex
             if k == max_steps:
                 ex.outcome = f"not graspable after {max_steps} steps"
                 return ex
-            if replan or not plan:
+            if replan or not planned:
                 # Plan within the steps left: a plan longer than the budget cannot be finished.
                 tree = planner.expand(
-                    per.state,
+                    state,
                     per.cloud,
                     min(self.depth, max_steps - k),
                     grasp_samples=grasp_samples_for(metric),
@@ -339,13 +372,14 @@ class Executor:
                     )
                     return ex
                 plan = best.steps
+                planned = True
                 chosen = (best.p, best.g, best.u)
                 if not ex.initial_plan:
                     ex.initial_plan = [step_text(a, th) for a, th in plan]
             action, params = plan.pop(0)
             step = Step(
                 k,
-                per.state.to_dict(),
+                state.to_dict(),
                 now.count,
                 [step_text(action, params), *(step_text(a, th) for a, th in plan)],
                 *chosen,
@@ -359,22 +393,22 @@ class Executor:
                 return ex
             if on_frame is not None:
                 on_frame(action, self.session.world)
-            if not replan and not plan:
-                final = self.session.grasps.evaluate(per.cloud) if per.state is not None else None
-                if final is None or not final.graspable:
-                    ex.outcome = "the plan ended and the object is not graspable"
-                    return ex
-                break
-        ex.final_graspable = True
-        if grasp:
-            outcome = execute_best_grasp(self.session.world, self.session.grasps, per.cloud)
-            ex.grasp_success = outcome.success
-            if on_frame is not None:
-                on_frame("grasp", self.session.world)
-            ex.outcome = "grasped" if outcome.success else f"grasp failed: {outcome.reason}"
-        else:
-            ex.outcome = "graspable"
-        return ex
+            k += 1
+            grasped_here = False
+            ex.final_graspable = False
+
+    def after_failed_grasp(self, k: int) -> Perception:
+        """The object after a grasp that did not hold, observed again as step ``k``: the arm
+        withdrawn (the world rebuilt around the object where the fingers left it), the object
+        settled, seen with the step's own noise. The executor's runs and the rescue oracle go
+        on from here, so a run's sequence stays one the oracle executed."""
+        w = self.session.world
+        try:
+            w.restore(w.snapshot())
+            w.settle()
+        except PhysicsBlowup as e:  # e.g. the fingers pushed it off the shelf
+            return Perception(np.empty((0, 3), dtype=np.float32), None, f"after the grasp: {e}")
+        return self.observe(k)
 
     def _act(
         self, ex: Execution, step: Step, per: Perception, action: str, seed: int, k: int

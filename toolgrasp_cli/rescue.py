@@ -5,7 +5,9 @@ Configurations are drawn by a scrambled Sobol sequence over each object's free f
 cell (:func:`draw_configurations`). For each one, :class:`SequenceOracle` executes action
 sequences in the simulated world from the configuration's seed and grades them by a physical
 grasp: the smallest rescuing depth is the oracle's answer. The planner (closed loop and open
-loop) and two baselines are run under the same step budget and graded the same way.
+loop) and two baselines are run under the same step budget and graded the same way. All of
+them, the oracle's sequences included, follow the executor's grasp rule: grasp at every state
+with ``g > 0``, and after a grasp that does not hold go on from where it left the object.
 
 Execution is deterministic for a (seed, configuration, action sequence) (see
 :mod:`toolgrasp_cli.execution`), so the oracle may share the physics of a common prefix between
@@ -94,6 +96,16 @@ class SequenceNode:
     grasped: bool | None = None
     """The physical grasp's result; None until attempted (never attempted when ``grasps`` is 0)."""
     grasp_reason: str = ""
+    after_failed: tuple[ObjectSnapshot | None, Perception] | None = None
+    """Where a grasp that did not hold left the object (its snapshot, None if it was lost, and
+    the new observation): the sequence's continuations start there, as a run's do."""
+
+    def then(self) -> tuple[ObjectSnapshot | None, Perception]:
+        """What a continuation of this sequence starts from: the object after the sequence, or
+        after its failed grasp."""
+        return (
+            self.after_failed if self.after_failed is not None else (self.snapshot, self.perception)
+        )
 
 
 @dataclass
@@ -146,10 +158,10 @@ class SequenceOracle:
         g = self.ex.session.grasps.evaluate(per.cloud).count if status == "ok" else 0
         return SequenceNode(actions, status, reason, per, g)
 
-    def _restore(self, node: SequenceNode) -> None:
-        """Rebuild the world around the object as it was after ``node``'s sequence."""
-        assert node.snapshot is not None, "only an executed, ok node has a world to go back to"
-        self.ex.session.world.restore(node.snapshot)
+    def _restore(self, snapshot: ObjectSnapshot | None) -> None:
+        """Rebuild the world around the object as a sequence left it."""
+        assert snapshot is not None, "only an executed, ok node has a world to go back to"
+        self.ex.session.world.restore(snapshot)
 
     def _execute(self, actions: tuple[str, ...]) -> SequenceNode:
         """Execute the last action of ``actions`` from the current world (its parent's state)."""
@@ -157,7 +169,7 @@ class SequenceOracle:
         k = len(actions) - 1
         t0 = time.perf_counter()
         action, params = parse_step(actions[-1])  # a word: a parameterized step has its values
-        res = self.ex.step(action, parent.perception, k, params)  # a blow-up: "invalid"
+        res = self.ex.step(action, parent.then()[1], k, params)  # a blow-up: "invalid"
         status, reason, per = res.status, res.reason, res.perception
         self.stats.act_s += time.perf_counter() - t0
         known = self.nodes.get(actions)
@@ -171,16 +183,23 @@ class SequenceOracle:
 
     # ------------------------------------------------------------------ outcomes
     def node(self, actions: Sequence[str]) -> SequenceNode:
-        """The outcome of executing ``actions`` from the start (cached). A sequence whose prefix
-        was not executed (unavailable, invalid, lost) shares that prefix's failed node."""
+        """The outcome of executing ``actions`` from the start, as a run executes them (cached):
+        where a prefix has a grasp, it is attempted first, and the sequence goes on from where
+        a failed one left the object. A sequence whose prefix was not executed (unavailable,
+        invalid, lost) or ended in a grasp that held shares that prefix's node."""
         actions = tuple(actions)
         known = self.nodes.get(actions)
         if known is not None:
             return known
         parent = self.node(actions[:-1])
-        if parent.status != "ok":
+        if parent.status != "ok" or parent.actions != actions[:-1]:
             return parent
-        self._restore(parent)
+        if parent.grasps > 0 and self.grasped(parent.actions):
+            return parent  # a run stops at a grasp that holds
+        snapshot, per = parent.then()
+        if snapshot is None or per.state is None:
+            return parent  # the failed grasp lost the object
+        self._restore(snapshot)
         return self._execute(actions)
 
     def grasped(self, actions: Sequence[str]) -> bool:
@@ -190,11 +209,15 @@ class SequenceOracle:
         if n.actions != tuple(actions) or n.status != "ok" or n.grasps == 0:
             return False
         if n.grasped is None:
-            self._restore(n)
+            self._restore(n.snapshot)
             t0 = time.perf_counter()
             out = execute_best_grasp(
                 self.ex.session.world, self.ex.session.grasps, n.perception.cloud
             )
+            if not out.success:
+                per = self.ex.after_failed_grasp(len(n.actions))
+                snap = self.ex.session.world.snapshot() if per.state is not None else None
+                n.after_failed = (snap, per)
             self.stats.grasp_s += time.perf_counter() - t0
             self.stats.grasps += 1
             self.stats.grasps_held += bool(out.success)
@@ -231,23 +254,28 @@ class SequenceOracle:
 
     def run_fixed(self, plan: Sequence[str]) -> tuple[bool, tuple[str, ...]]:
         """The executor's loop with a fixed plan: at each step, if the object has a grasp
-        (``g > 0``) grasp it and stop, else execute the plan's next action. Returns whether the
-        grasp lifted the object and the actions executed."""
+        (``g > 0``) grasp it, and stop if it holds; else (or after a failed grasp) execute the
+        plan's next action. Returns whether a grasp lifted the object and the actions executed."""
         seq: tuple[str, ...] = ()
         for k in range(len(plan) + 1):
             n = self.node(seq)
             if n.actions != seq or n.status != "ok":
                 return False, seq
-            if n.grasps > 0:
-                return self.grasped(seq), seq
+            if n.grasps > 0 and self.grasped(seq):
+                return True, seq
             if k == len(plan):
                 return False, seq
             seq = (*seq, plan[k])
         return False, seq  # pragma: no cover - the loop returns
 
     def available_at_start(self) -> list[str]:
-        """The actions the geometric check allows at the perceived start (executes them)."""
-        return [a for a in self.actions if self.node((a,)).status != "unavailable"]
+        """The actions the geometric check allows at the perceived start, or where a failed grasp
+        there left the object (executes them)."""
+        return [
+            a
+            for a in self.actions
+            if (n := self.node((a,))).actions == (a,) and n.status != "unavailable"
+        ]
 
 
 # --------------------------------------------------------------------------- one configuration
@@ -295,18 +323,27 @@ def _attempted(run: Execution) -> tuple[str, ...]:
 
 
 def _consistent(oracle: SequenceOracle, run: Execution) -> bool:
-    """Whether the planner's run ended as the oracle says its executed sequence ends: a step
-    the planner could not execute fails the same way there, a grasp gives the same result, and
-    where the planner stopped short of a grasp the oracle sees no grasp (or no object)."""
+    """Whether the planner's run ended as the oracle says its executed sequence ends: each of
+    its grasps gave the oracle's result after the same actions, a step the planner could not
+    execute fails the same way there, and where the planner stopped short of a grasp the oracle
+    sees no grasp (or no object)."""
     seq = _attempted(run)
-    n = oracle.node(seq)
+    attempts = dict.fromkeys(run.failed_grasps, False)
+    if run.grasp_success:
+        attempts[len(seq)] = True
+    for k, held in attempts.items():
+        n = oracle.node(seq[:k])
+        if n.actions != seq[:k] or n.status != "ok" or n.grasps == 0:
+            return False
+        if oracle.grasped(seq[:k]) != held:
+            return False
     if run.steps and run.steps[-1].status != "ok":
+        n = oracle.node(seq)
         return n.actions == seq and n.status == run.steps[-1].status
-    if n.actions != seq:
-        return False
-    if run.grasp_success is not None:
-        return n.status == "ok" and n.grasps > 0 and oracle.grasped(seq) == run.grasp_success
-    return n.status == "lost" or n.grasps == 0
+    if len(seq) in attempts:
+        return True
+    n = oracle.node(seq)
+    return n.actions == seq and (n.status == "lost" or n.grasps == 0)
 
 
 def evaluate_configuration(
@@ -437,6 +474,8 @@ def _planner_runs(
     row[f"{pre}planner_grasped"] = bool(runs[True].grasp_success)
     row[f"{pre}planner_open_loop_grasped"] = bool(runs[False].grasp_success)
     diag[f"{pre}planner_outcome"] = runs[True].outcome
+    diag[f"{pre}planner_failed_grasps"] = len(runs[True].failed_grasps)
+    diag[f"{pre}planner_open_loop_failed_grasps"] = len(runs[False].failed_grasps)
     diag[f"{pre}planner_open_loop_plan"] = _plan_text(_attempted(runs[False]))
     diag[f"{pre}planner_open_loop_outcome"] = runs[False].outcome
     return runs

@@ -52,6 +52,8 @@ SUMMARY_KEYS = (
     "grasp_precision",
     "sequences_executed",
     "planner_inconsistent",
+    "planner_after_failed_grasp",
+    "planner_rescued_after_failed_grasp",
     "parameterized",
 )
 """The keys of ``summary.json`` (docs/design.md, "Rescue benchmark", says what each means); a
@@ -210,6 +212,8 @@ def summarize(
     attempted = int(diag.get("physical_grasps", pd.Series(dtype=int)).sum())
     held = int(diag.get("physical_grasps_held", pd.Series(dtype=int)).sum())
     consistent = diag["planner_consistent"] if "planner_consistent" in diag else None
+    failed = diag.get("planner_failed_grasps", pd.Series(0, index=diag.index)).fillna(0) > 0
+    went_on = failed.to_numpy() & ~df.start_graspable.astype(bool).to_numpy()
     return {
         "n": len(df),
         "ungraspable": len(todo),
@@ -229,6 +233,10 @@ def summarize(
         "sequences_executed": int(diag.get("sequences_executed", pd.Series(dtype=int)).sum()),
         "planner_inconsistent": (
             None if consistent is None else int((~consistent.dropna().astype(bool)).sum())
+        ),
+        "planner_after_failed_grasp": int(went_on.sum()),
+        "planner_rescued_after_failed_grasp": int(
+            (went_on & df.planner_grasped.astype(bool).to_numpy()).sum()
         ),
     }
 
@@ -311,6 +319,10 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
             "planner runs disagreeing with the oracle on their own sequence",
             s["planner_inconsistent"],
         ),
+        (
+            "planner runs that went on after a grasp that did not hold (of them rescued)",
+            f"{s['planner_after_failed_grasp']} ({s['planner_rescued_after_failed_grasp']})",
+        ),
         ("seconds per configuration (one worker)", s["seconds_per_configuration"]),
         (f"wall time, {s['workers']} workers (s)", s["wall_seconds"]),
     ]
@@ -323,8 +335,10 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
         "footprint in the cell). The oracle executes every sequence of up to "
         f"{s['depth']} actions in simulation from the same seed and grades it by a physical "
         "grasp; the planner (u = p g, re-planning and open loop) and the baselines get the "
-        "same step budget and are graded the same way. Rescued counts only configurations "
-        "that started ungraspable.\n\n"
+        "same step budget and are graded the same way. Every run, and every sequence of the "
+        "oracle, grasps at each state it reaches with g > 0; a grasp that does not hold leaves "
+        "the object where the fingers put it, and the run goes on from there with the actions "
+        "it has left. Rescued counts only configurations that started ungraspable.\n\n"
         + summary_md
         + f"\nSmallest rescuing depth found by the oracle: {depth_md}.\n\n"
         "![rescue](rescue.png)\n\n" + markdown_table(table.reset_index()) + "\n"
