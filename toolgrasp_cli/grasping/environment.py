@@ -76,19 +76,23 @@ class _HandPrisms:
             gcs.append(o.R @ hand.gap_centre)
             ghs.append([hand.gap_half[i1], hand.gap_half[i2], hand.gap_half[o.vert]])
             axs.append(o.R[:, 2])
-        e1, e2 = np.stack(e1s)[oi], np.stack(e2s)[oi]
-        h1, h2, hz = np.stack(h1s)[oi], np.stack(h2s)[oi], np.stack(hzs)[oi]
-        ext_xy = np.abs(e1[:, None, :]) * h1[..., None] + np.abs(e2[:, None, :]) * h2[..., None]
+        e1, e2 = np.array(e1s), np.array(e2s)
+        h1, h2, hz = np.array(h1s), np.array(h2s), np.array(hzs)
+        ext = np.empty((*h1.shape, 3))  # per orientation (O, B, 3), then per candidate
+        ext[..., :2] = (
+            np.abs(e1[:, None, :]) * h1[..., None] + np.abs(e2[:, None, :]) * h2[..., None]
+        )
+        ext[..., 2] = hz
         return cls(
-            off=np.stack(offs)[oi],
-            e1=e1,
-            e2=e2,
-            h1=h1,
-            h2=h2,
-            hz=hz,
-            ext=np.concatenate([ext_xy, hz[..., None]], axis=2),
-            a=np.stack(axs)[oi],
-            gap_off=np.stack(gcs)[oi],
+            off=np.array(offs)[oi],
+            e1=e1[oi],
+            e2=e2[oi],
+            h1=h1[oi],
+            h2=h2[oi],
+            hz=hz[oi],
+            ext=ext[oi],
+            a=np.array(axs)[oi],
+            gap_off=np.array(gcs)[oi],
             gap_half=np.array(ghs)[oi],
         )
 
@@ -153,9 +157,9 @@ class Environment:
         def count(found: Hits, suffix: str = "") -> None:
             cs, ks = found
             bad[cs] = True
-            for k_i in ks:
+            for k_i, n in zip(*np.unique(ks, return_counts=True), strict=True):
                 key = boxes.names[k_i] + suffix
-                hits[key] = hits.get(key, 0) + 1
+                hits[key] = hits.get(key, 0) + int(n)
 
         straight = hp.a[:, 0] >= 0.5
         if straight.any():
@@ -204,6 +208,20 @@ class Environment:
         return f"all {n} candidates collide with {what}{detail}"
 
 
+def _overlap(
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    box_lo: NDArray[np.float64],
+    box_hi: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Whether the axis-aligned bounds ``[lo, hi]`` and ``[box_lo, box_hi]`` (..., 3, broadcast)
+    overlap, coordinate by coordinate (faster than ``np.all`` over an axis of three)."""
+    out = (lo[..., 0] <= box_hi[..., 0]) & (hi[..., 0] >= box_lo[..., 0])
+    for i in (1, 2):
+        out &= (lo[..., i] <= box_hi[..., i]) & (hi[..., i] >= box_lo[..., i])
+    return out
+
+
 def _straight_hits(
     ci: NDArray[np.intp], cand: Candidates, hp: _HandPrisms, bx: _Boxes, exit_x: float
 ) -> Hits:
@@ -236,9 +254,7 @@ def _straight_hits(
         )
         + ex_r
     )
-    near = np.all(lo[:, :, None, :] <= bx.hi[None, None, :nk], axis=3) & np.all(
-        hi[:, :, None, :] >= bx.lo[None, None, :nk], axis=3
-    )
+    near = _overlap(lo[:, :, None], hi[:, :, None], bx.lo[:nk], bx.hi[:nk])
     ri, bi, ki = np.nonzero(near)
     t_in = time_of_impact(
         c0[ri, bi],
@@ -284,14 +300,13 @@ def _two_sweep_hits(
     lo = np.minimum(c0, end) - ext[s_c]
     hi = np.maximum(c0, end) + ext[s_c]
     # whole hand per sweep first, then the parts of the sweeps near a box
-    near = np.all(lo.min(axis=1)[:, None, :] <= bx.hi[None], axis=2) & np.all(
-        hi.max(axis=1)[:, None, :] >= bx.lo[None], axis=2
-    )
+    # (the parts' bounds reduce faster from part-major copies)
+    lo_all = np.ascontiguousarray(lo.transpose(1, 0, 2)).min(axis=0)
+    hi_all = np.ascontiguousarray(hi.transpose(1, 0, 2)).max(axis=0)
+    near = _overlap(lo_all[:, None], hi_all[:, None], bx.lo, bx.hi)
     near[:, nk:] &= s_target[:, None]
     ps, pk = np.nonzero(near)
-    part_near = np.all(lo[ps] <= bx.hi[pk][:, None], axis=2) & np.all(
-        hi[ps] >= bx.lo[pk][:, None], axis=2
-    )
+    part_near = _overlap(lo[ps], hi[ps], bx.lo[pk][:, None], bx.hi[pk][:, None])
     pi, bi = np.nonzero(part_near)
     si, ki = ps[pi], pk[pi]
     cs = s_c[si]
@@ -320,9 +335,7 @@ def _between_fingers(cand: Candidates, hp: _HandPrisms, bx: _Boxes) -> Hits:
     gex = np.abs(e1) * gh[:, :1] + np.abs(e2) * gh[:, 1:2]
     glo = np.concatenate([gc[:, :2] - gex, gc[:, 2:] - gh[:, 2:]], axis=1)
     ghi = np.concatenate([gc[:, :2] + gex, gc[:, 2:] + gh[:, 2:]], axis=1)
-    gnear = np.all(glo[:, None] <= bx.hi[None, :nk], axis=2) & np.all(
-        ghi[:, None] >= bx.lo[None, :nk], axis=2
-    )
+    gnear = _overlap(glo[:, None], ghi[:, None], bx.lo[:nk], bx.hi[:nk])
     gi, gk = np.nonzero(gnear)
     ghit = prism_hits(
         gc[gi],

@@ -143,16 +143,20 @@ def prism_hits(
     v2 = v[:, :2]
     d = o[:, :2] - c[:, :2] - 0.5 * v2
     nv = np.hypot(v2[:, 0], v2[:, 1])
-    perp = np.where(
-        (nv > 1e-9)[:, None],
-        np.stack([-v2[:, 1], v2[:, 0]], axis=1) / np.maximum(nv, 1e-12)[:, None],
-        0.0,
-    )
+    turned = np.empty_like(v2)  # v2 turned a quarter turn
+    turned[:, 0], turned[:, 1] = -v2[:, 1], v2[:, 0]
+    perp = np.where((nv > 1e-9)[:, None], turned / np.maximum(nv, 1e-12)[:, None], 0.0)
 
     def dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.abs(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])
 
-    for n in (e1, e2, f1, f2, perp):
-        reach = h1 * dot(n, e1) + h2 * dot(n, e2) + q[:, 0] * dot(n, f1) + q[:, 1] * dot(n, f2)
+    axes = (e1, e2, f1, f2)
+    halves = (h1, h2, q[:, 0], q[:, 1])
+    # |axis_i . axis_j| of every pair of box axes, once: the product is symmetric bit for bit
+    pair = [[dot(a, b) for b in axes[: i + 1]] for i, a in enumerate(axes)]
+    proj = [[pair[max(i, j)][min(i, j)] for j in range(4)] for i in range(4)]
+    proj.append([dot(perp, b) for b in axes])
+    for n, pn in zip((*axes, perp), proj, strict=True):
+        reach = halves[0] * pn[0] + halves[1] * pn[1] + halves[2] * pn[2] + halves[3] * pn[3]
         hit &= dot(n, d) <= reach + 0.5 * dot(n, v2) + 1e-9
     return hit
