@@ -20,7 +20,7 @@ from toolgrasp_cli.config import ShelfConfig
 from toolgrasp_cli.grasping.candidates import Candidates, Orientation
 from toolgrasp_cli.grasping.hand import HandModel
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.grasping.swept import footprint_min, rows_min
+from toolgrasp_cli.grasping.swept import rows_min
 from toolgrasp_cli.perception import voxel_downsample
 
 
@@ -109,8 +109,7 @@ def cloud_check(
         n_poses += J * K
         col = o.vert == 0
         # Centre the fingers on the slice they close on.
-        ymin = footprint_min(xs, ys, s - band, s + band, col)
-        ymax = -footprint_min(xs, -ys, s - band, s + band, col)
+        ymin, ymax = _lateral_range(xs, ys, s - band, s + band, col)
         mid = np.zeros_like(ymin)  # rays with no point in the band (+-inf) stay centred
         seen = np.isfinite(ymin) & np.isfinite(ymax)
         mid[seen] = 0.5 * (ymin[seen] + ymax[seen])
@@ -121,11 +120,14 @@ def cloud_check(
         gx = np.concatenate([grp, grp, grp]) if nb > 0 else grp
         YU = ys[None, :] - U[:, None]  # (G, N): lateral coordinate of each point per shift
         YB = -U[:, None] * np.ones((1, N)) if o.vert == 1 else YU  # column bottom (edge)
-        coll = np.full(len(sx), np.inf)
-        for b in range(len(lo3)):
-            m = (YU >= lo3[b, 1]) & (YB <= hi3[b, 1])
-            vals = np.where(m, zs[None, :] - hi3[b, 2], np.inf)
-            coll = np.minimum(coll, rows_min(xs, vals, gx, sx + lo3[b, 0], sx + hi3[b, 0], col))
+        # the first collision of every part (B of them) at once: rows (B, G) of windows (B, J)
+        nbox = len(lo3)
+        m = (YU >= lo3[:, 1, None, None]) & (YB <= hi3[:, 1, None, None])
+        vals = np.where(m, zs - hi3[:, 2, None, None], np.inf).reshape(nbox * len(U), N)
+        rows = (len(U) * np.arange(nbox)[:, None] + gx).reshape(-1)
+        wlo, whi = sx + lo3[:, :1], sx + hi3[:, :1]
+        coll = rows_min(xs, vals, rows, wlo.reshape(-1), whi.reshape(-1), col)
+        coll = coll.reshape(nbox, len(sx)).min(axis=0)
         um = (YU >= -hand.ymax - cc) & (YB <= hand.ymax + cc)
         zfoot = rows_min(
             xs,
@@ -168,6 +170,22 @@ def cloud_check(
     return Candidates.join(parts), n_poses
 
 
+def _lateral_range(
+    xs: NDArray[np.float64],
+    ys: NDArray[np.float64],
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    columns: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The least and the greatest ``ys`` of the points in each window ``[lo_j, hi_j]`` of the
+    sorted ``xs`` (``+inf``, ``-inf`` if none): :func:`footprint_min` of ``ys`` and ``-ys`` as
+    one :func:`rows_min`."""
+    J = len(lo)
+    rows = np.repeat(np.arange(2), J)
+    both = rows_min(xs, np.stack([ys, -ys]), rows, np.tile(lo, 2), np.tile(hi, 2), columns)
+    return both[:J], -both[J:]
+
+
 def _pad_counts(
     xs: NDArray[np.float64],
     ys: NDArray[np.float64],
@@ -206,8 +224,8 @@ def _pad_counts(
     # pad window: tip - pad <= z - delta_k <= tip
     klo = np.ceil((z - tip - d0) / step - 1e-9).astype(np.int64)
     khi = np.floor((z - tip + pad - d0) / step + 1e-9).astype(np.int64)
-    klo = np.clip(klo, 0, K)
-    khi = np.clip(khi, -1, K - 1)
+    klo = np.minimum(np.maximum(klo, 0), K)  # integer clips, cheaper than np.clip
+    khi = np.minimum(np.maximum(khi, -1), K - 1)
     v = khi >= klo
     n = J * (K + 1)
     flat = np.bincount(ray[v] * (K + 1) + klo[v], minlength=n) - np.bincount(
