@@ -164,7 +164,7 @@ def _too_wide(
     """Prune an orientation whose cloud extent across the fingers exceeds ``max_width`` (the
     opening plus ``box_slack``): no slice of it can fit (the cloud check is the real test)."""
     py = (pts - centre) @ R[:, 1]
-    return float(np.ptp(py)) > max_width
+    return float(py.max() - py.min()) > max_width
 
 
 def _slides_over(

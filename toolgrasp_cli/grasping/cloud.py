@@ -38,9 +38,10 @@ def clean_cloud(
         return np.zeros((0, 3)), "empty cloud"
     if a.ndim != 2 or a.shape[1] != 3:
         return np.zeros((0, 3)), f"cloud must be (N, 3), got shape {a.shape}"
-    finite = np.all(np.isfinite(a), axis=1)
+    finite = finite_rows(a)
     n_bad = int((~finite).sum())
-    a = a[finite]
+    if n_bad:
+        a = a[finite]
     x, y, z = a[:, 0], a[:, 1], a[:, 2]
     inside = (
         (x > -0.15) & (x < shelf.cell_depth) & (np.abs(y) < shelf.cell_width / 2) & (z > -0.005)
@@ -61,6 +62,12 @@ def clean_cloud(
     if len(a) > max_points:
         a = voxel_downsample(a, voxel).astype(float)
     return a, ""
+
+
+def finite_rows(a: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which rows of ``a`` (N, 3) are finite: ``np.all(np.isfinite(a), axis=1)``, column by
+    column (numpy reduces an axis of three slowly)."""
+    return np.isfinite(a[:, 0]) & np.isfinite(a[:, 1]) & np.isfinite(a[:, 2])
 
 
 def cloud_check(

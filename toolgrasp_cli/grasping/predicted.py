@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from toolgrasp_cli.config import ShelfConfig
+from toolgrasp_cli.grasping.cloud import finite_rows
 from toolgrasp_cli.grasping.evaluator import GraspEvaluator
 from toolgrasp_cli.grasping.grasp import GraspResult
 from toolgrasp_cli.perception import voxel_downsample
@@ -137,7 +138,9 @@ def move_cloud(
     voxel-downsampled at ``voxel``, keeping the perception's density.
     """
     pts = np.asarray(cloud, dtype=float).reshape(-1, 3)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    finite = finite_rows(pts)
+    if not finite.all():
+        pts = pts[finite]
     if len(pts) == 0:
         return pts
     dth = float(wrap_half_turn(after.theta - before.theta))

@@ -25,26 +25,25 @@ def ranked_grasps(
     pos, count, width, back = cand.pos, cand.count, cand.width, cand.backoff
     ray, k = cand.ray, cand.depth_k
     support = np.minimum(1.0, count / (2.0 * min_points))
-    bonus = np.array([FAMILY_BONUS[FAMILIES[f]] for f in fam_idx])
+    bonus = np.array([FAMILY_BONUS[f] for f in FAMILIES])[fam_idx]
     score = np.round(support + 0.5 * cand.centring + bonus, 9)
     sel = np.flatnonzero(keep)
     order = sel[np.lexsort((-k[sel], ray[sel], fam_idx[sel], -score[sel]))]
     rots = [tuple(tuple(row) for row in o.R.tolist()) for o in orients]
-    out: list[Grasp] = []
-    for i in order:
-        R = orients[int(oidx[i])].R
-        rot = rots[int(oidx[i])]
-        pose = Pose(tuple(pos[i].tolist()), rot)
-        pre = Pose(tuple((pos[i] - back[i] * R[:, 2]).tolist()), rot)
-        out.append(
-            Grasp(
-                pose,
-                FAMILIES[int(fam_idx[i])],
-                float(width[i]),
-                int(count[i]),
-                pre,
-                float(score[i]),
-                int(ray[i]),
-            )
+    approach = np.array([o.R[:, 2] for o in orients])
+    pre = pos[order] - back[order][:, None] * approach[oidx[order]]
+    # the grasps' fields as Python values, converted once for all of them
+    return [
+        Grasp(Pose(tuple(p), rots[o]), FAMILIES[f], w, n, Pose(tuple(q), rots[o]), sc, r)
+        for p, q, o, f, w, n, sc, r in zip(
+            pos[order].tolist(),
+            pre.tolist(),
+            oidx[order].tolist(),
+            fam_idx[order].tolist(),
+            width[order].tolist(),
+            count[order].tolist(),
+            score[order].tolist(),
+            ray[order].tolist(),
+            strict=True,
         )
-    return out
+    ]
