@@ -189,7 +189,8 @@ def _lateral_range(
     one :func:`rows_min`."""
     J = len(lo)
     rows = np.repeat(np.arange(2), J)
-    both = rows_min(xs, np.stack([ys, -ys]), rows, np.tile(lo, 2), np.tile(hi, 2), columns)
+    lo2, hi2 = np.concatenate([lo, lo]), np.concatenate([hi, hi])
+    both = rows_min(xs, np.stack([ys, -ys]), rows, lo2, hi2, columns)
     return both[:J], -both[J:]
 
 

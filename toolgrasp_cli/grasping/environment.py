@@ -157,9 +157,11 @@ class Environment:
         def count(found: Hits, suffix: str = "") -> None:
             cs, ks = found
             bad[cs] = True
-            for k_i, n in zip(*np.unique(ks, return_counts=True), strict=True):
+            # (ks % len: a box index of -1 names the last box, as Python's indexing does)
+            per_box = np.bincount(ks % len(boxes.names), minlength=len(boxes.names))
+            for k_i in np.flatnonzero(per_box):
                 key = boxes.names[k_i] + suffix
-                hits[key] = hits.get(key, 0) + int(n)
+                hits[key] = hits.get(key, 0) + int(per_box[k_i])
 
         straight = hp.a[:, 0] >= 0.5
         if straight.any():
