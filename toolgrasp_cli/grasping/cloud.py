@@ -185,8 +185,8 @@ def _lateral_range(
     columns: bool,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The least and the greatest ``ys`` of the points in each window ``[lo_j, hi_j]`` of the
-    sorted ``xs`` (``+inf``, ``-inf`` if none): :func:`footprint_min` of ``ys`` and ``-ys`` as
-    one :func:`rows_min`."""
+    sorted ``xs`` (``+inf``, ``-inf`` if none): the least of ``ys`` and of ``-ys`` as one
+    :func:`rows_min`."""
     J = len(lo)
     rows = np.repeat(np.arange(2), J)
     lo2, hi2 = np.concatenate([lo, lo]), np.concatenate([hi, hi])

@@ -2,7 +2,7 @@
 
 Against the cloud, a hand part coming along the approach has swept every point in its footprint
 at or behind its front face, so the first collision along a ray is a minimum over a window of
-points sorted along the slide axis (:func:`rows_min`, :func:`footprint_min`). Against boxes (shelf
+points sorted along the slide axis (:func:`rows_min`). Against boxes (shelf
 boards, obstacles), every shape is a vertical prism, so a moving hand box is tested by separating
 axes on horizontal sections plus height ranges: the exact first contact of a straight motion
 (:func:`time_of_impact`) and the overlap of a swept box (:func:`prism_hits`).
@@ -99,17 +99,6 @@ def rows_min(
         idx[0::2], idx[1::2] = base + i0[ok], base + i1[ok]
         out[ok] = np.minimum.reduceat(flat, idx)[0::2]
     return out
-
-
-def footprint_min(
-    xs: NDArray[np.float64],
-    vals: NDArray[np.float64],
-    lo: NDArray[np.float64],
-    hi: NDArray[np.float64],
-    columns: bool,
-) -> NDArray[np.float64]:
-    """:func:`rows_min` of one row of values ``vals`` (N,)."""
-    return rows_min(xs, vals[None, :], np.zeros(len(lo), dtype=np.intp), lo, hi, columns)
 
 
 def prism_hits(
