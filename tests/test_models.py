@@ -528,3 +528,43 @@ def test_predictor_loads_without_scikit_learn(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
     ).stdout
     assert out.strip() == "none"
+
+
+# --------------------------------------------------------------------------- failures
+def _with_failures(df: pd.DataFrame, fails: np.ndarray) -> pd.DataFrame:
+    """The table with the rows ``fails`` turned into physics failures (no after-state)."""
+    out = df.copy()
+    out.loc[fails, "status"] = "invalid"
+    out.loc[fails, "reason"] = "during the action: the object fell off the shelf"
+    for c in [c for c in out.columns if c.endswith("_after")]:
+        if out[c].dtype.kind == "f":
+            out.loc[fails, c] = np.nan
+    return out
+
+
+def test_failure_probability_is_learned_where_the_object_falls(tmp_path: Path) -> None:
+    """A pull fails where the box starts near the open front (x < 0.12 m): the learned
+    probability is high there and low deep in the cell, a model file gives the same numbers,
+    and an action with fewer than five failures falls back to its observed rate."""
+    df = make_trials(linear_effect, actions=("a1", "a8"), n_configs=60, x_range=(0.05, 0.30))
+    near = (df["action"] == "a8").to_numpy() & (df["x"] < 0.12).to_numpy()
+    rare = np.flatnonzero((df["action"] == "a1").to_numpy())[:2]
+    mask = near.copy()
+    mask[rare] = True
+    table = _with_failures(df, mask)
+    model = ActionModel("et_box", actions=["a1", "a8"]).fit(table)
+    front = np.array([0.07, 0.0, 0.0, 0.05, 0.08, 0.12])
+    deep = np.array([0.25, 0.0, 0.0, 0.05, 0.08, 0.12])
+    p = model.failure_probability("a8", np.vstack([front, deep]))
+    assert p[0] > 0.6 and p[1] < 0.1, p
+    n_a1 = int((table["action"] == "a1").sum())
+    np.testing.assert_allclose(model.failure_probability("a1", front), [2 / n_a1])
+    path = save_model(model, tmp_path / "m.skops")
+    loaded = load_predictor(path)
+    np.testing.assert_array_equal(loaded.failure_probability("a8", np.vstack([front, deep])), p)
+    np.testing.assert_array_equal(
+        load_model(path).failure_probability("a1", front), model.failure_probability("a1", front)
+    )
+    # Trained on executions that never failed, every action's probability is 0.
+    clean = ActionModel("linear", actions=["a1"]).fit(df)
+    assert clean.failure_probability("a1", front).tolist() == [0.0]

@@ -57,8 +57,10 @@ def test_tree_structure_and_utilities(executor: Executor, cfg: Config) -> None:
     for n in tree.nodes[1:]:
         parent = nodes[n.parent]  # type: ignore[index]
         assert n.actions[:-1] == parent.actions
-        assert n.p == pytest.approx(parent.p * n.step_confidence)
-        assert 0 < n.step_confidence <= 1
+        # a step's p: its confidence times the chance the action does not fail in the physics
+        assert n.p == pytest.approx(parent.p * n.step_confidence * (1 - n.step_failure))
+        assert n.p_ok == pytest.approx(parent.p_ok * (1 - n.step_failure))
+        assert 0 < n.step_confidence <= 1 and 0 <= n.step_failure <= 1
         assert n.u == pytest.approx(n.p * n.g)
     for metric in ("u", "g", "p"):
         best = tree.best(metric)  # type: ignore[arg-type]
@@ -68,6 +70,10 @@ def test_tree_structure_and_utilities(executor: Executor, cfg: Config) -> None:
             assert key(best) == max(key(n) for n in cands)
     # Unavailable actions were skipped for a reason given by the geometric check.
     assert all(reason for _, _, reason in tree.unavailable)
+    # The small dataset's pulls took objects off the front: the model knows a8 can fail.
+    model = executor.planner.model
+    a8 = next(n for n in tree.nodes if n.actions == ("a8",))
+    assert a8.step_failure == model.failure_probability("a8", tree.nodes[0].state)[0]  # type: ignore[attr-defined]
 
 
 def test_pulling_the_book_forward_is_predicted_to_make_it_graspable(
@@ -143,7 +149,8 @@ def test_depth_three_finds_the_three_pulls_that_depth_two_cannot(
     pulls of about 10 cm: with a1 and a8 (a tree of at most 1 + 2 + 4 + 8 nodes) depth 2 finds
     no plan, depth 3 finds a8, a8, a8. The depth-3 tree extends the depth-2 one node for node;
     each level has one child per available (node, action), each child's state is the model's
-    prediction from its parent's, and p is the product of the step confidences along the path."""
+    prediction from its parent's, and p is the product along the path of the step confidences,
+    each discounted by the chance that the action fails."""
     per = executor.place(placement_at(cfg, "book", 0.30, 0.0, 0.0), seed=0)
     assert per.state is not None
     r = executor.session
@@ -168,7 +175,12 @@ def test_depth_three_finds_the_three_pulls_that_depth_two_cannot(
             pred = model.predict(c.actions[-1], np.array([parent.state]))
             assert np.allclose(c.state, pred.state[0])
             assert c.step_confidence == pytest.approx(pred.confidence[0])
-            assert c.p == pytest.approx(math.prod(n.step_confidence for n in _path(three, c)))
+            fail = model.failure_probability(c.actions[-1], np.array([parent.state]))  # type: ignore[attr-defined]
+            assert c.step_failure == pytest.approx(fail[0])
+            path = _path(three, c)
+            assert c.p == pytest.approx(
+                math.prod(n.step_confidence * (1 - n.step_failure) for n in path)
+            )
     best = three.best("u")
     assert best is not None and best.actions == ("a8", "a8", "a8") and best.g > 0
     assert best.state[0] < per.state.x - 0.25  # three pulls, about 10 cm each

@@ -63,8 +63,10 @@ def test_p_grasp_is_a_reproducible_share_and_falls_with_the_spread(setup) -> Non
         plain.best("p_grasp")
     trees = [_planner(ex, model, 16, seed=3).expand(per.state, per.cloud, 1) for _ in range(2)]
     assert [n.p_grasp for n in trees[0].nodes] == [n.p_grasp for n in trees[1].nodes]
-    shares = [n.p_grasp for n in trees[0].nodes[1:]]
-    assert all(s is not None and s * 16 == round(s * 16) for s in shares)  # k of 16 samples
+    # k of 16 samples, times the chance that no step of the path fails
+    shares = [(n.p_grasp or 0.0) / n.p_ok for n in trees[0].nodes[1:]]
+    assert all(abs(s * 16 - round(s * 16)) < 1e-9 for s in shares)
+    assert all(n.p_grasp is not None and n.p_grasp <= n.p_ok for n in trees[0].nodes[1:])
     pulled = next(n for n in trees[0].nodes if n.actions == ("a8",))
     assert pulled.g > 0 and pulled.p_grasp is not None and pulled.p_grasp > 0.5
     # A spread as wide as the pull (10 cm, 30 degrees) scatters the pulled book's samples, some

@@ -89,6 +89,7 @@ from toolgrasp_cli.predictor import (
     check_file,
     check_listed_actions,
     checked_meta,
+    failure_probability,
     fsync_dir,
     fsynced,
     gp_predict,
@@ -221,6 +222,47 @@ def fit_graspability(df: pd.DataFrame, random_state: int = 0) -> dict[str, Any] 
         "n_states": np.asarray(len(s)),
         "positive_share": np.asarray(float(y.mean())),
     }
+
+
+FAILURE_MIN_EVENTS = 5
+"""Fewest failed executions of an action for a learned failure probability; below it, the
+action's observed failure rate is used."""
+
+
+def fit_failures(
+    df: pd.DataFrame, params_by_action: Mapping[str, Sequence[str]], random_state: int = 0
+) -> dict[str, dict[str, Any]]:
+    """Per action, a learned probability that executing it fails in the physics (``invalid``:
+    above all the object pulled off the open front of the shelf), from the action's executed
+    trials (ok or invalid; unavailable ones never ran).
+
+    With at least :data:`FAILURE_MIN_EVENTS` failures, extremely randomized trees (50, leaves
+    of at least 5) regress the 0/1 outcome on the box-frame features and the action's
+    parameters; with fewer, the action's failure rate stands for every state. The planner
+    discounts a step's confidence by it (``docs/models.md``, "When an action fails").
+    """
+    out: dict[str, dict[str, Any]] = {}
+    executed = df[df["status"].isin(["ok", "invalid"])]
+    action_col = executed["action"].astype(str)
+    for ai, (a, names) in enumerate(params_by_action.items()):
+        rows = executed[action_col == a]
+        s = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+        theta = rows[[f"param_{n}" for n in names]].to_numpy(dtype=float)
+        keep = np.isfinite(s).all(axis=1) & np.isfinite(theta).all(axis=1)
+        y = (rows["status"] == "invalid").to_numpy(dtype=float)[keep]
+        if not len(y):
+            continue
+        if y.sum() < FAILURE_MIN_EVENTS:
+            out[a] = {"rate": np.asarray(float(y.mean()))}
+            continue
+        feats = np.column_stack([box_frame(s[keep])[0], theta[keep]])
+        mean, scale = feats.mean(axis=0), feats.std(axis=0)
+        scale = np.where(scale > 1e-12, scale, 1.0)
+        et = ExtraTreesRegressor(
+            n_estimators=50, min_samples_leaf=5, random_state=_seed(random_state, ai, 77_777)
+        ).fit((feats - mean) / scale, y)
+        out[a] = {"feature_mean": mean, "feature_scale": scale, "forest": _stack_forests([et])}
+    return out
 
 
 def effects_from_frame(df: pd.DataFrame) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -449,7 +491,18 @@ class ActionModel(BaseEstimator):
         self.graspability_: dict[str, Any] | None = (
             fit_graspability(df, self.random_state) if self.params_ else None
         )
+        self.failures_: dict[str, dict[str, Any]] = fit_failures(
+            df, {a: params_by_action[a] for a in trainable}, self.random_state
+        )
         return self
+
+    def failure_probability(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """The learned probability that executing ``action`` at each state (N, 6) fails in the
+        physics (:func:`~toolgrasp_cli.predictor.failure_probability`; 0 for a model trained
+        before it existed)."""
+        return failure_probability(getattr(self, "failures_", None), action, states, params)
 
     def graspable_probability(self, states: ArrayLike) -> NDArray[np.float64]:
         """The learned probability that ``g(s) > 0`` at each state (N, 6): the planner's cheap

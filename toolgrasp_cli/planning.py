@@ -10,17 +10,23 @@ node that maximises the chosen metric (``u``, ``g`` or ``p``) among the nodes pr
 Parameterized planning (beyond the paper, its Sec. V extension): an action whose model takes
 parameters gets, at every node, ``candidates`` parameter vectors (the nominal one first, then a
 scrambled Sobol sequence over the ranges of ``actions.toml`` ``[parameters]``), predicted in one
-batched call for all the nodes of a depth; each is ranked by its confidence times the model's
-learned probability that the predicted state is graspable (cheap, unlike ``g``), the nominal
+batched call for all the nodes of a depth; each is ranked by its confidence, times the chance
+that it does not fail, times the model's learned probability that the predicted state is
+graspable (cheap, unlike ``g``), the nominal
 vector first when no candidate is likely graspable; availability (the arm's check on the tool
 path at those parameters) is checked in that order for the best few, and the first available
 one becomes the child. ``g`` is then evaluated on the chosen children only, as for fixed actions.
 
+Beyond the paper, a model may know how likely an action is to fail in the physics at a state
+(:func:`~toolgrasp_cli.models.fit_failures`: above all a pull that takes the object off the
+open front of the shelf): a step's ``p(s_i)`` is its confidence times the chance that it does
+not fail, and ``p_ok`` the product of those chances along the path.
+
 Beyond the paper, ``p_grasp`` is the probability that a node's state is graspable under the
 models' predictive distribution: states are sampled along the path (each step's effect from a
 Gaussian of the predicted mean and standard deviation, at the sampled state of the step before),
-``g`` is evaluated on each, and ``p_grasp`` is the share with a grasp. It ranks the nodes whose
-``p_grasp`` is above zero, ties going to ``u``.
+``g`` is evaluated on each, and ``p_grasp`` is the share with a grasp times ``p_ok``. It ranks
+the nodes whose ``p_grasp`` is above zero, ties going to ``u``.
 
 The arm's work is batched, with the answers of one query at a time: a depth's availability
 checks for every (node, action) pair at once (:meth:`Planner.available_many`, in rounds of each
@@ -111,6 +117,12 @@ class Node:
     """Probability of a grasp under the predictive distribution (``None``: not estimated)."""
     params: tuple[dict[str, float], ...] = ()
     """The chosen parameters of each step (parameterized planning; ``{}``: nominal)."""
+    step_failure: float = 0.0
+    """The model's probability that this node's last action fails in the physics (the object
+    pulled off the shelf, ...): ``p`` is discounted by it, and ``p_grasp`` by every step's."""
+    p_ok: float = 1.0
+    """The probability that every step of the plan executes: the product of ``1 -
+    step_failure`` along the path."""
 
     @property
     def depth(self) -> int:
@@ -315,7 +327,8 @@ class Planner:
             states = np.repeat(np.array([n.state for n in frontier]), k, axis=0)
             pred = self.model.predict(action, states, np.tile(cand, (len(frontier), 1)))
             likely = self.model.graspable_probability(pred.state)  # type: ignore[attr-defined]
-            score = (pred.confidence * likely).reshape(len(frontier), k)
+            fails = self._failure(action, states, np.tile(cand, (len(frontier), 1)))
+            score = (pred.confidence * (1.0 - fails) * likely).reshape(len(frontier), k)
             order = np.argsort(-score, axis=1, kind="stable")
             hopeless = likely.reshape(len(frontier), k).max(axis=1) < LIKELY_GRASPABLE
             order[hopeless] = np.arange(k)  # nominal first where nothing is likely graspable
@@ -354,6 +367,16 @@ class Planner:
         if theta is None:
             return self.model.predict(action, states)
         return self.model.predict(action, states, theta)
+
+    def _failure(
+        self, action: str, states: NDArray[np.float64], theta: NDArray[np.float64] | None
+    ) -> NDArray[np.float64]:
+        """The model's failure probability of the action at the states (0 for a model without
+        one)."""
+        fail = getattr(self.model, "failure_probability", None)
+        if fail is None:
+            return np.zeros(len(states))
+        return np.asarray(fail(action, states, theta), dtype=float)
 
     def _params(self, action: str, j: int) -> dict[str, float]:
         """Candidate ``j`` of an action as parameters (``{}`` for the nominal vector of fixed
@@ -411,13 +434,15 @@ class Planner:
                 ok_nodes = [n for n, _ in chosen]
                 picks = np.array([j for _, j in chosen], dtype=np.int64)
                 theta = self._theta(a, picks)
-                pred = self._predict(a, np.array([n.state for n in ok_nodes]), theta)
+                at = np.array([n.state for n in ok_nodes])
+                pred = self._predict(a, at, theta)
+                fails = self._failure(a, at, theta)
                 drawn = (
                     self._sampled(a, [samples[n.id] for n in ok_nodes], rng, theta) if k else None
                 )
                 t_pred += time.perf_counter() - tp
-                for i, (n, s2, c) in enumerate(
-                    zip(ok_nodes, pred.state, pred.confidence, strict=True)
+                for i, (n, s2, c, f) in enumerate(
+                    zip(ok_nodes, pred.state, pred.confidence, fails, strict=True)
                 ):
                     child = Node(
                         0,
@@ -425,8 +450,10 @@ class Planner:
                         (*n.actions, a),
                         tuple(float(v) for v in s2),
                         float(c),
-                        n.p * float(c),
+                        n.p * float(c) * (1.0 - float(f)),
                         params=(*(n.params or ({},) * n.depth), self._params(a, int(picks[i]))),
+                        step_failure=float(f),
+                        p_ok=n.p_ok * (1.0 - float(f)),
                     )
                     children.append((child, None if drawn is None else drawn[i]))
             # Number children in the paper's order: by parent, then action.
@@ -452,7 +479,8 @@ class Planner:
             n.g, n.grasp_reason = res.count, res.reason
         rest = iter(results[len(tree.nodes) :])
         for n in sampled:
-            n.p_grasp = float(np.mean([next(rest).graspable for _ in samples[n.id]]))
+            share = float(np.mean([next(rest).graspable for _ in samples[n.id]]))
+            n.p_grasp = share * n.p_ok  # graspable at the end, and no step failed on the way
         tree.timings = {
             "availability_s": t_avail,
             "prediction_s": t_pred,

@@ -50,6 +50,7 @@ __all__ = [
     "ModelFileError",
     "ParameterizedModel",
     "Prediction",
+    "failure_probability",
     "graspable_probability",
     "load_predictor",
     "predict_effects",
@@ -69,6 +70,8 @@ MODEL_FORMAT = "toolgrasp.ActionModel"
 """The ``format`` of a model's metadata record."""
 _PREDICTOR_FORMAT = "toolgrasp.ActionPredictor"
 _PREDICTOR_VERSION = 1
+_FAIL_KEY = "__failures__"
+"""The prefix of the learned failure probabilities' arrays (then the action id)."""
 _GRASP_KEY = "__graspability__"
 """The prefix of the learned graspability's arrays in :data:`PREDICTOR_MEMBER` (no action id)."""
 _REQUIRED: Mapping[str, tuple[str, ...]] = {
@@ -304,6 +307,33 @@ def graspable_probability(g: Mapping[str, Any] | None, states: ArrayLike) -> NDA
     return np.clip(mean[:, 0], 0.0, 1.0)
 
 
+def failure_probability(
+    failures: Mapping[str, Mapping[str, Any]] | None,
+    action: str,
+    states: ArrayLike,
+    params: ArrayLike | None = None,
+) -> NDArray[np.float64]:
+    """``P(the action fails in the physics)`` at states (N, 6) (and the action's parameters,
+    (N, P) or (P,)) from the arrays of :func:`~toolgrasp_cli.models.fit_failures`: a learned
+    forest, or the action's observed rate; 0 where the model has nothing for the action."""
+    s = np.atleast_2d(np.asarray(states, dtype=float))
+    f = None if failures is None else failures.get(action)
+    if f is None:
+        return np.zeros(len(s))
+    if "rate" in f:
+        return np.full(len(s), float(f["rate"]))
+    feats, _ = box_frame(s)
+    n_params = len(f["feature_mean"]) - feats.shape[1]
+    if n_params:
+        if params is None:
+            raise ModelError(f"action {action} of this model takes {n_params} parameters")
+        theta = np.broadcast_to(np.asarray(params, dtype=float), (len(s), n_params))
+        feats = np.column_stack([feats, theta])
+    z = (feats - f["feature_mean"]) / f["feature_scale"]
+    mean, _, _ = forest_predict(f["forest"], z, 1)
+    return np.clip(mean[:, 0], 0.0, 1.0)
+
+
 def check_action(actions: Sequence[str] | None, action: str) -> None:
     """Refuse a prediction from an unfitted model or for an action it was not trained on."""
     if actions is None:
@@ -325,6 +355,7 @@ class ActionPredictor:
         input_features: Sequence[str] = STATE_FIELDS,
         params: Mapping[str, Sequence[str]] | None = None,
         graspability: Mapping[str, Any] | None = None,
+        failures: Mapping[str, Mapping[str, Any]] | None = None,
     ) -> None:
         self.kind = kind
         self.models_ = dict(models)
@@ -333,6 +364,7 @@ class ActionPredictor:
         self.input_features_ = tuple(input_features)
         self.params_: dict[str, tuple[str, ...]] = {a: tuple(n) for a, n in (params or {}).items()}
         self.graspability_ = graspability
+        self.failures_ = dict(failures or {})
 
     def predict(
         self, action: str, states: ArrayLike, params: ArrayLike | None = None
@@ -345,6 +377,13 @@ class ActionPredictor:
         """As :meth:`ActionModel.graspable_probability
         <toolgrasp_cli.models.ActionModel.graspable_probability>`."""
         return graspable_probability(self.graspability_, states)
+
+    def failure_probability(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """As :meth:`ActionModel.failure_probability
+        <toolgrasp_cli.models.ActionModel.failure_probability>`."""
+        return failure_probability(self.failures_, action, states, params)
 
 
 # --------------------------------------------------------------------------- arrays <-> npz
@@ -371,6 +410,13 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
             flat[f"{_GRASP_KEY}/{name}"] = np.asarray(grasp[name])
         for name in _REQUIRED["forest"]:
             flat[f"{_GRASP_KEY}/forest/{name}"] = np.asarray(grasp["forest"][name])
+    failures = getattr(model, "failures_", None) or {}
+    for a, f in failures.items():
+        for name in ("rate",) if "rate" in f else ("feature_mean", "feature_scale"):
+            flat[f"{_FAIL_KEY}/{a}/{name}"] = np.asarray(f[name])
+        if "forest" in f:
+            for name in _REQUIRED["forest"]:
+                flat[f"{_FAIL_KEY}/{a}/forest/{name}"] = np.asarray(f["forest"][name])
     header = {
         "format": _PREDICTOR_FORMAT,
         "version": _PREDICTOR_VERSION,
@@ -380,6 +426,7 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
         "input_features": list(model.input_features_),
         "params": {a: list(n) for a, n in getattr(model, "params_", {}).items()},
         "graspability": grasp is not None,
+        "failures": {a: "rate" if "rate" in f else "forest" for a, f in failures.items()},
     }
     flat["__header__"] = np.asarray(json.dumps(header))
     buf = io.BytesIO()
@@ -431,6 +478,16 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
             name: take(f"{_GRASP_KEY}/forest/{name}") for name in _REQUIRED["forest"]
         }
         grasp["forest"]["depth"] = int(grasp["forest"]["depth"])
+    failures: dict[str, dict[str, Any]] = {}
+    for a, form in dict(header.get("failures", {})).items():
+        key = f"{_FAIL_KEY}/{a}"
+        if form == "rate":
+            failures[str(a)] = {"rate": take(f"{key}/rate")}
+            continue
+        f: dict[str, Any] = {n: take(f"{key}/{n}") for n in ("feature_mean", "feature_scale")}
+        f["forest"] = {name: take(f"{key}/forest/{name}") for name in _REQUIRED["forest"]}
+        f["forest"]["depth"] = int(f["forest"]["depth"])
+        failures[str(a)] = f
     if set(arrays) - used:
         raise ValueError(f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
     return ActionPredictor(
@@ -440,6 +497,7 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
         input_features=header["input_features"],
         params={str(a): [str(n) for n in v] for a, v in header.get("params", {}).items()},
         graspability=grasp,
+        failures=failures,
     )
 
 
