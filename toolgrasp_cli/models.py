@@ -430,7 +430,7 @@ class ActionModel(BaseEstimator):
                 "e": e,
                 "theta": theta,
             }
-            if self.kind == "et_box":  # one forest predicts all outputs (_fit_forest)
+            if self.kind == "et_box":  # one forest predicts all outputs (_fit_one)
                 jobs.append((a, -1, z, targets, _seed(self.random_state, ai, 0)))
                 continue
             for j in range(targets.shape[1]):
