@@ -282,5 +282,9 @@ DISCUSSION = """
 - **Our D2 stands 14 cm deep against the left wall**; the paper does not give the depth. The
   configurations t1..t10 are ours, not the paper's.
 - The regressors, confidence, planner and utility follow the paper (one regressor per action and
-  output, GP with a confidence from the posterior variance, tree of depth 2, u = p g).
+  output, GP with a confidence from the posterior variance, tree of depth 2, u = p g), with two
+  additions: each step's confidence is discounted by the model's learned probability that the
+  action fails in the physics (D1's pulls took the object off the shelf 6 times), and an
+  execution whose grasp does not hold goes on from where it left the object while it has steps
+  left (the paper does not say what its robot did).
 """
