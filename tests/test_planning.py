@@ -70,10 +70,12 @@ def test_tree_structure_and_utilities(executor: Executor, cfg: Config) -> None:
             assert key(best) == max(key(n) for n in cands)
     # Unavailable actions were skipped for a reason given by the geometric check.
     assert all(reason for _, _, reason in tree.unavailable)
-    # The small dataset's pulls took objects off the front: the model knows a8 can fail.
+    # The small dataset's a8 once pulled the crayon box off the front: the model knows a8 can
+    # fail, and the a8 node carries that probability at the root's state.
     model = executor.planner.model
     a8 = next(n for n in tree.nodes if n.actions == ("a8",))
-    assert a8.step_failure == model.failure_probability("a8", tree.nodes[0].state)[0]  # type: ignore[attr-defined]
+    fail = model.failure_probability("a8", tree.nodes[0].state)[0]  # type: ignore[attr-defined]
+    assert 0 < a8.step_failure == fail
 
 
 def test_pulling_the_book_forward_is_predicted_to_make_it_graspable(
