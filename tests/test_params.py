@@ -78,6 +78,16 @@ def test_ranges_do_not_change_the_config_digest(tmp_path: Path, cfg: Config) -> 
     assert cfg.actions.nominal("a8") == (cfg.actions.params.pull_distance, 0.02)
 
 
+def test_push_yaw_changes_the_digest_only_away_from_zero(tmp_path: Path, cfg: Config) -> None:
+    """Datasets recorded before push_yaw existed keep their digest at its nominal 0, the value
+    that builds their paths; a turned nominal tool is another world."""
+    straight = load_config(_configs_with(tmp_path / "a", "push_yaw = 0.0\n", ""))
+    assert straight.actions.params.push_yaw == 0.0
+    assert straight.digest() == cfg.digest()
+    turned = load_config(_configs_with(tmp_path / "b", "push_yaw = 0.0\n", "push_yaw = 0.1\n"))
+    assert turned.digest() != cfg.digest()
+
+
 # --------------------------------------------------------------------------- paths and physics
 def test_a_path_at_drawn_parameters_moves_the_tool_that_far(cfg: Config) -> None:
     b = ToolPathBuilder(cfg.world, cfg.actions.params)
@@ -97,6 +107,58 @@ def test_a_path_at_drawn_parameters_moves_the_tool_that_far(cfg: Config) -> None
     assert len({b.path("a1", s, {"push_height": h})[0].z for h in (0.012, 0.05)}) == 1
     with pytest.raises(KeyError, match="a1 does not read parameter"):
         b.path("a1", s, {"pull_distance": 0.1})
+
+
+def test_push_yaw_swings_the_tool_about_its_tip(cfg: Config) -> None:
+    """The tip's path stays on the box's axes; only the tool's yaw turns, by push_yaw."""
+    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    s = ObjectState(0.20, -0.12, 0.7, 0.13, 0.08, 0.10)
+    for a in ("a1", "a3", "a4", "a7"):
+        nominal = b.path(a, s)
+        assert b.path(a, s, {"push_yaw": 0.0}) == nominal
+        turned = b.path(a, s, {"push_yaw": -0.6})
+        for p0, p1 in zip(nominal, turned, strict=True):
+            assert (p1.x, p1.y, p1.z) == pytest.approx((p0.x, p0.y, p0.z), abs=1e-12)
+            assert p1.yaw - p0.yaw == pytest.approx(-0.6)
+    with pytest.raises(KeyError, match="a8 does not read parameter"):
+        b.path("a8", s, {"push_yaw": 0.1})
+
+
+def test_push_yaw_frees_a_push_the_side_wall_blocks(cfg: Config) -> None:
+    """A box turned 40 degrees near the right wall: a1's tool, along the box's axis, meets the
+    wall; turned straight into the shelf it fits (the arm's check on the whole path)."""
+    from toolgrasp_cli.actions import plan_tool_path
+    from toolgrasp_cli.world.robot import ArmModel
+
+    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    s = ObjectState(0.238, -0.126, 0.709, 0.134, 0.078, 0.098)  # rescue config 14 (bath toy)
+    with ArmModel(cfg.world) as arm:
+        blocked = plan_tool_path(b, arm, "a6", s)[1]
+        freed = plan_tool_path(b, arm, "a6", s, {"push_yaw": -0.75})[1]
+    assert not blocked.ok
+    assert freed.ok, freed.reason
+
+
+def test_a_turned_tool_still_pushes_the_box_into_the_shelf(world: World, cfg: Config) -> None:
+    """Real physics: a front push with the tool turned 0.6 rad moves the crayon box deeper,
+    about as far as the straight one."""
+    moved = {}
+    for yaw in (0.0, 0.6):
+        world.reset()
+        o = cfg.objects["crayons"]
+        world.add_object("crayons", 0.12, 0.0, 0.0, mass=o.mass, friction=o.friction)
+        world.settle()
+        before = world.perceive().state
+        assert before is not None
+        path = ToolPathBuilder(cfg.world, cfg.actions.params).path("a1", before, {"push_yaw": yaw})
+        world.run_tool_path(path, press_force=cfg.actions.params.press_force)
+        world.settle()
+        after = world.perceive().state
+        assert after is not None
+        moved[yaw] = state_difference(after.as_array(), before.as_array())[0]
+    assert moved[0.0] > 0.02
+    assert moved[0.6] > 0.02
+    assert moved[0.6] == pytest.approx(moved[0.0], abs=0.03)
 
 
 def test_a_longer_pull_pulls_the_book_further(world: World, cfg: Config) -> None:

@@ -129,10 +129,11 @@ class ToolPathBuilder:
         ly = side * max(f.ext_y / 2 - p.side_inset, f.ext_y / 4)
         x0 = -f.ext_x / 2 - p.approach_gap
         x1 = -f.ext_x / 2 + p.push_distance
+        yaw = f.yaw + p.push_yaw
         return [
-            self._pose(f, x0, ly, z, r),
-            self._pose(f, x1, ly, z, r, contact=True),
-            self._pose(f, x0, ly, z, r),
+            self._pose(f, x0, ly, z, r, yaw=yaw),
+            self._pose(f, x1, ly, z, r, yaw=yaw, contact=True),
+            self._pose(f, x0, ly, z, r, yaw=yaw),
         ]
 
     def _side_push(
@@ -149,10 +150,11 @@ class ToolPathBuilder:
         y1 = start_side * (f.ext_y / 2 + half_t - dist)
         lx = (-f.ext_x / 2 + p.corner_inset) if corner else (f.ext_x / 2 + p.beyond_back)
         r = math.pi / 2
+        yaw = f.yaw + p.push_yaw
         return [
-            self._pose(f, lx, y0, z, r),
-            self._pose(f, lx, y1, z, r, contact=True),
-            self._pose(f, lx, y0, z, r),
+            self._pose(f, lx, y0, z, r, yaw=yaw),
+            self._pose(f, lx, y1, z, r, yaw=yaw, contact=True),
+            self._pose(f, lx, y0, z, r, yaw=yaw),
         ]
 
     def _pull(

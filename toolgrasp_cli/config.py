@@ -23,23 +23,33 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 ACTION_IDS: tuple[str, ...] = tuple(f"a{i}" for i in range(1, 11))
 """The ten tool actions of the paper, in its order (Sec. III-E)."""
 ACTION_PARAM_FIELDS: dict[str, frozenset[str]] = {
-    **dict.fromkeys(("a1",), frozenset({"push_distance", "push_height", "approach_gap"})),
     **dict.fromkeys(
-        ("a2", "a3"), frozenset({"push_distance", "push_height", "approach_gap", "side_inset"})
+        ("a1",), frozenset({"push_distance", "push_height", "approach_gap", "push_yaw"})
+    ),
+    **dict.fromkeys(
+        ("a2", "a3"),
+        frozenset({"push_distance", "push_height", "approach_gap", "side_inset", "push_yaw"}),
     ),
     **dict.fromkeys(
         ("a4", "a5"),
-        frozenset({"corner_push_distance", "push_height", "corner_inset", "side_approach_gap"}),
+        frozenset(
+            {"corner_push_distance", "push_height", "corner_inset", "side_approach_gap", "push_yaw"}
+        ),
     ),
     **dict.fromkeys(
         ("a6", "a7"),
-        frozenset({"push_distance", "push_height", "beyond_back", "side_approach_gap"}),
+        frozenset({"push_distance", "push_height", "beyond_back", "side_approach_gap", "push_yaw"}),
     ),
     "a8": frozenset({"pull_distance", "pull_contact_offset", "hover"}),
     **dict.fromkeys(("a9", "a10"), frozenset({"side_pull_distance", "hover"})),
 }
 """The :class:`ActionParams` fields each action's tool path reads (``actions.ToolPathBuilder``):
 the ones ``[parameters.<action>]`` may vary."""
+UNRECORDED_AT: dict[str, float] = {"push_yaw": 0.0}
+"""Action parameters added later, and the value at which the digest leaves them out: there the
+paths are the ones built before the parameter existed (:meth:`Config.digest`)."""
+SIGNED_PARAMS = frozenset({"pull_contact_offset", "push_yaw"})
+"""Parameters whose range may reach below zero (offsets and angles; the rest are lengths)."""
 
 Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -403,6 +413,11 @@ class ActionParams(_Model):
     push_height: Pos = 0.025
     """Height (m) of the pushing tool's centre above the floor, capped at half the box height."""
     push_height_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.35
+    push_yaw: Annotated[float, Field(ge=-math.pi / 2, le=math.pi / 2)] = 0.0
+    """Yaw (rad) of the pushing tool relative to the box's x axis, about the tip (+ = towards
+    the box's left): the tool's shank swings within the cell while the tip's path stays on the
+    box's axes. 0 (the paper's pushes) points the tool along the box's axis, which puts the
+    shank and hand into a side wall when the box stands turned near it."""
     side_inset: Pos = 0.02
     """For front side pushes: distance (m) of the contact from the box side."""
     corner_push_distance: Pos = 0.08
@@ -457,7 +472,7 @@ class ActionsConfig(_Model):
                         f"parameters.{a}.{name}: the range [{rng.lo}, {rng.hi}] must be wider "
                         f"than a point and hold the nominal params.{name} = {nominal}"
                     )
-                if rng.lo <= 0 and name != "pull_contact_offset":
+                if rng.lo <= 0 and name not in SIGNED_PARAMS:
                     raise ValueError(f"parameters.{a}.{name}: lo must be above 0, got {rng.lo}")
         return self
 
@@ -599,8 +614,13 @@ class Config(_Model):
 
         The parameter ranges (``actions.parameters``) are left out: they change no fixed-action
         trial, and a parameterized trial records the values it was drawn with, which resuming
-        checks trial by trial (``collect``), as it checks the seeds."""
+        checks trial by trial (``collect``), as it checks the seeds. So is a parameter added
+        after datasets were recorded while it holds the value that builds their paths
+        (``UNRECORDED_AT``), so that those datasets and models keep their digest."""
         dump = self.model_dump(mode="json", exclude={"root": True, "actions": {"parameters"}})
+        for name, value in UNRECORDED_AT.items():
+            if dump["actions"]["params"][name] == value:
+                del dump["actions"]["params"][name]
         blob = json.dumps(dump, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
