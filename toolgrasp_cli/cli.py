@@ -776,7 +776,7 @@ def plan(
         bool,
         _flag(
             "--parameterized",
-            help="Choose each action's parameters (push/pull distance, height, contact offset) "
+            help="Choose each action's parameters (push/pull distance, height, contact offset, tool yaw) "
             "within actions.toml [parameters]; needs a model trained on a parameterized "
             "dataset (e.g. r10k-params).",
         ),
