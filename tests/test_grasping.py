@@ -16,6 +16,7 @@ import pytest
 from toolgrasp_cli.config import Config, WorldConfig
 from toolgrasp_cli.grasping import (
     FAMILIES,
+    CellWalls,
     GraspEvaluator,
     GraspParams,
     grasps_at,
@@ -413,6 +414,50 @@ def test_moved_cloud_is_evaluated_like_the_object_there(ev: GraspEvaluator) -> N
     assert r.count == pytest.approx(ev.evaluate(box_cloud(0.15, 0.0, 0.0, CRAYONS)).count, abs=6)
 
 
+def test_a_state_predicted_into_a_wall_is_moved_back_to_it(cfg: Config) -> None:
+    """The moved cloud's outermost point stops at the wall (the side walls and the back; the
+    front is open); a state inside the cell, or overhanging the front edge, is kept."""
+    shelf = cfg.world.shelf
+    cloud = box_cloud(0.15, 0.10, 30.0, CRAYONS)
+    s = fit_box(cloud)
+    walls = CellWalls(cloud, s, shelf)
+    turned = float(wrap_half_turn(s.theta + 0.3))
+    into_left = ObjectState(0.15, 0.20, turned, s.h, s.w, s.d)
+    into_back = ObjectState(0.40, -0.05, s.theta, s.h, s.w, s.d)
+    inside = ObjectState(0.20, 0.0, turned, s.h, s.w, s.d)
+    overhang = ObjectState(-0.03, 0.0, s.theta, s.h, s.w, s.d)
+    out = walls.project(np.array([x.as_array() for x in (into_left, into_back, inside, overhang)]))
+    left = move_cloud(cloud, s, ObjectState.from_array(out[0]))
+    assert left[:, 1].max() == pytest.approx(shelf.cell_width / 2, abs=1e-9)
+    assert out[0][0] == into_left.x and out[0][2:].tolist() == into_left.as_array()[2:].tolist()
+    back = move_cloud(cloud, s, ObjectState.from_array(out[1]))
+    assert back[:, 0].max() == pytest.approx(shelf.cell_depth, abs=1e-9)
+    assert out[1][1] == into_back.y
+    assert out[2].tolist() == inside.as_array().tolist()
+    assert out[3].tolist() == overhang.as_array().tolist()
+    # the hull holds the outermost points: the same answer from a fraction of them
+    hull = CellWalls(cloud, s, shelf, hull=True)
+    assert len(hull.rel) < len(cloud) / 10
+    assert np.array_equal(hull.project(out), walls.project(out))
+    assert np.allclose(walls.project(out), out, atol=1e-12)  # once at the wall, it stays
+
+
+def test_g_of_a_state_inside_the_wall_is_g_at_the_wall(ev: GraspEvaluator) -> None:
+    """Without the walls, a crayon box predicted 3 cm into the right wall would lose the points
+    the crop to the cell drops and be judged on a thinner cloud; with them it is the box that
+    stands against the wall."""
+    cloud = box_cloud(0.15, -0.10, 0.0, CRAYONS)
+    s = fit_box(cloud)
+    walls = CellWalls(cloud, s, ev.world.shelf)
+    deep = ObjectState(0.15, -0.19 + CRAYONS[1] / 2 - 0.03, s.theta, s.h, s.w, s.d)
+    at_wall = ObjectState.from_array(walls.project(deep.as_array())[0])
+    assert at_wall.y == pytest.approx(-0.19 + CRAYONS[1] / 2, abs=0.003)
+    a, b = grasps_at(ev, cloud, s, deep), grasps_at(ev, cloud, s, at_wall)
+    assert a.count == b.count and a.reason == b.reason
+    cut = move_cloud(cloud, s, deep)
+    assert (np.abs(cut[:, 1]) >= 0.19).mean() > 0.5  # most of it would have been dropped
+
+
 # --------------------------------------------------------------------------- with the arm
 @pytest.mark.slow
 def test_with_arm_reachability_and_confirm() -> None:
@@ -498,7 +543,7 @@ def test_a_batch_of_states_is_evaluated_as_one_by_one() -> None:
     moves = [
         (cloud, s, None),
         (cloud, s, at(0.05, 0.0)),
-        (cloud, s, at(0.33, 0.07)),
+        (cloud, s, at(0.2, 0.06)),
         (cloud, s, at(0.2, 0.14)),  # against the left wall
         (cloud, s, at(0.1, 0.0, -1.0)),  # implausible
         (np.zeros((0, 3)), s, None),

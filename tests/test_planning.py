@@ -29,6 +29,7 @@ from toolgrasp_cli.execution import (
     placement_at,
     write_execution_log,
 )
+from toolgrasp_cli.grasping import CellWalls
 from toolgrasp_cli.models import ActionModel
 from toolgrasp_cli.planning import Node, Planner, PlanTree
 
@@ -151,8 +152,9 @@ def test_depth_three_finds_the_three_pulls_that_depth_two_cannot(
     pulls of about 10 cm: with a1 and a8 (a tree of at most 1 + 2 + 4 + 8 nodes) depth 2 finds
     no plan, depth 3 finds a8, a8, a8. The depth-3 tree extends the depth-2 one node for node;
     each level has one child per available (node, action), each child's state is the model's
-    prediction from its parent's, and p is the product along the path of the step confidences,
-    each discounted by the chance that the action fails."""
+    prediction from its parent's (kept inside the cell's walls: a1 pushes this book against the
+    back wall), and p is the product along the path of the step confidences, each discounted by
+    the chance that the action fails."""
     per = executor.place(placement_at(cfg, "book", 0.30, 0.0, 0.0), seed=0)
     assert per.state is not None
     r = executor.session
@@ -165,6 +167,12 @@ def test_depth_three_finds_the_three_pulls_that_depth_two_cannot(
         (n.id, n.actions, n.state, n.p, n.g) for n in two.nodes
     ]
     assert three.unavailable[: len(two.unavailable)] == two.unavailable
+    walls = CellWalls(per.cloud, per.state, cfg.world.shelf)
+    back = [n for n in three.nodes if n.actions == ("a1",)]
+    assert (
+        back
+        and back[0].state[0] < model.predict("a1", np.array([per.state.as_array()])).state[0, 0]
+    )
     nodes = {n.id: n for n in three.nodes}
     for d in (1, 2, 3):
         parents = [n for n in three.nodes if n.depth == d - 1]
@@ -175,7 +183,7 @@ def test_depth_three_finds_the_three_pulls_that_depth_two_cannot(
             parent = nodes[c.parent]  # type: ignore[index]
             assert c.actions[:-1] == parent.actions
             pred = model.predict(c.actions[-1], np.array([parent.state]))
-            assert np.allclose(c.state, pred.state[0])
+            assert np.allclose(c.state, walls.project(pred.state)[0])
             assert c.step_confidence == pytest.approx(pred.confidence[0])
             fail = model.failure_probability(c.actions[-1], np.array([parent.state]))  # type: ignore[attr-defined]
             assert c.step_failure == pytest.approx(fail[0])

@@ -17,6 +17,10 @@ vector first when no candidate is likely graspable; availability (the arm's chec
 path at those parameters) is checked in that order for the best few, and the first available
 one becomes the child. ``g`` is then evaluated on the chosen children only, as for fixed actions.
 
+Beyond the paper, every predicted state (a node's, a candidate's, a ``p_grasp`` sample's) is
+kept inside the cell's walls (:class:`~toolgrasp_cli.grasping.CellWalls`): a model pushed
+towards a wall may predict the box inside it, where the real object stops at the wall.
+
 Beyond the paper, a model may know how likely an action is to fail in the physics at a state
 (:func:`~toolgrasp_cli.models.fit_failures`: above all a pull that takes the object off the
 open front of the shelf): a step's ``p(s_i)`` is its confidence times the chance that it does
@@ -50,7 +54,7 @@ from toolgrasp_cli.config import Range
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 if TYPE_CHECKING:
-    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.grasping import CellWalls, GraspEvaluator
     from toolgrasp_cli.predictor import EffectModel, Prediction
     from toolgrasp_cli.world.robot import ArmModel
 
@@ -310,7 +314,9 @@ class Planner:
         )
         return [(reach.ok, reach.reason) for _, reach in found]
 
-    def _choose(self, frontier: list[Node], tree: PlanTree) -> dict[str, list[tuple[Node, int]]]:
+    def _choose(
+        self, frontier: list[Node], tree: PlanTree, walls: CellWalls
+    ) -> dict[str, list[tuple[Node, int]]]:
         """Per action and frontier node, the candidate (index into the action's set) that
         becomes the node's child, or none (the action is unavailable there: recorded in
         ``tree``). Each action's candidates at all nodes are predicted in one batched call; then
@@ -326,7 +332,9 @@ class Planner:
                 continue
             states = np.repeat(np.array([n.state for n in frontier]), k, axis=0)
             pred = self.model.predict(action, states, np.tile(cand, (len(frontier), 1)))
-            likely = self.model.graspable_probability(pred.state)  # type: ignore[attr-defined]
+            likely = self.model.graspable_probability(  # type: ignore[attr-defined]
+                walls.project(pred.state)
+            )
             fails = self._failure(action, states, np.tile(cand, (len(frontier), 1)))
             score = (pred.confidence * (1.0 - fails) * likely).reshape(len(frontier), k)
             order = np.argsort(-score, axis=1, kind="stable")
@@ -405,12 +413,13 @@ class Planner:
         sampled states of each (``None``: the planner's own number; 0: not estimated)."""
         import time
 
-        from toolgrasp_cli.grasping import grasps_at_many
+        from toolgrasp_cli.grasping import CellWalls, grasps_at_many
 
         if depth < 0:
             raise ValueError(f"depth must be >= 0, got {depth}")
         t0 = time.perf_counter()
         root = Node(0, None, (), tuple(state.as_array()), 1.0, 1.0)
+        walls = CellWalls(cloud, state, self.grasps.world.shelf, hull=True)
         tree = PlanTree([root])
         frontier = [root]
         t_avail = t_pred = 0.0
@@ -424,7 +433,7 @@ class Planner:
         for _ in range(depth):
             children: list[tuple[Node, NDArray[np.float64] | None]] = []
             ta = time.perf_counter()
-            level = self._choose(frontier, tree) if frontier else {}
+            level = self._choose(frontier, tree, walls) if frontier else {}
             t_avail += time.perf_counter() - ta
             for a in self.actions:
                 chosen = level.get(a, [])
@@ -436,13 +445,16 @@ class Planner:
                 theta = self._theta(a, picks)
                 at = np.array([n.state for n in ok_nodes])
                 pred = self._predict(a, at, theta)
+                after = walls.project(pred.state)
                 fails = self._failure(a, at, theta)
                 drawn = (
-                    self._sampled(a, [samples[n.id] for n in ok_nodes], rng, theta) if k else None
+                    self._sampled(a, [samples[n.id] for n in ok_nodes], rng, walls, theta)
+                    if k
+                    else None
                 )
                 t_pred += time.perf_counter() - tp
                 for i, (n, s2, c, f) in enumerate(
-                    zip(ok_nodes, pred.state, pred.confidence, fails, strict=True)
+                    zip(ok_nodes, after, pred.confidence, fails, strict=True)
                 ):
                     child = Node(
                         0,
@@ -494,6 +506,7 @@ class Planner:
         action: str,
         parents: list[NDArray[np.float64]],
         rng: np.random.Generator,
+        walls: CellWalls,
         theta: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """Sampled states after ``action`` (P, K, 6): at each parent's K sampled states, the
@@ -507,4 +520,5 @@ class Planner:
         effect = pred.effect + pred.effect_std * rng.standard_normal(pred.effect.shape)
         out = apply_difference(at, effect)
         out[:, 3:] = np.maximum(out[:, 3:], 1e-3)  # h, w, d: a draw past zero is a flat box
+        out = walls.project(out)  # as the node's own state: never through a wall
         return out.reshape(len(parents), -1, at.shape[1])

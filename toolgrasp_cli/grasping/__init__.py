@@ -16,10 +16,17 @@ randomness, fixed orders, order-independent caches.
 from toolgrasp_cli.grasping.evaluator import GraspEvaluator
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.grasping.predicted import grasps_at, grasps_at_many, move_cloud, moved_state
+from toolgrasp_cli.grasping.predicted import (
+    CellWalls,
+    grasps_at,
+    grasps_at_many,
+    move_cloud,
+    moved_state,
+)
 
 __all__ = [
     "FAMILIES",
+    "CellWalls",
     "Grasp",
     "GraspEvaluator",
     "GraspParams",

@@ -43,6 +43,71 @@ def moved_state(
     return ObjectState(after.x, after.y, theta, src.h, src.w, src.d)
 
 
+class CellWalls:
+    """Keeps predicted states inside the cell: a moved cloud may not pass through the side walls
+    or the back wall (the front is open: an object may overhang the floor's edge).
+
+    A learned model knows no walls: pushed towards one, it may predict the box a few
+    centimetres inside it (the cat-food pouch at y = 0.12 m pushed left by a5: observed
+    y 0.120, predicted 0.168). The cloud moved there would lose the points the crop to the cell
+    drops, and look thinner, and often graspable, to the evaluator. The projection shifts such a
+    state along y (and back along x) until the moved cloud's outermost point meets the wall,
+    where the real object stops. Built once per perceived cloud (its points, or any subset
+    holding its 2-D convex hull: the outermost points are the same); :meth:`project` then
+    takes many predicted states at once.
+    """
+
+    def __init__(
+        self, cloud: ArrayLike, before: ObjectState, shelf: ShelfConfig, *, hull: bool = False
+    ) -> None:
+        pts = np.asarray(cloud, dtype=float).reshape(-1, 3)
+        pts = pts[finite_rows(pts)]
+        rel = pts[:, :2] - np.array([before.x, before.y])
+        if hull and len(rel) > 8:
+            from scipy.spatial import ConvexHull, QhullError
+
+            try:
+                rel = rel[ConvexHull(rel).vertices]
+            except QhullError:  # a degenerate (collinear) cloud: keep every point
+                pass
+        self.rel = rel
+        """The cloud's points in the plane, relative to the perceived box centre (K, 2)."""
+        self.before = before
+        self.half_width = shelf.cell_width / 2
+        self.depth = shelf.cell_depth
+
+    def project(self, states: ArrayLike, *, reshape_tol: float = 0.3) -> NDArray[np.float64]:
+        """``states`` (N, 6) with x and y shifted so that the cloud moved to each (as
+        :func:`move_cloud` moves it) lies within the walls; unchanged where it does. A state
+        that re-shapes the box (tipping) is judged by its box's corners, which the re-shaped
+        cloud fills; a cloud wider than the cell keeps its y."""
+        s = np.array(states, dtype=float, ndmin=2)
+        if len(self.rel) == 0 or len(s) == 0:
+            return s
+        b = self.before
+        dth = wrap_half_turn(s[:, 2] - b.theta)
+        c, sn = np.cos(dth)[:, None], np.sin(dth)[:, None]
+        ox = c * self.rel[None, :, 0] - sn * self.rel[None, :, 1]  # (N, K)
+        oy = sn * self.rel[None, :, 0] + c * self.rel[None, :, 1]
+        x_hi, y_lo, y_hi = ox.max(axis=1), oy.min(axis=1), oy.max(axis=1)
+        dims_b = np.array([b.d, b.w, b.h])
+        ratio = np.where(dims_b > 1e-6, s[:, [5, 4, 3]] / np.maximum(dims_b, 1e-6), 1.0)
+        tipped = np.any(np.abs(ratio - 1.0) > reshape_tol, axis=1)
+        if tipped.any():  # the predicted box's footprint: half extents along x and y
+            t = s[tipped]
+            ca, sa = np.abs(np.cos(t[:, 2])), np.abs(np.sin(t[:, 2]))
+            hx = 0.5 * (t[:, 5] * ca + t[:, 4] * sa)
+            hy = 0.5 * (t[:, 5] * sa + t[:, 4] * ca)
+            x_hi[tipped], y_lo[tipped], y_hi[tipped] = hx, -hy, hy
+        x, y = s[:, 0], s[:, 1]
+        w = self.half_width
+        fits = y_hi - y_lo <= 2 * w
+        dy = np.where(y + y_hi > w, w - (y + y_hi), np.where(y + y_lo < -w, -w - (y + y_lo), 0.0))
+        s[:, 1] = np.where(fits, y + dy, y)
+        s[:, 0] = np.where(x + x_hi > self.depth, self.depth - x_hi, x)
+        return s
+
+
 def grasps_at(
     evaluator: GraspEvaluator,
     cloud: ArrayLike,
@@ -51,7 +116,8 @@ def grasps_at(
     obstacles: Sequence[ObjectBox] = (),
 ) -> GraspResult:
     """``g`` of a predicted state (paper Sec. III-G): the perceived cloud moved from ``before``
-    to ``after``, evaluated in the box it was moved into.
+    to ``after`` (kept inside the cell's walls, :class:`CellWalls`), evaluated in the box it
+    was moved into.
 
     The one function the planner, the grasp-prediction analysis and the benchmarks use. The box
     is :func:`moved_state`, not a re-fit of the moved cloud: a rigid move carries the fitted box
@@ -82,6 +148,8 @@ def grasps_at_many(
             if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
                 out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
                 continue
+            walls = CellWalls(cloud, before, evaluator.world.shelf)
+            after = ObjectState.from_array(walls.project(after.as_array())[0])
             where.append(i)
             yield move_cloud(cloud, before, after), moved_state(before, after)
 
