@@ -776,9 +776,9 @@ def plan(
         bool,
         _flag(
             "--parameterized",
-            help="Choose each action's parameters (push/pull distance, height, contact offset, tool yaw) "
-            "within actions.toml [parameters]; needs a model trained on a parameterized "
-            "dataset (e.g. r10k-params).",
+            help="Choose each action's parameters (push/pull distance, height, contact "
+            "offset, tool yaw) within actions.toml [parameters]; needs a model trained on a "
+            "parameterized dataset (e.g. r10k-params).",
         ),
     ] = False,
     config_dir: ConfigDir = Path("configs"),

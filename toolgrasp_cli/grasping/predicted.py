@@ -136,6 +136,7 @@ def grasps_at_many(
     :meth:`GraspEvaluator.evaluate_many` (the arm's IK batched over all of them)."""
     out: list[GraspResult | None] = [None] * len(moves)
     where: list[int] = []
+    walls: dict[tuple[int, bytes], CellWalls] = {}  # a tree's moves share their root cloud
 
     def staged() -> Iterator[tuple[ArrayLike, ObjectState | None]]:
         # lazily: a tree's moved clouds are not all held at once
@@ -148,8 +149,10 @@ def grasps_at_many(
             if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
                 out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
                 continue
-            walls = CellWalls(cloud, before, evaluator.world.shelf)
-            after = ObjectState.from_array(walls.project(after.as_array())[0])
+            key = (id(cloud), before.as_array().tobytes())
+            if key not in walls:
+                walls[key] = CellWalls(cloud, before, evaluator.world.shelf, hull=True)
+            after = ObjectState.from_array(walls[key].project(after.as_array())[0])
             where.append(i)
             yield move_cloud(cloud, before, after), moved_state(before, after)
 
