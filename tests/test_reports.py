@@ -273,3 +273,42 @@ def test_markdown_tables_keep_the_cells_as_the_analysis_wrote_them() -> None:
     assert table_rows(md) == [("a", "n", "f"), ("0.50", "1", "1.2"), ("2.00", "2", "–")]
     rows = markdown_table([("q", 3), ("r", 0.5)], ["quantity", "value"])
     assert table_rows(rows)[1:] == [("q", "3"), ("r", "0.5")]
+
+
+class FrontEvaluator(Evaluator):
+    """Graspable where the box it is given lies in the front half of the cell (x < 0.15 m)."""
+
+    def evaluate(
+        self, cloud: Any, obstacles: Any = (), *, state: ObjectState | None = None
+    ) -> SimpleNamespace:
+        self.calls.append((np.asarray(cloud, dtype=float), state))
+        return SimpleNamespace(graspable=state is not None and state.x < 0.15)
+
+
+def test_p_grasp_rows_judge_the_predictive_distribution(d1: pd.DataFrame, tmp_path: Path) -> None:
+    """With grasp samples, each kind gets a ``<kind> p_grasp`` row beside its own: a trial is
+    predicted graspable where more than half of the states drawn from its predictive
+    distribution are. Where the predicted mean lies several standard deviations inside either
+    side of the evaluator's boundary, both rows agree; each sample costs one more evaluation
+    per trial (none for a draw that is no box the cell can hold)."""
+    clouds = {str(r.trial_id): _cloud(r) for _, r in d1.iterrows()}
+    plain, sampled = FrontEvaluator(), FrontEvaluator()
+    kw: dict[str, Any] = {"kinds": ("linear",), "leave_one_object_out_only": True}
+    accuracy_from_frames(d1, None, clouds, plain, tmp_path / "a", **kw)
+    res = accuracy_from_frames(d1, None, clouds, sampled, tmp_path / "b", grasp_samples=8, **kw)
+    assert [r["kind"] for r in res["table"]] == ["linear", "linear p_grasp"]
+    detail = pd.read_csv(tmp_path / "b" / "fig10_predictions.csv")
+    mean, votes = (detail[detail.kind == k].set_index("trial_id") for k in res["loo_accuracy"])
+    n = len(plain.calls)  # the trials whose predicted mean the cell can hold
+    assert 0 < n <= len(mean) and n + 4 * n < len(sampled.calls) <= n + 8 * len(mean)
+    assert set(res["loo_accuracy"]) == {"linear", "linear p_grasp"}
+    table = pd.read_csv(tmp_path / "b" / "fig10_accuracy.csv")
+    assert list(table.kind) == ["linear", "linear p_grasp"]
+    assert (mean.index == votes.index).all()
+    far = (mean.ps_x - 0.15).abs() > 4 * mean.sd_x  # x alone decides here
+    assert far.sum() > 5
+    assert (mean.predicted_graspable[far] == votes.predicted_graspable[far]).all()
+    assert (mean.predicted_graspable[far] == (mean.ps_x[far] < 0.15)).all()
+    assert (votes.predicted_graspable != mean.predicted_graspable).any()  # near the boundary
+    with pytest.raises(ValueError, match="grasp_samples must be >= 0"):
+        accuracy_from_frames(d1, None, clouds, plain, tmp_path / "c", grasp_samples=-1, **kw)

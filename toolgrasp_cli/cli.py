@@ -395,6 +395,16 @@ def evaluate_accuracy(
     seed: Annotated[
         int, typer.Option("--seed", help="Seed of the cross-validation folds and the models.")
     ] = 0,
+    grasp_samples: Annotated[
+        int,
+        typer.Option(
+            "--grasp-samples",
+            min=0,
+            help="Also judge each kind by p_grasp: graspable where more than half of this many "
+            "states drawn from the predictive distribution are (0: only the paper's mean "
+            "state; each sample costs one more grasp evaluation a trial).",
+        ),
+    ] = 0,
     config_dir: ConfigDir = Path("configs"),
     progress: ShowProgress = True,
 ) -> None:
@@ -413,6 +423,7 @@ def evaluate_accuracy(
             kinds=ks,
             leave_one_object_out_only=loo,
             seed=seed,
+            grasp_samples=grasp_samples,
             on_progress=on_progress,
         )
     from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO

@@ -69,6 +69,34 @@ def _evaluate(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd
     return rows
 
 
+P_GRASP_DECISION = 0.5
+"""With grasp samples, a trial is predicted graspable when more than half of the states drawn
+from the predictive distribution are (the more likely outcome; not tuned)."""
+
+
+def sampled_graspable_share(
+    rows: pd.DataFrame,
+    predict: Callable[..., NDArray[np.bool_]],
+    samples: int,
+    seed: int = 0,
+) -> NDArray[np.float64]:
+    """The share of ``samples`` states drawn from each row's predictive distribution (the effect
+    from ``N(pe, sd^2)`` per output, as the planner's ``p_grasp`` draws it) that ``predict``
+    finds graspable: ``p_grasp`` of a one-step plan (N,)."""
+    from toolgrasp_cli.state import apply_difference
+
+    before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+    mean = rows[[f"pe_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+    sd = rows[[f"sd_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+    rng = np.random.default_rng([seed, 20261216])
+    votes = np.zeros(len(rows))
+    for _ in range(samples):
+        after = apply_difference(before, mean + sd * rng.standard_normal(mean.shape))
+        after[:, 3:] = np.maximum(after[:, 3:], 1e-3)  # as the planner's samples
+        votes += predict(rows, after)
+    return votes / max(samples, 1)
+
+
 def accuracy_row(
     train: pd.DataFrame,
     test: pd.DataFrame,
@@ -124,12 +152,18 @@ def accuracy_from_frames(
     kinds: Sequence[str] = KINDS,
     leave_one_object_out_only: bool = False,
     seed: int = 0,
+    grasp_samples: int = 0,
     on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """Fig. 10 over train/test combinations for every model kind, with precision, recall, the
     'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
-    markdown into ``out_dir``. ``on_progress(done, total)``: after each fitted split of each
-    kind, and after the grasp predictions of each combination and kind."""
+    markdown into ``out_dir``. ``grasp_samples`` > 0: each kind also gets a row
+    ``<kind> p_grasp``, graspable where more than half of that many states drawn from the
+    predictive distribution are (:func:`sampled_graspable_share`). ``on_progress(done,
+    total)``: after each fitted split of each kind, and after the grasp predictions of each
+    combination and kind."""
+    if grasp_samples < 0:
+        raise ValueError(f"grasp_samples must be >= 0, got {grasp_samples}")
     out_dir.mkdir(parents=True, exist_ok=True)
     a = _name(train)
     combos: list[tuple[str, Callable[[], Iterable[Split]]]] = []
@@ -154,6 +188,13 @@ def accuracy_from_frames(
             rows.append(_summary(ev, combo, kind))
             if "(training)" not in combo:
                 calib.append(calibration(cv).assign(combination=combo))
+            if grasp_samples:
+                share = sampled_graspable_share(ev, predict, grasp_samples, seed)
+                sampled = ev.assign(
+                    predicted_graspable=share > P_GRASP_DECISION, kind=f"{kind} p_grasp"
+                )
+                details.append(sampled)
+                rows.append(_summary(sampled, combo, f"{kind} p_grasp"))
     table = pd.DataFrame(rows)
     table.to_csv(out_dir / "fig10_accuracy.csv", index=False)
     cal = pd.concat(calib, ignore_index=True) if calib else pd.DataFrame()
@@ -171,6 +212,7 @@ def accuracy_from_frames(
         "predicted_graspable",
         "confidence",
         *(f"ps_{f}" for f in STATE_FIELDS),
+        *(f"sd_{f}" for f in STATE_FIELDS),
     ]
     detail[[c for c in keep if c in detail]].to_csv(out_dir / "fig10_predictions.csv", index=False)
     _figure(table, out_dir / "fig10_accuracy.png")
@@ -286,6 +328,7 @@ def run_accuracy(
     kinds: Sequence[str] = KINDS,
     leave_one_object_out_only: bool = False,
     seed: int = 0,
+    grasp_samples: int = 0,
     on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10."""
@@ -318,5 +361,6 @@ def run_accuracy(
             kinds=kinds,
             leave_one_object_out_only=leave_one_object_out_only,
             seed=seed,
+            grasp_samples=grasp_samples,
             on_progress=on_progress,
         )
