@@ -312,3 +312,18 @@ def test_p_grasp_rows_judge_the_predictive_distribution(d1: pd.DataFrame, tmp_pa
     assert (votes.predicted_graspable != mean.predicted_graspable).any()  # near the boundary
     with pytest.raises(ValueError, match="grasp_samples must be >= 0"):
         accuracy_from_frames(d1, None, clouds, plain, tmp_path / "c", grasp_samples=-1, **kw)
+
+
+def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_path: Path) -> None:
+    """`make scale` writes scale/accuracy-p_grasp; REPORT.md gives it a section (its figure
+    re-rooted), and leaves the section out where that run was not made."""
+    (tmp_path / "scale").mkdir()
+    assert "predictive distribution" not in write_report(tmp_path).read_text()
+    sub = tmp_path / "scale" / "accuracy-p_grasp"
+    sub.mkdir()
+    (sub / "accuracy.md").write_text(
+        "# Grasp-prediction accuracy\n\n![Fig. 10](fig10_accuracy.png)\n"
+    )
+    text = write_report(tmp_path).read_text()
+    assert "## Grasp prediction from the predictive distribution (p_grasp, 16 samples)" in text
+    assert "](scale/accuracy-p_grasp/fig10_accuracy.png)" in text

@@ -204,6 +204,14 @@ def write_report(reports: Path) -> Path:
                 reports,
             )
         )
+        if (reports / "scale" / "accuracy-p_grasp" / "accuracy.md").is_file():
+            parts.append(
+                _section(
+                    "Grasp prediction from the predictive distribution (p_grasp, 16 samples)",
+                    "scale/accuracy-p_grasp/accuracy.md",
+                    reports,
+                )
+            )
         parts.append(
             _section("Rescue with the model trained at scale", "scale/rescue/rescue.md", reports)
         )
