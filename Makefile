@@ -43,7 +43,6 @@ scale:
 	toolgrasp collect r2k --out datasets/r2k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp train datasets/r10k.mcap --kind et_box --out models/et_box-r10k.skops --seed $(SEED)
 	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/accuracy --seed $(SEED)
-	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --kinds et_box --grasp-samples 16 --out-dir $(R)/scale/accuracy-p_grasp --seed $(SEED)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --out-dir $(R)/scale/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --metric p_grasp --out-dir $(R)/scale/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate learning-curve --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/learning-curve --seed $(SEED) --workers $(WORKERS)

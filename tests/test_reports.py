@@ -315,8 +315,9 @@ def test_p_grasp_rows_judge_the_predictive_distribution(d1: pd.DataFrame, tmp_pa
 
 
 def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_path: Path) -> None:
-    """`make scale` writes scale/accuracy-p_grasp; REPORT.md gives it a section (its figure
-    re-rooted), and leaves the section out where that run was not made."""
+    """`evaluate accuracy --grasp-samples 16 --out-dir reports/scale/accuracy-p_grasp` gets a
+    section of REPORT.md (its figure re-rooted), which is left out where that run was not
+    made."""
     (tmp_path / "scale").mkdir()
     assert "predictive distribution" not in write_report(tmp_path).read_text()
     sub = tmp_path / "scale" / "accuracy-p_grasp"
