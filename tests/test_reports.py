@@ -326,5 +326,5 @@ def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_pa
         "# Grasp-prediction accuracy\n\n![Fig. 10](fig10_accuracy.png)\n"
     )
     text = write_report(tmp_path).read_text()
-    assert "## Grasp prediction from the predictive distribution (p_grasp, 16 samples)" in text
+    assert "## Grasp prediction from the predictive distribution (p_grasp)" in text
     assert "](scale/accuracy-p_grasp/fig10_accuracy.png)" in text

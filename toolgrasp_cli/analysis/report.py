@@ -207,7 +207,7 @@ def write_report(reports: Path) -> Path:
         if (reports / "scale" / "accuracy-p_grasp" / "accuracy.md").is_file():
             parts.append(
                 _section(
-                    "Grasp prediction from the predictive distribution (p_grasp, 16 samples)",
+                    "Grasp prediction from the predictive distribution (p_grasp)",
                     "scale/accuracy-p_grasp/accuracy.md",
                     reports,
                 )
