@@ -1,7 +1,8 @@
 """Grasp evaluation speed (``g(s)``): per state without and with the arm, with the final motion
 plan (``confirm``), and over a depth-2 plan tree of 111 predicted states.
 
-Targets: at most 5 ms per state without the arm; under 1 s for the 111 states of a plan tree.
+Targets (issue "the paper's robot"): at most 2 ms per state; at most 0.3 s for the 111 states of
+a plan tree with a cold memo (an earlier issue asked for 5 ms and 1 s).
 Clouds are perceived in the simulated world (the five objects on the D1 grid, noise-free). Times
 are wall clock and, where marked ``cpu``, CPU time of this process (stable when other jobs share
 the cores). The plan tree's states are evaluated by ``grasps_at_many`` (the moved box given,
@@ -186,8 +187,8 @@ def run() -> dict[str, float]:
         out["with_plan_s_max"] = round(max(t_conf), 3) if t_conf else 0.0
         out["confirmed"] = ok
         out["confirm_tried"] = len(t_conf)
-    out["target_no_arm_ms"] = 5.0
-    out["target_tree_s"] = 1.0
+    out["target_no_arm_ms"] = 2.0
+    out["target_tree_cold_s"] = 0.3
     return out
 
 

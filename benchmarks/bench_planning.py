@@ -1,6 +1,7 @@
-"""Planning time at depth 2 and depth 3, grasp evaluation of every node included (issue 5).
+"""Planning time at depth 2 and depth 3, grasp evaluation of every node included (issues 5 and 10).
 
-Targets: depth 2 under 1 s, depth 3 under 10 s. The model is the GP trained on D1
+Targets (issue "the paper's robot"): at the maximum, depth 2 at most 0.5 s and depth 3 at most
+3 s (an earlier issue asked for 1 s and 10 s). The model is the GP trained on D1
 (``models/gp-d1.skops`` from ``make reproduce``, trained here from ``datasets/d1.mcap`` if missing).
 """
 
@@ -48,6 +49,6 @@ def run() -> dict[str, float]:
             out[f"depth{depth}_plan_s_max"] = round(max(times), 3)
             out[f"depth{depth}_nodes_mean"] = round(statistics.mean(nodes), 1)
             out[f"depth{depth}_grasp_eval_s_median"] = round(statistics.median(grasp_s), 3)
-    out["target_depth2_s"] = 1.0
-    out["target_depth3_s"] = 10.0
+    out["target_depth2_s"] = 0.5
+    out["target_depth3_s"] = 3.0
     return out
