@@ -209,19 +209,23 @@ def fit_graspability(df: pd.DataFrame, random_state: int = 0) -> dict[str, Any] 
     s, y = s[keep], y[keep]
     if len(s) < MIN_TRIALS:
         return None
-    feats, _ = box_frame(s)
-    mean, scale = feats.mean(axis=0), feats.std(axis=0)
-    scale = np.where(scale > 1e-12, scale, 1.0)
-    et = ExtraTreesRegressor(
-        n_estimators=50, min_samples_leaf=3, random_state=_seed(random_state, 99_999)
-    ).fit((feats - mean) / scale, y)
-    return {
-        "feature_mean": mean,
-        "feature_scale": scale,
-        "forest": _stack_forests([et]),
+    return _share_forest(box_frame(s)[0], y, 3, _seed(random_state, 99_999)) | {
         "n_states": np.asarray(len(s)),
         "positive_share": np.asarray(float(y.mean())),
     }
+
+
+def _share_forest(
+    feats: NDArray[np.float64], y: NDArray[np.float64], min_leaf: int, seed: int
+) -> dict[str, Any]:
+    """Extra-trees (50) regressing a 0/1 outcome on standardized features: the arrays
+    :func:`~toolgrasp_cli.predictor.forest_share` predicts the outcome's probability from (the
+    learned graspability, an action's failures)."""
+    mean, scale = feats.mean(axis=0), feats.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    et = ExtraTreesRegressor(n_estimators=50, min_samples_leaf=min_leaf, random_state=seed)
+    et.fit((feats - mean) / scale, y)
+    return {"feature_mean": mean, "feature_scale": scale, "forest": _stack_forests([et])}
 
 
 FAILURE_MIN_EVENTS = 5
@@ -256,12 +260,7 @@ def fit_failures(
             out[a] = {"rate": np.asarray(float(y.mean()))}
             continue
         feats = np.column_stack([box_frame(s[keep])[0], theta[keep]])
-        mean, scale = feats.mean(axis=0), feats.std(axis=0)
-        scale = np.where(scale > 1e-12, scale, 1.0)
-        et = ExtraTreesRegressor(
-            n_estimators=50, min_samples_leaf=5, random_state=_seed(random_state, ai, 77_777)
-        ).fit((feats - mean) / scale, y)
-        out[a] = {"feature_mean": mean, "feature_scale": scale, "forest": _stack_forests([et])}
+        out[a] = _share_forest(feats, y, 5, _seed(random_state, ai, 77_777))
     return out
 
 

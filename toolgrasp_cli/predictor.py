@@ -25,7 +25,7 @@ import io
 import json
 import os
 import zipfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -51,6 +51,7 @@ __all__ = [
     "ParameterizedModel",
     "Prediction",
     "failure_probability",
+    "forest_share",
     "graspable_probability",
     "load_predictor",
     "predict_effects",
@@ -300,10 +301,15 @@ def graspable_probability(g: Mapping[str, Any] | None, states: ArrayLike) -> NDA
     none (:class:`ModelError`)."""
     if g is None:
         raise ModelError("this model has no learned graspability (trained without grasp labels)")
-    s = np.atleast_2d(np.asarray(states, dtype=float))
-    feats, _ = box_frame(s)
-    z = (feats - g["feature_mean"]) / g["feature_scale"]
-    mean, _, _ = forest_predict(g["forest"], z, 1)
+    return forest_share(g, box_frame(np.atleast_2d(np.asarray(states, dtype=float)))[0])
+
+
+def forest_share(entry: Mapping[str, Any], feats: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The probability of a 0/1 outcome at features (N, F) from a forest regressing it on
+    standardized features (``feature_mean``, ``feature_scale``, ``forest``: the learned
+    graspability, an action's failures), clipped to [0, 1]."""
+    z = (feats - entry["feature_mean"]) / entry["feature_scale"]
+    mean, _, _ = forest_predict(entry["forest"], z, 1)
     return np.clip(mean[:, 0], 0.0, 1.0)
 
 
@@ -329,9 +335,7 @@ def failure_probability(
             raise ModelError(f"action {action} of this model takes {n_params} parameters")
         theta = np.broadcast_to(np.asarray(params, dtype=float), (len(s), n_params))
         feats = np.column_stack([feats, theta])
-    z = (feats - f["feature_mean"]) / f["feature_scale"]
-    mean, _, _ = forest_predict(f["forest"], z, 1)
-    return np.clip(mean[:, 0], 0.0, 1.0)
+    return forest_share(f, feats)
 
 
 def check_action(actions: Sequence[str] | None, action: str) -> None:
@@ -398,8 +402,7 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
             for name in _REQUIRED["linear"]:
                 flat[f"{a}/{name}"] = np.asarray(m[name])
         elif model.kind in BOX_KINDS:
-            for name in _REQUIRED["forest"]:
-                flat[f"{a}/forest/{name}"] = np.asarray(m["forest"][name])
+            _put_forest(flat, a, m["forest"])
         else:
             for j, gp in enumerate(m["gp"]):
                 for name in _REQUIRED["gp"]:
@@ -408,15 +411,13 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
     if grasp is not None:
         for name in _REQUIRED["graspability"]:
             flat[f"{_GRASP_KEY}/{name}"] = np.asarray(grasp[name])
-        for name in _REQUIRED["forest"]:
-            flat[f"{_GRASP_KEY}/forest/{name}"] = np.asarray(grasp["forest"][name])
+        _put_forest(flat, _GRASP_KEY, grasp["forest"])
     failures = getattr(model, "failures_", None) or {}
     for a, f in failures.items():
         for name in ("rate",) if "rate" in f else ("feature_mean", "feature_scale"):
             flat[f"{_FAIL_KEY}/{a}/{name}"] = np.asarray(f[name])
         if "forest" in f:
-            for name in _REQUIRED["forest"]:
-                flat[f"{_FAIL_KEY}/{a}/forest/{name}"] = np.asarray(f["forest"][name])
+            _put_forest(flat, f"{_FAIL_KEY}/{a}", f["forest"])
     header = {
         "format": _PREDICTOR_FORMAT,
         "version": _PREDICTOR_VERSION,
@@ -432,6 +433,19 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
     buf = io.BytesIO()
     np.savez(buf, allow_pickle=False, **flat)
     return buf.getvalue()
+
+
+def _put_forest(flat: dict[str, NDArray[Any]], prefix: str, forest: Mapping[str, Any]) -> None:
+    """A stacked forest's arrays under ``<prefix>/forest/``."""
+    for name in _REQUIRED["forest"]:
+        flat[f"{prefix}/forest/{name}"] = np.asarray(forest[name])
+
+
+def _take_forest(take: Callable[[str], NDArray[Any]], prefix: str) -> dict[str, Any]:
+    """The inverse of :func:`_put_forest`, each array through ``take``."""
+    forest: dict[str, Any] = {name: take(f"{prefix}/forest/{name}") for name in _REQUIRED["forest"]}
+    forest["depth"] = int(forest["depth"])
+    return forest
 
 
 def _numeric(arr: NDArray[Any], key: str) -> NDArray[Any]:
@@ -461,8 +475,7 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
         if kind == "linear":
             m.update({name: take(f"{a}/{name}") for name in _REQUIRED["linear"]})
         elif kind in BOX_KINDS:
-            m["forest"] = {name: take(f"{a}/forest/{name}") for name in _REQUIRED["forest"]}
-            m["forest"]["depth"] = int(m["forest"]["depth"])
+            m["forest"] = _take_forest(take, a)
         elif kind == "gp":
             m["gp"] = [
                 {name: take(f"{a}/gp/{j}/{name}") for name in _REQUIRED["gp"]}
@@ -474,10 +487,7 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
     grasp: dict[str, Any] | None = None
     if header.get("graspability"):
         grasp = {name: take(f"{_GRASP_KEY}/{name}") for name in _REQUIRED["graspability"]}
-        grasp["forest"] = {
-            name: take(f"{_GRASP_KEY}/forest/{name}") for name in _REQUIRED["forest"]
-        }
-        grasp["forest"]["depth"] = int(grasp["forest"]["depth"])
+        grasp["forest"] = _take_forest(take, _GRASP_KEY)
     failures: dict[str, dict[str, Any]] = {}
     for a, form in dict(header.get("failures", {})).items():
         key = f"{_FAIL_KEY}/{a}"
@@ -485,8 +495,7 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
             failures[str(a)] = {"rate": take(f"{key}/rate")}
             continue
         f: dict[str, Any] = {n: take(f"{key}/{n}") for n in ("feature_mean", "feature_scale")}
-        f["forest"] = {name: take(f"{key}/forest/{name}") for name in _REQUIRED["forest"]}
-        f["forest"]["depth"] = int(f["forest"]["depth"])
+        f["forest"] = _take_forest(take, key)
         failures[str(a)] = f
     if set(arrays) - used:
         raise ValueError(f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
