@@ -24,10 +24,17 @@ def _tipped(
 ) -> tuple[bool, NDArray[np.float64]]:
     """Whether the move re-shapes the box (some dimension changes by more than ``tol``), and the
     ratios of the dimensions (d, w, h) after to before."""
+    tipped, ratio = _tipped_many(before, np.array([[after.d, after.w, after.h]]), tol)
+    return bool(tipped[0]), ratio[0]
+
+
+def _tipped_many(
+    before: ObjectState, dims_after: NDArray[np.float64], tol: float
+) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+    """:func:`_tipped` of many moves, their dimensions (d, w, h) after as rows (N, 3)."""
     dims_b = np.array([before.d, before.w, before.h])
-    dims_a = np.array([after.d, after.w, after.h])
-    ratio = np.where(dims_b > 1e-6, dims_a / np.maximum(dims_b, 1e-6), 1.0)
-    return bool(np.any(np.abs(ratio - 1.0) > tol)), ratio
+    ratio = np.where(dims_b > 1e-6, dims_after / np.maximum(dims_b, 1e-6), 1.0)
+    return np.any(np.abs(ratio - 1.0) > tol, axis=1), ratio
 
 
 def moved_state(
@@ -90,9 +97,7 @@ class CellWalls:
         ox = c * self.rel[None, :, 0] - sn * self.rel[None, :, 1]  # (N, K)
         oy = sn * self.rel[None, :, 0] + c * self.rel[None, :, 1]
         x_hi, y_lo, y_hi = ox.max(axis=1), oy.min(axis=1), oy.max(axis=1)
-        dims_b = np.array([b.d, b.w, b.h])
-        ratio = np.where(dims_b > 1e-6, s[:, [5, 4, 3]] / np.maximum(dims_b, 1e-6), 1.0)
-        tipped = np.any(np.abs(ratio - 1.0) > reshape_tol, axis=1)
+        tipped, _ = _tipped_many(b, s[:, [5, 4, 3]], reshape_tol)
         if tipped.any():  # the predicted box's footprint: half extents along x and y
             t = s[tipped]
             ca, sa = np.abs(np.cos(t[:, 2])), np.abs(np.sin(t[:, 2]))
