@@ -185,8 +185,8 @@ def test_a_run_goes_on_from_where_a_failed_grasp_left_the_object(
     held = next(
         (n for n in list(oracle.nodes.values()) if n.grasps > 0 and oracle.grasped(n.actions)), None
     )
-    if held is not None:
-        assert oracle.node((*held.actions, "a1")) is held
+    assert held is not None, "some sequence of the run's oracle ends in a grasp that holds"
+    assert oracle.node((*held.actions, "a1")) is held
 
 
 def test_an_outcome_does_not_depend_on_what_the_world_ran_before(
