@@ -439,3 +439,53 @@ def test_nominal_states_of_the_grids_are_the_grids_poses() -> None:
     for sp, s in d2:
         _, hy = cfg.objects[sp.object].footprint_half(sp.yaw)
         assert s.y + hy == pytest.approx(cfg.world.shelf.cell_width / 2 - sp.wall_gap)
+
+
+def _random_rotations(rng: np.random.Generator, n: int) -> list[np.ndarray]:
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return [np.asarray(pb.getMatrixFromQuaternion(list(v))).reshape(3, 3) for v in q]
+
+
+def _exhaustive_first_hit(cid: int, body: int, others: list, margin: float) -> str:
+    """The answer without any bound: the exact query against every obstacle, in order."""
+    for bid, name, *_ in others:
+        if pb.getClosestPoints(body, bid, margin, physicsClientId=cid):
+            return name
+    return ""
+
+
+def test_bounded_hand_and_tool_checks_answer_as_exhaustive_queries(arm: ArmModel) -> None:
+    """The hand's and the tool's collision checks skip PyBullet where a bounding box proves
+    them clear; on random poses all over the cell (walls, floor, ceiling, the front) and an
+    object box, they name the same first contact as exact queries against everything."""
+    rng = np.random.default_rng(7)
+    hand, cid = arm._free_hand, arm._cid
+    box = arm._place_box(ObjectBox((0.2, 0.05, 0.05), 0.4, (0.06, 0.03, 0.05)), "object")
+    others = [*arm._shelf_aabb, box]
+    lo, hi = np.array([-0.1, -0.25, -0.05]), np.array([0.45, 0.25, 0.32])
+    answers = {"hand": [], "tool": []}
+    try:
+        for R in _random_rotations(rng, 300):
+            pose = Pose.from_matrix(rng.uniform(lo, hi), R)
+            opening = float(rng.uniform(0.0, 0.08))
+            got = hand.check(pose, opening, others, arm.margin)
+            hand.place(pose, opening)
+            want = ""
+            for bid, part in hand.parts:
+                name = _exhaustive_first_hit(cid, bid, others, arm.margin)
+                if name:
+                    want = f"link {part.link} hits {name}"
+                    break
+            assert got == want, (pose, opening)
+            answers["hand"].append(got)
+            got = arm._tool_free(pose, [box])
+            arm._place_tool(pose)
+            name = _exhaustive_first_hit(cid, arm._tool, others, arm.tool_margin)
+            assert got == (f"tool hits {name}" if name else ""), pose
+            answers["tool"].append(got)
+    finally:
+        arm._park_boxes()
+    for kind, got in answers.items():  # the poses test both answers, and more than one wall
+        assert 0.1 < np.mean([a == "" for a in got]) < 0.9, kind
+        assert len({a.rsplit(" ", 1)[-1] for a in got if a}) >= 4, kind

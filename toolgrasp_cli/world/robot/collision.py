@@ -99,35 +99,93 @@ def first_hit(cid: int, body: int, others: Sequence[Obstacle], margin: float) ->
     return ""
 
 
+def local_box(c: Client, body: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Centre and half extents of a one-link body's AABB in its own frame (measured at the
+    origin, so it holds PyBullet's collision margin too); the body is parked afterwards."""
+    c.resetBasePositionAndOrientation(body, [0.0, 0.0, 0.0], NO_TURN)
+    lo, hi = (np.asarray(v, dtype=float) for v in c.getAABB(body, -1))
+    c.resetBasePositionAndOrientation(body, PARK, NO_TURN)
+    return (lo + hi) / 2, (hi - lo) / 2
+
+
+def near_obstacles(
+    lo: NDArray[np.float64], hi: NDArray[np.float64], others: Sequence[Obstacle], margin: float
+) -> NDArray[np.bool_]:
+    """Which of ``others`` (columns) each box ``[lo, hi]`` (rows, (P, 3)) comes within
+    ``margin`` of, by AABB: where it does not, no exact query can find a contact."""
+    olo = np.asarray([o[2] for o in others], dtype=float).reshape(-1, 3)
+    ohi = np.asarray([o[3] for o in others], dtype=float).reshape(-1, 3)
+    return np.all((lo[:, None] - margin <= ohi[None]) & (olo[None] <= hi[:, None] + margin), axis=2)
+
+
 class FreeHand:
     """The hand's rigid parts as free bodies placed at a TCP pose, the robot spec's shapes.
 
-    The same shapes as the URDF links, so a hand pose can be refused before any IK.
+    The same shapes as the URDF links, so a hand pose can be refused before any IK. A check
+    first bounds every part by its box in its own frame turned to the pose (numpy, all parts at
+    once) and places and queries only the parts whose bound comes within the margin of an
+    obstacle's box: most poses of a plan tree are refused or cleared without a PyBullet call,
+    with the same answers (the bound holds the AABB PyBullet would test).
     """
 
     def __init__(self, c: Client, parts: Sequence[HandPart]) -> None:
         self.c, self.cid = c, c.client_id
         shapes: dict[tuple[object, ...], int] = {}
         self.parts: list[tuple[int, HandPart]] = []
+        centre, half = [], []
         for part in parts:
             key = tuple(sorted((k, str(v)) for k, v in part.shape.items()))
             if key not in shapes:
                 shapes[key] = int(c.createCollisionShape(**part.shape))
             body = int(c.createMultiBody(0.0, shapes[key], -1, basePosition=list(PARK)))
+            ctr, hlf = local_box(c, body)
+            centre.append(ctr)
+            half.append(hlf)
             self.parts.append((body, part))
+        self._centre = np.asarray(centre).reshape(-1, 3)
+        self._half = np.asarray(half).reshape(-1, 3)
+        self._frames: dict[float, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
 
     def place(self, tcp: Pose, opening: float) -> None:
         for bid, part in self.parts:
-            w = tcp.compose(part.frame(opening))
-            pb.resetBasePositionAndOrientation(
-                bid, list(w.position), list(w.quat), physicsClientId=self.cid
+            self._place(bid, tcp, part, opening)
+
+    def _place(self, bid: int, tcp: Pose, part: HandPart, opening: float) -> None:
+        w = tcp.compose(part.frame(opening))
+        pb.resetBasePositionAndOrientation(
+            bid, list(w.position), list(w.quat), physicsClientId=self.cid
+        )
+
+    def bounds(self, tcp: Pose, opening: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Lower and upper corners (P, 3) of world boxes holding each part at ``tcp``."""
+        at = self._frames.get(opening)
+        if at is None:
+            fr = [part.frame(opening) for _, part in self.parts]
+            R = np.asarray([f.R for f in fr]).reshape(-1, 3, 3)
+            at = (
+                R,
+                np.asarray([f.p for f in fr]).reshape(-1, 3)
+                + (R @ self._centre[..., None])[..., 0],
             )
+            self._frames[opening] = at
+        Rt, pt = tcp.R, tcp.p
+        R = Rt @ at[0]  # (P, 3, 3): each part's rotation in the world
+        c = pt + at[1] @ Rt.T
+        h = (np.abs(R) @ self._half[..., None])[..., 0]
+        return c - h, c + h
 
     def check(self, tcp: Pose, opening: float, others: Sequence[Obstacle], margin: float) -> str:
-        """Collision reason of the rigid hand at ``tcp`` against ``others`` ("" when free)."""
-        self.place(tcp, opening)
-        for bid, part in self.parts:
-            name = first_hit(self.cid, bid, others, margin)
+        """Collision reason of the rigid hand at ``tcp`` against ``others`` ("" when free): the
+        first part (in order) within ``margin`` of one of them, named with the first such."""
+        if not others:
+            return ""
+        near = near_obstacles(*self.bounds(tcp, opening), others, margin)
+        for i in np.flatnonzero(near.any(axis=1)):
+            bid, part = self.parts[i]
+            self._place(bid, tcp, part, opening)
+            name = first_hit(
+                self.cid, bid, [o for o, n in zip(others, near[i], strict=True) if n], margin
+            )
             if name:
                 return f"link {part.link} hits {name}"
         return ""

@@ -56,6 +56,8 @@ from toolgrasp_cli.world.robot.collision import (
     box_key,
     first_hit,
     ground_box,
+    local_box,
+    near_obstacles,
     pose_from_key,
     pose_key,
 )
@@ -136,6 +138,7 @@ class ArmModel:
             collisionFramePosition=[-t.length / 2, 0.0, 0.0],
         )
         self._tool = int(self._c.createMultiBody(0.0, col, -1, basePosition=list(PARK)))
+        self._tool_box = local_box(self._c, self._tool)
         self._free_hand = FreeHand(self._c, self.spec.free_hand)
         self.tool_grip = world.robot.tool_grip if tool_grip is None else tool_grip
         self.tool_in_hand = tool_in_hand_pose(t.length, self.tool_grip)
@@ -159,6 +162,7 @@ class ArmModel:
             self._shelf_aabb.append((bid, name, tuple(lo), tuple(hi)))
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(20150917)))
         self._random_seeds = rng.uniform(self._kin.lower, self._kin.upper, size=(10, self._kin.n))
+        self._fixed_seeds = np.vstack([self._ready, self._random_seeds])
         # The planner's bounds: continuous joints one turn either way, since path ends are
         # unwrapped towards their neighbours (Chain.nearest) and may leave [-pi, pi).
         self._plan_lower = np.where(self._kin.continuous, -2 * math.pi, self._kin.lower)
@@ -523,8 +527,16 @@ class ArmModel:
     def _batch_ik(
         self, target: Pose, seeds: list[NDArray[np.float64]]
     ) -> Generator[IKRequest, _IKAnswer, tuple[list[NDArray[np.float64]], float, float]]:
-        """Batched DLS from ``seeds`` plus fixed ones: distinct solutions in seed order."""
-        S = np.vstack([*seeds, self._ready, self._random_seeds])
+        """Batched DLS from ``seeds`` plus fixed ones: distinct solutions in seed order.
+
+        A fixed seed equal to one of ``seeds`` (the grasp's first seed is a nominal pose) is
+        left out: its row would repeat the other's arithmetic, and its solution be dropped as
+        a repeat."""
+        given = np.vstack(seeds)
+        fixed = self._fixed_seeds[
+            ~np.any(np.all(self._fixed_seeds[:, None] == given, axis=2), axis=1)
+        ]
+        S = np.vstack([given, fixed])
         qs, pe, re = yield IKRequest(target.p, target.R, S, 80)
         out: list[NDArray[np.float64]] = []
         for k in np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol)):
@@ -634,6 +646,14 @@ class ArmModel:
         )
 
     def _tool_free(self, pose: Pose, obstacles: list[Obstacle]) -> str:
+        """What the tool at ``pose`` comes within ``tool_margin`` of ("" when free): placed and
+        queried only when its bounding box is near one (same answers, fewer PyBullet calls)."""
+        R, (centre, half) = pose.R, self._tool_box
+        c = pose.p + R @ centre
+        h = np.abs(R) @ half
+        others = [*self._shelf_aabb, *obstacles]
+        if not near_obstacles((c - h)[None], (c + h)[None], others, self.tool_margin).any():
+            return ""
         self._place_tool(pose)
         name = first_hit(self._cid, self._tool, [*self._shelf_aabb, *obstacles], self.tool_margin)
         return f"tool hits {name}" if name else ""
