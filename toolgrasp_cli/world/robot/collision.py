@@ -167,6 +167,8 @@ class FreeHand:
                 np.asarray([f.p for f in fr]).reshape(-1, 3)
                 + (R @ self._centre[..., None])[..., 0],
             )
+            if len(self._frames) >= 16:  # a few openings in use (grasp, tool, approach)
+                self._frames.clear()
             self._frames[opening] = at
         Rt, pt = tcp.R, tcp.p
         R = Rt @ at[0]  # (P, 3, 3): each part's rotation in the world
