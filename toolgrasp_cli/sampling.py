@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import qmc
 
 from toolgrasp_cli.config import ACTION_IDS, Config, ConfigError
+
+if TYPE_CHECKING:
+    from scipy.stats.qmc import Sobol
 
 __all__ = ["fits_in_cell", "sobol_parameters", "sobol_points", "sobol_poses"]
 
@@ -24,6 +27,15 @@ def fits_in_cell(cfg: Config, obj: str, x: float, y: float, theta_deg: float) ->
     shelf = cfg.world.shelf
     hx, hy = cfg.objects[obj].footprint_half(math.radians(theta_deg))
     return hx <= x <= shelf.cell_depth - hx and abs(y) + hy <= shelf.cell_width / 2
+
+
+def _sobol(d: int, rng: np.random.Generator) -> Sobol:
+    """A scrambled Sobol engine of dimension ``d`` (``scipy.stats.qmc``), imported here: the
+    ``scipy.stats`` package takes half a second to import, and ``toolgrasp plan``, which imports
+    this module through the executor, never draws."""
+    from scipy.stats import qmc
+
+    return qmc.Sobol(d=d, scramble=True, seed=rng)
 
 
 def sobol_poses(
@@ -46,7 +58,7 @@ def sobol_poses(
     m = max(3, math.ceil(math.log2(max(4 * count, 1))))
     while True:
         rng = np.random.default_rng(np.random.SeedSequence([seed, key, *stream]))
-        pts = qmc.Sobol(d=3, scramble=True, seed=rng).random_base2(m)
+        pts = _sobol(3, rng).random_base2(m)
         out = []
         for u in pts:
             x = round(x_lo + (x_hi - x_lo) * float(u[0]), 4)
@@ -66,7 +78,7 @@ def sobol_points(d: int, count: int, words: Sequence[int]) -> NDArray[np.float64
     scrambled from ``SeedSequence(words)`` (drawn as the shortest power-of-two prefix)."""
     rng = np.random.default_rng(np.random.SeedSequence(list(words)))
     m = max(1, math.ceil(math.log2(max(count, 1))))
-    return qmc.Sobol(d=d, scramble=True, seed=rng).random_base2(m)[:count]
+    return _sobol(d, rng).random_base2(m)[:count]
 
 
 def sobol_parameters(
