@@ -5,6 +5,8 @@ trial machinery (ids, seeds, sizes) as the enumerated grids."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -117,3 +119,14 @@ def test_a_sampled_grid_collects_resumes_and_loads_like_d1(tmp_path: Path) -> No
     nominal = {s.trial_id: (s.x, s.y) for s in specs}
     for tid, x, y in zip(df["trial_id"], df["drawn_x"], df["drawn_y"], strict=True):
         assert math.hypot(x - nominal[tid][0], y - nominal[tid][1]) < 0.01
+
+
+def test_the_planner_does_not_import_scipy_stats() -> None:
+    """`toolgrasp plan` imports the executor, which imports this module; ``scipy.stats`` costs
+    half a second to import and only a draw needs it (``docs/benchmarks.md``)."""
+    code = (
+        "import sys, toolgrasp_cli.execution, toolgrasp_cli.planning, toolgrasp_cli.sampling; "
+        "print('scipy.stats' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stdout + out.stderr
