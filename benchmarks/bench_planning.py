@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import statistics
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from toolgrasp_cli.models import ActionModel
 
 ROOT = Path(__file__).resolve().parents[1]
 
 CASES = [("book", 0.12, 0.0, 0.0), ("crayons", 0.15, 0.05, 0.0), ("pencils", 0.20, -0.04, 30.0)]
 
 
-def _model():  # type: ignore[no-untyped-def]
+def _model() -> ActionModel:
     from toolgrasp_cli.models import ActionModel, load_model
 
     path = ROOT / "models" / "gp-d1.skops"

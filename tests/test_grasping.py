@@ -559,3 +559,47 @@ def test_a_batch_of_states_is_evaluated_as_one_by_one() -> None:
     assert [r.graspable for r in batch] == [True, True, True, False, False, False, True]
     assert any(0 < r.count < r.n_collision_free for r in batch)  # the arm's stage did work
     assert batch[4].reason.startswith("predicted state") and batch[5].reason == "empty cloud"
+
+
+@pytest.mark.slow
+def test_asking_only_whether_a_state_has_a_grasp_answers_as_counting_them() -> None:
+    """graspable_at_many (p_grasp's samples, the accuracy analysis) asks the arm a state's
+    poses in rounds until one is reachable; on states all over the cell (some graspable from
+    the first pose, some only past it, some not at all, some failing before the arm) it gives
+    ``graspable`` of the full count, with a fraction of the reach queries."""
+    from toolgrasp_cli.grasping import GraspResult, graspable_at_many, grasps_at_many
+    from toolgrasp_cli.grasping.predicted import _moved_clouds
+    from toolgrasp_cli.world.robot import ArmModel
+
+    world = WorldConfig()
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    s = fit_box(cloud)
+    moves = [(cloud, s, None), (cloud, s, ObjectState(0.1, 0.0, s.theta, s.h, s.w, -1.0))]
+    for x in (0.04, 0.12, 0.2, 0.3):
+        for y in (-0.14, -0.05, 0.05, 0.14):
+            for th in (0.0, 0.6, 1.2):
+                moves.append((cloud, s, ObjectState(x, y, th, s.h, s.w, s.d)))
+    with ArmModel(world) as arm:
+        full = GraspEvaluator(world, arm)
+        counted = grasps_at_many(full, moves)
+        # the states whose first pose the arm refuses although a later one is reachable
+        reach = full._reach
+        assert reach is not None
+        where: list[int] = []
+        staged = [
+            full._before_reach(c, (), st)
+            for c, st in _moved_clouds(full, moves, where, lambda i, why: None)
+        ]
+        ranked = [x[0] for x in staged if not isinstance(x, GraspResult)]
+        late = [
+            g
+            for g in ranked
+            if not reach._memo[reach._asked(g)[0]].ok and reach.any_many([g], ())[0]
+        ]
+    with ArmModel(world) as arm:
+        quick = GraspEvaluator(world, arm)
+        asked = graspable_at_many(quick, moves)
+    assert asked == [r.graspable for r in counted]
+    assert 0.2 < np.mean(asked) < 0.8
+    assert late  # the later rounds were needed, and found a grasp
+    assert quick.stats["reach_queries"] < full.stats["reach_queries"] / 2

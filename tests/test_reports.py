@@ -58,6 +58,9 @@ class Evaluator:
     def evaluate_many(self, clouds: Any, obstacles: Any = ()) -> list[SimpleNamespace]:
         return [self.evaluate(c, obstacles, state=s) for c, s in clouds]
 
+    def graspable_many(self, clouds: Any, obstacles: Any = ()) -> list[bool]:
+        return [self.evaluate(c, obstacles, state=s).graspable for c, s in clouds]
+
 
 def _cloud(row: pd.Series) -> NDArray[np.float32]:
     """Points symmetric about the trial's perceived box centre (its footprint's corners and

@@ -34,8 +34,11 @@ the nodes whose ``p_grasp`` is above zero, ties going to ``u``.
 
 The arm's work is batched, with the answers of one query at a time: a depth's availability
 checks for every (node, action) pair at once (:meth:`Planner.available_many`, in rounds of each
-pair's next-best candidate), and ``g`` of every node and every ``p_grasp`` sample in one
-:func:`~toolgrasp_cli.grasping.grasps_at_many` call after the tree is grown.
+pair's next-best candidate), ``g`` of every node in one
+:func:`~toolgrasp_cli.grasping.grasps_at_many` call after the tree is grown, and whether each
+``p_grasp`` sample has a grasp in one :func:`~toolgrasp_cli.grasping.graspable_at_many` call
+(the arm asked only until a sample has a reachable grasp: the same answers, a reach query or
+two a sample instead of one a ray).
 """
 
 from __future__ import annotations
@@ -413,7 +416,7 @@ class Planner:
         sampled states of each (``None``: the planner's own number; 0: not estimated)."""
         import time
 
-        from toolgrasp_cli.grasping import CellWalls, grasps_at_many
+        from toolgrasp_cli.grasping import CellWalls, graspable_at_many, grasps_at_many
 
         if depth < 0:
             raise ValueError(f"depth must be >= 0, got {depth}")
@@ -478,20 +481,21 @@ class Planner:
             frontier = [c for c, _ in children]
         tg = time.perf_counter()
         root_cloud = np.asarray(cloud, dtype=float)
-        # Every node's state, then (for p_grasp) every sampled state, as one batch of moves.
+        # Every node's state as one batch of moves, then (for p_grasp) every sampled state as
+        # another, of which only whether it has a grasp counts.
         moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]] = [
             (root_cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state))
             for n in tree.nodes
         ]
-        sampled = [n for n in tree.nodes if k and n.depth > 0]
-        for n in sampled:
-            moves += [(root_cloud, state, ObjectState.from_array(x)) for x in samples[n.id]]
-        results = grasps_at_many(self.grasps, moves)
-        for n, res in zip(tree.nodes, results, strict=False):
+        for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
             n.g, n.grasp_reason = res.count, res.reason
-        rest = iter(results[len(tree.nodes) :])
+        sampled = [n for n in tree.nodes if k and n.depth > 0]
+        sample_moves = [
+            (root_cloud, state, ObjectState.from_array(x)) for n in sampled for x in samples[n.id]
+        ]
+        rest = iter(graspable_at_many(self.grasps, sample_moves))
         for n in sampled:
-            share = float(np.mean([next(rest).graspable for _ in samples[n.id]]))
+            share = float(np.mean([next(rest) for _ in samples[n.id]]))
             n.p_grasp = share * n.p_ok  # graspable at the end, and no step failed on the way
         tree.timings = {
             "availability_s": t_avail,

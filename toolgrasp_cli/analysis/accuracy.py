@@ -42,8 +42,10 @@ PAPER_LOO_ACCURACY = 0.89
 def cloud_grasp_predictor(
     evaluator: Any, clouds: dict[str, NDArray[np.float32]]
 ) -> Callable[[pd.DataFrame, NDArray[np.float64]], NDArray[np.bool_]]:
-    """The Fig. 10 hook: move each row's before cloud to its predicted state, count grasps."""
-    from toolgrasp_cli.grasping import grasps_at_many
+    """The Fig. 10 hook: move each row's before cloud to its predicted state, and ask whether
+    it has a grasp (:func:`~toolgrasp_cli.grasping.graspable_at_many`: the arm asked only
+    until one is reachable)."""
+    from toolgrasp_cli.grasping import graspable_at_many
 
     def predict(rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
         out = np.zeros(len(rows), dtype=bool)
@@ -55,8 +57,8 @@ def cloud_grasp_predictor(
                 continue
             where.append(i)
             moves.append((cloud, ObjectState.from_array(s0), ObjectState.from_array(s1)))
-        for i, r in zip(where, grasps_at_many(evaluator, moves), strict=True):
-            out[i] = r.graspable
+        for i, ok in zip(where, graspable_at_many(evaluator, moves), strict=True):
+            out[i] = ok
         return out
 
     return predict

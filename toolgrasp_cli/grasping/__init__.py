@@ -18,6 +18,7 @@ from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult
 from toolgrasp_cli.grasping.params import GraspParams
 from toolgrasp_cli.grasping.predicted import (
     CellWalls,
+    graspable_at_many,
     grasps_at,
     grasps_at_many,
     move_cloud,
@@ -31,6 +32,7 @@ __all__ = [
     "GraspEvaluator",
     "GraspParams",
     "GraspResult",
+    "graspable_at_many",
     "grasps_at",
     "grasps_at_many",
     "move_cloud",

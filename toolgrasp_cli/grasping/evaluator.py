@@ -97,6 +97,28 @@ class GraspEvaluator:
             out += self._evaluate_chunk(chunk, obstacles)
         return out
 
+    def graspable_many(
+        self,
+        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        obstacles: Sequence[ObjectBox] = (),
+    ) -> list[bool]:
+        """``[r.graspable for r in evaluate_many(clouds, obstacles)]``, the arm asked only
+        until each cloud has a reachable grasp
+        (:meth:`Reachability.any_many <toolgrasp_cli.grasping.reach.Reachability.any_many>`):
+        the stages before the arm's run in full, the arm's answers are the same."""
+        obstacles = tuple(obstacles)
+        out: list[bool] = []
+        it = iter(clouds)
+        while chunk := list(itertools.islice(it, _BATCH)):
+            staged = [self._before_reach(cloud, obstacles, state) for cloud, state in chunk]
+            pending = [s[0] for s in staged if not isinstance(s, GraspResult)]
+            if self._reach is not None and pending:
+                reached = iter(self._reach.any_many(pending, obstacles))
+            else:
+                reached = iter(len(grasps) > 0 for grasps in pending)
+            out += [False if isinstance(s, GraspResult) else next(reached) for s in staged]
+        return out
+
     def _evaluate_chunk(
         self,
         clouds: Sequence[tuple[ArrayLike, ObjectState | None]],

@@ -5,7 +5,7 @@ predicts (:func:`move_cloud`, into the box :func:`moved_state`) and evaluated th
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -141,30 +141,59 @@ def grasps_at_many(
     :meth:`GraspEvaluator.evaluate_many` (the arm's IK batched over all of them)."""
     out: list[GraspResult | None] = [None] * len(moves)
     where: list[int] = []
-    walls: dict[tuple[int, bytes], CellWalls] = {}  # a tree's moves share their root cloud
 
-    def staged() -> Iterator[tuple[ArrayLike, ObjectState | None]]:
-        # lazily: a tree's moved clouds are not all held at once
-        for i, (cloud, before, after) in enumerate(moves):
-            if after is None or np.array_equal(after.as_array(), before.as_array()):
-                where.append(i)
-                yield cloud, before
-                continue
-            why = implausible(after, evaluator.world.shelf)
-            if why:  # e.g. a linear model extrapolated far: no cloud to move, nothing to grasp
-                out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
-                continue
-            key = (id(cloud), before.as_array().tobytes())
-            if key not in walls:
-                walls[key] = CellWalls(cloud, before, evaluator.world.shelf, hull=True)
-            after = ObjectState.from_array(walls[key].project(after.as_array())[0])
-            where.append(i)
-            yield move_cloud(cloud, before, after), moved_state(before, after)
+    def implausible_state(i: int, why: str) -> None:
+        out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
 
-    results = evaluator.evaluate_many(staged(), obstacles)
-    for i, r in zip(where, results, strict=True):
+    staged = _moved_clouds(evaluator, moves, where, implausible_state)
+    for i, r in zip(where, evaluator.evaluate_many(staged, obstacles), strict=True):
         out[i] = r
     return [r for r in out if r is not None]
+
+
+def graspable_at_many(
+    evaluator: GraspEvaluator,
+    moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
+    obstacles: Sequence[ObjectBox] = (),
+) -> list[bool]:
+    """``[r.graspable for r in grasps_at_many(evaluator, moves, obstacles)]``, the arm asked
+    only until each move has a reachable grasp (:meth:`GraspEvaluator.graspable_many`): what
+    ``p_grasp`` needs of its sampled states."""
+    out = [False] * len(moves)
+    where: list[int] = []
+    staged = _moved_clouds(evaluator, moves, where, lambda i, why: None)
+    for i, ok in zip(where, evaluator.graspable_many(staged, obstacles), strict=True):
+        out[i] = ok
+    return out
+
+
+def _moved_clouds(
+    evaluator: GraspEvaluator,
+    moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
+    where: list[int],
+    implausible_state: Callable[[int, str], None],
+) -> Iterator[tuple[ArrayLike, ObjectState | None]]:
+    """The (cloud, state) pairs the evaluator sees for ``moves``, lazily (a tree's moved
+    clouds are not all held at once): the cloud as seen where nothing moved, else the root
+    cloud moved to the predicted state kept inside the walls. Appends each evaluated move's
+    index to ``where``; an implausible predicted state is handed to ``implausible_state``
+    instead (no cloud to move, nothing to grasp)."""
+    walls: dict[tuple[int, bytes], CellWalls] = {}  # a tree's moves share their root cloud
+    for i, (cloud, before, after) in enumerate(moves):
+        if after is None or np.array_equal(after.as_array(), before.as_array()):
+            where.append(i)
+            yield cloud, before
+            continue
+        why = implausible(after, evaluator.world.shelf)
+        if why:  # e.g. a linear model extrapolated far
+            implausible_state(i, why)
+            continue
+        key = (id(cloud), before.as_array().tobytes())
+        if key not in walls:
+            walls[key] = CellWalls(cloud, before, evaluator.world.shelf, hull=True)
+        after = ObjectState.from_array(walls[key].project(after.as_array())[0])
+        where.append(i)
+        yield move_cloud(cloud, before, after), moved_state(before, after)
 
 
 PLAUSIBLE_MARGIN = 0.25

@@ -52,27 +52,8 @@ class Reachability:
         states), with the same answers and memo; the arm's IK for all of them runs as one batch
         (:meth:`ArmModel.reach_hands`)."""
         p = self.params
-        obs_key = tuple(
-            round(v / 0.001) for b in obstacles for v in (*b.center, b.yaw * 1000, *b.half)
-        )
-        # The quantised poses each list asks, in the order a one-by-one pass would ask them.
-        asked: list[list[tuple[int, ...]]] = []
-        for grasps in lists:
-            checked = grasps[: p.max_reach_checks]
-            # One query per ray (its deepest grasp) when reach_per_ray: depths differ by <= 1 cm.
-            rep: dict[int, Grasp] = {}
-            if p.reach_per_ray:
-                for g in checked:
-                    r0 = rep.get(g.ray)
-                    if r0 is None or _along(g) > _along(r0):
-                        rep[g.ray] = g
-            keys, seen = [], set()
-            for g in checked:
-                if p.reach_per_ray and g.ray in seen:
-                    continue
-                seen.add(g.ray)
-                keys.append(self._key(rep.get(g.ray, g)))
-            asked.append(keys)
+        obs_key = _obstacle_key(obstacles)
+        asked = [self._asked(grasps) for grasps in lists]
         answers = self._reach_all([k for keys in asked for k in keys], obstacles, obs_key)
         results: list[tuple[list[Grasp], str]] = []
         for grasps, keys in zip(lists, asked, strict=True):
@@ -97,6 +78,58 @@ class Reachability:
                 (kept, f"none of {n} grasps reachable by the arm (first: {first_reason})")
             )
         return results
+
+    def any_many(
+        self, lists: Sequence[list[Grasp]], obstacles: tuple[ObjectBox, ...]
+    ) -> list[bool]:
+        """Whether :meth:`filter_many` would keep a grasp of each list, asking the arm only
+        until one is reachable: the lists' poses go in rounds, the first of each list, then
+        the next two, four, ... of the lists not yet answered (each round one IK batch).
+
+        Why: ``p_grasp`` needs only whether each sampled state has a grasp, and most
+        graspable states have their first pose reachable, so a sample costs one reach query
+        instead of one a ray. The answers are those of :meth:`filter_many` (a pose's answer
+        does not depend on which others are asked, or when).
+        """
+        obs_key = _obstacle_key(obstacles)
+        asked = [self._asked(grasps) for grasps in lists]
+        found = [False] * len(lists)
+        start = [0] * len(lists)
+        todo = [i for i, keys in enumerate(asked) if keys]
+        size = 1
+        while todo:
+            chunks = {i: asked[i][start[i] : start[i] + size] for i in todo}
+            answers = self._reach_all([k for i in todo for k in chunks[i]], obstacles, obs_key)
+            left = []
+            for i in todo:
+                if any(answers[(*k, *obs_key)].ok for k in chunks[i]):
+                    found[i] = True
+                    continue
+                start[i] += size
+                if start[i] < len(asked[i]):
+                    left.append(i)
+            todo, size = left, 2 * size
+        return found
+
+    def _asked(self, grasps: list[Grasp]) -> list[tuple[int, ...]]:
+        """The quantised poses a list of grasps asks, in the order a one-by-one pass asks
+        them: one per ray (its deepest grasp) when ``reach_per_ray`` (depths differ by at most
+        1 cm), of the first ``max_reach_checks`` grasps."""
+        p = self.params
+        checked = grasps[: p.max_reach_checks]
+        rep: dict[int, Grasp] = {}
+        if p.reach_per_ray:
+            for g in checked:
+                r0 = rep.get(g.ray)
+                if r0 is None or _along(g) > _along(r0):
+                    rep[g.ray] = g
+        keys, seen = [], set()
+        for g in checked:
+            if p.reach_per_ray and g.ray in seen:
+                continue
+            seen.add(g.ray)
+            keys.append(self._key(rep.get(g.ray, g)))
+        return keys
 
     def plan(
         self, result: GraspResult, *, timeout: float = 2.0
@@ -203,6 +236,11 @@ class Reachability:
         for key in found:
             self._memo.setdefault(key, found[key])
         return found
+
+
+def _obstacle_key(obstacles: tuple[ObjectBox, ...]) -> tuple[int, ...]:
+    """The obstacles as part of a memo key (1 mm, 1 mrad)."""
+    return tuple(round(v / 0.001) for b in obstacles for v in (*b.center, b.yaw * 1000, *b.half))
 
 
 def _along(g: Grasp) -> float:
