@@ -603,3 +603,23 @@ def test_asking_only_whether_a_state_has_a_grasp_answers_as_counting_them() -> N
     assert 0.2 < np.mean(asked) < 0.8
     assert late  # the later rounds were needed, and found a grasp
     assert quick.stats["reach_queries"] < full.stats["reach_queries"] / 2
+
+
+def test_a_cleared_memo_is_cold_for_the_arm_too() -> None:
+    """clear_memo (a benchmark's cold start) forgets the arm's own hand queries as well: the
+    same state is answered the same, every pose computed again."""
+    from toolgrasp_cli.world.robot import ArmModel
+
+    world = WorldConfig()
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    with ArmModel(world) as arm:
+        ev = GraspEvaluator(world, arm)
+        first = ev.evaluate(cloud)
+        asked = arm.stats["hand_queries"] - arm.stats["hand_cache_hits"]
+        assert first.count > 0 and asked > 0
+        ev.evaluate(cloud)  # warm: the reachability memo answers, the arm is not asked
+        assert arm.stats["hand_queries"] - arm.stats["hand_cache_hits"] == asked
+        ev.clear_memo()
+        again = ev.evaluate(cloud)
+        assert again.grasps == first.grasps
+        assert arm.stats["hand_queries"] - arm.stats["hand_cache_hits"] == 2 * asked

@@ -61,9 +61,12 @@ class GraspEvaluator:
         return self._reach.stats
 
     def clear_memo(self) -> None:
-        """Forget the memoised reachability answers (a benchmark's cold start)."""
+        """Forget the memoised reachability answers, the arm's own included (a benchmark's
+        cold start)."""
         if self._reach is not None:
             self._reach.clear()
+        if self.arm is not None:
+            self.arm.clear_cache()
 
     def evaluate(
         self,

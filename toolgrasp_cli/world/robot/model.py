@@ -288,6 +288,11 @@ class ArmModel:
         """
         return self.reach_hands([HandQuery(hand, opening, tuple(approach))], obstacles)[0]
 
+    def clear_cache(self) -> None:
+        """Forget the memoised hand queries (a benchmark's cold start; answers do not depend
+        on the memo)."""
+        self._cache.clear()
+
     def reach_hands(
         self, queries: Sequence[HandQuery], obstacles: Sequence[ObjectBox] = ()
     ) -> list[Reach]:
