@@ -4,7 +4,7 @@ package composed in order (see :mod:`toolgrasp_cli.grasping`)."""
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -25,6 +25,11 @@ from toolgrasp_cli.world.robot import ArmModel, ObjectBox
 _BATCH = 256
 """States whose reach stage :meth:`GraspEvaluator.evaluate_many` runs as one batch: a plan
 tree's 111 at once; bounds what a long batch (e.g. p_grasp's sampled states) holds."""
+
+
+_Staged = tuple[list[Grasp], int, int, int, ObjectBox]
+"""What the reach stage needs of a cloud: its ranked grasps and the counts of its result
+(poses, cloud-, shelf-admitted) and its box."""
 
 
 class GraspEvaluator:
@@ -95,9 +100,8 @@ class GraspEvaluator:
         (e.g. the 111 states of a plan tree)."""
         obstacles = tuple(obstacles)
         out: list[GraspResult] = []
-        it = iter(clouds)
-        while chunk := list(itertools.islice(it, _BATCH)):  # bounded memory for long batches
-            out += self._evaluate_chunk(chunk, obstacles)
+        for staged in self._staged_chunks(clouds, obstacles):
+            out += self._reached(staged, obstacles)
         return out
 
     def graspable_many(
@@ -111,9 +115,7 @@ class GraspEvaluator:
         the stages before the arm's run in full, the arm's answers are the same."""
         obstacles = tuple(obstacles)
         out: list[bool] = []
-        it = iter(clouds)
-        while chunk := list(itertools.islice(it, _BATCH)):
-            staged = [self._before_reach(cloud, obstacles, state) for cloud, state in chunk]
+        for staged in self._staged_chunks(clouds, obstacles):
             pending = [s[0] for s in staged if not isinstance(s, GraspResult)]
             if self._reach is not None and pending:
                 reached = iter(self._reach.any_many(pending, obstacles))
@@ -122,12 +124,21 @@ class GraspEvaluator:
             out += [False if isinstance(s, GraspResult) else next(reached) for s in staged]
         return out
 
-    def _evaluate_chunk(
+    def _staged_chunks(
         self,
-        clouds: Sequence[tuple[ArrayLike, ObjectState | None]],
+        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
         obstacles: tuple[ObjectBox, ...],
+    ) -> Iterator[list[GraspResult | _Staged]]:
+        """The stages before the arm's of ``_BATCH`` clouds at a time (bounded memory for long
+        batches): a final result, or what the reach stage needs (:meth:`_before_reach`)."""
+        it = iter(clouds)
+        while chunk := list(itertools.islice(it, _BATCH)):
+            yield [self._before_reach(cloud, obstacles, state) for cloud, state in chunk]
+
+    def _reached(
+        self, staged: list[GraspResult | _Staged], obstacles: tuple[ObjectBox, ...]
     ) -> list[GraspResult]:
-        staged = [self._before_reach(cloud, obstacles, state) for cloud, state in clouds]
+        """The results of one staged chunk, the arm's reach stage run once for all of it."""
         pending = [s for s in staged if not isinstance(s, GraspResult)]
         if self._reach is not None and pending:
             reached = self._reach.filter_many([s[0] for s in pending], obstacles)
@@ -151,7 +162,7 @@ class GraspEvaluator:
 
     def _before_reach(
         self, cloud: ArrayLike, obstacles: tuple[ObjectBox, ...], state: ObjectState | None
-    ) -> GraspResult | tuple[list[Grasp], int, int, int, ObjectBox]:
+    ) -> GraspResult | _Staged:
         """The stages before the arm's: a final result when one of them leaves no grasp, else
         the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box)."""
         p = self.params
