@@ -3,15 +3,18 @@ motion-planned grasp in the physics world and the result is whether the object r
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
-from toolgrasp_cli.config import Config
+from toolgrasp_cli.actions import ToolPathBuilder
+from toolgrasp_cli.config import ActionParams, Config
 from toolgrasp_cli.grasp_check import execute_best_grasp
 from toolgrasp_cli.grasping import GraspEvaluator
 from toolgrasp_cli.perception import Perception
+from toolgrasp_cli.state import ActionFrame
 from toolgrasp_cli.world.client import World
 from toolgrasp_cli.world.robot import ArmModel
 
@@ -44,6 +47,58 @@ def test_the_grasp_of_the_overhanging_book_lifts_it(
     lift = cfg.world.grasping.check_lift  # the shipped config's 5 cm
     assert out.lift == pytest.approx(rise, abs=1e-3) and out.lift > 0.6 * lift
     assert rise < lift + 0.005
+
+
+def test_one_fixed_top_pull_makes_the_deep_book_graspable(
+    world: World, cfg: Config, ev: GraspEvaluator
+) -> None:
+    """Paper Fig. 11(a): the book 20 cm deep has no grasp; one fixed a8 drags it until it
+    overhangs the front edge by about ``pull_overhang``, and the arm's grasp of that edge lifts
+    it. The same pull at the nominal ``pull_distance`` (the rule off) leaves it on the shelf,
+    still ungraspable."""
+    p = cfg.actions.params
+
+    def pulled(params: ActionParams) -> tuple[float, Perception]:
+        per = _book_at(world, cfg, 0.20)
+        assert per.state is not None and not ev.evaluate(per.cloud).graspable
+        path = ToolPathBuilder(cfg.world, params).path("a8", per.state)
+        world.run_tool_path(path, press_force=p.press_force)
+        world.settle()
+        after = world.perceive()
+        assert after.state is not None
+        f = ActionFrame.from_state(after.state)
+        half_x = math.cos(f.yaw) * f.ext_x / 2 + abs(math.sin(f.yaw)) * f.ext_y / 2
+        return f.x - half_x, after
+
+    front_off, after_off = pulled(p.model_copy(update={"pull_overhang": 0.0}))
+    assert front_off > 0.0 and not ev.evaluate(after_off.cloud).graspable
+    front, after = pulled(p)
+    assert front == pytest.approx(-p.pull_overhang, abs=0.015)
+    assert ev.evaluate(after.cloud).graspable
+    assert execute_best_grasp(world, ev, after.cloud).success
+
+
+def test_the_pads_hold_the_duck_that_smoother_pads_let_slip(
+    cfg: Config, ev: GraspEvaluator
+) -> None:
+    """The packaged duck turned 55 degrees: the best grasp closes on the front of its ball,
+    whose surface faces the hand, so the squeeze pushes it out between the jaws. With pads of
+    friction 1.5 it slips and stays on the shelf; the shipped rubber pads lift it."""
+    shipped = cfg.world.grasping.finger_friction
+    risen = {}
+    for mu in (1.5, shipped):
+        grasping = cfg.world.grasping.model_copy(update={"finger_friction": mu})
+        c = cfg.model_copy(update={"world": cfg.world.model_copy(update={"grasping": grasping})})
+        with World(c) as w:
+            w.reset()
+            w.add_object("bath_toy", 0.202, -0.017, math.radians(55.09), mass=0.09, friction=1.0)
+            w.settle()
+            per = w.perceive()
+            assert ev.evaluate(per.cloud).graspable
+            out = execute_best_grasp(w, ev, per.cloud)
+            risen[mu] = (out.success, out.lift)
+    assert risen[1.5][0] is False and risen[1.5][1] < 0.01
+    assert risen[shipped][0] is True
 
 
 def test_an_ungraspable_object_is_not_touched(

@@ -89,6 +89,39 @@ def test_push_yaw_changes_the_digest_only_away_from_zero(tmp_path: Path, cfg: Co
 
 
 # --------------------------------------------------------------------------- paths and physics
+def test_a_fixed_top_pull_drags_a_flat_box_to_overhang_the_front_edge(cfg: Config) -> None:
+    """A fixed a8 drags a flat box until its front is ``pull_overhang`` over the edge (at most
+    its share of the box's depth, at most ``max_pull_distance``), never less than
+    ``pull_distance``; a standing box, a chosen drag, or ``pull_overhang = 0``: the drag as
+    given."""
+    p = cfg.actions.params
+    b = ToolPathBuilder(cfg.world, p)
+
+    def drag(
+        s: ObjectState, params: dict[str, float] | None = None, bb: ToolPathBuilder = b
+    ) -> float:
+        path = bb.path("a8", s, params)
+        return float(path[1].x - path[2].x)
+
+    for x in (0.20, 0.24, 0.26):  # the book, 13 cm deep: its front at x - 0.065
+        assert drag(ObjectState(x, 0.0, 0.0, 0.015, 0.21, 0.13)) == pytest.approx(
+            x - 0.065 + p.pull_overhang
+        )
+    turned = ObjectState(0.20, 0.0, math.radians(30), 0.015, 0.21, 0.13)
+    half_x = math.cos(math.radians(30)) * 0.065 + math.sin(math.radians(30)) * 0.105
+    assert drag(turned) == pytest.approx(0.20 - half_x + p.pull_overhang)  # along shelf x
+    thin = ObjectState(0.20, 0.0, math.pi / 2, 0.018, 0.05, 0.195)  # the pencils, 5 cm deep
+    assert drag(thin) == pytest.approx(0.20 - 0.025 + p.pull_overhang_fraction * 0.05)
+    assert drag(ObjectState(0.36, 0.0, 0.0, 0.015, 0.21, 0.13)) == p.max_pull_distance
+    assert drag(ObjectState(0.08, 0.0, 0.0, 0.015, 0.21, 0.13)) == p.pull_distance
+    standing = ObjectState(0.24, 0.0, 0.0, 0.145, 0.12, 0.038)  # the crayon box
+    assert drag(standing) == pytest.approx(p.pull_distance)
+    book = ObjectState(0.24, 0.0, 0.0, 0.015, 0.21, 0.13)
+    assert drag(book, {"pull_distance": 0.05}) == pytest.approx(0.05)
+    off = ToolPathBuilder(cfg.world, p.model_copy(update={"pull_overhang": 0.0}))
+    assert drag(book, bb=off) == pytest.approx(p.pull_distance)
+
+
 def test_a_path_at_drawn_parameters_moves_the_tool_that_far(cfg: Config) -> None:
     b = ToolPathBuilder(cfg.world, cfg.actions.params)
     s = ObjectState(0.18, 0.0, 0.0, 0.015, 0.21, 0.13)

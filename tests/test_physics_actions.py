@@ -72,10 +72,15 @@ def test_effect_signs_on_the_book(
 
 def test_pull_works_through_friction(world: World, cfg: Config) -> None:
     """The pulled book follows the tool smoothly (no snap: speed near the tool's), by about the
-    pull distance, with a shallow tool contact (friction, not penetration)."""
+    tool's drag, with a shallow tool contact (friction, not penetration)."""
     e, w = _effect(world, cfg, "book", "a8")
-    pull = cfg.actions.params.pull_distance
-    assert -e[0] == pytest.approx(pull, rel=0.25)
+    world.reset()  # the drag the path asked for, on the same start
+    world.add_object("book", 0.18, 0.0, 0.0, mass=cfg.objects["book"].mass, friction=1.0)
+    world.settle()
+    path = ToolPathBuilder(cfg.world, cfg.actions.params).path("a8", _perceive(world, cfg))
+    drag = path[1].x - path[2].x
+    assert drag > cfg.actions.params.pull_distance  # the flat book is dragged to the edge
+    assert -e[0] == pytest.approx(drag, rel=0.25)
     assert w.monitor.max_speed < 2.5 * cfg.world.tool.speed
     assert w.monitor.max_penetration < 0.005
 

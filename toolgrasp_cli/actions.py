@@ -79,7 +79,7 @@ class ToolPathBuilder:
             "a5": lambda f, p: self._side_push(f, p, +1.0, corner=True),
             "a6": lambda f, p: self._side_push(f, p, -1.0, corner=False),
             "a7": lambda f, p: self._side_push(f, p, +1.0, corner=False),
-            "a8": lambda f, p: self._pull(f, p, (-1.0, 0.0), p.pull_distance),
+            "a8": lambda f, p: self._pull(f, p, (-1.0, 0.0), self._a8_drag(f, p)),
             "a9": lambda f, p: self._pull(f, p, (0.0, -1.0), p.side_pull_distance),
             "a10": lambda f, p: self._pull(f, p, (0.0, +1.0), p.side_pull_distance),
         }
@@ -96,7 +96,10 @@ class ToolPathBuilder:
             wrong = sorted(set(params) - ACTION_PARAM_FIELDS[action])
             if wrong:
                 raise KeyError(f"{action} does not read parameter(s) {', '.join(wrong)}")
-            p = p.model_copy(update={k: float(v) for k, v in params.items()})
+            update = {k: float(v) for k, v in params.items()}
+            if "pull_distance" in update:  # a chosen drag is the drag
+                update["pull_overhang"] = 0.0
+            p = p.model_copy(update=update)
         return self._builders[action](ActionFrame.from_state(state), p)
 
     # ------------------------------------------------------------------ helpers
@@ -120,6 +123,20 @@ class ToolPathBuilder:
         """Tip height for a push: a fraction of the box height, capped, clear of the floor."""
         z = min(p.push_height, p.push_height_fraction * f.h)
         return max(z, drop + p.clearance + 0.001)
+
+    @staticmethod
+    def _a8_drag(f: ActionFrame, p: ActionParams) -> float:
+        """How far a top pull drags (along the frame's -x): ``pull_distance``, or for a flat box
+        the drag that leaves its front overhanging the shelf's edge (x = 0) by ``pull_overhang``
+        (at most ``pull_overhang_fraction`` of its extent along x), if farther, up to
+        ``max_pull_distance``."""
+        if p.pull_overhang <= 0 or f.h >= p.pull_overhang_max_height:
+            return p.pull_distance
+        c = math.cos(f.yaw)  # the frame's x is turned by at most 45 degrees from the shelf's
+        half_x = c * f.ext_x / 2 + abs(math.sin(f.yaw)) * f.ext_y / 2
+        overhang = min(p.pull_overhang, p.pull_overhang_fraction * 2 * half_x)
+        to_edge = (f.x - half_x + overhang) / c
+        return max(p.pull_distance, min(p.max_pull_distance, to_edge))
 
     # ------------------------------------------------------------------ families
     def _front_push(self, f: ActionFrame, p: ActionParams, side: float) -> list[ToolPose]:

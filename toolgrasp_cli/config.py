@@ -45,7 +45,13 @@ ACTION_PARAM_FIELDS: dict[str, frozenset[str]] = {
 }
 """The :class:`ActionParams` fields each action's tool path reads (``actions.ToolPathBuilder``):
 the ones ``[parameters.<action>]`` may vary."""
-UNRECORDED_AT: dict[str, float] = {"push_yaw": 0.0}
+UNRECORDED_AT: dict[str, float] = {
+    "push_yaw": 0.0,
+    "pull_overhang": 0.0,
+    "pull_overhang_fraction": 0.35,
+    "pull_overhang_max_height": 0.05,
+    "max_pull_distance": 0.25,
+}
 """Action parameters added later, and the value at which the digest leaves them out: there the
 paths are the ones built before the parameter existed (:meth:`Config.digest`)."""
 SIGNED_PARAMS = frozenset({"pull_contact_offset", "push_yaw"})
@@ -315,6 +321,11 @@ class GraspingConfig(_Model):
     check_lift: Pos = 0.05
     """The physical grasp check lifts the closed hand this far (m); the grasp held when the
     object rose by more than 60% of it (``grasp_check``)."""
+    finger_friction: Pos = 2.0
+    """Lateral friction of the fingers and their pads in the physical grasp (PyBullet combines
+    it with the object's as a product). 2.0, rubber pads on card and plastic: at 1.5, 5 of the
+    7 front grasps on the duck's ball that slipped out of the closing jaws in the rescue
+    benchmark were lost (docs/calibration.md)."""
 
     def contact_points(self, voxel: float) -> int:
         """Cloud points needed between the pads: ``min_points``, or else ``min_contact_area``
@@ -427,6 +438,21 @@ class ActionParams(_Model):
     beyond_back: Pos = 0.02
     """For side surface pushes: how far (m) past the back edge the tool tip reaches."""
     pull_distance: Pos = 0.10
+    """How far (m) a top pull (a8) drags the tip along -x; a fixed a8 drags a flat box farther
+    (``pull_overhang``)."""
+    pull_overhang: NonNeg = 0.045
+    """A fixed a8 on a box lower than ``pull_overhang_max_height`` drags it until its front
+    overhangs the shelf's front edge by this much (m; paper Fig. 11a: the overhang is what an
+    edge grasp closes on), when that is farther than ``pull_distance``; 0: ``pull_distance``
+    always. A parameterized a8 drags the ``pull_distance`` it chose."""
+    pull_overhang_fraction: Annotated[float, Field(gt=0, lt=0.5)] = 0.35
+    """The overhang is at most this share of the box's extent along x: its centre stays on the
+    shelf."""
+    pull_overhang_max_height: Pos = 0.05
+    """Boxes at least this high (m) are dragged ``pull_distance`` only: they are grasped from the
+    front or side, and an overhanging standing box topples off the edge."""
+    max_pull_distance: Pos = 0.25
+    """The longest drag (m) the overhang rule asks of a fixed a8."""
     side_pull_distance: Pos = 0.06
     pull_contact_offset: Finite = 0.02
     """Where the tip presses on the top, along x from the box centre (m, + = deeper)."""
