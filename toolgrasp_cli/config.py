@@ -456,8 +456,10 @@ class ActionParams(_Model):
     side_pull_distance: Pos = 0.06
     pull_contact_offset: Finite = 0.02
     """Where the tip presses on the top, along x from the box centre (m, + = deeper)."""
-    hover: Pos = 0.03
-    """Height (m) above the top surface where pulls start and end."""
+    hover: Pos = 0.015
+    """Height (m) above the top surface where pulls start and end: about four perception voxels
+    above the perceived top. At 3 cm the hand met the 26 cm ceiling at the hover pose above the
+    19 cm cat-food pouch (17 of D1's 29 unavailable pulls; docs/calibration.md)."""
     press_force: Pos = 6.0
     """Normal force (N) the gantry presses the tip down with during pulls."""
     clearance: NonNeg = 0.003
