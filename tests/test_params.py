@@ -47,7 +47,7 @@ def _configs_with(tmp_path: Path, old: str, new: str) -> Path:
     ("old", "new", "message"),
     [
         (
-            "pull_distance = { lo = 0.03, hi = 0.16 }",
+            "pull_distance = { lo = 0.03, hi = 0.25 }",
             "pull_distance = { lo = 0.03, hi = 0.08 }",
             r"parameters.a8.pull_distance: the range \[0.03, 0.08\] must .* hold the nominal",
         ),
@@ -69,11 +69,11 @@ def test_ranges_do_not_change_the_config_digest(tmp_path: Path, cfg: Config) -> 
     wider = load_config(
         _configs_with(
             tmp_path,
-            "pull_distance = { lo = 0.03, hi = 0.16 }",
-            "pull_distance = { lo = 0.02, hi = 0.18 }",
+            "pull_distance = { lo = 0.03, hi = 0.25 }",
+            "pull_distance = { lo = 0.02, hi = 0.28 }",
         )
     )
-    assert wider.actions.parameters["a8"]["pull_distance"].hi == 0.18
+    assert wider.actions.parameters["a8"]["pull_distance"].hi == 0.28
     assert wider.digest() == cfg.digest()
     assert cfg.actions.nominal("a8") == (cfg.actions.params.pull_distance, 0.02)
 
@@ -288,7 +288,7 @@ def test_resuming_with_other_ranges_is_refused(collected: Path, tmp_path: Path) 
 
     cdir = _configs_with(
         tmp_path,
-        "pull_distance = { lo = 0.03, hi = 0.16 }",
+        "pull_distance = { lo = 0.03, hi = 0.25 }",
         "pull_distance = { lo = 0.03, hi = 0.12 }",
     )
     grid = collected.parent / "tiny.toml"
@@ -389,6 +389,29 @@ def test_the_parameterized_planner_chooses_values_in_range(
     assert all(not th for n in fixed.nodes[1:] for _, th in n.steps)
     js = json.loads(tree.to_json())
     assert any(node["params"] for node in js["nodes"][1:])
+
+
+def test_the_fixed_planner_asks_a_parameterized_model_at_the_fixed_actions_own_drag(
+    param_executor: Executor, cfg: Config
+) -> None:
+    """A fixed a8 drags the flat book 24 cm deep farther than the nominal ``pull_distance`` (to
+    the front edge): the fixed planner predicts it with the parameterized model at the drag the
+    path will use, not at the nominal value."""
+    pl = placement_at(cfg, "book", 0.24, 0.0, 0.0)
+    tree, _ = param_executor.plan(pl, parameterized=False)
+    root = np.array([tree.nodes[0].state])
+    a8 = next(n for n in tree.nodes if n.actions == ("a8",))
+    drag = param_executor.session.paths.fixed_values("a8", ObjectState.from_array(root[0]))
+    assert drag["pull_distance"] > cfg.actions.params.pull_distance + 0.05
+    model = param_executor.planner.model
+    offset = cfg.actions.params.pull_contact_offset
+    at_drag = model.predict("a8", root, [offset, drag["pull_distance"]])
+    at_nominal = model.predict("a8", root, [offset, cfg.actions.params.pull_distance])
+    assert a8.step_confidence == pytest.approx(float(at_drag.confidence[0]))
+    # the node is the prediction at the drag (kept inside the walls), far from the nominal one
+    assert abs(a8.state[0] - at_drag.state[0, 0]) < 0.005
+    assert abs(at_drag.state[0, 0] - at_nominal.state[0, 0]) > 0.015
+    assert param_executor.session.paths.fixed_values("a1", ObjectState.from_array(root[0])) == {}
 
 
 def test_parameterized_planning_needs_a_parameterized_model(cfg: Config) -> None:

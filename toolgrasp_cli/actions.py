@@ -102,6 +102,14 @@ class ToolPathBuilder:
             p = p.model_copy(update=update)
         return self._builders[action](ActionFrame.from_state(state), p)
 
+    def fixed_values(self, action: str, state: ObjectState) -> dict[str, float]:
+        """The values a *fixed* action's path uses at ``state`` for the parameters that depend
+        on the state (a8's drag, ``_a8_drag``); ``{}`` where every value is the nominal one.
+        A model that takes parameters predicts the fixed action at these."""
+        if action != "a8":
+            return {}
+        return {"pull_distance": self._a8_drag(ActionFrame.from_state(state), self.p)}
+
     # ------------------------------------------------------------------ helpers
     def _pose(
         self,

@@ -397,10 +397,23 @@ class Planner:
             return {}
         return {n: round(float(v), 4) for n, v in zip(names, cand[j], strict=True)}
 
-    def _theta(self, action: str, j: NDArray[np.int64]) -> NDArray[np.float64] | None:
-        """The model input of candidates ``j`` (None: the action takes no parameters)."""
+    def _theta(
+        self, action: str, j: NDArray[np.int64], states: NDArray[np.float64]
+    ) -> NDArray[np.float64] | None:
+        """The model input of candidates ``j`` at ``states`` (None: the action takes no
+        parameters). Fixed planning executes the fixed action, whose values may depend on the
+        state (a8 drags a flat box to the front edge): the model is asked at those."""
         names, cand = self._candidates[action]
-        return cand[j] if names else None
+        if not names:
+            return None
+        theta = cand[j]
+        if not self.parameterized:
+            theta = theta.copy()
+            for i, s in enumerate(states):
+                for n, v in self.paths.fixed_values(action, ObjectState.from_array(s)).items():
+                    if n in names:
+                        theta[i, names.index(n)] = v
+        return theta
 
     def expand(
         self,
@@ -445,8 +458,8 @@ class Planner:
                     continue
                 ok_nodes = [n for n, _ in chosen]
                 picks = np.array([j for _, j in chosen], dtype=np.int64)
-                theta = self._theta(a, picks)
                 at = np.array([n.state for n in ok_nodes])
+                theta = self._theta(a, picks, at)
                 pred = self._predict(a, at, theta)
                 after = walls.project(pred.state)
                 fails = self._failure(a, at, theta)

@@ -272,9 +272,13 @@ DISCUSSION = """
   tool swept between them) and does not execute what it cannot reach. What remains unavailable
   is mostly geometry of the actions, not of the hand: a side push needs room for the tool
   between the object and a wall, and the hand, which trails the tool by 13-31 cm along its axis,
-  swings into a wall when the box is turned 45 degrees; top pulls over a 14-19 cm object bring
-  the hand to the ceiling. Rates are reported over all trials (an unavailable action leaves the
-  object as it was) and over executed trials.
+  swings into a wall when the box is turned 45 degrees; top pulls over the 19 cm pouch standing
+  deep bring the hand to the ceiling. Rates are reported over all trials (an unavailable action
+  leaves the object as it was) and over executed trials.
+- **Top pulls drag a flat object to the front edge.** The paper tuned its pulling distance
+  empirically and shows a pulled book overhanging the edge (Fig. 11a); our fixed a8 drags a box
+  lower than 5 cm until its front overhangs by 4.5 cm (at most 35% of its depth), and any box by
+  at least 10 cm. Pulls hover 1.5 cm above the top.
 - **Grasps.** Candidates follow the PR2 cluster grasp planner (front, side, overhead, and edge
   grasps on what overhangs the front edge). A standing box whose wide face (12-14 cm) faces the
   robot fits no parallel-jaw grasp in the cell: crayons and cat food at 0 degrees are never
