@@ -323,9 +323,9 @@ class GraspingConfig(_Model):
     object rose by more than 60% of it (``grasp_check``)."""
     finger_friction: Pos = 2.0
     """Lateral friction of the fingers and their pads in the physical grasp (PyBullet combines
-    it with the object's as a product). 2.0, rubber pads on card and plastic: at 1.5, 5 of the
-    7 front grasps on the duck's ball that slipped out of the closing jaws in the rescue
-    benchmark were lost (docs/calibration.md)."""
+    it with the object's as a product): rubber pads on card and plastic. At 1.5, five of the
+    seven grasps that failed in the rescue benchmark were front grasps on the duck's ball that
+    slipped out of the closing jaws; at 2.0 they hold (docs/calibration.md)."""
 
     def contact_points(self, voxel: float) -> int:
         """Cloud points needed between the pads: ``min_points``, or else ``min_contact_area``
