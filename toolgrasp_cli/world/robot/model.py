@@ -660,7 +660,7 @@ class ArmModel:
         if not near_obstacles((c - h)[None], (c + h)[None], others, self.tool_margin).any():
             return ""
         self._place_tool(pose)
-        name = first_hit(self._cid, self._tool, [*self._shelf_aabb, *obstacles], self.tool_margin)
+        name = first_hit(self._cid, self._tool, others, self.tool_margin)
         return f"tool hits {name}" if name else ""
 
     def _sweep_tool(self, a: ToolPose, b: ToolPose, obstacles: list[Obstacle]) -> str:

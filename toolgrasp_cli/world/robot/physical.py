@@ -22,14 +22,12 @@ class PhysicalArm:
     Joints are driven by position control with high gains and the URDF's effort limits; locked
     joints (the PR2's torso) are held at their value; the parallel fingers (prismatic, half the
     opening each) by force-limited position control, with the pads' friction
-    (``grasping.finger_friction`` unless given) and a friction anchor. Every motion method steps
+    (``grasping.finger_friction``) and a friction anchor. Every motion method steps
     the client itself (``stepSimulation``), at the client's time step. Load it only when a grasp
     is executed: the arm is a real body in that world (it collides, and the camera sees it).
     """
 
-    def __init__(
-        self, client: Client, world: WorldConfig, *, finger_friction: float | None = None
-    ) -> None:
+    def __init__(self, client: Client, world: WorldConfig) -> None:
         self.c = client
         self.world = world
         self.spec = robot_spec(world)
@@ -48,9 +46,7 @@ class PhysicalArm:
             client.changeDynamics(
                 self.body,
                 j,
-                lateralFriction=(
-                    world.grasping.finger_friction if finger_friction is None else finger_friction
-                ),
+                lateralFriction=world.grasping.finger_friction,
                 spinningFriction=0.01,
                 rollingFriction=0.0,
                 frictionAnchor=True,
