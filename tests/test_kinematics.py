@@ -228,6 +228,49 @@ def test_ik_groups_answer_each_request_as_ik_alone(pr2: str) -> None:
     assert chain.ik_groups([]) == []
 
 
+def _turned(R: np.ndarray, angle: float, rng: np.random.Generator) -> np.ndarray:
+    """``R`` turned by ``angle`` about a random axis."""
+    a = rng.normal(size=3)
+    a /= np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return (np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K) @ R
+
+
+@pytest.mark.parametrize("robot", ["panda", "pr2"])
+def test_beyond_reach_never_refuses_a_pose_the_ik_may_accept(robot: str, pr2: str) -> None:
+    """The bound is sound: a pose the joints reach, moved by just under the IK's acceptance
+    tolerances, is never called out of reach."""
+    if robot == "panda":
+        chain = Chain(PANDA, PANDA_BASE, "panda_grasptarget")
+    else:
+        chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(11)
+    q = chain.random_q(rng, 3000)
+    q[:1000, 3 if robot == "pr2" else 2] = 0.0  # many with the elbow straight: the far edge
+    p, R, _, _ = chain.fk(q)
+    pos_tol, rot_tol = 0.005, math.radians(3.0)
+    for k in range(len(q)):
+        d = rng.normal(size=3)
+        pk = p[k] + 0.999 * pos_tol * d / np.linalg.norm(d)
+        assert chain.beyond_reach(pk, _turned(R[k], 0.999 * rot_tol, rng), pos_tol, rot_tol) == 0
+
+
+def test_poses_beyond_reach_defeat_the_ik(pr2: str) -> None:
+    """Every pose of a box around the arm that the bound calls out of reach is one no IK seed
+    reaches either (many of them within 5 cm of the edge)."""
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(12)
+    R = chain.fk(chain.random_q(rng, 300))[1]
+    p = rng.uniform([-0.7, -0.6, -0.6], [0.5, 0.6, 0.6], size=(300, 3))
+    far = np.array([chain.beyond_reach(p[k], R[k], 0.005, math.radians(3.0)) for k in range(300)])
+    out = np.flatnonzero(far > 0)
+    assert 30 < len(out) < 270 and (far[out] < 0.05).sum() >= 5  # near the edge too
+    for k in out:
+        _, pos, rot = chain.ik(p[k], R[k], chain.random_q(rng, 30), iters=200)
+        ok = (pos < 0.005) & (rot < math.radians(3.0))
+        assert not ok.any(), (k, far[k], pos.min())
+
+
 def test_continuous_joints_wrap_in_ik(pr2: str) -> None:
     chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
     assert chain.lower[4] == -math.pi and chain.upper[4] == math.pi

@@ -286,6 +286,25 @@ def test_grasp_at_the_back_wall_behind_the_object_is_not(arm: ArmModel) -> None:
     assert isinstance(r, Reach) and r.joints == ()
 
 
+def test_a_grasp_beyond_the_pr2s_reach_is_refused_before_any_ik(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The back of the cell straight ahead is a centimetre past the PR2's arm: the bound says so
+    and the IK is never asked (a pose just in front of it is still solved by the IK)."""
+    with ArmModel(robot_world("pr2")) as arm:
+        asked: list[int] = []
+        ik_groups = arm._kin.ik_groups
+        monkeypatch.setattr(
+            arm._kin,
+            "ik_groups",
+            lambda reqs, **kw: asked.append(len(reqs)) or ik_groups(reqs, **kw),
+        )
+        r = arm.reach_hand(front_grasp(0.35, 0.0, 0.06), opening=0.06)
+        assert not r.ok and r.reason.startswith("grasp: out of reach by ") and asked == []
+        near = arm.reach_hand(front_grasp(0.30, 0.0, 0.12), opening=0.06)
+        assert asked and "out of reach" not in near.reason
+
+
 def test_reach_hand_is_cached_and_order_independent(arm: ArmModel, world: WorldConfig) -> None:
     a, b = front_grasp(0.10, 0.05, 0.08), front_grasp(0.14, -0.05, 0.10)
     ra = arm.reach_hand(a, opening=0.05)

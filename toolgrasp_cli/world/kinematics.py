@@ -34,6 +34,8 @@ from toolgrasp_cli.geometry import Pose, rot_x, rot_y, rot_z
 _F = NDArray[np.float64]
 _MOVABLE = ("revolute", "continuous", "prismatic")
 _SUPPORTED = ("fixed", *_MOVABLE)
+_REACH_SAMPLES = 721
+"""Values of the first DOF at which :meth:`Chain.beyond_reach` places the second DOF's origin."""
 
 
 class IKRequest(NamedTuple):
@@ -250,6 +252,48 @@ class Chain:
         self._has_prismatic = bool(self.prismatic.any())
         self._clip_lo = np.where(self.continuous, -np.inf, self.lower)
         self._clip_hi = np.where(self.continuous, np.inf, self.upper)
+        self._reach = self._reach_bound()
+
+    def _reach_bound(self) -> tuple[_F, _F, float, float, float] | None:
+        """What :meth:`beyond_reach` needs: the last DOF's origin in the tip frame (c), the
+        second DOF's origin at ``_REACH_SAMPLES`` values of the first DOF over its range (the
+        only DOF that moves it), their spacing's worst error, the length of the chain between
+        the two origins (the sum of the constant offsets) and ``|c|``. None for a chain with a
+        prismatic DOF or fewer than three (no bound of that form)."""
+        if self._has_prismatic or self.n < 3:
+            return None
+        c = np.asarray(np.linalg.inv(self.tail)[:3, 3], dtype=np.float64)
+        q0 = np.linspace(self.lower[0], self.upper[0], _REACH_SAMPLES)
+        q = np.zeros((_REACH_SAMPLES, self.n))
+        q[:, 0] = q0
+        second = self._frames(q)[:, 0] @ np.append(self._t[1], 1.0)
+        # the second origin moves on a circle of radius <= |t_1| about the first axis: between two
+        # samples it is at most radius * half the step from the nearer one
+        spacing = float(np.linalg.norm(self._t[1])) * float(q0[1] - q0[0]) / 2.0
+        length = float(np.linalg.norm(self._t[2:], axis=1).sum())
+        return np.asarray(second[:, :3], dtype=float), c, spacing, length, float(np.linalg.norm(c))
+
+    def beyond_reach(
+        self, p_target: ArrayLike, R_target: ArrayLike, pos_tol: float, rot_tol: float
+    ) -> float:
+        """How far (m) the tip pose (``p_target`` (3,), ``R_target`` (3, 3)) is beyond what any
+        joint values within the limits reach, within ``pos_tol`` (m) and ``rot_tol`` (rad); 0 when
+        it may be reachable (then only the IK can tell).
+
+        A sound bound, not a guess: the last DOF's origin sits at a fixed offset ``c`` in the
+        tip frame, and at most the sum of the constant offsets between them from the second
+        DOF's origin, which only the first DOF moves. An accepted solution puts that origin
+        within ``pos_tol + rot_tol * |c|`` of where the target puts it. Why: a plan tree asks the
+        arm for hundreds of grasp poses, and proving one unreachable costs the IK fifteen seeds
+        of 80 steps, when for most of them (the far side of the object, seen from the
+        shoulder) this answers in microseconds.
+        """
+        if self._reach is None:
+            return 0.0
+        second, c, spacing, length, c_norm = self._reach
+        w = np.asarray(p_target, dtype=float) + np.asarray(R_target, dtype=float) @ c
+        d = float(np.sqrt(((second - w) ** 2).sum(axis=1)).min()) - spacing
+        return max(0.0, d - length - pos_tol - rot_tol * c_norm)
 
     # ------------------------------------------------------------------ forward kinematics
     def _frames(self, q: _F) -> _F:

@@ -563,12 +563,16 @@ class ArmModel:
         """A collision-free IK solution for the TCP at ``target``, or None and the reason, as
         steps that yield their IK requests and receive the answers (:meth:`_run_batched`).
 
-        The rigid hand is tested first (no IK needed); then the fast IK from the first seed; if it
-        fails or collides, up to ``max_checks`` distinct solutions of the batched IK.
+        The rigid hand is tested first (no IK needed), then whether the pose is beyond the arm's
+        reach (:meth:`Chain.beyond_reach`, no IK either); then the fast IK from the first seed;
+        if it fails or collides, up to ``max_checks`` distinct solutions of the batched IK.
         """
         why = self._free_hand.check(target, opening, [*self._shelf_aabb, *obstacles], self.margin)
         if why:
             return None, why
+        far = self._kin.beyond_reach(target.p, target.R, self.pos_tol, self.rot_tol)
+        if far > 0.0:  # no IK can succeed: the reason says by how much
+            return None, f"out of reach by {far * 1000:.1f} mm"
         tried: list[NDArray[np.float64]] = []
         first = ""
         q, pe, re = yield from self._fast_ik(target, seeds[0])
