@@ -3,7 +3,7 @@
 Targets (issue 'learning at scale', 2 cores): the chosen kind trains on r10k in at most 60 s;
 111 predictions with uncertainty in at most 5 ms; ``p_grasp`` of a 111-node tree in at most
 0.5 s (measured warm, the memo of the arm's answers filled by the same tree before, and cold,
-the first tree of a fresh executor). Uses ``datasets/r10k.mcap`` (``make scale`` collects it;
+the first tree of a fresh executor; as the planner ranks by it, and with every node's estimate). Uses ``datasets/r10k.mcap`` (``make scale`` collects it;
 10,000 trials take too long to collect inside a benchmark, so without it the training figures
 are skipped) and ``datasets/d1.mcap`` for the trees' start states.
 
@@ -59,7 +59,9 @@ def run() -> dict[str, float]:
 def _p_grasp_trees(model: object) -> dict[str, float]:
     """Depth-2 trees with and without ``p_grasp`` (16 samples a node) on three D1 starts: the
     first ``p_grasp`` tree of a fresh executor (cold: what one ``toolgrasp plan --metric
-    p_grasp`` pays), then each tree again with the memo warm."""
+    p_grasp`` pays), then each tree again with the memo warm. ``p_grasp`` trees as the planner
+    expands them (every sample graded only where it decides the best node, ``p_grasp_top=1``)
+    and with every node's estimate (``full``)."""
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.execution import Executor, placement_at
 
@@ -69,30 +71,33 @@ def _p_grasp_trees(model: object) -> dict[str, float]:
         ("crayons", 0.24, 0.0, 45.0),
         ("cat_food", 0.17, 0.06, 90.0),
     ]
-    plain: list[float] = []
-    sampled: list[float] = []
-    cold: list[float] = []
+    runs: dict[str, list[float]] = {"plain": [], "best": [], "full": [], "cold": []}
     nodes: list[int] = []
     for obj, x, y, th in starts:
         with Executor(cfg, model, depth=2) as ex:  # type: ignore[arg-type]
             per = ex.place(placement_at(cfg, obj, x, y, th), 0)
             assert per.state is not None
             t0 = time.perf_counter()
-            ex.planner.expand(per.state, per.cloud, 2, grasp_samples=16)
-            cold.append(time.perf_counter() - t0)
-            for samples, into in ((0, plain), (16, sampled)):
+            ex.planner.expand(per.state, per.cloud, 2, grasp_samples=16, p_grasp_top=1)
+            runs["cold"].append(time.perf_counter() - t0)
+            for samples, top, into in ((0, None, "plain"), (16, 1, "best"), (16, None, "full")):
                 ex.planner.expand(per.state, per.cloud, 2, grasp_samples=samples)  # warm memo
                 t0 = time.perf_counter()
-                tree = ex.planner.expand(per.state, per.cloud, 2, grasp_samples=samples)
-                into.append(time.perf_counter() - t0)
+                tree = ex.planner.expand(
+                    per.state, per.cloud, 2, grasp_samples=samples, p_grasp_top=top
+                )
+                runs[into].append(time.perf_counter() - t0)
             nodes.append(len(tree.nodes))
+    plain, best, full = runs["plain"], runs["best"], runs["full"]
     return {
         "tree_nodes_mean": float(np.mean(nodes)),
         "tree_warm_s_max": round(max(plain), 3),
-        "tree_p_grasp_16_warm_s_max": round(max(sampled), 3),
-        "tree_p_grasp_16_cold_s_max": round(max(cold), 3),
-        "tree_p_grasp_16_cold_s_median": round(float(np.median(cold)), 3),
-        "p_grasp_extra_s_max": round(max(b - a for a, b in zip(plain, sampled, strict=True)), 3),
+        "tree_p_grasp_16_warm_s_max": round(max(best), 3),
+        "tree_p_grasp_16_cold_s_max": round(max(runs["cold"]), 3),
+        "tree_p_grasp_16_cold_s_median": round(float(np.median(runs["cold"])), 3),
+        "p_grasp_extra_s_max": round(max(b - a for a, b in zip(plain, best, strict=True)), 3),
+        "tree_p_grasp_16_full_warm_s_max": round(max(full), 3),
+        "p_grasp_full_extra_s_max": round(max(b - a for a, b in zip(plain, full, strict=True)), 3),
     }
 
 

@@ -92,3 +92,38 @@ def test_depth_two_samples_follow_the_sampled_first_step(setup) -> None:  # type
     noisy = _planner(ex, model, 2).expand(per.state, per.cloud, 2)
     assert all(0.0 <= (n.p_grasp or 0.0) <= 1.0 for n in noisy.nodes[1:])
     assert np.isfinite([n.p for n in noisy.nodes]).all()
+
+
+@pytest.mark.parametrize(("top", "spread"), [(1, 1.0), (3, 1.0), (1, 0.0), (3, 0.0)])
+def test_the_best_nodes_by_p_grasp_need_not_every_sample_graded(
+    setup: Any, top: int, spread: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Branch and bound: the ``top`` best by ``p_grasp``, their order and values are those of
+    the full estimate; a node left early keeps an upper bound; fewer samples are graded.
+    Without spread, every node with a grasp ties at ``p_grasp`` 1 and ``u`` decides."""
+    import toolgrasp_cli.grasping as grasping
+
+    ex, model, per = setup
+    planner = _planner(ex, _ScaledSpread(model, spread), 16, seed=5)
+    full = planner.expand(per.state, per.cloud, 2)
+    graded: list[int] = []
+    graspable_at_many = grasping.graspable_at_many
+
+    def counted(evaluator: Any, moves: Any, *args: Any) -> list[bool]:
+        graded.append(len(moves))
+        return graspable_at_many(evaluator, moves, *args)
+
+    monkeypatch.setattr(grasping, "graspable_at_many", counted)
+    bounded = planner.expand(per.state, per.cloud, 2, p_grasp_top=top)
+    assert all(n.p_grasp_exact for n in full.nodes)
+    ranked = [(n.id, n.p_grasp) for n in full.ranked("p_grasp", top)]
+    assert ranked and [(n.id, n.p_grasp) for n in bounded.ranked("p_grasp", top)] == ranked
+    assert all(bounded.nodes[i].p_grasp_exact for i, _ in ranked)
+    left = [n for n in bounded.nodes[1:] if not n.p_grasp_exact]
+    assert left and all((n.p_grasp or 0.0) >= (full.nodes[n.id].p_grasp or 0.0) for n in left)
+    if spread == 0.0:
+        # the first graded (most u among the nodes with a grasp) tie at the best p_grasp and win
+        # every tie: no other node needs a sample
+        assert sum(graded) == 16 * top
+    else:
+        assert sum(graded) < 16 * (len(full.nodes) - 1) / 2

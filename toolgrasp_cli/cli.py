@@ -65,6 +65,9 @@ out = Console(emoji=False)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+PLANS_SHOWN = 6
+"""Plans ``toolgrasp plan`` lists, best first."""
+
 _USER_ERRORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("toolgrasp_cli.config", ("ConfigError",)),
     ("toolgrasp_cli.dataset.mcap_io", ("DatasetError",)),
@@ -818,7 +821,10 @@ def plan(
         _one_blas_thread(),
         Executor(cfg, model, depth=depth, parameterized=parameterized) as ex,
     ):
-        tree, per = ex.plan(pl, seed=seed, metric=metric)
+        # the table shows the six best; a tree written out has every node's p_grasp
+        tree, per = ex.plan(
+            pl, seed=seed, metric=metric, p_grasp_top=None if tree_json else PLANS_SHOWN
+        )
         if tree_json:
             tree.to_json(tree_json)
         s = per.state
@@ -846,7 +852,7 @@ def _print_plans(tree: PlanTree, metric: Metric, depth: int) -> None:
         cols = ("plan", "p", "g", "u", *(("p_grasp",) if metric == "p_grasp" else ()))
         for col in cols:
             table.add_column(col, justify="right" if col != "plan" else "left")
-        for n in tree.ranked(metric, 6):
+        for n in tree.ranked(metric, PLANS_SHOWN):
             plan_text = escape(", ".join(step_text(a, th) for a, th in n.steps))
             cells = [plan_text, f"{n.p:.3f}", str(n.g), f"{n.u:.2f}"]
             table.add_row(*cells, *([f"{n.p_grasp:.2f}"] if metric == "p_grasp" else []))

@@ -281,14 +281,21 @@ class Executor:
         seed: int = 0,
         metric: Metric = "u",
         parameterized: bool | None = None,
+        p_grasp_top: int | None = None,
     ) -> tuple[PlanTree, Any]:
         """Place the object, perceive it and expand the plan tree (no action executed);
-        the tree can be ranked by ``metric`` (``p_grasp`` samples states at every node)."""
+        the tree can be ranked by ``metric`` (``p_grasp`` samples states at every node,
+        estimated where it decides the ``p_grasp_top`` best, default every node:
+        :meth:`Planner.expand`)."""
         per = self.place(pl, seed)
         if per.state is None:
             raise ConfigError(f"{pl.label}: the object is not seen by the camera ({per.reason})")
         tree = self.planner_for(parameterized).expand(
-            per.state, per.cloud, self.depth, grasp_samples=grasp_samples_for(metric)
+            per.state,
+            per.cloud,
+            self.depth,
+            grasp_samples=grasp_samples_for(metric),
+            p_grasp_top=p_grasp_top,
         )
         return tree, per
 
@@ -359,6 +366,7 @@ class Executor:
                     per.cloud,
                     min(self.depth, max_steps - k),
                     grasp_samples=grasp_samples_for(metric),
+                    p_grasp_top=1,  # only the best node is executed
                 )
                 ex.trees.append(tree)
                 best = tree.best(metric)

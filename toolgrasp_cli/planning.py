@@ -30,14 +30,16 @@ Beyond the paper, ``p_grasp`` is the probability that a node's state is graspabl
 models' predictive distribution: states are sampled along the path (each step's effect from a
 Gaussian of the predicted mean and standard deviation, at the sampled state of the step before),
 ``g`` is evaluated on each, and ``p_grasp`` is the share with a grasp times ``p_ok``. It ranks
-the nodes whose ``p_grasp`` is above zero, ties going to ``u``.
+the nodes whose ``p_grasp`` is above zero, ties going to ``u``. The executor, which needs the
+best node only, has the samples graded by branch and bound (:meth:`Planner._grade_samples`): a
+node stops being graded once others surely rank above it, and the best node is the same.
 
 The arm's work is batched, with the answers of one query at a time: a depth's availability
 checks for every (node, action) pair at once (:meth:`Planner.available_many`, in rounds of each
 pair's next-best candidate), ``g`` of every node in one
 :func:`~toolgrasp_cli.grasping.grasps_at_many` call after the tree is grown, and whether each
 ``p_grasp`` sample has a grasp in one :func:`~toolgrasp_cli.grasping.graspable_at_many` call
-(the arm asked only until a sample has a reachable grasp: the same answers, a reach query or
+a round of grading (the arm asked only until a sample has a reachable grasp: the same answers, a reach query or
 two a sample instead of one a ray).
 """
 
@@ -122,6 +124,10 @@ class Node:
     grasp_reason: str = ""
     p_grasp: float | None = None
     """Probability of a grasp under the predictive distribution (``None``: not estimated)."""
+    p_grasp_exact: bool = True
+    """False: ``p_grasp`` is an upper bound, not the estimate: the node's samples were graded
+    only until they showed it cannot rank among the best asked for (``Planner.expand``'s
+    ``p_grasp_top``)."""
     params: tuple[dict[str, float], ...] = ()
     """The chosen parameters of each step (parameterized planning; ``{}``: nominal)."""
     step_failure: float = 0.0
@@ -422,14 +428,19 @@ class Planner:
         depth: int = 2,
         *,
         grasp_samples: int | None = None,
+        p_grasp_top: int | None = None,
     ) -> PlanTree:
         """Breadth-first expansion to ``depth``; children of one depth are predicted in one
         batched call per action; ``g`` is evaluated on the root cloud moved to each state
         (:func:`~toolgrasp_cli.grasping.grasps_at`), and ``p_grasp`` on ``grasp_samples``
-        sampled states of each (``None``: the planner's own number; 0: not estimated)."""
+        sampled states of each (``None``: the planner's own number; 0: not estimated).
+
+        ``p_grasp_top``: estimate ``p_grasp`` only where it decides the ``p_grasp_top`` best
+        nodes (:meth:`_grade_samples`); ``tree.ranked("p_grasp", k)`` for ``k`` up to it is
+        then the same as with every node estimated (``None``, the default)."""
         import time
 
-        from toolgrasp_cli.grasping import CellWalls, graspable_at_many, grasps_at_many
+        from toolgrasp_cli.grasping import CellWalls, grasps_at_many
 
         if depth < 0:
             raise ValueError(f"depth must be >= 0, got {depth}")
@@ -503,13 +514,8 @@ class Planner:
         for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
             n.g, n.grasp_reason = res.count, res.reason
         sampled = [n for n in tree.nodes if k and n.depth > 0]
-        sample_moves = [
-            (root_cloud, state, ObjectState.from_array(x)) for n in sampled for x in samples[n.id]
-        ]
-        rest = iter(graspable_at_many(self.grasps, sample_moves))
-        for n in sampled:
-            share = float(np.mean([next(rest) for _ in samples[n.id]]))
-            n.p_grasp = share * n.p_ok  # graspable at the end, and no step failed on the way
+        if sampled:
+            self._grade_samples(sampled, samples, root_cloud, state, p_grasp_top)
         tree.timings = {
             "availability_s": t_avail,
             "prediction_s": t_pred,
@@ -517,6 +523,82 @@ class Planner:
             "total_s": time.perf_counter() - t0,
         }
         return tree
+
+    def _grade_samples(
+        self,
+        nodes: list[Node],
+        samples: dict[int, NDArray[np.float64]],
+        cloud: NDArray[np.float64],
+        state: ObjectState,
+        top: int | None,
+    ) -> None:
+        """Set every node's ``p_grasp``: the share of its sampled states with a grasp, times
+        ``p_ok``; whether each sample has a grasp comes from batched
+        :func:`~toolgrasp_cli.grasping.graspable_at_many` calls.
+
+        With ``top``, branch and bound (why: grading a sample costs the grasp pipeline, some
+        2-3 ms, and a tree has over a thousand; the planner needs the best node only). First
+        the ``top`` nodes the cheap ranking puts first (``g > 0``, then ``u``) are graded in
+        full. Then the others, 1, 2, 4, ... samples a round (the likeliest best, by the share
+        of its graded samples, in full), each node keeping its bounds: all its ungraded samples
+        missing, or all having a grasp. A node is graded no further once ``top`` others surely
+        rank above it: the lower bound of each is above the node's upper bound, or equal to it
+        with the tie going to the other (to the higher ``u``, as :meth:`PlanTree.ranked` breaks
+        ties, which no grading changes). It keeps its upper bound, with ``p_grasp_exact``
+        False. Every other node is graded in full, so the ``top`` best and their order are
+        those of the full estimate."""
+        from toolgrasp_cli.grasping import graspable_at_many
+
+        K = len(samples[nodes[0].id])
+        hits = np.zeros(len(nodes))
+        graded = np.zeros(len(nodes), dtype=np.int64)
+        p_ok = np.array([n.p_ok for n in nodes])
+
+        def grade(which: list[int], upto: NDArray[np.int64]) -> None:
+            moves = [
+                (cloud, state, ObjectState.from_array(x))
+                for i in which
+                for x in samples[nodes[i].id][graded[i] : upto[i]]
+            ]
+            answers = iter(graspable_at_many(self.grasps, moves))
+            for i in which:
+                hits[i] += sum(bool(next(answers)) for _ in range(int(upto[i] - graded[i])))
+                graded[i] = upto[i]
+
+        full = np.full(len(nodes), K, dtype=np.int64)
+        if top is None or top < 1 or top >= len(nodes):
+            grade(list(range(len(nodes))), full)
+        else:
+            # each node's rank among equal p_grasp (PlanTree.ranked), known before any grading
+            tie = np.array(
+                sorted(range(len(nodes)), key=lambda i: (nodes[i].u, -nodes[i].depth, -nodes[i].id))
+            ).argsort()
+            order = sorted(
+                range(len(nodes)), key=lambda i: (nodes[i].g > 0, nodes[i].u), reverse=True
+            )
+            grade(order[:top], full)
+            alive, step = order[top:], 1
+            while alive:
+                lower = hits / K * p_ok
+                upper = (hits + K - graded) / K * p_ok
+                a = np.array(alive)
+                # j surely ranks above i: its worst beats i's best, or equals it and wins the tie
+                above = (lower[None, :] > upper[a, None]) | (
+                    (lower[None, :] >= upper[a, None]) & (tie[None, :] > tie[a, None])
+                )
+                keep = (above.sum(axis=1) < top) & (graded[a] < K)
+                alive = [int(i) for i in a[keep]]
+                if alive:
+                    # the likeliest best in full (the bar rises soonest), the others a step on
+                    mean = (hits + 1) / (graded + 2) * p_ok
+                    upto = np.minimum(graded + step, K)
+                    upto[max(alive, key=lambda i: (mean[i], tie[i]))] = K
+                    grade(alive, upto)
+                    step *= 2
+        for i, n in enumerate(nodes):
+            # graded in full: the share, and no step failed on the way; else the upper bound
+            n.p_grasp = float((hits[i] + K - graded[i]) / K) * n.p_ok
+            n.p_grasp_exact = bool(graded[i] == K)
 
     def _sampled(
         self,
