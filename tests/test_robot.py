@@ -527,3 +527,35 @@ def test_bounded_hand_and_tool_checks_answer_as_exhaustive_queries(arm: ArmModel
     for kind, got in answers.items():  # the poses test both answers, and more than one wall
         assert 0.1 < np.mean([a == "" for a in got]) < 0.9, kind
         assert len({a.rsplit(" ", 1)[-1] for a in got if a}) >= 4, kind
+
+
+def test_a_tool_sweep_names_the_first_contact_of_its_poses_one_by_one(arm: ArmModel) -> None:
+    """The sweep bounds all its intermediate poses at once and queries only those near an
+    obstacle: on random gantry moves through the cell it names the same first contact, at the
+    same fraction, as checking every intermediate pose in order."""
+    from toolgrasp_cli.world.robot.hand import lerp_tool
+
+    rng = np.random.default_rng(9)
+    box = arm._place_box(ObjectBox((0.2, 0.05, 0.05), 0.4, (0.06, 0.03, 0.05)), "object")
+    lo = np.array([-0.05, -0.2, 0.0, -1.0, -0.6, -1.6])
+    hi = np.array([0.4, 0.2, 0.28, 1.0, 0.6, 1.6])
+    got = []
+    try:
+        for _ in range(150):
+            a, b = (ToolPose(*map(float, rng.uniform(lo, hi))) for _ in range(2))
+            assert np.allclose(lerp_tool(a, b, 0.3).rotation(), lerp_tool(a, b, 0.3).pose().R)
+            dist = float(np.linalg.norm(b.tip - a.tip))
+            turn = max(abs(b.yaw - a.yaw), abs(b.pitch - a.pitch), abs(b.roll - a.roll))
+            n = max(1, math.ceil(dist / 0.01), math.ceil(turn / math.radians(2.0)))
+            want = ""
+            for k in range(1, n):
+                why = arm._tool_free(lerp_tool(a, b, k / n).pose(), [box])
+                if why:
+                    want = f"{why} at {100 * k / n:.0f}%"
+                    break
+            assert arm._sweep_tool(a, b, [box]) == want, (a, b)
+            got.append(want)
+    finally:
+        arm._park_boxes()
+    assert 0.1 < np.mean([g == "" for g in got]) < 0.9
+    assert len({g.split(" at ")[0] for g in got if g}) >= 4  # walls, floor, ceiling, the box

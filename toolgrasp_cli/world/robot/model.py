@@ -572,7 +572,7 @@ class ArmModel:
             return None, why
         far = self._kin.beyond_reach(target.p, target.R, self.pos_tol, self.rot_tol)
         if far > 0.0:  # no IK can succeed: the reason says by how much
-            return None, f"out of reach by {far * 1000:.1f} mm"
+            return None, f"out of reach by {far * 1000:.2g} mm"
         tried: list[NDArray[np.float64]] = []
         first = ""
         q, pe, re = yield from self._fast_ik(target, seeds[0])
@@ -668,10 +668,28 @@ class ArmModel:
         return f"tool hits {name}" if name else ""
 
     def _sweep_tool(self, a: ToolPose, b: ToolPose, obstacles: list[Obstacle]) -> str:
+        """What the tool meets along the gantry move from ``a`` to ``b`` ("" when nothing),
+        checked at every ~1 cm / 2 deg in order (:meth:`_tool_free` at each).
+
+        The bounding boxes of all the intermediate poses come first, in one numpy pass (a
+        hair wider than :meth:`_tool_free`'s, so never skipping a pose it would check); only
+        the poses near an obstacle are placed and queried. Why: a plan tree sweeps the tool
+        through thousands of intermediate poses, nearly all far from everything."""
         dist = float(np.linalg.norm(b.tip - a.tip))
         turn = max(abs(b.yaw - a.yaw), abs(b.pitch - a.pitch), abs(b.roll - a.roll))
         n = max(1, math.ceil(dist / 0.01), math.ceil(turn / math.radians(2.0)))
-        for k in range(1, n):
+        if n < 2:
+            return ""
+        t = np.arange(1, n) / n
+        va, vb = np.asarray(a.as_list()), np.asarray(b.as_list())
+        v = va[None] + (vb - va)[None] * t[:, None]  # (n - 1, 6) as lerp_tool
+        R = _rotations(v[:, 3], v[:, 4], v[:, 5])
+        centre, half = self._tool_box
+        c = v[:, :3] + R @ centre
+        h = np.abs(R) @ half
+        others = [*self._shelf_aabb, *obstacles]
+        near = near_obstacles(c - h, c + h, others, self.tool_margin + 1e-9).any(axis=1)
+        for k in np.flatnonzero(near) + 1:
             why = self._tool_free(lerp_tool(a, b, k / n).pose(), obstacles)
             if why:
                 return f"{why} at {100 * k / n:.0f}%"
@@ -699,3 +717,25 @@ class ArmModel:
         self._in_use.clear()
         pb.resetBasePositionAndOrientation(self._tool, PARK, NO_TURN, physicsClientId=self._cid)
         self._free_hand.park()
+
+
+def _rotations(
+    yaw: NDArray[np.float64], pitch: NDArray[np.float64], roll: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` for arrays of angles (K,) -> (K, 3, 3)."""
+    cz, sz, cy, sy, cx, sx = (
+        np.cos(yaw),
+        np.sin(yaw),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(roll),
+        np.sin(roll),
+    )
+    return np.stack(
+        [
+            np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], axis=-1),
+            np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], axis=-1),
+            np.stack([-sy, cy * sx, cy * cx], axis=-1),
+        ],
+        axis=-2,
+    )
