@@ -38,9 +38,9 @@ The arm's work is batched, with the answers of one query at a time: a depth's av
 checks for every (node, action) pair at once (:meth:`Planner.available_many`, in rounds of each
 pair's next-best candidate), ``g`` of every node in one
 :func:`~toolgrasp_cli.grasping.grasps_at_many` call after the tree is grown, and whether each
-``p_grasp`` sample has a grasp in one :func:`~toolgrasp_cli.grasping.graspable_at_many` call
-a round of grading (the arm asked only until a sample has a reachable grasp: the same answers, a reach query or
-two a sample instead of one a ray).
+``p_grasp`` sample has a grasp in one :func:`~toolgrasp_cli.grasping.graspable_at_many` call a
+round of grading (the arm asked only until a sample has a reachable grasp: the same answers, a
+reach query or two a sample instead of one a ray).
 """
 
 from __future__ import annotations

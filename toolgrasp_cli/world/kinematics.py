@@ -284,8 +284,8 @@ class Chain:
         tip frame, and at most the sum of the constant offsets between them from the second
         DOF's origin, which only the first DOF moves. An accepted solution puts that origin
         within ``pos_tol + rot_tol * |c|`` of where the target puts it. Why: a plan tree asks the
-        arm for hundreds of grasp poses, and proving one unreachable costs the IK fifteen seeds
-        of 80 steps, when for most of them (the far side of the object, seen from the
+        arm for hundreds of grasp poses, and proving one unreachable costs the IK some fifteen
+        seeds of 80 steps, when for most of them (the far side of the object, seen from the
         shoulder) this answers in microseconds.
         """
         if self._reach is None:
