@@ -15,7 +15,11 @@ import pandas as pd
 import pytest
 from numpy.typing import NDArray
 
-from toolgrasp_cli.analysis.accuracy import accuracy_from_frames, cloud_grasp_predictor
+from toolgrasp_cli.analysis.accuracy import (
+    accuracy_from_frames,
+    cloud_grasp_predictor,
+    sampled_graspable,
+)
 from toolgrasp_cli.analysis.dataset import dataset_report
 from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.analysis.regression import errors_from_frames
@@ -25,7 +29,7 @@ from toolgrasp_cli.config import load_config
 from toolgrasp_cli.grasping import moved_state
 from toolgrasp_cli.grasping.predicted import implausible
 from toolgrasp_cli.rescue import ConfigurationResult
-from toolgrasp_cli.state import STATE_FIELDS, ObjectState
+from toolgrasp_cli.state import STATE_FIELDS, ObjectState, apply_difference
 
 from .conftest import CONFIGS
 from .tables import has_row, table_rows
@@ -292,8 +296,9 @@ def test_p_grasp_rows_judge_the_predictive_distribution(d1: pd.DataFrame, tmp_pa
     """With grasp samples, each kind gets a ``<kind> p_grasp`` row beside its own: a trial is
     predicted graspable where more than half of the states drawn from its predictive
     distribution are. Where the predicted mean lies several standard deviations inside either
-    side of the evaluator's boundary, both rows agree; each sample costs one more evaluation
-    per trial (none for a draw that is no box the cell can hold)."""
+    side of the evaluator's boundary, both rows agree; a trial is graded only until its
+    decision is settled (4 to 8 of its 8 samples; none for a draw that is no box the cell can
+    hold)."""
     clouds = {str(r.trial_id): _cloud(r) for _, r in d1.iterrows()}
     plain, sampled = FrontEvaluator(), FrontEvaluator()
     kw: dict[str, Any] = {"kinds": ("linear",), "leave_one_object_out_only": True}
@@ -303,7 +308,7 @@ def test_p_grasp_rows_judge_the_predictive_distribution(d1: pd.DataFrame, tmp_pa
     detail = pd.read_csv(tmp_path / "b" / "fig10_predictions.csv")
     mean, votes = (detail[detail.kind == k].set_index("trial_id") for k in res["loo_accuracy"])
     n = len(plain.calls)  # the trials whose predicted mean the cell can hold
-    assert 0 < n <= len(mean) and n + 4 * n < len(sampled.calls) <= n + 8 * len(mean)
+    assert 0 < n <= len(mean) and n + 4 * n <= len(sampled.calls) < n + 8 * len(mean)
     assert set(res["loo_accuracy"]) == {"linear", "linear p_grasp"}
     table = pd.read_csv(tmp_path / "b" / "fig10_accuracy.csv")
     assert list(table.kind) == ["linear", "linear p_grasp"]
@@ -315,6 +320,37 @@ def test_p_grasp_rows_judge_the_predictive_distribution(d1: pd.DataFrame, tmp_pa
     assert (votes.predicted_graspable != mean.predicted_graspable).any()  # near the boundary
     with pytest.raises(ValueError, match="grasp_samples must be >= 0"):
         accuracy_from_frames(d1, None, clouds, plain, tmp_path / "c", grasp_samples=-1, **kw)
+
+
+def test_a_p_grasp_decision_grades_a_trial_only_until_it_is_settled() -> None:
+    """The decision "more than half of 16 draws graspable" is that of grading every draw of
+    the same random stream, while the settled trials (a predicted mean far on either side of
+    the boundary) stop being graded after 8 or 9 draws."""
+    rng = np.random.default_rng(3)
+    n = 200
+    rows = pd.DataFrame({"trial_id": [f"t{i}" for i in range(n)]})
+    for f, v in zip(STATE_FIELDS, (0.15, 0.0, 0.0, 0.1, 0.05, 0.05), strict=True):
+        rows[f] = v
+        rows[f"pe_{f}"] = rng.normal(0.0, 0.03, n) if f == "x" else 0.0
+        rows[f"sd_{f}"] = 0.01 if f == "x" else 0.0
+    graded: list[int] = []
+
+    def front(r: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
+        graded.append(len(r))
+        return states[:, 0] < 0.15
+
+    got = sampled_graspable(rows, front, 16, seed=4)
+    draws = np.random.default_rng([4, 20261216])
+    before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+    mean = rows[[f"pe_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+    sd = rows[[f"sd_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+    votes = np.zeros(n)
+    for _ in range(16):
+        votes += (
+            apply_difference(before, mean + sd * draws.standard_normal(mean.shape))[:, 0] < 0.15
+        )
+    assert (got == (votes / 16 > 0.5)).all() and 0.2 < got.mean() < 0.8
+    assert sum(graded) < 16 * n * 0.7 and graded[0] == n
 
 
 def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_path: Path) -> None:

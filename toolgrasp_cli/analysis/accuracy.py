@@ -8,6 +8,7 @@ graspability matches the graspability observed after the real action (``graspabl
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -76,27 +77,39 @@ P_GRASP_DECISION = 0.5
 from the predictive distribution are (the more likely outcome; not tuned)."""
 
 
-def sampled_graspable_share(
+def sampled_graspable(
     rows: pd.DataFrame,
     predict: Callable[..., NDArray[np.bool_]],
     samples: int,
     seed: int = 0,
-) -> NDArray[np.float64]:
-    """The share of ``samples`` states drawn from each row's predictive distribution (the effect
-    from ``N(pe, sd^2)`` per output, as the planner's ``p_grasp`` draws it) that ``predict``
-    finds graspable: ``p_grasp`` of a one-step plan (N,)."""
+    decision: float = P_GRASP_DECISION,
+) -> NDArray[np.bool_]:
+    """Whether more than ``decision`` of ``samples`` states drawn from each row's predictive
+    distribution (the effect from ``N(pe, sd^2)`` per output, as the planner's ``p_grasp`` draws
+    it) are graspable by ``predict``: the ``p_grasp`` decision of a one-step plan (N,).
+
+    Every row's draws are made (the same random stream as grading them all), but a row is
+    graded only until its decision is settled: once more than ``decision`` of all its samples
+    have a grasp, or so many have none that the rest cannot lift it above. Why: each grade is the
+    grasp pipeline on a moved cloud, and most trials are settled after half their samples.
+    """
     from toolgrasp_cli.state import apply_difference
 
     before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
     mean = rows[[f"pe_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
     sd = rows[[f"sd_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
     rng = np.random.default_rng([seed, 20261216])
-    votes = np.zeros(len(rows))
-    for _ in range(samples):
+    need = math.floor(decision * samples) + 1  # votes that make "more than decision"
+    votes = np.zeros(len(rows), dtype=np.int64)
+    for k in range(samples):
         after = apply_difference(before, mean + sd * rng.standard_normal(mean.shape))
         after[:, 3:] = np.maximum(after[:, 3:], 1e-3)  # as the planner's samples
-        votes += predict(rows, after)
-    return votes / max(samples, 1)
+        # not settled yet: fewer votes than needed, and enough samples left to reach them
+        open_ = np.flatnonzero((votes < need) & (votes + samples - k >= need))
+        if len(open_) == 0:
+            break
+        votes[open_] += predict(rows.iloc[open_], after[open_])
+    return votes >= need
 
 
 def accuracy_row(
@@ -161,7 +174,7 @@ def accuracy_from_frames(
     'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
     markdown into ``out_dir``. ``grasp_samples`` > 0: each kind also gets a row
     ``<kind> p_grasp``, graspable where more than half of that many states drawn from the
-    predictive distribution are (:func:`sampled_graspable_share`). ``on_progress(done,
+    predictive distribution are (:func:`sampled_graspable`). ``on_progress(done,
     total)``: after each fitted split of each kind, and after the grasp predictions of each
     combination and kind."""
     if grasp_samples < 0:
@@ -191,9 +204,9 @@ def accuracy_from_frames(
             if "(training)" not in combo:
                 calib.append(calibration(cv).assign(combination=combo))
             if grasp_samples:
-                share = sampled_graspable_share(ev, predict, grasp_samples, seed)
                 sampled = ev.assign(
-                    predicted_graspable=share > P_GRASP_DECISION, kind=f"{kind} p_grasp"
+                    predicted_graspable=sampled_graspable(ev, predict, grasp_samples, seed),
+                    kind=f"{kind} p_grasp",
                 )
                 details.append(sampled)
                 rows.append(_summary(sampled, combo, f"{kind} p_grasp"))
