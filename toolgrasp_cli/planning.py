@@ -183,6 +183,9 @@ class PlanTree:
         return ranked[0] if ranked else None
 
     def ranked(self, metric: Metric = "u", k: int = 5) -> list[Node]:
+        """The ``k`` best nodes by ``metric``, best first (ties as :meth:`best`). By ``p_grasp``
+        on a tree expanded with ``p_grasp_top`` below ``k``, only that many are sure to be in
+        their place: the others carry upper bounds (``Node.p_grasp_exact``)."""
         cands = self._candidates(metric)
         tie = (lambda n: n.u) if metric == "p_grasp" else (lambda n: 0.0)
         cands.sort(key=lambda n: (_score(n, metric), tie(n), -n.depth, -n.id), reverse=True)
