@@ -172,12 +172,16 @@ def test_fk_any_axis_matches_pybullet(client: BulletClient, tmp_path: Path) -> N
     )
 
 
+def _arm_chain(robot: str, pr2: str) -> Chain:
+    """The Panda's or the PR2's arm (torso locked) from the base to the TCP."""
+    if robot == "panda":
+        return Chain(PANDA, PANDA_BASE, "panda_grasptarget")
+    return Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+
+
 @pytest.mark.parametrize("robot", ["panda", "pr2"])
 def test_ik_reaches_random_reachable_targets(robot: str, pr2: str) -> None:
-    if robot == "panda":
-        chain = Chain(PANDA, PANDA_BASE, "panda_grasptarget")
-    else:
-        chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    chain = _arm_chain(robot, pr2)
     rng = np.random.default_rng(4)
     goals = chain.random_q(rng, 15)
     # keep targets off the limits a little, where random targets are still reachable
@@ -240,13 +244,11 @@ def _turned(R: np.ndarray, angle: float, rng: np.random.Generator) -> np.ndarray
 def test_beyond_reach_never_refuses_a_pose_the_ik_may_accept(robot: str, pr2: str) -> None:
     """The bound is sound: a pose the joints reach, moved by just under the IK's acceptance
     tolerances, is never called out of reach."""
-    if robot == "panda":
-        chain = Chain(PANDA, PANDA_BASE, "panda_grasptarget")
-    else:
-        chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    chain = _arm_chain(robot, pr2)
     rng = np.random.default_rng(11)
     q = chain.random_q(rng, 3000)
-    q[:1000, 3 if robot == "pr2" else 2] = 0.0  # many with the elbow straight: the far edge
+    # many with the elbow (the fourth joint of both) as straight as it goes: the far edge
+    q[:1000, 3] = np.clip(0.0, chain.lower[3], chain.upper[3])
     p, R, _, _ = chain.fk(q)
     pos_tol, rot_tol = 0.005, math.radians(3.0)
     for k in range(len(q)):
