@@ -9,7 +9,15 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from toolgrasp_cli.geometry import Pose, ToolPose, quat_from_matrix, rot_x, rot_y, rot_z
+from toolgrasp_cli.geometry import (
+    Pose,
+    ToolPose,
+    quat_from_matrix,
+    rot_x,
+    rot_y,
+    rot_z,
+    tool_rotations,
+)
 
 X, Y, Z = np.eye(3)
 H = math.sqrt(0.5)
@@ -91,3 +99,13 @@ def test_tool_pose_axes() -> None:
     assert np.allclose(edge @ Y, Z) and np.allclose(edge @ Z, -Y) and np.allclose(edge @ X, X)
     t2 = ToolPose(0.0, 0.0, 0.0, 0.4, -0.2, 0.9)
     assert np.allclose(t2.rotation(), rot_z(0.4) @ rot_y(-0.2) @ rot_x(0.9))
+
+
+def test_tool_rotations_in_one_pass_are_each_tool_poses_rotation() -> None:
+    """The batched rotations of a tool sweep equal ``ToolPose.rotation`` pose by pose."""
+    rng = np.random.default_rng(2)
+    angles = rng.uniform(-math.pi, math.pi, size=(50, 3))
+    got = tool_rotations(angles[:, 0], angles[:, 1], angles[:, 2])
+    for (yaw, pitch, roll), R in zip(angles, got, strict=True):
+        want = ToolPose(0.0, 0.0, 0.0, float(yaw), float(pitch), float(roll)).rotation()
+        np.testing.assert_allclose(R, want, atol=1e-12)

@@ -33,6 +33,29 @@ def rot_z(a: float) -> NDArray[np.float64]:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def tool_rotations(
+    yaw: NDArray[np.float64], pitch: NDArray[np.float64], roll: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:meth:`ToolPose.rotation` (``Rz(yaw) @ Ry(pitch) @ Rx(roll)``) for arrays of angles
+    (K,) -> (K, 3, 3), in one numpy pass (a tool sweep's intermediate poses)."""
+    cz, sz, cy, sy, cx, sx = (
+        np.cos(yaw),
+        np.sin(yaw),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(roll),
+        np.sin(roll),
+    )
+    return np.stack(
+        [
+            np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], axis=-1),
+            np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], axis=-1),
+            np.stack([-sy, cy * sx, cy * cx], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
 def quat_from_matrix(R: ArrayLike) -> tuple[float, float, float, float]:
     """Quaternion (x, y, z, w), PyBullet's order, from a rotation matrix."""
     m = np.asarray(R, dtype=float)

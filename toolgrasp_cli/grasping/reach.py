@@ -239,7 +239,7 @@ class Reachability:
 
 
 def _obstacle_key(obstacles: tuple[ObjectBox, ...]) -> tuple[int, ...]:
-    """The obstacles as part of a memo key (1 mm, 1 mrad)."""
+    """The obstacles as part of a memo key (positions and sizes to 1 mm, yaw to 1 urad)."""
     return tuple(round(v / 0.001) for b in obstacles for v in (*b.center, b.yaw * 1000, *b.half))
 
 

@@ -259,8 +259,8 @@ class Chain:
         second DOF's origin at ``_REACH_SAMPLES`` values of the first DOF over its range (the
         only DOF that moves it), their spacing's worst error, the length of the chain between
         the two origins (the sum of the constant offsets) and ``|c|``. None for a chain with a
-        prismatic DOF or fewer than three (no bound of that form)."""
-        if self._has_prismatic or self.n < 3:
+        prismatic DOF (its offsets are not constant) or a single DOF."""
+        if self._has_prismatic or self.n < 2:
             return None
         c = np.asarray(np.linalg.inv(self.tail)[:3, 3], dtype=np.float64)
         q0 = np.linspace(self.lower[0], self.upper[0], _REACH_SAMPLES)

@@ -40,7 +40,7 @@ import pybullet as pb
 from numpy.typing import NDArray
 
 from toolgrasp_cli.config import WorldConfig
-from toolgrasp_cli.geometry import Pose, ToolPose
+from toolgrasp_cli.geometry import Pose, ToolPose, tool_rotations
 from toolgrasp_cli.world.bullet import connect_direct
 from toolgrasp_cli.world.kinematics import Chain, IKRequest
 from toolgrasp_cli.world.robot.collision import (
@@ -683,7 +683,7 @@ class ArmModel:
         t = np.arange(1, n) / n
         va, vb = np.asarray(a.as_list()), np.asarray(b.as_list())
         v = va[None] + (vb - va)[None] * t[:, None]  # (n - 1, 6) as lerp_tool
-        R = _rotations(v[:, 3], v[:, 4], v[:, 5])
+        R = tool_rotations(v[:, 3], v[:, 4], v[:, 5])
         centre, half = self._tool_box
         c = v[:, :3] + R @ centre
         h = np.abs(R) @ half
@@ -717,25 +717,3 @@ class ArmModel:
         self._in_use.clear()
         pb.resetBasePositionAndOrientation(self._tool, PARK, NO_TURN, physicsClientId=self._cid)
         self._free_hand.park()
-
-
-def _rotations(
-    yaw: NDArray[np.float64], pitch: NDArray[np.float64], roll: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` for arrays of angles (K,) -> (K, 3, 3)."""
-    cz, sz, cy, sy, cx, sx = (
-        np.cos(yaw),
-        np.sin(yaw),
-        np.cos(pitch),
-        np.sin(pitch),
-        np.cos(roll),
-        np.sin(roll),
-    )
-    return np.stack(
-        [
-            np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], axis=-1),
-            np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], axis=-1),
-            np.stack([-sy, cy * sx, cy * cx], axis=-1),
-        ],
-        axis=-2,
-    )
