@@ -232,6 +232,30 @@ def test_ik_groups_answer_each_request_as_ik_alone(pr2: str) -> None:
     assert chain.ik_groups([]) == []
 
 
+def test_a_converged_seed_waits_for_its_request_and_stops_it_after_thirty_steps(pr2: str) -> None:
+    """A seed that converges early is no longer computed (it would only repeat a zero step),
+    yet it still counts: its request stops after 30 steps, so the other seeds end where 30
+    steps of their own take them, and the early seed where it ended alone, bit for bit."""
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(11)
+    goal = chain.random_q(rng, 1)
+    p, R, _, _ = chain.fk(goal)
+    easy = chain.clamp(goal[0] + 0.02)
+    hard = []
+    for q in chain.random_q(rng, 40):
+        _, pe, _ = chain.ik(p[0], R[0], q[None], iters=30)
+        if pe[0] > 1e-3:  # not converged in 30 steps from here
+            hard.append(q)
+    assert len(hard) >= 3
+    seeds = np.vstack([easy[None], *hard[:3]])
+    q, pe, _ = chain.ik(p[0], R[0], seeds, iters=80)
+    q_easy, pe_easy, _ = chain.ik(p[0], R[0], easy[None], iters=80)
+    assert pe_easy[0] < 1e-4
+    np.testing.assert_array_equal(q[0], q_easy[0])
+    q_hard, _, _ = chain.ik(p[0], R[0], np.vstack(hard[:3]), iters=30)
+    np.testing.assert_array_equal(q[1:], q_hard)
+
+
 def _turned(R: np.ndarray, angle: float, rng: np.random.Generator) -> np.ndarray:
     """``R`` turned by ``angle`` about a random axis."""
     a = rng.normal(size=3)

@@ -428,9 +428,15 @@ class Chain:
         eye = np.eye(6) * damping**2
         rev = (~self.prismatic)[None, :, None]
         running = limit > 0
+        # A row that has converged takes a zero step, and when clamping leaves its joints as
+        # they are, every later step of it is the same arithmetic on the same numbers: it is
+        # "settled", counted as converged without being computed again (the same answers, bit
+        # for bit; in a batched grasp query most seeds wait so for their request to stop).
+        settled = np.zeros(len(q), dtype=bool)
         for it in range(int(limit.max(initial=0))):
             running &= limit > it
-            rows = np.flatnonzero(running[gid])
+            live = running[gid]
+            rows = np.flatnonzero(live & ~settled)
             if len(rows) == 0:
                 break
             qa, pt, RtT = q[rows], pt_all[rows], RtT_all[rows]
@@ -442,6 +448,7 @@ class Chain:
             done = ((e_p * e_p).sum(axis=1) < 1e-8) & ((e_r * e_r).sum(axis=1) < 1e-6)
             g = gid[rows]
             n_done = np.bincount(g, weights=done, minlength=len(requests))
+            n_done += np.bincount(gid[settled & live], minlength=len(requests))
             stop = (n_done == size) | ((n_done > 0) & (it >= 30))
             stop &= running
             if stop.any():
@@ -464,7 +471,10 @@ class Chain:
             step = np.abs(dq).max(axis=1, keepdims=True)
             dq *= np.minimum(1.0, 0.4 / np.maximum(step, 1e-12))
             dq[done] = 0.0
-            q[rows] = self.clamp(qa + dq)
+            q_new = self.clamp(qa + dq)
+            q[rows] = q_new
+            same = np.all(q_new.view(np.int64) == qa.view(np.int64), axis=1)  # bit for bit
+            settled[rows[done & same]] = True
         p, R, _, _ = self.fk(q)
         pos_err = np.linalg.norm(p - pt_all, axis=1)
         out = []

@@ -543,10 +543,15 @@ class ArmModel:
         ]
         S = np.vstack([given, fixed])
         qs, pe, re = yield IKRequest(target.p, target.R, S, 80)
-        out: list[NDArray[np.float64]] = []
-        for k in np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol)):
-            if all(np.abs(qs[k] - o).max() > 0.05 for o in out):
-                out.append(qs[k])
+        ok = np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol))
+        # a solution repeats an earlier kept one within 0.05 rad on every joint: the largest
+        # joint difference of every pair at once, then one pass in seed order
+        far = np.abs(qs[ok][:, None] - qs[ok][None]).max(axis=2) > 0.05
+        kept: list[int] = []
+        for i in range(len(ok)):
+            if far[i, kept].all():
+                kept.append(i)
+        out = [qs[ok[i]] for i in kept]
         b = int(np.argmin(pe + 0.1 * re))
         return out, float(pe[b]), float(re[b])
 
