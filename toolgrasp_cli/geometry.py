@@ -105,12 +105,10 @@ class Pose:
 
     @classmethod
     def from_matrix(cls, position: ArrayLike, R: ArrayLike) -> Pose:
-        p = np.asarray(position, dtype=float).reshape(3)
-        m = np.asarray(R, dtype=float).reshape(3, 3)
-        return cls(
-            (float(p[0]), float(p[1]), float(p[2])),
-            tuple(tuple(float(v) for v in row) for row in m),
-        )
+        # tolist() gives the same Python floats as float() of each entry, without a loop
+        x, y, z = np.asarray(position, dtype=float).reshape(3).tolist()
+        r0, r1, r2 = np.asarray(R, dtype=float).reshape(3, 3).tolist()
+        return cls((x, y, z), (tuple(r0), tuple(r1), tuple(r2)))
 
     @property
     def p(self) -> NDArray[np.float64]:
