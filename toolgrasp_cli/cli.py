@@ -821,9 +821,14 @@ def plan(
         _one_blas_thread(),
         Executor(cfg, model, depth=depth, parameterized=parameterized) as ex,
     ):
-        # the table shows the six best; a tree written out has every node's p_grasp
+        # the table shows the six best; a tree written out has every node's g and p_grasp
+        top = None if tree_json else PLANS_SHOWN
         tree, per = ex.plan(
-            pl, seed=seed, metric=metric, p_grasp_top=None if tree_json else PLANS_SHOWN
+            pl,
+            seed=seed,
+            metric=metric,
+            p_grasp_top=top,
+            u_top=top if metric == "u" else None,
         )
         if tree_json:
             tree.to_json(tree_json)

@@ -282,10 +282,12 @@ class Executor:
         metric: Metric = "u",
         parameterized: bool | None = None,
         p_grasp_top: int | None = None,
+        u_top: int | None = None,
     ) -> tuple[PlanTree, Any]:
         """Place the object, perceive it and expand the plan tree (no action executed);
         the tree can be ranked by ``metric`` (``p_grasp`` samples states at every node,
-        estimated where it decides the ``p_grasp_top`` best, default every node:
+        estimated where it decides the ``p_grasp_top`` best, default every node; ``g`` is
+        counted where it decides the ``u_top`` best by ``u``, default every node:
         :meth:`Planner.expand`)."""
         per = self.place(pl, seed)
         if per.state is None:
@@ -296,6 +298,7 @@ class Executor:
             self.depth,
             grasp_samples=grasp_samples_for(metric),
             p_grasp_top=p_grasp_top,
+            u_top=u_top,
         )
         return tree, per
 
@@ -367,6 +370,7 @@ class Executor:
                     min(self.depth, max_steps - k),
                     grasp_samples=grasp_samples_for(metric),
                     p_grasp_top=1,  # only the best node is executed
+                    u_top=1 if metric == "u" else None,
                 )
                 ex.trees.append(tree)
                 best = tree.best(metric)

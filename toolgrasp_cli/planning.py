@@ -128,6 +128,9 @@ class Node:
     """False: ``p_grasp`` is an upper bound, not the estimate: the node's samples were graded
     only until they showed it cannot rank among the best asked for (``Planner.expand``'s
     ``p_grasp_top``)."""
+    g_exact: bool = True
+    """False: ``g`` is an upper bound (the grasps before the arm's stage), not the count: the
+    node cannot rank among the best by ``u`` asked for (``Planner.expand``'s ``u_top``)."""
     params: tuple[dict[str, float], ...] = ()
     """The chosen parameters of each step (parameterized planning; ``{}``: nominal)."""
     step_failure: float = 0.0
@@ -432,6 +435,7 @@ class Planner:
         *,
         grasp_samples: int | None = None,
         p_grasp_top: int | None = None,
+        u_top: int | None = None,
     ) -> PlanTree:
         """Breadth-first expansion to ``depth``; children of one depth are predicted in one
         batched call per action; ``g`` is evaluated on the root cloud moved to each state
@@ -440,7 +444,11 @@ class Planner:
 
         ``p_grasp_top``: estimate ``p_grasp`` only where it decides the ``p_grasp_top`` best
         nodes (:meth:`_grade_samples`); ``tree.ranked("p_grasp", k)`` for ``k`` up to it is
-        then the same as with every node estimated (``None``, the default)."""
+        then the same as with every node estimated (``None``, the default).
+
+        ``u_top``: count ``g`` exactly only where it decides the ``u_top`` best nodes by ``u``
+        (:meth:`_count_grasps`; the root's always); ``tree.ranked("u", k)`` for ``k`` up to it
+        is then the same as with every node counted (``None``, the default)."""
         import time
 
         from toolgrasp_cli.grasping import CellWalls, grasps_at_many
@@ -514,8 +522,11 @@ class Planner:
             (root_cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state))
             for n in tree.nodes
         ]
-        for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
-            n.g, n.grasp_reason = res.count, res.reason
+        if u_top is None or u_top < 1:
+            for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
+                n.g, n.grasp_reason = res.count, res.reason
+        else:
+            self._count_grasps(tree.nodes, moves, u_top)
         sampled = [n for n in tree.nodes if k and n.depth > 0]
         if sampled:
             self._grade_samples(sampled, samples, root_cloud, state, p_grasp_top)
@@ -526,6 +537,61 @@ class Planner:
             "total_s": time.perf_counter() - t0,
         }
         return tree
+
+    def _count_grasps(
+        self,
+        nodes: list[Node],
+        moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]],
+        top: int,
+    ) -> None:
+        """Set ``g`` of every node, exactly where it decides the ``top`` best by ``u``.
+
+        Branch and bound (why: the arm's stage of ``g`` is IK and collision queries for every
+        ray of every node, while the planner executes the best node only). Every node goes
+        through the stages before the arm's, which bound its count
+        (:meth:`GraspEvaluator.count_bound`) and so its ``u``. The root and the ``top``
+        nodes of highest bound are counted first, then the others in falling order of their
+        bound, 4, 8, 16, ... a round (each round one IK batch). A node is left once ``top``
+        counted nodes rank above it even at its bound (its ``u`` and the tie rule of
+        :meth:`PlanTree.ranked`: the higher ``u``, then the shorter plan, then the lower id).
+        It keeps the bound as ``g`` with ``g_exact`` False; the ``top`` best and their order
+        are those of counting every node (a pose's reach does not depend on which others are
+        asked)."""
+        from toolgrasp_cli.grasping import GraspResult, staged_at_many
+
+        staged = staged_at_many(self.grasps, moves)
+        bound = [self.grasps.count_bound(st) for st in staged]
+
+        def key(i: int, g: int) -> tuple[float, int, int]:
+            return (nodes[i].p * g, -nodes[i].depth, -nodes[i].id)
+
+        counted: set[int] = set()
+
+        def count(which: list[int]) -> None:
+            results = self.grasps.reached_many([staged[i] for i in which])
+            for i, res in zip(which, results, strict=True):
+                nodes[i].g, nodes[i].grasp_reason = res.count, res.reason
+                counted.add(i)
+
+        for i, st in enumerate(staged):
+            if isinstance(st, GraspResult):  # a stage before the arm's left no grasp
+                nodes[i].g, nodes[i].grasp_reason = st.count, st.reason
+                counted.add(i)
+        rest = [i for i in range(1, len(nodes)) if i not in counted]
+        rest.sort(key=lambda i: key(i, bound[i]), reverse=True)
+        count([i for i in (0, *rest[:top]) if i not in counted])
+        rest, size = rest[top:], 4
+        while rest:
+            best = sorted(key(i, nodes[i].g) for i in counted if i > 0 and nodes[i].g > 0)
+            if len(best) >= top:
+                bar = best[-top]  # the top-th best counted node
+                rest = [i for i in rest if key(i, bound[i]) > bar]
+            count(rest[:size])
+            rest, size = rest[size:], size * 2
+        for i, n in enumerate(nodes):
+            if i not in counted:
+                n.g, n.g_exact = bound[i], False
+                n.grasp_reason = "not counted: it cannot rank among the best by u"
 
     def _grade_samples(
         self,

@@ -23,6 +23,7 @@ from toolgrasp_cli.grasping.predicted import (
     grasps_at_many,
     move_cloud,
     moved_state,
+    staged_at_many,
 )
 
 __all__ = [
@@ -37,4 +38,5 @@ __all__ = [
     "grasps_at_many",
     "move_cloud",
     "moved_state",
+    "staged_at_many",
 ]

@@ -31,6 +31,10 @@ _Staged = tuple[list[Grasp], int, int, int, ObjectBox]
 """What the reach stage needs of a cloud: its ranked grasps and the counts of its result
 (poses, cloud-, shelf-admitted) and its box."""
 
+Staged = GraspResult | _Staged
+"""A state after the stages before the arm's: a final result (no grasp left), or what the
+reach stage needs (:meth:`GraspEvaluator.staged_many`)."""
+
 
 class GraspEvaluator:
     """Counts the grasps on an object's cloud in the shelf: ``g(s) = evaluate(cloud).count``.
@@ -104,6 +108,32 @@ class GraspEvaluator:
             out += self._reached(staged, obstacles)
         return out
 
+    def staged_many(
+        self,
+        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        obstacles: Sequence[ObjectBox] = (),
+    ) -> list[Staged]:
+        """The stages before the arm's of each (cloud, state), for :meth:`reached_many` to
+        finish on any subset: a caller that needs the exact ``g`` of only some states (the
+        planner's best nodes) learns from :func:`count_bound` what the others could at most
+        be, without their IK."""
+        obstacles = tuple(obstacles)
+        return [self._before_reach(cloud, obstacles, state) for cloud, state in clouds]
+
+    def reached_many(
+        self, staged: Sequence[Staged], obstacles: Sequence[ObjectBox] = ()
+    ) -> list[GraspResult]:
+        """The results of :meth:`staged_many`'s states (the same as :meth:`evaluate_many`'s:
+        a pose's reach does not depend on which others are asked), the arm's IK batched."""
+        return self._reached(list(staged), tuple(obstacles))
+
+    def count_bound(self, staged: Staged) -> int:
+        """The most grasps the arm's stage can leave of a staged state: its ranked grasps up
+        to ``max_reach_checks`` (0 when an earlier stage left none)."""
+        if isinstance(staged, GraspResult):
+            return staged.count
+        return min(len(staged[0]), self.params.max_reach_checks)
+
     def graspable_many(
         self,
         clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
@@ -128,16 +158,14 @@ class GraspEvaluator:
         self,
         clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
         obstacles: tuple[ObjectBox, ...],
-    ) -> Iterator[list[GraspResult | _Staged]]:
+    ) -> Iterator[list[Staged]]:
         """The stages before the arm's of ``_BATCH`` clouds at a time (bounded memory for long
         batches): a final result, or what the reach stage needs (:meth:`_before_reach`)."""
         it = iter(clouds)
         while chunk := list(itertools.islice(it, _BATCH)):
             yield [self._before_reach(cloud, obstacles, state) for cloud, state in chunk]
 
-    def _reached(
-        self, staged: list[GraspResult | _Staged], obstacles: tuple[ObjectBox, ...]
-    ) -> list[GraspResult]:
+    def _reached(self, staged: list[Staged], obstacles: tuple[ObjectBox, ...]) -> list[GraspResult]:
         """The results of one staged chunk, the arm's reach stage run once for all of it."""
         pending = [s for s in staged if not isinstance(s, GraspResult)]
         if self._reach is not None and pending:
@@ -162,7 +190,7 @@ class GraspEvaluator:
 
     def _before_reach(
         self, cloud: ArrayLike, obstacles: tuple[ObjectBox, ...], state: ObjectState | None
-    ) -> GraspResult | _Staged:
+    ) -> Staged:
         """The stages before the arm's: a final result when one of them leaves no grasp, else
         the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box)."""
         p = self.params

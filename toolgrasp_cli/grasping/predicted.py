@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from toolgrasp_cli.config import ShelfConfig
 from toolgrasp_cli.grasping.cloud import finite_rows
-from toolgrasp_cli.grasping.evaluator import GraspEvaluator
+from toolgrasp_cli.grasping.evaluator import GraspEvaluator, Staged
 from toolgrasp_cli.grasping.grasp import GraspResult
 from toolgrasp_cli.perception import voxel_downsample
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
@@ -149,6 +149,26 @@ def grasps_at_many(
     for i, r in zip(where, evaluator.evaluate_many(staged, obstacles), strict=True):
         out[i] = r
     return [r for r in out if r is not None]
+
+
+def staged_at_many(
+    evaluator: GraspEvaluator,
+    moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
+    obstacles: Sequence[ObjectBox] = (),
+) -> list[Staged]:
+    """:func:`grasps_at_many` up to the arm's stage: each move staged
+    (:meth:`GraspEvaluator.staged_many`), for ``evaluator.reached_many`` to finish on the moves
+    whose exact ``g`` is needed; ``evaluator.count_bound`` bounds the others."""
+    out: list[Staged | None] = [None] * len(moves)
+    where: list[int] = []
+
+    def implausible_state(i: int, why: str) -> None:
+        out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
+
+    staged = _moved_clouds(evaluator, moves, where, implausible_state)
+    for i, st in zip(where, evaluator.staged_many(staged, obstacles), strict=True):
+        out[i] = st
+    return [st for st in out if st is not None]
 
 
 def graspable_at_many(
