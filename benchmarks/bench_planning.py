@@ -1,7 +1,9 @@
 """Planning time at depth 2 and depth 3, grasp evaluation of every node included (issues 5 and 10).
 
 Targets (issue "the paper's robot"): at the maximum, depth 2 at most 0.5 s and depth 3 at most
-3 s (an earlier issue asked for 1 s and 10 s). The model is the GP trained on D1
+3 s (an earlier issue asked for 1 s and 10 s). Measured twice: the full tree, every node's
+``g`` counted (``depth*_plan_s``, as before 2026-12-17), and the plan as the executor finds it,
+``g`` counted only where it decides the best node (``depth*_best_plan_s``, ``u_top=1``). The model is the GP trained on D1
 (``models/gp-d1.skops`` from ``make reproduce``, trained here from ``datasets/d1.mcap`` if missing).
 """
 
@@ -38,21 +40,28 @@ def run() -> dict[str, float]:
 
     cfg = load_config(ROOT / "configs")
     out: dict[str, float] = {}
-    with Executor(cfg, _model()) as ex:
-        for depth in (2, 3):
-            ex.depth = depth
-            times, nodes, grasp_s = [], [], []
-            for obj, x, y, th in CASES:
-                pl = placement_at(cfg, obj, x, y, th)
-                ex.plan(pl, seed=0)  # warm the reachability memo as a planner in use would be
-                tree, _ = ex.plan(pl, seed=1)
-                times.append(tree.timings["total_s"])  # expansion from the perceived state
-                nodes.append(len(tree.nodes))
-                grasp_s.append(tree.timings["grasp_s"])
-            out[f"depth{depth}_plan_s_median"] = round(statistics.median(times), 3)
-            out[f"depth{depth}_plan_s_max"] = round(max(times), 3)
-            out[f"depth{depth}_nodes_mean"] = round(statistics.mean(nodes), 1)
-            out[f"depth{depth}_grasp_eval_s_median"] = round(statistics.median(grasp_s), 3)
+    # "plan": every node's g counted (the tree `--tree-json` writes and the analyses read);
+    # "best_plan": as the executor plans, g counted only where it decides the best node
+    # (`u_top=1`). Each in its own executor, its memo warmed the same way.
+    for mode, top in (("plan", None), ("best_plan", 1)):
+        with Executor(cfg, _model()) as ex:
+            for depth in (2, 3):
+                ex.depth = depth
+                times, nodes, grasp_s = [], [], []
+                for obj, x, y, th in CASES:
+                    pl = placement_at(cfg, obj, x, y, th)
+                    ex.plan(pl, seed=0, u_top=top)  # warm the reachability memo, as in use
+                    tree, _ = ex.plan(pl, seed=1, u_top=top)
+                    times.append(tree.timings["total_s"])  # expansion from the perceived state
+                    nodes.append(len(tree.nodes))
+                    grasp_s.append(tree.timings["grasp_s"])
+                out[f"depth{depth}_{mode}_s_median"] = round(statistics.median(times), 3)
+                out[f"depth{depth}_{mode}_s_max"] = round(max(times), 3)
+                if mode == "plan":
+                    out[f"depth{depth}_nodes_mean"] = round(statistics.mean(nodes), 1)
+                out[f"depth{depth}_{mode}_grasp_eval_s_median"] = round(
+                    statistics.median(grasp_s), 3
+                )
     out["target_depth2_s"] = 0.5
     out["target_depth3_s"] = 3.0
     return out
