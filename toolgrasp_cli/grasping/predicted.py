@@ -139,14 +139,8 @@ def grasps_at_many(
 ) -> list[GraspResult]:
     """:func:`grasps_at` of several (cloud, before, after) moves, with the same results, as one
     :meth:`GraspEvaluator.evaluate_many` (the arm's IK batched over all of them)."""
-    out: list[GraspResult | None] = [None] * len(moves)
-    where: list[int] = []
-
-    def implausible_state(i: int, why: str) -> None:
-        out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
-
-    staged = _moved_clouds(evaluator, moves, where, implausible_state)
-    for i, r in zip(where, evaluator.evaluate_many(staged, obstacles), strict=True):
+    out, where, clouds = _prepared(evaluator, moves, obstacles)
+    for i, r in zip(where, evaluator.evaluate_many(clouds, obstacles), strict=True):
         out[i] = r
     return [r for r in out if r is not None]
 
@@ -159,16 +153,29 @@ def staged_at_many(
     """:func:`grasps_at_many` up to the arm's stage: each move staged
     (:meth:`GraspEvaluator.staged_many`), for ``evaluator.reached_many`` to finish on the moves
     whose exact ``g`` is needed; ``evaluator.count_bound`` bounds the others."""
-    out: list[Staged | None] = [None] * len(moves)
+    slots, where, clouds = _prepared(evaluator, moves, obstacles)
+    staged = evaluator.staged_many(clouds, obstacles)  # draws every cloud: slots filled
+    out: list[Staged | None] = list(slots)
+    for i, st in zip(where, staged, strict=True):
+        out[i] = st
+    return [st for st in out if st is not None]
+
+
+def _prepared(
+    evaluator: GraspEvaluator,
+    moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
+    obstacles: Sequence[ObjectBox],
+) -> tuple[list[GraspResult | None], list[int], Iterator[tuple[ArrayLike, ObjectState | None]]]:
+    """What the ``*_at_many`` functions share: a result slot per move (an implausible predicted
+    state's filled at once: nothing to grasp), and the moved clouds to evaluate, lazily, whose
+    moves' indices are appended to the list as they are drawn."""
+    out: list[GraspResult | None] = [None] * len(moves)
     where: list[int] = []
 
     def implausible_state(i: int, why: str) -> None:
         out[i] = GraspResult((), f"predicted state {why}", 0, 0, 0, None, tuple(obstacles))
 
-    staged = _moved_clouds(evaluator, moves, where, implausible_state)
-    for i, st in zip(where, evaluator.staged_many(staged, obstacles), strict=True):
-        out[i] = st
-    return [st for st in out if st is not None]
+    return out, where, _moved_clouds(evaluator, moves, where, implausible_state)
 
 
 def graspable_at_many(
