@@ -433,10 +433,11 @@ class Chain:
         # "settled", counted as converged without being computed again (the same answers, bit
         # for bit; in a batched grasp query most seeds wait so for their request to stop).
         settled = np.zeros(len(q), dtype=bool)
+        any_settled = False  # (the bookkeeping is skipped while no row has settled)
         for it in range(int(limit.max(initial=0))):
             running &= limit > it
             live = running[gid]
-            rows = np.flatnonzero(live & ~settled)
+            rows = np.flatnonzero(live & ~settled if any_settled else live)
             if len(rows) == 0:
                 break
             qa, pt, RtT = q[rows], pt_all[rows], RtT_all[rows]
@@ -448,7 +449,8 @@ class Chain:
             done = ((e_p * e_p).sum(axis=1) < 1e-8) & ((e_r * e_r).sum(axis=1) < 1e-6)
             g = gid[rows]
             n_done = np.bincount(g, weights=done, minlength=len(requests))
-            n_done += np.bincount(gid[settled & live], minlength=len(requests))
+            if any_settled:
+                n_done += np.bincount(gid[settled & live], minlength=len(requests))
             stop = (n_done == size) | ((n_done > 0) & (it >= 30))
             stop &= running
             if stop.any():
@@ -473,8 +475,10 @@ class Chain:
             dq[done] = 0.0
             q_new = self.clamp(qa + dq)
             q[rows] = q_new
-            same = np.all(q_new.view(np.int64) == qa.view(np.int64), axis=1)  # bit for bit
-            settled[rows[done & same]] = True
+            if done.any():
+                same = np.all(q_new.view(np.int64) == qa.view(np.int64), axis=1)  # bit for bit
+                settled[rows[done & same]] = True
+                any_settled = True
         p, R, _, _ = self.fk(q)
         pos_err = np.linalg.norm(p - pt_all, axis=1)
         out = []
