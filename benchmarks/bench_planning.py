@@ -2,9 +2,10 @@
 
 Targets (issue "the paper's robot"): at the maximum, depth 2 at most 0.5 s and depth 3 at most
 3 s (an earlier issue asked for 1 s and 10 s). Measured twice: the full tree, every node's
-``g`` counted (``depth*_plan_s``, as before 2026-12-17), and the plan as the executor finds it,
-``g`` counted only where it decides the best node (``depth*_best_plan_s``, ``u_top=1``). The model is the GP trained on D1
-(``models/gp-d1.skops`` from ``make reproduce``, trained here from ``datasets/d1.mcap`` if missing).
+``g`` counted (``depth*_plan_s``, as before 2026-12-17), and the plan as the executor finds
+it, ``g`` counted only where it decides the best node (``depth*_best_plan_s``, ``u_top=1``).
+The model is the GP trained on D1 (``models/gp-d1.skops`` from ``make reproduce``, trained
+here from ``datasets/d1.mcap`` if missing).
 """
 
 from __future__ import annotations

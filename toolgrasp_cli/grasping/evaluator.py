@@ -115,7 +115,7 @@ class GraspEvaluator:
     ) -> list[Staged]:
         """The stages before the arm's of each (cloud, state), for :meth:`reached_many` to
         finish on any subset: a caller that needs the exact ``g`` of only some states (the
-        planner's best nodes) learns from :func:`count_bound` what the others could at most
+        planner's best nodes) learns from :meth:`count_bound` what the others could at most
         be, without their IK."""
         obstacles = tuple(obstacles)
         return [self._before_reach(cloud, obstacles, state) for cloud, state in clouds]

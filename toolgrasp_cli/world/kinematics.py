@@ -431,7 +431,8 @@ class Chain:
         # A row that has converged takes a zero step, and when clamping leaves its joints as
         # they are, every later step of it is the same arithmetic on the same numbers: it is
         # "settled", counted as converged without being computed again (the same answers, bit
-        # for bit; in a batched grasp query most seeds wait so for their request to stop).
+        # for bit; in a batched grasp query a seed that converged early used to be computed
+        # again at every step until its request stopped).
         settled = np.zeros(len(q), dtype=bool)
         any_settled = False  # (the bookkeeping is skipped while no row has settled)
         for it in range(int(limit.max(initial=0))):

@@ -546,12 +546,13 @@ class ArmModel:
         ok = np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol))
         # a solution repeats an earlier kept one within 0.05 rad on every joint: the largest
         # joint difference of every pair at once, then one pass in seed order
-        far = np.abs(qs[ok][:, None] - qs[ok][None]).max(axis=2) > 0.05
+        sol = qs[ok]
+        far = np.abs(sol[:, None] - sol[None]).max(axis=2) > 0.05
         kept: list[int] = []
         for i in range(len(ok)):
             if far[i, kept].all():
                 kept.append(i)
-        out = [qs[ok[i]] for i in kept]
+        out = [sol[i] for i in kept]
         b = int(np.argmin(pe + 0.1 * re))
         return out, float(pe[b]), float(re[b])
 
