@@ -781,7 +781,12 @@ def plan(
         int, typer.Option("--seed", help="Seed of the placement variation and sensor noise.")
     ] = 0,
     tree_json: Annotated[
-        Path | None, typer.Option("--tree-json", help="Write the whole tree to this JSON file.")
+        Path | None,
+        typer.Option(
+            "--tree-json",
+            help="Write the whole tree to this JSON file (every node's g counted, and its "
+            "p_grasp with --metric p_grasp).",
+        ),
     ] = None,
     log: Annotated[
         Path | None, typer.Option("--log", help="Write an MCAP log of the execution here.")
