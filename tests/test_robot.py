@@ -558,22 +558,3 @@ def test_a_tool_sweep_names_the_first_contact_of_its_poses_one_by_one(arm: ArmMo
         arm._park_boxes()
     assert 0.1 < np.mean([g == "" for g in got]) < 0.9
     assert len({g.split(" at ")[0] for g in got if g}) >= 4  # walls, floor, ceiling, the box
-
-
-def test_unused_bodies_wait_apart_from_each_other(arm: ArmModel) -> None:
-    """The arm model makes a body for every object size it is asked about (a thousand in a
-    rescue run's worker); parked at one point they would all overlap, and PyBullet's broadphase
-    would pay for every pair on each move. Parked, no two overlap, and all lie far below the
-    shelf."""
-    for k in range(12):
-        box = ObjectBox((0.15, 0.0, 0.05), 0.1 * k, (0.02 + 0.003 * k, 0.03, 0.05))
-        arm._place_box(box, f"object {k}")
-    arm._park_boxes()
-    cid = arm._cid
-    placed = {b for b, _ in arm._shelf} | {arm._arm.body}
-    parked = [b for b in range(pb.getNumBodies(physicsClientId=cid)) if b not in placed]
-    assert len(parked) >= 12
-    boxes = [pb.getAABB(b, -1, physicsClientId=cid) for b in parked]
-    assert all(hi[2] < -40.0 for _, hi in boxes)
-    for (alo, ahi), (blo, bhi) in itertools.combinations(boxes, 2):
-        assert any(ahi[i] < blo[i] or bhi[i] < alo[i] for i in range(3))

@@ -68,19 +68,7 @@ Obstacle = tuple[int, str, tuple[float, ...], tuple[float, ...]]
 """A body of the collision world: id, name, AABB lower and upper corner."""
 
 PARK = (0.0, 0.0, -50.0)
-"""Where bodies of the kinematic model are made, far from everything (:func:`parking` then
-gives each its own place to wait)."""
-
-
-def parking(bid: int) -> list[float]:
-    """Where body ``bid`` waits while unused: 50 m below everything, 2 m from every other
-    parked body. Why apart: bodies that overlap all form pairs in PyBullet's broadphase, and
-    moving one then costs a pass over all the others (measured: 1.8 us a reset with 10 bodies
-    parked at one point, 53 us with 1,000, 335 us with 3,000), while the arm model makes a
-    body for every object size it is asked about (hundreds in a depth-3 plan)."""
-    return [2.0 * (bid % 64), 2.0 * (bid // 64), -50.0]
-
-
+"""Where unused bodies of the kinematic model wait (far from everything)."""
 NO_TURN = (0.0, 0.0, 0.0, 1.0)
 
 
@@ -116,7 +104,7 @@ def local_box(c: Client, body: int) -> tuple[NDArray[np.float64], NDArray[np.flo
     origin, so it holds PyBullet's collision margin too); the body is parked afterwards."""
     c.resetBasePositionAndOrientation(body, [0.0, 0.0, 0.0], NO_TURN)
     lo, hi = (np.asarray(v, dtype=float) for v in c.getAABB(body, -1))
-    c.resetBasePositionAndOrientation(body, parking(body), NO_TURN)
+    c.resetBasePositionAndOrientation(body, PARK, NO_TURN)
     return (lo + hi) / 2, (hi - lo) / 2
 
 
@@ -206,7 +194,7 @@ class FreeHand:
 
     def park(self) -> None:
         for bid, _ in self.parts:
-            pb.resetBasePositionAndOrientation(bid, parking(bid), NO_TURN, physicsClientId=self.cid)
+            pb.resetBasePositionAndOrientation(bid, PARK, NO_TURN, physicsClientId=self.cid)
 
 
 def ground_box(world: WorldConfig) -> BoxGeom:

@@ -58,7 +58,6 @@ from toolgrasp_cli.world.robot.collision import (
     ground_box,
     local_box,
     near_obstacles,
-    parking,
     pose_from_key,
     pose_key,
 )
@@ -720,11 +719,7 @@ class ArmModel:
 
     def _park_boxes(self) -> None:
         for bid in self._in_use:
-            pb.resetBasePositionAndOrientation(
-                bid, parking(bid), NO_TURN, physicsClientId=self._cid
-            )
+            pb.resetBasePositionAndOrientation(bid, PARK, NO_TURN, physicsClientId=self._cid)
         self._in_use.clear()
-        pb.resetBasePositionAndOrientation(
-            self._tool, parking(self._tool), NO_TURN, physicsClientId=self._cid
-        )
+        pb.resetBasePositionAndOrientation(self._tool, PARK, NO_TURN, physicsClientId=self._cid)
         self._free_hand.park()
