@@ -45,7 +45,9 @@ def test_the_best_plans_by_u_need_not_every_node_counted(
 ) -> None:
     """The ``top`` best by ``u``, their order and their counts are those of counting every
     node; the root is counted; a node left out keeps an upper bound of its count and is never
-    asked of the arm."""
+    asked of the arm; a last-level pair left unexpanded could not have ranked among them. The
+    nodes are matched by plan: the last level's predictions come in another batch, so ids and
+    the last bits of ``p`` may differ."""
     planner, per, full = setup[place]
     asked: list[int] = []
     reached_many = GraspEvaluator.reached_many
@@ -56,14 +58,25 @@ def test_the_best_plans_by_u_need_not_every_node_counted(
 
     monkeypatch.setattr(GraspEvaluator, "reached_many", counted)
     bounded = planner.expand(per.state, per.cloud, 2, u_top=top)
-    best = [(n.id, n.g, n.u) for n in full.ranked("u", top)]
+    best = [(n.actions, n.g) for n in full.ranked("u", top)]
     assert len(best) == top
-    assert [(n.id, n.g, n.u) for n in bounded.ranked("u", top)] == best
-    assert all(bounded.nodes[i].g_exact for i, _, _ in best)
+    assert [(n.actions, n.g) for n in bounded.ranked("u", top)] == best
+    assert [n.u for n in bounded.ranked("u", top)] == pytest.approx(
+        [n.u for n in full.ranked("u", top)], rel=1e-9
+    )
+    assert all(n.g_exact for n in bounded.ranked("u", top))
     assert bounded.nodes[0].g == full.nodes[0].g and bounded.nodes[0].g_exact
+    by_plan = {n.actions: n for n in full.nodes}
+    assert all(n.actions in by_plan for n in bounded.nodes)
     left = [n for n in bounded.nodes if not n.g_exact]
-    assert left and all(n.g >= full.nodes[n.id].g for n in left)
+    assert all(n.g >= by_plan[n.actions].g for n in left)
     assert all("cannot rank" in n.grasp_reason for n in left)
     exact = [n for n in bounded.nodes if n.g_exact]
-    assert all(n.g == full.nodes[n.id].g for n in exact)
+    assert all(n.g == by_plan[n.actions].g for n in exact)
     assert sum(asked) <= len(exact)  # a node left out is never asked of the arm
+    # the unexpanded pairs: nodes of the full tree that the bounded one never made
+    made = {n.actions for n in bounded.nodes}
+    missing = [n for n in full.nodes if n.actions not in made]
+    assert bounded.pruned >= len(missing) and len(left) + len(missing) > 0
+    kth = full.ranked("u", top)[-1].u
+    assert all(n.u < kth for n in missing)

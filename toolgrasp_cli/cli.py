@@ -841,7 +841,9 @@ def plan(
         out.print(
             f"{pl.label}: perceived x={s.x:.3f} y={s.y:.3f} m theta={math.degrees(s.theta):.1f} deg "
             f"h={s.h * 1000:.0f} w={s.w * 1000:.0f} d={s.d * 1000:.0f} mm; "
-            f"{len(tree.nodes)} nodes, g(now)={tree.nodes[0].g}, {tree.timings['total_s']:.2f} s"
+            f"{len(tree.nodes)} nodes"
+            + (f" ({tree.pruned} more could not rank among the best)" if tree.pruned else "")
+            + f", g(now)={tree.nodes[0].g}, {tree.timings['total_s']:.2f} s"
         )
         _print_plans(tree, metric, depth)
         if execute:

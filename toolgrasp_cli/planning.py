@@ -169,6 +169,9 @@ class PlanTree:
     nodes: list[Node]
     unavailable: list[tuple[int, str, str]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    pruned: int = 0
+    """(node, action) pairs of the last level left unexpanded by ``Planner.expand``'s
+    ``u_top``: even with the most grasps a state can have, they could not rank among the best."""
 
     def _candidates(self, metric: Metric) -> list[Node]:
         """Non-root nodes predicted graspable: ``g > 0``, or ``p_grasp > 0`` for that metric."""
@@ -223,6 +226,7 @@ class PlanTree:
                 "unavailable": [
                     {"node": i, "action": a, "reason": r} for i, a, r in self.unavailable
                 ],
+                "pruned": self.pruned,
                 "timings": self.timings,
             },
             indent=1,
@@ -236,6 +240,92 @@ def _score(n: Node, metric: Metric) -> float:
     if metric == "p_grasp":
         return float(n.p_grasp or 0.0)
     return {"u": n.u, "g": float(n.g), "p": n.p}[metric]
+
+
+class _GraspCounter:
+    """``g`` by branch and bound over a growing tree (``Planner.expand``'s ``u_top``).
+
+    Why: ``u = p g``, and ``g`` is the grasps that survive every stage, the arm's last (IK and
+    collision queries for a ray of every node), while the planner executes the best node
+    only. Every node goes through the stages before the arm's (:meth:`stage`), which bound its
+    count (:meth:`GraspEvaluator.count_bound <toolgrasp_cli.grasping.GraspEvaluator.count_bound>`)
+    and so its ``u``. :meth:`settle` counts the root, then the other nodes in falling order of
+    their bound, ``top`` first and then 4, 8, 16, ... a round (each round one IK batch); a node
+    is left once ``top`` counted nodes rank above it even at its bound (its ``u`` and the tie
+    rule of :meth:`PlanTree.ranked`: the higher ``u``, then the shorter plan, then the lower
+    id). The bar only rises as nodes are added, so a node once left stays left. :meth:`finish`
+    gives each node left its bound as ``g``, with ``g_exact`` False. The ``top`` best and their
+    order are those of counting every node: a pose's reach does not depend on which others
+    are asked."""
+
+    def __init__(
+        self,
+        grasps: GraspEvaluator,
+        cloud: NDArray[np.float64],
+        state: ObjectState,
+        top: int,
+    ) -> None:
+        self.grasps, self.cloud, self.state, self.top = grasps, cloud, state, top
+        self.nodes: dict[int, Node] = {}
+        self.staged: dict[int, Any] = {}
+        self.bound: dict[int, int] = {}
+        self.counted: set[int] = set()
+        self.cap = int(grasps.params.max_reach_checks)
+        """The most grasps any state can have (:meth:`GraspEvaluator.count_bound`)."""
+
+    def stage(self, nodes: Sequence[Node]) -> None:
+        """The stages before the arm's of the nodes not staged yet (one batch)."""
+        from toolgrasp_cli.grasping import GraspResult, staged_at_many
+
+        new = [n for n in nodes if n.id not in self.nodes]
+        moves = [
+            (self.cloud, self.state, None if n.depth == 0 else ObjectState.from_array(n.state))
+            for n in new
+        ]
+        for n, st in zip(new, staged_at_many(self.grasps, moves), strict=True):
+            self.nodes[n.id], self.staged[n.id] = n, st
+            self.bound[n.id] = self.grasps.count_bound(st)
+            if isinstance(st, GraspResult):  # a stage before the arm's left no grasp
+                n.g, n.grasp_reason = st.count, st.reason
+                self.counted.add(n.id)
+
+    @staticmethod
+    def _key(n: Node, g: int) -> tuple[float, int, int]:
+        return (n.p * g, -n.depth, -n.id)
+
+    def bar(self) -> tuple[float, int, int] | None:
+        """The ``top``-th best counted node's rank key (None while fewer have a grasp)."""
+        best = sorted(
+            self._key(n, n.g) for i, n in self.nodes.items() if i in self.counted and i > 0 and n.g
+        )
+        return best[-self.top] if len(best) >= self.top else None
+
+    def settle(self) -> None:
+        """Count, by branch and bound, the staged nodes that may still rank among the best."""
+        if 0 in self.nodes and 0 not in self.counted:
+            self._count([0])
+        rest = [i for i in self.nodes if i not in self.counted]
+        rest.sort(key=lambda i: self._key(self.nodes[i], self.bound[i]), reverse=True)
+        size = self.top
+        while rest:
+            bar = self.bar()
+            if bar is not None:
+                rest = [i for i in rest if self._key(self.nodes[i], self.bound[i]) > bar]
+            self._count(rest[:size])
+            rest, size = rest[size:], (4 if size == self.top else 2 * size)
+
+    def _count(self, which: list[int]) -> None:
+        results = self.grasps.reached_many([self.staged[i] for i in which])
+        for i, res in zip(which, results, strict=True):
+            self.nodes[i].g, self.nodes[i].grasp_reason = res.count, res.reason
+            self.counted.add(i)
+
+    def finish(self) -> None:
+        """Give every node left uncounted its bound as ``g`` (``g_exact`` False)."""
+        for i, n in self.nodes.items():
+            if i not in self.counted:
+                n.g, n.g_exact = self.bound[i], False
+                n.grasp_reason = "not counted: it cannot rank among the best by u"
 
 
 class Planner:
@@ -330,14 +420,19 @@ class Planner:
         return [(reach.ok, reach.reason) for _, reach in found]
 
     def _choose(
-        self, frontier: list[Node], tree: PlanTree, walls: CellWalls
+        self,
+        frontier: list[Node],
+        tree: PlanTree,
+        walls: CellWalls,
+        skip: frozenset[tuple[str, int]] = frozenset(),
     ) -> dict[str, list[tuple[Node, int]]]:
         """Per action and frontier node, the candidate (index into the action's set) that
         becomes the node's child, or none (the action is unavailable there: recorded in
         ``tree``). Each action's candidates at all nodes are predicted in one batched call; then
         availability is checked in rounds, every (node, action) pair still open at once
         (:func:`~toolgrasp_cli.actions.plan_tool_paths`): first each pair's best candidate,
-        then the next best where that was unavailable (module docstring)."""
+        then the next best where that was unavailable (module docstring). The pairs in ``skip``
+        (action, frontier index) are neither checked nor recorded."""
         orders: dict[str, NDArray[np.int64]] = {}
         for action in self.actions:
             cand = self._candidates[action][1]
@@ -356,7 +451,7 @@ class Planner:
             hopeless = likely.reshape(len(frontier), k).max(axis=1) < LIKELY_GRASPABLE
             order[hopeless] = np.arange(k)  # nominal first where nothing is likely graspable
             orders[action] = order
-        pairs = [(a, i) for a in self.actions for i in range(len(frontier))]
+        pairs = [(a, i) for a in self.actions for i in range(len(frontier)) if (a, i) not in skip]
         chosen: dict[tuple[str, int], int] = {}
         first_why: dict[tuple[str, int], str] = {}
         for r in range(AVAILABILITY_CHECKS):
@@ -468,10 +563,23 @@ class Planner:
             np.random.SeedSequence([self.seed, *np.abs(state.as_array() * 1e6).astype(np.int64)])
         )
         samples: dict[int, NDArray[np.float64]] = {0: np.tile(state.as_array(), (max(k, 1), 1))}
-        for _ in range(depth):
+        root_cloud = np.asarray(cloud, dtype=float)
+        counter = (
+            _GraspCounter(self.grasps, root_cloud, state, u_top)
+            if u_top is not None and u_top >= 1
+            else None
+        )
+        t_count = 0.0
+        for level_index in range(depth):
             children: list[tuple[Node, NDArray[np.float64] | None]] = []
+            skip: frozenset[tuple[str, int]] = frozenset()
+            if counter is not None and level_index == depth - 1 and level_index > 0 and frontier:
+                tc = time.perf_counter()
+                skip = self._beyond_bar(frontier, tree, counter, walls)
+                tree.pruned += len(skip)
+                t_count += time.perf_counter() - tc
             ta = time.perf_counter()
-            level = self._choose(frontier, tree, walls) if frontier else {}
+            level = self._choose(frontier, tree, walls, skip) if frontier else {}
             t_avail += time.perf_counter() - ta
             for a in self.actions:
                 chosen = level.get(a, [])
@@ -515,83 +623,66 @@ class Planner:
                     samples[c.id] = drawn_c
             frontier = [c for c, _ in children]
         tg = time.perf_counter()
-        root_cloud = np.asarray(cloud, dtype=float)
         # Every node's state as one batch of moves, then (for p_grasp) every sampled state as
         # another, of which only whether it has a grasp counts.
-        moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]] = [
-            (root_cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state))
-            for n in tree.nodes
-        ]
-        if u_top is None or u_top < 1:
+        if counter is None:
+            moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]] = [
+                (root_cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state))
+                for n in tree.nodes
+            ]
             for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
                 n.g, n.grasp_reason = res.count, res.reason
         else:
-            self._count_grasps(tree.nodes, moves, u_top)
+            self._count_grasps(tree.nodes, counter)
         sampled = [n for n in tree.nodes if k and n.depth > 0]
         if sampled:
             self._grade_samples(sampled, samples, root_cloud, state, p_grasp_top)
         tree.timings = {
             "availability_s": t_avail,
             "prediction_s": t_pred,
-            "grasp_s": time.perf_counter() - tg,
+            "grasp_s": time.perf_counter() - tg + t_count,
             "total_s": time.perf_counter() - t0,
         }
         return tree
 
-    def _count_grasps(
-        self,
-        nodes: list[Node],
-        moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]],
-        top: int,
-    ) -> None:
-        """Set ``g`` of every node, exactly where it decides the ``top`` best by ``u``.
+    def _beyond_bar(
+        self, frontier: list[Node], tree: PlanTree, counter: _GraspCounter, walls: CellWalls
+    ) -> frozenset[tuple[str, int]]:
+        """The (action, frontier index) pairs of the last level that cannot rank among the
+        ``counter.top`` best by ``u``, whatever their state: the nodes so far counted by branch
+        and bound give the bar, and a child's ``u`` is at most its ``p`` (known from the
+        prediction, before any check of its tool path) times the most grasps a state can have.
+        Only fixed planning (one candidate an action): a parameterized child's ``p`` depends on
+        which candidate turns out available."""
+        if any(len(self._candidates[a][1]) != 1 for a in self.actions):
+            return frozenset()
+        counter.stage(tree.nodes)
+        counter.settle()
+        bar = counter.bar()
+        if bar is None:
+            return frozenset()
+        at = np.array([n.state for n in frontier])
+        picks = np.zeros(len(frontier), dtype=np.int64)
+        skip: set[tuple[str, int]] = set()
+        for a in self.actions:
+            theta = self._theta(a, picks, at)
+            pred = self._predict(a, at, theta)
+            fails = self._failure(a, at, theta)
+            for i, (n, c, f) in enumerate(zip(frontier, pred.confidence, fails, strict=True)):
+                p = n.p * float(c) * (1.0 - float(f))
+                # the child's u can at most reach p * cap; a hair of margin, as the batch that
+                # predicts the child later may differ in the last bits
+                if p * counter.cap * (1.0 + 1e-9) < bar[0]:
+                    skip.add((a, i))
+        return frozenset(skip)
 
-        Branch and bound (why: the arm's stage of ``g`` is IK and collision queries for every
-        ray of every node, while the planner executes the best node only). Every node goes
-        through the stages before the arm's, which bound its count
-        (:meth:`GraspEvaluator.count_bound`) and so its ``u``. The root and the ``top``
-        nodes of highest bound are counted first, then the others in falling order of their
-        bound, 4, 8, 16, ... a round (each round one IK batch). A node is left once ``top``
-        counted nodes rank above it even at its bound (its ``u`` and the tie rule of
-        :meth:`PlanTree.ranked`: the higher ``u``, then the shorter plan, then the lower id).
-        It keeps the bound as ``g`` with ``g_exact`` False; the ``top`` best and their order
-        are those of counting every node (a pose's reach does not depend on which others are
-        asked)."""
-        from toolgrasp_cli.grasping import GraspResult, staged_at_many
-
-        staged = staged_at_many(self.grasps, moves)
-        bound = [self.grasps.count_bound(st) for st in staged]
-
-        def key(i: int, g: int) -> tuple[float, int, int]:
-            return (nodes[i].p * g, -nodes[i].depth, -nodes[i].id)
-
-        counted: set[int] = set()
-
-        def count(which: list[int]) -> None:
-            results = self.grasps.reached_many([staged[i] for i in which])
-            for i, res in zip(which, results, strict=True):
-                nodes[i].g, nodes[i].grasp_reason = res.count, res.reason
-                counted.add(i)
-
-        for i, st in enumerate(staged):
-            if isinstance(st, GraspResult):  # a stage before the arm's left no grasp
-                nodes[i].g, nodes[i].grasp_reason = st.count, st.reason
-                counted.add(i)
-        rest = [i for i in range(1, len(nodes)) if i not in counted]
-        rest.sort(key=lambda i: key(i, bound[i]), reverse=True)
-        count([i for i in (0, *rest[:top]) if i not in counted])
-        rest, size = rest[top:], 4
-        while rest:
-            best = sorted(key(i, nodes[i].g) for i in counted if i > 0 and nodes[i].g > 0)
-            if len(best) >= top:
-                bar = best[-top]  # the top-th best counted node
-                rest = [i for i in rest if key(i, bound[i]) > bar]
-            count(rest[:size])
-            rest, size = rest[size:], size * 2
-        for i, n in enumerate(nodes):
-            if i not in counted:
-                n.g, n.g_exact = bound[i], False
-                n.grasp_reason = "not counted: it cannot rank among the best by u"
+    def _count_grasps(self, nodes: list[Node], counter: _GraspCounter) -> None:
+        """Set ``g`` of every node, exactly where it decides the ``counter.top`` best by ``u``
+        (:class:`_GraspCounter`): stage the nodes not yet staged, count by branch and bound,
+        and leave the others their bounds."""
+        counter.stage(nodes)
+        counter.settle()
+        counter.finish()
 
     def _grade_samples(
         self,
