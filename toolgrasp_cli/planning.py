@@ -60,6 +60,7 @@ from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 if TYPE_CHECKING:
     from toolgrasp_cli.grasping import CellWalls, GraspEvaluator
+    from toolgrasp_cli.grasping.evaluator import Staged
     from toolgrasp_cli.predictor import EffectModel, Prediction
     from toolgrasp_cli.world.robot import ArmModel
 
@@ -267,7 +268,7 @@ class _GraspCounter:
     ) -> None:
         self.grasps, self.cloud, self.state, self.top = grasps, cloud, state, top
         self.nodes: dict[int, Node] = {}
-        self.staged: dict[int, Any] = {}
+        self.staged: dict[int, Staged] = {}
         self.bound: dict[int, int] = {}
         self.counted: set[int] = set()
         self.cap = int(grasps.params.max_reach_checks)
