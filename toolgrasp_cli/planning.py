@@ -45,6 +45,7 @@ reach query or two a sample instead of one a ray).
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -243,6 +244,16 @@ def _score(n: Node, metric: Metric) -> float:
     return {"u": n.u, "g": float(n.g), "p": n.p}[metric]
 
 
+def _moves(
+    nodes: Sequence[Node], cloud: NDArray[np.float64], state: ObjectState
+) -> list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]]:
+    """The (cloud, before, after) move of each node for the grasp evaluator: the perceived
+    cloud at the root's state, moved to the node's (the root's: as seen)."""
+    return [
+        (cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state)) for n in nodes
+    ]
+
+
 class _GraspCounter:
     """``g`` by branch and bound over a growing tree (``Planner.expand``'s ``u_top``).
 
@@ -279,10 +290,7 @@ class _GraspCounter:
         from toolgrasp_cli.grasping import GraspResult, staged_at_many
 
         new = [n for n in nodes if n.id not in self.nodes]
-        moves = [
-            (self.cloud, self.state, None if n.depth == 0 else ObjectState.from_array(n.state))
-            for n in new
-        ]
+        moves = _moves(new, self.cloud, self.state)
         for n, st in zip(new, staged_at_many(self.grasps, moves), strict=True):
             self.nodes[n.id], self.staged[n.id] = n, st
             self.bound[n.id] = self.grasps.count_bound(st)
@@ -307,13 +315,14 @@ class _GraspCounter:
             self._count([0])
         rest = [i for i in self.nodes if i not in self.counted]
         rest.sort(key=lambda i: self._key(self.nodes[i], self.bound[i]), reverse=True)
-        size = self.top
+        sizes = itertools.chain([self.top], (4 * 2**r for r in itertools.count()))
         while rest:
             bar = self.bar()
             if bar is not None:
                 rest = [i for i in rest if self._key(self.nodes[i], self.bound[i]) > bar]
+            size = next(sizes)
             self._count(rest[:size])
-            rest, size = rest[size:], (4 if size == self.top else 2 * size)
+            rest = rest[size:]
 
     def _count(self, which: list[int]) -> None:
         results = self.grasps.reached_many([self.staged[i] for i in which])
@@ -576,7 +585,7 @@ class Planner:
             skip: frozenset[tuple[str, int]] = frozenset()
             if counter is not None and level_index == depth - 1 and level_index > 0 and frontier:
                 tc = time.perf_counter()
-                skip = self._beyond_bar(frontier, tree, counter, walls)
+                skip = self._beyond_bar(frontier, tree, counter)
                 tree.pruned += len(skip)
                 t_count += time.perf_counter() - tc
             ta = time.perf_counter()
@@ -627,10 +636,7 @@ class Planner:
         # Every node's state as one batch of moves, then (for p_grasp) every sampled state as
         # another, of which only whether it has a grasp counts.
         if counter is None:
-            moves: list[tuple[NDArray[np.float64], ObjectState, ObjectState | None]] = [
-                (root_cloud, state, None if n.depth == 0 else ObjectState.from_array(n.state))
-                for n in tree.nodes
-            ]
+            moves = _moves(tree.nodes, root_cloud, state)
             for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
                 n.g, n.grasp_reason = res.count, res.reason
         else:
@@ -647,7 +653,7 @@ class Planner:
         return tree
 
     def _beyond_bar(
-        self, frontier: list[Node], tree: PlanTree, counter: _GraspCounter, walls: CellWalls
+        self, frontier: list[Node], tree: PlanTree, counter: _GraspCounter
     ) -> frozenset[tuple[str, int]]:
         """The (action, frontier index) pairs of the last level that cannot rank among the
         ``counter.top`` best by ``u``, whatever their state: the nodes so far counted by branch
