@@ -100,30 +100,150 @@ def test_the_best_nodes_by_p_grasp_need_not_every_sample_graded(
 ) -> None:
     """Branch and bound: the ``top`` best by ``p_grasp``, their order and values are those of
     the full estimate; a node left early keeps an upper bound; fewer samples are graded.
-    Without spread, every node with a grasp ties at ``p_grasp`` 1 and ``u`` decides."""
+    Without spread, every node with a grasp ties at ``p_grasp`` 1 and ``u`` decides. ``g``
+    is counted (the arm's stage) only at the root and where a tie decides the best: the
+    best carry the full tree's counts, a node left uncounted an upper bound."""
     import toolgrasp_cli.grasping as grasping
+    from toolgrasp_cli.grasping import GraspEvaluator
 
     ex, model, per = setup
     planner = _planner(ex, _ScaledSpread(model, spread), 16, seed=5)
     full = planner.expand(per.state, per.cloud, 2)
     graded: list[int] = []
+    reached: list[int] = []
     graspable_at_many = grasping.graspable_at_many
+    reached_many = GraspEvaluator.reached_many
 
     def counted(evaluator: Any, moves: Any, *args: Any) -> list[bool]:
         graded.append(len(moves))
         return graspable_at_many(evaluator, moves, *args)
 
+    def reach_counted(self: GraspEvaluator, staged: Any, *args: Any) -> Any:
+        reached.append(len(staged))
+        return reached_many(self, staged, *args)
+
     monkeypatch.setattr(grasping, "graspable_at_many", counted)
+    monkeypatch.setattr(GraspEvaluator, "reached_many", reach_counted)
     bounded = planner.expand(per.state, per.cloud, 2, p_grasp_top=top)
-    assert all(n.p_grasp_exact for n in full.nodes)
-    ranked = [(n.id, n.p_grasp) for n in full.ranked("p_grasp", top)]
-    assert ranked and [(n.id, n.p_grasp) for n in bounded.ranked("p_grasp", top)] == ranked
-    assert all(bounded.nodes[i].p_grasp_exact for i, _ in ranked)
+    assert all(n.p_grasp_exact and n.g_exact for n in full.nodes)
+    ranked = [(n.id, n.p_grasp, n.g) for n in full.ranked("p_grasp", top)]
+    assert [(n.id, n.p_grasp, n.g) for n in bounded.ranked("p_grasp", top)] == ranked
+    assert all(bounded.nodes[i].p_grasp_exact and bounded.nodes[i].g_exact for i, *_ in ranked)
     left = [n for n in bounded.nodes[1:] if not n.p_grasp_exact]
     assert left and all((n.p_grasp or 0.0) >= (full.nodes[n.id].p_grasp or 0.0) for n in left)
+    assert bounded.nodes[0].g == full.nodes[0].g and bounded.nodes[0].g_exact
+    uncounted = [n for n in bounded.nodes if not n.g_exact]
+    assert uncounted and all(n.g >= full.nodes[n.id].g for n in uncounted)
+    assert all("best by p_grasp" in n.grasp_reason for n in uncounted)
+    assert all(n.g == full.nodes[n.id].g for n in bounded.nodes if n.g_exact)
+    assert sum(reached) < len(bounded.nodes) - len(uncounted) + 1
     if spread == 0.0:
         # the first graded (most u among the nodes with a grasp) tie at the best p_grasp and win
         # every tie: no other node needs a sample
         assert sum(graded) == 16 * top
     else:
         assert sum(graded) < 16 * (len(full.nodes) - 1) / 2
+
+
+class _Counter:
+    """The grasp counter's part that ``Planner._grade_samples`` uses: bounds, counted nodes,
+    and counting (here: revealing each node's true ``g``)."""
+
+    def __init__(self, nodes: list[Any], g: dict[int, int], bound: dict[int, int]) -> None:
+        self.nodes, self.g, self.bound = {n.id: n for n in nodes}, g, bound
+        self.counted = {i for i, b in bound.items() if b == 0}  # no grasp before the arm
+        self.asked: list[int] = []
+
+    def count(self, which: Any) -> None:
+        for i in which:
+            if i not in self.counted:
+                self.asked.append(i)
+                self.nodes[i].g = self.g[i]
+                self.counted.add(i)
+
+
+@pytest.mark.parametrize("top", [1, 3, 6])
+def test_p_grasp_branch_and_bound_ranks_random_trees_as_grading_and_counting_all(
+    top: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Synthetic trees, many ties (whole shares, ``p_ok`` 1, repeated ``p`` and ``g``): the
+    ``top`` best by ``p_grasp`` (ties to ``u``, then the shorter plan, then the lower id),
+    their shares and their counts are those of grading every sample and counting every ``g``,
+    with ``g`` counted lazily (a counter) and with every ``g`` known; a node left uncounted
+    ranks below them even at its bound."""
+    import toolgrasp_cli.grasping as grasping
+    from toolgrasp_cli.planning import Node, PlanTree
+    from toolgrasp_cli.state import ObjectState
+
+    K = 16
+    hits_of: dict[tuple[int, int], bool] = {}
+
+    def graspable(_evaluator: Any, moves: Any, *args: Any) -> list[bool]:
+        return [hits_of[(int(m[2].x), int(m[2].y))] for m in moves]
+
+    monkeypatch.setattr(grasping, "graspable_at_many", graspable)
+    planner = object.__new__(Planner)
+    planner.grasps = None  # type: ignore[assignment]
+    root = ObjectState(0.2, 0.0, 0.0, 0.1, 0.05, 0.05)
+    rng = np.random.default_rng(top)
+    asked_fewer = 0
+    for _ in range(60):
+        n = int(rng.integers(top + 1, 40))
+        share = rng.choice([0, 4, 8, 12, 15, 16, 16, 16], size=n)
+        g = rng.choice([0, 3, 3, 10, 40], size=n)
+        spec = [
+            dict(
+                id=i + 1,
+                actions=("a1",) * int(rng.integers(1, 3)),
+                p=float(rng.choice([0.5, 0.9, 0.9, 1.0])),
+                p_ok=float(rng.choice([1.0, 1.0, 0.95])),
+                g=int(g[i]),
+                bound=int(g[i] + rng.choice([0, 0, 5, 30])) if g[i] or rng.random() < 0.5 else 0,
+            )
+            for i in range(n)
+        ]
+        samples = {}
+        for i, s in enumerate(spec):
+            hit = rng.permutation(np.arange(K) < share[i])
+            for j in range(K):
+                hits_of[(s["id"], j)] = bool(hit[j])
+            samples[s["id"]] = np.array([[s["id"], j, 0.0, 0.1, 0.05, 0.05] for j in range(K)])
+
+        def nodes(known: bool, spec: list[dict[str, Any]] = spec) -> list[Node]:
+            return [
+                Node(
+                    s["id"],
+                    0,
+                    s["actions"],
+                    (0.0,) * 6,
+                    1.0,
+                    s["p"],
+                    p_ok=s["p_ok"],
+                    g=s["g"] if known or s["bound"] == 0 else 0,
+                )
+                for s in spec
+            ]
+
+        full = nodes(True)
+        planner._grade_samples(full, samples, np.zeros((1, 3)), root, None)
+        want = [
+            (x.id, x.p_grasp, x.g)
+            for x in PlanTree([Node(0, None, (), (0,) * 6, 1, 1), *full]).ranked("p_grasp", top)
+        ]
+        known = nodes(True)
+        planner._grade_samples(known, samples, np.zeros((1, 3)), root, top)
+        lazy = nodes(False)
+        counter = _Counter(
+            lazy, {s["id"]: s["g"] for s in spec}, {s["id"]: s["bound"] for s in spec}
+        )
+        planner._grade_samples(lazy, samples, np.zeros((1, 3)), root, top, counter)  # type: ignore[arg-type]
+        for x in lazy:
+            if x.id not in counter.counted:
+                x.g, x.g_exact = counter.bound[x.id], False
+        for got in (known, lazy):
+            tree = PlanTree([Node(0, None, (), (0,) * 6, 1, 1), *got])
+            assert [(x.id, x.p_grasp, x.g) for x in tree.ranked("p_grasp", top)] == want
+            assert all(x.g_exact and x.p_grasp_exact for x in tree.ranked("p_grasp", top))
+        assert len(set(counter.asked)) == len(counter.asked)  # nothing counted twice
+        asked_fewer += len(counter.asked) < sum(1 for s in spec if s["bound"])
+    assert asked_fewer > 30  # most trees leave some node uncounted

@@ -32,7 +32,9 @@ Gaussian of the predicted mean and standard deviation, at the sampled state of t
 ``g`` is evaluated on each, and ``p_grasp`` is the share with a grasp times ``p_ok``. It ranks
 the nodes whose ``p_grasp`` is above zero, ties going to ``u``. The executor, which needs the
 best node only, has the samples graded by branch and bound (:meth:`Planner._grade_samples`): a
-node stops being graded once others surely rank above it, and the best node is the same.
+node stops being graded once others surely rank above it, and the best node is the same; its
+``g`` (the arm's stage) is counted only where ``u`` decides a tie that matters, the other
+nodes keeping the bound of the stages before the arm's.
 
 The arm's work is batched, with the answers of one query at a time: a depth's availability
 checks for every (node, action) pair at once (:meth:`Planner.available_many`, in rounds of each
@@ -132,7 +134,8 @@ class Node:
     ``p_grasp_top``)."""
     g_exact: bool = True
     """False: ``g`` is an upper bound (the grasps before the arm's stage), not the count: the
-    node cannot rank among the best by ``u`` asked for (``Planner.expand``'s ``u_top``)."""
+    node cannot rank among the best by ``u`` asked for (``Planner.expand``'s ``u_top``), or,
+    ranked by ``p_grasp`` (``p_grasp_top``), its ``u`` breaks no tie that decides them."""
     params: tuple[dict[str, float], ...] = ()
     """The chosen parameters of each step (parameterized planning; ``{}``: nominal)."""
     step_failure: float = 0.0
@@ -255,7 +258,8 @@ def _moves(
 
 
 class _GraspCounter:
-    """``g`` by branch and bound over a growing tree (``Planner.expand``'s ``u_top``).
+    """``g`` by branch and bound over a growing tree (``Planner.expand``'s ``u_top``; ranked by
+    ``p_grasp``, ``p_grasp_top`` uses its staging and :meth:`count` alone, for ties).
 
     Why: ``u = p g``, and ``g`` is the grasps that survive every stage, the arm's last (IK and
     collision queries for a ray of every node), while the planner executes the best node
@@ -311,8 +315,8 @@ class _GraspCounter:
 
     def settle(self) -> None:
         """Count, by branch and bound, the staged nodes that may still rank among the best."""
-        if 0 in self.nodes and 0 not in self.counted:
-            self._count([0])
+        if 0 in self.nodes:
+            self.count([0])
         rest = [i for i in self.nodes if i not in self.counted]
         rest.sort(key=lambda i: self._key(self.nodes[i], self.bound[i]), reverse=True)
         sizes = itertools.chain([self.top], (4 * 2**r for r in itertools.count()))
@@ -321,21 +325,26 @@ class _GraspCounter:
             if bar is not None:
                 rest = [i for i in rest if self._key(self.nodes[i], self.bound[i]) > bar]
             size = next(sizes)
-            self._count(rest[:size])
+            self.count(rest[:size])
             rest = rest[size:]
 
-    def _count(self, which: list[int]) -> None:
+    def count(self, which: Sequence[int]) -> None:
+        """Count ``g`` exactly (the arm's stage, one IK batch) for the staged nodes ``which``
+        not counted yet."""
+        which = [i for i in which if i not in self.counted]
+        if not which:
+            return
         results = self.grasps.reached_many([self.staged[i] for i in which])
         for i, res in zip(which, results, strict=True):
             self.nodes[i].g, self.nodes[i].grasp_reason = res.count, res.reason
             self.counted.add(i)
 
-    def finish(self) -> None:
+    def finish(self, metric: str = "u") -> None:
         """Give every node left uncounted its bound as ``g`` (``g_exact`` False)."""
         for i, n in self.nodes.items():
             if i not in self.counted:
                 n.g, n.g_exact = self.bound[i], False
-                n.grasp_reason = "not counted: it cannot rank among the best by u"
+                n.grasp_reason = f"not counted: it cannot rank among the best by {metric}"
 
 
 class Planner:
@@ -548,8 +557,10 @@ class Planner:
         sampled states of each (``None``: the planner's own number; 0: not estimated).
 
         ``p_grasp_top``: estimate ``p_grasp`` only where it decides the ``p_grasp_top`` best
-        nodes (:meth:`_grade_samples`); ``tree.ranked("p_grasp", k)`` for ``k`` up to it is
-        then the same as with every node estimated (``None``, the default).
+        nodes (:meth:`_grade_samples`), and count ``g`` (which ranks only ties of
+        ``p_grasp``, through ``u``) only at the root, at those best and where a tie decides
+        them; ``tree.ranked("p_grasp", k)`` for ``k`` up to it is then the same, ``g``
+        included, as with every node estimated and counted (``None``, the default).
 
         ``u_top``: count ``g`` exactly only where it decides the ``u_top`` best nodes by ``u``
         (:meth:`_count_grasps`; the root's always); ``tree.ranked("u", k)`` for ``k`` up to it
@@ -634,16 +645,27 @@ class Planner:
             frontier = [c for c, _ in children]
         tg = time.perf_counter()
         # Every node's state as one batch of moves, then (for p_grasp) every sampled state as
-        # another, of which only whether it has a grasp counts.
-        if counter is None:
+        # another, of which only whether it has a grasp counts. Ranked by p_grasp for its
+        # best only, g is counted where it breaks a tie that decides them (and the root's).
+        tie_counter = (
+            _GraspCounter(self.grasps, root_cloud, state, p_grasp_top)
+            if counter is None and k and p_grasp_top is not None and p_grasp_top >= 1
+            else None
+        )
+        if counter is not None:
+            self._count_grasps(tree.nodes, counter)
+        elif tie_counter is not None:
+            tie_counter.stage(tree.nodes)
+            tie_counter.count([0])
+        else:
             moves = _moves(tree.nodes, root_cloud, state)
             for n, res in zip(tree.nodes, grasps_at_many(self.grasps, moves), strict=True):
                 n.g, n.grasp_reason = res.count, res.reason
-        else:
-            self._count_grasps(tree.nodes, counter)
         sampled = [n for n in tree.nodes if k and n.depth > 0]
         if sampled:
-            self._grade_samples(sampled, samples, root_cloud, state, p_grasp_top)
+            self._grade_samples(sampled, samples, root_cloud, state, p_grasp_top, tie_counter)
+        if tie_counter is not None:
+            tie_counter.finish("p_grasp")
         tree.timings = {
             "availability_s": t_avail,
             "prediction_s": t_pred,
@@ -698,6 +720,7 @@ class Planner:
         cloud: NDArray[np.float64],
         state: ObjectState,
         top: int | None,
+        counter: _GraspCounter | None = None,
     ) -> None:
         """Set every node's ``p_grasp``: the share of its sampled states with a grasp, times
         ``p_ok``; whether each sample has a grasp comes from batched
@@ -713,7 +736,14 @@ class Planner:
         with the tie going to the other (to the higher ``u``, as :meth:`PlanTree.ranked` breaks
         ties, which no grading changes). It keeps its upper bound, with ``p_grasp_exact``
         False. Every other node is graded in full, so the ``top`` best and their order are
-        those of the full estimate."""
+        those of the full estimate.
+
+        With ``counter`` (:class:`_GraspCounter`, the nodes staged), ``g`` is not known yet:
+        a node's ``u`` lies between 0 and ``p`` times its bound until counted, and a tie is
+        sure only when those bounds decide it. Where a tie the bounds cannot decide is all
+        that keeps a node in (or out of) the running, ``g`` is counted, first of the nodes it
+        ties with (few, at the bar), then of the node itself; at the end, every node that may
+        rank among the ``top`` is counted, so their ``g`` and order are exact."""
         from toolgrasp_cli.grasping import graspable_at_many
 
         K = len(samples[nodes[0].id])
@@ -735,33 +765,87 @@ class Planner:
         full = np.full(len(nodes), K, dtype=np.int64)
         if top is None or top < 1 or top >= len(nodes):
             grade(list(range(len(nodes))), full)
-        else:
-            # each node's rank among equal p_grasp (PlanTree.ranked), known before any grading
-            tie = np.array(
-                sorted(range(len(nodes)), key=lambda i: (nodes[i].u, -nodes[i].depth, -nodes[i].id))
-            ).argsort()
-            order = sorted(
-                range(len(nodes)), key=lambda i: (nodes[i].g > 0, nodes[i].u), reverse=True
+            if counter is not None:  # every node may rank: every tie decided by u
+                counter.count([n.id for n in nodes])
+            return self._set_p_grasp(nodes, hits, graded, K)
+        # each node's place among equal p_grasp and u (PlanTree.ranked: the shorter plan,
+        # then the lower id), and the bounds of its u (exact once its g is counted)
+        sec = np.array(sorted(range(len(nodes)), key=lambda i: (-nodes[i].depth, -nodes[i].id)))
+        sec = sec.argsort()
+        u_lo, u_hi = self._u_bounds(nodes, counter)
+
+        def surely_above(a: NDArray[np.intp]) -> NDArray[np.bool_]:
+            """(len(a), N): node j surely ranks above node a[r]: its worst p_grasp beats the
+            other's best, or equals it and j surely wins the tie (by u, then as ``sec``)."""
+            lower = hits / K * p_ok
+            upper = (hits + K - graded) / K * p_ok
+            wins = (u_lo[None, :] > u_hi[a, None]) | (
+                (u_lo[None, :] == u_hi[a, None]) & (sec[None, :] > sec[a, None])
             )
-            grade(order[:top], full)
-            alive, step = order[top:], 1
-            while alive:
-                lower = hits / K * p_ok
-                upper = (hits + K - graded) / K * p_ok
-                a = np.array(alive)
-                # j surely ranks above i: its worst beats i's best, or equals it and wins the tie
-                above = (lower[None, :] > upper[a, None]) | (
-                    (lower[None, :] >= upper[a, None]) & (tie[None, :] > tie[a, None])
-                )
-                keep = (above.sum(axis=1) < top) & (graded[a] < K)
-                alive = [int(i) for i in a[keep]]
-                if alive:
-                    # the likeliest best in full (the bar rises soonest), the others a step on
-                    mean = (hits + 1) / (graded + 2) * p_ok
-                    upto = np.minimum(graded + step, K)
-                    upto[max(alive, key=lambda i: (mean[i], tie[i]))] = K
-                    grade(alive, upto)
-                    step *= 2
+            ge = lower[None, :] >= upper[a, None]
+            sure = (lower[None, :] > upper[a, None]) | (ge & wins)
+            if counter is None:
+                return sure
+            # ties u cannot decide yet: count g where deciding one could drop a node
+            loses = (u_hi[None, :] < u_lo[a, None]) | (
+                (u_hi[None, :] == u_lo[a, None]) & (sec[None, :] < sec[a, None])
+            )
+            open_ = ge & ~sure & ~loses
+            open_[np.arange(len(a)), a] = False
+            n_sure = sure.sum(axis=1)
+            need = (n_sure < top) & (n_sure + open_.sum(axis=1) >= top) & (upper[a] > 0)
+            if not need.any():
+                return sure
+            # the others first (a few nodes at the bar, whose u may settle many ties against
+            # bounds), then the nodes themselves
+            rows = np.flatnonzero(need)
+            ask = {int(j) for j in np.nonzero(open_[rows])[1] if nodes[j].id not in counter.counted}
+            counter.count([nodes[i].id for i in sorted(ask or set(a[rows].tolist()))])
+            u_lo[:], u_hi[:] = self._u_bounds(nodes, counter)
+            return surely_above(a)
+
+        g_hi = [
+            n.g if counter is None or n.id in counter.counted else counter.bound[n.id]
+            for n in nodes
+        ]
+        order = sorted(range(len(nodes)), key=lambda i: (g_hi[i] > 0, u_hi[i]), reverse=True)
+        grade(order[:top], full)
+        alive, step = order[top:], 1
+        while alive:
+            a = np.array(alive)
+            keep = (surely_above(a).sum(axis=1) < top) & (graded[a] < K)
+            alive = [int(i) for i in a[keep]]
+            if alive:
+                # the likeliest best in full (the bar rises soonest), the others a step on
+                mean = (hits + 1) / (graded + 2) * p_ok
+                upto = np.minimum(graded + step, K)
+                upto[max(alive, key=lambda i: (mean[i], u_hi[i], sec[i]))] = K
+                grade(alive, upto)
+                step *= 2
+        if counter is not None:
+            # the nodes that may rank among the best: their g counted, their order exact
+            everyone = np.arange(len(nodes))
+            left = everyone[surely_above(everyone).sum(axis=1) < top]
+            counter.count([nodes[i].id for i in left if hits[i] > 0])
+        self._set_p_grasp(nodes, hits, graded, K)
+
+    @staticmethod
+    def _u_bounds(
+        nodes: list[Node], counter: _GraspCounter | None
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The least and the most each node's ``u`` can be: ``u`` itself where ``g`` is
+        counted (every node without a ``counter``), else 0 and ``p`` times its bound."""
+        u = np.array([n.u for n in nodes])
+        if counter is None:
+            return u, u.copy()
+        done = np.array([n.id in counter.counted for n in nodes])
+        hi = np.array([n.p * counter.bound[n.id] for n in nodes])
+        return np.where(done, u, 0.0), np.where(done, u, hi)
+
+    @staticmethod
+    def _set_p_grasp(
+        nodes: list[Node], hits: NDArray[np.float64], graded: NDArray[np.int64], K: int
+    ) -> None:
         for i, n in enumerate(nodes):
             # graded in full: the share, and no step failed on the way; else the upper bound
             n.p_grasp = float((hits[i] + K - graded[i]) / K) * n.p_ok
