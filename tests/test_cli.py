@@ -195,6 +195,18 @@ def test_bad_config_refused_before_simulation(tmp_path: Path) -> None:
     assert not out.exists() and not Path(f"{out}.parts").exists()
 
 
+def test_a_command_refused_before_any_work_prints_its_error_alone(tmp_path: Path) -> None:
+    """No progress bar of a step that never started: the one line says what is wrong."""
+    out = tmp_path / "x.mcap"
+    res = _run("collect", "d1", "--out", str(out), "--config-dir", str(tmp_path / "nope"))
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "config directory not found" in lines[0], res.output
+    res = _run("train", str(tmp_path / "none.mcap"), "--out", str(tmp_path / "m.skops"))
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert res.exit_code == 2 and len(lines) == 1 and "no such dataset" in lines[0], res.output
+
+
 def test_unknown_grid_and_damaged_dataset(tmp_path: Path) -> None:
     res = _run(
         "collect",

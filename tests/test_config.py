@@ -85,7 +85,7 @@ def test_missing_file_and_dir(cdir: Path, tmp_path: Path) -> None:
     (cdir / "actions.toml").unlink()
     with pytest.raises(ConfigError, match=r"actions\.toml: file not found"):
         load_config(cdir)
-    with pytest.raises(ConfigError, match="config directory not found"):
+    with pytest.raises(ConfigError, match=r"config directory not found .*--config-dir"):
         load_config(tmp_path / "nope")
 
 

@@ -24,7 +24,7 @@ from typer.core import TyperCommand, TyperGroup
 from toolgrasp_cli import __version__
 
 if TYPE_CHECKING:
-    from rich.progress import Progress
+    from rich.progress import Progress, TaskID
 
     from toolgrasp_cli.config import Config
     from toolgrasp_cli.execution import Executor, Placement
@@ -212,14 +212,29 @@ def _one_blas_thread() -> Iterator[None]:
 @contextmanager
 def _bar(enabled: bool, description: str, total: int | None = None) -> Iterator[ProgressHook]:
     """A progress bar for one long step; yields the ``on_progress(done, total)`` hook the
-    step's function takes."""
-    with _progress(enabled) as bar:
-        task = bar.add_task(description, total=total)
+    step's function takes. Without a ``total`` known at the start, the bar appears at the
+    step's first report: a step refused before any work (a bad path, a missing config)
+    prints its error alone."""
+    bar = _progress(enabled)
+    task: TaskID | None = None
 
-        def on_progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
+    def start(of: int | None) -> TaskID:
+        bar.start()
+        return bar.add_task(description, total=of)
 
+    def on_progress(done: int, total: int) -> None:
+        nonlocal task
+        if task is None:
+            task = start(total)
+        bar.update(task, completed=done, total=total)
+
+    if total is not None:
+        task = start(total)
+    try:
         yield on_progress
+    finally:
+        if task is not None:
+            bar.stop()
 
 
 @app.command(cls=_Command)

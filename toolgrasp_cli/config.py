@@ -700,7 +700,10 @@ def load_config(config_dir: str | Path = "configs") -> Config:
     """Load and validate ``world.toml``, ``objects.toml`` and ``actions.toml`` from a directory."""
     root = Path(config_dir)
     if not root.is_dir():
-        raise ConfigError(f"{root}: config directory not found")
+        raise ConfigError(
+            f"{root}: config directory not found (run from the project's root, where configs/ "
+            "lies, or give --config-dir)"
+        )
     wpath, opath, apath = root / "world.toml", root / "objects.toml", root / "actions.toml"
     world = _validate(WorldConfig, _read_toml(wpath), wpath)
     raw_objects = _read_toml(opath)
