@@ -388,6 +388,9 @@ def test_load_refuses_missing_files(
     p = _copy(saved[0], tmp_path)
     sidecar_path(p).unlink()
     _refuses(p, "metadata .* not found")
+    data = tmp_path / "d1.mcap"  # a dataset given where a model belongs
+    data.write_bytes(b"\x89MCAP0\r\n")
+    _refuses(data, "is a dataset, not a model .*toolgrasp train")
 
 
 def test_load_refuses_truncated_and_tampered(

@@ -609,7 +609,8 @@ def evaluate_rescue(
             f"{res['fixed_steps_mean']} on the {res['both_rescued']} both rescued"
         )
     out.print(
-        f"{res['n']} configurations, {res['ungraspable']} ungraspable at the start; rescued: "
+        f"{res['n']} configuration{'s' if res['n'] != 1 else ''}, {res['ungraspable']} "
+        "ungraspable at the start; rescued: "
         f"oracle {res['oracle_rescued']}, planner {res['planner_rescued']} ({ratio} of the "
         f"oracle), open loop {res['planner_open_loop_rescued']}, a8 {res['a8_rescued']}, "
         f"random {res['random_rescued']}; {res['seconds_per_configuration']:.1f} s a "

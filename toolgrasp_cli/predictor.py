@@ -596,6 +596,10 @@ def read_meta(path: Path) -> dict[str, Any]:
     """A model's metadata record, refused unless it is a readable toolgrasp model record."""
     side = sidecar_path(path)
     if not side.is_file():
+        if path.suffix.lower() == ".mcap":
+            raise ModelFileError(
+                f"{path} is a dataset, not a model (make one with toolgrasp train {path} --out M)"
+            )
         raise ModelFileError(f"metadata {side} not found: a model is saved with its metadata")
     try:
         meta = json.loads(side.read_text(encoding="utf-8"))
