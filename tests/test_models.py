@@ -214,7 +214,10 @@ def test_fast_forest_and_linear_predictions_match_sklearn() -> None:
     feats, yaw = box_frame(s)
     z = (feats - entry["feature_mean"]) / entry["feature_scale"]
     (forest,) = entry["regressors"]  # one forest for all outputs, fitted on scaled targets
-    ref = forest.predict(z) * entry["target_scale"]
+    # the effect is the trees' median, output by output (their mean is sklearn's predict)
+    trees = np.stack([t.predict(z.astype(np.float32)) for t in forest.estimators_], axis=-1)
+    np.testing.assert_allclose(trees.mean(axis=-1), forest.predict(z), atol=1e-12)
+    ref = np.median(trees, axis=-1) * entry["target_scale"]
     c, sn = np.cos(yaw), np.sin(yaw)
     ref_x, ref_y = c * ref[:, 0] - sn * ref[:, 1], sn * ref[:, 0] + c * ref[:, 1]
     p = et.predict("a1", s)

@@ -20,8 +20,9 @@ paper treats the outputs as independent), one forest for all six for ``et_box``.
     "along the box" whatever its yaw, so its effect is nearly constant in this frame, and the
     face relabelling at a yaw of 45 degrees (the robot picks a different face as the front) is a
     split, not a jump a smooth kernel must bridge; trees also follow the thresholds of the physics
-    (tipping over, a side wall stopping the object). Kept because it beats both paper models on
-    held-out data (``docs/models.md``).
+    (tipping over, a side wall stopping the object). The effect is the trees' median, output by
+    output: where a push ends two ways, their mean is a state between the two that neither
+    produces. Kept because it beats both paper models on held-out data (``docs/models.md``).
 
 Confidence of one prediction, in ``(0, 1]`` (used by the planner, Sec. III-G, as ``p(s_i)``):
 

@@ -190,12 +190,15 @@ def gp_predict(
 
 
 def forest_predict(
-    forest: Mapping[str, Any], z: NDArray[np.float64], n_out: int
+    forest: Mapping[str, Any], z: NDArray[np.float64], n_out: int, *, median: bool = False
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Mean, across-tree variance and predictive variance of stacked forests, all outputs at once.
+    """Centre, across-tree variance and predictive variance of stacked forests, all outputs at
+    once.
 
-    The mean equals ``ExtraTreesRegressor.predict`` (the average of the trees' leaf values);
-    ``tests/test_models.py`` checks it. The predictive variance adds the mean leaf noise.
+    The centre is the trees' mean, which equals ``ExtraTreesRegressor.predict`` (the average of
+    the trees' leaf values), or with ``median`` their median per output (what an effect model
+    predicts, ``docs/models.md``); ``tests/test_models.py`` checks both. The variance is about
+    the mean; the predictive variance adds the mean leaf noise.
     """
     children, feature, threshold = forest["children"], forest["feature"], forest["threshold"]
     n_trees = len(forest["roots"])
@@ -222,7 +225,18 @@ def forest_predict(
     vals = value[leaf].reshape(shape).transpose(0, 1, 3, 2).reshape(len(z), n_out, -1)
     noise = leaf_noise[leaf].reshape(shape).mean(axis=2).reshape(len(z), n_out)
     var = vals.var(axis=2)
-    return vals.mean(axis=2), var, var + noise
+    return (tree_median(vals) if median else vals.mean(axis=2)), var, var + noise
+
+
+def tree_median(vals: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The median over the last axis, as ``np.median`` gives it (the mean of the two middle
+    values for an even count), from one sort: on the planner's batches of a few rows,
+    ``np.median`` and ``np.partition`` cost several times more than sorting 100 values."""
+    n = vals.shape[-1]
+    s = np.sort(vals, axis=-1)
+    if n % 2:
+        return s[..., n // 2]
+    return (s[..., n // 2 - 1] + s[..., n // 2]) / 2.0
 
 
 def predict_effects(
@@ -273,7 +287,7 @@ def predict_effects(
         latent_var[:] = lev[:, None] * m["residual_var"][None, :]
         pred_var[:] = latent_var + m["residual_var"][None, :]
     elif kind in BOX_KINDS:
-        mean, latent_var, pred_var = forest_predict(m["forest"], z, n_out)
+        mean, latent_var, pred_var = forest_predict(m["forest"], z, n_out, median=True)
     else:
         for j, gp in enumerate(m["gp"]):
             mean[:, j], latent_var[:, j], pred_var[:, j] = gp_predict(gp, z)
