@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
@@ -230,6 +231,49 @@ def test_fast_forest_and_linear_predictions_match_sklearn() -> None:
     ref = np.column_stack([r.predict(z) for r in entry["regressors"]])
     ref[:, 2] = wrap_half_turn(ref[:, 2])
     np.testing.assert_allclose(lin.predict("a1", s).effect, ref, atol=1e-12)
+
+
+def test_a_model_saved_before_the_median_still_predicts_with_the_mean(tmp_path: Path) -> None:
+    """A model fitted now centres its trees on their median, and its file says so (the
+    prediction member's header, the metadata); a model or member without that record (saved
+    before it existed) predicts with the trees' mean, sklearn's ``predict``, as it did; a
+    centre this code does not know is refused."""
+    from toolgrasp_cli.predictor import predictor_bytes, predictor_from_bytes
+
+    df = make_trials(nonlinear, n_configs=20)
+    s, _ = effects_from_frame(df)
+    et = ActionModel("et_box", actions=["a1"]).fit(df)
+    assert et.centre_ == "median"
+    path = tmp_path / "et.skops"
+    save_model(et, path)
+    assert model_info(path)["centre"] == "median"
+    new = et.predict("a1", s).effect
+    np.testing.assert_array_equal(load_predictor(path).predict("a1", s).effect, new)
+    np.testing.assert_array_equal(load_model(path).predict("a1", s).effect, new)
+    entry = et.models_["a1"]
+    feats, _ = box_frame(s)
+    z = (feats - entry["feature_mean"]) / entry["feature_scale"]
+    (forest,) = entry["regressors"]
+    mean = forest.predict(z) * entry["target_scale"]
+    raw = predictor_bytes(et, {"a1": et._arrays("a1")})
+    with np.load(io.BytesIO(raw)) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+
+    def member(**change: object) -> bytes:
+        header = json.loads(str(arrays["__header__"]))
+        header.pop("centre")
+        header.update(change)
+        buf = io.BytesIO()
+        np.savez(buf, **{**arrays, "__header__": np.asarray(json.dumps(header))})
+        return buf.getvalue()
+
+    old_file = predictor_from_bytes(member())
+    np.testing.assert_allclose(old_file.predict("a1", s).effect[:, 3:], mean[:, 3:], atol=1e-12)
+    assert not np.allclose(new[:, 3:], mean[:, 3:])  # the two centres differ on these trials
+    del et.centre_  # an ActionModel unpickled from an old file has no such attribute
+    np.testing.assert_array_equal(et.predict("a1", s).effect, old_file.predict("a1", s).effect)
+    with pytest.raises(ValueError, match="unknown centre 'mode'"):
+        predictor_from_bytes(member(centre="mode"))
 
 
 def test_forest_leaf_noise_is_each_outputs_variance_in_the_leaf() -> None:
@@ -496,7 +540,6 @@ def _rewrite_member(path: Path, member: bytes) -> None:
 def test_predictor_refuses_damaged_or_pickled_arrays_and_reads_old_files(
     saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
 ) -> None:
-    import io
 
     for sub in ("a", "b", "c"):
         (tmp_path / sub).mkdir()

@@ -78,6 +78,7 @@ from toolgrasp_cli.config import ACTION_IDS
 from toolgrasp_cli.predictor import (
     BOX_FEATURES,
     BOX_KINDS,
+    CENTRE,
     CONFIDENCE_EPS,
     KINDS,
     MODEL_FORMAT,
@@ -95,6 +96,7 @@ from toolgrasp_cli.predictor import (
     fsynced,
     gp_predict,
     graspable_probability,
+    model_centre,
     one_line,
     pending_pair,
     predict_effects,
@@ -471,6 +473,9 @@ class ActionModel(BaseEstimator):
                 )
             self.models_[a] = entry
         self.actions_: tuple[str, ...] = tuple(trainable)
+        self.centre_: str = CENTRE
+        """How the forest centres its trees (a file saved before the median has none: the mean,
+        :func:`~toolgrasp_cli.predictor.model_centre`)."""
         self.skipped_actions_: dict[str, str] = skipped
         self.feature_names_: tuple[str, ...] = STATE_FIELDS
         self.input_features_: tuple[str, ...] = (
@@ -548,7 +553,9 @@ class ActionModel(BaseEstimator):
         action the model was not trained on, or parameters it does not take.
         """
         check_action(getattr(self, "actions_", None), action)
-        return predict_effects(self.kind, action, self._arrays(action), states, params)
+        return predict_effects(
+            self.kind, action, self._arrays(action), states, params, centre=model_centre(self)
+        )
 
     def _arrays(self, action: str) -> dict[str, Any]:
         """One action's fitted arrays as :func:`~toolgrasp_cli.predictor.predict_effects` and the
@@ -779,6 +786,7 @@ def save_model(
         "skipped_actions": model.skipped_actions_,
         "feature_names": list(model.feature_names_),
         "input_features": list(model.input_features_),
+        "centre": model_centre(model),
         "n_trials": model.n_trials_,
         "training_scores": model.training_scores_,
         "datasets": datasets,

@@ -65,6 +65,11 @@ CONFIDENCE_EPS = 1e-3
 BOX_FEATURES: tuple[str, ...] = ("x", "y", "yaw_box", "ext_x", "ext_y", "h")
 BOX_KINDS: frozenset[str] = frozenset({"et_box"})
 """Kinds learned in the box frame."""
+CENTRES: tuple[str, ...] = ("mean", "median")
+"""How a forest's effect centres its trees' predictions."""
+CENTRE = "median"
+"""The centre of models fitted now: where a push ends two ways, the trees' mean is a state
+between the two that neither produces (``docs/models.md``)."""
 PREDICTOR_MEMBER = "toolgrasp_predictor.npz"
 """The zip member of a model file that holds the prediction arrays (module docstring)."""
 MODEL_FORMAT = "toolgrasp.ActionModel"
@@ -245,6 +250,8 @@ def predict_effects(
     m: Mapping[str, Any],
     states: ArrayLike,
     params: ArrayLike | None = None,
+    *,
+    centre: str = "mean",
 ) -> Prediction:
     """Predict the effect of ``action`` on ``states`` (N, 6) from one action's fitted arrays ``m``.
 
@@ -252,6 +259,8 @@ def predict_effects(
     (:mod:`toolgrasp_cli.models` docstring); a single state of shape (6,) gives (6,) arrays and a
     0-d confidence. ``params`` (N, P) or (P,): the action's parameters, which a model trained on
     a parameterized dataset takes as inputs beside the state (its features beyond the six).
+    ``centre``: a forest's effect is its trees' ``"mean"`` (models saved before 2026-12-17) or
+    ``"median"`` (:data:`CENTRE`, models fitted since; ``docs/models.md``).
     """
     s = np.asarray(states, dtype=float)
     single = s.ndim == 1
@@ -287,7 +296,9 @@ def predict_effects(
         latent_var[:] = lev[:, None] * m["residual_var"][None, :]
         pred_var[:] = latent_var + m["residual_var"][None, :]
     elif kind in BOX_KINDS:
-        mean, latent_var, pred_var = forest_predict(m["forest"], z, n_out, median=True)
+        mean, latent_var, pred_var = forest_predict(
+            m["forest"], z, n_out, median=centre == "median"
+        )
     else:
         for j, gp in enumerate(m["gp"]):
             mean[:, j], latent_var[:, j], pred_var[:, j] = gp_predict(gp, z)
@@ -374,8 +385,10 @@ class ActionPredictor:
         params: Mapping[str, Sequence[str]] | None = None,
         graspability: Mapping[str, Any] | None = None,
         failures: Mapping[str, Mapping[str, Any]] | None = None,
+        centre: str = "mean",
     ) -> None:
         self.kind = kind
+        self.centre_ = centre
         self.models_ = dict(models)
         self.actions_: tuple[str, ...] = tuple(models)
         self.feature_names_ = tuple(feature_names)
@@ -389,7 +402,9 @@ class ActionPredictor:
     ) -> Prediction:
         """As :meth:`ActionModel.predict <toolgrasp_cli.models.ActionModel.predict>`."""
         check_action(self.actions_, action)
-        return predict_effects(self.kind, action, self.models_[action], states, params)
+        return predict_effects(
+            self.kind, action, self.models_[action], states, params, centre=self.centre_
+        )
 
     def graspable_probability(self, states: ArrayLike) -> NDArray[np.float64]:
         """As :meth:`ActionModel.graspable_probability
@@ -442,6 +457,7 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
         "params": {a: list(n) for a, n in getattr(model, "params_", {}).items()},
         "graspability": grasp is not None,
         "failures": {a: "rate" if "rate" in f else "forest" for a, f in failures.items()},
+        "centre": model_centre(model),
     }
     flat["__header__"] = np.asarray(json.dumps(header))
     buf = io.BytesIO()
@@ -521,7 +537,21 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
         params={str(a): [str(n) for n in v] for a, v in header.get("params", {}).items()},
         graspability=grasp,
         failures=failures,
+        centre=checked_centre(header.get("centre", "mean")),
     )
+
+
+def model_centre(model: Any) -> str:
+    """How a model's forest centres its trees: ``"mean"`` for one fitted before the median
+    (its file has no record of it), else the model's own."""
+    return str(getattr(model, "centre_", "mean"))
+
+
+def checked_centre(value: Any) -> str:
+    """A recorded centre, refused unless it is one this code predicts with."""
+    if value not in CENTRES:
+        raise ValueError(f"unknown centre {value!r} (known: {', '.join(CENTRES)})")
+    return str(value)
 
 
 # --------------------------------------------------------------------------- model files
