@@ -478,8 +478,10 @@ class Chain:
             q[rows] = q_new
             if done.any():
                 same = np.all(q_new.view(np.int64) == qa.view(np.int64), axis=1)  # bit for bit
-                settled[rows[done & same]] = True
-                any_settled = True
+                now = rows[done & same]
+                if len(now):
+                    settled[now] = True
+                    any_settled = True
         p, R, _, _ = self.fk(q)
         pos_err = np.linalg.norm(p - pt_all, axis=1)
         out = []
