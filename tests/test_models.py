@@ -274,6 +274,17 @@ def test_a_model_saved_before_the_median_still_predicts_with_the_mean(tmp_path: 
     np.testing.assert_array_equal(et.predict("a1", s).effect, old_file.predict("a1", s).effect)
     with pytest.raises(ValueError, match="unknown centre 'mode'"):
         predictor_from_bytes(member(centre="mode"))
+    et.centre_ = "mode"  # both loaders refuse a file that records it
+    save_model(et, tmp_path / "mode.skops")
+    _refuses(tmp_path / "mode.skops", "unknown centre 'mode'")
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 100, 101])
+def test_tree_median_is_numpys_median_bit_for_bit(n: int) -> None:
+    from toolgrasp_cli.predictor import tree_median
+
+    vals = np.random.default_rng(n).normal(size=(7, 6, n))
+    np.testing.assert_array_equal(tree_median(vals), np.median(vals, axis=-1))
 
 
 def test_forest_leaf_noise_is_each_outputs_variance_in_the_leaf() -> None:

@@ -90,6 +90,7 @@ from toolgrasp_cli.predictor import (
     check_action,
     check_file,
     check_listed_actions,
+    checked_centre,
     checked_meta,
     failure_probability,
     fsync_dir,
@@ -851,4 +852,8 @@ def load_model(path: str | os.PathLike[str]) -> ActionModel:
     if not isinstance(model, ActionModel) or not hasattr(model, "models_"):
         raise ModelFileError(f"model file {p} does not hold a fitted ActionModel")
     check_listed_actions(p, meta, model.actions_)
+    try:  # as the prediction member's header is checked (load_predictor)
+        checked_centre(model_centre(model))
+    except ValueError as exc:
+        raise ModelFileError(f"model file {p}: {exc}") from None
     return model
