@@ -242,6 +242,7 @@ def test_a_model_saved_before_the_median_still_predicts_with_the_mean(tmp_path: 
 
     df = make_trials(nonlinear, n_configs=20)
     s, _ = effects_from_frame(df)
+    s = s + 0.01  # off the training states, where trees of single-trial leaves all agree
     et = ActionModel("et_box", actions=["a1"]).fit(df)
     assert et.centre_ == "median"
     path = tmp_path / "et.skops"
@@ -289,9 +290,11 @@ def test_tree_median_is_numpys_median_bit_for_bit(n: int) -> None:
 
 def test_forest_leaf_noise_is_each_outputs_variance_in_the_leaf() -> None:
     """One forest predicts all six outputs, so each leaf's noise is measured per output from the
-    training rows that reach it (sklearn keeps only their mean over the outputs)."""
+    training rows that reach it (sklearn keeps only their mean over the outputs). Leaves of
+    two trials at least, so that most leaves have a noise (the default leaves of one have it
+    only where trials share their inputs)."""
     df = make_trials(nonlinear, n_configs=20)
-    et = ActionModel("et_box", actions=["a1"], n_estimators=3).fit(df)
+    et = ActionModel("et_box", actions=["a1"], n_estimators=3, min_samples_leaf=2).fit(df)
     entry = et.models_["a1"]
     rows = usable_trials(df)
     rows = rows[rows["action"] == "a1"]
@@ -459,12 +462,12 @@ def test_load_refuses_truncated_and_tampered(
     (tmp_path / "c").mkdir()
     truncated = _copy(saved[0], tmp_path / "a")
     truncated.write_bytes(truncated.read_bytes()[:-200])
-    _refuses(truncated, "sha256")
+    _refuses(truncated, "sha256", [load_model])
+    _refuses(truncated, "corrupted|do not match the sha256", [load_predictor])
+    # A byte flipped in the prediction arrays: refused by both.
     tampered = _copy(saved[0], tmp_path / "b")
-    raw = bytearray(tampered.read_bytes())
-    raw[len(raw) // 2] ^= 0xFF
-    tampered.write_bytes(bytes(raw))
-    _refuses(tampered, "tampered")
+    _flip_byte_in(tampered, PREDICTOR_MEMBER)
+    _refuses(tampered, "tampered|corrupted")
     # A corrupted file whose metadata was rewritten to match still fails, as corrupted.
     corrupt = _copy(saved[0], tmp_path / "c")
     corrupt.write_bytes(corrupt.read_bytes()[:100])
@@ -474,6 +477,47 @@ def test_load_refuses_truncated_and_tampered(
     meta["model_sha256"] = hashlib.sha256(corrupt.read_bytes()).hexdigest()
     sidecar_path(corrupt).write_text(json.dumps(meta))
     _refuses(corrupt, "corrupted")
+
+
+def _flip_byte_in(path: Path, member: str) -> None:
+    """Flip one byte in the middle of a zip member's stored data."""
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo(member)
+    raw = bytearray(path.read_bytes())
+    name_len = int.from_bytes(raw[info.header_offset + 26 : info.header_offset + 28], "little")
+    extra_len = int.from_bytes(raw[info.header_offset + 28 : info.header_offset + 30], "little")
+    start = info.header_offset + 30 + name_len + extra_len
+    raw[start + info.compress_size // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+
+
+def test_predictor_checks_the_arrays_it_reads_and_load_model_the_whole_file(
+    saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
+) -> None:
+    """``load_predictor`` hashes only its member (the skops part is most of a large forest's
+    file): a byte flipped in the skops part leaves its predictions intact, and ``load_model``
+    refuses the file; a member forged with a consistent zip but the old hash is refused."""
+    skops_part = _copy(saved[0], tmp_path)
+    with zipfile.ZipFile(skops_part) as z:
+        largest = max(
+            (i for i in z.infolist() if i.filename != PREDICTOR_MEMBER), key=lambda i: i.file_size
+        )
+    _flip_byte_in(skops_part, largest.filename)
+    _refuses(skops_part, "tampered", [load_model])
+    s = np.array([[0.15, 0.0, 0.3, 0.02, 0.13, 0.21]])
+    np.testing.assert_array_equal(
+        load_predictor(skops_part).predict("a1", s).effect, saved[1].predict("a1", s).effect
+    )
+    forged = tmp_path / "forged"
+    forged.mkdir()
+    forged = _copy(saved[0], forged)
+    with zipfile.ZipFile(forged) as z, np.load(io.BytesIO(z.read(PREDICTOR_MEMBER))) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["a1/feature_mean"] = arrays["a1/feature_mean"] + 1.0
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    _rewrite_member(forged, buf.getvalue(), rehash_member=False)
+    _refuses(forged, "prediction arrays do not match the sha256", [load_predictor])
 
 
 def test_load_refuses_other_sklearn_major_and_wrong_actions(
@@ -531,9 +575,10 @@ def test_predictor_predicts_as_the_model_bit_for_bit(kind: str, tmp_path: Path) 
         fast.predict("a5", s)
 
 
-def _rewrite_member(path: Path, member: bytes) -> None:
+def _rewrite_member(path: Path, member: bytes, *, rehash_member: bool = True) -> None:
     """Replace the prediction member of a model file and re-hash it in the metadata, as a
-    forger who controls both files would."""
+    forger who controls both files would (the member's own hash too, unless
+    ``rehash_member`` is False; an empty ``member`` makes a file saved before it existed)."""
     import hashlib
 
     with zipfile.ZipFile(path) as z:
@@ -545,6 +590,10 @@ def _rewrite_member(path: Path, member: bytes) -> None:
             z.writestr(PREDICTOR_MEMBER, member)
     meta = json.loads(sidecar_path(path).read_text())
     meta["model_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    if not member:
+        meta.pop("predictor_sha256", None)
+    elif rehash_member:
+        meta["predictor_sha256"] = hashlib.sha256(member).hexdigest()
     sidecar_path(path).write_text(json.dumps(meta))
 
 
@@ -552,7 +601,7 @@ def test_predictor_refuses_damaged_or_pickled_arrays_and_reads_old_files(
     saved: tuple[Path, ActionModel, pd.DataFrame], tmp_path: Path
 ) -> None:
 
-    for sub in ("a", "b", "c"):
+    for sub in ("a", "b", "c", "d"):
         (tmp_path / sub).mkdir()
     pickled = _copy(saved[0], tmp_path / "a")
     with zipfile.ZipFile(pickled) as z, np.load(io.BytesIO(z.read(PREDICTOR_MEMBER))) as npz:
@@ -568,6 +617,11 @@ def test_predictor_refuses_damaged_or_pickled_arrays_and_reads_old_files(
     np.savez(buf, **arrays)
     _rewrite_member(missing, buf.getvalue())
     _refuses(missing, "prediction arrays are damaged .*a1/feature_mean", [load_predictor])
+    squeezed = _copy(saved[0], tmp_path / "d")  # read as views in place: stored members only
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    _rewrite_member(squeezed, buf.getvalue())
+    _refuses(squeezed, "prediction arrays are damaged .*not a stored .npy member", [load_predictor])
     old = _copy(saved[0], tmp_path / "c")  # saved before the member existed: loaded whole
     _rewrite_member(old, b"")
     loaded = load_predictor(old)

@@ -51,16 +51,17 @@ et_box output falls to about one half (trees cannot extrapolate, and say so only
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
 import warnings
 import zipfile
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -306,6 +307,7 @@ class ActionModel(BaseEstimator):
     min_trials: fewest ok trials an action needs.
     n_restarts_optimizer: GP hyper-parameter optimizer restarts (from seeded random starts).
     n_estimators: trees of an ``et_box`` action's forest (one forest for all outputs).
+    min_samples_leaf: fewest trials in a leaf of an ``et_box`` tree (``docs/models.md``).
     gp_max_trials: an exact GP is cubic in its trials: a ``gp`` action with more usable trials
         trains on this many of them, drawn without replacement from ``random_state`` and the
         action (``n_trials_`` says how many were used; ``None``: all).
@@ -324,6 +326,7 @@ class ActionModel(BaseEstimator):
         min_trials: int = MIN_TRIALS,
         n_restarts_optimizer: int = 1,
         n_estimators: int = 100,
+        min_samples_leaf: int = 2,
         gp_max_trials: int | None = GP_MAX_TRIALS,
         n_jobs: int = 1,
     ) -> None:
@@ -333,6 +336,7 @@ class ActionModel(BaseEstimator):
         self.min_trials = min_trials
         self.n_restarts_optimizer = n_restarts_optimizer
         self.n_estimators = n_estimators
+        self.min_samples_leaf = min_samples_leaf
         self.gp_max_trials = gp_max_trials
         self.n_jobs = n_jobs
 
@@ -528,7 +532,9 @@ class ActionModel(BaseEstimator):
             return LinearRegression().fit(z, t)
         if self.kind == "et_box":
             return ExtraTreesRegressor(
-                n_estimators=self.n_estimators, min_samples_leaf=2, random_state=seed
+                n_estimators=self.n_estimators,
+                min_samples_leaf=self.min_samples_leaf,
+                random_state=seed,
             ).fit(z, t / joint_target_scale(t))
         gp = GaussianProcessRegressor(
             kernel=_gp_kernel(z.shape[1]),
@@ -728,23 +734,28 @@ def _json_safe(obj: Any) -> Any:
     return obj
 
 
-def _write_new(path: Path, write: Any) -> None:
-    """Write a file of the new pair and push it to the disk."""
+_R = TypeVar("_R")
+
+
+def _write_new(path: Path, write: Callable[[Path], _R]) -> _R:
+    """Write a file of the new pair and push it to the disk; returns what ``write`` returns."""
     path.unlink(missing_ok=True)
-    write(path)
+    out = write(path)
     fsynced(path)
+    return out
 
 
-def _dump(model: ActionModel, path: Path) -> None:
+def _dump(model: ActionModel, path: Path) -> str:
     """The model file: the skops archive of the model, plus its prediction arrays as one more
     zip member (:data:`~toolgrasp_cli.predictor.PREDICTOR_MEMBER`) for
-    :func:`~toolgrasp_cli.predictor.load_predictor`."""
+    :func:`~toolgrasp_cli.predictor.load_predictor`. Returns the member's sha256."""
     import skops.io as sio
 
     sio.dump(model, path)
     member = predictor_bytes(model, {a: model._arrays(a) for a in model.actions_})
     with zipfile.ZipFile(path, "a") as z:
         z.writestr(PREDICTOR_MEMBER, member)
+    return hashlib.sha256(member).hexdigest()
 
 
 def save_model(
@@ -758,8 +769,9 @@ def save_model(
 
     The file is a skops archive that also carries the model's prediction arrays
     (:mod:`toolgrasp_cli.predictor`). The metadata records the library versions, the training datasets (name and sha256), the
-    actions, features, kind, seed, training scores, creation time and the sha256 of the model file,
-    so :func:`load_model` can detect tampering or a version mismatch.
+    actions, features, kind, seed, training scores, creation time, the sha256 of the model file
+    (``model_sha256``) and of its prediction arrays (``predictor_sha256``), so the loaders can
+    detect tampering or a version mismatch.
     """
     if not hasattr(model, "models_"):
         raise ModelError("save_model needs a fitted ActionModel")
@@ -778,6 +790,7 @@ def save_model(
         "format_version": _FORMAT_VERSION,
         "model_file": out.name,
         "model_sha256": "",
+        "predictor_sha256": "",
         "versions": _versions(),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "kind": model.kind,
@@ -796,7 +809,7 @@ def save_model(
     # The old pair stays until the new pair is complete on disk; then two renames, and a kill
     # between them is finished by the next load or save (``recover_pair``).
     try:
-        _write_new(model_new, lambda p: _dump(model, p))
+        meta["predictor_sha256"] = _write_new(model_new, lambda p: _dump(model, p))
         meta["model_sha256"] = sha256_of(model_new)
         text = json.dumps(_json_safe(meta), indent=2, sort_keys=False, allow_nan=False)
         _write_new(side_new, lambda p: p.write_text(text + "\n", encoding="utf-8"))

@@ -8,8 +8,9 @@ the GP posterior written out, the stacked trees, the OLS leverage), so :func:`sa
 member (:data:`PREDICTOR_MEMBER`) of the skops zip archive, and :func:`load_predictor` reads them
 back with numpy alone (``allow_pickle=False``: numbers and text only, nothing is executed) after
 the same checks as :func:`~toolgrasp_cli.models.load_model`: the file and its metadata exist, the
-scikit-learn major version matches, the sha256 of the whole file (that member included) matches
-the metadata, and the actions listed in the metadata are the model's. The result is an
+scikit-learn major version matches, the sha256 of that member (of the whole file, for files that
+do not record the member's) matches the metadata, and the actions listed in the metadata are the
+model's. The result is an
 :class:`ActionPredictor` whose predictions equal the full model's bit for bit (both call
 :func:`predict_effects` on the same arrays; ``tests/test_models.py`` checks it).
 
@@ -23,6 +24,7 @@ import contextlib
 import hashlib
 import io
 import json
+import math
 import os
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
@@ -484,11 +486,44 @@ def _numeric(arr: NDArray[Any], key: str) -> NDArray[Any]:
     return arr
 
 
+def npz_views(raw: bytes) -> dict[str, NDArray[Any]]:
+    """The arrays of an uncompressed ``.npz`` (what :func:`predictor_bytes` writes) as read-only
+    views into ``raw``, without copying them: ``np.load`` copies every array and computes its
+    zip CRC, a third of loading a 150 MB forest. Each member is located by ``zipfile`` and its
+    header read by ``numpy.lib.format``; as with ``allow_pickle=False``, an object array (a
+    pickle) is refused, and so is a compressed or misplaced member (``ValueError``)."""
+    out: dict[str, NDArray[Any]] = {}
+    with zipfile.ZipFile(io.BytesIO(raw)) as z:
+        for info in z.infolist():
+            if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
+                raise ValueError(f"{info.filename} is not a stored .npy member")
+            local = info.header_offset
+            if raw[local : local + 4] != b"PK\x03\x04":
+                raise ValueError(f"{info.filename}: no local header where the directory says")
+            start = local + 30 + int.from_bytes(raw[local + 26 : local + 28], "little")
+            start += int.from_bytes(raw[local + 28 : local + 30], "little")
+            head = io.BytesIO(raw[start : start + min(info.file_size, 1 << 16)])
+            version = np.lib.format.read_magic(head)
+            read_header = (
+                np.lib.format.read_array_header_1_0
+                if version == (1, 0)
+                else np.lib.format.read_array_header_2_0
+            )
+            shape, fortran, dtype = read_header(head)
+            if dtype.hasobject:
+                raise ValueError(f"{info.filename} holds objects (a pickle): refused")
+            count = math.prod(shape)
+            if head.tell() + count * dtype.itemsize > info.file_size:
+                raise ValueError(f"{info.filename} is shorter than its header says")
+            arr = np.frombuffer(raw, dtype, count, start + head.tell())
+            out[info.filename[:-4]] = arr.reshape(shape, order="F" if fortran else "C")
+    return out
+
+
 def predictor_from_bytes(raw: bytes) -> ActionPredictor:
     """Rebuild an :class:`ActionPredictor` from :func:`predictor_bytes`; ``ValueError`` (or
     ``KeyError``) if anything is missing, extra or not a plain numeric array."""
-    with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
+    arrays = npz_views(raw)
     header = json.loads(str(arrays.pop("__header__")))
     if header.get("format") != _PREDICTOR_FORMAT or header.get("version") != _PREDICTOR_VERSION:
         raise ValueError(f"not a {_PREDICTOR_FORMAT} v{_PREDICTOR_VERSION} record")
@@ -662,12 +697,14 @@ def sklearn_version() -> str:
         return "?"
 
 
-def checked_meta(p: Path) -> dict[str, Any]:
+def checked_meta(p: Path, *, whole_file: bool = True) -> dict[str, Any]:
     """The checks both loaders make before reading a model file; returns its metadata.
 
     In order: an interrupted save is finished or undone; the file and its metadata exist; the
     scikit-learn major version matches the recorded one; the file's sha256 matches the metadata
     (tampered or truncated files). Any failure raises :class:`ModelFileError`, one line.
+    ``whole_file=False`` leaves the file's hash to the caller, which checks what it reads
+    (:func:`load_predictor`) when the metadata records ``predictor_sha256``.
     """
     recover_pair(p)
     check_file(p)
@@ -679,7 +716,9 @@ def checked_meta(p: Path) -> dict[str, Any]:
             f"model {p} was saved with scikit-learn {recorded or '?'}, this is "
             f"{installed} (different major version): retrain it with `toolgrasp train`"
         )
-    if sha256_of(p) != meta.get("model_sha256"):
+    if (whole_file or not meta.get("predictor_sha256")) and sha256_of(p) != meta.get(
+        "model_sha256"
+    ):
         raise ModelFileError(
             f"model file {p} does not match the sha256 in its metadata (tampered or truncated): "
             "restore or retrain it"
@@ -698,21 +737,52 @@ def check_listed_actions(p: Path, meta: Mapping[str, Any], actions: Sequence[str
         )
 
 
+def _member_bytes(path: Path, name: str) -> bytes | None:
+    """A zip member's bytes (None if there is none), a stored one read straight from its place
+    in the file: ``ZipFile.read`` would also compute its CRC, which the sha256 that the caller
+    checks makes redundant."""
+    with zipfile.ZipFile(path) as z:
+        if name not in z.namelist():
+            return None
+        info = z.getinfo(name)
+        if info.compress_type != zipfile.ZIP_STORED:
+            return z.read(name)
+    with path.open("rb") as f:
+        f.seek(info.header_offset)
+        local = f.read(30)
+        if len(local) < 30 or local[:4] != b"PK\x03\x04":
+            raise zipfile.BadZipFile(f"no local header for {name}")
+        f.seek(int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little"), 1)
+        raw = f.read(info.file_size)
+    if len(raw) != info.file_size:
+        raise zipfile.BadZipFile(f"{name} is truncated")
+    return raw
+
+
 def load_predictor(path: str | os.PathLike[str]) -> EffectModel:
     """Load what prediction needs of a model saved by :func:`~toolgrasp_cli.models.save_model`,
     without scikit-learn: the checks of :func:`checked_meta`, then the arrays of
     :data:`PREDICTOR_MEMBER` (numbers only) and the recorded actions against them.
 
+    Where the metadata records the member's sha256 (files saved since 2026-12-17), that is the
+    hash checked, not the whole file's: the member is all this reads, and the skops part of a
+    large forest is twice its size (``docs/models.md``, "Persistence"). A truncated file is still
+    refused (its zip directory is gone), a flipped byte elsewhere is left to :func:`load_model`.
     A file without that member (saved by an older version) is loaded whole by
     :func:`~toolgrasp_cli.models.load_model`, which makes the skops type checks.
     """
     p = Path(path)
-    meta = checked_meta(p)
+    meta = checked_meta(p, whole_file=False)
     try:
-        with zipfile.ZipFile(p) as z:
-            raw = z.read(PREDICTOR_MEMBER) if PREDICTOR_MEMBER in z.namelist() else None
+        raw = _member_bytes(p, PREDICTOR_MEMBER)
     except (OSError, zipfile.BadZipFile) as exc:
         raise ModelFileError(f"model file {p} is corrupted ({one_line(exc)})") from None
+    want = meta.get("predictor_sha256")
+    if want and (raw is None or hashlib.sha256(raw).hexdigest() != want):
+        raise ModelFileError(
+            f"model file {p}: its prediction arrays do not match the sha256 in its metadata "
+            "(tampered or truncated): restore or retrain it"
+        )
     if raw is None:
         from toolgrasp_cli.models import load_model
 
