@@ -573,6 +573,10 @@ def test_predictor_predicts_as_the_model_bit_for_bit(kind: str, tmp_path: Path) 
             np.testing.assert_array_equal(getattr(p, field), getattr(q, field), err_msg=field)
     with pytest.raises(ModelError, match="not in this model"):
         fast.predict("a5", s)
+    # copied out of the file, not views of it: unaligned, the traversal is a quarter slower
+    for m in fast.models_.values():
+        arrays = [v for v in m.get("forest", m).values() if isinstance(v, np.ndarray)]
+        assert arrays and all(v.flags.aligned and v.flags.writeable for v in arrays)
 
 
 def _rewrite_member(path: Path, member: bytes, *, rehash_member: bool = True) -> None:

@@ -486,10 +486,10 @@ def _numeric(arr: NDArray[Any], key: str) -> NDArray[Any]:
     return arr
 
 
-def npz_views(raw: bytes) -> dict[str, NDArray[Any]]:
-    """The arrays of an uncompressed ``.npz`` (what :func:`predictor_bytes` writes) as read-only
-    views into ``raw``, without copying them: ``np.load`` copies every array and computes its
-    zip CRC, a third of loading a 150 MB forest. Each member is located by ``zipfile`` and its
+def npz_arrays(raw: bytes) -> dict[str, NDArray[Any]]:
+    """The arrays of an uncompressed ``.npz`` (what :func:`predictor_bytes` writes), each copied
+    once from ``raw``: ``np.load`` reads them through ``zipfile`` in chunks and computes their
+    CRC, which the caller's sha256 makes redundant. Each member is located by ``zipfile`` and its
     header read by ``numpy.lib.format``; as with ``allow_pickle=False``, an object array (a
     pickle) is refused, and so is a compressed or misplaced member (``ValueError``)."""
     out: dict[str, NDArray[Any]] = {}
@@ -516,14 +516,16 @@ def npz_views(raw: bytes) -> dict[str, NDArray[Any]]:
             if head.tell() + count * dtype.itemsize > info.file_size:
                 raise ValueError(f"{info.filename} is shorter than its header says")
             arr = np.frombuffer(raw, dtype, count, start + head.tell())
-            out[info.filename[:-4]] = arr.reshape(shape, order="F" if fortran else "C")
+            # not the view itself: it lies unaligned in the file, which cost the trees'
+            # traversal a quarter of its time
+            out[info.filename[:-4]] = arr.reshape(shape, order="F" if fortran else "C").copy()
     return out
 
 
 def predictor_from_bytes(raw: bytes) -> ActionPredictor:
     """Rebuild an :class:`ActionPredictor` from :func:`predictor_bytes`; ``ValueError`` (or
     ``KeyError``) if anything is missing, extra or not a plain numeric array."""
-    arrays = npz_views(raw)
+    arrays = npz_arrays(raw)
     header = json.loads(str(arrays.pop("__header__")))
     if header.get("format") != _PREDICTOR_FORMAT or header.get("version") != _PREDICTOR_VERSION:
         raise ValueError(f"not a {_PREDICTOR_FORMAT} v{_PREDICTOR_VERSION} record")
