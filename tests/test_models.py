@@ -320,6 +320,31 @@ def test_forest_leaf_noise_is_each_outputs_variance_in_the_leaf() -> None:
     assert np.all(total >= latent) and np.any(total > latent)
 
 
+def test_et_box_leaves_of_one_trial_carry_no_leaf_noise() -> None:
+    """The default ``et_box`` grows its trees to leaves of one trial: no within-leaf variance,
+    so its stacked forest stores none (an empty array) and predicts the trees' spread alone, as
+    the same forest with the zeros stored would."""
+    df = make_trials(nonlinear, n_configs=20)
+    et = ActionModel("et_box", actions=["a1"], n_estimators=5).fit(df)
+    entry = et.models_["a1"]
+    (forest,) = entry["regressors"]
+    leaves = [est.tree_.children_left < 0 for est in forest.estimators_]
+    assert all(
+        est.tree_.n_node_samples[leaf].max() == 1
+        for est, leaf in zip(forest.estimators_, leaves, strict=True)
+    )
+    stacked = entry["forest"]
+    assert stacked["noise"].shape == (0, 6)
+    s, _ = effects_from_frame(df)
+    z = (box_frame(s + 0.01)[0] - entry["feature_mean"]) / entry["feature_scale"]
+    c, latent, total = forest_predict(stacked, z, 6, median=True)
+    zeros = {**stacked, "noise": np.zeros_like(stacked["value"])}
+    c0, latent0, total0 = forest_predict(zeros, z, 6, median=True)
+    for a, b in ((c, c0), (latent, latent0), (total, total0), (total, latent)):
+        np.testing.assert_array_equal(a, b)
+    assert np.any(latent > 0)
+
+
 def test_box_frame_matches_action_frame() -> None:
     rng = np.random.default_rng(3)
     states = np.column_stack(

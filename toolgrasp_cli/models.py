@@ -307,7 +307,9 @@ class ActionModel(BaseEstimator):
     min_trials: fewest ok trials an action needs.
     n_restarts_optimizer: GP hyper-parameter optimizer restarts (from seeded random starts).
     n_estimators: trees of an ``et_box`` action's forest (one forest for all outputs).
-    min_samples_leaf: fewest trials in a leaf of an ``et_box`` tree (``docs/models.md``).
+    min_samples_leaf: fewest trials in a leaf of an ``et_box`` tree. One since 2026-12-17 (two
+        before; a file saved before records no such parameter), chosen on a grouped
+        cross-validation of r10k (``docs/models.md``).
     gp_max_trials: an exact GP is cubic in its trials: a ``gp`` action with more usable trials
         trains on this many of them, drawn without replacement from ``random_state`` and the
         action (``n_trials_`` says how many were used; ``None``: all).
@@ -326,7 +328,7 @@ class ActionModel(BaseEstimator):
         min_trials: int = MIN_TRIALS,
         n_restarts_optimizer: int = 1,
         n_estimators: int = 100,
-        min_samples_leaf: int = 2,
+        min_samples_leaf: int = 1,
         gp_max_trials: int | None = GP_MAX_TRIALS,
         n_jobs: int = 1,
     ) -> None:
@@ -649,7 +651,8 @@ def _stack_joint_forest(
 ) -> dict[str, Any]:
     """:func:`_stack_forests` of a forest fitted on ``t / scale``, in the units of ``t``: leaf
     values scaled back, and each leaf's noise the within-leaf variance of every output over the
-    training rows ``z`` that reach it (a multi-output tree's impurity is their mean)."""
+    training rows ``z`` that reach it (a multi-output tree's impurity is their mean), or no rows
+    where every leaf's is zero."""
     stacked = _stack_forests([forest])
     stacked["value"] = stacked["value"] * scale
     noise = np.zeros_like(stacked["value"])
@@ -663,7 +666,9 @@ def _stack_joint_forest(
             s2 = np.bincount(leaf, weights=t[:, j] ** 2, minlength=len(noise))
             var = (s2[rows] - s1[rows] ** 2 / n[rows]) / (n[rows] - 1.0)
             noise[rows, j] += np.maximum(var, 0.0)
-    stacked["noise"] = noise
+    # Leaves of one trial (the default) have no within-leaf variance: an empty array says so,
+    # and spares the model file and every prediction a gather of zeros.
+    stacked["noise"] = noise if noise.any() else noise[:0]
     return stacked
 
 

@@ -205,7 +205,8 @@ def forest_predict(
     The centre is the trees' mean, which equals ``ExtraTreesRegressor.predict`` (the average of
     the trees' leaf values), or with ``median`` their median per output (what an effect model
     predicts, ``docs/models.md``); ``tests/test_models.py`` checks both. The variance is about
-    the mean; the predictive variance adds the mean leaf noise.
+    the mean; the predictive variance adds the mean leaf noise (none where ``noise`` has no
+    rows).
     """
     children, feature, threshold = forest["children"], forest["feature"], forest["threshold"]
     n_trees = len(forest["roots"])
@@ -230,9 +231,12 @@ def forest_predict(
     k = 1 if value.ndim == 1 else value.shape[1]
     shape = (len(z), n_out // k, n_trees * k // n_out, k)
     vals = value[leaf].reshape(shape).transpose(0, 1, 3, 2).reshape(len(z), n_out, -1)
-    noise = leaf_noise[leaf].reshape(shape).mean(axis=2).reshape(len(z), n_out)
     var = vals.var(axis=2)
-    return (tree_median(vals) if median else vals.mean(axis=2)), var, var + noise
+    if len(leaf_noise):
+        var_noise = var + leaf_noise[leaf].reshape(shape).mean(axis=2).reshape(len(z), n_out)
+    else:  # leaves of one trial: no within-leaf variance (``models._stack_joint_forest``)
+        var_noise = var.copy()
+    return (tree_median(vals) if median else vals.mean(axis=2)), var, var_noise
 
 
 def tree_median(vals: NDArray[np.float64]) -> NDArray[np.float64]:
