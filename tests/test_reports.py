@@ -367,3 +367,16 @@ def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_pa
     text = write_report(tmp_path).read_text()
     assert "## Grasp prediction from the predictive distribution (p_grasp)" in text
     assert "](scale/accuracy-p_grasp/fig10_accuracy.png)" in text
+
+
+def test_report_md_has_the_plans_with_the_scale_model_where_they_were_made(tmp_path: Path) -> None:
+    """`make scale` runs `evaluate plans` with the r10k model into `scale/planning`: REPORT.md
+    gets its section (the strips' links re-rooted), and none where that run was not made."""
+    (tmp_path / "scale").mkdir()
+    assert "The paper's plans (Table II" not in write_report(tmp_path).read_text()
+    sub = tmp_path / "scale" / "planning"
+    sub.mkdir()
+    (sub / "planning.md").write_text("# Planning\n\n| a | b |\n\n![t1](strips/t1.png)\n")
+    text = write_report(tmp_path).read_text()
+    assert "## The paper's plans (Table II, Fig. 13) with the model trained at scale" in text
+    assert "](scale/planning/strips/t1.png)" in text

@@ -222,6 +222,14 @@ def write_report(reports: Path) -> Path:
                 reports,
             )
         )
+        if (reports / "scale" / "planning" / "planning.md").is_file():
+            parts.append(
+                _section(
+                    "The paper's plans (Table II, Fig. 13) with the model trained at scale",
+                    "scale/planning/planning.md",
+                    reports,
+                )
+            )
         parts.append(_section("Learning curve", "scale/learning-curve/learning_curve.md", reports))
     if (reports / "params").is_dir():
         parts.append(
