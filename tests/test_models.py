@@ -461,6 +461,7 @@ def test_metadata_records_versions_datasets_and_hash(
     path, _, _ = saved
     info = model_info(path)
     assert info["model_sha256_ok"] and info["kind"] == "gp" and info["random_state"] == 3
+    assert info["predictor_sha256_ok"]
     assert info["actions"] == ["a1", "a8"] and info["feature_names"] == list(STATE_FIELDS)
     assert {"toolgrasp", "scikit-learn", "numpy", "skops"} <= set(info["versions"])
     assert info["datasets"][0]["name"] == "d1.mcap" and len(info["datasets"][0]["sha256"]) == 64
@@ -493,6 +494,7 @@ def test_load_refuses_truncated_and_tampered(
     tampered = _copy(saved[0], tmp_path / "b")
     _flip_byte_in(tampered, PREDICTOR_MEMBER)
     _refuses(tampered, "tampered|corrupted")
+    assert not model_info(tampered)["predictor_sha256_ok"]
     # A corrupted file whose metadata was rewritten to match still fails, as corrupted.
     corrupt = _copy(saved[0], tmp_path / "c")
     corrupt.write_bytes(corrupt.read_bytes()[:100])
@@ -529,6 +531,8 @@ def test_predictor_checks_the_arrays_it_reads_and_load_model_the_whole_file(
         )
     _flip_byte_in(skops_part, largest.filename)
     _refuses(skops_part, "tampered", [load_model])
+    info = model_info(skops_part)  # `inspect` says which part is damaged
+    assert not info["model_sha256_ok"] and info["predictor_sha256_ok"]
     s = np.array([[0.15, 0.0, 0.3, 0.02, 0.13, 0.21]])
     np.testing.assert_array_equal(
         load_predictor(skops_part).predict("a1", s).effect, saved[1].predict("a1", s).effect

@@ -98,6 +98,7 @@ from toolgrasp_cli.predictor import (
     fsynced,
     gp_predict,
     graspable_probability,
+    member_bytes,
     model_centre,
     one_line,
     pending_pair,
@@ -829,7 +830,9 @@ def save_model(
 
 
 def model_info(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The metadata of a saved model (for ``toolgrasp inspect``), plus whether its hash matches.
+    """The metadata of a saved model (for ``toolgrasp inspect``), plus whether its hashes match:
+    the whole file's (``model_sha256_ok``) and, where recorded, its prediction member's
+    (``predictor_sha256_ok``, what ``plan`` checks), so a damaged file says which part is.
 
     Does not load the model. Raises :class:`ModelFileError` if the file or its metadata is missing.
     """
@@ -839,6 +842,13 @@ def model_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     meta = read_meta(p)
     meta["sidecar"] = str(sidecar_path(p))
     meta["model_sha256_ok"] = sha256_of(p) == meta.get("model_sha256")
+    if meta.get("predictor_sha256"):
+        try:
+            raw = member_bytes(p, PREDICTOR_MEMBER)
+        except (OSError, zipfile.BadZipFile):
+            raw = None
+        ok = raw is not None and hashlib.sha256(raw).hexdigest() == meta["predictor_sha256"]
+        meta["predictor_sha256_ok"] = ok
     return meta
 
 

@@ -743,7 +743,7 @@ def check_listed_actions(p: Path, meta: Mapping[str, Any], actions: Sequence[str
         )
 
 
-def _member_bytes(path: Path, name: str) -> bytes | None:
+def member_bytes(path: Path, name: str) -> bytes | None:
     """A zip member's bytes (None if there is none), a stored one read straight from its place
     in the file: ``ZipFile.read`` would also compute its CRC, which the sha256 that the caller
     checks makes redundant."""
@@ -780,7 +780,7 @@ def load_predictor(path: str | os.PathLike[str]) -> EffectModel:
     p = Path(path)
     meta = checked_meta(p, whole_file=False)
     try:
-        raw = _member_bytes(p, PREDICTOR_MEMBER)
+        raw = member_bytes(p, PREDICTOR_MEMBER)
     except (OSError, zipfile.BadZipFile) as exc:
         raise ModelFileError(f"model file {p} is corrupted ({one_line(exc)})") from None
     want = meta.get("predictor_sha256")
