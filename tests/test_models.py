@@ -272,6 +272,9 @@ def test_a_model_saved_before_the_median_still_predicts_with_the_mean(tmp_path: 
     np.testing.assert_allclose(old_file.predict("a1", s).effect[:, 3:], mean[:, 3:], atol=1e-12)
     assert not np.allclose(new[:, 3:], mean[:, 3:])  # the two centres differ on these trials
     del et.centre_  # an ActionModel unpickled from an old file has no such attribute
+    assert et.get_params()["min_samples_leaf"] == 1
+    del et.min_samples_leaf  # nor this parameter: it was fitted with leaves of two
+    assert et.get_params()["min_samples_leaf"] == 2 and "ActionModel(" in repr(et)
     np.testing.assert_array_equal(et.predict("a1", s).effect, old_file.predict("a1", s).effect)
     with pytest.raises(ValueError, match="unknown centre 'mode'"):
         predictor_from_bytes(member(centre="mode"))

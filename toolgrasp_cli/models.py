@@ -320,6 +320,11 @@ class ActionModel(BaseEstimator):
     tunables are explicit keyword arguments.
     """
 
+    min_samples_leaf: int = 2
+    """What a model unpickled from a file saved before the parameter existed was fitted with
+    (it has no instance attribute, and ``get_params``, hence ``repr``, reads this); a model made
+    now sets its own in ``__init__``."""
+
     def __init__(
         self,
         kind: str = "gp",
