@@ -108,6 +108,7 @@ def test_old_spellings_are_refused(args: list[str]) -> None:
     [
         (["train", "d.mcap", "--kind", "svm"], "--kind: 'svm' is not one model kind of"),
         (["train", "d.mcap", "--kind", "gp,linear"], "--kind: 'gp,linear' is not one model"),
+        (["train", "d.mcap", "--kind", "gp", "--min-samples-leaf", "2"], "applies to et_box's"),
         (["evaluate", "errors", "--train", "d.mcap", "--kinds", "gp,svm"], "--kinds: 'gp,svm'"),
         (["evaluate", "accuracy", "--train", "d.mcap", "--kinds", ""], "--kinds: ''"),
     ],
@@ -116,6 +117,22 @@ def test_bad_kinds_are_refused_before_anything_is_read(args: list[str], message:
     res = _run(*args)
     lines = res.output.strip().splitlines()
     assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
+
+
+def test_train_sets_the_leaves_of_et_box_trees(small_dataset: Path, tmp_path: Path) -> None:
+    """``--min-samples-leaf`` reaches the trees and the metadata (the default is one), and a
+    leaf of no trial is refused by the option itself."""
+    from toolgrasp_cli.models import load_model, sidecar_path
+
+    out = tmp_path / "et.skops"
+    res = _run("train", str(small_dataset), "--out", str(out), "--min-samples-leaf", "3")
+    assert res.exit_code == 0, res.output
+    meta = json.loads(sidecar_path(out).read_text())
+    assert meta["params"]["min_samples_leaf"] == 3
+    forest = load_model(out).models_["a1"]["regressors"][0]
+    assert min(e.tree_.n_node_samples[e.tree_.children_left < 0].min() for e in forest) >= 3
+    res = _run("train", str(small_dataset), "--out", str(out), "--min-samples-leaf", "0")
+    assert res.exit_code == 2 and "--min-samples-leaf" in res.output, res.output
 
 
 @pytest.fixture(scope="module")

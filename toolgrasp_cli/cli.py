@@ -730,16 +730,33 @@ def train(
         int,
         typer.Option("--seed", help="Seed of the GP optimizer restarts and of the trees."),
     ] = 0,
+    min_samples_leaf: Annotated[
+        int | None,
+        typer.Option(
+            "--min-samples-leaf",
+            min=1,
+            help="et_box only: fewest trials in a leaf of its trees (default 1; 2 before "
+            "2026-12-17, docs/models.md).",
+            show_default=False,
+        ),
+    ] = None,
     progress: ShowProgress = True,
 ) -> None:
     """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
     (kind,) = _kinds(kind, "--kind", single=True)
+    if min_samples_leaf is not None and kind != "et_box":
+        from toolgrasp_cli.config import ConfigError
+
+        raise ConfigError(f"--min-samples-leaf applies to et_box's trees, not to a {kind} model")
     from toolgrasp_cli.analysis.regression import run_train
 
     out_path = out_path or Path("models") / f"{kind}.skops"
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with _bar(progress, f"train {kind}") as on_progress:
-        path = run_train(datasets, kind, out_path, seed, on_progress=on_progress)
+        leaf = 1 if min_samples_leaf is None else min_samples_leaf
+        path = run_train(
+            datasets, kind, out_path, seed, on_progress=on_progress, min_samples_leaf=leaf
+        )
     out.print(f"{kind} model: {path}")
 
 
