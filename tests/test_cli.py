@@ -120,8 +120,8 @@ def test_bad_kinds_are_refused_before_anything_is_read(args: list[str], message:
 
 
 def test_train_sets_the_leaves_of_et_box_trees(small_dataset: Path, tmp_path: Path) -> None:
-    """``--min-samples-leaf`` reaches the trees and the metadata (the default is one), and a
-    leaf of no trial is refused by the option itself."""
+    """``--min-samples-leaf`` reaches the trees and the metadata, and a leaf of no trial is
+    refused by the option itself."""
     from toolgrasp_cli.models import load_model, sidecar_path
 
     out = tmp_path / "et.skops"
