@@ -20,17 +20,20 @@ lint:
 bench:
 	$(PY) benchmarks/run.py --out benchmarks/results.json
 
-# The paper's analyses from real simulated physics, end to end; writes $(R)/REPORT.md.
+# The paper's analyses from real simulated physics, end to end; writes $(R)/REPORT.md. The plans
+# are made with the paper's GP and, beside it, with the recommended et_box on the same D1.
 # An interrupted run resumes: collection skips the trials already stored.
 reproduce:
 	toolgrasp collect d1 --out datasets/d1.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect d2 --out datasets/d2.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp train datasets/d1.mcap --kind gp --out models/gp-d1.skops --seed $(SEED)
 	toolgrasp train datasets/d1.mcap --kind linear --out models/lr-d1.skops --seed $(SEED)
+	toolgrasp train datasets/d1.mcap --kind et_box --out models/et_box-d1.skops --seed $(SEED)
 	toolgrasp evaluate dataset datasets/d1.mcap --out-dir $(R)/dataset
 	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/errors --seed $(SEED)
 	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/accuracy --seed $(SEED)
 	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning --seed $(SEED)
+	toolgrasp evaluate plans --model models/et_box-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning-et_box --seed $(SEED)
 	toolgrasp evaluate world --out-dir $(R)/world
 	toolgrasp evaluate rescue --model models/gp-d1.skops --n 50 --out-dir $(R)/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)

@@ -380,3 +380,19 @@ def test_report_md_has_the_plans_with_the_scale_model_where_they_were_made(tmp_p
     text = write_report(tmp_path).read_text()
     assert "## The paper's plans (Table II, Fig. 13) with the model trained at scale" in text
     assert "](scale/planning/strips/t1.png)" in text
+
+
+def test_report_md_has_the_et_box_plans_on_d1_where_they_were_made(tmp_path: Path) -> None:
+    """`make reproduce` also plans with et_box trained on D1 (`planning-et_box`): a headline
+    row beside the paper's GP and a section; neither where that run was not made."""
+    assert "recommended et_box" not in write_report(tmp_path).read_text()
+    sub = tmp_path / "planning-et_box"
+    sub.mkdir()
+    summary = {"success_open-loop": 8, "success_re-plan": 9, "d1_unrescuable": 11}
+    (sub / "planning.json").write_text(json.dumps({**summary, "d1_recovered": 9}))
+    (sub / "planning.md").write_text("# Planning\n\n![t1](strips/t1.png)\n")
+    text = write_report(tmp_path).read_text()
+    row = next(ln for ln in text.splitlines() if "with the recommended et_box" in ln)
+    assert "8 / 9 of 10" in row and "D1 two-step recovery 9 of 11" in row
+    assert "## Planning with the recommended model (et_box) trained on D1" in text
+    assert "](planning-et_box/strips/t1.png)" in text

@@ -48,6 +48,7 @@ def write_report(reports: Path) -> Path:
     plan = _load(reports / "planning" / "planning.json")
     reg = _load(reports / "errors" / "regression.json")
     rescue = _load(reports / "rescue" / "summary.json")
+    plan_et = _load(reports / "planning-et_box" / "planning.json")
     head = [
         "# toolgrasp: reproduction of Elliott, Valente and Cakmak in simulation\n",
         f"Generated {time.strftime('%Y-%m-%d %H:%M')} by `make reproduce` from real simulated "
@@ -157,6 +158,21 @@ def write_report(reports: Path) -> Path:
                     f"{plan['d1_recovered']} of {plan['d1_unrescuable']}",
                 )
             )
+    if plan_et and "success_open-loop" in plan_et:
+        rows.append(
+            (
+                "executed u-plans (open-loop / re-planning) with the recommended et_box "
+                "trained on D1, not the paper's model",
+                "-",
+                f"{plan_et['success_open-loop']} / {plan_et['success_re-plan']} of 10"
+                + (
+                    f"; D1 two-step recovery {plan_et['d1_recovered']} of "
+                    f"{plan_et['d1_unrescuable']}"
+                    if "d1_unrescuable" in plan_et
+                    else ""
+                ),
+            )
+        )
     if rescue:
         ratio = rescue.get("planner_over_oracle")
         rows.append(
@@ -191,6 +207,14 @@ def write_report(reports: Path) -> Path:
     parts.append(
         _section("Planning (Sec. IV-C, Table II, Figs. 12, 13)", "planning/planning.md", reports)
     )
+    if (reports / "planning-et_box" / "planning.md").is_file():
+        parts.append(
+            _section(
+                "Planning with the recommended model (et_box) trained on D1",
+                "planning-et_box/planning.md",
+                reports,
+            )
+        )
     parts.append(
         _section(
             "Rescue benchmark: the planner against a simulation oracle", "rescue/rescue.md", reports
