@@ -753,9 +753,13 @@ def train(
     out_path = out_path or Path("models") / f"{kind}.skops"
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with _bar(progress, f"train {kind}") as on_progress:
-        leaf = 1 if min_samples_leaf is None else min_samples_leaf
         path = run_train(
-            datasets, kind, out_path, seed, on_progress=on_progress, min_samples_leaf=leaf
+            datasets,
+            kind,
+            out_path,
+            seed,
+            on_progress=on_progress,
+            min_samples_leaf=min_samples_leaf,
         )
     out.print(f"{kind} model: {path}")
 

@@ -490,22 +490,28 @@ def _numeric(arr: NDArray[Any], key: str) -> NDArray[Any]:
     return arr
 
 
+def _local_header_size(local: bytes, name: str) -> int:
+    """The size of a zip member's local header (its 30 fixed bytes, name and extra field) from
+    those 30 bytes: where its stored data starts, from the header's offset."""
+    if len(local) < 30 or local[:4] != b"PK\x03\x04":
+        raise zipfile.BadZipFile(f"no local header for {name} where the directory says")
+    return 30 + int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+
+
 def npz_arrays(raw: bytes) -> dict[str, NDArray[Any]]:
     """The arrays of an uncompressed ``.npz`` (what :func:`predictor_bytes` writes), each copied
     once from ``raw``: ``np.load`` reads them through ``zipfile`` in chunks and computes their
     CRC, which the caller's sha256 makes redundant. Each member is located by ``zipfile`` and its
     header read by ``numpy.lib.format``; as with ``allow_pickle=False``, an object array (a
-    pickle) is refused, and so is a compressed or misplaced member (``ValueError``)."""
+    pickle) is refused, and so is a compressed member (``ValueError``) or a misplaced one
+    (``zipfile.BadZipFile``)."""
     out: dict[str, NDArray[Any]] = {}
     with zipfile.ZipFile(io.BytesIO(raw)) as z:
         for info in z.infolist():
             if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
                 raise ValueError(f"{info.filename} is not a stored .npy member")
             local = info.header_offset
-            if raw[local : local + 4] != b"PK\x03\x04":
-                raise ValueError(f"{info.filename}: no local header where the directory says")
-            start = local + 30 + int.from_bytes(raw[local + 26 : local + 28], "little")
-            start += int.from_bytes(raw[local + 28 : local + 30], "little")
+            start = local + _local_header_size(raw[local : local + 30], info.filename)
             head = io.BytesIO(raw[start : start + min(info.file_size, 1 << 16)])
             version = np.lib.format.read_magic(head)
             read_header = (
@@ -755,10 +761,7 @@ def member_bytes(path: Path, name: str) -> bytes | None:
             return z.read(name)
     with path.open("rb") as f:
         f.seek(info.header_offset)
-        local = f.read(30)
-        if len(local) < 30 or local[:4] != b"PK\x03\x04":
-            raise zipfile.BadZipFile(f"no local header for {name}")
-        f.seek(int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little"), 1)
+        f.seek(info.header_offset + _local_header_size(f.read(30), name))
         raw = f.read(info.file_size)
     if len(raw) != info.file_size:
         raise zipfile.BadZipFile(f"{name} is truncated")

@@ -420,18 +420,17 @@ def run_train(
     actions: str | Sequence[str] = "all",
     n_jobs: int = -1,
     on_progress: ProgressHook | None = None,
-    min_samples_leaf: int = 1,
+    min_samples_leaf: int | None = None,
 ) -> Path:
     """``toolgrasp train``: fit an :class:`ActionModel` on the ok trials of the datasets and save it.
 
     ``n_jobs=-1`` fits the (action, output) regressors on all cores; the model does not depend
     on it. The metadata records the dataset files and their sha256. ``on_progress(done, total)``: as regressors are fitted.
-    ``min_samples_leaf``: of an ``et_box`` model's trees.
+    ``min_samples_leaf``: of an ``et_box`` model's trees (``None``: :class:`ActionModel`'s).
     """
     df = load_frames(dataset_paths)
-    model = ActionModel(
-        kind, seed, actions=actions, n_jobs=n_jobs, min_samples_leaf=min_samples_leaf
-    )
+    leaf = {} if min_samples_leaf is None else {"min_samples_leaf": min_samples_leaf}
+    model = ActionModel(kind, seed, actions=actions, n_jobs=n_jobs, **leaf)
     model.fit(df, on_progress=on_progress)
     return save_model(
         model,
