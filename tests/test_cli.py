@@ -224,6 +224,23 @@ def test_a_command_refused_before_any_work_prints_its_error_alone(tmp_path: Path
     assert res.exit_code == 2 and len(lines) == 1 and "no such dataset" in lines[0], res.output
 
 
+def test_an_output_folder_that_is_a_file_is_one_line(tmp_path: Path) -> None:
+    """A file given where a report folder goes: one line naming it, not a traceback, and
+    the file is left as it was."""
+    taken = tmp_path / "taken"
+    taken.write_text("keep me")
+    d1 = ROOT / "tests" / "data" / "legacy-json.mcap"
+    for args in (
+        ("evaluate", "dataset", str(d1), "--out-dir", str(taken)),
+        ("evaluate", "dataset", str(d1), "--out-dir", str(taken / "sub")),
+    ):
+        res = _run(*args)
+        lines = [ln for ln in res.output.splitlines() if ln.strip()]
+        assert res.exit_code == 2 and len(lines) == 1, res.output
+        assert "taken" in lines[0] and "Traceback" not in res.output
+    assert taken.read_text() == "keep me"
+
+
 def test_unknown_grid_and_damaged_dataset(tmp_path: Path) -> None:
     res = _run(
         "collect",

@@ -77,10 +77,17 @@ _USER_ERRORS: tuple[tuple[str, tuple[str, ...]], ...] = (
 
 
 def _is_user_error(exc: BaseException) -> bool:
-    """Whether ``exc`` is one of :data:`_USER_ERRORS` (or a missing file). Only modules already
+    """Whether ``exc`` is one of :data:`_USER_ERRORS` (or a path that cannot be used: missing,
+    a file where a folder is asked for or the reverse, not writable). Only modules already
     imported are looked at: an error class whose module was never imported cannot have been
     raised, and importing them here would cost ``plan`` its start-up time."""
-    types: list[type[BaseException]] = [FileNotFoundError]
+    types: list[type[BaseException]] = [
+        FileNotFoundError,
+        FileExistsError,
+        NotADirectoryError,
+        IsADirectoryError,
+        PermissionError,
+    ]
     for module, names in _USER_ERRORS:
         mod = sys.modules.get(module)
         if mod is not None:

@@ -515,7 +515,9 @@ def _scan_file(path: Path, keep: frozenset[str]) -> _Scan:
         head = f.read(len(MAGIC))
         if head != MAGIC:
             scan.is_mcap = False
-            scan.issues.append("empty file" if size == 0 else "not an MCAP file")
+            scan.issues.append(
+                "empty file" if size == 0 else f"it starts with {head!r}, not the MCAP magic"
+            )
             return scan
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as data:
             _walk(data, scan, keep)
