@@ -3,6 +3,8 @@ PY ?= python
 WORKERS ?= 0
 SEED ?= 0
 R ?= reports
+# evaluate errors and evaluate accuracy share their fitted predictions through this folder
+CACHE ?= .cache/predictions
 
 .PHONY: install test lint bench reproduce scale params clean
 
@@ -30,8 +32,8 @@ reproduce:
 	toolgrasp train datasets/d1.mcap --kind linear --out models/lr-d1.skops --seed $(SEED)
 	toolgrasp train datasets/d1.mcap --kind et_box --out models/et_box-d1.skops --seed $(SEED)
 	toolgrasp evaluate dataset datasets/d1.mcap --out-dir $(R)/dataset
-	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/errors --seed $(SEED)
-	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/accuracy --seed $(SEED)
+	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/errors --seed $(SEED) --cache-dir $(CACHE)
+	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/accuracy --seed $(SEED) --cache-dir $(CACHE)
 	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning --seed $(SEED)
 	toolgrasp evaluate plans --model models/et_box-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning-et_box --seed $(SEED)
 	toolgrasp evaluate world --out-dir $(R)/world
@@ -66,4 +68,4 @@ params:
 	toolgrasp report $(R)
 
 clean:
-	rm -rf datasets/*.mcap datasets/*.parts models/*.skops models/*.json $(R)/*
+	rm -rf datasets/*.mcap datasets/*.parts models/*.skops models/*.json $(R)/* $(CACHE)

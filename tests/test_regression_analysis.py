@@ -109,6 +109,46 @@ def test_cross_validated_predictions_and_grasp_hook(d1: pd.DataFrame) -> None:
     assert acc.loc["all", "n"] == len(cv)
 
 
+def test_cached_predictions_fit_once_and_only_for_the_same_question(
+    d1: pd.DataFrame, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """With a cache folder a split asked again (under another name, with other ``n_jobs``)
+    is answered without fitting and equals a fresh fit; another seed, other data or other
+    code fits again."""
+    import toolgrasp_cli.crossval as cvmod
+    from toolgrasp_cli.models import ActionModel
+
+    fits: list[int] = []
+    fit = ActionModel.fit
+
+    def counting_fit(self: ActionModel, *a: object, **k: object) -> ActionModel:
+        fits.append(1)
+        return fit(self, *a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ActionModel, "fit", counting_fit)
+    splits = list(grouped_kfold(d1, 3, seed=0))[:1]
+    _, tr, te = splits[0]
+
+    def ask(name: str, seed: int = 0, n_jobs: int = 1, test: pd.DataFrame = te) -> pd.DataFrame:
+        return cross_validated_predictions(
+            "et_box", [(name, tr, test)], seed, n_jobs=n_jobs, cache_dir=tmp_path / "cache"
+        )
+
+    first = ask("fold0")
+    again = ask("renamed", n_jobs=2)
+    assert len(fits) == 1 and set(again["fold"]) == {"renamed"}
+    pd.testing.assert_frame_equal(first.drop(columns="fold"), again.drop(columns="fold"))
+    fresh = cross_validated_predictions("et_box", [("fold0", tr, te)], 0)
+    assert len(fits) == 2
+    pd.testing.assert_frame_equal(first, fresh)
+    ask("fold0", seed=1)
+    ask("fold0", test=te.iloc[: len(te) // 2])
+    assert len(fits) == 4
+    monkeypatch.setattr(cvmod, "code_version", lambda: "other code")
+    ask("fold0")
+    assert len(fits) == 5
+
+
 def test_summarize_errors_units() -> None:
     cv = pd.DataFrame(
         {

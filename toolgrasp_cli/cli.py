@@ -168,6 +168,15 @@ OutDir = Annotated[
 ModelFile = Annotated[
     Path, typer.Option("--model", help="A trained model file (.skops, from toolgrasp train).")
 ]
+CacheDir = Annotated[
+    Path | None,
+    typer.Option(
+        "--cache-dir",
+        help="Keep every split's fitted predictions here and reuse them (keyed on the data, "
+        "the seed and the code): evaluate errors and evaluate accuracy on the same data then "
+        "fit each model once between them.",
+    ),
+]
 
 
 @app.callback()
@@ -386,6 +395,7 @@ def evaluate_errors(
     seed: Annotated[
         int, typer.Option("--seed", help="Seed of the cross-validation folds and the models.")
     ] = 0,
+    cache_dir: CacheDir = None,
     progress: ShowProgress = True,
 ) -> None:
     """Regression errors as the paper's Figs. 7, 8, 9 (GP vs linear, by action and object)."""
@@ -397,7 +407,14 @@ def evaluate_errors(
     out_dir.mkdir(parents=True, exist_ok=True)
     with _bar(progress, "fit and test models") as on_progress:
         res = run_errors(
-            train, test or [], out_dir, kinds=ks, seed=seed, n_jobs=-1, on_progress=on_progress
+            train,
+            test or [],
+            out_dir,
+            kinds=ks,
+            seed=seed,
+            n_jobs=-1,
+            cache_dir=cache_dir,
+            on_progress=on_progress,
         )
     (out_dir / "regression.json").write_text(json.dumps(res, indent=1, default=str))
     out.print(f"regression errors: {out_dir / 'regression_errors.md'}")
@@ -431,6 +448,7 @@ def evaluate_accuracy(
         ),
     ] = 0,
     config_dir: ConfigDir = Path("configs"),
+    cache_dir: CacheDir = None,
     progress: ShowProgress = True,
 ) -> None:
     """Grasp-prediction accuracy as the paper's Fig. 10 (moved before cloud vs observed), for
@@ -449,6 +467,7 @@ def evaluate_accuracy(
             leave_one_object_out_only=loo,
             seed=seed,
             grasp_samples=grasp_samples,
+            cache_dir=cache_dir,
             on_progress=on_progress,
         )
     from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO

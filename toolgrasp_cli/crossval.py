@@ -17,7 +17,11 @@ tests, benchmarks and model selection before real data exist.
 
 from __future__ import annotations
 
+import hashlib
+import os
 from collections.abc import Callable, Iterable, Iterator
+from functools import cache
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -103,17 +107,37 @@ def per_object(train_df: pd.DataFrame, test_df: pd.DataFrame) -> Iterator[Split]
         yield f"object:{obj}", tr, te
 
 
+@cache
+def code_version() -> str:
+    """A digest of this package's source and of the numerical libraries' versions: the part of
+    a cached prediction's key that no argument carries (a changed model, split or table code
+    must not be answered from the cache)."""
+    import joblib
+    import scipy
+    import sklearn
+
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(path.read_bytes())
+    for lib in (np, pd, scipy, sklearn, joblib):
+        h.update(f"{lib.__name__}={lib.__version__};".encode())
+    return h.hexdigest()
+
+
 def _split_predictions(
     kind: str,
-    name: str,
     train_df: pd.DataFrame,
     test_df: pd.DataFrame,
     random_state: int,
     n_restarts_optimizer: int,
     n_jobs: int,
+    code: str = "",
 ) -> pd.DataFrame | None:
-    """One split of :func:`cross_validated_predictions`; None when it has nothing to predict or
-    too few trials to train on."""
+    """One split of :func:`cross_validated_predictions` without its ``fold`` column; None when
+    it has nothing to predict or too few trials to train on. ``code`` (:func:`code_version`)
+    only keys the cache."""
     test = usable_trials(test_df)
     if test.empty:
         return None
@@ -166,8 +190,7 @@ def _split_predictions(
         if c in test
     ]
     out = test[keep].reset_index(drop=True).copy()
-    out.insert(0, "fold", name)
-    out.insert(1, "kind", kind)
+    out.insert(0, "kind", kind)
     for i, f in enumerate(STATE_FIELDS):
         out[f"e_{f}"] = e[:, i]
         out[f"pe_{f}"] = pe[:, i]
@@ -186,8 +209,14 @@ def cross_validated_predictions(
     n_restarts_optimizer: int = 1,
     n_jobs: int = 1,
     on_split: Callable[[], None] | None = None,
+    cache_dir: str | os.PathLike[str] | None = None,
 ) -> pd.DataFrame:
     """Fit one model per split and predict its ok test trials; ``on_split()`` after each split.
+
+    ``cache_dir``: keep each split's predictions there (joblib's ``Memory``), keyed on the kind,
+    the two tables, the seed, the optimizer restarts and :func:`code_version` (not on
+    ``n_jobs``, on which they do not depend), so that ``evaluate errors`` and ``evaluate
+    accuracy`` on the same data fit each model once between them.
 
     Returns one row per (split, ok test trial) with the trial's identifying columns, ``fold``,
     ``kind``, the observed effect ``e_<f>``, the predicted effect ``pe_<f>``, its predictive standard
@@ -196,12 +225,20 @@ def cross_validated_predictions(
     had too few ok trials of the test trial's action; its predictions are NaN). Models train with
     ``actions="available"``.
     """
+    predict: Callable[..., pd.DataFrame | None] = _split_predictions
+    code = ""
+    if cache_dir is not None:
+        from joblib import Memory
+
+        predict = Memory(Path(cache_dir), verbose=0).cache(_split_predictions, ignore=["n_jobs"])
+        code = code_version()
     frames: list[pd.DataFrame] = []
     for name, train_df, test_df in splits:
-        frame = _split_predictions(
-            kind, name, train_df, test_df, random_state, n_restarts_optimizer, n_jobs
+        frame = predict(
+            kind, train_df, test_df, random_state, n_restarts_optimizer, n_jobs, code=code
         )
         if frame is not None:
+            frame.insert(0, "fold", name)
             frames.append(frame)
         if on_split is not None:
             on_split()

@@ -118,9 +118,11 @@ def accuracy_row(
     kind: str,
     predict: Callable[..., NDArray[np.bool_]],
     seed: int = 0,
+    n_jobs: int = 1,
 ) -> dict[str, Any]:
-    """One summary row: ``kind`` trained on ``train``, grasp prediction judged on ``test``."""
-    cv = cross_validated_predictions(kind, train_test(train, test), seed)
+    """One summary row: ``kind`` trained on ``train``, grasp prediction judged on ``test``
+    (``n_jobs``: joblib workers of each fit, as :class:`~toolgrasp_cli.models.ActionModel`)."""
+    cv = cross_validated_predictions(kind, train_test(train, test), seed, n_jobs=n_jobs)
     return _summary(_evaluate(cv, predict), f"train {_name(train)} / test {_name(test)}", kind)
 
 
@@ -168,15 +170,19 @@ def accuracy_from_frames(
     leave_one_object_out_only: bool = False,
     seed: int = 0,
     grasp_samples: int = 0,
+    n_jobs: int = 1,
+    cache_dir: Path | None = None,
     on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """Fig. 10 over train/test combinations for every model kind, with precision, recall, the
     'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
     markdown into ``out_dir``. ``grasp_samples`` > 0: each kind also gets a row
     ``<kind> p_grasp``, graspable where more than half of that many states drawn from the
-    predictive distribution are (:func:`sampled_graspable`). ``on_progress(done,
-    total)``: after each fitted split of each kind, and after the grasp predictions of each
-    combination and kind."""
+    predictive distribution are (:func:`sampled_graspable`). ``n_jobs``: joblib workers of
+    each fit (the (action, output) regressions side by side; the predictions do not depend
+    on it). ``cache_dir``: as :func:`~toolgrasp_cli.crossval.cross_validated_predictions`.
+    ``on_progress(done, total)``: after each fitted split of each kind, and after the grasp
+    predictions of each combination and kind."""
     if grasp_samples < 0:
         raise ValueError(f"grasp_samples must be >= 0, got {grasp_samples}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -195,7 +201,9 @@ def accuracy_from_frames(
     rows, details, calib = [], [], []
     for combo, these in split_lists:
         for kind in kinds:
-            cv = cross_validated_predictions(kind, these, seed, on_split=step)
+            cv = cross_validated_predictions(
+                kind, these, seed, n_jobs=n_jobs, on_split=step, cache_dir=cache_dir
+            )
             ev = _evaluate(cv, predict)
             step()
             ev["combination"], ev["kind"] = combo, kind
@@ -344,9 +352,12 @@ def run_accuracy(
     leave_one_object_out_only: bool = False,
     seed: int = 0,
     grasp_samples: int = 0,
+    n_jobs: int = -1,
+    cache_dir: Path | None = None,
     on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
-    """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10."""
+    """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10 (the
+    fits on every core by default, as ``evaluate errors``)."""
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.dataset import load_trials
     from toolgrasp_cli.dataset.mcap_io import load_clouds
@@ -377,5 +388,7 @@ def run_accuracy(
             leave_one_object_out_only=leave_one_object_out_only,
             seed=seed,
             grasp_samples=grasp_samples,
+            n_jobs=n_jobs,
+            cache_dir=cache_dir,
             on_progress=on_progress,
         )

@@ -235,6 +235,7 @@ def errors_from_frames(
     n_splits: int = 5,
     n_restarts_optimizer: int = 1,
     n_jobs: int = 1,
+    cache_dir: str | os.PathLike[str] | None = None,
     on_progress: ProgressHook | None = None,
 ) -> RegressionReport:
     """Run every regression-error analysis on trial tables (D1 = ``train_df``, D2 = ``test_df``).
@@ -244,6 +245,7 @@ def errors_from_frames(
     with ``analysis`` and ``kind`` columns), ``fig7_errors.png``, and with a test set
     ``fig8_by_action.png``, ``fig9a_by_object.png``, ``fig9b_per_object.png``.
     ``on_progress(done, total)``: after each fitted and tested split of each kind.
+    ``cache_dir``: as :func:`~toolgrasp_cli.crossval.cross_validated_predictions`.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -270,6 +272,7 @@ def errors_from_frames(
                 n_restarts_optimizer=n_restarts_optimizer,
                 n_jobs=n_jobs,
                 on_split=step,
+                cache_dir=cache_dir,
             )
             cv.insert(0, "analysis", analysis)
             preds.append(cv)
@@ -393,6 +396,7 @@ def run_errors(
     seed: int = 0,
     n_splits: int = 5,
     n_jobs: int = 1,
+    cache_dir: str | os.PathLike[str] | None = None,
     on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """``toolgrasp evaluate`` regression errors: load datasets, run :func:`errors_from_frames`."""
@@ -406,6 +410,7 @@ def run_errors(
         seed=seed,
         n_splits=n_splits,
         n_jobs=n_jobs,
+        cache_dir=cache_dir,
         on_progress=on_progress,
     )
     return report.to_dict()

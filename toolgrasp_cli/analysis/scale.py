@@ -200,7 +200,9 @@ def run_learning_curve(
             out_dir,
             kind=kind,
             seed=seed,
-            accuracy_of=lambda sub: accuracy_row(sub, test, kind, predict, seed),
+            accuracy_of=lambda sub: accuracy_row(
+                sub, test, kind, predict, seed, n_jobs=-1 if workers is None else workers
+            ),
             rescue_of=rescue_of if rescue_n > 0 else None,
             train_paths=train_paths,
         )
