@@ -442,6 +442,50 @@ def test_planning_report_rows_take_each_metrics_plan_and_mark_only_held_grasps()
     assert rows[0]["initial_plan"] == "a8" and rows[2]["executed"] == "(none)"
 
 
+def test_planning_report_over_worker_processes_is_the_same(
+    two_actions: tuple[Path, Executor],
+    planning_report: tuple[dict[str, Any], Path],
+    tmp_path: Path,
+) -> None:
+    """Shared out over two worker processes, each with its own world and its own copy of the
+    model loaded from its file, the report is the one planned in this process (each
+    configuration is a function of its placement and the seed): the same summary, tables and
+    trees, but for the plan times."""
+    from toolgrasp_cli.analysis.planning import ExecutorSpec
+    from toolgrasp_cli.models import save_model
+
+    cdir, ex = two_actions
+    res, out = planning_report
+    model_path = save_model(ex.planner.model, tmp_path / "m.skops")  # type: ignore[arg-type]
+    par_out = tmp_path / "planning"
+    par = run_planning_report(
+        ExecutorSpec(cdir, model_path),
+        cdir,
+        par_out,
+        seed=0,
+        d1_unrescuable=[("crayons", 3), ("pencils", 3)],
+        execute=False,
+        workers=2,
+    )
+    assert par == res
+    for name in ("table2_plans.csv", "d1_two_step_recovery.csv"):
+        assert (par_out / name).read_text() == (out / name).read_text()
+    # the floats to rounding: the workers predict with the model file's arrays, this
+    # process with the fitted GP itself (the predictor's own tests bound the difference)
+    fig12 = pd.read_csv(out / "fig12_plans.csv").drop(columns="plan_time_s")
+    pd.testing.assert_frame_equal(
+        pd.read_csv(par_out / "fig12_plans.csv").drop(columns="plan_time_s"), fig12
+    )
+    for i in range(1, 11):
+        nodes = json.loads((out / f"tree_t{i}.json").read_text())["nodes"]
+        again = json.loads((par_out / f"tree_t{i}.json").read_text())["nodes"]
+        assert [n["actions"] for n in again] == [n["actions"] for n in nodes]
+        for a, b in zip(again, nodes, strict=True):
+            assert (a["g"], a["grasp_reason"]) == (b["g"], b["grasp_reason"])
+            assert a["state"] == pytest.approx(b["state"], rel=1e-9, abs=1e-12)
+            assert (a["p"], a["u"]) == pytest.approx((b["p"], b["u"]), rel=1e-9, abs=1e-12)
+
+
 def test_planning_report_executes_the_u_plans_and_logs_them(
     two_actions: tuple[Path, Executor], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -498,30 +498,50 @@ def evaluate_plans(
         int, typer.Option("--seed", help="Seed of the placement variation and sensor noise.")
     ] = 0,
     config_dir: ConfigDir = Path("configs"),
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers",
+            min=0,
+            help="Worker processes, each with its own world (0: all cores; 1: in this "
+            "process). The tables do not depend on it; the plan times of Fig. 12 are each "
+            "worker's own.",
+        ),
+    ] = 0,
     progress: ShowProgress = True,
 ) -> None:
     """Planning analyses: Table II, Figs. 12 and 13 on D2, and D1's unrescuable configurations."""
-    from toolgrasp_cli.analysis.planning import run_planning_report, unrescuable_configurations
+    import os
+    from contextlib import nullcontext
+
+    from toolgrasp_cli.analysis.planning import (
+        ExecutorSpec,
+        run_planning_report,
+        unrescuable_configurations,
+    )
     from toolgrasp_cli.config import load_config
-    from toolgrasp_cli.execution import Executor
+    from toolgrasp_cli.execution import Executor, check_model_actions
     from toolgrasp_cli.predictor import load_predictor
 
     cfg = load_config(config_dir)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
     model = load_predictor(model_path)
+    check_model_actions(cfg, model)  # refused here, not in a worker
+    n_workers = workers or os.cpu_count() or 1
     with (
         _one_blas_thread(),
-        Executor(cfg, model) as ex,
+        Executor(cfg, model) if n_workers == 1 else nullcontext() as ex,
         _bar(progress, "plan configurations") as on_progress,
     ):
         res = run_planning_report(
-            ex,
+            ex if ex is not None else ExecutorSpec(config_dir, model_path),
             config_dir,
             out_dir,
             seed=seed,
             d1_unrescuable=todo,
             execute=execute,
             strips=strips and execute,
+            workers=n_workers,
             on_progress=on_progress,
         )
     out.print(

@@ -164,6 +164,20 @@ class Execution:
         return d
 
 
+def check_model_actions(cfg: Config, model: EffectModel) -> None:
+    """Refuse (``ConfigError``, one line) a model whose actions are not the world's enabled
+    ones: before any world is built, in this process or in a worker's."""
+    missing = [a for a in cfg.actions.enabled if a not in model.actions_]
+    extra = [a for a in model.actions_ if a not in cfg.actions.enabled]
+    if missing or extra:
+        raise ConfigError(
+            "model does not match the world's actions: "
+            + (f"missing {', '.join(missing)}" if missing else "")
+            + ("; " if missing and extra else "")
+            + (f"unknown {', '.join(extra)}" if extra else "")
+        )
+
+
 class Executor:
     """Runs plans in one simulated world (a :class:`Session`: world, arm and evaluator)."""
 
@@ -179,15 +193,7 @@ class Executor:
         """``parameterized``: plan with the actions' parameters (``planning`` module docstring),
         ``candidates`` vectors per node and action; refused (``ConfigError``) for a model whose
         actions take no parameters."""
-        missing = [a for a in cfg.actions.enabled if a not in model.actions_]
-        extra = [a for a in model.actions_ if a not in cfg.actions.enabled]
-        if missing or extra:
-            raise ConfigError(
-                "model does not match the world's actions: "
-                + (f"missing {', '.join(missing)}" if missing else "")
-                + ("; " if missing and extra else "")
-                + (f"unknown {', '.join(extra)}" if extra else "")
-            )
+        check_model_actions(cfg, model)
         if parameterized and not getattr(model, "params_", None):
             raise ConfigError(
                 "--parameterized: this model's actions take no parameters (it was trained on "

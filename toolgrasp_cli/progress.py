@@ -7,8 +7,11 @@ import.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
-from typing import Any
+import math
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any, TypeVar
+
+T = TypeVar("T")
 
 ProgressHook = Callable[[int, int], None]
 """``on_progress(done, total)``."""
@@ -36,3 +39,11 @@ def counted(items: Iterable[Any], total: int, on_progress: ProgressHook | None) 
         out.append(item)
         step()
     return out
+
+
+def task_chunks(items: Sequence[T], n_workers: int, most: int = 5) -> list[list[T]]:
+    """``items`` cut into worker tasks of at most ``most``, about three a worker: a task builds
+    its world (and loads its model) once for its items, three a worker balance uneven items,
+    and a finished task moves the progress bar."""
+    size = max(1, min(most, math.ceil(len(items) / (3 * max(1, n_workers)))))
+    return [list(items[i : i + size]) for i in range(0, len(items), size)]

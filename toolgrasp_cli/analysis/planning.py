@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import Config, load_grid
 from toolgrasp_cli.execution import Execution, Executor, Placement, placement_from_grid
 from toolgrasp_cli.planning import PAPER_METRICS, PlanTree
-from toolgrasp_cli.progress import ProgressHook, step_counter
+from toolgrasp_cli.progress import ProgressHook, step_counter, task_chunks
 
 PAPER_TABLE2 = {
     "t1": ("a6", "a4", "a6"),
@@ -142,8 +143,162 @@ def _exec_row(name: str, run: Execution) -> dict[str, Any]:
     }
 
 
-def run_planning_report(
+@dataclass(frozen=True)
+class ExecutorSpec:
+    """What a worker process needs to build an :class:`Executor` of its own: the config folder
+    and the model file."""
+
+    config_dir: Path
+    model_path: Path
+
+    def build(self) -> Executor:
+        from toolgrasp_cli.config import load_config
+        from toolgrasp_cli.predictor import load_predictor
+
+        return Executor(load_config(self.config_dir), load_predictor(self.model_path))
+
+
+@dataclass
+class _D2Result:
+    """One D2 configuration: its Table II / Fig. 12 row, and its executions (Fig. 13)."""
+
+    row: dict[str, Any]
+    exec_rows: list[dict[str, Any]] = field(default_factory=list)
+    runs: list[Execution] = field(default_factory=list)
+    strip_s: float = 0.0
+
+
+Item = tuple[str, str, Placement]
+"""A configuration to plan: ``("d2", test name, placement)`` or ``("d1", object, placement)``."""
+
+
+def _d2_item(
     executor: Executor,
+    name: str,
+    pl: Placement,
+    out_dir: Path,
+    seed: int,
+    execute: bool,
+    strips: bool,
+) -> _D2Result:
+    """Plan one D2 configuration (its tree written to ``tree_<name>.json``) and, with
+    ``execute``, run its u-plan open loop and with re-planning (``strips``: drawn into
+    ``strips/<name>.png``)."""
+    tree, _ = executor.plan(pl, seed=seed)
+    tree.to_json(out_dir / f"tree_{name}.json")
+    res = _D2Result(_tree_row(name, pl, tree))
+    if not execute:
+        return res
+    strip_rows = []
+    for replan in (False, True):
+        recorder = None
+        if strips:
+            from toolgrasp_cli.analysis.figures import StripRecorder
+
+            recorder = StripRecorder()
+        run = executor.run(pl, metric="u", replan=replan, seed=seed, on_frame=recorder)
+        res.runs.append(run)
+        res.exec_rows.append(_exec_row(name, run))
+        if recorder is not None:
+            res.strip_s += recorder.render_s
+            mode = "re-plan" if replan else "open-loop"
+            strip_rows.append((f"{mode}: {run.outcome}", recorder.frames, run.grasp_success))
+    if strips:
+        from toolgrasp_cli.analysis.figures import StripRow, write_strip
+
+        t0 = time.perf_counter()
+        write_strip(
+            out_dir / "strips" / f"{name}.png",
+            [StripRow(*r) for r in strip_rows],
+            title=f"{name} ({pl.label})",
+        )
+        res.strip_s += time.perf_counter() - t0
+    return res
+
+
+def _d1_item(executor: Executor, obj: str, pl: Placement, seed: int) -> dict[str, Any]:
+    """The two-step recovery row of one D1 configuration that no single action rescues."""
+    tree, _ = executor.plan(pl, seed=seed)
+    two = [n for n in tree.nodes if n.depth == 2 and n.g > 0]
+    return {
+        "configuration": pl.label,
+        "object": obj,
+        "two_step_plans_with_grasp": len(two),
+        "mean_grasps": round(float(np.mean([n.g for n in two])), 2) if two else 0.0,
+        "recovered": bool(two),
+        "best_u": ", ".join(best.actions) if (best := tree.best("u")) else "(none)",
+    }
+
+
+def _run_item(
+    executor: Executor, item: Item, out_dir: Path, seed: int, execute: bool, strips: bool
+) -> _D2Result | dict[str, Any]:
+    which, name, pl = item
+    if which == "d2":
+        return _d2_item(executor, name, pl, out_dir, seed, execute, strips)
+    return _d1_item(executor, name, pl, seed)
+
+
+def _run_chunk(
+    spec: ExecutorSpec,
+    chunk: list[tuple[int, Item]],
+    out_dir: Path,
+    seed: int,
+    execute: bool,
+    strips: bool,
+) -> list[tuple[int, _D2Result | dict[str, Any]]]:
+    """A worker's task: its own executor for a chunk of configurations (one BLAS thread: with
+    several processes more threads only fight)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1), spec.build() as ex:
+        return [(k, _run_item(ex, item, out_dir, seed, execute, strips)) for k, item in chunk]
+
+
+def _run_items(
+    source: Executor | ExecutorSpec,
+    items: list[Item],
+    out_dir: Path,
+    seed: int,
+    execute: bool,
+    strips: bool,
+    workers: int,
+    on_progress: ProgressHook | None,
+) -> list[_D2Result | dict[str, Any]]:
+    """Every item's result in order: in this process with a given executor, else over
+    ``workers`` processes (each configuration is a function of its placement and the seed,
+    so the results do not depend on how they are shared out)."""
+    step = step_counter(len(items), on_progress)
+    if isinstance(source, Executor):
+        out = []
+        for item in items:
+            out.append(_run_item(source, item, out_dir, seed, execute, strips))
+            step()
+        return out
+    from joblib import Parallel, delayed, parallel_config
+
+    n_workers = max(1, min(workers, len(items)))
+    numbered = list(enumerate(items))
+    if n_workers == 1:
+        found = _run_chunk(source, numbered, out_dir, seed, execute, strips)
+        for _ in found:
+            step()
+    else:
+        found = []
+        tasks = [
+            delayed(_run_chunk)(source, chunk, out_dir, seed, execute, strips)
+            for chunk in task_chunks(numbered, n_workers)
+        ]
+        with parallel_config(backend="loky", n_jobs=n_workers):
+            for part in Parallel(return_as="generator_unordered")(tasks):
+                found.extend(part)
+                for _ in part:
+                    step()
+    return [r for _, r in sorted(found, key=lambda kr: kr[0])]
+
+
+def run_planning_report(
+    source: Executor | ExecutorSpec,
     config_dir: Path,
     out_dir: Path,
     *,
@@ -151,51 +306,36 @@ def run_planning_report(
     d1_unrescuable: Sequence[tuple[str, int]] = (),
     execute: bool = True,
     strips: bool = False,
+    workers: int = 1,
     on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """Table II, Fig. 12, Fig. 13 on the D2 configurations, and two-step recovery of the given
     D1 configurations (object, configuration index). Writes ``planning.md`` and its tables;
     ``strips``: also one picture strip per D2 configuration's executions, ``strips/<test>.png``.
-    ``on_progress(done, total)``: after each configuration (D2's, then D1's)."""
+    ``source``: the executor to plan with, or what ``workers`` processes need to build their
+    own. ``on_progress(done, total)``: after each configuration (D2's, then D1's)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    cfg = executor.cfg
-    rows, exec_rows, runs = [], [], []
-    strip_s = 0.0
-    placements = d2_placements(cfg, config_dir)
-    step = step_counter(len(placements) + len(d1_unrescuable), on_progress)
-    for i, pl in enumerate(placements):
-        name = f"t{i + 1}"
-        tree, _ = executor.plan(pl, seed=seed)
-        tree.to_json(out_dir / f"tree_{name}.json")
-        rows.append(_tree_row(name, pl, tree))
-        if execute:
-            strip_rows = []
-            for replan in (False, True):
-                recorder = None
-                if strips:
-                    from toolgrasp_cli.analysis.figures import StripRecorder
+    if isinstance(source, Executor):
+        cfg = source.cfg
+    else:
+        from toolgrasp_cli.config import load_config
 
-                    recorder = StripRecorder()
-                run = executor.run(pl, metric="u", replan=replan, seed=seed, on_frame=recorder)
-                runs.append(run)
-                exec_rows.append(_exec_row(name, run))
-                if recorder is not None:
-                    strip_s += recorder.render_s
-                    mode = "re-plan" if replan else "open-loop"
-                    strip_rows.append(
-                        (f"{mode}: {run.outcome}", recorder.frames, run.grasp_success)
-                    )
-            if strips:
-                from toolgrasp_cli.analysis.figures import StripRow, write_strip
-
-                t0 = time.perf_counter()
-                write_strip(
-                    out_dir / "strips" / f"{name}.png",
-                    [StripRow(*r) for r in strip_rows],
-                    title=f"{name} ({pl.label})",
-                )
-                strip_s += time.perf_counter() - t0
-        step()
+        cfg = load_config(source.config_dir)
+    items: list[Item] = [
+        ("d2", f"t{i + 1}", pl) for i, pl in enumerate(d2_placements(cfg, config_dir))
+    ]
+    if d1_unrescuable:
+        grid = load_grid("d1", cfg, config_dir)
+        items += [
+            ("d1", obj, placement_from_grid(cfg, grid, obj, idx)) for obj, idx in d1_unrescuable
+        ]
+    done = _run_items(source, items, out_dir, seed, execute, strips, workers, on_progress)
+    d2 = [r for r in done if isinstance(r, _D2Result)]
+    rec = [r for r in done if isinstance(r, dict)]
+    rows = [r.row for r in d2]
+    exec_rows = [e for r in d2 for e in r.exec_rows]
+    runs = [run for r in d2 for run in r.runs]
+    strip_s = sum(r.strip_s for r in d2)
     trees = pd.DataFrame(rows)
     table2 = trees[["test", "configuration", "g_now", "plan_u", "plan_g", "plan_p"]].copy()
     table2["paper_u"] = [PAPER_TABLE2[t][0] for t in table2.test]
@@ -230,23 +370,6 @@ def run_planning_report(
         if strips:
             result["strips_s"] = round(strip_s, 1)
     if d1_unrescuable:
-        grid = load_grid("d1", cfg, config_dir)
-        rec = []
-        for obj, idx in d1_unrescuable:
-            pl = placement_from_grid(cfg, grid, obj, idx)
-            tree, _ = executor.plan(pl, seed=seed)
-            two = [n for n in tree.nodes if n.depth == 2 and n.g > 0]
-            rec.append(
-                {
-                    "configuration": pl.label,
-                    "object": obj,
-                    "two_step_plans_with_grasp": len(two),
-                    "mean_grasps": round(float(np.mean([n.g for n in two])), 2) if two else 0.0,
-                    "recovered": bool(two),
-                    "best_u": ", ".join(best.actions) if (best := tree.best("u")) else "(none)",
-                }
-            )
-            step()
         d1 = pd.DataFrame(rec)
         _write(d1, out_dir, "d1_two_step_recovery")
         result["d1_unrescuable"] = len(d1)

@@ -8,7 +8,6 @@ The science (draws, oracle, baselines, one configuration) lives in :mod:`toolgra
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -24,6 +23,7 @@ import pandas as pd
 from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import ConfigError, load_config
 from toolgrasp_cli.planning import Metric
+from toolgrasp_cli.progress import task_chunks
 from toolgrasp_cli.rescue import (
     PARAM_COLUMNS,
     RESCUE_COLUMNS,
@@ -75,15 +75,6 @@ CATEGORIES = (
     ("rescuable only by the oracle", "#f2a541"),
     ("unrescuable", "#c44e52"),
 )
-
-
-def _chunks(
-    confs: Sequence[RescueConfiguration], n_workers: int
-) -> list[list[RescueConfiguration]]:
-    """Tasks of at most 5 configurations, about three a worker: a task's world and model are
-    built once for its configurations, and a finished task moves the progress bar."""
-    size = max(1, min(5, math.ceil(len(confs) / (3 * n_workers))))
-    return [list(confs[i : i + size]) for i in range(0, len(confs), size)]
 
 
 def prepare_rescue(
@@ -141,7 +132,7 @@ def run_rescue(
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(confs)))
     tasks = [
         delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify, metric, parameterized)
-        for c in _chunks(confs, n_workers)
+        for c in task_chunks(confs, n_workers)
     ]
     t0 = time.perf_counter()
     results: list[ConfigurationResult] = []
