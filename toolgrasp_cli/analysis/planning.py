@@ -275,25 +275,24 @@ def _run_items(
             out.append(_run_item(source, item, out_dir, seed, execute, strips))
             step()
         return out
+    n_workers = max(1, min(workers, len(items)))
+    if n_workers == 1:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1), source.build() as ex:
+            return _run_items(ex, items, out_dir, seed, execute, strips, 1, on_progress)
     from joblib import Parallel, delayed, parallel_config
 
-    n_workers = max(1, min(workers, len(items)))
-    numbered = list(enumerate(items))
-    if n_workers == 1:
-        found = _run_chunk(source, numbered, out_dir, seed, execute, strips)
-        for _ in found:
-            step()
-    else:
-        found = []
-        tasks = [
-            delayed(_run_chunk)(source, chunk, out_dir, seed, execute, strips)
-            for chunk in task_chunks(numbered, n_workers)
-        ]
-        with parallel_config(backend="loky", n_jobs=n_workers):
-            for part in Parallel(return_as="generator_unordered")(tasks):
-                found.extend(part)
-                for _ in part:
-                    step()
+    found: list[tuple[int, _D2Result | dict[str, Any]]] = []
+    tasks = [
+        delayed(_run_chunk)(source, chunk, out_dir, seed, execute, strips)
+        for chunk in task_chunks(list(enumerate(items)), n_workers)
+    ]
+    with parallel_config(backend="loky", n_jobs=n_workers):
+        for part in Parallel(return_as="generator_unordered")(tasks):
+            found.extend(part)
+            for _ in part:
+                step()
     return [r for _, r in sorted(found, key=lambda kr: kr[0])]
 
 
