@@ -17,7 +17,6 @@ tests, benchmarks and model selection before real data exist.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Callable, Iterable, Iterator
 from functools import cache
@@ -109,21 +108,17 @@ def per_object(train_df: pd.DataFrame, test_df: pd.DataFrame) -> Iterator[Split]
 
 @cache
 def code_version() -> str:
-    """A digest of this package's source and of the numerical libraries' versions: the part of
-    a cached prediction's key that no argument carries (a changed model, split or table code
-    must not be answered from the cache)."""
+    """The package's source digest (:func:`~toolgrasp_cli.provenance.code_digest`) and the
+    numerical libraries' versions: the part of a cached prediction's key that no argument
+    carries (a changed model, split or table code must not be answered from the cache)."""
     import joblib
     import scipy
     import sklearn
 
-    h = hashlib.sha256()
-    root = Path(__file__).resolve().parent
-    for path in sorted(root.rglob("*.py")):
-        h.update(path.relative_to(root).as_posix().encode())
-        h.update(path.read_bytes())
-    for lib in (np, pd, scipy, sklearn, joblib):
-        h.update(f"{lib.__name__}={lib.__version__};".encode())
-    return h.hexdigest()
+    from toolgrasp_cli.provenance import code_digest
+
+    libs = ";".join(f"{m.__name__}={m.__version__}" for m in (np, pd, scipy, sklearn, joblib))
+    return f"{code_digest()};{libs}"
 
 
 def _split_predictions(
