@@ -7,6 +7,7 @@ with the machine's facts, so figures from different machines are never compared 
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import importlib.util
 import json
 import os
@@ -16,6 +17,19 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+LIBRARIES = ("numpy", "scipy", "scikit-learn", "pybullet", "pandas", "joblib", "ompl")
+"""The installed versions recorded with the figures: a fresh install may bring other ones, and
+figures (and results) of different versions are not compared blind either."""
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for name in LIBRARIES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
 
 
 def main() -> int:
@@ -31,6 +45,7 @@ def main() -> int:
             "cpus": os.cpu_count(),
             "python": sys.version.split()[0],
             "platform": platform.platform(),
+            "libraries": _versions(),
         },
         "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
