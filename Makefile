@@ -9,7 +9,7 @@ CACHE ?= .cache/predictions
 .PHONY: install test lint bench reproduce scale params clean
 
 install:
-	$(PY) -m pip install -e '.[dev]'
+	$(PY) -m pip install -e '.[dev]' -c constraints.txt
 
 test:
 	$(PY) -m pytest -n 2 --dist loadfile
