@@ -1,4 +1,5 @@
-"""Progress hooks of the long steps (training, cross-validation, planning reports).
+"""Progress hooks of the long steps (training, cross-validation, planning reports), and the
+worker tasks whose completion moves them (:func:`task_chunks`).
 
 A long function takes ``on_progress(done, total)`` (:data:`ProgressHook`) and calls it as its
 steps finish; the command line turns the calls into a progress bar. Nothing here is heavy to
