@@ -158,18 +158,56 @@ def test_push_yaw_swings_the_tool_about_its_tip(cfg: Config) -> None:
 
 
 def test_push_yaw_frees_a_push_the_side_wall_blocks(cfg: Config) -> None:
-    """A box turned 40 degrees near the right wall: a1's tool, along the box's axis, meets the
-    wall; turned straight into the shelf it fits (the arm's check on the whole path)."""
+    """A box turned 40 degrees near the right wall: a6's tool, along the box's axis, meets the
+    wall; turned straight into the shelf it fits (the arm's check on the whole path). A chosen
+    ``push_yaw`` is kept as chosen: no fit turns it."""
     from toolgrasp_cli.actions import plan_tool_path
     from toolgrasp_cli.world.robot import ArmModel
 
-    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    unfitted = cfg.actions.params.model_copy(update={"fit_yaw_step_deg": 0.0})
+    b = ToolPathBuilder(cfg.world, unfitted)
     s = ObjectState(0.238, -0.126, 0.709, 0.134, 0.078, 0.098)  # rescue config 14 (bath toy)
     with ArmModel(cfg.world) as arm:
         blocked = plan_tool_path(b, arm, "a6", s)[1]
         freed = plan_tool_path(b, arm, "a6", s, {"push_yaw": -0.75})[1]
+        kept = plan_tool_path(
+            ToolPathBuilder(cfg.world, cfg.actions.params), arm, "a6", s, {"push_yaw": 0.0}
+        )[1]
     assert not blocked.ok
     assert freed.ok, freed.reason
+    assert not kept.ok and kept.reason == blocked.reason
+
+
+def test_a_blocked_push_is_fitted_by_turning_its_tool_as_little_as_it_must(cfg: Config) -> None:
+    """The same blocked a6 with the shipped fit: its tool turns from the box's axis towards the
+    shelf's in 10 degree steps until the arm's check passes; the tip's path is the nominal one,
+    and the first step that frees the path is the one taken."""
+    from toolgrasp_cli.actions import plan_tool_path
+    from toolgrasp_cli.state import ActionFrame
+    from toolgrasp_cli.world.robot import ArmModel
+
+    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    unfitted = ToolPathBuilder(
+        cfg.world, cfg.actions.params.model_copy(update={"fit_yaw_step_deg": 0.0})
+    )
+    s = ObjectState(0.238, -0.126, 0.709, 0.134, 0.078, 0.098)
+    box_yaw = ActionFrame.from_state(s).yaw
+    fits = b.fits("a6", s)
+    yaws = [f[0].yaw for f in fits]
+    assert yaws[0] == pytest.approx(box_yaw - math.radians(10))
+    assert all(abs(y) < abs(box_yaw) for y in yaws)
+    assert min(yaws) == pytest.approx(box_yaw - math.radians(10) * len(yaws))
+    assert min(yaws) >= -math.radians(20) - 1e-9
+    with ArmModel(cfg.world) as arm:
+        path, reach = plan_tool_path(b, arm, "a6", s)
+        ok = [plan_tool_path(unfitted, arm, "a6", s, {"push_yaw": y - box_yaw})[1].ok for y in yaws]
+    assert reach.ok, reach.reason
+    assert path == fits[ok.index(True)]
+    nominal = b.path("a6", s)
+    for p0, p1 in zip(nominal, path, strict=True):
+        assert (p1.x, p1.y, p1.z) == pytest.approx((p0.x, p0.y, p0.z), abs=1e-12)
+    assert b.fits("a6", s, {"push_yaw": 0.1}) == []
+    assert unfitted.fits("a6", s) == []
 
 
 def test_a_turned_tool_still_pushes_the_box_into_the_shelf(world: World, cfg: Config) -> None:
@@ -192,6 +230,34 @@ def test_a_turned_tool_still_pushes_the_box_into_the_shelf(world: World, cfg: Co
     assert moved[0.0] > 0.02
     assert moved[0.6] > 0.02
     assert moved[0.6] == pytest.approx(moved[0.0], abs=0.03)
+
+
+def test_a_fitted_side_push_still_moves_the_box_its_way(world: World, cfg: Config) -> None:
+    """Real physics: the crayon box turned 45 degrees at the front, pushed on its right side
+    (a7): its tool along the box's axis would put the hand into the left wall, so the fit
+    turns it towards the shelf's axis, and the box still moves to the left (+y)."""
+    from toolgrasp_cli.actions import plan_tool_path
+    from toolgrasp_cli.state import ActionFrame
+    from toolgrasp_cli.world.robot import ArmModel
+
+    o = cfg.objects["crayons"]
+    world.reset()
+    world.add_object("crayons", 0.10, 0.0, math.pi / 4, mass=o.mass, friction=o.friction)
+    world.settle()
+    before = world.perceive().state
+    assert before is not None
+    b = ToolPathBuilder(cfg.world, cfg.actions.params)
+    with ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance) as arm:
+        path, reach = plan_tool_path(b, arm, "a7", before)
+    assert reach.ok, reach.reason
+    box_yaw = ActionFrame.from_state(before).yaw
+    assert abs(box_yaw) > math.radians(35)
+    assert abs(path[0].yaw) < abs(box_yaw) - math.radians(5)  # turned towards the shelf's axis
+    world.run_tool_path(path, press_force=cfg.actions.params.press_force)
+    world.settle()
+    after = world.perceive().state
+    assert after is not None
+    assert state_difference(after.as_array(), before.as_array())[1] > 0.015
 
 
 def test_a_longer_pull_pulls_the_book_further(world: World, cfg: Config) -> None:

@@ -254,21 +254,30 @@ def test_reach_tool_paths_answer_as_one_by_one(tool_arm: ArmModel) -> None:
 # --------------------------------------------------------------------------- grasps
 def test_the_pr2_pulls_the_tall_pouch_from_a_low_hover() -> None:
     """The cat-food pouch (19 cm) standing square 17 cm deep: every top pull is available for
-    the PR2 with the shipped hover (1.5 cm above the top), none with a 3 cm hover, where the
-    hand above the tool meets the 26 cm ceiling at the first pose."""
+    the PR2 with the shipped hover (1.5 cm above the top) and the tool at its 10 degree pitch;
+    with a 3 cm hover the hand above the tool meets the 26 cm ceiling at the first pose, and
+    only a levelled tool (the pull's fit) keeps it under."""
     from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
 
     cfg = load_config(CONFIGS)
     s = ObjectState(0.17, 0.0, 0.0, 0.19, 0.14, 0.04)
+    pitch = math.radians(cfg.actions.params.pull_pitch_deg)
     with ArmModel(cfg.world) as pr2:
-        for hover, ok in ((cfg.actions.params.hover, True), (0.03, False)):
+        for hover, fit, ok in (
+            (cfg.actions.params.hover, 0.0, True),
+            (0.03, 0.0, False),
+            (0.03, cfg.actions.params.fit_pitch_step_deg, True),
+        ):
             paths = ToolPathBuilder(
-                cfg.world, cfg.actions.params.model_copy(update={"hover": hover})
+                cfg.world,
+                cfg.actions.params.model_copy(update={"hover": hover, "fit_pitch_step_deg": fit}),
             )
             for a in ("a8", "a9", "a10"):
-                reach = plan_tool_path(paths, pr2, a, s)[1]
+                path, reach = plan_tool_path(paths, pr2, a, s)
                 assert reach.ok is ok, (hover, a, reach.reason)
                 assert ok or (reach.reason.startswith("pose 0:") and "ceiling" in reach.reason)
+                levelled = all(p.pitch < pitch - 1e-9 for p in path)
+                assert levelled is (hover == 0.03 and fit > 0), (hover, a, [p.pitch for p in path])
 
 
 def test_front_grasp_in_the_middle_is_reachable(arm: ArmModel) -> None:

@@ -65,7 +65,9 @@ class ToolPathBuilder:
 
     def __init__(self, world: WorldConfig, params: ActionParams) -> None:
         self.p = params
+        self.world = world
         self.tool = world.tool
+        self._levelled: dict[float, ToolPathBuilder] = {}
         self.push_pitch = math.radians(params.push_pitch_deg)
         self.pull_pitch = math.radians(params.pull_pitch_deg)
         # Lowest point of the tip end face below the tip centre: on edge (pushes) / flat (pulls).
@@ -109,6 +111,54 @@ class ToolPathBuilder:
         if action != "a8":
             return {}
         return {"pull_distance": self._a8_drag(ActionFrame.from_state(state), self.p)}
+
+    def fits(
+        self, action: str, state: ObjectState, params: Mapping[str, float] | None = None
+    ) -> list[list[ToolPose]]:
+        """The fitted paths to try, in order, where the action's own path has no collision-free
+        way (:func:`plan_tool_paths`): the least change first.
+
+        A push turns its tool about the tip (whose path stays on the box's axes) from the box's
+        axis towards the shelf's, ``fit_yaw_step_deg`` at a time and up to
+        ``fit_yaw_past_deg`` past it: the hand trails the tool by 13-31 cm, so a tool along a
+        box turned 45 degrees puts it into a side wall. Not where ``params`` chooses
+        ``push_yaw``. A pull lowers its tool's pitch ``fit_pitch_step_deg`` at a time down to
+        level: the hand above a tall object's top then stays under the ceiling. Deterministic
+        in the state, so collection, planning and execution fit a path alike."""
+        spec = ACTIONS.get(action)
+        if spec is None:
+            raise KeyError(f"unknown action {action!r} (known: {', '.join(ACTIONS)})")
+        p = self.p
+        if spec.kind == "pull":
+            step = p.fit_pitch_step_deg
+            if step <= 0:
+                return []
+            pitches = [p.pull_pitch_deg - k * step for k in range(1, 1000)]
+            pitches = [max(d, 0.0) for d in pitches if d > -step + 1e-9]
+            return [self._levelled_builder(d).path(action, state, params) for d in pitches]
+        step = math.radians(p.fit_yaw_step_deg)
+        if step <= 0 or (params and "push_yaw" in params):
+            return []
+        fy = ActionFrame.from_state(state).yaw
+        past = math.radians(p.fit_yaw_past_deg)
+        lo, hi = min(fy, 0.0) - past, max(fy, 0.0) + past
+        bound = max(abs(fy), past) + 1e-9  # never turned farther from the shelf's axis
+        yaws = [
+            t
+            for k in range(1, int((hi - lo) / step) + 2)
+            for t in (fy - k * step, fy + k * step)
+            if lo - 1e-9 <= t <= hi + 1e-9 and abs(t) <= bound
+        ]
+        yaws.sort(key=lambda t: (abs(t - fy), abs(t), t))
+        base = dict(params or {})
+        return [self.path(action, state, {**base, "push_yaw": t - fy}) for t in yaws]
+
+    def _levelled_builder(self, pitch_deg: float) -> ToolPathBuilder:
+        b = self._levelled.get(pitch_deg)
+        if b is None:
+            b = ToolPathBuilder(self.world, self.p.model_copy(update={"pull_pitch_deg": pitch_deg}))
+            self._levelled[pitch_deg] = b
+        return b
 
     # ------------------------------------------------------------------ helpers
     def _pose(
@@ -225,7 +275,11 @@ def plan_tool_paths(
 ) -> list[tuple[list[ToolPose], Reach]]:
     """:func:`plan_tool_path` of several (action, state, params) queries, with the same answers,
     the arm's IK batched over them (:meth:`ArmModel.reach_tool_paths`): a planner checks every
-    action at every node of a level at once."""
+    action at every node of a level at once.
+
+    Where a path has no collision-free way, its fits (:meth:`ToolPathBuilder.fits`) are tried
+    in rounds, every query still open at once, and the first that has one is the action's
+    path; where none has, the action is unavailable for the reason of its own path."""
     from toolgrasp_cli.world.robot import ObjectBox, Reach
 
     out: list[tuple[list[ToolPose], Reach] | None] = [None] * len(queries)
@@ -237,8 +291,22 @@ def plan_tool_paths(
             continue
         todo.append(i)
         built.append(paths.path(action, state, params))
-    boxes = [ObjectBox.from_state(queries[i][1]) for i in todo]
-    reached = arm.reach_tool_paths(list(zip(built, boxes, strict=True)))
+    boxes = {i: ObjectBox.from_state(queries[i][1]) for i in todo}
+    reached = arm.reach_tool_paths([(path, boxes[i]) for i, path in zip(todo, built, strict=True)])
+    fits: dict[int, list[list[ToolPose]]] = {}
     for i, path, reach in zip(todo, built, reached, strict=True):
         out[i] = path, reach
+        if not reach.ok:
+            fits[i] = paths.fits(*queries[i])
+    k = 0
+    while True:
+        open_ = [i for i, alt in fits.items() if len(alt) > k]
+        if not open_:
+            break
+        tried = arm.reach_tool_paths([(fits[i][k], boxes[i]) for i in open_])
+        for i, reach in zip(open_, tried, strict=True):
+            if reach.ok:
+                out[i] = fits[i][k], reach
+                del fits[i]
+        k += 1
     return [r for r in out if r is not None]

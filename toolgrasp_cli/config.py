@@ -419,6 +419,17 @@ class ActionParams(_Model):
     """Tool pitch (tip down) for pushes: the arm reaches in over the floor's front edge."""
     pull_pitch_deg: Annotated[float, Field(ge=0, le=80)] = 10.0
     """Tool pitch for pulls: lower leaves room above tall objects, higher presses better."""
+    fit_yaw_step_deg: Annotated[float, Field(ge=0, le=45)] = 10.0
+    """A push whose tool, along the box's axis, has no collision-free path turns its tool
+    towards the shelf's axis in steps of this many degrees (about the tip, which keeps its
+    path) until one has; 0: never (the tool always along the box's axis). Only where the
+    action's ``push_yaw`` is not chosen (a parameterized push chooses its own)."""
+    fit_yaw_past_deg: Annotated[float, Field(ge=0, le=45)] = 20.0
+    """How far past the shelf's axis the fitted push tool may turn."""
+    fit_pitch_step_deg: Annotated[float, Field(ge=0, le=45)] = 2.0
+    """A pull with no collision-free path lowers its tool's pitch in steps of this many degrees,
+    down to level, until one has (the hand behind the tip then stays lower, under the ceiling
+    above a tall object); 0: never."""
     push_distance: Pos = 0.06
     """How far (m) past the face a push goes (authors: 0.06)."""
     push_height: Pos = 0.025
