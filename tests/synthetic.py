@@ -206,7 +206,8 @@ def synthetic_trials(
 
 
 DISTANCE_PARAMETER: dict[str, str] = {
-    **dict.fromkeys(("a1", "a2", "a3", "a6", "a7"), "push_distance"),
+    **dict.fromkeys(("a1", "a6", "a7"), "push_distance"),
+    **dict.fromkeys(("a2", "a3"), "front_side_push_distance"),
     **dict.fromkeys(("a4", "a5"), "corner_push_distance"),
     "a8": "pull_distance",
     **dict.fromkeys(("a9", "a10"), "side_pull_distance"),

@@ -260,6 +260,39 @@ def test_a_fitted_side_push_still_moves_the_box_its_way(world: World, cfg: Confi
     assert state_difference(after.as_array(), before.as_array())[1] > 0.015
 
 
+def test_a_front_side_push_turns_a_square_box_past_what_a_grasp_needs(
+    world: World, cfg: Config
+) -> None:
+    """Real physics: the crayon box standing square to the shelf (its 12 cm face to the robot,
+    wider than the 8 cm opening) needs its long axis turned 45 degrees or more for a grasp.
+    A front side push of 6 cm turns it about 30 degrees and leaves it ungraspable; the nominal
+    12 cm (``front_side_push_distance``) turns it past 45 and it is graspable."""
+    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.state import wrap_half_turn
+
+    o = cfg.objects["crayons"]
+    grasps = GraspEvaluator(cfg.world)
+    out = {}
+    for dist in (0.06, cfg.actions.params.front_side_push_distance):
+        world.reset()
+        world.add_object("crayons", 0.17, 0.0, 0.0, mass=o.mass, friction=o.friction)
+        world.settle()
+        before = world.perceive()
+        assert before.state is not None and grasps.evaluate(before.cloud).count == 0
+        path = ToolPathBuilder(cfg.world, cfg.actions.params).path(
+            "a3", before.state, {"front_side_push_distance": dist}
+        )
+        world.run_tool_path(path, press_force=cfg.actions.params.press_force)
+        world.settle()
+        after = world.perceive()
+        assert after.state is not None
+        turn = float(wrap_half_turn(after.state.theta - before.state.theta))  # the long axis
+        out[dist] = (abs(math.degrees(turn)), grasps.evaluate(after.cloud).count)
+    assert cfg.actions.params.front_side_push_distance == 0.12
+    assert 20 < out[0.06][0] < 40 and out[0.06][1] == 0
+    assert out[0.12][0] > 45 and out[0.12][1] > 0
+
+
 def test_a_longer_pull_pulls_the_book_further(world: World, cfg: Config) -> None:
     """Real physics: the book follows the tool by about the drawn pull distance."""
     moved = {}
@@ -293,9 +326,9 @@ def test_drawn_parameters_cover_their_ranges_and_are_reproducible(cfg: Config) -
         assert r.lo <= v.min() and v.max() <= r.hi
         # Low discrepancy: every quarter of the range holds some of the 64 draws.
         assert len(set(np.floor((v - r.lo) / (r.hi - r.lo) * 4).clip(0, 3))) == 4, name
-    assert sobol_parameters(cfg, "book", "a1", 3, seed=0)[0].keys() == ranges.keys() - {
-        "side_inset"
-    }
+    assert sobol_parameters(cfg, "book", "a1", 3, seed=0)[0].keys() == (
+        ranges.keys() - {"side_inset", "front_side_push_distance"}
+    ) | {"push_distance"}
 
 
 def test_a_parameterized_grid_gives_every_trial_its_parameters(cfg: Config) -> None:

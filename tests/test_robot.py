@@ -280,6 +280,31 @@ def test_the_pr2_pulls_the_tall_pouch_from_a_low_hover() -> None:
                 assert levelled is (hover == 0.03 and fit > 0), (hover, a, [p.pitch for p in path])
 
 
+def test_a_pull_against_the_left_wall_presses_nearer_the_middle() -> None:
+    """D2's bath toy against the left wall: a8 at the top's centre puts a finger of the hand
+    above the flat tool into the wall; the pull's fit presses 1 cm nearer the cell's middle
+    (its pitch fits do not help: they lower the hand, not move it), which clears it."""
+    from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
+    from toolgrasp_cli.world.robot.reachability import nominal_states
+
+    cfg = load_config(CONFIGS)
+    s = next(s for sp, s in nominal_states(cfg, "d2") if sp.object == "bath_toy")
+    assert s.y > 0.1  # against the left wall
+    fitted = ToolPathBuilder(cfg.world, cfg.actions.params)
+    unshifted = ToolPathBuilder(
+        cfg.world, cfg.actions.params.model_copy(update={"fit_shift_step": 0.0})
+    )
+    with ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance) as pr2:
+        blocked = plan_tool_path(unshifted, pr2, "a8", s)[1]
+        path, reach = plan_tool_path(fitted, pr2, "a8", s)
+    assert not blocked.ok and "wall_left" in blocked.reason
+    assert reach.ok, reach.reason
+    nominal = fitted.path("a8", s)
+    for p0, p1 in zip(nominal, path, strict=True):
+        assert math.hypot(p1.x - p0.x, p1.y - p0.y) == pytest.approx(0.01)
+        assert p1.y < p0.y and (p1.z, p1.pitch) == (p0.z, p0.pitch)
+
+
 def test_front_grasp_in_the_middle_is_reachable(arm: ArmModel) -> None:
     pre = front_grasp(0.04, 0.0, 0.06)
     r = arm.reach_hand(front_grasp(0.12, 0.0, 0.06), opening=0.06, approach=[pre])

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from toolgrasp_cli.config import ACTION_PARAM_FIELDS, ActionParams, WorldConfig
@@ -123,19 +123,31 @@ class ToolPathBuilder:
         ``fit_yaw_past_deg`` past it: the hand trails the tool by 13-31 cm, so a tool along a
         box turned 45 degrees puts it into a side wall. Not where ``params`` chooses
         ``push_yaw``. A pull lowers its tool's pitch ``fit_pitch_step_deg`` at a time down to
-        level: the hand above a tall object's top then stays under the ceiling. Deterministic
-        in the state, so collection, planning and execution fit a path alike."""
+        level (the hand above a tall object's top then stays under the ceiling), then, at its
+        own pitch, presses ``fit_shift_step`` at a time nearer the cell's middle along the
+        box's y (the hand above a box against a side wall clears it). Deterministic in the
+        state, so collection, planning and execution fit a path alike."""
         spec = ACTIONS.get(action)
         if spec is None:
             raise KeyError(f"unknown action {action!r} (known: {', '.join(ACTIONS)})")
         p = self.p
         if spec.kind == "pull":
+            out: list[list[ToolPose]] = []
             step = p.fit_pitch_step_deg
-            if step <= 0:
-                return []
-            pitches = [p.pull_pitch_deg - k * step for k in range(1, 1000)]
-            pitches = [max(d, 0.0) for d in pitches if d > -step + 1e-9]
-            return [self._levelled_builder(d).path(action, state, params) for d in pitches]
+            if step > 0:
+                pitches = [p.pull_pitch_deg - k * step for k in range(1, 1000)]
+                pitches = [max(d, 0.0) for d in pitches if d > -step + 1e-9]
+                out += [self._levelled_builder(d).path(action, state, params) for d in pitches]
+            if p.fit_shift_step > 0:
+                f = ActionFrame.from_state(state)
+                room = min(p.fit_shift_max, f.ext_y / 2 - 0.01) + 1e-9
+                toward = -1.0 if f.y > 0 else 1.0  # the frame's y is within 45 deg of the shelf's
+                own = self.path(action, state, params)
+                for k in range(1, int(room / p.fit_shift_step) + 1):
+                    d = toward * k * p.fit_shift_step
+                    dx, dy = -math.sin(f.yaw) * d, math.cos(f.yaw) * d
+                    out.append([replace(q, x=q.x + dx, y=q.y + dy) for q in own])
+            return out
         step = math.radians(p.fit_yaw_step_deg)
         if step <= 0 or (params and "push_yaw" in params):
             return []
@@ -198,12 +210,13 @@ class ToolPathBuilder:
 
     # ------------------------------------------------------------------ families
     def _front_push(self, f: ActionFrame, p: ActionParams, side: float) -> list[ToolPose]:
-        """a1-a3: approach the front face, push past it by ``push_distance`` along x, revert."""
+        """a1-a3: approach the front face, push past it along x (a1 by ``push_distance``, a2/a3
+        by ``front_side_push_distance``), revert."""
         r = math.pi / 2
         z = self._push_z(f, p, self.drop_edge)
         ly = side * max(f.ext_y / 2 - p.side_inset, f.ext_y / 4)
         x0 = -f.ext_x / 2 - p.approach_gap
-        x1 = -f.ext_x / 2 + p.push_distance
+        x1 = -f.ext_x / 2 + (p.front_side_push_distance if side else p.push_distance)
         yaw = f.yaw + p.push_yaw
         return [
             self._pose(f, x0, ly, z, r, yaw=yaw),

@@ -28,7 +28,9 @@ ACTION_PARAM_FIELDS: dict[str, frozenset[str]] = {
     ),
     **dict.fromkeys(
         ("a2", "a3"),
-        frozenset({"push_distance", "push_height", "approach_gap", "side_inset", "push_yaw"}),
+        frozenset(
+            {"front_side_push_distance", "push_height", "approach_gap", "side_inset", "push_yaw"}
+        ),
     ),
     **dict.fromkeys(
         ("a4", "a5"),
@@ -430,8 +432,17 @@ class ActionParams(_Model):
     """A pull with no collision-free path lowers its tool's pitch in steps of this many degrees,
     down to level, until one has (the hand behind the tip then stays lower, under the ceiling
     above a tall object); 0: never."""
+    fit_shift_step: Annotated[float, Field(ge=0, le=0.05)] = 0.01
+    """Then, still with no way, a pull presses this much (m) nearer the cell's middle along the
+    box's y, step by step up to ``fit_shift_max`` and never within 1 cm of the top's edge: the
+    hand above a box against a side wall clears it; 0: never."""
+    fit_shift_max: Annotated[float, Field(ge=0, le=0.1)] = 0.03
     push_distance: Pos = 0.06
-    """How far (m) past the face a push goes (authors: 0.06)."""
+    """How far (m) past the face a push goes (authors: 0.06); a1 and a6/a7."""
+    front_side_push_distance: Pos = 0.12
+    """How far (m) past the front face a front side push (a2/a3) goes: it turns the box about
+    the far corner of that face, and 6 cm turned a standing box too little to expose a grasp
+    (docs/calibration.md)."""
     push_height: Pos = 0.025
     """Height (m) of the pushing tool's centre above the floor, capped at half the box height."""
     push_height_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.35

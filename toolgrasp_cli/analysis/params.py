@@ -35,7 +35,7 @@ PANELS: tuple[tuple[str, str, str], ...] = (
     ("a8", "pull_distance", "dx"),
     ("a1", "push_distance", "dx"),
     ("a4", "corner_push_distance", "dtheta"),
-    ("a2", "push_distance", "dtheta"),
+    ("a2", "front_side_push_distance", "dtheta"),
     ("a9", "side_pull_distance", "dy"),
     ("a6", "push_distance", "dy"),
 )
