@@ -301,12 +301,14 @@ DISCUSSION = """
   the front and still reach deep, low grasps (docs/design.md, "Robot").
 - **Unavailable actions.** The paper's robot executed all 600 D1 trials. Ours checks every tool
   path against the shelf with the arm holding the tool (IK and collisions at the key poses, the
-  tool swept between them) and does not execute what it cannot reach. What remains unavailable
-  is mostly geometry of the actions, not of the hand: a side push needs room for the tool
-  between the object and a wall, and the hand, which trails the tool by 13-31 cm along its axis,
-  swings into a wall when the box is turned 45 degrees; top pulls over the 19 cm pouch standing
-  deep bring the hand to the ceiling. Rates are reported over all trials (an unavailable action
-  leaves the object as it was) and over executed trials.
+  tool swept between them). Where the action's own path is blocked, it is fitted first, as
+  little as it needs: a push turns its tool about the tip towards the shelf's axis (the hand
+  trails the tool by 13-31 cm along its axis, and a box turned 45 degrees points it into a
+  wall), a pull levels its tool (the hand behind a pitched tool meets the ceiling above the 19
+  cm pouch) and presses nearer the cell's middle beside a wall (docs/design.md, "Fitting a
+  tool path to the cell"). What is still unavailable is mostly a side push with no room for the
+  tool itself between the object and a wall. Rates are reported over all trials (an
+  unavailable action leaves the object as it was) and over executed trials.
 - **Top pulls drag a flat object to the front edge.** The paper tuned its pulling distance
   empirically and shows a pulled book overhanging the edge (Fig. 11a); our fixed a8 drags a box
   lower than 5 cm until its front overhangs by 4.5 cm (at most 35% of its depth), and any box by
@@ -314,7 +316,9 @@ DISCUSSION = """
 - **Grasps.** Candidates follow the PR2 cluster grasp planner (front, side, overhead, and edge
   grasps on what overhangs the front edge). A standing box whose wide face (12-14 cm) faces the
   robot fits no parallel-jaw grasp in the cell: crayons and cat food at 0 degrees are never
-  graspable, and our rotating actions (a2-a5) turn them by 15-30 degrees, short of the 45 needed.
+  graspable until turned about 45 degrees. The side pushes (a4, a5) turn them by 15-30 degrees;
+  the front side pushes (a2, a3) go 12 cm past the face, twice the authors' push distance,
+  which turns the crayon box 55-65 degrees (docs/calibration.md).
 - **The tool is pitched** 30 deg tip-down for pushes and 10 deg for pulls so that the arm reaches
   into the cell over the floor board's front edge; pushes on flat objects touch them only near
   the tip.
