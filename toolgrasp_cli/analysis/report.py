@@ -306,9 +306,10 @@ DISCUSSION = """
   trails the tool by 13-31 cm along its axis, and a box turned 45 degrees points it into a
   wall), a pull levels its tool (the hand behind a pitched tool meets the ceiling above the 19
   cm pouch) and presses nearer the cell's middle beside a wall (docs/design.md, "Fitting a
-  tool path to the cell"). What is still unavailable is mostly a side push with no room for the
-  tool itself between the object and a wall. Rates are reported over all trials (an
-  unavailable action leaves the object as it was) and over executed trials.
+  tool path to the cell"). What is still unavailable is almost all side pushes beside a wall:
+  no room for the tool itself, or the hand still at the wall after every fit. Rates are
+  reported over all trials (an unavailable action leaves the object as it was) and over
+  executed trials.
 - **Top pulls drag a flat object to the front edge.** The paper tuned its pulling distance
   empirically and shows a pulled book overhanging the edge (Fig. 11a); our fixed a8 drags a box
   lower than 5 cm until its front overhangs by 4.5 cm (at most 35% of its depth), and any box by
