@@ -266,7 +266,8 @@ def test_a_front_side_push_turns_a_square_box_past_what_a_grasp_needs(
     """Real physics: the crayon box standing square to the shelf (its 12 cm face to the robot,
     wider than the 8 cm opening) needs its long axis turned 45 degrees or more for a grasp.
     A front side push of 6 cm turns it about 30 degrees and leaves it ungraspable; the nominal
-    12 cm (``front_side_push_distance``) turns it past 45 and it is graspable."""
+    12 cm (``front_side_push_distance``) turns it past 45 and it has grasps (counted by the
+    evaluator without the arm; the arm's stage is D1's business)."""
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.state import wrap_half_turn
 
