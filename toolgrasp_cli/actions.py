@@ -135,8 +135,8 @@ class ToolPathBuilder:
             out: list[list[ToolPose]] = []
             step = p.fit_pitch_step_deg
             if step > 0:
-                pitches = [p.pull_pitch_deg - k * step for k in range(1, 1000)]
-                pitches = [max(d, 0.0) for d in pitches if d > -step + 1e-9]
+                n = math.ceil(p.pull_pitch_deg / step - 1e-9)  # the last step reaches level
+                pitches = [max(p.pull_pitch_deg - k * step, 0.0) for k in range(1, n + 1)]
                 out += [self._levelled_builder(d).path(action, state, params) for d in pitches]
             if p.fit_shift_step > 0:
                 f = ActionFrame.from_state(state)
@@ -153,13 +153,13 @@ class ToolPathBuilder:
             return []
         fy = ActionFrame.from_state(state).yaw
         past = math.radians(p.fit_yaw_past_deg)
-        lo, hi = min(fy, 0.0) - past, max(fy, 0.0) + past
-        bound = max(abs(fy), past) + 1e-9  # never turned farther from the shelf's axis
+        # up to ``past`` beyond the shelf's axis, never farther from it than the box's axis
+        lo, hi = (-past, max(fy, past)) if fy >= 0 else (min(fy, -past), past)
         yaws = [
             t
             for k in range(1, int((hi - lo) / step) + 2)
             for t in (fy - k * step, fy + k * step)
-            if lo - 1e-9 <= t <= hi + 1e-9 and abs(t) <= bound
+            if lo - 1e-9 <= t <= hi + 1e-9
         ]
         yaws.sort(key=lambda t: (abs(t - fy), abs(t), t))
         base = dict(params or {})

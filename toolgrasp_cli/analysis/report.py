@@ -319,7 +319,7 @@ DISCUSSION = """
   robot fits no parallel-jaw grasp in the cell: crayons and cat food at 0 degrees are never
   graspable until turned about 45 degrees. The side pushes (a4, a5) turn them by 15-30 degrees;
   the front side pushes (a2, a3) go 12 cm past the face, twice the authors' push distance,
-  which turns the crayon box 55-65 degrees (docs/calibration.md).
+  which turns the crayon box 56-67 degrees (docs/calibration.md).
 - **The tool is pitched** 30 deg tip-down for pushes and 10 deg for pulls so that the arm reaches
   into the cell over the floor board's front edge; pushes on flat objects touch them only near
   the tip.
