@@ -478,6 +478,28 @@ def test_with_arm_reachability_and_confirm() -> None:
         assert ev.confirm(ev.evaluate(np.zeros((0, 3)))) is None
 
 
+@pytest.mark.slow
+def test_a_box_reaching_the_hand_at_home_is_no_obstacle_of_the_transit() -> None:
+    """A standing crayon box turned 30 degrees with its centre 1 cm outside the cell's front:
+    its fitted box reaches the fingers of the arm at home, so with the box as an obstacle no
+    transit could start; the grasp is planned without it (as when the pre-grasp is inside)."""
+    from toolgrasp_cli.world.robot import ArmModel
+
+    world = WorldConfig()
+    with ArmModel(world) as arm:
+        ev = GraspEvaluator(world, arm)
+        r = ev.evaluate(box_cloud(-0.01, 0.0, 30.0, CRAYONS))
+        assert r.graspable and r.object_box is not None, r.reason
+        assert "hits obstacle" in arm.is_free(arm.home(), obstacles=(r.object_box,))
+        found = ev.plan(r, timeout=2.0)
+        assert found is not None
+        g, path = found
+        assert path[0] == tuple(arm.home())
+        # the same transit with the box as an obstacle starts in collision: no plan
+        assert arm.plan_to(path[-2], obstacles=(r.object_box,), timeout=2.0) is None
+        assert arm.plan_to(path[-2], timeout=2.0) is not None
+
+
 # --------------------------------------------------------------------------- rendered world
 @pytest.mark.slow
 def test_rendered_clouds(cfg: Config, world: object) -> None:

@@ -139,9 +139,17 @@ class Reachability:
 
         Per grasp: IK at the exact grasp and pre-grasp, then RRT-Connect from home to the
         pre-grasp with the object's box as an obstacle (so the arm does not sweep through it); the
-        last, straight segment to the grasp is the approach already checked.
+        last, straight segment to the grasp is the approach already checked. The box is an
+        obstacle only where it leaves both ends of the transit free (below).
         """
         extra = (result.object_box,) if result.object_box is not None else ()
+        # The hand at home waits some 6 cm in front of the cell: the box of an object that
+        # sticks out over the front edge (tipped there, or pulled out) may reach it, and with
+        # the box as an obstacle every transit would start in collision, so no grasp could be
+        # planned however free the way. As for a pre-grasp inside the box (below), the box is
+        # then no obstacle of the transit; the physical grasp tells whether the grasp holds.
+        if extra and self.arm.is_free(self.arm.home(), obstacles=extra):
+            extra = ()
         for g in result.grasps[: self.params.confirm_max]:
             for pose, pre in self._twins(g):
                 r = self.arm.reach_hand(
