@@ -494,7 +494,7 @@ def test_a_box_reaching_the_hand_at_home_is_no_obstacle_of_the_transit() -> None
         found = ev.plan(r, timeout=2.0)
         assert found is not None
         g, path = found
-        assert path[0] == tuple(arm.home())
+        assert g in r.grasps and path[0] == tuple(arm.home())
         # the same transit with the box as an obstacle starts in collision: no plan
         assert arm.plan_to(path[-2], obstacles=(r.object_box,), timeout=2.0) is None
         assert arm.plan_to(path[-2], timeout=2.0) is not None
