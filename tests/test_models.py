@@ -291,6 +291,15 @@ def test_tree_median_is_numpys_median_bit_for_bit(n: int) -> None:
     np.testing.assert_array_equal(tree_median(vals), np.median(vals, axis=-1))
 
 
+@pytest.mark.parametrize("n", [1, 2, 100, 101])
+def test_tree_variance_is_numpys_var_bit_for_bit(n: int) -> None:
+    from toolgrasp_cli.predictor import _var_last
+
+    rng = np.random.default_rng(n)
+    vals = 1e3 + rng.normal(size=(7, 6, n)) * rng.uniform(1e-6, 1.0, size=(7, 6, 1))
+    np.testing.assert_array_equal(_var_last(vals), vals.var(axis=-1))
+
+
 def test_forest_leaf_noise_is_each_outputs_variance_in_the_leaf() -> None:
     """One forest predicts all six outputs, so each leaf's noise is measured per output from the
     training rows that reach it (sklearn keeps only their mean over the outputs). Leaves of

@@ -230,13 +230,27 @@ def forest_predict(
     value, leaf_noise = forest["value"], forest["noise"]
     k = 1 if value.ndim == 1 else value.shape[1]
     shape = (len(z), n_out // k, n_trees * k // n_out, k)
-    vals = value[leaf].reshape(shape).transpose(0, 1, 3, 2).reshape(len(z), n_out, -1)
-    var = vals.var(axis=2)
+    # (rows, outputs, trees), each row's trees contiguous: the variance and the median then
+    # run over contiguous memory (on the strided view they cost three times as much)
+    vals = np.ascontiguousarray(
+        np.take(value, leaf, axis=0).reshape(shape).transpose(0, 1, 3, 2)
+    ).reshape(len(z), n_out, -1)
+    var = _var_last(vals)
     if len(leaf_noise):
         var_noise = var + leaf_noise[leaf].reshape(shape).mean(axis=2).reshape(len(z), n_out)
     else:  # leaves of one trial: no within-leaf variance (``models._stack_joint_forest``)
         var_noise = var.copy()
     return (tree_median(vals) if median else vals.mean(axis=2)), var, var_noise
+
+
+def _var_last(vals: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``vals.var(axis=-1)`` bit for bit, by the same ufuncs in the same order (numpy's
+    ``_var``) without its argument handling, which on a planner's few rows costs more than
+    the arithmetic (``tests/test_models.py`` checks the equality)."""
+    n = vals.shape[-1]
+    dev = vals - np.add.reduce(vals, axis=-1, keepdims=True) / n
+    np.multiply(dev, dev, out=dev)
+    return np.asarray(np.add.reduce(dev, axis=-1) / n)
 
 
 def tree_median(vals: NDArray[np.float64]) -> NDArray[np.float64]:
