@@ -385,6 +385,45 @@ def test_move_cloud_rigid() -> None:
     assert abs(m3[:, 0].min() - cloud[:, 0].min()) < 0.02
 
 
+def test_predicted_extents_are_a_rigid_boxs() -> None:
+    """A regressor predicts each extent on its own; the object keeps its three extents, in
+    another order once tipped: a slide or a half-way tip keeps the perceived ones, a tip onto
+    a side orders them so, a thickness below zero (the D1 GP on the cat-food pouch at the
+    left wall, a9) is the pouch's own, and a prediction that is not one stays not one."""
+    from toolgrasp_cli.grasping import CellWalls
+    from toolgrasp_cli.grasping.predicted import rigid_extents
+
+    pouch = (0.19, 0.028, 0.142)  # h, w, d standing
+    got = rigid_extents(
+        pouch,
+        [
+            (0.2, 0.03, 0.15),  # slid
+            (0.162, -0.001, 0.139),  # the GP's a9 at the wall
+            (0.045, 0.143, 0.192),  # fallen onto its side, as a9 leaves it
+            (0.1, 0.1, 0.1),  # no extent nearer one order than another
+            (np.nan, 0.03, 0.15),
+        ],
+    )
+    np.testing.assert_array_equal(got[:2], [pouch, pouch])
+    np.testing.assert_array_equal(got[2], (0.028, 0.142, 0.19))
+    np.testing.assert_array_equal(got[3], pouch)
+    assert np.isnan(got[4]).all()
+    # the planner's and the accuracy analysis' states go through the walls' projection: a
+    # standing crayon box predicted 60 % thicker and a fifth shorter (which used to re-shape
+    # the cloud) keeps its extents; one predicted 1 mm tall has fallen onto its broad side
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    s = fit_box(cloud)
+    walls = CellWalls(cloud, s, WorldConfig().shelf)
+    out = walls.project(
+        [
+            [0.15, 0.0, s.theta, s.h * 0.9, s.w * 1.6, s.d * 0.8],
+            [0.15, 0.0, s.theta, -0.001, s.d, s.h],
+        ]
+    )
+    np.testing.assert_array_equal(out[0, 3:], (s.h, s.w, s.d))
+    np.testing.assert_array_equal(out[1, 3:], (s.w, s.d, s.h))
+
+
 def test_move_cloud_reshapes_when_tipped() -> None:
     cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)  # standing: 12 x 3.8 x 14.5
     s = fit_box(cloud)
@@ -567,7 +606,7 @@ def test_a_batch_of_states_is_evaluated_as_one_by_one() -> None:
         (cloud, s, at(0.05, 0.0)),
         (cloud, s, at(0.2, 0.06)),
         (cloud, s, at(0.2, 0.14)),  # against the left wall
-        (cloud, s, at(0.1, 0.0, -1.0)),  # implausible
+        (cloud, s, at(3.0, 0.0)),  # implausible: beyond the cell
         (np.zeros((0, 3)), s, None),
         (cloud, s, at(0.05, 0.0)),
     ]

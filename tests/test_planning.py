@@ -243,7 +243,7 @@ def test_the_execution_log_reads_back_the_executed_steps(
     order, with the step's action, states and grasps, the clouds and the config; a second log
     at the same path replaces the first."""
     other = executor.run(
-        placement_at(cfg, "pencils", 0.12, 0.0, 0.0), replan=False, max_steps=1, seed=2, grasp=False
+        placement_at(cfg, "crayons", 0.12, 0.0, 0.0), replan=False, max_steps=1, seed=2, grasp=False
     )
     runs = [front_book, other]
     steps = [s for run in runs for s in run.steps]

@@ -27,7 +27,7 @@ from toolgrasp_cli.analysis.report import write_report
 from toolgrasp_cli.analysis.rescue import write_outputs
 from toolgrasp_cli.config import load_config
 from toolgrasp_cli.grasping import moved_state
-from toolgrasp_cli.grasping.predicted import implausible
+from toolgrasp_cli.grasping.predicted import implausible, rigid_extents
 from toolgrasp_cli.rescue import ConfigurationResult
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState, apply_difference
 
@@ -103,7 +103,8 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
     d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path]
 ) -> None:
     """Every cloud has a grasp, so every held-out trial is predicted graspable unless its
-    predicted state is no box the cell can hold (a linear extrapolation: never evaluated): TP
+    predicted state, its extents a rigid box's, is no box the cell can hold (a linear
+    extrapolation: never evaluated): TP
     are the others observed graspable after the action, FP the rest, for every combination; each combination tests each of its trials once
     (D1's three over D1, D1 -> D2 over D2). The baseline predicts "no change"."""
     res, out = accuracy
@@ -121,6 +122,10 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
         pos, n = int(observed.sum()), len(tested)
         assert pos < n and (pos > 0 or src is d2)  # D2's are never graspable after
         ps = seen[[f"ps_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        # judged as evaluated: the extents those of the rigid box nearest the prediction's
+        before = tested.set_index("trial_id").loc[seen.trial_id, ["h", "w", "d"]]
+        for i, b in enumerate(before.to_numpy(dtype=float)):
+            ps[i, 3:] = rigid_extents(b, ps[i, 3:])[0]
         off = np.array([bool(implausible(ObjectState.from_array(v), SHELF)) for v in ps])
         assert (seen.predicted_graspable.to_numpy() == ~off).all()
         obs = seen.observed_graspable.to_numpy()

@@ -69,7 +69,8 @@ def test_an_exact_gp_trains_on_a_seeded_subsample_of_a_large_action() -> None:
 
 def test_a_far_extrapolated_state_has_no_grasp_and_costs_nothing(cfg, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     """A linear model far from its data predicts boxes metres away or of negative size: g is 0
-    with the reason, without moving the cloud there."""
+    with the reason, without moving the cloud there, where the box lies beyond the cell; its
+    extents are those of the rigid box nearest them (``rigid_extents``)."""
     from toolgrasp_cli.grasping import GraspEvaluator, grasps_at, predicted
     from toolgrasp_cli.state import ObjectState
 
@@ -86,12 +87,17 @@ def test_a_far_extrapolated_state_has_no_grasp_and_costs_nothing(cfg, monkeypatc
     monkeypatch.setattr(predicted, "move_cloud", no_move)
     for after, needle in (
         (ObjectState(300.0, -40.0, 0.0, 0.015, 0.13, 0.21), "beyond the cell"),
-        (ObjectState(0.1, 0.0, 0.0, -0.02, 0.13, 0.21), "at or below zero"),
         (ObjectState(0.1, 0.0, 0.0, 0.015, 0.13, float("nan")), "not finite"),
-        (ObjectState(0.1, 0.0, 0.0, 0.015, 0.13, 50.0), "beyond the cell"),
     ):
         res = grasps_at(ev, cloud, before, after)
         assert res.count == 0 and needle in res.reason
+    # extents at or below zero, or of metres, are no box the object becomes: the rigid move
+    monkeypatch.undo()
+    rigid = grasps_at(ev, cloud, before, ObjectState(0.06, 0.0, 0.0, 0.015, 0.13, 0.21))
+    assert rigid.count > 0 and rigid.reason == ""
+    for h, d in ((-0.02, 0.21), (0.015, 50.0)):
+        res = grasps_at(ev, cloud, before, ObjectState(0.06, 0.0, 0.0, h, 0.13, d))
+        assert res == rigid
 
 
 def test_the_learning_curve_measures_each_prefix_once(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -335,5 +335,8 @@ DISCUSSION = """
   additions: each step's confidence is discounted by the model's learned probability that the
   action fails in the physics (D1's pulls took the object off the shelf 6 times), and an
   execution whose grasp does not hold goes on from where it left the object while it has steps
-  left (the paper does not say what its robot did).
+  left (the paper does not say what its robot did). A predicted box keeps the object's three
+  extents (in another order where it tips): away from its data a regressor predicts each extent
+  on its own, e.g. the D1 GP a 1 mm-thick cat-food pouch at the wall (docs/design.md,
+  "Predicted boxes are rigid").
 """

@@ -4,6 +4,7 @@ predicts (:func:`move_cloud`, into the box :func:`moved_state`) and evaluated th
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Iterator, Sequence
 
@@ -84,14 +85,18 @@ class CellWalls:
         self.depth = shelf.cell_depth
 
     def project(self, states: ArrayLike, *, reshape_tol: float = 0.3) -> NDArray[np.float64]:
-        """``states`` (N, 6) with x and y shifted so that the cloud moved to each (as
-        :func:`move_cloud` moves it) lies within the walls; unchanged where it does. A state
-        that re-shapes the box (tipping) is judged by its box's corners, which the re-shaped
-        cloud fills; a cloud wider than the cell keeps its y."""
+        """``states`` (N, 6) as a rigid object inside the cell: their extents
+        :func:`rigid_extents` of the perceived box's, and x and y shifted so that the cloud
+        moved to each (as :func:`move_cloud` moves it) lies within the walls; unchanged where
+        it does. A state that re-shapes the box (tipping) is judged by its box's corners, which
+        the re-shaped cloud fills; a cloud wider than the cell keeps its y."""
         s = np.array(states, dtype=float, ndmin=2)
-        if len(self.rel) == 0 or len(s) == 0:
+        if len(s) == 0:
             return s
         b = self.before
+        s[:, 3:6] = rigid_extents(np.array([b.h, b.w, b.d]), s[:, 3:6])
+        if len(self.rel) == 0:
+            return s
         dth = wrap_half_turn(s[:, 2] - b.theta)
         c, sn = np.cos(dth)[:, None], np.sin(dth)[:, None]
         ox = c * self.rel[None, :, 0] - sn * self.rel[None, :, 1]  # (N, K)
@@ -111,6 +116,32 @@ class CellWalls:
         s[:, 1] = np.where(fits, y + dy, y)
         s[:, 0] = np.where(x + x_hi > self.depth, self.depth - x_hi, x)
         return s
+
+
+_PERMUTATIONS = np.array(list(itertools.permutations(range(3))))
+"""The six orders of three extents, the identity first."""
+
+
+def rigid_extents(before: ArrayLike, after: ArrayLike) -> NDArray[np.float64]:
+    """The extents (h, w, d) a rigid box of extents ``before`` (3,) can have that are nearest
+    to the predicted ``after`` (N, 3): the order of ``before``'s extents closest in the sum of
+    absolute log ratios (the identity on a tie; an extent at or below zero counts as 1 mm).
+
+    Why: a regressor predicts each extent's change on its own, and away from its data (the D1
+    models against a wall) predicts boxes no object becomes, e.g. the 2.8 cm-thick cat-food
+    pouch 1 mm thick, or thinner at one end of a tip than at the other. The object is rigid:
+    it keeps its extents when it slides or turns, and when it tips onto another face its
+    extents are the same three in another order (``docs/design.md``, "Predicted boxes are
+    rigid")."""
+    b = np.asarray(before, dtype=float).reshape(3)
+    raw = np.asarray(after, dtype=float).reshape(-1, 3)
+    a = np.maximum(raw, 1e-3)
+    cand = np.maximum(b[_PERMUTATIONS], 1e-3)  # (6, 3)
+    with np.errstate(invalid="ignore"):
+        cost = np.abs(np.log(a[:, None, :] / cand[None, :, :])).sum(axis=2)
+    out = np.asarray(b[_PERMUTATIONS][np.nan_to_num(cost, nan=0.0).argmin(axis=1)], dtype=float)
+    out[~np.isfinite(raw).all(axis=1)] = np.nan  # not a prediction: stays one
+    return out
 
 
 def grasps_at(
@@ -211,6 +242,8 @@ def _moved_clouds(
             where.append(i)
             yield cloud, before
             continue
+        dims = rigid_extents([before.h, before.w, before.d], [after.h, after.w, after.d])[0]
+        after = ObjectState(after.x, after.y, after.theta, *map(float, dims))
         why = implausible(after, evaluator.world.shelf)
         if why:  # e.g. a linear model extrapolated far
             implausible_state(i, why)
