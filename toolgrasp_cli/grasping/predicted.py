@@ -128,8 +128,8 @@ def rigid_extents(before: ArrayLike, after: ArrayLike) -> NDArray[np.float64]:
     absolute log ratios (the identity on a tie; an extent at or below zero counts as 1 mm).
 
     Why: a regressor predicts each extent's change on its own, and away from its data (the D1
-    models against a wall) predicts boxes no object becomes, e.g. the 2.8 cm-thick cat-food
-    pouch 1 mm thick, or thinner at one end of a tip than at the other. The object is rigid:
+    models against a wall) predicts boxes no object becomes: the D1 GP on D2's 2.8 cm-thick
+    cat-food pouch, 1 mm thick after a9, 10.5 cm thick and 4 cm shorter after a8. The object is rigid:
     it keeps its extents when it slides or turns, and when it tips onto another face its
     extents are the same three in another order (``docs/design.md``, "Predicted boxes are
     rigid")."""
