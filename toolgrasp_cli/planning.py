@@ -729,8 +729,8 @@ class Planner:
         With ``top``, branch and bound (why: grading a sample costs the grasp pipeline, some
         2-3 ms, and a tree has over a thousand; the planner needs the best node only). First
         the ``top`` nodes the cheap ranking puts first (``g > 0``, then ``u``) are graded in
-        full. Then the others, 1, 2, 4, ... samples a round (the likeliest best, by the share
-        of its graded samples, in full), each node keeping its bounds: all its ungraded samples
+        full. Then the others, one sample a round (the likeliest best, by the share of its
+        graded samples, in full), each node keeping its bounds: all its ungraded samples
         missing, or all having a grasp. A node is graded no further once ``top`` others surely
         rank above it: the lower bound of each is above the node's upper bound, or equal to it
         with the tie going to the other (to the higher ``u``, as :meth:`PlanTree.ranked` breaks
@@ -810,18 +810,19 @@ class Planner:
         ]
         order = sorted(range(len(nodes)), key=lambda i: (g_hi[i] > 0, u_hi[i]), reverse=True)
         grade(order[:top], full)
-        alive, step = order[top:], 1
+        alive = order[top:]
         while alive:
             a = np.array(alive)
             keep = (surely_above(a).sum(axis=1) < top) & (graded[a] < K)
             alive = [int(i) for i in a[keep]]
             if alive:
-                # the likeliest best in full (the bar rises soonest), the others a step on
+                # the likeliest best in full (the bar rises soonest), the others one sample
+                # on: most leave at their first miss, once the bar is near the best's (the
+                # rounds of 1, 2, 4, 8 samples before 2026-12-24 graded 1.3 times as many)
                 mean = (hits + 1) / (graded + 2) * p_ok
-                upto = np.minimum(graded + step, K)
+                upto = np.minimum(graded + 1, K)
                 upto[max(alive, key=lambda i: (mean[i], u_hi[i], sec[i]))] = K
                 grade(alive, upto)
-                step *= 2
         if counter is not None:
             # the nodes that may rank among the best: their g counted, their order exact
             everyone = np.arange(len(nodes))
