@@ -385,11 +385,12 @@ def test_move_cloud_rigid() -> None:
     assert abs(m3[:, 0].min() - cloud[:, 0].min()) < 0.02
 
 
-def test_predicted_extents_are_a_rigid_boxs() -> None:
+def test_predicted_extents_are_those_of_a_rigid_box() -> None:
     """A regressor predicts each extent on its own; the object keeps its three extents, in
-    another order once tipped: a slide or a half-way tip keeps the perceived ones, a tip onto
-    a side orders them so, a thickness below zero (the D1 GP on the cat-food pouch at the
-    left wall, a9) is the pouch's own, and a prediction that is not one stays not one."""
+    another order once tipped: a slide keeps the perceived ones, a tip onto a side orders them
+    so, a thickness below zero (the D1 GP on the cat-food pouch at the left wall, a9) is the
+    pouch's own, a tie keeps the perceived order, and a prediction that is not one stays not
+    one."""
     from toolgrasp_cli.grasping import CellWalls
     from toolgrasp_cli.grasping.predicted import rigid_extents
 

@@ -104,9 +104,9 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
 ) -> None:
     """Every cloud has a grasp, so every held-out trial is predicted graspable unless its
     predicted state, its extents a rigid box's, is no box the cell can hold (a linear
-    extrapolation: never evaluated): TP
-    are the others observed graspable after the action, FP the rest, for every combination; each combination tests each of its trials once
-    (D1's three over D1, D1 -> D2 over D2). The baseline predicts "no change"."""
+    extrapolation: never evaluated): TP are the others observed graspable after the action, FP
+    the rest, for every combination; each combination tests each of its trials once (D1's
+    three over D1, D1 -> D2 over D2). The baseline predicts "no change"."""
     res, out = accuracy
     table = pd.read_csv(out / "fig10_accuracy.csv")
     assert list(table.combination) == COMBINATIONS and set(table.kind) == {"linear"}
