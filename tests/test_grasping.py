@@ -19,6 +19,7 @@ from toolgrasp_cli.grasping import (
     CellWalls,
     GraspEvaluator,
     GraspParams,
+    GraspResult,
     grasps_at,
     move_cloud,
     moved_state,
@@ -160,6 +161,85 @@ def test_obstacle_next_to_the_object_blocks_grasps(ev: GraspEvaluator) -> None:
     assert blocked.obstacles == (beside,)
     far = ObjectBox((0.30, 0.15, 0.05), 0.0, (0.02, 0.02, 0.05))
     assert ev.evaluate(cloud, [far]).count == free.count
+
+
+def test_states_checked_together_get_each_its_own_answer(ev: GraspEvaluator) -> None:
+    """Environment.check_many (a tree's states, or p_grasp's samples, as one batch) gives each
+    state what Environment.check gives it alone: front, edge, side and overhead candidates,
+    walls, an obstacle, and each state's own box tested on its own way out only."""
+    scenes = [
+        box_cloud(0.15, 0.0, 0.0, CRAYONS),
+        box_cloud(0.15, 0.12, 60.0, CRAYONS),  # by the left wall, turned: side grasps
+        box_cloud(0.05, 0.0, 0.0, PENCILS),  # overhangs the front edge
+        box_cloud(0.15, 0.0, 0.0, PENCILS),  # deep and flat: from above only
+        box_cloud(0.2, -0.05, 60.0, BOOK),
+    ]
+    beside = (ObjectBox((0.05, 0.06, 0.07), 0.0, (0.03, 0.02, 0.07)),)
+    for obstacles in ((), beside):
+        staged = []
+        for c in scenes:
+            first = ev._cloud_stages(c, obstacles, fit_box(c))
+            if not isinstance(first, GraspResult):  # (the flat book: no candidate fits)
+                staged.append(first[:3])
+        assert len(staged) >= 4
+        together = ev.environment.check_many(staged, obstacles)
+        alone = [ev.environment.check_many([st], obstacles)[0] for st in staged]
+        families = {o.family for _, orients, _ in staged for o in orients}
+        assert {"front", "edge", "side", "overhead"} <= families
+        for (k1, h1), (k2, h2) in zip(together, alone, strict=True):
+            assert np.array_equal(k1, k2)
+            assert h1 == h2
+        assert any(0 < k.sum() < len(k) for k, _ in together)  # some kept, some blocked
+        assert any(h for _, h in together)
+
+
+def test_a_rigid_copy_takes_its_box_fixed_rays_from_the_memo(monkeypatch) -> None:
+    """A cloud moved to a predicted state (slid, turned, tipped) is a rigid copy of the
+    perceived one: the orientations fixed to its box see the same points in their frame, so
+    their cloud stage is memoised across copies, with the results of evaluating every copy
+    afresh (grasps to rounding); a copy the crop cut (out over the front edge) is evaluated
+    afresh."""
+    import toolgrasp_cli.grasping.cloud as cloud_mod
+    from toolgrasp_cli.grasping.predicted import _moved_clouds
+
+    world = WorldConfig()
+    cloud = box_cloud(0.15, 0.0, 5.0, CRAYONS)
+    s = fit_box(cloud)
+    moves = [(cloud, s, None)]
+    # (turned less than 10 degrees from the shelf's axis, the box's axes are the only
+    # horizontal approaches: no approach along +x, fixed to the shelf, whose points move)
+    for x, y, th in ((0.2, 0.05, 0.05), (0.1, -0.06, -0.15), (0.25, 0.0, -0.1), (0.12, 0.1, 0.0)):
+        moves.append((cloud, s, ObjectState(x, y, s.theta + th, s.h, s.w, s.d)))
+    moves.append((cloud, s, ObjectState(0.2, 0.0, s.theta + 0.1, s.w, s.h, s.d)))  # tipped
+    moves.append((cloud, s, ObjectState(0.22, 0.02, s.theta, s.w, s.h, s.d)))  # tipped again
+    moves.append((cloud, s, ObjectState(-0.12, 0.0, s.theta, s.h, s.w, s.d)))  # cut by the crop
+    items = list(_moved_clouds(GraspEvaluator(world), moves, [], lambda i, why: None))
+    assert len(items) == len(moves)
+    calls = []
+    rays = cloud_mod._orientation_rays
+
+    def counted(*a: object) -> object:
+        calls.append(1)
+        return rays(*a)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(cloud_mod, "_orientation_rays", counted)
+    memo = GraspEvaluator(world).evaluate_many(items[:-1])
+    n_memo = len(calls)
+    calls.clear()
+    fresh = GraspEvaluator(world).evaluate_many([(c, st) for c, st, _ in items[:-1]])
+    assert n_memo <= len(calls) / 3  # the memo answered
+    for a, b in zip(memo, fresh, strict=True):
+        assert (a.count, a.reason, a.family_counts) == (b.count, b.reason, b.family_counts)
+        for ga, gb in zip(a.grasps, b.grasps, strict=True):
+            assert ga.family == gb.family and ga.n_points == gb.n_points
+            assert np.allclose(ga.pose.p, gb.pose.p, atol=1e-12)
+            assert np.allclose(ga.pose.R, gb.pose.R, atol=1e-12)
+    assert sum(r.count > 0 for r in memo) >= 4
+    # the copy out over the front edge lost points to the crop: no memo for it
+    ev = GraspEvaluator(world)
+    ev.evaluate_many(items[-1:])
+    assert len(moved_state(s, moves[-1][2]).as_array()) and not ev._rays
+    assert ev.evaluate_many(items[-1:]) == GraspEvaluator(world).evaluate_many([items[-1][:2]])
 
 
 # --------------------------------------------------------------------------- robustness
@@ -650,7 +730,7 @@ def test_asking_only_whether_a_state_has_a_grasp_answers_as_counting_them() -> N
         where: list[int] = []
         staged = [
             full._before_reach(c, (), st)
-            for c, st in _moved_clouds(full, moves, where, lambda i, why: None)
+            for c, st, _ in _moved_clouds(full, moves, where, lambda i, why: None)
         ]
         ranked = [x[0] for x in staged if not isinstance(x, GraspResult)]
         late = [

@@ -60,10 +60,10 @@ class Evaluator:
         return SimpleNamespace(graspable=self.graspable)
 
     def evaluate_many(self, clouds: Any, obstacles: Any = ()) -> list[SimpleNamespace]:
-        return [self.evaluate(c, obstacles, state=s) for c, s in clouds]
+        return [self.evaluate(c, obstacles, state=s) for c, s, *_ in clouds]
 
     def graspable_many(self, clouds: Any, obstacles: Any = ()) -> list[bool]:
-        return [self.evaluate(c, obstacles, state=s).graspable for c, s in clouds]
+        return [self.evaluate(c, obstacles, state=s).graspable for c, s, *_ in clouds]
 
 
 def _cloud(row: pd.Series) -> NDArray[np.float32]:

@@ -13,6 +13,9 @@ a ray are centred on the slice they close on.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -70,12 +73,59 @@ def finite_rows(a: NDArray[np.float64]) -> NDArray[np.bool_]:
     return np.isfinite(a[:, 0]) & np.isfinite(a[:, 1]) & np.isfinite(a[:, 2])
 
 
+@dataclass(frozen=True)
+class CloudFrame:
+    """Where a cloud lies as a rigid planar copy of a cloud of its own (a moved cloud,
+    :func:`~toolgrasp_cli.grasping.predicted.move_cloud`): its points are ``L`` (the same for
+    every cloud of the same ``root`` and ``shape``) turned by ``yaw`` about the vertical and
+    carried to the centre of the box they are evaluated in.
+
+    Why: a plan tree's nodes and ``p_grasp``'s sampled states are such copies of one perceived
+    cloud, and the cloud stage of an orientation fixed to the box (its yaw a quarter turn
+    from the copy's) sees the same points in its frame each time
+    (:func:`cloud_check`'s ``memo``)."""
+
+    root: object
+    """The perceived cloud the copies are made of (its identity keys the memo)."""
+    shape: tuple[object, ...]
+    """What else makes ``L``: the perceived box and, when the move re-shapes it, the new one."""
+    yaw: float
+    """The turn of ``L`` about the vertical (rad)."""
+
+
+RayMemo = dict[tuple[object, ...], tuple[object, "_Rays"]]
+"""The cloud stage of each orientation of a frame (:func:`cloud_check`), by its key."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Rays:
+    """The cloud stage of one orientation in its own frame (no world position in it)."""
+
+    jj: NDArray[np.int64]
+    kk: NDArray[np.int64]
+    local: NDArray[np.float64]
+    depth: NDArray[np.float64]
+    count: NDArray[np.int64]
+    width: NDArray[np.float64]
+    backoff: NDArray[np.float64]
+    centring: NDArray[np.float64]
+    n_rays: int
+    n_poses: int
+
+
+_MEMO_SIZE = 4096
+"""Orientations a :data:`RayMemo` holds before it starts afresh (bounded memory)."""
+
+
 def cloud_check(
     pts: NDArray[np.float64],
     orients: list[Orientation],
     hand: HandModel,
     params: GraspParams,
     min_points: int,
+    *,
+    frame: CloudFrame | None = None,
+    memo: RayMemo | None = None,
 ) -> tuple[Candidates, int]:
     """Cloud-valid (ray, depth) poses of every orientation, and how many poses were examined.
 
@@ -89,7 +139,75 @@ def cloud_check(
     (TCP ``x`` pointing down) a column meets a part's window iff the point is above the window's
     bottom, a prefix query; for edge grasps (``y`` up) it widens the height test; for overhead
     grasps (approach down) it changes nothing. Pad counts use the real points only.
+
+    With a ``frame`` (``pts`` all of the copy, uncropped) and a ``memo``, an orientation a
+    quarter turn from the copy's yaw (a box axis) takes its rays from the memo where a copy of
+    the same cloud has had them: the points in its frame are the same, to rounding (1e-17 m).
     """
+    parts: list[Candidates] = []
+    n_poses = 0
+    ray_base = 0
+    for oi, o in enumerate(orients):
+        key = _frame_key(frame, o) if memo is not None else None
+        hit = memo.get(key) if memo is not None and key is not None else None
+        if hit is not None and frame is not None and hit[0] is frame.root:
+            rays = hit[1]
+        else:
+            rays = _orientation_rays(pts, o, hand, params, min_points)
+            if memo is not None and key is not None and frame is not None:
+                if len(memo) >= _MEMO_SIZE:
+                    memo.clear()
+                memo[key] = (frame.root, rays)
+        n_poses += rays.n_poses
+        if len(rays.jj):
+            parts.append(
+                Candidates(
+                    orient=np.full(len(rays.jj), oi),
+                    ray=ray_base + rays.jj,
+                    pos=o.base + rays.local @ o.R.T,
+                    depth_k=rays.kk,
+                    depth=rays.depth,
+                    count=rays.count,
+                    width=rays.width,
+                    backoff=rays.backoff,
+                    centring=rays.centring,
+                )
+            )
+        ray_base += rays.n_rays
+    return Candidates.join(parts), n_poses
+
+
+def _frame_key(frame: CloudFrame | None, o: Orientation) -> tuple[object, ...] | None:
+    """The memo key of orientation ``o`` on a copy in ``frame``: None unless ``o`` is turned a
+    whole number of quarter turns from the copy (then the points in its frame are the same on
+    every copy); the orientation's slides and lateral range are part of the key."""
+    if frame is None:
+        return None
+    q = (o.yaw - frame.yaw) / (math.pi / 2)
+    k = round(q)
+    if abs(q - k) > 1e-9:
+        return None
+    return (
+        id(frame.root),
+        frame.shape,
+        o.family,
+        k % 4,
+        np.round(o.slides, 9).tobytes(),
+        round(o.slide_centre, 9),
+        round(o.slide_half, 9),
+        round(o.lateral_lo, 9),
+        round(o.lateral_hi, 9),
+    )
+
+
+def _orientation_rays(
+    pts: NDArray[np.float64],
+    o: Orientation,
+    hand: HandModel,
+    params: GraspParams,
+    min_points: int,
+) -> _Rays:
+    """The cloud stage of one orientation (:func:`cloud_check`), in the orientation's frame."""
     p = params
     cc = p.cloud_clearance
     step = p.deepen_step
@@ -100,81 +218,69 @@ def cloud_check(
     band = hand.finger_hx + cc
     ql = p.lateral_step
     nb = p.neighbour_shift
-    parts: list[Candidates] = []
-    n_poses = 0
-    ray_base = 0
-    for oi, o in enumerate(orients):
-        P = (pts - o.base) @ o.R
-        order = np.argsort(P[:, 0], kind="stable")
-        xs, ys, zs = P[order, 0], P[order, 1], P[order, 2]
-        N = len(xs)
-        d0 = float(zs.min()) - tip - cc - 1e-6
-        K = int((float(zs.max()) - tip + pad - d0) / step) + 1
-        deltas = d0 + step * np.arange(K)
-        s = o.slides
-        J = len(s)
-        n_poses += J * K
-        col = o.vert == 0
-        # Centre the fingers on the slice they close on.
-        ymin, ymax = _lateral_range(xs, ys, s - band, s + band, col)
-        mid = np.zeros_like(ymin)  # rays with no point in the band (+-inf) stay centred
-        seen = np.isfinite(ymin) & np.isfinite(ymax)
-        mid[seen] = 0.5 * (ymin[seen] + ymax[seen])
-        shift = np.clip(np.round(mid / ql) * ql, o.lateral_lo, o.lateral_hi)
-        U, grp = np.unique(shift, return_inverse=True)
-        # Rays (with the neighbour rays of the optional neighbour test).
-        sx = np.concatenate([s, s - nb, s + nb]) if nb > 0 else s
-        gx = np.concatenate([grp, grp, grp]) if nb > 0 else grp
-        YU = ys[None, :] - U[:, None]  # (G, N): lateral coordinate of each point per shift
-        YB = -U[:, None] * np.ones((1, N)) if o.vert == 1 else YU  # column bottom (edge)
-        # the first collision of every part (B of them) at once: rows (B, G) of windows (B, J)
-        nbox = len(lo3)
-        m = (YU >= lo3[:, 1, None, None]) & (YB <= hi3[:, 1, None, None])
-        vals = np.where(m, zs - hi3[:, 2, None, None], np.inf).reshape(nbox * len(U), N)
-        rows = (len(U) * np.arange(nbox)[:, None] + gx).reshape(-1)
-        wlo, whi = sx + lo3[:, :1], sx + hi3[:, :1]
-        coll = rows_min(xs, vals, rows, wlo.reshape(-1), whi.reshape(-1), col)
-        coll = coll.reshape(nbox, len(sx)).min(axis=0)
-        um = (YU >= -hand.ymax - cc) & (YB <= hand.ymax + cc)
-        zfoot = rows_min(
-            xs,
-            np.where(um, zs[None, :], np.inf),
-            grp,
-            s - hand.xmax - cc,
-            s + hand.xmax + cc,
-            col,
-        )
-        counts, width = _pad_counts(xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K)
-        ok = (deltas[None, :] < coll[:, None]) & (counts >= min_points)
-        if nb > 0:
-            ok = ok[:J] & ok[J : 2 * J] & ok[2 * J :]
-            counts, width = counts[:J], width[:J]
-        jj, kk = np.nonzero(ok)
-        if len(jj) == 0:
-            ray_base += J
-            continue
-        # Pre-grasp back-off: fingertips approach_clearance before the cloud in the hand's
-        # footprint.
-        d = deltas[kk].astype(np.float64)
-        zf = zfoot[jj]
-        clear = np.where(np.isfinite(zf), zf - tip - p.approach_clearance, d)
-        sl = s[jj]
-        local = np.stack([sl, shift[jj], d], axis=1)
-        parts.append(
-            Candidates(
-                orient=np.full(len(jj), oi),
-                ray=ray_base + jj,
-                pos=o.base + local @ o.R.T,
-                depth_k=kk,
-                depth=d,
-                count=counts[jj, kk],
-                width=width[jj],
-                backoff=np.maximum(d - clear, p.min_backoff),
-                centring=1.0 - np.minimum(1.0, np.abs(sl - o.slide_centre) / o.slide_half),
-            )
-        )
-        ray_base += J
-    return Candidates.join(parts), n_poses
+    P = (pts - o.base) @ o.R
+    order = np.argsort(P[:, 0], kind="stable")
+    xs, ys, zs = P[order, 0], P[order, 1], P[order, 2]
+    N = len(xs)
+    d0 = float(zs.min()) - tip - cc - 1e-6
+    K = int((float(zs.max()) - tip + pad - d0) / step) + 1
+    deltas = d0 + step * np.arange(K)
+    s = o.slides
+    J = len(s)
+    col = o.vert == 0
+    # Centre the fingers on the slice they close on.
+    ymin, ymax = _lateral_range(xs, ys, s - band, s + band, col)
+    mid = np.zeros_like(ymin)  # rays with no point in the band (+-inf) stay centred
+    seen = np.isfinite(ymin) & np.isfinite(ymax)
+    mid[seen] = 0.5 * (ymin[seen] + ymax[seen])
+    shift = np.clip(np.round(mid / ql) * ql, o.lateral_lo, o.lateral_hi)
+    U, grp = np.unique(shift, return_inverse=True)
+    # Rays (with the neighbour rays of the optional neighbour test).
+    sx = np.concatenate([s, s - nb, s + nb]) if nb > 0 else s
+    gx = np.concatenate([grp, grp, grp]) if nb > 0 else grp
+    YU = ys[None, :] - U[:, None]  # (G, N): lateral coordinate of each point per shift
+    YB = -U[:, None] * np.ones((1, N)) if o.vert == 1 else YU  # column bottom (edge)
+    # the first collision of every part (B of them) at once: rows (B, G) of windows (B, J)
+    nbox = len(lo3)
+    m = (YU >= lo3[:, 1, None, None]) & (YB <= hi3[:, 1, None, None])
+    vals = np.where(m, zs - hi3[:, 2, None, None], np.inf).reshape(nbox * len(U), N)
+    rows = (len(U) * np.arange(nbox)[:, None] + gx).reshape(-1)
+    wlo, whi = sx + lo3[:, :1], sx + hi3[:, :1]
+    coll = rows_min(xs, vals, rows, wlo.reshape(-1), whi.reshape(-1), col)
+    coll = coll.reshape(nbox, len(sx)).min(axis=0)
+    um = (YU >= -hand.ymax - cc) & (YB <= hand.ymax + cc)
+    zfoot = rows_min(
+        xs,
+        np.where(um, zs[None, :], np.inf),
+        grp,
+        s - hand.xmax - cc,
+        s + hand.xmax + cc,
+        col,
+    )
+    counts, width = _pad_counts(xs, ys, zs, sx, U[gx], gap, pw, tip, pad, step, d0, K)
+    ok = (deltas[None, :] < coll[:, None]) & (counts >= min_points)
+    if nb > 0:
+        ok = ok[:J] & ok[J : 2 * J] & ok[2 * J :]
+        counts, width = counts[:J], width[:J]
+    jj, kk = np.nonzero(ok)
+    # Pre-grasp back-off: fingertips approach_clearance before the cloud in the hand's
+    # footprint.
+    d = deltas[kk].astype(np.float64)
+    zf = zfoot[jj]
+    clear = np.where(np.isfinite(zf), zf - tip - p.approach_clearance, d)
+    sl = s[jj]
+    return _Rays(
+        jj=jj,
+        kk=kk,
+        local=np.stack([sl, shift[jj], d], axis=1),
+        depth=d,
+        count=counts[jj, kk],
+        width=width[jj],
+        backoff=np.maximum(d - clear, p.min_backoff),
+        centring=1.0 - np.minimum(1.0, np.abs(sl - o.slide_centre) / o.slide_half),
+        n_rays=J,
+        n_poses=J * K,
+    )
 
 
 def _lateral_range(

@@ -13,6 +13,8 @@ grasps).
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,7 +101,8 @@ class _HandPrisms:
 
 @dataclass(frozen=True, eq=False)
 class _Boxes:
-    """The static boxes: shelf boards, then obstacles, then the target's own box (last)."""
+    """The static boxes: shelf boards, then obstacles, then the targets' own boxes (one a
+    state checked, last)."""
 
     centre: NDArray[np.float64]
     half: NDArray[np.float64]
@@ -111,7 +114,7 @@ class _Boxes:
     hi: NDArray[np.float64]
     names: list[str]
     n_env: int
-    """The first ``n_env`` boxes are the shelf and the obstacles (all but the target)."""
+    """The first ``n_env`` boxes are the shelf and the obstacles; then one target box a state."""
 
 
 class Environment:
@@ -148,33 +151,67 @@ class Environment:
         pre-grasp and then along the approach. The space between the fingers at the grasp must
         be free of shelf boards and obstacles (else the fingers would close on them).
         """
+        return self.check_many([(cand, orients, box)], obstacles)[0]
+
+    def check_many(
+        self,
+        staged: Sequence[tuple[Candidates, list[Orientation], ObjectBox]],
+        obstacles: tuple[ObjectBox, ...],
+    ) -> list[tuple[NDArray[np.bool_], dict[str, int]]]:
+        """:meth:`check` of several states' candidates among the same ``obstacles``, as one
+        batch with the same answers: every test is per candidate (or per ray), so the states'
+        candidates are joined (rays and orientations renumbered apart) and each state's own
+        box is tested only against its own candidates.
+
+        Why: a state has some hundred candidates, and the tests' numpy calls cost more than
+        their arithmetic; a plan tree's states, or ``p_grasp``'s sampled ones, share them."""
+        if not staged:
+            return []
         p = self.params
+        n = len(staged)
+        sizes = np.array([len(c) for c, _, _ in staged])
+        cand = Candidates.join(
+            [
+                _renumbered(c, o_off, r_off)
+                for (c, _, _), o_off, r_off in zip(staged, *_offsets(staged), strict=True)
+            ]
+        )
+        orients = [o for _, os, _ in staged for o in os]
+        owner = np.repeat(np.arange(n), sizes)
         hp = _HandPrisms.of(self.hand, orients, cand.orient, p.shelf_clearance)
-        boxes = self._boxes(box, obstacles)
+        boxes = self._boxes([b for _, _, b in staged], obstacles)
         bad = np.zeros(len(cand), dtype=bool)
-        hits: dict[str, int] = {}
+        hits: list[dict[str, int]] = [{} for _ in range(n)]
+        n_names = len(boxes.names)
 
         def count(found: Hits, suffix: str = "") -> None:
             cs, ks = found
             bad[cs] = True
             # (ks % len: a box index of -1 names the last box, as Python's indexing does)
-            per_box = np.bincount(ks % len(boxes.names), minlength=len(boxes.names))
-            for k_i in np.flatnonzero(per_box):
+            flat = owner[cs] * n_names + ks % n_names
+            per_box = np.bincount(flat, minlength=n * n_names).reshape(n, n_names)
+            for i, k_i in zip(*np.nonzero(per_box), strict=True):
                 key = boxes.names[k_i] + suffix
-                hits[key] = hits.get(key, 0) + int(per_box[k_i])
+                hits[i][key] = hits[i].get(key, 0) + int(per_box[i, k_i])
 
         straight = hp.a[:, 0] >= 0.5
         if straight.any():
             count(_straight_hits(np.flatnonzero(straight), cand, hp, boxes, p.exit_x))
         two = np.flatnonzero(~straight)
         if len(two):
-            count(_two_sweep_hits(two, cand, hp, boxes, p.exit_x))
+            count(_two_sweep_hits(two, cand, hp, boxes, p.exit_x, owner))
         count(_between_fingers(cand, hp, boxes), " between the fingers")
-        return _deepest_per_ray(cand, ~bad, p.keep_depths), hits
+        keep = _deepest_per_ray(cand, ~bad, p.keep_depths)
+        ends = np.cumsum(sizes)
+        return [
+            (keep[e - k : e], h)
+            for e, k, h in zip(ends.tolist(), sizes.tolist(), hits, strict=True)
+        ]
 
-    def _boxes(self, box: ObjectBox, obstacles: tuple[ObjectBox, ...]) -> _Boxes:
-        """Shelf boards, obstacles, and the target's own box (tested on side/overhead exits only)."""
-        ob = [*obstacles, box]
+    def _boxes(self, targets: list[ObjectBox], obstacles: tuple[ObjectBox, ...]) -> _Boxes:
+        """Shelf boards, obstacles, and the targets' own boxes, one a state (each tested on its
+        own state's side/overhead exits only)."""
+        ob = [*obstacles, *targets]
         nsh = len(self._centres)
         oc = np.concatenate([self._centres, np.array([b.center for b in ob], float)])
         oh = np.concatenate([self._halves, np.array([b.half for b in ob], float)])
@@ -189,7 +226,7 @@ class Environment:
             f2=f2,
             lo=np.concatenate([oc[:, :2] - oex, oc[:, 2:] - oh[:, 2:]], axis=1),
             hi=np.concatenate([oc[:, :2] + oex, oc[:, 2:] + oh[:, 2:]], axis=1),
-            names=[*self.names, *(["obstacle"] * len(obstacles)), "object"],
+            names=[*self.names, *(["obstacle"] * len(obstacles)), *(["object"] * len(targets))],
             n_env=nsh + len(obstacles),
         )
 
@@ -283,11 +320,16 @@ def _straight_hits(
 
 
 def _two_sweep_hits(
-    two: NDArray[np.intp], cand: Candidates, hp: _HandPrisms, bx: _Boxes, exit_x: float
+    two: NDArray[np.intp],
+    cand: Candidates,
+    hp: _HandPrisms,
+    bx: _Boxes,
+    exit_x: float,
+    owner: NDArray[np.intp],
 ) -> Hits:
     """Side and overhead approaches ``two``: the sweep along ``-x`` from outside the cell to the
-    pre-grasp (also against the target's own box) and the sweep along the approach to the grasp,
-    each tested exactly per candidate."""
+    pre-grasp (also against the target's own box: the ``owner[c]``-th after the others) and the
+    sweep along the approach to the grasp, each tested exactly per candidate."""
     nk = bx.n_env
     pos, back, a, off, ext = cand.pos, cand.backoff, hp.a, hp.off, hp.ext
     pre = pos[two] - back[two][:, None] * a[two]
@@ -306,7 +348,9 @@ def _two_sweep_hits(
     lo_all = np.ascontiguousarray(lo.transpose(1, 0, 2)).min(axis=0)
     hi_all = np.ascontiguousarray(hi.transpose(1, 0, 2)).max(axis=0)
     near = _overlap(lo_all[:, None], hi_all[:, None], bx.lo, bx.hi)
-    near[:, nk:] &= s_target[:, None]
+    own = np.zeros((len(s_c), len(bx.names) - nk), dtype=bool)
+    own[np.arange(len(s_c)), owner[s_c]] = s_target
+    near[:, nk:] &= own
     ps, pk = np.nonzero(near)
     part_near = _overlap(lo[ps], hi[ps], bx.lo[pk][:, None], bx.hi[pk][:, None])
     pi, bi = np.nonzero(part_near)
@@ -353,6 +397,25 @@ def _between_fingers(cand: Candidates, hp: _HandPrisms, bx: _Boxes) -> Hits:
         bx.half[gk],
     )
     return gi[ghit], gk[ghit]
+
+
+def _offsets(
+    staged: Sequence[tuple[Candidates, list[Orientation], ObjectBox]],
+) -> tuple[list[int], list[int]]:
+    """Where each state's orientations and rays start once joined: rays are numbered apart
+    (past each state's highest), so that no two states share one."""
+    o_off, r_off, o, r = [], [], 0, 0
+    for c, os, _ in staged:
+        o_off.append(o)
+        r_off.append(r)
+        o += len(os)
+        r += int(c.ray.max()) + 1 if len(c) else 0
+    return o_off, r_off
+
+
+def _renumbered(c: Candidates, o_off: int, r_off: int) -> Candidates:
+    """``c`` with its orientation and ray indices shifted by the offsets."""
+    return dataclasses.replace(c, orient=c.orient + o_off, ray=c.ray + r_off)
 
 
 def _deepest_per_ray(cand: Candidates, free: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:

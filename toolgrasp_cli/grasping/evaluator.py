@@ -10,8 +10,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from toolgrasp_cli.config import WorldConfig
-from toolgrasp_cli.grasping.candidates import orientations
-from toolgrasp_cli.grasping.cloud import clean_cloud, cloud_check
+from toolgrasp_cli.grasping.candidates import Candidates, Orientation, orientations
+from toolgrasp_cli.grasping.cloud import CloudFrame, RayMemo, clean_cloud, cloud_check
 from toolgrasp_cli.grasping.environment import Environment
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult
 from toolgrasp_cli.grasping.hand import HandModel
@@ -30,6 +30,11 @@ tree's 111 at once; bounds what a long batch (e.g. p_grasp's sampled states) hol
 _Staged = tuple[list[Grasp], int, int, int, ObjectBox]
 """What the reach stage needs of a cloud: its ranked grasps and the counts of its result
 (poses, cloud-, shelf-admitted) and its box."""
+
+CloudItem = tuple[ArrayLike, ObjectState | None] | tuple[ArrayLike, ObjectState | None, CloudFrame]
+"""A cloud to evaluate and its box (None: fitted), and optionally the frame it is a rigid copy
+in (:class:`~toolgrasp_cli.grasping.cloud.CloudFrame`: its cloud stage may come from the
+memo)."""
 
 Staged = GraspResult | _Staged
 """A state after the stages before the arm's: a final result (no grasp left), or what the
@@ -61,6 +66,8 @@ class GraspEvaluator:
         """Cloud points needed between the pads."""
         self.environment = Environment(world.shelf, self.hand, p)
         self._reach = Reachability(arm, p, self.opening) if arm is not None else None
+        self._rays: RayMemo = {}
+        """The cloud stage of box-fixed orientations on rigid copies (:class:`CloudFrame`)."""
 
     @property
     def stats(self) -> dict[str, int]:
@@ -70,8 +77,9 @@ class GraspEvaluator:
         return self._reach.stats
 
     def clear_memo(self) -> None:
-        """Forget the memoised reachability answers, the arm's own included (a benchmark's
-        cold start)."""
+        """Forget the memoised reachability answers, the arm's own included, and the cloud
+        stages of rigid copies (a benchmark's cold start)."""
+        self._rays.clear()
         if self._reach is not None:
             self._reach.clear()
         if self.arm is not None:
@@ -95,7 +103,7 @@ class GraspEvaluator:
 
     def evaluate_many(
         self,
-        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        clouds: Iterable[CloudItem],
         obstacles: Sequence[ObjectBox] = (),
     ) -> list[GraspResult]:
         """:meth:`evaluate` of several (cloud, state) pairs among the same ``obstacles``, with
@@ -110,7 +118,7 @@ class GraspEvaluator:
 
     def staged_many(
         self,
-        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        clouds: Iterable[CloudItem],
         obstacles: Sequence[ObjectBox] = (),
     ) -> list[Staged]:
         """The stages before the arm's of each (cloud, state), for :meth:`reached_many` to
@@ -118,7 +126,7 @@ class GraspEvaluator:
         planner's best nodes) learns from :meth:`count_bound` what the others could at most
         be, without their IK."""
         obstacles = tuple(obstacles)
-        return [self._before_reach(cloud, obstacles, state) for cloud, state in clouds]
+        return [s for chunk in self._staged_chunks(clouds, obstacles) for s in chunk]
 
     def reached_many(
         self, staged: Sequence[Staged], obstacles: Sequence[ObjectBox] = ()
@@ -136,7 +144,7 @@ class GraspEvaluator:
 
     def graspable_many(
         self,
-        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        clouds: Iterable[CloudItem],
         obstacles: Sequence[ObjectBox] = (),
     ) -> list[bool]:
         """``[r.graspable for r in evaluate_many(clouds, obstacles)]``, the arm asked only
@@ -156,14 +164,14 @@ class GraspEvaluator:
 
     def _staged_chunks(
         self,
-        clouds: Iterable[tuple[ArrayLike, ObjectState | None]],
+        clouds: Iterable[CloudItem],
         obstacles: tuple[ObjectBox, ...],
     ) -> Iterator[list[Staged]]:
         """The stages before the arm's of ``_BATCH`` clouds at a time (bounded memory for long
         batches): a final result, or what the reach stage needs (:meth:`_before_reach`)."""
         it = iter(clouds)
         while chunk := list(itertools.islice(it, _BATCH)):
-            yield [self._before_reach(cloud, obstacles, state) for cloud, state in chunk]
+            yield self._before_reach_many(chunk, obstacles)
 
     def _reached(self, staged: list[Staged], obstacles: tuple[ObjectBox, ...]) -> list[GraspResult]:
         """The results of one staged chunk, the arm's reach stage run once for all of it."""
@@ -191,8 +199,47 @@ class GraspEvaluator:
     def _before_reach(
         self, cloud: ArrayLike, obstacles: tuple[ObjectBox, ...], state: ObjectState | None
     ) -> Staged:
+        """The stages before the arm's of one cloud (:meth:`_before_reach_many`)."""
+        return self._before_reach_many([(cloud, state)], obstacles)[0]
+
+    def _before_reach_many(
+        self, clouds: list[CloudItem], obstacles: tuple[ObjectBox, ...]
+    ) -> list[Staged]:
         """The stages before the arm's: a final result when one of them leaves no grasp, else
-        the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box)."""
+        the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box).
+        The environment stage runs once for all the clouds
+        (:meth:`Environment.check_many <toolgrasp_cli.grasping.environment.Environment.check_many>`)."""
+        out: list[Staged | None] = []
+        pending: list[tuple[int, Candidates, list[Orientation], ObjectBox, int]] = []
+        for cloud, state, *frame in clouds:
+            first = self._cloud_stages(cloud, obstacles, state, frame[0] if frame else None)
+            if isinstance(first, GraspResult):
+                out.append(first)
+            else:
+                pending.append((len(out), *first))
+                out.append(None)
+        checked = self.environment.check_many([(c, o, b) for _, c, o, b, _ in pending], obstacles)
+        for (i, cand, orients, box, n_poses), (keep, hits) in zip(pending, checked, strict=True):
+            n_cloud = len(cand)
+            n_free = int(keep.sum())
+            if n_free == 0:
+                why = self.environment.reason(n_cloud, hits, len(obstacles))
+                out[i] = GraspResult((), why, n_poses, n_cloud, 0, box, obstacles)
+                continue
+            grasps = ranked_grasps(cand, orients, keep, self.min_points)
+            out[i] = grasps, n_poses, n_cloud, n_free, box
+        return [s for s in out if s is not None]
+
+    def _cloud_stages(
+        self,
+        cloud: ArrayLike,
+        obstacles: tuple[ObjectBox, ...],
+        state: ObjectState | None,
+        frame: CloudFrame | None = None,
+    ) -> GraspResult | tuple[Candidates, list[Orientation], ObjectBox, int]:
+        """The stages before the environment's: a final result when one leaves no grasp, else
+        the cloud-valid candidates, their orientations, the box and the poses examined. With a
+        ``frame``, the box given and every point kept, the cloud stage uses the memo."""
         p = self.params
         pts, why = clean_cloud(
             cloud,
@@ -203,7 +250,10 @@ class GraspEvaluator:
         )
         if why:
             return GraspResult((), why, 0, 0, 0, None, obstacles)
+        if frame is not None and (state is None or len(pts) != len(np.asarray(cloud))):
+            frame = None  # a fitted box, or points cropped: not the frame's copy
         if state is None or not np.all(np.isfinite(state.as_array())):
+            frame = None
             try:
                 state = fit_box(pts)
             except (ValueError, np.linalg.LinAlgError) as e:
@@ -217,18 +267,14 @@ class GraspEvaluator:
             cell_height=self.world.shelf.cell_height,
             min_points=self.min_points,
         )
-        cand, n_poses = cloud_check(pts, orients, self.hand, p, self.min_points)
-        n_cloud = len(cand)
-        if n_cloud == 0:
+        cand, n_poses = cloud_check(
+            pts, orients, self.hand, p, self.min_points, frame=frame, memo=self._rays
+        )
+        if len(cand) == 0:
             return GraspResult(
                 (), "no candidate fits between the fingers", n_poses, 0, 0, box, obstacles
             )
-        keep, hits = self.environment.check(cand, orients, box, obstacles)
-        n_free = int(keep.sum())
-        if n_free == 0:
-            why = self.environment.reason(n_cloud, hits, len(obstacles))
-            return GraspResult((), why, n_poses, n_cloud, 0, box, obstacles)
-        return ranked_grasps(cand, orients, keep, self.min_points), n_poses, n_cloud, n_free, box
+        return cand, orients, box, n_poses
 
     def confirm(self, result: GraspResult, *, timeout: float = 2.0) -> Grasp | None:
         """The first grasp (best first) with a full RRT-Connect plan from home, or None.

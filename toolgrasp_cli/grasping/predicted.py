@@ -12,12 +12,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from toolgrasp_cli.config import ShelfConfig
-from toolgrasp_cli.grasping.cloud import finite_rows
-from toolgrasp_cli.grasping.evaluator import GraspEvaluator, Staged
+from toolgrasp_cli.grasping.cloud import CloudFrame, finite_rows
+from toolgrasp_cli.grasping.evaluator import CloudItem, GraspEvaluator, Staged
 from toolgrasp_cli.grasping.grasp import GraspResult
 from toolgrasp_cli.perception import voxel_downsample
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
 from toolgrasp_cli.world.robot import ObjectBox
+
+_RESHAPE_TOL = 0.3
+"""A move re-shapes the box when one of its dimensions changes by more than this share."""
 
 
 def _tipped(
@@ -39,7 +42,7 @@ def _tipped_many(
 
 
 def moved_state(
-    before: ObjectState, after: ObjectState, *, reshape_tol: float = 0.3
+    before: ObjectState, after: ObjectState, *, reshape_tol: float = _RESHAPE_TOL
 ) -> ObjectState:
     """The bounding box of ``move_cloud(cloud, before, after)``: ``after``'s position, the yaw
     ``before.theta`` turned by the wrapped change, and ``before``'s dimensions unless the move
@@ -84,7 +87,9 @@ class CellWalls:
         self.half_width = shelf.cell_width / 2
         self.depth = shelf.cell_depth
 
-    def project(self, states: ArrayLike, *, reshape_tol: float = 0.3) -> NDArray[np.float64]:
+    def project(
+        self, states: ArrayLike, *, reshape_tol: float = _RESHAPE_TOL
+    ) -> NDArray[np.float64]:
         """``states`` (N, 6) as a rigid object inside the cell: their extents
         :func:`rigid_extents` of the perceived box's, and x and y shifted so that the cloud
         moved to each (as :func:`move_cloud` moves it) lies within the walls; unchanged where
@@ -196,7 +201,7 @@ def _prepared(
     evaluator: GraspEvaluator,
     moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
     obstacles: Sequence[ObjectBox],
-) -> tuple[list[GraspResult | None], list[int], Iterator[tuple[ArrayLike, ObjectState | None]]]:
+) -> tuple[list[GraspResult | None], list[int], Iterator[CloudItem]]:
     """What the ``*_at_many`` functions share: a result slot per move (an implausible predicted
     state's filled at once: nothing to grasp), and the moved clouds to evaluate, lazily, whose
     moves' indices are appended to the list as they are drawn."""
@@ -230,7 +235,7 @@ def _moved_clouds(
     moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
     where: list[int],
     implausible_state: Callable[[int, str], None],
-) -> Iterator[tuple[ArrayLike, ObjectState | None]]:
+) -> Iterator[CloudItem]:
     """The (cloud, state) pairs the evaluator sees for ``moves``, lazily (a tree's moved
     clouds are not all held at once): the cloud as seen where nothing moved, else the root
     cloud moved to the predicted state kept inside the walls. Appends each evaluated move's
@@ -238,9 +243,10 @@ def _moved_clouds(
     instead (no cloud to move, nothing to grasp)."""
     walls: dict[tuple[int, bytes], CellWalls] = {}  # a tree's moves share their root cloud
     for i, (cloud, before, after) in enumerate(moves):
+        key = before.as_array().tobytes()
         if after is None or np.array_equal(after.as_array(), before.as_array()):
             where.append(i)
-            yield cloud, before
+            yield cloud, before, CloudFrame(cloud, (key,), before.theta)
             continue
         dims = rigid_extents([before.h, before.w, before.d], [after.h, after.w, after.d])[0]
         after = ObjectState(after.x, after.y, after.theta, *map(float, dims))
@@ -248,12 +254,19 @@ def _moved_clouds(
         if why:  # e.g. a linear model extrapolated far
             implausible_state(i, why)
             continue
-        key = (id(cloud), before.as_array().tobytes())
-        if key not in walls:
-            walls[key] = CellWalls(cloud, before, evaluator.world.shelf, hull=True)
-        after = ObjectState.from_array(walls[key].project(after.as_array())[0])
+        if (id(cloud), key) not in walls:
+            walls[id(cloud), key] = CellWalls(cloud, before, evaluator.world.shelf, hull=True)
+        after = ObjectState.from_array(walls[id(cloud), key].project(after.as_array())[0])
         where.append(i)
-        yield move_cloud(cloud, before, after), moved_state(before, after)
+        # the moved cloud: the before cloud in its box (re-shaped if tipped), turned and carried
+        tipped, _ = _tipped(before, after, _RESHAPE_TOL)
+        shape = (key, np.array([after.d, after.w, after.h]).tobytes()) if tipped else (key,)
+        turn = before.theta + float(wrap_half_turn(after.theta - before.theta))
+        yield (
+            move_cloud(cloud, before, after),
+            moved_state(before, after),
+            CloudFrame(cloud, shape, turn),
+        )
 
 
 PLAUSIBLE_MARGIN = 0.25
@@ -287,7 +300,7 @@ def move_cloud(
     before: ObjectState,
     after: ObjectState,
     *,
-    reshape_tol: float = 0.3,
+    reshape_tol: float = _RESHAPE_TOL,
     voxel: float = 0.004,
 ) -> NDArray[np.float64]:
     """Move a cloud from the perceived state ``before`` to a predicted state ``after``.
