@@ -747,6 +747,37 @@ def test_asking_only_whether_a_state_has_a_grasp_answers_as_counting_them() -> N
     assert quick.stats["reach_queries"] < full.stats["reach_queries"] / 2
 
 
+def test_the_poses_a_state_asks_come_the_same_without_its_grasps() -> None:
+    """Reachability.asked_of (p_grasp's samples: only the grasps it asks are built) gives the
+    quantised poses, in the order, that _asked gives of the ranked grasps: one a ray, its
+    deepest, when reach_per_ray, else one a grasp, of the first max_reach_checks."""
+    from toolgrasp_cli.grasping.predicted import _moved_clouds
+    from toolgrasp_cli.grasping.ranking import ranked_grasps, ranked_rows
+    from toolgrasp_cli.grasping.reach import Reachability
+
+    world = WorldConfig()
+    moves = []
+    for dims, yaw in ((CRAYONS, 0.0), (CRAYONS, 60.0), (PENCILS, 0.0), (BOOK, 30.0)):
+        cloud = box_cloud(0.15, 0.0, yaw, dims)
+        s = fit_box(cloud)
+        for x, y, th in ((0.05, 0.0, 0.0), (0.15, 0.08, 0.4), (0.25, -0.06, -0.3)):
+            moves.append((cloud, s, ObjectState(x, y, s.theta + th, s.h, s.w, s.d)))
+    n_asked = 0
+    for update in ({}, {"reach_per_ray": False}, {"max_reach_checks": 5}):
+        ev = GraspEvaluator(world, params=world.grasping.model_copy(update=update))
+        reach = Reachability(None, ev.params, ev.opening)  # type: ignore[arg-type]
+        items = list(_moved_clouds(ev, moves, [], lambda i, why: None))
+        for c in ev._checked_many(items, ()):
+            if isinstance(c, GraspResult):
+                continue
+            cand, orients, _, _, keep = c
+            want = reach._asked(ranked_grasps(cand, orients, keep, ev.min_points))
+            rows = ranked_rows(cand, orients, keep, ev.min_points)
+            assert reach.asked_of(cand, orients, rows, ev.min_points) == want
+            n_asked += len(want)
+    assert n_asked > 100
+
+
 def test_a_cleared_memo_is_cold_for_the_arm_too() -> None:
     """clear_memo (a benchmark's cold start) forgets the arm's own hand queries as well: the
     same state is answered the same, every pose computed again."""

@@ -7,7 +7,7 @@ import itertools
 from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.grasping.candidates import Candidates, Orientation, orientations
@@ -16,7 +16,7 @@ from toolgrasp_cli.grasping.environment import Environment
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult
 from toolgrasp_cli.grasping.hand import HandModel
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.grasping.ranking import ranked_grasps
+from toolgrasp_cli.grasping.ranking import ranked_grasps, ranked_rows
 from toolgrasp_cli.grasping.reach import Reachability
 from toolgrasp_cli.perception import fit_box
 from toolgrasp_cli.state import ObjectState
@@ -37,6 +37,10 @@ in (:class:`~toolgrasp_cli.grasping.cloud.CloudFrame`: its cloud stage may come 
 memo)."""
 
 Staged = GraspResult | _Staged
+
+_Checked = tuple[Candidates, list[Orientation], ObjectBox, int, NDArray[np.bool_]]
+"""A cloud after the environment stage: its candidates, their orientations, its box, the
+poses examined and which candidates the stage keeps."""
 """A state after the stages before the arm's: a final result (no grasp left), or what the
 reach stage needs (:meth:`GraspEvaluator.staged_many`)."""
 
@@ -153,13 +157,22 @@ class GraspEvaluator:
         the stages before the arm's run in full, the arm's answers are the same."""
         obstacles = tuple(obstacles)
         out: list[bool] = []
-        for staged in self._staged_chunks(clouds, obstacles):
-            pending = [s[0] for s in staged if not isinstance(s, GraspResult)]
-            if self._reach is not None and pending:
-                reached = iter(self._reach.any_many(pending, obstacles))
-            else:
-                reached = iter(len(grasps) > 0 for grasps in pending)
-            out += [False if isinstance(s, GraspResult) else next(reached) for s in staged]
+        it = iter(clouds)
+        while chunk := list(itertools.islice(it, _BATCH)):
+            checked = self._checked_many(chunk, obstacles)
+            if self._reach is None:
+                out += [not isinstance(c, GraspResult) for c in checked]
+                continue
+            # the poses each state asks, without building its grasps (Reachability.asked_of)
+            asked = [
+                self._reach.asked_of(
+                    c[0], c[1], ranked_rows(c[0], c[1], c[4], self.min_points), self.min_points
+                )
+                for c in checked
+                if not isinstance(c, GraspResult)
+            ]
+            reached = iter(self._reach.any_asked(asked, obstacles))
+            out += [False if isinstance(c, GraspResult) else next(reached) for c in checked]
         return out
 
     def _staged_chunks(
@@ -206,10 +219,25 @@ class GraspEvaluator:
         self, clouds: list[CloudItem], obstacles: tuple[ObjectBox, ...]
     ) -> list[Staged]:
         """The stages before the arm's: a final result when one of them leaves no grasp, else
-        the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box).
-        The environment stage runs once for all the clouds
+        the ranked grasps and the counts of the result (poses, cloud-, shelf-admitted, box)."""
+        out: list[Staged] = []
+        for c in self._checked_many(clouds, obstacles):
+            if isinstance(c, GraspResult):
+                out.append(c)
+                continue
+            cand, orients, box, n_poses, keep = c
+            grasps = ranked_grasps(cand, orients, keep, self.min_points)
+            out.append((grasps, n_poses, len(cand), int(keep.sum()), box))
+        return out
+
+    def _checked_many(
+        self, clouds: list[CloudItem], obstacles: tuple[ObjectBox, ...]
+    ) -> list[GraspResult | _Checked]:
+        """The stages up to the environment's: a final result when one of them leaves no
+        grasp, else the candidates, their orientations, the box, the poses examined and which
+        candidates the environment keeps. The environment stage runs once for all the clouds
         (:meth:`Environment.check_many <toolgrasp_cli.grasping.environment.Environment.check_many>`)."""
-        out: list[Staged | None] = []
+        out: list[GraspResult | _Checked | None] = []
         pending: list[tuple[int, Candidates, list[Orientation], ObjectBox, int]] = []
         for cloud, state, *frame in clouds:
             first = self._cloud_stages(cloud, obstacles, state, frame[0] if frame else None)
@@ -220,15 +248,12 @@ class GraspEvaluator:
                 out.append(None)
         checked = self.environment.check_many([(c, o, b) for _, c, o, b, _ in pending], obstacles)
         for (i, cand, orients, box, n_poses), (keep, hits) in zip(pending, checked, strict=True):
-            n_cloud = len(cand)
-            n_free = int(keep.sum())
-            if n_free == 0:
-                why = self.environment.reason(n_cloud, hits, len(obstacles))
-                out[i] = GraspResult((), why, n_poses, n_cloud, 0, box, obstacles)
-                continue
-            grasps = ranked_grasps(cand, orients, keep, self.min_points)
-            out[i] = grasps, n_poses, n_cloud, n_free, box
-        return [s for s in out if s is not None]
+            if not keep.any():
+                why = self.environment.reason(len(cand), hits, len(obstacles))
+                out[i] = GraspResult((), why, n_poses, len(cand), 0, box, obstacles)
+            else:
+                out[i] = cand, orients, box, n_poses, keep
+        return [c for c in out if c is not None]
 
     def _cloud_stages(
         self,

@@ -12,10 +12,13 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from toolgrasp_cli.geometry import Pose
+from toolgrasp_cli.grasping.candidates import Candidates, Orientation
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_frame
 from toolgrasp_cli.grasping.params import GraspParams
+from toolgrasp_cli.grasping.ranking import grasps_of
 from toolgrasp_cli.world.robot import ArmModel, HandQuery, ObjectBox, Reach
 
 _FLIP = np.diag([-1.0, -1.0, 1.0])
@@ -91,10 +94,16 @@ class Reachability:
         instead of one a ray. The answers are those of :meth:`filter_many` (a pose's answer
         does not depend on which others are asked, or when).
         """
+        return self.any_asked([self._asked(grasps) for grasps in lists], obstacles)
+
+    def any_asked(
+        self, asked: Sequence[list[tuple[int, ...]]], obstacles: tuple[ObjectBox, ...]
+    ) -> list[bool]:
+        """:meth:`any_many` of the quantised poses each list asks, in order (:meth:`_asked`,
+        or :meth:`asked_of` without the grasps built)."""
         obs_key = _obstacle_key(obstacles)
-        asked = [self._asked(grasps) for grasps in lists]
-        found = [False] * len(lists)
-        start = [0] * len(lists)
+        found = [False] * len(asked)
+        start = [0] * len(asked)
         todo = [i for i, keys in enumerate(asked) if keys]
         size = 1
         while todo:
@@ -110,6 +119,33 @@ class Reachability:
                     left.append(i)
             todo, size = left, 2 * size
         return found
+
+    def asked_of(
+        self,
+        cand: Candidates,
+        orients: list[Orientation],
+        rows: NDArray[np.intp],
+        min_points: int,
+    ) -> list[tuple[int, ...]]:
+        """:meth:`_asked` of the grasps the ranked candidate ``rows`` make
+        (:func:`~toolgrasp_cli.grasping.ranking.ranked_rows`), building only the grasps it
+        asks: one a ray (its deepest among the first ``max_reach_checks``) when
+        ``reach_per_ray``, in the order the rays first appear. Why: ``p_grasp``'s samples
+        need only whether one pose is reachable, and building every grasp cost more than
+        asking."""
+        p = self.params
+        checked = rows[: p.max_reach_checks]
+        if p.reach_per_ray and len(checked):
+            rays = cand.ray[checked]
+            approach = np.array([o.R[:, 2] for o in orients])[cand.orient[checked]]
+            along = np.einsum("ij,ij->i", cand.pos[checked], approach)
+            # per ray the deepest, the first in rank order among equals; rays by first rank
+            by_ray = np.lexsort((np.arange(len(checked)), -along, rays))
+            head = np.concatenate([[True], rays[by_ray][1:] != rays[by_ray][:-1]])
+            rep = by_ray[head]  # one per ray, by ray number
+            _, first = np.unique(rays, return_index=True)
+            checked = checked[rep[np.argsort(first, kind="stable")]]
+        return [self._key(g) for g in grasps_of(cand, orients, checked, min_points)]
 
     def _asked(self, grasps: list[Grasp]) -> list[tuple[int, ...]]:
         """The quantised poses a list of grasps asks, in the order a one-by-one pass asks
