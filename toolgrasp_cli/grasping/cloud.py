@@ -113,8 +113,9 @@ class _Rays:
     n_poses: int
 
 
-_MEMO_SIZE = 4096
-"""Orientations a :data:`RayMemo` holds before it starts afresh (bounded memory)."""
+_MEMO_SIZE = 1024
+"""Orientations a :data:`RayMemo` holds before it starts afresh (bounded memory: each entry
+keeps its perceived cloud alive)."""
 
 
 def cloud_check(

@@ -163,7 +163,7 @@ class Environment:
         candidates are joined (rays and orientations renumbered apart) and each state's own
         box is tested only against its own candidates.
 
-        Why: a state has some hundred candidates, and the tests' numpy calls cost more than
+        Why: a state has some two hundred candidates, and the tests' numpy calls cost more than
         their arithmetic; a plan tree's states, or ``p_grasp``'s sampled ones, share them."""
         if not staged:
             return []

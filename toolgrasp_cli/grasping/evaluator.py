@@ -37,12 +37,12 @@ in (:class:`~toolgrasp_cli.grasping.cloud.CloudFrame`: its cloud stage may come 
 memo)."""
 
 Staged = GraspResult | _Staged
+"""A state after the stages before the arm's: a final result (no grasp left), or what the
+reach stage needs (:meth:`GraspEvaluator.staged_many`)."""
 
 _Checked = tuple[Candidates, list[Orientation], ObjectBox, int, NDArray[np.bool_]]
 """A cloud after the environment stage: its candidates, their orientations, its box, the
 poses examined and which candidates the stage keeps."""
-"""A state after the stages before the arm's: a final result (no grasp left), or what the
-reach stage needs (:meth:`GraspEvaluator.staged_many`)."""
 
 
 class GraspEvaluator:
