@@ -241,32 +241,61 @@ def _moved_clouds(
     cloud moved to the predicted state kept inside the walls. Appends each evaluated move's
     index to ``where``; an implausible predicted state is handed to ``implausible_state``
     instead (no cloud to move, nothing to grasp)."""
-    walls: dict[tuple[int, bytes], CellWalls] = {}  # a tree's moves share their root cloud
-    for i, (cloud, before, after) in enumerate(moves):
+    targets = _targets(evaluator.world.shelf, moves, implausible_state)
+    box_points: dict[tuple[int, tuple[bytes, ...]], NDArray[np.float64]] = {}
+    for i, ((cloud, before, _), after) in enumerate(zip(moves, targets, strict=True)):
         key = before.as_array().tobytes()
-        if after is None or np.array_equal(after.as_array(), before.as_array()):
+        if after is None:
             where.append(i)
             yield cloud, before, CloudFrame(cloud, (key,), before.theta)
             continue
-        dims = rigid_extents([before.h, before.w, before.d], [after.h, after.w, after.d])[0]
-        after = ObjectState(after.x, after.y, after.theta, *map(float, dims))
-        why = implausible(after, evaluator.world.shelf)
-        if why:  # e.g. a linear model extrapolated far
-            implausible_state(i, why)
+        if isinstance(after, str):  # implausible: handed over already
             continue
-        if (id(cloud), key) not in walls:
-            walls[id(cloud), key] = CellWalls(cloud, before, evaluator.world.shelf, hull=True)
-        after = ObjectState.from_array(walls[id(cloud), key].project(after.as_array())[0])
         where.append(i)
         # the moved cloud: the before cloud in its box (re-shaped if tipped), turned and carried
         tipped, _ = _tipped(before, after, _RESHAPE_TOL)
         shape = (key, np.array([after.d, after.w, after.h]).tobytes()) if tipped else (key,)
+        if (id(cloud), shape) not in box_points:
+            box_points[id(cloud), shape] = _box_points(cloud, before, after)
         turn = before.theta + float(wrap_half_turn(after.theta - before.theta))
         yield (
-            move_cloud(cloud, before, after),
+            _placed(box_points[id(cloud), shape], before, after),
             moved_state(before, after),
             CloudFrame(cloud, shape, turn),
         )
+
+
+def _targets(
+    shelf: ShelfConfig,
+    moves: Sequence[tuple[ArrayLike, ObjectState, ObjectState | None]],
+    implausible_state: Callable[[int, str], None],
+) -> list[ObjectState | str | None]:
+    """Where each move's cloud goes: None where nothing moved, why not where the predicted
+    state is implausible (handed to ``implausible_state``), else the state with rigid extents
+    kept inside the walls (:class:`CellWalls`). The moves of one root cloud are projected as
+    one batch (the projection is row by row, so each row is what it is alone)."""
+    out: list[ObjectState | str | None] = [None] * len(moves)
+    roots: dict[tuple[int, bytes], list[int]] = {}  # a tree's moves share their root cloud
+    for i, (cloud, before, after) in enumerate(moves):
+        if after is not None and not np.array_equal(after.as_array(), before.as_array()):
+            roots.setdefault((id(cloud), before.as_array().tobytes()), []).append(i)
+    for idx in roots.values():
+        cloud, before, _ = moves[idx[0]]
+        rows = np.array([m.as_array() for m in (moves[i][2] for i in idx) if m is not None])
+        rows[:, 3:6] = rigid_extents([before.h, before.w, before.d], rows[:, 3:6])
+        plausible = []  # positions in idx
+        for k, (i, row) in enumerate(zip(idx, rows, strict=True)):
+            why = implausible(ObjectState.from_array(row), shelf)
+            if why:  # e.g. a linear model extrapolated far
+                out[i] = why
+                implausible_state(i, why)
+            else:
+                plausible.append(k)
+        if plausible:
+            inside = CellWalls(cloud, before, shelf, hull=True).project(rows[plausible])
+            for k, row in zip(plausible, inside, strict=True):
+                out[idx[k]] = ObjectState.from_array(row)
+    return out
 
 
 PLAUSIBLE_MARGIN = 0.25
@@ -315,13 +344,25 @@ def move_cloud(
     (only along axes the point is not on the boundary of, so faces stay faces) and the result is
     voxel-downsampled at ``voxel``, keeping the perception's density.
     """
+    return _placed(_box_points(cloud, before, after, reshape_tol, voxel), before, after)
+
+
+def _box_points(
+    cloud: ArrayLike,
+    before: ObjectState,
+    after: ObjectState,
+    reshape_tol: float = _RESHAPE_TOL,
+    voxel: float = 0.004,
+) -> NDArray[np.float64]:
+    """The finite points of ``cloud`` in the frame of the box ``before`` (u, v along its axes,
+    z from the floor), re-shaped into ``after``'s box where the move tips it (see
+    :func:`move_cloud`): what every move of the cloud to the same extents shares."""
     pts = np.asarray(cloud, dtype=float).reshape(-1, 3)
     finite = finite_rows(pts)
     if not finite.all():
         pts = pts[finite]
     if len(pts) == 0:
         return pts
-    dth = float(wrap_half_turn(after.theta - before.theta))
     c, s = math.cos(before.theta), math.sin(before.theta)
     rel = pts[:, :2] - np.array([before.x, before.y])
     loc = np.stack([rel @ np.array([c, s]), rel @ np.array([-s, c]), pts[:, 2]], axis=1)
@@ -330,6 +371,17 @@ def move_cloud(
         dims_b = np.array([before.d, before.w, before.h])
         dims_a = np.array([after.d, after.w, after.h])
         loc = _reshape(loc, dims_b, dims_a, ratio, voxel)
+    return loc
+
+
+def _placed(
+    loc: NDArray[np.float64], before: ObjectState, after: ObjectState
+) -> NDArray[np.float64]:
+    """Box-frame points (:func:`_box_points`) turned by the wrapped yaw change and carried to
+    ``after``'s centre."""
+    if len(loc) == 0:
+        return loc
+    dth = float(wrap_half_turn(after.theta - before.theta))
     th = before.theta + dth
     cn, sn = math.cos(th), math.sin(th)
     out = np.empty_like(loc)
