@@ -170,12 +170,15 @@ class Environment:
         p = self.params
         n = len(staged)
         sizes = np.array([len(c) for c, _, _ in staged])
-        cand = Candidates.join(
-            [
-                _renumbered(c, o_off, r_off)
-                for (c, _, _), o_off, r_off in zip(staged, *_offsets(staged), strict=True)
-            ]
-        )
+        if n == 1:  # (one state: its candidates as they are)
+            cand = staged[0][0]
+        else:
+            cand = Candidates.join(
+                [
+                    _renumbered(c, o_off, r_off)
+                    for (c, _, _), o_off, r_off in zip(staged, *_offsets(staged), strict=True)
+                ]
+            )
         orients = [o for _, os, _ in staged for o in os]
         owner = np.repeat(np.arange(n), sizes)
         hp = _HandPrisms.of(self.hand, orients, cand.orient, p.shelf_clearance)
