@@ -773,7 +773,11 @@ def test_the_poses_a_state_asks_come_the_same_without_its_grasps() -> None:
             cand, orients, _, _, keep = c
             want = reach._asked(ranked_grasps(cand, orients, keep, ev.min_points))
             rows = ranked_rows(cand, orients, keep, ev.min_points)
-            assert reach.asked_of(cand, orients, rows, ev.min_points) == want
+            asked = reach.asked_of(cand, orients, rows, ev.min_points)
+            assert len(asked) == len(want)
+            assert asked[:2] == want[:2]  # (the first poses made alone, as any_asked reads)
+            assert len(asked._keys) == min(2, len(want))  # type: ignore[attr-defined]
+            assert list(asked) == want
             n_asked += len(want)
     assert n_asked > 100
 

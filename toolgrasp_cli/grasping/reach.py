@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,7 +98,7 @@ class Reachability:
         return self.any_asked([self._asked(grasps) for grasps in lists], obstacles)
 
     def any_asked(
-        self, asked: Sequence[list[tuple[int, ...]]], obstacles: tuple[ObjectBox, ...]
+        self, asked: Sequence[Sequence[tuple[int, ...]]], obstacles: tuple[ObjectBox, ...]
     ) -> list[bool]:
         """:meth:`any_many` of the quantised poses each list asks, in order (:meth:`_asked`,
         or :meth:`asked_of` without the grasps built)."""
@@ -126,13 +127,14 @@ class Reachability:
         orients: list[Orientation],
         rows: NDArray[np.intp],
         min_points: int,
-    ) -> list[tuple[int, ...]]:
+    ) -> Sequence[tuple[int, ...]]:
         """:meth:`_asked` of the grasps the ranked candidate ``rows`` make
         (:func:`~toolgrasp_cli.grasping.ranking.ranked_rows`), building only the grasps it
         asks: one a ray (its deepest among the first ``max_reach_checks``) when
-        ``reach_per_ray``, in the order the rays first appear. Why: ``p_grasp``'s samples
-        need only whether one pose is reachable, and building every grasp cost more than
-        asking."""
+        ``reach_per_ray``, in the order the rays first appear; each pose made when it is first
+        read (:meth:`any_asked` reads the first, then the next two, four ...). Why:
+        ``p_grasp``'s samples need only whether one pose is reachable, and building every
+        grasp cost more than asking."""
         p = self.params
         checked = rows[: p.max_reach_checks]
         if p.reach_per_ray and len(checked):
@@ -145,7 +147,7 @@ class Reachability:
             rep = by_ray[head]  # one per ray, by ray number
             _, first = np.unique(rays, return_index=True)
             checked = checked[rep[np.argsort(first, kind="stable")]]
-        return [self._key(g) for g in grasps_of(cand, orients, checked, min_points)]
+        return _AskedPoses(self, cand, orients, checked, min_points)
 
     def _asked(self, grasps: list[Grasp]) -> list[tuple[int, ...]]:
         """The quantised poses a list of grasps asks, in the order a one-by-one pass asks
@@ -280,6 +282,46 @@ class Reachability:
         for key in found:
             self._memo.setdefault(key, found[key])
         return found
+
+
+class _AskedPoses(Sequence[tuple[int, ...]]):
+    """The quantised poses of some ranked candidate rows (:meth:`Reachability.asked_of`),
+    each made (its grasp built, its key taken) when it is first read."""
+
+    def __init__(
+        self,
+        reach: Reachability,
+        cand: Candidates,
+        orients: list[Orientation],
+        rows: NDArray[np.intp],
+        min_points: int,
+    ) -> None:
+        self._reach, self._cand, self._orients = reach, cand, orients
+        self._rows, self._min_points = rows, min_points
+        self._keys: list[tuple[int, ...]] = []
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def _upto(self, n: int) -> None:
+        """Make the first ``n`` poses (at most all)."""
+        have = len(self._keys)
+        if n > have:
+            more = self._rows[have:n]
+            grasps = grasps_of(self._cand, self._orients, more, self._min_points)
+            self._keys += [self._reach._key(g) for g in grasps]
+
+    @overload
+    def __getitem__(self, i: int) -> tuple[int, ...]: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[tuple[int, ...]]: ...
+    def __getitem__(self, i: int | slice) -> tuple[int, ...] | list[tuple[int, ...]]:
+        if isinstance(i, slice):
+            _, stop, step = i.indices(len(self))
+            self._upto(len(self) if step < 0 else stop)
+            return self._keys[i]
+        self._upto(len(self) if i < 0 else i + 1)
+        return self._keys[i]
 
 
 def _obstacle_key(obstacles: tuple[ObjectBox, ...]) -> tuple[int, ...]:
