@@ -4,7 +4,7 @@ Targets (issue 'learning at scale', 2 cores): the chosen kind trains on r10k in 
 111 predictions with uncertainty in at most 5 ms; ``p_grasp`` of a 111-node tree in at most
 0.5 s (measured warm, the memo of the arm's answers filled by the same tree before, and cold,
 the first tree of a fresh executor; as the planner ranks by it, and with every node's
-estimate). Uses ``datasets/r10k.mcap`` (``make scale`` collects it; 10,000 trials take too
+estimate; warm also in CPU time, the best of three). Uses ``datasets/r10k.mcap`` (``make scale`` collects it; 10,000 trials take too
 long to collect inside a benchmark, so without it the training figures are skipped) and
 ``datasets/d1.mcap`` for the trees' start states.
 
@@ -73,6 +73,7 @@ def _p_grasp_trees(model: object) -> dict[str, float]:
         ("cat_food", 0.17, 0.06, 90.0),
     ]
     runs: dict[str, list[float]] = {"plain": [], "best": [], "full": [], "cold": []}
+    cpu: dict[str, list[float]] = {"plain": [], "best": []}
     nodes: list[int] = []
     for obj, x, y, th in starts:
         with Executor(cfg, model, depth=2) as ex:  # type: ignore[arg-type]
@@ -88,9 +89,25 @@ def _p_grasp_trees(model: object) -> dict[str, float]:
                     per.state, per.cloud, 2, grasp_samples=samples, p_grasp_top=top
                 )
                 runs[into].append(time.perf_counter() - t0)
+            # CPU time, the best of three warm trees, plain and p_grasp alternated: steadier
+            # than wall time where other jobs, or the host, take the cores for a while
+            best_cpu = {"plain": np.inf, "best": np.inf}
+            for _ in range(3):
+                for samples, top, into in ((0, None, "plain"), (16, 1, "best")):
+                    c0 = time.process_time()
+                    ex.planner.expand(
+                        per.state, per.cloud, 2, grasp_samples=samples, p_grasp_top=top
+                    )
+                    best_cpu[into] = min(best_cpu[into], time.process_time() - c0)
+            for into, v in best_cpu.items():
+                cpu[into].append(float(v))
             nodes.append(len(tree.nodes))
     plain, best, full = runs["plain"], runs["best"], runs["full"]
+    cpu_extra = [b - a for a, b in zip(cpu["plain"], cpu["best"], strict=True)]
     return {
+        "tree_warm_cpu_s_max": round(max(cpu["plain"]), 3),
+        "tree_p_grasp_16_warm_cpu_s_max": round(max(cpu["best"]), 3),
+        "p_grasp_extra_cpu_s_max": round(max(cpu_extra), 3),
         "tree_nodes_mean": float(np.mean(nodes)),
         "tree_warm_s_max": round(max(plain), 3),
         "tree_p_grasp_16_warm_s_max": round(max(best), 3),
