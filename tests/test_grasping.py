@@ -238,7 +238,7 @@ def test_a_rigid_copy_takes_its_box_fixed_rays_from_the_memo(monkeypatch) -> Non
     # the copy out over the front edge lost points to the crop: no memo for it
     ev = GraspEvaluator(world)
     ev.evaluate_many(items[-1:])
-    assert len(moved_state(s, moves[-1][2]).as_array()) and not ev._rays
+    assert not ev._rays  # (were it a whole copy, its box-fixed rays would be memoised)
     assert ev.evaluate_many(items[-1:]) == GraspEvaluator(world).evaluate_many([items[-1][:2]])
 
 

@@ -256,6 +256,8 @@ def _moved_clouds(
         tipped, _ = _tipped(before, after, _RESHAPE_TOL)
         shape = (key, np.array([after.d, after.w, after.h]).tobytes()) if tipped else (key,)
         if (id(cloud), shape) not in box_points:
+            if any(k[0] != id(cloud) or k[1][0] != key for k in box_points):
+                box_points.clear()  # another root: hold one root's points at a time
             box_points[id(cloud), shape] = _box_points(cloud, before, after)
         turn = before.theta + float(wrap_half_turn(after.theta - before.theta))
         yield (
