@@ -86,7 +86,8 @@ class CloudFrame:
     (:func:`cloud_check`'s ``memo``)."""
 
     root: object
-    """The perceived cloud the copies are made of (its identity keys the memo)."""
+    """The perceived cloud the copies are made of (its identity keys the memo, so a cloud
+    must not be changed in place once evaluated: no code of the package does)."""
     shape: tuple[object, ...]
     """What else makes ``L``: the perceived box and, when the move re-shapes it, the new one."""
     yaw: float
