@@ -752,7 +752,7 @@ def test_the_poses_a_state_asks_come_the_same_without_its_grasps() -> None:
     quantised poses, in the order, that _asked gives of the ranked grasps: one a ray, its
     deepest, when reach_per_ray, else one a grasp, of the first max_reach_checks."""
     from toolgrasp_cli.grasping.predicted import _moved_clouds
-    from toolgrasp_cli.grasping.ranking import ranked_grasps, ranked_rows
+    from toolgrasp_cli.grasping.ranking import Ranked, ranked_grasps
     from toolgrasp_cli.grasping.reach import Reachability
 
     world = WorldConfig()
@@ -772,8 +772,7 @@ def test_the_poses_a_state_asks_come_the_same_without_its_grasps() -> None:
                 continue
             cand, orients, _, _, keep = c
             want = reach._asked(ranked_grasps(cand, orients, keep, ev.min_points))
-            rows = ranked_rows(cand, orients, keep, ev.min_points)
-            asked = reach.asked_of(cand, orients, rows, ev.min_points)
+            asked = reach.asked_of(Ranked.of(cand, orients, keep, ev.min_points))
             assert len(asked) == len(want)
             assert asked[:2] == want[:2]  # (the first poses made alone, as any_asked reads)
             assert len(asked._keys) == min(2, len(want))  # type: ignore[attr-defined]

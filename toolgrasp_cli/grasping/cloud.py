@@ -144,7 +144,8 @@ def cloud_check(
 
     With a ``frame`` (``pts`` all of the copy, uncropped) and a ``memo``, an orientation a
     quarter turn from the copy's yaw (a box axis) takes its rays from the memo where a copy of
-    the same cloud has had them: the points in its frame are the same, to rounding (1e-17 m).
+    the same cloud has had them: the points in its frame are the same, to rounding (the
+    grasps agree within 1e-12 m, ``tests/test_grasping.py``).
     """
     parts: list[Candidates] = []
     n_poses = 0

@@ -16,7 +16,7 @@ from toolgrasp_cli.grasping.environment import Environment
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult
 from toolgrasp_cli.grasping.hand import HandModel
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.grasping.ranking import ranked_grasps, ranked_rows
+from toolgrasp_cli.grasping.ranking import Ranked, ranked_grasps
 from toolgrasp_cli.grasping.reach import Reachability
 from toolgrasp_cli.perception import fit_box
 from toolgrasp_cli.state import ObjectState
@@ -165,9 +165,7 @@ class GraspEvaluator:
                 continue
             # the poses each state asks, without building its grasps (Reachability.asked_of)
             asked = [
-                self._reach.asked_of(
-                    c[0], c[1], ranked_rows(c[0], c[1], c[4], self.min_points), self.min_points
-                )
+                self._reach.asked_of(Ranked.of(c[0], c[1], c[4], self.min_points))
                 for c in checked
                 if not isinstance(c, GraspResult)
             ]

@@ -259,11 +259,10 @@ def _moved_clouds(
             if any(k[0] != id(cloud) or k[1][0] != key for k in box_points):
                 box_points.clear()  # another root: hold one root's points at a time
             box_points[id(cloud), shape] = _box_points(cloud, before, after)
-        turn = before.theta + float(wrap_half_turn(after.theta - before.theta))
         yield (
             _placed(box_points[id(cloud), shape], before, after),
             moved_state(before, after),
-            CloudFrame(cloud, shape, turn),
+            CloudFrame(cloud, shape, _turn(before, after)),
         )
 
 
@@ -376,6 +375,12 @@ def _box_points(
     return loc
 
 
+def _turn(before: ObjectState, after: ObjectState) -> float:
+    """The yaw the moved cloud's box frame is turned to: ``before``'s turned by the change to
+    ``after``, wrapped to a half turn (a box's yaw is defined to a half turn)."""
+    return before.theta + float(wrap_half_turn(after.theta - before.theta))
+
+
 def _placed(
     loc: NDArray[np.float64], before: ObjectState, after: ObjectState
 ) -> NDArray[np.float64]:
@@ -383,8 +388,7 @@ def _placed(
     ``after``'s centre."""
     if len(loc) == 0:
         return loc
-    dth = float(wrap_half_turn(after.theta - before.theta))
-    th = before.theta + dth
+    th = _turn(before, after)
     cn, sn = math.cos(th), math.sin(th)
     out = np.empty_like(loc)
     out[:, 0] = after.x + cn * loc[:, 0] - sn * loc[:, 1]

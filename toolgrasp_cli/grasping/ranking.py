@@ -4,6 +4,8 @@ their family's preference."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -20,73 +22,61 @@ def ranked_grasps(
 ) -> list[Grasp]:
     """The kept candidates as grasps (with their pre-grasps), best score first; ties broken by
     family, ray and depth (deepest first), so the order is total and deterministic."""
-    fam_idx, score = _family_and_score(cand, orients, min_points)
-    return _grasps(cand, orients, _order(cand, keep, fam_idx, score), fam_idx, score)
+    r = Ranked.of(cand, orients, keep, min_points)
+    return r.grasps(r.rows)
 
 
-def ranked_rows(
-    cand: Candidates, orients: list[Orientation], keep: NDArray[np.bool_], min_points: int
-) -> NDArray[np.intp]:
-    """The rows of the kept candidates in :func:`ranked_grasps`' order (no grasp built)."""
-    return _order(cand, keep, *_family_and_score(cand, orients, min_points))
+@dataclass(frozen=True, eq=False)
+class Ranked:
+    """A state's kept candidates in :func:`ranked_grasps`' order, scored once; grasps made of
+    any of its rows on demand (``p_grasp``'s samples build only those the arm is asked)."""
 
-
-def _order(
-    cand: Candidates,
-    keep: NDArray[np.bool_],
-    fam_idx: NDArray[np.int64],
-    score: NDArray[np.float64],
-) -> NDArray[np.intp]:
+    cand: Candidates
+    orients: list[Orientation]
+    rows: NDArray[np.intp]
     """The kept rows, best score first, then by family, ray and depth (deepest first)."""
-    ray, k = cand.ray, cand.depth_k
-    sel = np.flatnonzero(keep)
-    return sel[np.lexsort((-k[sel], ray[sel], fam_idx[sel], -score[sel]))]
+    fam_idx: NDArray[np.int64]
+    score: NDArray[np.float64]
 
+    @classmethod
+    def of(
+        cls,
+        cand: Candidates,
+        orients: list[Orientation],
+        keep: NDArray[np.bool_],
+        min_points: int,
+    ) -> Ranked:
+        """Score every candidate (support, centring, family) and order the kept ones."""
+        fam_idx = np.array([FAMILIES.index(o.family) for o in orients])[cand.orient]
+        support = np.minimum(1.0, cand.count / (2.0 * min_points))
+        bonus = np.array([FAMILY_BONUS[f] for f in FAMILIES])[fam_idx]
+        score = np.round(support + 0.5 * cand.centring + bonus, 9)
+        ray, k = cand.ray, cand.depth_k
+        sel = np.flatnonzero(keep)
+        rows = sel[np.lexsort((-k[sel], ray[sel], fam_idx[sel], -score[sel]))]
+        return cls(cand, orients, rows, fam_idx, score)
 
-def _family_and_score(
-    cand: Candidates, orients: list[Orientation], min_points: int
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Each candidate's family index and score."""
-    fam_idx = np.array([FAMILIES.index(o.family) for o in orients])[cand.orient]
-    support = np.minimum(1.0, cand.count / (2.0 * min_points))
-    bonus = np.array([FAMILY_BONUS[f] for f in FAMILIES])[fam_idx]
-    return fam_idx, np.round(support + 0.5 * cand.centring + bonus, 9)
-
-
-def grasps_of(
-    cand: Candidates, orients: list[Orientation], rows: NDArray[np.intp], min_points: int
-) -> list[Grasp]:
-    """The candidates ``rows`` as grasps, in that order (each the grasp
-    :func:`ranked_grasps` makes of its row)."""
-    return _grasps(cand, orients, rows, *_family_and_score(cand, orients, min_points))
-
-
-def _grasps(
-    cand: Candidates,
-    orients: list[Orientation],
-    order: NDArray[np.intp],
-    fam_idx: NDArray[np.int64],
-    score: NDArray[np.float64],
-) -> list[Grasp]:
-    """The candidates ``order`` as grasps, in that order."""
-    oidx = cand.orient
-    pos, count, width, back = cand.pos, cand.count, cand.width, cand.backoff
-    ray = cand.ray
-    rots = [tuple(tuple(row) for row in o.R.tolist()) for o in orients]
-    approach = np.array([o.R[:, 2] for o in orients])
-    pre = pos[order] - back[order][:, None] * approach[oidx[order]]
-    # the grasps' fields as Python values, converted once for all of them
-    return [
-        Grasp(Pose(tuple(p), rots[o]), FAMILIES[f], w, n, Pose(tuple(q), rots[o]), sc, r)
-        for p, q, o, f, w, n, sc, r in zip(
-            pos[order].tolist(),
-            pre.tolist(),
-            oidx[order].tolist(),
-            fam_idx[order].tolist(),
-            width[order].tolist(),
-            count[order].tolist(),
-            score[order].tolist(),
-            ray[order].tolist(),
-            strict=True,
-        )
-    ]
+    def grasps(self, order: NDArray[np.intp]) -> list[Grasp]:
+        """The candidates ``order`` (rows of :attr:`cand`) as grasps, in that order."""
+        cand, orients, fam_idx, score = self.cand, self.orients, self.fam_idx, self.score
+        oidx = cand.orient
+        pos, count, width, back = cand.pos, cand.count, cand.width, cand.backoff
+        ray = cand.ray
+        rots = [tuple(tuple(row) for row in o.R.tolist()) for o in orients]
+        approach = np.array([o.R[:, 2] for o in orients])
+        pre = pos[order] - back[order][:, None] * approach[oidx[order]]
+        # the grasps' fields as Python values, converted once for all of them
+        return [
+            Grasp(Pose(tuple(p), rots[o]), FAMILIES[f], w, n, Pose(tuple(q), rots[o]), sc, r)
+            for p, q, o, f, w, n, sc, r in zip(
+                pos[order].tolist(),
+                pre.tolist(),
+                oidx[order].tolist(),
+                fam_idx[order].tolist(),
+                width[order].tolist(),
+                count[order].tolist(),
+                score[order].tolist(),
+                ray[order].tolist(),
+                strict=True,
+            )
+        ]

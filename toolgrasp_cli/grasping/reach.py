@@ -16,10 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolgrasp_cli.geometry import Pose
-from toolgrasp_cli.grasping.candidates import Candidates, Orientation
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_frame
 from toolgrasp_cli.grasping.params import GraspParams
-from toolgrasp_cli.grasping.ranking import grasps_of
+from toolgrasp_cli.grasping.ranking import Ranked
 from toolgrasp_cli.world.robot import ArmModel, HandQuery, ObjectBox, Reach
 
 _FLIP = np.diag([-1.0, -1.0, 1.0])
@@ -121,25 +120,19 @@ class Reachability:
             todo, size = left, 2 * size
         return found
 
-    def asked_of(
-        self,
-        cand: Candidates,
-        orients: list[Orientation],
-        rows: NDArray[np.intp],
-        min_points: int,
-    ) -> Sequence[tuple[int, ...]]:
-        """:meth:`_asked` of the grasps the ranked candidate ``rows`` make
-        (:func:`~toolgrasp_cli.grasping.ranking.ranked_rows`), building only the grasps it
-        asks: one a ray (its deepest among the first ``max_reach_checks``) when
-        ``reach_per_ray``, in the order the rays first appear; each pose made when it is first
-        read (:meth:`any_asked` reads the first, then the next two, four ...). Why:
-        ``p_grasp``'s samples need only whether one pose is reachable, and building every
-        grasp cost more than asking."""
-        p = self.params
-        checked = rows[: p.max_reach_checks]
+    def asked_of(self, ranked: Ranked) -> Sequence[tuple[int, ...]]:
+        """:meth:`_asked` of the grasps a state's ranked candidates make
+        (:class:`~toolgrasp_cli.grasping.ranking.Ranked`), building only the grasps it asks:
+        one a ray (its deepest among the first ``max_reach_checks``) when ``reach_per_ray``,
+        in the order the rays first appear; each pose made when it is first read
+        (:meth:`any_asked` reads the first, then the next two, four ...). Why: ``p_grasp``'s
+        samples need only whether one pose is reachable, and building every grasp cost more
+        than asking."""
+        p, cand = self.params, ranked.cand
+        checked = ranked.rows[: p.max_reach_checks]
         if p.reach_per_ray and len(checked):
             rays = cand.ray[checked]
-            approach = np.array([o.R[:, 2] for o in orients])[cand.orient[checked]]
+            approach = np.array([o.R[:, 2] for o in ranked.orients])[cand.orient[checked]]
             along = np.einsum("ij,ij->i", cand.pos[checked], approach)
             # per ray the deepest, the first in rank order among equals; rays by first rank
             by_ray = np.lexsort((np.arange(len(checked)), -along, rays))
@@ -147,7 +140,7 @@ class Reachability:
             rep = by_ray[head]  # one per ray, by ray number
             _, first = np.unique(rays, return_index=True)
             checked = checked[rep[np.argsort(first, kind="stable")]]
-        return _AskedPoses(self, cand, orients, checked, min_points)
+        return _AskedPoses(self, ranked, checked)
 
     def _asked(self, grasps: list[Grasp]) -> list[tuple[int, ...]]:
         """The quantised poses a list of grasps asks, in the order a one-by-one pass asks
@@ -288,16 +281,8 @@ class _AskedPoses(Sequence[tuple[int, ...]]):
     """The quantised poses of some ranked candidate rows (:meth:`Reachability.asked_of`),
     each made (its grasp built, its key taken) when it is first read."""
 
-    def __init__(
-        self,
-        reach: Reachability,
-        cand: Candidates,
-        orients: list[Orientation],
-        rows: NDArray[np.intp],
-        min_points: int,
-    ) -> None:
-        self._reach, self._cand, self._orients = reach, cand, orients
-        self._rows, self._min_points = rows, min_points
+    def __init__(self, reach: Reachability, ranked: Ranked, rows: NDArray[np.intp]) -> None:
+        self._reach, self._ranked, self._rows = reach, ranked, rows
         self._keys: list[tuple[int, ...]] = []
 
     def __len__(self) -> int:
@@ -307,8 +292,7 @@ class _AskedPoses(Sequence[tuple[int, ...]]):
         """Make the first ``n`` poses (at most all)."""
         have = len(self._keys)
         if n > have:
-            more = self._rows[have:n]
-            grasps = grasps_of(self._cand, self._orients, more, self._min_points)
+            grasps = self._ranked.grasps(self._rows[have:n])
             self._keys += [self._reach._key(g) for g in grasps]
 
     @overload
