@@ -43,7 +43,9 @@ reproduce:
 # Beyond the paper: 10,000 trials at random configurations (resumes what is there), the
 # recommended model trained on them, all kinds compared on 2,000 held-out random trials, the
 # rescue benchmark with it (the paper's u and p_grasp), the paper's D2 plans with it (and D1's
-# two-step recovery where make reproduce collected D1), the learning curve; adds to REPORT.md.
+# two-step recovery where make reproduce collected D1), the learning curve, and the spread of
+# repeated trials (how much of an outcome its configuration decides: the ceiling of any grasp
+# predictor); adds to REPORT.md.
 scale:
 	toolgrasp collect r10k --out datasets/r10k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect r2k --out datasets/r2k.mcap --workers $(WORKERS) --seed $(SEED)
@@ -53,6 +55,9 @@ scale:
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --metric p_grasp --out-dir $(R)/scale/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate plans --model models/et_box-r10k.skops $(if $(wildcard datasets/d1.mcap),--d1 datasets/d1.mcap,) --out-dir $(R)/scale/planning --seed $(SEED)
 	toolgrasp evaluate learning-curve --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/learning-curve --seed $(SEED) --workers $(WORKERS)
+	toolgrasp collect spread --out datasets/spread.mcap --workers $(WORKERS) --seed $(SEED)
+	toolgrasp collect spread-physics --out datasets/spread-physics.mcap --workers $(WORKERS) --seed $(SEED)
+	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --out-dir $(R)/scale/spread --seed $(SEED)
 	toolgrasp report $(R)
 
 # Beyond the paper: parameterized actions. 10,000 trials with each action's parameters drawn

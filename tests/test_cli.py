@@ -57,7 +57,7 @@ def test_help_lists_every_command_and_every_option_says_what_it_is() -> None:
     assert set(commands) == {
         "collect", "train", "inspect", "plan", "report", "evaluate dataset", "evaluate errors",
         "evaluate accuracy", "evaluate plans", "evaluate world", "evaluate rescue",
-        "evaluate learning-curve", "evaluate parameters",
+        "evaluate learning-curve", "evaluate parameters", "evaluate spread",
     }  # fmt: skip
     top = _run("--help").output
     assert all(name.split()[0] in top for name in commands)

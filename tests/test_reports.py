@@ -387,6 +387,19 @@ def test_report_md_has_the_plans_with_the_scale_model_where_they_were_made(tmp_p
     assert "](scale/planning/strips/t1.png)" in text
 
 
+def test_report_md_has_the_spread_of_repeated_trials_where_it_was_measured(tmp_path: Path) -> None:
+    """`make scale` runs `evaluate spread` into `scale/spread`: REPORT.md gets its section (the
+    figure re-rooted), and none where that run was not made."""
+    (tmp_path / "scale").mkdir()
+    assert "repeated trials" not in write_report(tmp_path).read_text()
+    sub = tmp_path / "scale" / "spread"
+    sub.mkdir()
+    (sub / "spread.md").write_text("# Spread\n\n![spread](spread.png)\n\n## Per object\n")
+    text = write_report(tmp_path).read_text()
+    assert "## How much of an action's outcome its configuration decides (repeated" in text
+    assert "](scale/spread/spread.png)" in text
+
+
 def test_report_md_has_the_et_box_plans_on_d1_where_they_were_made(tmp_path: Path) -> None:
     """`make reproduce` also plans with et_box trained on D1 (`planning-et_box`): a headline
     row beside the paper's GP and a section; neither where that run was not made."""

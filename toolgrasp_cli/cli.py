@@ -736,6 +736,47 @@ def evaluate_learning_curve(
     out.print(f"{cells}; report: {out_dir / 'learning_curve.md'}")
 
 
+@evaluate_app.command("spread", cls=_Command)
+@_command
+def evaluate_spread(
+    paths: Annotated[
+        list[Path],
+        typer.Argument(help="Dataset(s) of a grid with repeats >= 2 (.mcap), e.g. spread."),
+    ],
+    train: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--train",
+            help="Also judge a model trained on these dataset(s) on the repeated trials.",
+        ),
+    ] = None,
+    kind: Annotated[
+        str, typer.Option("--kind", help="Model kind with --train (et_box, gp, linear).")
+    ] = "et_box",
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the model.")] = 0,
+    out_dir: OutDir = Path("reports/scale/spread"),
+    config_dir: ConfigDir = Path("configs"),
+) -> None:
+    """How much of an action's outcome its configuration decides: where repeated trials of one
+    configuration end on both sides of the grasp boundary, and the accuracy ceiling that sets
+    for any grasp predictor (with --train, a model's accuracy beside it)."""
+    from toolgrasp_cli.analysis.spread import run_spread
+
+    (kind,) = _kinds(kind, "--kind", single=True)
+    with err.status("measuring the spread of repeated trials"):
+        res = run_spread(
+            paths, out_dir, train_paths=train or [], kind=kind, config_dir=config_dir, seed=seed
+        )
+    cells = "; ".join(
+        f"{ds}: {r['configurations']} configurations, ceiling "
+        f"{r['ceiling_low']:.1%}-{r['ceiling_high']:.1%}"
+        + (f", model {r['model']['accuracy']:.1%}" if r.get("model", {}).get("trials") else "")
+        for ds, r in res["datasets"].items()
+        if "ceiling_low" in r
+    )
+    out.print(f"{cells}; report: {out_dir / 'spread.md'}")
+
+
 @app.command(cls=_Command)
 @_command
 def report(

@@ -65,7 +65,9 @@ def cloud_grasp_predictor(
     return predict
 
 
-def _evaluate(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd.DataFrame:
+def evaluated(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd.DataFrame:
+    """The predicted rows of ``cv`` that carry a grasp label, with ``predicted_graspable`` (by
+    ``predict`` at each row's predicted state) and ``observed_graspable`` beside them."""
     rows = cv[cv["predicted"].astype(bool) & cv["graspable_after"].notna()].copy()
     rows["predicted_graspable"] = predict(rows, predicted_states(rows))
     rows["observed_graspable"] = rows["graspable_after"].astype(bool)
@@ -123,7 +125,7 @@ def accuracy_row(
     """One summary row: ``kind`` trained on ``train``, grasp prediction judged on ``test``
     (``n_jobs``: joblib workers of each fit, as :class:`~toolgrasp_cli.models.ActionModel`)."""
     cv = cross_validated_predictions(kind, train_test(train, test), seed, n_jobs=n_jobs)
-    return _summary(_evaluate(cv, predict), f"train {_name(train)} / test {_name(test)}", kind)
+    return _summary(evaluated(cv, predict), f"train {_name(train)} / test {_name(test)}", kind)
 
 
 def _summary(rows: pd.DataFrame, combo: str, kind: str) -> dict[str, Any]:
@@ -204,7 +206,7 @@ def accuracy_from_frames(
             cv = cross_validated_predictions(
                 kind, these, seed, n_jobs=n_jobs, on_split=step, cache_dir=cache_dir
             )
-            ev = _evaluate(cv, predict)
+            ev = evaluated(cv, predict)
             step()
             ev["combination"], ev["kind"] = combo, kind
             details.append(ev)

@@ -255,6 +255,14 @@ def write_report(reports: Path) -> Path:
                 )
             )
         parts.append(_section("Learning curve", "scale/learning-curve/learning_curve.md", reports))
+        if (reports / "scale" / "spread" / "spread.md").is_file():
+            parts.append(
+                _section(
+                    "How much of an action's outcome its configuration decides (repeated trials)",
+                    "scale/spread/spread.md",
+                    reports,
+                )
+            )
     if (reports / "params").is_dir():
         parts.append(
             _section(

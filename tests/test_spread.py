@@ -1,0 +1,170 @@
+"""The spread of repeated trials (``evaluate spread``): the pooled pair disagreement and the
+ceiling it brackets, on hand-made tables; and on real simulated repeats, that a grid without
+placement error or depth noise perceives the same state in every repeat while one with them
+does not, and that a dataset without repeats is refused with one line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from toolgrasp_cli.analysis.spread import (
+    SpreadError,
+    model_on_groups,
+    outcome_groups,
+    run_spread,
+    spread_from_frames,
+    spread_summary,
+)
+from toolgrasp_cli.cli import app
+from toolgrasp_cli.models import AFTER_FIELDS
+from toolgrasp_cli.state import STATE_FIELDS
+
+from .conftest import CONFIGS
+
+
+def _table(outcomes: dict[tuple[str, int, str], list[object]]) -> pd.DataFrame:
+    """Usable trials of one dataset: per (object, pose, action) one row per repeat, its
+    graspability after the action (``None``: an unavailable repeat); graspable before."""
+    rows = []
+    for (obj, pose, action), after in outcomes.items():
+        for r, g in enumerate(after):
+            row = {
+                "dataset": "rep",
+                "object": obj,
+                "position": pose,
+                "orientation": 0,
+                "action": action,
+                "repeat": r,
+                "trial_id": f"rep/{obj}/p{pose}/o0/{action}/r{r}",
+                "status": "ok" if g is not None else "unavailable",
+                "graspable": True,
+                "graspable_after": g,
+                "hidden": "",
+                "hidden_after": "",
+            }
+            for i, f in enumerate(STATE_FIELDS):
+                row[f] = 0.1 + 0.001 * r * (i == 0)  # x differs by 1 mm a repeat
+            for f in AFTER_FIELDS:
+                row[f] = 0.1 if g is not None else np.nan
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def test_the_pair_disagreement_brackets_the_ceiling() -> None:
+    t = _table(
+        {
+            ("book", 0, "a1"): [True, True, False, False],  # 4 of 6 pairs disagree
+            ("book", 1, "a1"): [True, True, True, True],  # none
+            ("book", 2, "a1"): [True, None, None, None],  # one usable repeat: left out
+        }
+    )
+    g = outcome_groups(t)
+    assert len(g) == 2
+    assert g["mixed"].tolist() == [True, False]
+    assert g["spread_x"].tolist() == pytest.approx([0.003, 0.003])
+    s = spread_summary(g)
+    assert s["trials"] == 8
+    assert s["pair_disagreement"] == pytest.approx(4 / 12, abs=1e-4)
+    assert s["ceiling_low"] == pytest.approx(1 - 4 / 12, abs=1e-4)
+    assert s["ceiling_high"] == pytest.approx(1 - 2 / 12, abs=1e-4)
+    assert s["majority_in_sample"] == pytest.approx(6 / 8)
+    # the other three of [T, T, F, F] split 1-2 against each: all four wrong; of [T]*4 all right
+    assert s["majority_of_the_others"] == pytest.approx(4 / 8)
+    assert s["mixed"] == pytest.approx(0.5)
+    # [T, T, F]: each T's other two tie (one half), the F's two others outvote it
+    tie = spread_summary(outcome_groups(_table({("book", 0, "a1"): [True, True, False]})))
+    assert tie["majority_of_the_others"] == pytest.approx(1 / 3, abs=1e-4)
+    assert tie["majority_in_sample"] == pytest.approx(2 / 3, abs=1e-4)
+
+
+def test_a_models_errors_are_split_by_whether_the_repeats_agree() -> None:
+    t = _table({("book", 0, "a1"): [True, False, True], ("book", 1, "a2"): [False, False, False]})
+    groups = outcome_groups(t)
+    pred = t.assign(
+        observed_graspable=t["graspable_after"].astype(bool),
+        predicted_graspable=[True, True, True, False, False, True],
+    )
+    m = model_on_groups(pred, groups)
+    assert m["trials"] == 6
+    assert m["errors"] == 2 and m["errors_in_mixed"] == 1 and m["trials_in_mixed"] == 3
+    assert m["accuracy_where_repeats_mixed"] == pytest.approx(2 / 3, abs=1e-4)
+    assert m["accuracy_where_repeats_agree"] == pytest.approx(2 / 3, abs=1e-4)
+    assert m["baseline_same_as_before"] == pytest.approx(2 / 6, abs=1e-4)
+
+
+def test_a_table_without_two_usable_repeats_is_refused(tmp_path: Path) -> None:
+    t = _table({("book", 0, "a1"): [True, None]})
+    with pytest.raises(SpreadError, match="repeats >= 2"):
+        spread_from_frames(t, tmp_path)
+
+
+def _grid(tmp_path: Path, name: str, noise: bool, repeats: int) -> Path:
+    text = (CONFIGS / "datasets" / "spread.toml").read_text()
+    text = text.replace('name = "spread"', f'name = "{name}"')
+    text = text.replace("configurations = 20", "configurations = 1")
+    text = text.replace("repeats = 4", f"repeats = {repeats}")
+    if not noise:
+        text = text.replace("position_error = 0.004", "position_error = 0.0")
+        text = text.replace("orientation_error_deg = 3.0", "orientation_error_deg = 0.0")
+        text = text.replace("depth_noise = true", "depth_noise = false")
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def repeated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Real simulated repeats of the book's first spread pose and one push (a box: it settles the
+    same whatever its mass): without and with
+    placement error and depth noise (3 repeats each), and one trial of a grid without repeats."""
+    from toolgrasp_cli.collect import collect
+
+    tmp = tmp_path_factory.mktemp("spread")
+    out = {}
+    for name, noise, repeats in (("quiet", False, 3), ("noisy", True, 3), ("once", True, 1)):
+        path = tmp / f"{name}.mcap"
+        collect(
+            str(_grid(tmp, name, noise, repeats)),
+            path,
+            config_dir=CONFIGS,
+            workers=1,
+            objects=["book"],
+            actions=["a1"],
+        )
+        out[name] = path
+    return out
+
+
+def test_a_box_repeated_without_placement_or_depth_noise_is_perceived_alike(
+    repeated: dict[str, Path], tmp_path: Path
+) -> None:
+    res = run_spread([repeated["quiet"], repeated["noisy"]], tmp_path)
+    quiet, noisy = res["datasets"]["quiet"], res["datasets"]["noisy"]
+    assert quiet["trials"] == 3 and noisy["trials"] == 3
+    assert max(quiet["state_spread_max"].values()) < 1e-9
+    # 4 mm placement error and depth noise: the repeats start (and are seen) apart
+    assert max(noisy["state_spread_max"][f] for f in ("x", "y")) > 5e-4
+    assert 0.5 <= quiet["ceiling_low"] <= quiet["ceiling_high"] <= 1.0
+    # the perfect state predictor was graded on every repeat (the arm and the moved clouds)
+    assert quiet["observed_state"]["trials"] == 3 and noisy["observed_state"]["trials"] == 3
+    groups = pd.read_csv(tmp_path / "spread.csv")
+    assert len(groups) == 2 and (groups["n"] == 3).all()
+    assert (tmp_path / "spread.png").stat().st_size > 0
+    assert "| quiet" in (tmp_path / "spread.md").read_text()
+
+
+def test_evaluate_spread_refuses_a_dataset_without_repeats(
+    repeated: dict[str, Path], tmp_path: Path
+) -> None:
+    r = CliRunner().invoke(
+        app, ["evaluate", "spread", str(repeated["once"]), "--out-dir", str(tmp_path)]
+    )
+    assert r.exit_code == 2, r.output
+    line = r.output.strip().splitlines()[0]
+    assert "every trial is repeat 0" in line and "once.mcap" in line
+    assert not (tmp_path / "spread.json").exists()

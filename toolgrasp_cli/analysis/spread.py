@@ -1,0 +1,371 @@
+"""How much of an action's outcome its configuration decides: the spread of repeated trials.
+
+A grid with ``repeats`` > 1 runs each (object, pose, action) several times, each repeat with
+its own draw of the grid's variation (placement, mass, friction, depth noise). Where the
+repeats of one configuration end on both sides of the grasp boundary, no predictor that knows
+only the configuration can be right about all of them: that share bounds the grasp-prediction
+accuracy any model can reach, whatever it is trained on.
+
+With ``p`` the chance that a configuration's outcome is graspable, the best such predictor errs
+``min(p, 1 - p)`` of the time, and ``p (1 - p) <= min(p, 1 - p) <= 2 p (1 - p)``. ``2 p (1 - p)``
+is the chance that two repeats disagree, which the repeats estimate without bias (the share of
+disagreeing pairs within each configuration), so the *ceiling* accuracy lies between ``1 - D``
+and ``1 - D / 2``, with ``D`` the pooled pair disagreement. Beside it: the majority of each
+configuration's own repeats (an optimistic in-sample figure) and, with a model, the model's
+accuracy on the same trials, split by whether their configuration's repeats agree.
+
+A grid without placement error or depth noise starts every repeat from the same pose and
+perceives the same state (up to how the object settles under its drawn mass: to the bit for a
+box, within a millimetre for the pouch and the bath toy), so its repeats differ in the object's
+mass and friction alone: there the bound holds for any predictor of the perceived state
+(``docs/models.md``). The largest spread of each perceived start field within a configuration
+is reported, so that this can be checked on any grid.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from toolgrasp_cli.analysis.markdown import markdown_table
+from toolgrasp_cli.crossval import CONFIG_COLUMNS
+from toolgrasp_cli.dataset.mcap_io import DatasetError
+from toolgrasp_cli.models import AFTER_FIELDS, usable_trials
+from toolgrasp_cli.state import STATE_FIELDS
+
+GROUP_COLUMNS: tuple[str, ...] = (*CONFIG_COLUMNS, "action")
+"""A configuration and its action: the trials that differ only in their repeat."""
+
+
+class SpreadError(DatasetError):
+    """A dataset that cannot measure the spread (no repeats, no grasp labels)."""
+
+
+def outcome_groups(trials: pd.DataFrame) -> pd.DataFrame:
+    """One row per (configuration, action) with at least two usable repeats that carry a grasp
+    label: ``n`` such repeats, ``k`` of them graspable after the action, ``k_before`` graspable
+    before it, ``pairs_disagree`` (pairs of repeats on both sides of the grasp boundary),
+    ``mixed`` (both outcomes seen), and the largest spread of each perceived start field
+    across the repeats (``spread_<f>``; 0 where every repeat perceived the same state)."""
+    use = usable_trials(trials)
+    use = use[use["graspable_after"].notna() & use["graspable"].notna()]
+    if use.empty:
+        return pd.DataFrame(columns=[*GROUP_COLUMNS, "n", "k"])
+    use = use.assign(
+        _after=use["graspable_after"].astype(bool).astype(int),
+        _before=use["graspable"].astype(bool).astype(int),
+    )
+    agg: dict[str, Any] = {"n": ("_after", "size"), "k": ("_after", "sum")}
+    agg["k_before"] = ("_before", "sum")
+    for f in STATE_FIELDS:
+        agg[f"_lo_{f}"] = (f, "min")
+        agg[f"_hi_{f}"] = (f, "max")
+    g = use.groupby(list(GROUP_COLUMNS), observed=True, sort=True).agg(**agg).reset_index()
+    g = g[g["n"] >= 2].reset_index(drop=True)
+    for f in STATE_FIELDS:
+        g[f"spread_{f}"] = g.pop(f"_hi_{f}") - g.pop(f"_lo_{f}")
+    g["pairs"] = g["n"] * (g["n"] - 1) // 2
+    g["pairs_disagree"] = g["k"] * (g["n"] - g["k"])
+    g["mixed"] = (g["k"] > 0) & (g["k"] < g["n"])
+    g["mixed_before"] = (g["k_before"] > 0) & (g["k_before"] < g["n"])
+    return g
+
+
+def _agree(same: NDArray[np.int64], others: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Whether the majority of ``others`` repeats, ``same`` of which share a trial's outcome,
+    predicts it: 1, 0, or 0.5 for a tie (a coin's expected score)."""
+    return np.where(2 * same > others, 1.0, np.where(2 * same == others, 0.5, 0.0))
+
+
+def spread_summary(groups: pd.DataFrame) -> dict[str, Any]:
+    """The pooled figures of :func:`outcome_groups`' rows: configurations, trials, the share of
+    mixed ones, the pair disagreement ``D`` and the ceiling's bracket ``[1 - D, 1 - D/2]``, the
+    accuracy of each configuration's majority over all its repeats (in sample: optimistic) and
+    over its other repeats (held out: a predictor that has seen the configuration ``n - 1``
+    times)."""
+    n = int(groups["n"].sum()) if len(groups) else 0
+    pairs = int(groups["pairs"].sum()) if len(groups) else 0
+    if not pairs:
+        return {"configurations": len(groups), "trials": n}
+    d = float(groups["pairs_disagree"].sum() / pairs)
+    k, m = groups["k"].to_numpy(), groups["n"].to_numpy()
+    majority = float(np.maximum(k, m - k).sum() / n)
+    others = float((k * _agree(k - 1, m - 1) + (m - k) * _agree(m - k - 1, m - 1)).sum() / n)
+    return {
+        "configurations": len(groups),
+        "trials": n,
+        "mixed": round(float(groups["mixed"].mean()), 4),
+        "mixed_before": round(float(groups["mixed_before"].mean()), 4),
+        "pair_disagreement": round(d, 4),
+        "ceiling_low": round(1.0 - d, 4),
+        "ceiling_high": round(1.0 - d / 2.0, 4),
+        "majority_in_sample": round(majority, 4),
+        "majority_of_the_others": round(others, 4),
+        "graspable_after": round(float(groups["k"].sum() / n), 4),
+        "state_spread_max": {
+            f: float(groups[f"spread_{f}"].max()) for f in STATE_FIELDS if f"spread_{f}" in groups
+        },
+    }
+
+
+def model_on_groups(predictions: pd.DataFrame, groups: pd.DataFrame) -> dict[str, Any]:
+    """A model's grasp predictions (rows of :func:`~toolgrasp_cli.analysis.accuracy` with
+    ``predicted_graspable`` and ``observed_graspable``) on the trials of ``groups``: its accuracy,
+    the 'no change' baseline's, and its accuracy on the trials whose repeats agree and on those
+    whose repeats are mixed."""
+    keyed = predictions.merge(
+        groups[[*GROUP_COLUMNS, "mixed"]], on=list(GROUP_COLUMNS), how="inner"
+    )
+    if keyed.empty:
+        return {"trials": 0}
+    right = keyed["predicted_graspable"].to_numpy(bool) == keyed["observed_graspable"].to_numpy(
+        bool
+    )
+    same = keyed["graspable"].astype(bool).to_numpy() == keyed["observed_graspable"].to_numpy(bool)
+    mixed = keyed["mixed"].to_numpy(bool)
+    out: dict[str, Any] = {
+        "trials": len(keyed),
+        "accuracy": round(float(right.mean()), 4),
+        "baseline_same_as_before": round(float(same.mean()), 4),
+        "errors": int((~right).sum()),
+        "errors_in_mixed": int((~right & mixed).sum()),
+        "trials_in_mixed": int(mixed.sum()),
+    }
+    if (~mixed).any():
+        out["accuracy_where_repeats_agree"] = round(float(right[~mixed].mean()), 4)
+    if mixed.any():
+        out["accuracy_where_repeats_mixed"] = round(float(right[mixed].mean()), 4)
+    return out
+
+
+def _per_object(
+    groups: pd.DataFrame, observed: pd.DataFrame | None, predictions: pd.DataFrame | None
+) -> pd.DataFrame:
+    rows = []
+    for (ds, obj), g in groups.groupby(["dataset", "object"], observed=True, sort=True):
+        row: dict[str, Any] = {"dataset": ds, "object": obj, **spread_summary(g)}
+        row.pop("state_spread_max", None)
+        for name, preds in (("observed_state", observed), ("model", predictions)):
+            if preds is not None:
+                m = model_on_groups(preds[preds["dataset"] == ds], g)
+                row[f"{name}_accuracy"] = m.get("accuracy")
+                row["baseline_same_as_before"] = m.get("baseline_same_as_before")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _figure(per_object: pd.DataFrame, path: Path) -> None:
+    datasets = list(dict.fromkeys(per_object["dataset"]))
+    fig, axes = plt.subplots(1, len(datasets), figsize=(5.5 * len(datasets), 3.8), squeeze=False)
+    for ax, ds in zip(axes[0], datasets, strict=True):
+        t = per_object[per_object["dataset"] == ds]
+        x = np.arange(len(t))
+        lo, hi = t["ceiling_low"].to_numpy(float), t["ceiling_high"].to_numpy(float)
+        ax.bar(x, hi - lo, bottom=lo, width=0.6, color="0.8", label="ceiling (bracket)")
+        marks = (
+            ("observed_state_accuracy", "s", "C2", "moved to the observed state"),
+            ("model_accuracy", "o", "C0", "model"),
+            ("baseline_same_as_before", "x", "C3", "no change"),
+        )
+        for col, marker, color, label in marks:
+            if col in t and t[col].notna().any():
+                ax.plot(x, t[col].to_numpy(float), marker, color=color, label=label)
+        ax.set_xticks(x, [str(o) for o in t["object"]], rotation=20)
+        ax.set_ylim(0.5, 1.0)
+        ax.set_title(str(ds))
+        ax.set_ylabel("grasp-prediction accuracy")
+        ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _pct(v: Any) -> str:
+    return "" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{100 * float(v):.1f}%"
+
+
+def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
+    lines = [
+        "# How much of an action's outcome its configuration decides",
+        "",
+        "Each (object, pose, action) of a grid with repeats was run several times, each repeat "
+        "with its own draw of the grid's variation. Where the repeats end on both sides of the "
+        "grasp boundary no predictor of the configuration is right about all of them: with `D` "
+        "the share of disagreeing pairs of repeats, the best such predictor's accuracy lies "
+        "between `1 - D` and `1 - D/2` (the *ceiling*). Without placement error and depth "
+        "noise, every repeat perceives the same state (up to the object's settling) and the "
+        "bound holds for any predictor of it. *Majority*: each trial predicted by the "
+        "outcome most of its configuration's repeats had, all of them (in sample, optimistic) "
+        "or the others (a predictor that saw this very configuration n - 1 times; a tie "
+        "scores one half). *Moved to the observed state*: the before cloud moved to the state the camera "
+        "saw after the action, a perfect state predictor judged as `evaluate accuracy` judges "
+        "a model (what the rigid move of the before cloud costs by itself).",
+        "",
+        "![spread](spread.png)",
+        "",
+    ]
+    head = [
+        "dataset",
+        "configurations",
+        "trials",
+        "mixed",
+        "mixed before",
+        "ceiling",
+        "majority of all / of the other repeats",
+        "moved to the observed state",
+        "model",
+        "model where repeats agree / mixed",
+        "no change",
+    ]
+    rows = []
+    for ds, r in result["datasets"].items():
+        o, m = r.get("observed_state", {}), r.get("model", {})
+        rows.append(
+            [
+                ds,
+                r["configurations"],
+                r["trials"],
+                _pct(r.get("mixed")),
+                _pct(r.get("mixed_before")),
+                f"{_pct(r.get('ceiling_low'))} - {_pct(r.get('ceiling_high'))}",
+                f"{_pct(r.get('majority_in_sample'))} / {_pct(r.get('majority_of_the_others'))}",
+                _pct(o.get("accuracy")),
+                _pct(m.get("accuracy")),
+                f"{_pct(m.get('accuracy_where_repeats_agree'))} / "
+                f"{_pct(m.get('accuracy_where_repeats_mixed'))}"
+                if m
+                else "",
+                _pct((m or o).get("baseline_same_as_before")),
+            ]
+        )
+    lines += [markdown_table(rows, head), ""]
+    if result.get("model"):
+        lines += [f"Model: {result['model']}.", ""]
+    cols = [
+        c
+        for c in (
+            "dataset",
+            "object",
+            "configurations",
+            "trials",
+            "mixed",
+            "ceiling_low",
+            "ceiling_high",
+            "observed_state_accuracy",
+            "model_accuracy",
+            "baseline_same_as_before",
+        )
+        if c in per_object
+    ]
+    shown = per_object[cols].copy()
+    for c in cols[4:]:
+        shown[c] = shown[c].map(_pct)
+    lines += ["## Per object", "", markdown_table(shown), ""]
+    return "\n".join(lines)
+
+
+def spread_from_frames(
+    trials: pd.DataFrame,
+    out_dir: Path,
+    *,
+    observed: pd.DataFrame | None = None,
+    predictions: pd.DataFrame | None = None,
+    model: str = "",
+) -> dict[str, Any]:
+    """The spread of every dataset in ``trials``; given grasp predictions on its trials, how
+    they fare against it: ``observed``, those of the before cloud moved to the state observed
+    after the action (a perfect state predictor: what the rigid move itself costs), and
+    ``predictions``, a model's. Writes ``spread.json``, ``spread.md``, ``spread.csv`` (one row
+    per configuration and action) and ``spread.png`` into ``out_dir``."""
+    groups = outcome_groups(trials)
+    if groups.empty:
+        raise SpreadError(
+            "no configuration has two usable repeats with grasp labels: collect a grid with "
+            "repeats >= 2 and grasp labels"
+        )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {"model": model, "datasets": {}}
+    for ds, g in groups.groupby("dataset", observed=True, sort=True):
+        r = spread_summary(g)
+        for key, rows in (("observed_state", observed), ("model", predictions)):
+            if rows is not None:
+                r[key] = model_on_groups(rows[rows["dataset"] == ds], g)
+        result["datasets"][str(ds)] = r
+    per_object = _per_object(groups, observed, predictions)
+    result["per_object"] = per_object.to_dict("records")
+    groups.to_csv(out_dir / "spread.csv", index=False)
+    _figure(per_object, out_dir / "spread.png")
+    (out_dir / "spread.json").write_text(json.dumps(result, indent=1, default=float))
+    (out_dir / "spread.md").write_text(_markdown(result, per_object))
+    return result
+
+
+def run_spread(
+    paths: Sequence[Path],
+    out_dir: Path,
+    *,
+    train_paths: Sequence[Path] = (),
+    kind: str = "et_box",
+    config_dir: Path = Path("configs"),
+    seed: int = 0,
+    n_jobs: int = -1,
+) -> dict[str, Any]:
+    """CLI entry: load the repeated datasets, grade the perfect state predictor on them and,
+    with ``train_paths``, fit ``kind`` on those and predict each repeated trial's graspability
+    as ``evaluate accuracy`` does (the before cloud moved to the predicted state, the grasp
+    evaluator with the arm on it)."""
+    from toolgrasp_cli.analysis.accuracy import cloud_grasp_predictor, evaluated
+    from toolgrasp_cli.config import load_config
+    from toolgrasp_cli.crossval import cross_validated_predictions, train_test
+    from toolgrasp_cli.dataset import load_trials
+    from toolgrasp_cli.dataset.mcap_io import load_clouds
+    from toolgrasp_cli.dataset.table import require_grasp_labels
+    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.world.robot import ArmModel
+
+    names = ", ".join(map(str, paths))
+    trials = load_trials(list(paths))
+    require_grasp_labels(trials, names, "evaluate spread")
+    if int(trials["repeat"].max()) < 1:
+        raise SpreadError(
+            f"{names}: every trial is repeat 0; the spread needs a grid with repeats >= 2"
+        )
+    train = load_trials(list(train_paths)) if train_paths else None
+    if train is not None:
+        require_grasp_labels(train, ", ".join(map(str, train_paths)), "evaluate spread")
+    cfg = load_config(config_dir)
+    clouds = {
+        tid: before
+        for p in paths
+        for tid, (before, _after) in load_clouds(p).items()
+        if before is not None
+    }
+    groups = outcome_groups(trials)
+    use = usable_trials(trials)
+    use = use[use["graspable_after"].notna()].merge(
+        groups[list(GROUP_COLUMNS)], on=list(GROUP_COLUMNS), how="inner"
+    )
+    with ArmModel(cfg.world) as arm:
+        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds)
+        observed = use.assign(
+            predicted_graspable=predict(use, use[list(AFTER_FIELDS)].to_numpy(dtype=float)),
+            observed_graspable=use["graspable_after"].astype(bool),
+        )
+        predictions = None
+        if train is not None:
+            cv = cross_validated_predictions(kind, train_test(train, use), seed, n_jobs=n_jobs)
+            predictions = evaluated(cv, predict)
+    model = f"{kind} trained on {', '.join(p.name for p in train_paths)}" if train_paths else ""
+    return spread_from_frames(
+        trials, out_dir, observed=observed, predictions=predictions, model=model
+    )
