@@ -56,8 +56,9 @@ scale:
 	toolgrasp evaluate plans --model models/et_box-r10k.skops $(if $(wildcard datasets/d1.mcap),--d1 datasets/d1.mcap,) --out-dir $(R)/scale/planning --seed $(SEED)
 	toolgrasp evaluate learning-curve --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/learning-curve --seed $(SEED) --workers $(WORKERS)
 	toolgrasp collect spread --out datasets/spread.mcap --workers $(WORKERS) --seed $(SEED)
+	toolgrasp collect spread-no-placement --out datasets/spread-no-placement.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect spread-physics --out datasets/spread-physics.mcap --workers $(WORKERS) --seed $(SEED)
-	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --out-dir $(R)/scale/spread --seed $(SEED)
+	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-no-placement.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --out-dir $(R)/scale/spread --seed $(SEED)
 	toolgrasp report $(R)
 
 # Beyond the paper: parameterized actions. 10,000 trials with each action's parameters drawn

@@ -82,6 +82,13 @@ def test_the_pair_disagreement_brackets_the_ceiling() -> None:
     assert tie["majority_in_sample"] == pytest.approx(2 / 3, abs=1e-4)
 
 
+def test_a_yaw_spread_is_measured_across_the_half_turn() -> None:
+    """A box axis at +89.5 and -89.5 degrees is one degree from itself, not 179."""
+    t = _table({("book", 0, "a1"): [True, True]})
+    t["theta"] = np.radians([89.5, -89.5])
+    assert outcome_groups(t)["spread_theta"].iloc[0] == pytest.approx(np.radians(1.0))
+
+
 def test_a_models_errors_are_split_by_whether_the_repeats_agree() -> None:
     t = _table({("book", 0, "a1"): [True, False, True], ("book", 1, "a2"): [False, False, False]})
     groups = outcome_groups(t)

@@ -41,7 +41,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.crossval import CONFIG_COLUMNS
 from toolgrasp_cli.dataset.mcap_io import DatasetError
 from toolgrasp_cli.models import AFTER_FIELDS, usable_trials
-from toolgrasp_cli.state import STATE_FIELDS
+from toolgrasp_cli.state import STATE_FIELDS, wrap_half_turn
 
 GROUP_COLUMNS: tuple[str, ...] = (*CONFIG_COLUMNS, "action")
 """A configuration and its action: the trials that differ only in their repeat."""
@@ -51,26 +51,36 @@ class SpreadError(DatasetError):
     """A dataset that cannot measure the spread (no repeats, no grasp labels)."""
 
 
+def _labelled(trials: pd.DataFrame) -> pd.DataFrame:
+    """The usable trials with a grasp label before and after the action."""
+    use = usable_trials(trials)
+    return use[use["graspable_after"].notna() & use["graspable"].notna()]
+
+
 def outcome_groups(trials: pd.DataFrame) -> pd.DataFrame:
     """One row per (configuration, action) with at least two usable repeats that carry a grasp
     label: ``n`` such repeats, ``k`` of them graspable after the action, ``k_before`` graspable
     before it, ``pairs_disagree`` (pairs of repeats on both sides of the grasp boundary),
     ``mixed`` (both outcomes seen), and the largest spread of each perceived start field
     across the repeats (``spread_<f>``; 0 where every repeat perceived the same state)."""
-    use = usable_trials(trials)
-    use = use[use["graspable_after"].notna() & use["graspable"].notna()]
+    use = _labelled(trials)
     if use.empty:
         return pd.DataFrame(columns=[*GROUP_COLUMNS, "n", "k"])
+    keys = list(GROUP_COLUMNS)
+    # a yaw is a box axis (defined to a half turn): its spread is that of its turns from the
+    # first repeat's, wrapped, so that -89 and 89 degrees lie 2 degrees apart
+    first = use.groupby(keys, observed=True, sort=False)["theta"].transform("first")
     use = use.assign(
         _after=use["graspable_after"].astype(bool).astype(int),
         _before=use["graspable"].astype(bool).astype(int),
+        theta=wrap_half_turn(use["theta"].to_numpy(float) - first.to_numpy(float)),
     )
     agg: dict[str, Any] = {"n": ("_after", "size"), "k": ("_after", "sum")}
     agg["k_before"] = ("_before", "sum")
     for f in STATE_FIELDS:
         agg[f"_lo_{f}"] = (f, "min")
         agg[f"_hi_{f}"] = (f, "max")
-    g = use.groupby(list(GROUP_COLUMNS), observed=True, sort=True).agg(**agg).reset_index()
+    g = use.groupby(keys, observed=True, sort=True).agg(**agg).reset_index()
     g = g[g["n"] >= 2].reset_index(drop=True)
     for f in STATE_FIELDS:
         g[f"spread_{f}"] = g.pop(f"_hi_{f}") - g.pop(f"_lo_{f}")
@@ -274,6 +284,17 @@ def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def _repeated_groups(trials: pd.DataFrame) -> pd.DataFrame:
+    """:func:`outcome_groups`, refused where there are none."""
+    groups = outcome_groups(trials)
+    if groups.empty:
+        raise SpreadError(
+            "no configuration has two usable repeats with grasp labels: collect a grid with "
+            "repeats >= 2 and grasp labels"
+        )
+    return groups
+
+
 def spread_from_frames(
     trials: pd.DataFrame,
     out_dir: Path,
@@ -287,12 +308,7 @@ def spread_from_frames(
     after the action (a perfect state predictor: what the rigid move itself costs), and
     ``predictions``, a model's. Writes ``spread.json``, ``spread.md``, ``spread.csv`` (one row
     per configuration and action) and ``spread.png`` into ``out_dir``."""
-    groups = outcome_groups(trials)
-    if groups.empty:
-        raise SpreadError(
-            "no configuration has two usable repeats with grasp labels: collect a grid with "
-            "repeats >= 2 and grasp labels"
-        )
+    groups = _repeated_groups(trials)
     out_dir.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"model": model, "datasets": {}}
     for ds, g in groups.groupby("dataset", observed=True, sort=True):
@@ -340,6 +356,8 @@ def run_spread(
         raise SpreadError(
             f"{names}: every trial is repeat 0; the spread needs a grid with repeats >= 2"
         )
+    groups = _repeated_groups(trials)
+    use = _labelled(trials).merge(groups[list(GROUP_COLUMNS)], on=list(GROUP_COLUMNS))
     train = load_trials(list(train_paths)) if train_paths else None
     if train is not None:
         require_grasp_labels(train, ", ".join(map(str, train_paths)), "evaluate spread")
@@ -350,11 +368,6 @@ def run_spread(
         for tid, (before, _after) in load_clouds(p).items()
         if before is not None
     }
-    groups = outcome_groups(trials)
-    use = usable_trials(trials)
-    use = use[use["graspable_after"].notna()].merge(
-        groups[list(GROUP_COLUMNS)], on=list(GROUP_COLUMNS), how="inner"
-    )
     with ArmModel(cfg.world) as arm:
         predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds)
         observed = use.assign(
