@@ -394,7 +394,7 @@ def test_report_md_has_the_spread_of_repeated_trials_where_it_was_measured(tmp_p
     assert "repeated trials" not in write_report(tmp_path).read_text()
     sub = tmp_path / "scale" / "spread"
     sub.mkdir()
-    (sub / "spread.md").write_text("# Spread\n\n![spread](spread.png)\n\n## Per object\n")
+    (sub / "spread.md").write_text("# Spread\n\n![spread](spread.png)\n\n### Per object\n")
     text = write_report(tmp_path).read_text()
     assert "## How much of an action's outcome its configuration decides (repeated" in text
     assert "](scale/spread/spread.png)" in text

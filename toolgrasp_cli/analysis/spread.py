@@ -280,7 +280,7 @@ def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
     shown = per_object[cols].copy()
     for c in cols[4:]:
         shown[c] = shown[c].map(_pct)
-    lines += ["## Per object", "", markdown_table(shown), ""]
+    lines += ["### Per object", "", markdown_table(shown), ""]
     return "\n".join(lines)
 
 
