@@ -27,7 +27,7 @@ from toolgrasp_cli.crossval import (
     predicted_states,
     train_test,
 )
-from toolgrasp_cli.models import load_model, model_info
+from toolgrasp_cli.models import ModelError, load_model, model_info
 from toolgrasp_cli.state import STATE_FIELDS
 
 from .synthetic import SMALL, synthetic_trials
@@ -64,7 +64,7 @@ def test_grouped_kfold_never_shares_a_configuration(d1: pd.DataFrame) -> None:
     assert again == [s.tolist() for s in seen]
     other = [t.index.tolist() for _, _, t in grouped_kfold(d1, 4, seed=2)]
     assert other != again
-    with pytest.raises(ValueError, match="n_splits"):
+    with pytest.raises(ModelError, match="cross-validation needs 2 to"):
         list(grouped_kfold(d1, 1))
 
 

@@ -175,3 +175,26 @@ def test_evaluate_spread_refuses_a_dataset_without_repeats(
     line = r.output.strip().splitlines()[0]
     assert "every trial is repeat 0" in line and "once.mcap" in line
     assert not (tmp_path / "spread.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        ("spread", "share configurations, e.g. quiet/book/0/0"),
+        ("accuracy", "5-fold cross-validation needs 2 to 1 folds: the training set has 1 conf"),
+    ],
+)
+def test_a_split_that_cannot_be_made_is_refused_in_one_line(
+    repeated: dict[str, Path], tmp_path: Path, command: str, message: str
+) -> None:
+    """A model judged on the trials it was trained on (``evaluate spread --train`` on the same
+    data), or cross-validated over fewer configurations than folds (``evaluate accuracy`` on a
+    single configuration), is refused in one line before anything is fitted."""
+    data = str(repeated["quiet"])
+    args = (
+        [data, "--train", data, "--kind"] if command == "spread" else ["--train", data, "--kinds"]
+    )
+    r = CliRunner().invoke(app, ["evaluate", command, *args, "linear", "--out-dir", str(tmp_path)])
+    assert r.exit_code == 2, r.output
+    lines = r.output.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.output

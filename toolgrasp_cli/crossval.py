@@ -71,7 +71,10 @@ def grouped_kfold(df: pd.DataFrame, n_splits: int = 5, seed: int = 0) -> Iterato
     keys = config_keys(df)
     groups = np.array(sorted(keys.unique()))
     if n_splits < 2 or n_splits > len(groups):
-        raise ValueError(f"n_splits={n_splits} needs 2 <= n_splits <= {len(groups)} configurations")
+        raise ModelError(
+            f"a grouped {n_splits}-fold cross-validation needs 2 to {len(groups)} folds: the "
+            f"training set has {len(groups)} configuration(s)"
+        )
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(groups))
     fold_of = {groups[g]: i % n_splits for i, g in enumerate(order)}
@@ -91,7 +94,10 @@ def train_test(train_df: pd.DataFrame, test_df: pd.DataFrame) -> Iterator[Split]
     """One split: train on one dataset, test on another (Fig. 7 right: D1 -> D2)."""
     shared = set(config_keys(train_df)) & set(config_keys(test_df))
     if shared:
-        raise ValueError(f"train and test share configurations, e.g. {sorted(shared)[0]}")
+        raise ModelError(
+            f"train and test share configurations, e.g. {sorted(shared)[0]}: a test set must "
+            "hold trials the model was not trained on"
+        )
     name = "+".join(sorted(train_df["dataset"].astype(str).unique()))
     name += "->" + "+".join(sorted(test_df["dataset"].astype(str).unique()))
     yield name, train_df, test_df
