@@ -82,10 +82,12 @@ def test_the_pair_disagreement_brackets_the_ceiling() -> None:
     assert tie["majority_in_sample"] == pytest.approx(2 / 3, abs=1e-4)
 
 
-def test_a_yaw_spread_is_measured_across_the_half_turn() -> None:
-    """A box axis at +89.5 and -89.5 degrees is one degree from itself, not 179."""
+@pytest.mark.parametrize("yaws_deg", [(89.5, -89.5), (44.5, -44.5), (10.0, 11.0)])
+def test_a_yaw_spread_is_measured_modulo_a_quarter_turn(yaws_deg: tuple[float, float]) -> None:
+    """A box at +89.5 and at -89.5 degrees, or at 44.5 and at -44.5 degrees (its axes labelled
+    the other way round), is one degree from itself, not 179 or 89."""
     t = _table({("book", 0, "a1"): [True, True]})
-    t["theta"] = np.radians([89.5, -89.5])
+    t["theta"] = np.radians(yaws_deg)
     assert outcome_groups(t)["spread_theta"].iloc[0] == pytest.approx(np.radians(1.0))
 
 

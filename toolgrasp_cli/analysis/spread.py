@@ -41,7 +41,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.crossval import CONFIG_COLUMNS
 from toolgrasp_cli.dataset.mcap_io import DatasetError
 from toolgrasp_cli.models import AFTER_FIELDS, usable_trials
-from toolgrasp_cli.state import STATE_FIELDS, wrap_half_turn
+from toolgrasp_cli.state import STATE_FIELDS
 
 GROUP_COLUMNS: tuple[str, ...] = (*CONFIG_COLUMNS, "action")
 """A configuration and its action: the trials that differ only in their repeat."""
@@ -62,18 +62,22 @@ def outcome_groups(trials: pd.DataFrame) -> pd.DataFrame:
     label: ``n`` such repeats, ``k`` of them graspable after the action, ``k_before`` graspable
     before it, ``pairs_disagree`` (pairs of repeats on both sides of the grasp boundary),
     ``mixed`` (both outcomes seen), and the largest spread of each perceived start field
-    across the repeats (``spread_<f>``; 0 where every repeat perceived the same state)."""
+    across the repeats (``spread_<f>``; 0 where every repeat perceived the same state; the yaw
+    modulo a quarter turn, under which a box is itself)."""
     use = _labelled(trials)
     if use.empty:
         return pd.DataFrame(columns=[*GROUP_COLUMNS, "n", "k"])
     keys = list(GROUP_COLUMNS)
-    # a yaw is a box axis (defined to a half turn): its spread is that of its turns from the
-    # first repeat's, wrapped, so that -89 and 89 degrees lie 2 degrees apart
+    # A box's yaw is defined to a quarter turn (its axes labelled the other way round, w and
+    # d swapped, it is the same box; the box frame of the models has yaw in (-45, 45] deg):
+    # the yaw spread is that of the turns from the first repeat's, wrapped to a quarter turn,
+    # so that 44 and -44 degrees lie 2 degrees apart.
     first = use.groupby(keys, observed=True, sort=False)["theta"].transform("first")
+    turn = use["theta"].to_numpy(float) - first.to_numpy(float)
     use = use.assign(
         _after=use["graspable_after"].astype(bool).astype(int),
         _before=use["graspable"].astype(bool).astype(int),
-        theta=wrap_half_turn(use["theta"].to_numpy(float) - first.to_numpy(float)),
+        theta=np.mod(turn + np.pi / 4, np.pi / 2) - np.pi / 4,
     )
     agg: dict[str, Any] = {"n": ("_after", "size"), "k": ("_after", "sum")}
     agg["k_before"] = ("_before", "sum")
