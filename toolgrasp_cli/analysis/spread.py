@@ -4,15 +4,17 @@ A grid with ``repeats`` > 1 runs each (object, pose, action) several times, each
 its own draw of the grid's variation (placement, mass, friction, depth noise). Where the
 repeats of one configuration end on both sides of the grasp boundary, no predictor that knows
 only the configuration can be right about all of them: that share bounds the grasp-prediction
-accuracy any model can reach, whatever it is trained on.
+accuracy of any predictor of the configuration, whatever it is trained on.
 
 With ``p`` the chance that a configuration's outcome is graspable, the best such predictor errs
 ``min(p, 1 - p)`` of the time, and ``p (1 - p) <= min(p, 1 - p) <= 2 p (1 - p)``. ``2 p (1 - p)``
 is the chance that two repeats disagree, which the repeats estimate without bias (the share of
 disagreeing pairs within each configuration), so the *ceiling* accuracy lies between ``1 - D``
 and ``1 - D / 2``, with ``D`` the pooled pair disagreement. Beside it: the majority of each
-configuration's own repeats (an optimistic in-sample figure) and, with a model, the model's
-accuracy on the same trials, split by whether their configuration's repeats agree.
+configuration's own repeats (an optimistic in-sample figure) and of its other repeats, a
+perfect state predictor (the before cloud moved to the state observed after the action, graded
+as ``evaluate accuracy`` grades a model) and, with a model, the model's accuracy on the same
+trials, split by whether their configuration's repeats agree.
 
 A grid without placement error or depth noise starts every repeat from the same pose and
 perceives the same state (up to how the object settles under its drawn mass: to the bit for a
@@ -191,11 +193,13 @@ def _figure(per_object: pd.DataFrame, path: Path) -> None:
             ("model_accuracy", "o", "C0", "model"),
             ("baseline_same_as_before", "x", "C3", "no change"),
         )
+        low = 0.5  # the ceiling's bracket never goes below one half; a model may
         for col, marker, color, label in marks:
             if col in t and t[col].notna().any():
                 ax.plot(x, t[col].to_numpy(float), marker, color=color, label=label)
+                low = min(low, float(np.nanmin(t[col].to_numpy(float))) - 0.02)
         ax.set_xticks(x, [str(o) for o in t["object"]], rotation=20)
-        ax.set_ylim(0.5, 1.0)
+        ax.set_ylim(max(0.0, low), 1.0)
         ax.set_title(str(ds))
         ax.set_ylabel("grasp-prediction accuracy")
         ax.legend(loc="lower left", fontsize=8)
