@@ -44,8 +44,8 @@ reproduce:
 # recommended model trained on them, all kinds compared on 2,000 held-out random trials, the
 # rescue benchmark with it (the paper's u and p_grasp), the paper's D2 plans with it (and D1's
 # two-step recovery where make reproduce collected D1), the learning curve, and the spread of
-# repeated trials (how much of an outcome its configuration decides: the ceiling of any grasp
-# predictor); adds to REPORT.md.
+# repeated trials (how much of an outcome its configuration decides: the accuracy ceiling it
+# sets for grasp prediction); adds to REPORT.md.
 scale:
 	toolgrasp collect r10k --out datasets/r10k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect r2k --out datasets/r2k.mcap --workers $(WORKERS) --seed $(SEED)
