@@ -1,7 +1,8 @@
 """The spread of repeated trials (``evaluate spread``): the pooled pair disagreement and the
 ceiling it brackets, on hand-made tables; and on real simulated repeats, that a grid without
 placement error or depth noise perceives the same state in every repeat while one with them
-does not, and that a dataset without repeats is refused with one line."""
+does not; and that a dataset without repeats, a test set inside the training set and a training
+set of fewer configurations than folds are refused in one line."""
 
 from __future__ import annotations
 
