@@ -58,7 +58,7 @@ scale:
 	toolgrasp collect spread --out datasets/spread.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect spread-no-placement --out datasets/spread-no-placement.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect spread-physics --out datasets/spread-physics.mcap --workers $(WORKERS) --seed $(SEED)
-	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-no-placement.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --out-dir $(R)/scale/spread --seed $(SEED)
+	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-no-placement.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --grasp-samples 16 --out-dir $(R)/scale/spread --seed $(SEED)
 	toolgrasp report $(R)
 
 # Beyond the paper: parameterized actions. 10,000 trials with each action's parameters drawn

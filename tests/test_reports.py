@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from toolgrasp_cli.analysis.accuracy import (
     accuracy_from_frames,
     cloud_grasp_predictor,
+    grasp_votes,
     sampled_graspable,
 )
 from toolgrasp_cli.analysis.dataset import dataset_report
@@ -356,6 +357,11 @@ def test_a_p_grasp_decision_grades_a_trial_only_until_it_is_settled() -> None:
         )
     assert (got == (votes / 16 > 0.5)).all() and 0.2 < got.mean() < 0.8
     assert sum(graded) < 16 * n * 0.7 and graded[0] == n
+    # without a decision to settle, every draw is graded: the p_grasp estimate of each row
+    graded.clear()
+    full = grasp_votes(rows, front, 16, seed=4)
+    assert (full == votes).all() and sum(graded) == 16 * n
+    assert ((full > 0) & (full < 16)).any()  # rows near the boundary get fractions
 
 
 def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_path: Path) -> None:

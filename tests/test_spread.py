@@ -17,6 +17,8 @@ from toolgrasp_cli.analysis.spread import (
     SpreadError,
     model_on_groups,
     outcome_groups,
+    p_grasp_by_dataset,
+    p_grasp_calibration,
     run_spread,
     spread_from_frames,
     spread_summary,
@@ -107,16 +109,60 @@ def test_a_models_errors_are_split_by_whether_the_repeats_agree() -> None:
     assert m["baseline_same_as_before"] == pytest.approx(2 / 6, abs=1e-4)
 
 
+def test_p_grasp_is_scored_against_the_outcomes_and_the_configurations_floor() -> None:
+    t = _table({("book", 0, "a1"): [True, True, False, False], ("book", 1, "a1"): [True] * 4})
+    groups = outcome_groups(t)
+    pred = t.assign(
+        observed_graspable=t["graspable_after"].astype(bool),
+        predicted_graspable=[True, True, True, True, True, True, True, True],
+        p_grasp=[0.5, 0.5, 0.5, 0.5, 1.0, 1.0, 1.0, 0.95],
+    )
+    c = p_grasp_calibration(pred, groups)
+    assert c["trials"] == 8
+    assert c["brier"] == pytest.approx((4 * 0.25 + 0.05**2) / 8, abs=1e-4)
+    assert c["brier_mean_state"] == pytest.approx(2 / 8)  # the two ungraspable repeats
+    # k (n - k) / (n (n - 1)): 1/3 for the 2-2 configuration's four trials, 0 for the other
+    assert c["brier_floor"] == pytest.approx(4 * (1 / 3) / 8, abs=1e-4)
+    assert [(b["lo"], b["trials"]) for b in c["bins"]] == [(0.5, 4), (0.9, 4)]
+    assert c["bins"][0]["observed"] == pytest.approx(0.5)
+    assert c["calibration_error"] == pytest.approx(0.5 * abs(0.9875 - 1.0), abs=1e-4)
+
+
+def test_a_datasets_p_grasp_does_not_depend_on_the_others_judged_with_it() -> None:
+    """Each dataset draws its own states: judged after another dataset, its rows get the
+    p_grasp they get alone (fractions, not all 0 or 1, so that other draws would show)."""
+    rng = np.random.default_rng(7)
+
+    def rows(ds: str, n: int) -> pd.DataFrame:
+        out = pd.DataFrame({"dataset": [ds] * n, "trial_id": [f"{ds}{i}" for i in range(n)]})
+        for f in STATE_FIELDS:
+            out[f] = 0.1
+            out[f"pe_{f}"] = rng.normal(0.0, 0.01, n) if f == "x" else 0.0
+            out[f"sd_{f}"] = 0.01 if f == "x" else 0.0
+        return out
+
+    def front(r: pd.DataFrame, states: np.ndarray) -> np.ndarray:
+        return states[:, 0] < 0.1
+
+    a, b = rows("a", 30), rows("b", 20)
+    alone = p_grasp_by_dataset(a, front, 16)
+    both = p_grasp_by_dataset(pd.concat([b, a], ignore_index=True), front, 16)
+    assert ((alone > 0) & (alone < 1)).sum() > 10
+    assert (both[len(b) :] == alone).all()
+
+
 def test_a_table_without_two_usable_repeats_is_refused(tmp_path: Path) -> None:
     t = _table({("book", 0, "a1"): [True, None]})
     with pytest.raises(SpreadError, match="repeats >= 2"):
         spread_from_frames(t, tmp_path)
 
 
-def _grid(tmp_path: Path, name: str, noise: bool, repeats: int) -> Path:
+def _grid(tmp_path: Path, name: str, noise: bool, repeats: int, poses: int = 1) -> Path:
     text = (CONFIGS / "datasets" / "spread.toml").read_text()
     text = text.replace('name = "spread"', f'name = "{name}"')
-    text = text.replace("configurations = 20", "configurations = 1")
+    text = text.replace("configurations = 20", f"configurations = {poses}")
+    if poses > 1:  # a training grid: poses of its own draw, not the repeated ones
+        text = text.replace("\nseed = 2 ", "\nseed = 5 ")
     text = text.replace("repeats = 4", f"repeats = {repeats}")
     if not noise:
         text = text.replace("position_error = 0.004", "position_error = 0.0")
@@ -130,16 +176,23 @@ def _grid(tmp_path: Path, name: str, noise: bool, repeats: int) -> Path:
 @pytest.fixture(scope="module")
 def repeated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Real simulated repeats of the book's first spread pose and one push (a box: it settles the
-    same whatever its mass): without and with
-    placement error and depth noise (3 repeats each), and one trial of a grid without repeats."""
+    same whatever its mass): without and with placement error and depth noise (3 repeats each);
+    one trial of a grid without repeats; and 6 trials of the push at poses of their own, to
+    train a model on."""
     from toolgrasp_cli.collect import collect
 
     tmp = tmp_path_factory.mktemp("spread")
     out = {}
-    for name, noise, repeats in (("quiet", False, 3), ("noisy", True, 3), ("once", True, 1)):
+    grids = (
+        ("quiet", False, 3, 1),
+        ("noisy", True, 3, 1),
+        ("once", True, 1, 1),
+        ("train", True, 1, 6),
+    )
+    for name, noise, repeats, poses in grids:
         path = tmp / f"{name}.mcap"
         collect(
-            str(_grid(tmp, name, noise, repeats)),
+            str(_grid(tmp, name, noise, repeats, poses)),
             path,
             config_dir=CONFIGS,
             workers=1,
@@ -166,6 +219,38 @@ def test_a_box_repeated_without_placement_or_depth_noise_is_perceived_alike(
     assert len(groups) == 2 and (groups["n"] == 3).all()
     assert (tmp_path / "spread.png").stat().st_size > 0
     assert "| quiet" in (tmp_path / "spread.md").read_text()
+
+
+def test_a_model_and_its_p_grasp_are_judged_on_the_repeats(
+    repeated: dict[str, Path], tmp_path: Path
+) -> None:
+    """With ``--train`` and ``--grasp-samples``, every repeated trial gets the model's grasp
+    prediction and a ``p_grasp`` of that many graded draws; the mean-state decision's Brier
+    score is its error rate, computed apart from its accuracy."""
+    res = run_spread(
+        [repeated["noisy"], repeated["quiet"]],
+        tmp_path,
+        train_paths=[repeated["train"]],
+        kind="linear",
+        grasp_samples=4,
+    )
+    for ds in ("quiet", "noisy"):
+        m, c = res["datasets"][ds]["model"], res["datasets"][ds]["p_grasp"]
+        assert m["trials"] == 3 and c["trials"] == 3
+        assert sum(b["trials"] for b in c["bins"]) == 3
+        assert c["brier_mean_state"] == pytest.approx(1.0 - m["accuracy"], abs=1e-3)
+        assert 0.0 <= c["brier"] <= 1.0 and c["brier_floor"] <= 0.25 + 1e-9
+        # a p_grasp of 4 draws is a multiple of a quarter
+        assert all(round(4 * b["mean_p_grasp"], 6) % 1 == 0 for b in c["bins"] if b["trials"] == 1)
+    assert res["grasp_samples"] == 4 and (tmp_path / "p_grasp.png").stat().st_size > 0
+    assert "Is `p_grasp` a probability?" in (tmp_path / "spread.md").read_text()
+
+
+def test_grasp_samples_without_a_model_are_refused(repeated: dict[str, Path]) -> None:
+    r = CliRunner().invoke(
+        app, ["evaluate", "spread", str(repeated["quiet"]), "--grasp-samples", "4"]
+    )
+    assert r.exit_code == 2 and "give --train too" in r.output, r.output
 
 
 def test_evaluate_spread_refuses_a_dataset_without_repeats(

@@ -753,7 +753,17 @@ def evaluate_spread(
     kind: Annotated[
         str, typer.Option("--kind", help="Model kind with --train (et_box, gp, linear).")
     ] = "et_box",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the model.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the model and its draws.")] = 0,
+    grasp_samples: Annotated[
+        int,
+        typer.Option(
+            "--grasp-samples",
+            min=0,
+            help="With --train, also each trial's p_grasp from this many states drawn from the "
+            "predictive distribution (every one graded: one grasp evaluation each), and its "
+            "calibration against the outcomes (0: skip).",
+        ),
+    ] = 0,
     out_dir: OutDir = Path("reports/scale/spread"),
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
@@ -765,7 +775,13 @@ def evaluate_spread(
     (kind,) = _kinds(kind, "--kind", single=True)
     with err.status("measuring the spread of repeated trials"):
         res = run_spread(
-            paths, out_dir, train_paths=train or [], kind=kind, config_dir=config_dir, seed=seed
+            paths,
+            out_dir,
+            train_paths=train or [],
+            kind=kind,
+            config_dir=config_dir,
+            seed=seed,
+            grasp_samples=grasp_samples,
         )
     cells = "; ".join(
         f"{ds}: {r['configurations']} configurations, ceiling "

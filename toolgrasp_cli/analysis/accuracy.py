@@ -95,23 +95,40 @@ def sampled_graspable(
     have a grasp, or so many have none that the rest cannot lift it above. Why: each grade is the
     grasp pipeline on a moved cloud, and most trials are settled after half their samples.
     """
+    need = math.floor(decision * samples) + 1  # votes that make "more than decision"
+    return grasp_votes(rows, predict, samples, seed, need=need) >= need
+
+
+def grasp_votes(
+    rows: pd.DataFrame,
+    predict: Callable[..., NDArray[np.bool_]],
+    samples: int,
+    seed: int = 0,
+    *,
+    need: int | None = None,
+) -> NDArray[np.int64]:
+    """How many of ``samples`` states drawn from each row's predictive distribution are
+    graspable by ``predict`` (N,): ``votes / samples`` is the row's ``p_grasp`` estimate.
+    With ``need``, a row is graded only until it has ``need`` votes or can no longer reach
+    them (:func:`sampled_graspable`); the draws are the same either way."""
     from toolgrasp_cli.state import apply_difference
 
     before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
     mean = rows[[f"pe_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
     sd = rows[[f"sd_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
     rng = np.random.default_rng([seed, 20261216])
-    need = math.floor(decision * samples) + 1  # votes that make "more than decision"
     votes = np.zeros(len(rows), dtype=np.int64)
     for k in range(samples):
         after = apply_difference(before, mean + sd * rng.standard_normal(mean.shape))
         after[:, 3:] = np.maximum(after[:, 3:], 1e-3)  # as the planner's samples
-        # not settled yet: fewer votes than needed, and enough samples left to reach them
-        open_ = np.flatnonzero((votes < need) & (votes + samples - k >= need))
+        if need is None:
+            open_ = np.arange(len(rows))
+        else:  # not settled yet: fewer votes than needed, and enough samples left to reach them
+            open_ = np.flatnonzero((votes < need) & (votes + samples - k >= need))
         if len(open_) == 0:
             break
         votes[open_] += predict(rows.iloc[open_], after[open_])
-    return votes >= need
+    return votes
 
 
 def accuracy_row(

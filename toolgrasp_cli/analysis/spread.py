@@ -27,7 +27,7 @@ is reported, so that this can be checked on any grid.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -164,6 +164,69 @@ def model_on_groups(predictions: pd.DataFrame, groups: pd.DataFrame) -> dict[str
     return out
 
 
+def p_grasp_by_dataset(
+    predictions: pd.DataFrame,
+    predict: Callable[..., NDArray[np.bool_]],
+    samples: int,
+    seed: int = 0,
+) -> NDArray[np.float64]:
+    """Each row's ``p_grasp``: the share of ``samples`` states drawn from its predictive
+    distribution that ``predict`` finds graspable (:func:`~toolgrasp_cli.analysis.accuracy.
+    grasp_votes`, every draw graded). Each dataset draws its own stream, so that a dataset's
+    figures do not depend on which others it was judged with."""
+    from toolgrasp_cli.analysis.accuracy import grasp_votes
+
+    votes = np.zeros(len(predictions))
+    for _, idx in predictions.groupby("dataset", observed=True, sort=False).indices.items():
+        votes[idx] = grasp_votes(predictions.iloc[idx], predict, samples, seed)
+    return votes / samples
+
+
+P_GRASP_BINS = np.linspace(0.0, 1.0, 11)
+"""Bins of the reliability table of ``p_grasp`` (tenths; 1.0 falls in the last)."""
+
+
+def p_grasp_calibration(predictions: pd.DataFrame, groups: pd.DataFrame) -> dict[str, Any]:
+    """How well a model's ``p_grasp`` (column of ``predictions``: the share of states drawn from
+    its predictive distribution that are graspable) forecasts the observed outcome, on the
+    trials of ``groups``: the Brier score, the same of the paper's mean-state decision (0 or 1),
+    the *floor* a predictor that knew each configuration's chance ``p`` exactly would score
+    (the mean of ``p (1 - p)``, estimated without bias from each configuration's repeats:
+    ``k (n - k) / (n (n - 1))``), the expected calibration error and the reliability table."""
+    keyed = predictions.merge(groups[[*GROUP_COLUMNS, "n", "k"]], on=list(GROUP_COLUMNS))
+    if keyed.empty:
+        return {"trials": 0}
+    p = keyed["p_grasp"].to_numpy(float)
+    o = keyed["observed_graspable"].to_numpy(bool).astype(float)
+    n, k = keyed["n"].to_numpy(float), keyed["k"].to_numpy(float)
+    decision = keyed["predicted_graspable"].to_numpy(bool).astype(float)
+    which = np.clip(np.digitize(p, P_GRASP_BINS[1:-1]), 0, len(P_GRASP_BINS) - 2)
+    bins, ece = [], 0.0
+    for b in range(len(P_GRASP_BINS) - 1):
+        inside = which == b
+        if not inside.any():
+            continue
+        mean_p, freq = float(p[inside].mean()), float(o[inside].mean())
+        ece += inside.mean() * abs(mean_p - freq)
+        bins.append(
+            {
+                "lo": round(float(P_GRASP_BINS[b]), 2),
+                "hi": round(float(P_GRASP_BINS[b + 1]), 2),
+                "trials": int(inside.sum()),
+                "mean_p_grasp": round(mean_p, 4),
+                "observed": round(freq, 4),
+            }
+        )
+    return {
+        "trials": len(keyed),
+        "brier": round(float(((p - o) ** 2).mean()), 4),
+        "brier_mean_state": round(float(((decision - o) ** 2).mean()), 4),
+        "brier_floor": round(float((k * (n - k) / (n * (n - 1))).mean()), 4),
+        "calibration_error": round(float(ece), 4),
+        "bins": bins,
+    }
+
+
 def _per_object(
     groups: pd.DataFrame, observed: pd.DataFrame | None, predictions: pd.DataFrame | None
 ) -> pd.DataFrame:
@@ -289,7 +352,81 @@ def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
     for c in cols[4:]:
         shown[c] = shown[c].map(_pct)
     lines += ["### Per object", "", markdown_table(shown), ""]
+    lines += _p_grasp_markdown(result)
     return "\n".join(lines)
+
+
+def _p_grasp_markdown(result: dict[str, Any]) -> list[str]:
+    """The section on ``p_grasp``'s calibration (none where it was not computed)."""
+    cal = {ds: r["p_grasp"] for ds, r in result["datasets"].items() if r.get("p_grasp", {})}
+    cal = {ds: c for ds, c in cal.items() if c.get("trials")}
+    if not cal:
+        return []
+    lines = [
+        "### Is `p_grasp` a probability?",
+        "",
+        f"Each trial's `p_grasp`: the share of {result.get('grasp_samples', '')} states drawn "
+        "from the model's predictive distribution that are graspable (every draw graded), "
+        "against the outcome. *Floor*: the Brier score of a predictor that knew each "
+        "configuration's chance of a graspable outcome exactly (from its repeats); *mean "
+        "state*: the paper's decision, graspable or not at the predicted mean (its Brier score "
+        "is its error rate).",
+        "",
+        "![p_grasp](p_grasp.png)",
+        "",
+    ]
+    rows = [
+        [
+            ds,
+            c["trials"],
+            f"{c['brier']:.3f}",
+            f"{c['brier_mean_state']:.3f}",
+            f"{c['brier_floor']:.3f}",
+            _pct(c["calibration_error"]),
+        ]
+        for ds, c in cal.items()
+    ]
+    head = ["dataset", "trials", "Brier p_grasp", "Brier mean state", "floor", "calibration error"]
+    lines += [markdown_table(rows, head), ""]
+    bins = sorted({(b["lo"], b["hi"]) for c in cal.values() for b in c["bins"]})
+    table = []
+    for lo, hi in bins:
+        row: list[object] = [f"{lo:.1f}-{hi:.1f}"]
+        for c in cal.values():
+            b = next((b for b in c["bins"] if (b["lo"], b["hi"]) == (lo, hi)), None)
+            row.append(
+                "" if b is None else f"{b['trials']}: {b['mean_p_grasp']:.2f} / {b['observed']:.2f}"
+            )
+        table.append(row)
+    lines += [
+        "Reliability (trials: mean `p_grasp` / share observed graspable):",
+        "",
+        markdown_table(table, ["p_grasp", *cal]),
+        "",
+    ]
+    return lines
+
+
+def _p_grasp_figure(result: dict[str, Any], path: Path) -> None:
+    """Reliability diagram: mean ``p_grasp`` of each bin against the share observed graspable."""
+    fig, ax = plt.subplots(figsize=(4.6, 4.2))
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, label="calibrated")
+    for ds, r in result["datasets"].items():
+        bins = r.get("p_grasp", {}).get("bins", [])
+        if bins:
+            x = [b["mean_p_grasp"] for b in bins]
+            y = [b["observed"] for b in bins]
+            size = [8 + 60 * b["trials"] / max(bb["trials"] for bb in bins) for b in bins]
+            ax.plot(x, y, "-", lw=1)
+            ax.scatter(x, y, s=size, label=str(ds))
+    ax.set_xlabel("p_grasp (bin mean)")
+    ax.set_ylabel("observed graspable")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _repeated_groups(trials: pd.DataFrame) -> pd.DataFrame:
@@ -310,25 +447,32 @@ def spread_from_frames(
     observed: pd.DataFrame | None = None,
     predictions: pd.DataFrame | None = None,
     model: str = "",
+    grasp_samples: int = 0,
 ) -> dict[str, Any]:
     """The spread of every dataset in ``trials``; given grasp predictions on its trials, how
     they fare against it: ``observed``, those of the before cloud moved to the state observed
     after the action (a perfect state predictor: what the rigid move itself costs), and
-    ``predictions``, a model's. Writes ``spread.json``, ``spread.md``, ``spread.csv`` (one row
-    per configuration and action) and ``spread.png`` into ``out_dir``."""
+    ``predictions``, a model's; where those carry a ``p_grasp`` column (from ``grasp_samples``
+    draws a trial), its calibration. Writes ``spread.json``, ``spread.md``, ``spread.csv`` (one
+    row per configuration and action), ``spread.png`` and, with ``p_grasp``, ``p_grasp.png``
+    into ``out_dir``."""
     groups = _repeated_groups(trials)
     out_dir.mkdir(parents=True, exist_ok=True)
-    result: dict[str, Any] = {"model": model, "datasets": {}}
+    result: dict[str, Any] = {"model": model, "grasp_samples": grasp_samples, "datasets": {}}
     for ds, g in groups.groupby("dataset", observed=True, sort=True):
         r = spread_summary(g)
         for key, rows in (("observed_state", observed), ("model", predictions)):
             if rows is not None:
                 r[key] = model_on_groups(rows[rows["dataset"] == ds], g)
+        if predictions is not None and "p_grasp" in predictions:
+            r["p_grasp"] = p_grasp_calibration(predictions[predictions["dataset"] == ds], g)
         result["datasets"][str(ds)] = r
     per_object = _per_object(groups, observed, predictions)
     result["per_object"] = per_object.to_dict("records")
     groups.to_csv(out_dir / "spread.csv", index=False)
     _figure(per_object, out_dir / "spread.png")
+    if any(r.get("p_grasp", {}).get("bins") for r in result["datasets"].values()):
+        _p_grasp_figure(result, out_dir / "p_grasp.png")
     (out_dir / "spread.json").write_text(json.dumps(result, indent=1, default=float))
     (out_dir / "spread.md").write_text(_markdown(result, per_object))
     return result
@@ -342,12 +486,15 @@ def run_spread(
     kind: str = "et_box",
     config_dir: Path = Path("configs"),
     seed: int = 0,
+    grasp_samples: int = 0,
     n_jobs: int = -1,
 ) -> dict[str, Any]:
     """CLI entry: load the repeated datasets, grade the perfect state predictor on them and,
     with ``train_paths``, fit ``kind`` on those and predict each repeated trial's graspability
     as ``evaluate accuracy`` does (the before cloud moved to the predicted state, the grasp
-    evaluator with the arm on it)."""
+    evaluator with the arm on it). ``grasp_samples`` > 0 (with ``train_paths``): also each
+    trial's ``p_grasp`` from that many states drawn from the predictive distribution, every
+    one graded, and its calibration against the outcomes (:func:`p_grasp_calibration`)."""
     from toolgrasp_cli.analysis.accuracy import cloud_grasp_predictor, evaluated
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.crossval import cross_validated_predictions, train_test
@@ -357,6 +504,10 @@ def run_spread(
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
+    if grasp_samples < 0:
+        raise SpreadError(f"grasp_samples must be 0 or more, got {grasp_samples}")
+    if grasp_samples and not train_paths:
+        raise SpreadError("grasp samples are drawn from a model's predictions: give --train too")
     names = ", ".join(map(str, paths))
     trials = load_trials(list(paths))
     require_grasp_labels(trials, names, "evaluate spread")
@@ -386,7 +537,15 @@ def run_spread(
         if train is not None:
             cv = cross_validated_predictions(kind, train_test(train, use), seed, n_jobs=n_jobs)
             predictions = evaluated(cv, predict)
+            if grasp_samples > 0:
+                p = p_grasp_by_dataset(predictions, predict, grasp_samples, seed)
+                predictions = predictions.assign(p_grasp=p)
     model = f"{kind} trained on {', '.join(p.name for p in train_paths)}" if train_paths else ""
     return spread_from_frames(
-        trials, out_dir, observed=observed, predictions=predictions, model=model
+        trials,
+        out_dir,
+        observed=observed,
+        predictions=predictions,
+        model=model,
+        grasp_samples=grasp_samples if predictions is not None else 0,
     )
