@@ -351,7 +351,14 @@ def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
     shown = per_object[cols].copy()
     for c in cols[4:]:
         shown[c] = shown[c].map(_pct)
-    lines += ["### Per object", "", markdown_table(shown), ""]
+    names = {
+        "ceiling_low": "ceiling from",
+        "ceiling_high": "ceiling to",
+        "observed_state_accuracy": "moved to the observed state",
+        "model_accuracy": "model",
+        "baseline_same_as_before": "no change",
+    }
+    lines += ["### Per object", "", markdown_table(shown.rename(columns=names)), ""]
     lines += _p_grasp_markdown(result)
     return "\n".join(lines)
 
