@@ -243,7 +243,14 @@ def test_a_model_and_its_p_grasp_are_judged_on_the_repeats(
         # a p_grasp of 4 draws is a multiple of a quarter
         assert all(round(4 * b["mean_p_grasp"], 6) % 1 == 0 for b in c["bins"] if b["trials"] == 1)
     assert res["grasp_samples"] == 4 and (tmp_path / "p_grasp.png").stat().st_size > 0
-    assert "Is `p_grasp` a probability?" in (tmp_path / "spread.md").read_text()
+    md = (tmp_path / "spread.md").read_text()
+    assert "Is `p_grasp` a probability?" in md and "### Per action" in md
+    per_action = pd.DataFrame(res["per_action"])
+    assert sorted(per_action["dataset"]) == ["noisy", "quiet"] and set(per_action["action"]) == {
+        "a1"
+    }
+    assert (per_action["model_accuracy"] == [res["datasets"][d]["model"]["accuracy"]
+            for d in per_action["dataset"]]).all()  # fmt: skip
 
 
 def test_grasp_samples_without_a_model_are_refused(repeated: dict[str, Path]) -> None:

@@ -227,12 +227,17 @@ def p_grasp_calibration(predictions: pd.DataFrame, groups: pd.DataFrame) -> dict
     }
 
 
-def _per_object(
-    groups: pd.DataFrame, observed: pd.DataFrame | None, predictions: pd.DataFrame | None
+def _per(
+    column: str,
+    groups: pd.DataFrame,
+    observed: pd.DataFrame | None,
+    predictions: pd.DataFrame | None,
 ) -> pd.DataFrame:
+    """:func:`spread_summary` and the predictors' accuracy per dataset and ``column`` value
+    (an object, an action)."""
     rows = []
-    for (ds, obj), g in groups.groupby(["dataset", "object"], observed=True, sort=True):
-        row: dict[str, Any] = {"dataset": ds, "object": obj, **spread_summary(g)}
+    for (ds, value), g in groups.groupby(["dataset", column], observed=True, sort=True):
+        row: dict[str, Any] = {"dataset": ds, column: value, **spread_summary(g)}
         row.pop("state_spread_max", None)
         for name, preds in (("observed_state", observed), ("model", predictions)):
             if preds is not None:
@@ -275,7 +280,9 @@ def _pct(v: Any) -> str:
     return "" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{100 * float(v):.1f}%"
 
 
-def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
+def _markdown(
+    result: dict[str, Any], per_object: pd.DataFrame, per_action: pd.DataFrame | None = None
+) -> str:
     lines = [
         "# How much of an action's outcome its configuration decides",
         "",
@@ -359,8 +366,37 @@ def _markdown(result: dict[str, Any], per_object: pd.DataFrame) -> str:
         "baseline_same_as_before": "no change",
     }
     lines += ["### Per object", "", markdown_table(shown.rename(columns=names)), ""]
+    if per_action is not None and len(per_action):
+        lines += _per_action_markdown(per_action)
     lines += _p_grasp_markdown(result)
     return "\n".join(lines)
+
+
+def _per_action_markdown(per_action: pd.DataFrame) -> list[str]:
+    """Per action (rows) and dataset (columns): the share of mixed configurations and, where a
+    model was judged, its accuracy."""
+    datasets = list(dict.fromkeys(per_action["dataset"]))
+    actions = sorted(set(per_action["action"]), key=lambda a: int(str(a).lstrip("a") or 0))
+    table = []
+    for a in actions:
+        row: list[object] = [a]
+        for ds in datasets:
+            r = per_action[(per_action["action"] == a) & (per_action["dataset"] == ds)]
+            if r.empty:
+                row.append("")
+                continue
+            cell = _pct(r["mixed"].iloc[0])
+            if "model_accuracy" in r and pd.notna(r["model_accuracy"].iloc[0]):
+                cell += f" / {_pct(r['model_accuracy'].iloc[0])}"
+            row.append(cell)
+        table.append(row)
+    what = "configurations mixed / model accuracy" if "model_accuracy" in per_action else "mixed"
+    return [
+        f"### Per action ({what})",
+        "",
+        markdown_table(table, ["action", *datasets]),
+        "",
+    ]
 
 
 def _p_grasp_markdown(result: dict[str, Any]) -> list[str]:
@@ -474,14 +510,16 @@ def spread_from_frames(
         if predictions is not None and "p_grasp" in predictions:
             r["p_grasp"] = p_grasp_calibration(predictions[predictions["dataset"] == ds], g)
         result["datasets"][str(ds)] = r
-    per_object = _per_object(groups, observed, predictions)
+    per_object = _per("object", groups, observed, predictions)
     result["per_object"] = per_object.to_dict("records")
+    per_action = _per("action", groups, observed, predictions)
+    result["per_action"] = per_action.to_dict("records")
     groups.to_csv(out_dir / "spread.csv", index=False)
     _figure(per_object, out_dir / "spread.png")
     if any(r.get("p_grasp", {}).get("bins") for r in result["datasets"].values()):
         _p_grasp_figure(result, out_dir / "p_grasp.png")
     (out_dir / "spread.json").write_text(json.dumps(result, indent=1, default=float))
-    (out_dir / "spread.md").write_text(_markdown(result, per_object))
+    (out_dir / "spread.md").write_text(_markdown(result, per_object, per_action))
     return result
 
 
