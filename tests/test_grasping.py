@@ -165,7 +165,7 @@ def test_obstacle_next_to_the_object_blocks_grasps(ev: GraspEvaluator) -> None:
 
 def test_states_checked_together_get_each_its_own_answer(ev: GraspEvaluator) -> None:
     """Environment.check_many (a tree's states, or p_grasp's samples, as one batch) gives each
-    state what Environment.check gives it alone: front, edge, side and overhead candidates,
+    state what it gives that state alone: front, edge, side and overhead candidates,
     walls, an obstacle, and each state's own box tested on its own way out only."""
     scenes = [
         box_cloud(0.15, 0.0, 0.0, CRAYONS),
@@ -728,10 +728,9 @@ def test_asking_only_whether_a_state_has_a_grasp_answers_as_counting_them() -> N
         reach = full._reach
         assert reach is not None
         where: list[int] = []
-        staged = [
-            full._before_reach(c, (), st)
-            for c, st, _ in _moved_clouds(full, moves, where, lambda i, why: None)
-        ]
+        staged = full._before_reach_many(
+            [(c, st) for c, st, _ in _moved_clouds(full, moves, where, lambda i, why: None)], ()
+        )
         ranked = [x[0] for x in staged if not isinstance(x, GraspResult)]
         late = [
             g

@@ -119,7 +119,7 @@ class _Boxes:
 
 class Environment:
     """The shelf boards near the cell, and which candidates the hand reaches past them and the
-    other objects (:meth:`check`)."""
+    other objects (:meth:`check_many`)."""
 
     def __init__(self, shelf: ShelfConfig, hand: HandModel, params: GraspParams) -> None:
         self.hand = hand
@@ -136,32 +136,23 @@ class Environment:
         self._centres = np.array([b.center for b in boards], dtype=float).reshape(-1, 3)
         self._halves = np.array([b.half for b in boards], dtype=float).reshape(-1, 3)
 
-    def check(
-        self,
-        cand: Candidates,
-        orients: list[Orientation],
-        box: ObjectBox,
-        obstacles: tuple[ObjectBox, ...],
-    ) -> tuple[NDArray[np.bool_], dict[str, int]]:
-        """Which cloud-valid candidates survive the shelf/obstacle check and the depth selection,
-        and how many candidates each box blocked (by name).
-
-        When the approach points into the shelf (``a_x >= 0.5``: front and edge grasps) the hand
-        comes straight along the approach; otherwise (side, overhead) along ``-x`` to the
-        pre-grasp and then along the approach. The space between the fingers at the grasp must
-        be free of shelf boards and obstacles (else the fingers would close on them).
-        """
-        return self.check_many([(cand, orients, box)], obstacles)[0]
-
     def check_many(
         self,
         staged: Sequence[tuple[Candidates, list[Orientation], ObjectBox]],
         obstacles: tuple[ObjectBox, ...],
     ) -> list[tuple[NDArray[np.bool_], dict[str, int]]]:
-        """:meth:`check` of several states' candidates among the same ``obstacles``, as one
-        batch with the same answers: every test is per candidate (or per ray), so the states'
-        candidates are joined (rays and orientations renumbered apart) and each state's own
-        box is tested only against its own candidates.
+        """Which cloud-valid candidates of each state survive the shelf/obstacle check and the
+        depth selection, and how many candidates each box blocked (by name), per state.
+
+        When the approach points into the shelf (``a_x >= 0.5``: front and edge grasps) the hand
+        comes straight along the approach; otherwise (side, overhead) along ``-x`` to the
+        pre-grasp and then along the approach. The space between the fingers at the grasp must
+        be free of shelf boards and obstacles (else the fingers would close on them).
+
+        The states share ``obstacles`` and are checked as one batch with the answers each gets
+        alone: every test is per candidate (or per ray), so the states' candidates are joined
+        (rays and orientations renumbered apart) and each state's own box is tested only
+        against its own candidates.
 
         Why: a state has some two hundred candidates, and the tests' numpy calls cost more than
         their arithmetic; a plan tree's states, or ``p_grasp``'s sampled ones, share them."""

@@ -45,6 +45,13 @@ _Checked = tuple[Candidates, list[Orientation], ObjectBox, int, NDArray[np.bool_
 poses examined and which candidates the stage keeps."""
 
 
+def _chunks(clouds: Iterable[CloudItem]) -> Iterator[list[CloudItem]]:
+    """``clouds`` ``_BATCH`` at a time, drawn lazily (a tree's moved clouds are made as read)."""
+    it = iter(clouds)
+    while chunk := list(itertools.islice(it, _BATCH)):
+        yield chunk
+
+
 class GraspEvaluator:
     """Counts the grasps on an object's cloud in the shelf: ``g(s) = evaluate(cloud).count``.
 
@@ -157,8 +164,7 @@ class GraspEvaluator:
         the stages before the arm's run in full, the arm's answers are the same."""
         obstacles = tuple(obstacles)
         out: list[bool] = []
-        it = iter(clouds)
-        while chunk := list(itertools.islice(it, _BATCH)):
+        for chunk in _chunks(clouds):
             checked = self._checked_many(chunk, obstacles)
             if self._reach is None:
                 out += [not isinstance(c, GraspResult) for c in checked]
@@ -179,9 +185,8 @@ class GraspEvaluator:
         obstacles: tuple[ObjectBox, ...],
     ) -> Iterator[list[Staged]]:
         """The stages before the arm's of ``_BATCH`` clouds at a time (bounded memory for long
-        batches): a final result, or what the reach stage needs (:meth:`_before_reach`)."""
-        it = iter(clouds)
-        while chunk := list(itertools.islice(it, _BATCH)):
+        batches): a final result, or what the reach stage needs (:meth:`_before_reach_many`)."""
+        for chunk in _chunks(clouds):
             yield self._before_reach_many(chunk, obstacles)
 
     def _reached(self, staged: list[Staged], obstacles: tuple[ObjectBox, ...]) -> list[GraspResult]:
@@ -206,12 +211,6 @@ class GraspEvaluator:
                 GraspResult(tuple(grasps), "", n_poses, n_cloud, n_free, box, obstacles, fam)
             )
         return out
-
-    def _before_reach(
-        self, cloud: ArrayLike, obstacles: tuple[ObjectBox, ...], state: ObjectState | None
-    ) -> Staged:
-        """The stages before the arm's of one cloud (:meth:`_before_reach_many`)."""
-        return self._before_reach_many([(cloud, state)], obstacles)[0]
 
     def _before_reach_many(
         self, clouds: list[CloudItem], obstacles: tuple[ObjectBox, ...]

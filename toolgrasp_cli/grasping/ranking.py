@@ -5,6 +5,7 @@ their family's preference."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,15 +57,25 @@ class Ranked:
         rows = sel[np.lexsort((-k[sel], ray[sel], fam_idx[sel], -score[sel]))]
         return cls(cand, orients, rows, fam_idx, score)
 
+    @cached_property
+    def approach(self) -> NDArray[np.float64]:
+        """Each orientation's approach direction (its TCP ``z``), (orientations, 3)."""
+        return np.array([o.R[:, 2] for o in self.orients])
+
+    @cached_property
+    def _rots(self) -> list[tuple[tuple[float, ...], ...]]:
+        """Each orientation's rotation as the nested tuples a :class:`Pose` holds."""
+        return [tuple(tuple(row) for row in o.R.tolist()) for o in self.orients]
+
     def grasps(self, order: NDArray[np.intp]) -> list[Grasp]:
-        """The candidates ``order`` (rows of :attr:`cand`) as grasps, in that order."""
-        cand, orients, fam_idx, score = self.cand, self.orients, self.fam_idx, self.score
+        """The candidates ``order`` (rows of :attr:`cand`) as grasps, in that order (called
+        again for more rows of the same state: the orientations are converted once)."""
+        cand, fam_idx, score = self.cand, self.fam_idx, self.score
         oidx = cand.orient
         pos, count, width, back = cand.pos, cand.count, cand.width, cand.backoff
         ray = cand.ray
-        rots = [tuple(tuple(row) for row in o.R.tolist()) for o in orients]
-        approach = np.array([o.R[:, 2] for o in orients])
-        pre = pos[order] - back[order][:, None] * approach[oidx[order]]
+        rots = self._rots
+        pre = pos[order] - back[order][:, None] * self.approach[oidx[order]]
         # the grasps' fields as Python values, converted once for all of them
         return [
             Grasp(Pose(tuple(p), rots[o]), FAMILIES[f], w, n, Pose(tuple(q), rots[o]), sc, r)

@@ -132,7 +132,7 @@ class Reachability:
         checked = ranked.rows[: p.max_reach_checks]
         if p.reach_per_ray and len(checked):
             rays = cand.ray[checked]
-            approach = np.array([o.R[:, 2] for o in ranked.orients])[cand.orient[checked]]
+            approach = ranked.approach[cand.orient[checked]]
             along = np.einsum("ij,ij->i", cand.pos[checked], approach)
             # per ray the deepest, the first in rank order among equals; rays by first rank
             by_ray = np.lexsort((np.arange(len(checked)), -along, rays))
