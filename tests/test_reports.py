@@ -364,46 +364,52 @@ def test_a_p_grasp_decision_grades_a_trial_only_until_it_is_settled() -> None:
     assert ((full > 0) & (full < 16)).any()  # rows near the boundary get fractions
 
 
-def test_report_md_has_the_p_grasp_accuracy_section_where_it_was_produced(tmp_path: Path) -> None:
-    """`evaluate accuracy --grasp-samples 16 --out-dir reports/scale/accuracy-p_grasp` gets a
-    section of REPORT.md (its figure re-rooted), which is left out where that run was not
-    made."""
+@pytest.mark.parametrize(
+    ("sub", "md", "body", "absent", "heading", "link"),
+    [
+        pytest.param(
+            "accuracy-p_grasp",
+            "accuracy.md",
+            "# Grasp-prediction accuracy\n\n![Fig. 10](fig10_accuracy.png)\n",
+            "predictive distribution",
+            "## Grasp prediction from the predictive distribution (p_grasp)",
+            "](scale/accuracy-p_grasp/fig10_accuracy.png)",
+            id="p_grasp accuracy",
+        ),
+        pytest.param(
+            "planning",
+            "planning.md",
+            "# Planning\n\n| a | b |\n\n![t1](strips/t1.png)\n",
+            "The paper's plans (Table II",
+            "## The paper's plans (Table II, Fig. 13) with the model trained at scale",
+            "](scale/planning/strips/t1.png)",
+            id="plans with the scale model",
+        ),
+        pytest.param(
+            "spread",
+            "spread.md",
+            "# Spread\n\n![spread](spread.png)\n\n### Per object\n",
+            "repeated trials",
+            "## How much of an action's outcome its configuration decides (repeated",
+            "](scale/spread/spread.png)",
+            id="spread of repeated trials",
+        ),
+    ],
+)
+def test_report_md_has_an_optional_scale_section_where_it_was_produced(
+    tmp_path: Path, sub: str, md: str, body: str, absent: str, heading: str, link: str
+) -> None:
+    """Three runs of `make scale` (or of a user: `evaluate accuracy --grasp-samples 16 --out-dir
+    reports/scale/accuracy-p_grasp`) each get a section of REPORT.md, their figures' links
+    re-rooted, and none where that run was not made: `evaluate plans` with the r10k model
+    into `scale/planning`, `evaluate spread` into `scale/spread`."""
     (tmp_path / "scale").mkdir()
-    assert "predictive distribution" not in write_report(tmp_path).read_text()
-    sub = tmp_path / "scale" / "accuracy-p_grasp"
-    sub.mkdir()
-    (sub / "accuracy.md").write_text(
-        "# Grasp-prediction accuracy\n\n![Fig. 10](fig10_accuracy.png)\n"
-    )
+    assert absent not in write_report(tmp_path).read_text()
+    (tmp_path / "scale" / sub).mkdir()
+    (tmp_path / "scale" / sub / md).write_text(body)
     text = write_report(tmp_path).read_text()
-    assert "## Grasp prediction from the predictive distribution (p_grasp)" in text
-    assert "](scale/accuracy-p_grasp/fig10_accuracy.png)" in text
-
-
-def test_report_md_has_the_plans_with_the_scale_model_where_they_were_made(tmp_path: Path) -> None:
-    """`make scale` runs `evaluate plans` with the r10k model into `scale/planning`: REPORT.md
-    gets its section (the strips' links re-rooted), and none where that run was not made."""
-    (tmp_path / "scale").mkdir()
-    assert "The paper's plans (Table II" not in write_report(tmp_path).read_text()
-    sub = tmp_path / "scale" / "planning"
-    sub.mkdir()
-    (sub / "planning.md").write_text("# Planning\n\n| a | b |\n\n![t1](strips/t1.png)\n")
-    text = write_report(tmp_path).read_text()
-    assert "## The paper's plans (Table II, Fig. 13) with the model trained at scale" in text
-    assert "](scale/planning/strips/t1.png)" in text
-
-
-def test_report_md_has_the_spread_of_repeated_trials_where_it_was_measured(tmp_path: Path) -> None:
-    """`make scale` runs `evaluate spread` into `scale/spread`: REPORT.md gets its section (the
-    figure re-rooted), and none where that run was not made."""
-    (tmp_path / "scale").mkdir()
-    assert "repeated trials" not in write_report(tmp_path).read_text()
-    sub = tmp_path / "scale" / "spread"
-    sub.mkdir()
-    (sub / "spread.md").write_text("# Spread\n\n![spread](spread.png)\n\n### Per object\n")
-    text = write_report(tmp_path).read_text()
-    assert "## How much of an action's outcome its configuration decides (repeated" in text
-    assert "](scale/spread/spread.png)" in text
+    assert heading in text
+    assert link in text
 
 
 def test_report_md_has_the_et_box_plans_on_d1_where_they_were_made(tmp_path: Path) -> None:
