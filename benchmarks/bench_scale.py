@@ -4,9 +4,9 @@ Targets (issue 'learning at scale', 2 cores): the chosen kind trains on r10k in 
 111 predictions with uncertainty in at most 5 ms; ``p_grasp`` of a 111-node tree in at most
 0.5 s (measured warm, the memo of the arm's answers filled by the same tree before, and cold,
 the first tree of a fresh executor; as the planner ranks by it, and with every node's
-estimate; warm also in CPU time, the best of three). Uses ``datasets/r10k.mcap`` (``make scale`` collects it; 10,000 trials take too
-long to collect inside a benchmark, so without it the training figures are skipped) and
-``datasets/d1.mcap`` for the trees' start states.
+estimate; warm also in CPU time, the best of three). Uses ``datasets/r10k.mcap`` (``make
+scale`` collects it; 10,000 trials take too long to collect inside a benchmark, so without it
+the training figures are skipped) and ``datasets/d1.mcap`` for the trees' start states.
 
 Run alone: ``python benchmarks/bench_scale.py`` (or ``make bench``).
 """

@@ -193,6 +193,8 @@ def p_grasp_calibration(predictions: pd.DataFrame, groups: pd.DataFrame) -> dict
     the *floor* a predictor that knew each configuration's chance ``p`` exactly would score
     (the mean of ``p (1 - p)``, estimated without bias from each configuration's repeats:
     ``k (n - k) / (n (n - 1))``), the expected calibration error and the reliability table."""
+    from sklearn.metrics import brier_score_loss
+
     keyed = predictions.merge(groups[[*GROUP_COLUMNS, "n", "k"]], on=list(GROUP_COLUMNS))
     if keyed.empty:
         return {"trials": 0}
@@ -219,8 +221,8 @@ def p_grasp_calibration(predictions: pd.DataFrame, groups: pd.DataFrame) -> dict
         )
     return {
         "trials": len(keyed),
-        "brier": round(float(((p - o) ** 2).mean()), 4),
-        "brier_mean_state": round(float(((decision - o) ** 2).mean()), 4),
+        "brier": round(float(brier_score_loss(o, p)), 4),
+        "brier_mean_state": round(float(brier_score_loss(o, decision)), 4),
         "brier_floor": round(float((k * (n - k) / (n * (n - 1))).mean()), 4),
         "calibration_error": round(float(ece), 4),
         "bins": bins,
