@@ -175,65 +175,58 @@ class TrialRunner:
             config_digest=self.session.digest,
             code_version=__version__,
         )
-        t0 = time.perf_counter()
+        laps = _Laps(rec.timings)
         w = self.session.place(spec.object, drawn)
         try:
             w.settle()
         except PhysicsBlowup as e:
-            rec.timings["build_settle"] = time.perf_counter() - t0
-            return self._invalid(rec, f"settling: {e}", t0)
+            laps.lap("build_settle")
+            return self._invalid(rec, f"settling: {e}", laps)
         rec.true_pose = _pose_list(w)
-        t1 = time.perf_counter()
+        laps.lap("build_settle")
         before = w.perceive(noise_rng, seed)
-        rec.timings["build_settle"] = t1 - t0
-        rec.timings["perceive"] = time.perf_counter() - t1
+        laps.lap("perceive")
         if before.state is None:
-            return self._invalid(rec, f"before: {before.reason}", t0)
+            return self._invalid(rec, f"before: {before.reason}", laps)
         rec.state = before.state.to_dict()
         rec.hidden = list(before.hidden)
         rec.cloud = before.cloud
-        t2 = time.perf_counter()
         self._label(rec, before, after=False)
-        rec.timings["grasp"] = time.perf_counter() - t2
+        laps.lap("grasp")
 
-        t3 = time.perf_counter()
         path, reach = plan_tool_path(s.paths, s.arm, spec.action, before.state, dict(spec.params))
         rec.tool_path = [p.as_list() for p in path]
-        rec.timings["availability"] = time.perf_counter() - t3
+        laps.lap("availability")
         if not reach.ok:
             rec.status, rec.available, rec.reason = "unavailable", False, reach.reason
-            rec.timings["total"] = time.perf_counter() - t0
+            laps.finish()
             return rec
 
-        t4 = time.perf_counter()
         blowup = ""
         try:
             w.run_tool_path(path, press_force=self.cfg.actions.params.press_force)
             w.settle()
         except PhysicsBlowup as e:
             blowup = f"during the action: {e}"
-        rec.timings["act"] = time.perf_counter() - t4  # kept for invalid trials too
+        laps.lap("act")  # kept for invalid trials too
         rec.timings["sim_time"] = w.sim_time
         if blowup:
-            return self._invalid(rec, blowup, t0)
+            return self._invalid(rec, blowup, laps)
         rec.true_pose_after = _pose_list(w)
-        t5 = time.perf_counter()
         after = w.perceive(noise_rng, seed + 1)
-        rec.timings["perceive"] += time.perf_counter() - t5
+        laps.lap("perceive")
         if after.state is None:
-            return self._invalid(rec, f"after: {after.reason}", t0)
+            return self._invalid(rec, f"after: {after.reason}", laps)
         rec.state_after = after.state.to_dict()
         rec.hidden_after = list(after.hidden)
         rec.cloud_after = after.cloud
-        t6 = time.perf_counter()
         self._label(rec, after, after=True)
-        rec.timings["grasp"] += time.perf_counter() - t6
+        laps.lap("grasp")
         if self.grasp_check and rec.graspable_after:
-            t7 = time.perf_counter()
             outcome = execute_best_grasp(w, s.grasps, after.cloud)
             rec.grasp_success_after, rec.grasp_check_reason = outcome.success, outcome.reason
-            rec.timings["grasp_check"] = time.perf_counter() - t7
-        rec.timings["total"] = time.perf_counter() - t0
+            laps.lap("grasp_check")
+        laps.finish()
         return rec
 
     def run_physics_only(self, spec: TrialSpec, run_seed: int, *, act: bool = True) -> float:
@@ -271,10 +264,30 @@ class TrialRunner:
             rec.grasp_list = [g.to_dict() for g in res.grasps]
 
     @staticmethod
-    def _invalid(rec: TrialRecord, reason: str, t0: float) -> TrialRecord:
+    def _invalid(rec: TrialRecord, reason: str, laps: _Laps) -> TrialRecord:
         rec.status, rec.reason = "invalid", reason
-        rec.timings["total"] = time.perf_counter() - t0
+        laps.finish()
         return rec
+
+
+class _Laps:
+    """A trial's stage timings (s) as laps of one clock, each from the end of the one before,
+    so that the stages add up to ``total`` whatever runs between them (the bookkeeping of a
+    stage is its own; a stage met twice, perception before and after, adds up)."""
+
+    def __init__(self, timings: dict[str, float]) -> None:
+        self.timings = timings
+        self.start = self.last = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        """Add the time since the last lap to ``stage``."""
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self.last)
+        self.last = now
+
+    def finish(self) -> None:
+        """``total``: from the start to the last lap."""
+        self.timings["total"] = self.last - self.start
 
 
 def _pose_list(w: World) -> list[float]:
