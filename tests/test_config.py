@@ -186,6 +186,17 @@ def test_every_moved_number_is_read_from_the_toml(tmp_path: Path) -> None:
         world.tool.c.setJointMotorControlArray = spy  # type: ignore[method-assign]
         world.tool.hold(world.tool.pose())
         assert gains == [[0.4] * 6]  # the gantry servos with the file's gain
+    # The file's 2 mm outlier radius reaches perception (with the shipped clustering cell, not
+    # the 1 mm one above, which splits the book into clusters too small to keep): below the
+    # 4 mm voxels no point keeps a neighbour, and the book is not seen (said, not raised).
+    perception = cfg.world.perception.model_copy(update={"cluster_cell": 0.015})
+    seen = cfg.model_copy(update={"world": cfg.world.model_copy(update={"perception": perception})})
+    with World(seen) as world:
+        world.reset()
+        world.add_object("book", 0.2, 0.0, 0.0, mass=0.2, friction=1.0)
+        world.settle()
+        per = world.perceive()
+    assert per.state is None and "outlier removal (radius 2 mm" in per.reason, per.reason
     # Points 5 mm apart: each has neighbours within 12 mm (the shipped radius), none within 2 mm.
     grid = np.stack(np.meshgrid(*[np.arange(4) * 0.005] * 3), -1).reshape(-1, 3).astype(np.float32)
     assert len(remove_outliers(grid, 0.012, 3)) == len(grid)

@@ -643,6 +643,15 @@ class Perceiver:
         # One object (paper Sec. III-C): the largest cluster.
         c = self.cfg
         target = remove_outliers(clusters[0], c.outlier_radius, c.outlier_min_neighbours)
+        if len(target) < 3:  # e.g. an outlier radius below the voxel: no point has neighbours
+            return Perception(
+                np.zeros((0, 3), np.float32),
+                None,
+                f"no object seen in the cell: {len(target)} of the largest cluster's "
+                f"{len(clusters[0])} points kept by the outlier removal (radius "
+                f"{c.outlier_radius * 1000:g} mm, {c.outlier_min_neighbours} neighbours)",
+                len(clusters),
+            )
         state = fit_box(target)
         hidden = hidden_faces(
             target,
