@@ -50,7 +50,7 @@ scale:
 	toolgrasp collect r10k --out datasets/r10k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect r2k --out datasets/r2k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp train datasets/r10k.mcap --kind et_box --out models/et_box-r10k.skops --seed $(SEED)
-	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/accuracy --seed $(SEED)
+	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/accuracy --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --out-dir $(R)/scale/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --metric p_grasp --out-dir $(R)/scale/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate plans --model models/et_box-r10k.skops $(if $(wildcard datasets/d1.mcap),--d1 datasets/d1.mcap,) --out-dir $(R)/scale/planning --seed $(SEED)
@@ -58,7 +58,7 @@ scale:
 	toolgrasp collect spread --out datasets/spread.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect spread-no-placement --out datasets/spread-no-placement.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect spread-physics --out datasets/spread-physics.mcap --workers $(WORKERS) --seed $(SEED)
-	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-no-placement.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --grasp-samples 16 --out-dir $(R)/scale/spread --seed $(SEED)
+	toolgrasp evaluate spread datasets/spread.mcap datasets/spread-no-placement.mcap datasets/spread-physics.mcap --train datasets/r10k.mcap --grasp-samples 16 --out-dir $(R)/scale/spread --seed $(SEED) --workers $(WORKERS)
 	toolgrasp report $(R)
 
 # Beyond the paper: parameterized actions. 10,000 trials with each action's parameters drawn

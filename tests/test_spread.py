@@ -24,6 +24,7 @@ from toolgrasp_cli.analysis.spread import (
     spread_summary,
 )
 from toolgrasp_cli.cli import app
+from toolgrasp_cli.config import Config
 from toolgrasp_cli.models import AFTER_FIELDS
 from toolgrasp_cli.state import STATE_FIELDS
 
@@ -175,10 +176,10 @@ def _grid(tmp_path: Path, name: str, noise: bool, repeats: int, poses: int = 1) 
 
 @pytest.fixture(scope="module")
 def repeated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Real simulated repeats of the book's first spread pose and one push (a box: it settles the
-    same whatever its mass): without and with placement error and depth noise (3 repeats each);
-    one trial of a grid without repeats; and 6 trials of the push at poses of their own, to
-    train a model on."""
+    """Real simulated repeats of the book's first spread pose, a push (a1: it leaves the book
+    deep inside, never graspable) and a pull (a8: towards the front edge, where it may be):
+    without and with placement error and depth noise (3 repeats each); one trial of a grid
+    without repeats; and the two actions at 6 poses of their own, to train a model on."""
     from toolgrasp_cli.collect import collect
 
     tmp = tmp_path_factory.mktemp("spread")
@@ -197,7 +198,7 @@ def repeated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             config_dir=CONFIGS,
             workers=1,
             objects=["book"],
-            actions=["a1"],
+            actions=["a1", "a8"],
         )
         out[name] = path
     return out
@@ -208,15 +209,15 @@ def test_a_box_repeated_without_placement_or_depth_noise_is_perceived_alike(
 ) -> None:
     res = run_spread([repeated["quiet"], repeated["noisy"]], tmp_path)
     quiet, noisy = res["datasets"]["quiet"], res["datasets"]["noisy"]
-    assert quiet["trials"] == 3 and noisy["trials"] == 3
+    assert quiet["trials"] == 6 and noisy["trials"] == 6
     assert max(quiet["state_spread_max"].values()) < 1e-9
     # 4 mm placement error and depth noise: the repeats start (and are seen) apart
     assert max(noisy["state_spread_max"][f] for f in ("x", "y")) > 5e-4
     assert 0.5 <= quiet["ceiling_low"] <= quiet["ceiling_high"] <= 1.0
     # the perfect state predictor was graded on every repeat (the arm and the moved clouds)
-    assert quiet["observed_state"]["trials"] == 3 and noisy["observed_state"]["trials"] == 3
+    assert quiet["observed_state"]["trials"] == 6 and noisy["observed_state"]["trials"] == 6
     groups = pd.read_csv(tmp_path / "spread.csv")
-    assert len(groups) == 2 and (groups["n"] == 3).all()
+    assert len(groups) == 4 and (groups["n"] == 3).all()
     assert (tmp_path / "spread.png").stat().st_size > 0
     assert "| quiet" in (tmp_path / "spread.md").read_text()
 
@@ -226,31 +227,38 @@ def test_a_model_and_its_p_grasp_are_judged_on_the_repeats(
 ) -> None:
     """With ``--train`` and ``--grasp-samples``, every repeated trial gets the model's grasp
     prediction and a ``p_grasp`` of that many graded draws; the mean-state decision's Brier
-    score is its error rate, computed apart from its accuracy."""
+    score is its error rate, computed apart from its accuracy; per action, the pull makes the
+    book graspable in every repeat and the push in none."""
     res = run_spread(
         [repeated["noisy"], repeated["quiet"]],
         tmp_path,
         train_paths=[repeated["train"]],
-        kind="linear",
+        kind="et_box",
         grasp_samples=4,
     )
+    inside = []  # bins of a p_grasp strictly between 0 and 1
     for ds in ("quiet", "noisy"):
         m, c = res["datasets"][ds]["model"], res["datasets"][ds]["p_grasp"]
-        assert m["trials"] == 3 and c["trials"] == 3
-        assert sum(b["trials"] for b in c["bins"]) == 3
+        assert m["trials"] == 6 and c["trials"] == 6
+        assert sum(b["trials"] for b in c["bins"]) == 6
         assert c["brier_mean_state"] == pytest.approx(1.0 - m["accuracy"], abs=1e-3)
         assert 0.0 <= c["brier"] <= 1.0 and c["brier_floor"] <= 0.25 + 1e-9
-        # a p_grasp of 4 draws is a multiple of a quarter
-        assert all(round(4 * b["mean_p_grasp"], 6) % 1 == 0 for b in c["bins"] if b["trials"] == 1)
+        # each p_grasp of 4 draws is a multiple of a quarter, so is a bin's sum of them
+        assert all(round(4 * b["mean_p_grasp"] * b["trials"], 6) % 1 == 0 for b in c["bins"])
+        inside += [b for b in c["bins"] if 0.0 < b["mean_p_grasp"] < 1.0]
+    assert inside  # the draws fell on both sides of the grasp boundary somewhere
     assert res["grasp_samples"] == 4 and (tmp_path / "p_grasp.png").stat().st_size > 0
     md = (tmp_path / "spread.md").read_text()
     assert "Is `p_grasp` a probability?" in md and "### Per action" in md
-    per_action = pd.DataFrame(res["per_action"])
-    assert sorted(per_action["dataset"]) == ["noisy", "quiet"] and set(per_action["action"]) == {
-        "a1"
-    }
-    assert (per_action["model_accuracy"] == [res["datasets"][d]["model"]["accuracy"]
-            for d in per_action["dataset"]]).all()  # fmt: skip
+    per_action = pd.DataFrame(res["per_action"]).set_index(["dataset", "action"])
+    assert sorted(per_action.index) == [(d, a) for d in ("noisy", "quiet") for a in ("a1", "a8")]
+    graspable = per_action["graspable_after"].xs("a8", level="action")
+    assert (graspable == 1.0).all()
+    assert (per_action["graspable_after"].xs("a1", level="action") == 0.0).all()
+    for ds in ("quiet", "noisy"):  # the per-action accuracies make up the dataset's
+        rows = per_action.loc[ds]
+        mean = (rows["model_accuracy"] * rows["trials"]).sum() / rows["trials"].sum()
+        assert mean == pytest.approx(res["datasets"][ds]["model"]["accuracy"], abs=1e-3)
 
 
 def test_grasp_samples_without_a_model_are_refused(repeated: dict[str, Path]) -> None:
@@ -293,3 +301,48 @@ def test_a_split_that_cannot_be_made_is_refused_in_one_line(
     assert r.exit_code == 2, r.output
     lines = r.output.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], r.output
+
+
+def test_grading_over_workers_gives_the_grades_of_one_process(
+    repeated: dict[str, Path], cfg: Config, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Real before clouds of the book moved to states that are graspable (pulled to 5 cm from
+    the front edge) or not (where the push left it), some draws unusable (NaN: never graded),
+    a copy of every row without its cloud, the rows interleaved one by one between two worker
+    processes: the votes are those of this process, row for row, with and without stopping at
+    ``need`` votes, and both are the votes the states call for."""
+    from toolgrasp_cli.analysis import accuracy
+    from toolgrasp_cli.dataset import load_trials
+    from toolgrasp_cli.dataset.mcap_io import load_clouds
+    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.world.robot import ArmModel
+
+    paths = [repeated["noisy"], repeated["train"]]
+    trials = load_trials(paths)
+    trials = trials[(trials.status == "ok") & (trials.action == "a1")].reset_index(drop=True)
+    assert not trials.graspable_after.astype(bool).any()  # the push leaves the book deep inside
+    clouds = {t: b for p in paths for t, (b, _) in load_clouds(p).items() if b is not None}
+    rows = pd.concat([trials, trials.assign(trial_id="no/such/trial")], ignore_index=True)
+    n = len(rows)
+    states = rows[list(AFTER_FIELDS)].to_numpy(dtype=float)
+    front = np.arange(n) % 2 == 0
+    states[front, 0], states[front, 2] = 0.05, 0.0  # pulled out, square to the front
+    draws = np.repeat(states[None], 4, axis=0)
+    for i in range(n):
+        draws[: i % 4, i] = np.nan  # row i has 4 - i % 4 draws to grade
+    has_cloud = np.arange(n) < len(trials)
+    expected = np.where(front & has_cloud, 4 - np.arange(n) % 4, 0)
+    assert len(set(expected.tolist())) >= 3  # rows differ: a row given another's grade shows
+    monkeypatch.setattr(accuracy, "GRADE_MIN_ROWS", 1)
+    monkeypatch.setattr(accuracy, "GRADE_BLOCK", 1)
+    with ArmModel(cfg.world) as arm:
+        ev = GraspEvaluator(cfg.world, arm)
+        here = accuracy.CloudGrader(ev, clouds)
+        there = accuracy.CloudGrader(ev, clouds, workers=2)
+        assert (here.votes(rows, draws) == expected).all()
+        assert (there.votes(rows, draws) == expected).all()
+        # stopping at 2 votes: the rows with 4 graspable draws stop at 2
+        capped = np.minimum(expected, 2)
+        assert (here.votes(rows, draws, 2) == capped).all()
+        assert (there.votes(rows, draws, 2) == capped).all()
+        assert (there(rows, states) == (front & has_cloud)).all()

@@ -168,6 +168,15 @@ OutDir = Annotated[
 ModelFile = Annotated[
     Path, typer.Option("--model", help="A trained model file (.skops, from toolgrasp train).")
 ]
+GradeWorkers = Annotated[
+    int,
+    typer.Option(
+        "--workers",
+        min=0,
+        help="Worker processes that grade the predicted states (0: all cores; the grades do "
+        "not depend on it).",
+    ),
+]
 CacheDir = Annotated[
     Path | None,
     typer.Option(
@@ -447,6 +456,7 @@ def evaluate_accuracy(
             "state; each sample costs one more grasp evaluation a trial).",
         ),
     ] = 0,
+    workers: GradeWorkers = 0,
     config_dir: ConfigDir = Path("configs"),
     cache_dir: CacheDir = None,
     progress: ShowProgress = True,
@@ -469,6 +479,7 @@ def evaluate_accuracy(
             grasp_samples=grasp_samples,
             cache_dir=cache_dir,
             on_progress=on_progress,
+            workers=workers or None,
         )
     from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
 
@@ -764,6 +775,7 @@ def evaluate_spread(
             "calibration against the outcomes (0: skip).",
         ),
     ] = 0,
+    workers: GradeWorkers = 0,
     out_dir: OutDir = Path("reports/scale/spread"),
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
@@ -782,6 +794,7 @@ def evaluate_spread(
             config_dir=config_dir,
             seed=seed,
             grasp_samples=grasp_samples,
+            workers=workers or None,
         )
     cells = "; ".join(
         f"{ds}: {r['configurations']} configurations, ceiling "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -40,29 +41,126 @@ PAPER_LOO_ACCURACY = 0.89
 """Paper Sec. IV-B2: trained on four objects, tested on the fifth."""
 
 
-def cloud_grasp_predictor(
-    evaluator: Any, clouds: dict[str, NDArray[np.float32]]
-) -> Callable[[pd.DataFrame, NDArray[np.float64]], NDArray[np.bool_]]:
+GRADE_MIN_ROWS = 200
+"""Rows a worker process must have to be worth starting (its start and the clouds shipped to
+it cost a second or two; a row's grade costs a few milliseconds)."""
+GRADE_BLOCK = 40
+"""Rows that stay together in one worker: consecutive trials share a before cloud (one pose's
+actions and repeats), so their grasp poses share the arm's memo."""
+
+
+class CloudGrader:
     """The Fig. 10 hook: move each row's before cloud to its predicted state, and ask whether
     it has a grasp (:func:`~toolgrasp_cli.grasping.graspable_at_many`: the arm asked only
-    until one is reachable)."""
-    from toolgrasp_cli.grasping import graspable_at_many
+    until one is reachable). Called as ``grader(rows, states)`` -> bool (N,);
+    :meth:`votes` grades several draws of each row at once.
 
-    def predict(rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
+    ``workers`` > 1: the rows are graded in that many worker processes (fewer when there are
+    fewer than ``GRADE_MIN_ROWS`` rows each), each with its own arm and grasp evaluator built
+    from ``evaluator``'s world and parameters. The answers are those of this process: a row's
+    grade does not depend on which rows are graded with it, or where (the arm's answers are
+    computed at quantised poses, whatever the memo holds; ``tests/test_spread.py``)."""
+
+    def __init__(
+        self, evaluator: Any, clouds: dict[str, NDArray[np.float32]], workers: int = 1
+    ) -> None:
+        if workers > 1 and getattr(evaluator, "arm", None) is None:
+            raise ValueError("grading over workers needs a grasp evaluator with an arm")
+        self.evaluator = evaluator
+        self.clouds = clouds
+        self.workers = max(1, int(workers))
+
+    def __call__(self, rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
+        return self.votes(rows, np.asarray(states, dtype=float)[None]) > 0
+
+    def here(self, rows: pd.DataFrame, states: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """The grades of ``rows`` at ``states`` (N, 6), in this process."""
+        from toolgrasp_cli.grasping import graspable_at_many
+
         out = np.zeros(len(rows), dtype=bool)
         before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
         where, moves = [], []
         for i, (tid, s0, s1) in enumerate(zip(rows["trial_id"], before, states, strict=True)):
-            cloud = clouds.get(str(tid))
+            cloud = self.clouds.get(str(tid))
             if cloud is None or len(cloud) == 0 or not np.all(np.isfinite(s1)):
                 continue
             where.append(i)
             moves.append((cloud, ObjectState.from_array(s0), ObjectState.from_array(s1)))
-        for i, ok in zip(where, graspable_at_many(evaluator, moves), strict=True):
+        for i, ok in zip(where, graspable_at_many(self.evaluator, moves), strict=True):
             out[i] = ok
         return out
 
-    return predict
+    def votes(
+        self, rows: pd.DataFrame, draws: NDArray[np.float64], need: int | None = None
+    ) -> NDArray[np.int64]:
+        """How many of each row's states ``draws`` (S, N, 6) have a grasp (N,); with ``need``,
+        a row is graded only until it has ``need`` votes or can no longer reach them."""
+        n_workers = min(self.workers, len(rows) // GRADE_MIN_ROWS)
+        if n_workers <= 1:
+            return count_votes(rows, draws, self.here, need)
+        from joblib import Parallel, delayed
+
+        blocks = np.array_split(np.arange(len(rows)), -(-len(rows) // GRADE_BLOCK))
+        parts = [np.concatenate(blocks[w::n_workers]) for w in range(n_workers)]
+        ev = self.evaluator
+        cols = ["trial_id", *STATE_FIELDS]
+        tasks = []
+        for idx in parts:
+            sub = rows.iloc[idx][cols].reset_index(drop=True)
+            clouds = {t: self.clouds[t] for t in map(str, sub["trial_id"]) if t in self.clouds}
+            tasks.append(
+                delayed(_grade_part)(ev.world, ev.params, clouds, sub, draws[:, idx], need)
+            )
+        out = np.zeros(len(rows), dtype=np.int64)
+        for idx, got in zip(parts, Parallel(n_jobs=n_workers, backend="loky")(tasks), strict=True):
+            out[idx] = got
+        return out
+
+
+def _grade_part(
+    world: Any,
+    params: Any,
+    clouds: dict[str, NDArray[np.float32]],
+    rows: pd.DataFrame,
+    draws: NDArray[np.float64],
+    need: int | None,
+) -> NDArray[np.int64]:
+    """A worker's share of :meth:`CloudGrader.votes`, with an arm and evaluator of its own."""
+    from toolgrasp_cli.grasping import GraspEvaluator
+    from toolgrasp_cli.world.robot import ArmModel
+
+    with ArmModel(world) as arm:
+        grader = CloudGrader(GraspEvaluator(world, arm, params=params), clouds)
+        return count_votes(rows, draws, grader.here, need)
+
+
+def count_votes(
+    rows: pd.DataFrame,
+    draws: NDArray[np.float64],
+    predict: Callable[..., NDArray[np.bool_]],
+    need: int | None = None,
+) -> NDArray[np.int64]:
+    """How many of each row's states ``draws`` (S, N, 6) ``predict`` finds graspable (N,),
+    one draw of every open row at a time; with ``need``, a row is open only while it has fewer
+    than ``need`` votes and enough draws left to reach them."""
+    samples = len(draws)
+    votes = np.zeros(len(rows), dtype=np.int64)
+    for k in range(samples):
+        if need is None:
+            open_ = np.arange(len(rows))
+        else:
+            open_ = np.flatnonzero((votes < need) & (votes + samples - k >= need))
+        if len(open_) == 0:
+            break
+        votes[open_] += predict(rows.iloc[open_], draws[k, open_])
+    return votes
+
+
+def cloud_grasp_predictor(
+    evaluator: Any, clouds: dict[str, NDArray[np.float32]], workers: int = 1
+) -> CloudGrader:
+    """The Fig. 10 hook of ``evaluator`` on ``clouds`` (by trial id): :class:`CloudGrader`."""
+    return CloudGrader(evaluator, clouds, workers)
 
 
 def evaluated(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd.DataFrame:
@@ -117,18 +215,13 @@ def grasp_votes(
     mean = rows[[f"pe_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
     sd = rows[[f"sd_{f}" for f in STATE_FIELDS]].to_numpy(dtype=float)
     rng = np.random.default_rng([seed, 20261216])
-    votes = np.zeros(len(rows), dtype=np.int64)
+    draws = np.empty((samples, *mean.shape))
     for k in range(samples):
-        after = apply_difference(before, mean + sd * rng.standard_normal(mean.shape))
-        after[:, 3:] = np.maximum(after[:, 3:], 1e-3)  # as the planner's samples
-        if need is None:
-            open_ = np.arange(len(rows))
-        else:  # not settled yet: fewer votes than needed, and enough samples left to reach them
-            open_ = np.flatnonzero((votes < need) & (votes + samples - k >= need))
-        if len(open_) == 0:
-            break
-        votes[open_] += predict(rows.iloc[open_], after[open_])
-    return votes
+        draws[k] = apply_difference(before, mean + sd * rng.standard_normal(mean.shape))
+    draws[:, :, 3:] = np.maximum(draws[:, :, 3:], 1e-3)  # as the planner's samples
+    if isinstance(predict, CloudGrader):
+        return predict.votes(rows, draws, need)
+    return count_votes(rows, draws, predict, need)
 
 
 def accuracy_row(
@@ -192,6 +285,7 @@ def accuracy_from_frames(
     n_jobs: int = 1,
     cache_dir: Path | None = None,
     on_progress: ProgressHook | None = None,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Fig. 10 over train/test combinations for every model kind, with precision, recall, the
     'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
@@ -199,7 +293,9 @@ def accuracy_from_frames(
     ``<kind> p_grasp``, graspable where more than half of that many states drawn from the
     predictive distribution are (:func:`sampled_graspable`). ``n_jobs``: joblib workers of
     each fit (the (action, output) regressions side by side; the predictions do not depend
-    on it). ``cache_dir``: as :func:`~toolgrasp_cli.crossval.cross_validated_predictions`.
+    on it). ``workers``: processes that grade the predicted states (:class:`CloudGrader`;
+    the grades do not depend on it). ``cache_dir``: as
+    :func:`~toolgrasp_cli.crossval.cross_validated_predictions`.
     ``on_progress(done, total)``: after each fitted split of each kind, and after the grasp
     predictions of each combination and kind."""
     if grasp_samples < 0:
@@ -213,7 +309,7 @@ def accuracy_from_frames(
     if not leave_one_object_out_only and test is not None:
         combos.append((f"train {a} / test {_name(test)}", lambda: train_test(train, test)))
     combos.append((f"leave one object out ({a})", lambda: leave_one_object_out(train)))
-    predict = cloud_grasp_predictor(evaluator, clouds)
+    predict = cloud_grasp_predictor(evaluator, clouds, workers)
     split_lists = [(combo, list(splits())) for combo, splits in combos]
     n_splits = sum(len(these) for _, these in split_lists)
     step = step_counter((n_splits + len(split_lists)) * len(kinds), on_progress)
@@ -374,9 +470,11 @@ def run_accuracy(
     n_jobs: int = -1,
     cache_dir: Path | None = None,
     on_progress: ProgressHook | None = None,
+    workers: int | None = None,
 ) -> dict[str, Any]:
     """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10 (the
-    fits on every core by default, as ``evaluate errors``)."""
+    fits on every core by default, as ``evaluate errors``; the grading in ``workers``
+    processes, None: one a core)."""
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.dataset import load_trials
     from toolgrasp_cli.dataset.mcap_io import load_clouds
@@ -410,4 +508,5 @@ def run_accuracy(
             n_jobs=n_jobs,
             cache_dir=cache_dir,
             on_progress=on_progress,
+            workers=workers or os.cpu_count() or 1,
         )

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -193,7 +194,8 @@ def run_learning_curve(
         )
 
     with ArmModel(cfg.world) as arm:
-        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds)
+        n_workers = workers or os.cpu_count() or 1
+        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds, n_workers)
         return learning_curve(
             train,
             sizes,

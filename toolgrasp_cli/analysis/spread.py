@@ -27,6 +27,7 @@ is reported, so that this can be checked on any grid.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -535,13 +536,16 @@ def run_spread(
     seed: int = 0,
     grasp_samples: int = 0,
     n_jobs: int = -1,
+    workers: int | None = None,
 ) -> dict[str, Any]:
     """CLI entry: load the repeated datasets, grade the perfect state predictor on them and,
     with ``train_paths``, fit ``kind`` on those and predict each repeated trial's graspability
     as ``evaluate accuracy`` does (the before cloud moved to the predicted state, the grasp
     evaluator with the arm on it). ``grasp_samples`` > 0 (with ``train_paths``): also each
     trial's ``p_grasp`` from that many states drawn from the predictive distribution, every
-    one graded, and its calibration against the outcomes (:func:`p_grasp_calibration`)."""
+    one graded, and its calibration against the outcomes (:func:`p_grasp_calibration`).
+    ``workers``: processes that grade the moved clouds (None: one a core; the grades do not
+    depend on it, :class:`~toolgrasp_cli.analysis.accuracy.CloudGrader`)."""
     from toolgrasp_cli.analysis.accuracy import cloud_grasp_predictor, evaluated
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.crossval import cross_validated_predictions, train_test
@@ -575,7 +579,8 @@ def run_spread(
         if before is not None
     }
     with ArmModel(cfg.world) as arm:
-        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds)
+        n_workers = workers or os.cpu_count() or 1
+        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds, n_workers)
         observed = use.assign(
             predicted_graspable=predict(use, use[list(AFTER_FIELDS)].to_numpy(dtype=float)),
             observed_graspable=use["graspable_after"].astype(bool),
