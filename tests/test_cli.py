@@ -255,7 +255,8 @@ def test_unknown_grid_and_damaged_dataset(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
     res = _run("inspect", str(junk))
-    assert res.exit_code == 2 and "junk.mcap" in res.output and "Traceback" not in res.output
+    assert res.exit_code == 2 and "junk.mcap: not an MCAP file" in res.output
+    assert "Traceback" not in res.output
 
 
 def test_plan_refuses_bad_input(tmp_path: Path) -> None:
@@ -268,7 +269,7 @@ def test_plan_refuses_bad_input(tmp_path: Path) -> None:
     res = _run("plan", "--model", str(fake), "--config", "d2:book")
     assert res.exit_code == 2 and "GRID:OBJECT:INDEX" in res.output
     res = _run("plan", "--model", str(fake), "--object", "book")
-    assert res.exit_code == 2 and "m.skops" in res.output
+    assert res.exit_code == 2 and "m.skops.json not found" in res.output
 
 
 def test_plan_refuses_a_model_without_the_worlds_actions(
@@ -286,7 +287,7 @@ def test_plan_refuses_a_model_without_the_worlds_actions(
 @pytest.mark.parametrize("cmd", [["train"], ["evaluate", "dataset"]])
 def test_missing_dataset(cmd: list[str], tmp_path: Path) -> None:
     res = _run(*cmd, str(tmp_path / "none.mcap"))
-    assert res.exit_code == 2 and "none.mcap" in res.output
+    assert res.exit_code == 2 and "none.mcap: no such dataset" in res.output
 
 
 def test_analyses_of_grasps_refuse_a_dataset_without_labels(tmp_path: Path) -> None:

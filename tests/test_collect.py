@@ -26,10 +26,11 @@ CONFIGS = ROOT / "configs"
 
 def test_small_collection_has_the_columns_and_real_effects(tmp_path: Path) -> None:
     out = tmp_path / "d1.mcap"
-    res = collect("d1", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=["a1", "a8"])
-    assert res.ran == 24 and res.total_in_file == 24
+    acts = ["a1", "a6", "a8"]
+    res = collect("d1", out, config_dir=CONFIGS, workers=1, objects=["book"], actions=acts)
+    assert res.ran == 36 and res.total_in_file == 36
     df = load_trials(out)
-    assert len(df) == 24 and set(df.action) == {"a1", "a8"}
+    assert len(df) == 36 and set(df.action) == set(acts)
     for col in (
         "trial_id",
         "dataset",
@@ -55,12 +56,17 @@ def test_small_collection_has_the_columns_and_real_effects(tmp_path: Path) -> No
     ):
         assert col in df.columns, col
     ok = df[df.status == "ok"]
-    assert len(ok) >= 12
+    # a1 and a8 are available at every pose of D1; the side push a6 is not at every one
+    # (beside the left wall its tool would start inside the wall)
+    assert (ok.action != "a6").sum() == 24
     # Perceived, not ground truth: a1 pushes the book away, a8 pulls it forward.
     dx = (ok.x_after - ok.x).groupby(ok.action).mean()
     assert dx["a1"] > 0.02 and dx["a8"] < -0.04
     unavailable = df[df.status == "unavailable"]
+    assert len(unavailable) > 0 and set(unavailable.action) == {"a6"}
+    assert unavailable.reason.str.contains("tool hits wall_left").all()
     assert (unavailable.reason.str.len() > 0).all() and unavailable.x_after.isna().all()
+    assert np.isfinite(unavailable.x.to_numpy(float)).all()  # the start was still perceived
 
 
 def test_same_seed_same_trials_and_filters_draw_the_grid_seeds(tmp_path: Path) -> None:
@@ -220,8 +226,10 @@ def test_two_workers_give_the_same_trials_as_one(tmp_path: Path) -> None:
     collect("d2", a, workers=1, **kw)  # type: ignore[arg-type]
     collect("d2", b, workers=2, chunk_size=1, **kw)  # type: ignore[arg-type]
     da, db = load_trials(a), load_trials(b)
-    assert list(da.trial_id) == list(db.trial_id)
-    assert np.allclose(da.x_after.to_numpy(float), db.x_after.to_numpy(float), equal_nan=True)
+    assert list(da.trial_id) == list(db.trial_id) and len(da) == 4
+    assert list(da.status) == list(db.status) and list(da.seed) == list(db.seed)
+    for col in ("x", "y", "theta", "x_after", "y_after", "theta_after", "grasps_after"):
+        assert np.allclose(da[col].to_numpy(float), db[col].to_numpy(float), equal_nan=True), col
 
 
 def test_dask_backend_on_a_local_cluster(tmp_path: Path) -> None:

@@ -184,7 +184,7 @@ def test_missing_after_states_and_one_object(small: pd.DataFrame, tmp_path: Path
 def test_empty_and_reasons(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="empty"):
         dataset_report(pd.DataFrame(columns=["object", "action", "status"]), tmp_path)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="no dataset given"):
         run_dataset_report([], tmp_path)
     assert (
         normalize_reason("pose 12: link panda_hand hits ceiling") == "link panda_hand hits ceiling"
@@ -196,6 +196,10 @@ def test_empty_and_reasons(tmp_path: Path) -> None:
 @pytest.mark.skipif(not D1.exists(), reason="datasets/d1.mcap not collected")
 def test_real_d1_end_to_end(tmp_path: Path) -> None:
     s = run_dataset_report([D1], tmp_path)
-    assert s["n_trials"] == sum(s["status"].values()) > 0
+    # D1's grid: 5 objects x 4 positions x 3 orientations x 10 actions
+    assert s["n_trials"] == sum(s["status"].values()) == 600 and s["configurations"] == 60
     assert sum(v["total"] for v in s["fig5a"].values()) == s["n_trials"]
+    start = s["start_graspable"]["over_all"]
+    assert start["total"] == 600 and 0 < start["count"] < 600  # some start graspable, not all
+    assert 0 < s["unrescuable"]["total"] < 60
     assert (tmp_path / "dataset.md").exists() and (tmp_path / "fig6_action_effects.png").exists()

@@ -235,8 +235,9 @@ def test_a_failed_save_keeps_the_old_pair_and_no_temporary(
         raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(models, "_write_new", full)
-    with pytest.raises(OSError):
+    with pytest.raises(OSError, match="No space left") as caught:
         models.save_model(models.ActionModel("linear", 1, actions=["a1"]).fit(df), path)
+    assert caught.value.errno == errno.ENOSPC
     assert path.read_bytes() == before and models.load_model(path).kind == "linear"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.skops", "m.skops.json"]
 
@@ -397,6 +398,7 @@ def test_dataset_report_has_rows_for_an_object_beyond_the_papers_five(tmp_path: 
     from toolgrasp_cli.analysis.dataset import dataset_report, fig5a_table
 
     from .synthetic import synthetic_trials
+    from .tables import has_row
 
     df = synthetic_trials("d1", objects=["crayons", "book"])
     sixth = df[df.object == "crayons"].assign(
@@ -404,6 +406,12 @@ def test_dataset_report_has_rows_for_an_object_beyond_the_papers_five(tmp_path: 
     )
     df = pd.concat([sixth, df], ignore_index=True)  # a grid that lists it first
     assert list(fig5a_table(df).index) == ["shoebox", "crayons", "book"]
-    dataset_report(df, tmp_path)
+    res = dataset_report(df, tmp_path)
     report = (tmp_path / "dataset.md").read_text()
-    assert "unrescuable: shoebox" in report and "unrescuable: pencils" in report
+    # the shoebox's trials are the crayon box's: as many unrescuable, and no paper figure
+    un = res["unrescuable"]
+    assert (
+        un["shoebox"] == un["crayons"] and un["total"] == un["shoebox"] + un["crayons"] + un["book"]
+    )
+    assert has_row(report, "unrescuable: shoebox", "–", str(un["shoebox"]))
+    assert has_row(report, "unrescuable: pencils", "6", "–")  # the paper's row, not ours

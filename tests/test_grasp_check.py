@@ -49,6 +49,17 @@ def test_the_grasp_of_the_overhanging_book_lifts_it(
     assert rise < lift + 0.005
 
 
+def test_the_grasp_check_lifts_by_the_configured_height(cfg: Config, ev: GraspEvaluator) -> None:
+    """With ``[grasping] check_lift`` at 3 cm instead of the shipped 5, the overhanging book
+    rises by about 3 cm, and the outcome's lift says so."""
+    grasping = cfg.world.grasping.model_copy(update={"check_lift": 0.03})
+    low = cfg.model_copy(update={"world": cfg.world.model_copy(update={"grasping": grasping})})
+    with World(low) as w:
+        per = _book_at(w, low, 0.015)
+        out = execute_best_grasp(w, ev, per.cloud)
+    assert out.success and 0.6 * 0.03 < out.lift < 0.03 + 0.005
+
+
 def test_one_fixed_top_pull_makes_the_deep_book_graspable(
     world: World, cfg: Config, ev: GraspEvaluator
 ) -> None:

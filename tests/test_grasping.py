@@ -25,7 +25,7 @@ from toolgrasp_cli.grasping import (
     moved_state,
 )
 from toolgrasp_cli.grasping.cloud import clean_cloud
-from toolgrasp_cli.grasping.grasp import tcp_frame
+from toolgrasp_cli.grasping.grasp import Grasp, tcp_frame
 from toolgrasp_cli.grasping.swept import prism_hits, time_of_impact
 from toolgrasp_cli.perception import fit_box, voxel_downsample
 from toolgrasp_cli.state import ObjectState, wrap_half_turn
@@ -352,16 +352,35 @@ def test_params() -> None:
 
 
 def test_neighbour_test_only_removes(ev: GraspEvaluator) -> None:
+    """A wider neighbour shift turns some grasps away and adds none."""
     cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
     strict = GraspEvaluator(WorldConfig(), params=GraspParams(neighbour_shift=0.02))
-    assert 0 < strict.evaluate(cloud).count <= ev.evaluate(cloud).count
+    kept, plain = strict.evaluate(cloud), ev.evaluate(cloud)
+    assert 0 < kept.count < plain.count
+
+    def key(g: Grasp) -> str:
+        return json.dumps(g.to_dict(), sort_keys=True)
+
+    assert {key(g) for g in kept.grasps} <= {key(g) for g in plain.grasps}
 
 
-def test_known_state_skips_the_fit_with_the_same_answer(ev: GraspEvaluator) -> None:
+def test_known_state_skips_the_fit_with_the_same_answer(
+    ev: GraspEvaluator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Given the box, the evaluator does not fit one (the fit would raise here) and finds the
+    grasps it finds when it fits the same box itself."""
+    from toolgrasp_cli.grasping import evaluator
+
     cloud = box_cloud(0.16, -0.02, 10.0, CRAYONS)
     a = ev.evaluate(cloud)
-    b = ev.evaluate(cloud, state=fit_box(cloud))
-    assert [g.to_dict() for g in a.grasps] == [g.to_dict() for g in b.grasps]
+    state = fit_box(cloud)
+
+    def no_fit(*args: object, **kw: object) -> None:
+        raise AssertionError("the box was fitted although it was given")
+
+    monkeypatch.setattr(evaluator, "fit_box", no_fit)
+    b = ev.evaluate(cloud, state=state)
+    assert a.count > 0 and [g.to_dict() for g in a.grasps] == [g.to_dict() for g in b.grasps]
 
 
 # --------------------------------------------------------------------------- geometry

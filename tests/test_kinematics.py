@@ -207,6 +207,19 @@ def test_ik_batched_targets_and_prismatic_dof(tmp_path: Path) -> None:
     p, R, _, _ = chain.fk(goals)
     _, pos, rot = chain.ik(p, R, goals + rng.normal(scale=0.05, size=goals.shape))
     assert pos.max() < 1e-3 and rot.max() < math.radians(0.5)
+    # Seeds off the goals in the prismatic joints alone (by 0.1 m, within the limits): the IK
+    # reaches the targets by sliding them back most of the way.
+    slide = chain.prismatic
+    assert slide.sum() == 2
+    seeds = goals.copy()
+    seeds[:, slide] = np.clip(goals[:, slide] + 0.1, chain.lower[slide], chain.upper[slide])
+    seeds[:, slide] = np.where(
+        seeds[:, slide] - goals[:, slide] < 0.05, goals[:, slide] - 0.1, seeds[:, slide]
+    )
+    q, pos, rot = chain.ik(p, R, seeds)
+    assert pos.max() < 1e-3 and rot.max() < math.radians(0.5)
+    off = np.abs(seeds[:, slide] - goals[:, slide])
+    assert (off > 0.05).all() and (np.abs(q[:, slide] - goals[:, slide]) < 0.5 * off).all()
 
 
 def test_ik_groups_answer_each_request_as_ik_alone(pr2: str) -> None:

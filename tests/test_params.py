@@ -531,7 +531,7 @@ def test_rescue_runs_both_planners_and_says_what_each_did(
         [
             "evaluate", "rescue", "--model", str(path), "--n", "2", "--objects", "book",
             "--out-dir", str(out), "--workers", "1", "--no-progress", "--parameterized",
-            "--config-dir", str(CONFIGS),
+            "--seed", "3", "--config-dir", str(CONFIGS),
         ],
     )  # fmt: skip
     assert res.exit_code == 0, res.output
@@ -544,7 +544,9 @@ def test_rescue_runs_both_planners_and_says_what_each_did(
     s = json.loads((out / "summary.json").read_text())
     assert s["parameterized"] is True and s["planner_inconsistent"] == 0
     todo = df[~df.start_graspable.astype(bool)]
-    assert s["param_planner_rescued"] == int(todo.param_planner_grasped.astype(bool).sum())
+    # (seed 3 draws a book that the parameterized planner rescues: a pull at chosen values)
+    assert s["param_planner_rescued"] == int(todo.param_planner_grasped.astype(bool).sum()) > 0
+    assert (todo.param_planner_plan != "").any()
     for plan in todo.param_planner_plan:
         for word in str(plan).split():
             action, th = parse_step(word)

@@ -74,6 +74,7 @@ def test_pull_works_through_friction(world: World, cfg: Config) -> None:
     """The pulled book follows the tool smoothly (no snap: speed near the tool's), by about the
     tool's drag, with a shallow tool contact (friction, not penetration)."""
     e, w = _effect(world, cfg, "book", "a8")
+    speed, depth = w.monitor.max_speed, w.monitor.max_penetration  # (reset starts a new monitor)
     world.reset()  # the drag the path asked for, on the same start
     world.add_object("book", 0.18, 0.0, 0.0, mass=cfg.objects["book"].mass, friction=1.0)
     world.settle()
@@ -81,8 +82,9 @@ def test_pull_works_through_friction(world: World, cfg: Config) -> None:
     drag = path[1].x - path[2].x
     assert drag > cfg.actions.params.pull_distance  # the flat book is dragged to the edge
     assert -e[0] == pytest.approx(drag, rel=0.25)
-    assert w.monitor.max_speed < 2.5 * cfg.world.tool.speed
-    assert w.monitor.max_penetration < 0.005
+    # the book moved with the tool: as fast as it, and no faster than a snap would throw it
+    assert 0.5 * cfg.world.tool.speed < speed < 2.5 * cfg.world.tool.speed
+    assert 0.0 < depth < 0.005  # the tool touched it, shallowly
 
 
 @pytest.mark.parametrize(("action", "sign"), [("a9", -1), ("a10", +1)])
@@ -120,6 +122,8 @@ def test_a_physics_blowup_marks_the_trial_invalid(cfg: Config) -> None:
     assert rec.status == "invalid"
     assert rec.reason.startswith("during the action: penetration"), rec.reason
     assert rec.state is not None and rec.state_after is None
+    # the blow-up happened in the action, after simulated time had passed, and that stage's
+    # time is kept (the stages are laps of one clock, so they add up to the total)
+    assert rec.timings["act"] > 0.0 and rec.timings["sim_time"] > 0.0
     stages = sum(v for k, v in rec.timings.items() if k not in ("total", "sim_time"))
-    assert "act" in rec.timings  # the action's time is kept: the stages add up to the total
     assert stages == pytest.approx(rec.timings["total"], abs=5e-4)

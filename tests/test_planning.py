@@ -93,11 +93,20 @@ def test_pulling_the_book_forward_is_predicted_to_make_it_graspable(
 
 
 def test_same_seed_same_plan(executor: Executor, cfg: Config) -> None:
+    """The same seed perceives the same start and grows the same tree, node for node, with the
+    memo of the grasp evaluator and the arm emptied in between (so that the second tree is
+    computed, not recalled); another seed perceives another start."""
     pl = placement_at(cfg, "pencils", 0.14, 0.03, 20.0)
     t1, _ = executor.plan(pl, seed=5)
+    executor.session.grasps.clear_memo()
     t2, _ = executor.plan(pl, seed=5)
-    assert [(n.actions, n.g) for n in t1.nodes] == [(n.actions, n.g) for n in t2.nodes]
-    assert np.allclose([n.p for n in t1.nodes], [n.p for n in t2.nodes])
+
+    def fields(t: PlanTree) -> list[tuple[object, ...]]:
+        return [(n.actions, n.state, n.p, n.g, n.grasp_reason) for n in t.nodes]
+
+    assert fields(t1) == fields(t2) and t1.unavailable == t2.unavailable
+    other, _ = executor.plan(pl, seed=6)
+    assert other.nodes[0].state != t1.nodes[0].state
 
 
 def test_batched_checks_build_the_tree_one_by_one_checks_build(

@@ -61,7 +61,10 @@ def test_p_grasp_is_a_reproducible_share_and_falls_with_the_spread(setup) -> Non
     plain = _planner(ex, model, 0).expand(per.state, per.cloud, 1)
     with pytest.raises(ValueError, match="without grasp samples"):
         plain.best("p_grasp")
-    trees = [_planner(ex, model, 16, seed=3).expand(per.state, per.cloud, 1) for _ in range(2)]
+    trees = []
+    for _ in range(2):  # the second tree computed, not recalled from the first one's memo
+        ex.session.grasps.clear_memo()
+        trees.append(_planner(ex, model, 16, seed=3).expand(per.state, per.cloud, 1))
     assert [n.p_grasp for n in trees[0].nodes] == [n.p_grasp for n in trees[1].nodes]
     # k of 16 samples, times the chance that no step of the path fails
     shares = [(n.p_grasp or 0.0) / n.p_ok for n in trees[0].nodes[1:]]

@@ -28,7 +28,7 @@ from toolgrasp_cli.crossval import (
     train_test,
 )
 from toolgrasp_cli.models import ModelError, load_model, model_info
-from toolgrasp_cli.state import STATE_FIELDS
+from toolgrasp_cli.state import STATE_FIELDS, apply_difference
 
 from .synthetic import SMALL, synthetic_trials
 
@@ -99,14 +99,26 @@ def test_cross_validated_predictions_and_grasp_hook(d1: pd.DataFrame) -> None:
     assert cv["confidence"].between(0, 1, inclusive="right").all()
     assert predicted_states(cv).shape == (len(cv), 6)
 
-    def always_true(rows: pd.DataFrame, states: np.ndarray) -> np.ndarray:
-        assert states.shape == (len(rows), 6)
-        return np.ones(len(rows), dtype=bool)
+    asked = []
+    depth = float(np.median(cv["ps_x"]))
 
-    acc = grasp_accuracy(cv, always_true).set_index("fold")
-    expected = cv["graspable_after"].astype(bool).mean()
-    assert acc.loc["all", "accuracy"] == pytest.approx(expected)
+    def front_half(rows: pd.DataFrame, states: np.ndarray) -> np.ndarray:
+        """Graspable where the predicted box lies in the front half: the hook is asked at the
+        predicted states of its rows (not the observed ones)."""
+        assert np.array_equal(states, predicted_states(rows), equal_nan=True)
+        before = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
+        observed = apply_difference(before, rows[[f"e_{f}" for f in STATE_FIELDS]].to_numpy())
+        assert not np.allclose(states, observed)
+        asked.append(len(rows))
+        return states[:, 0] < depth
+
+    acc = grasp_accuracy(cv, front_half).set_index("fold")
+    assert sum(asked) == len(cv)  # every row asked once
+    right = (cv["ps_x"] < depth) == cv["graspable_after"].astype(bool)
+    assert acc.loc["all", "accuracy"] == pytest.approx(right.mean())
     assert acc.loc["all", "n"] == len(cv)
+    for fold, r in right.groupby(cv["fold"]):
+        assert acc.loc[fold, "accuracy"] == pytest.approx(r.mean()) and acc.loc[fold, "n"] == len(r)
 
 
 def test_cached_predictions_fit_once_and_only_for_the_same_question(

@@ -92,23 +92,39 @@ def reports(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("reports")
 
 
+def _with_far(d2: pd.DataFrame) -> pd.DataFrame:
+    """D2 and copies of three of its labelled trials 3 m deeper, before and after: a box no
+    cell holds, and so is any state a model predicts from there."""
+    far = _labelled(d2).head(3).copy()
+    far["trial_id"] = far["trial_id"].astype(str) + "/far"
+    far["x"] += 3.0
+    far["x_after"] += 3.0
+    return pd.concat([d2, far], ignore_index=True)
+
+
 @pytest.fixture(scope="module")
-def accuracy(d1: pd.DataFrame, d2: pd.DataFrame, reports: Path) -> tuple[dict[str, Any], Path]:
-    """Fig. 10 with an evaluator that finds a grasp on every cloud, into ``<reports>/accuracy``."""
-    clouds = {str(r.trial_id): _cloud(r) for _, r in pd.concat([d1, d2]).iterrows()}
-    out = reports / "accuracy"
-    return accuracy_from_frames(d1, d2, clouds, Evaluator(), out, kinds=("linear",)), out
+def accuracy(
+    d1: pd.DataFrame, d2: pd.DataFrame, reports: Path
+) -> tuple[dict[str, Any], Path, Evaluator]:
+    """Fig. 10 with an evaluator that finds a grasp on every cloud, into ``<reports>/accuracy``;
+    D1 -> D2 with three trials of D2 far beyond the cell (:func:`_with_far`)."""
+    test = _with_far(d2)
+    clouds = {str(r.trial_id): _cloud(r) for _, r in pd.concat([d1, test]).iterrows()}
+    out, ev = reports / "accuracy", Evaluator()
+    return accuracy_from_frames(d1, test, clouds, ev, out, kinds=("linear",)), out, ev
 
 
 def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
-    d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path]
+    d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path, Evaluator]
 ) -> None:
     """Every cloud has a grasp, so every held-out trial is predicted graspable unless its
     predicted state, its extents a rigid box's, is no box the cell can hold (a linear
-    extrapolation: never evaluated): TP are the others observed graspable after the action, FP
-    the rest, for every combination; each combination tests each of its trials once (D1's
-    three over D1, D1 -> D2 over D2). The baseline predicts "no change"."""
-    res, out = accuracy
+    extrapolation, or a start far beyond the cell: never evaluated): TP are the others observed
+    graspable after the action, FP the rest, for every combination; each combination tests each
+    of its trials once (D1's three over D1, D1 -> D2 over D2). The baseline predicts "no
+    change"."""
+    res, out, ev = accuracy
+    d2 = _with_far(d2)
     table = pd.read_csv(out / "fig10_accuracy.csv")
     assert list(table.combination) == COMBINATIONS and set(table.kind) == {"linear"}
     detail = pd.read_csv(out / "fig10_predictions.csv")
@@ -128,6 +144,8 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
         for i, b in enumerate(before.to_numpy(dtype=float)):
             ps[i, 3:] = rigid_extents(b, ps[i, 3:])[0]
         off = np.array([bool(implausible(ObjectState.from_array(v), SHELF)) for v in ps])
+        far = seen.trial_id.str.endswith("/far").to_numpy()
+        assert (off >= far).all() and (far.any() or src is d1)  # the far ones: every one off
         assert (seen.predicted_graspable.to_numpy() == ~off).all()
         obs = seen.observed_graspable.to_numpy()
         tp, fn = int((obs & ~off).sum()), int((obs & off).sum())
@@ -151,6 +169,8 @@ def test_accuracy_tests_every_held_out_trial_once_against_what_was_observed(
             *(combo, "linear", str(n), f"{acc:.1%}", paper, f"{base:.1%}", precision),
             *(recall, str(tp), str(fp), str(fn), str(tn)),
         )
+    # no cloud was moved to a state no cell holds and evaluated there
+    assert ev.calls and max(float(c[:, 0].mean()) for c, _ in ev.calls) < SHELF.cell_depth + 0.3
     loo = table[table.combination == COMBINATIONS[-1]].accuracy.iloc[0]
     assert res["loo_accuracy"] == {"linear": loo} and res["paper_loo_accuracy"] == 0.89
     assert json.loads((out / "accuracy.json").read_text()) == res
@@ -217,7 +237,10 @@ def _rescue_result(start: bool, depth: str, planner: bool, a8: bool, rnd: float)
 
 
 def test_report_md_puts_each_analysis_numbers_beside_the_papers(
-    d1: pd.DataFrame, d2: pd.DataFrame, accuracy: tuple[dict[str, Any], Path], reports: Path
+    d1: pd.DataFrame,
+    d2: pd.DataFrame,
+    accuracy: tuple[dict[str, Any], Path, Evaluator],
+    reports: Path,
 ) -> None:
     """REPORT.md from the dataset, regression, accuracy and rescue analyses' own outputs: each
     headline row has the numbers of the inputs, each analysis has its section in order with its

@@ -128,7 +128,7 @@ def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg
     oracle = SequenceOracle(executor, pl, seed=7)
     pulled = oracle.node(("a8",))
     assert pulled.status == "ok" and pulled.grasps > 0, "a8 pulls the front book over the edge"
-    assert oracle.grasped(("a8",)) in (True, False)
+    assert oracle.grasped(("a8",)) is True, "and the physical grasp holds it"
     assert oracle.stats.grasps == 1
     first = oracle.node(("a1",))
     assert first.status == "ok" and first.grasps == 0, "a1 pushes the book deeper: no grasp"
@@ -314,9 +314,9 @@ def test_outputs_have_the_documented_columns_and_consistent_counts(
     ("args", "message"),
     [
         (["--objects", "book,toaster"], "unknown object 'toaster'"),
-        (["--n", "0"], "--n"),
-        (["--depth", "0"], "--depth"),
-        (["--workers", "-1"], "--workers"),
+        (["--n", "0"], "--n: need at least one configuration, got 0"),
+        (["--depth", "0"], "--depth: must be 1, 2 or 3"),
+        (["--workers", "-1"], "--workers: must be 0 (all cores) or more, not -1"),
         (["--model", "MISSING"], "not found"),
     ],
 )

@@ -79,7 +79,7 @@ def test_a_far_extrapolated_state_has_no_grasp_and_costs_nothing(cfg, monkeypatc
     u, v = np.meshgrid(np.linspace(-0.1, 0.1, 40), np.linspace(-0.06, 0.06, 25))
     cloud = np.column_stack([0.05 + u.ravel(), v.ravel(), np.full(u.size, 0.015)])
     ok = grasps_at(ev, cloud, before, ObjectState(0.04, 0.0, 0.0, 0.015, 0.13, 0.21))
-    assert ok.reason == "" or "predicted state" not in ok.reason
+    assert ok.count > 0 and ok.reason == ""  # a plausible state is evaluated: it has grasps
 
     def no_move(*_: object, **__: object) -> None:
         raise AssertionError("the cloud was moved to an implausible state")
