@@ -310,7 +310,8 @@ def test_grading_over_workers_gives_the_grades_of_one_process(
     the front edge) or not (where the push left it), some draws unusable (NaN: never graded),
     a copy of every row without its cloud, the rows interleaved one by one between two worker
     processes: the votes are those of this process, row for row, with and without stopping at
-    ``need`` votes, and both are the votes the states call for."""
+    ``need`` votes, and both are the votes the states call for; the arm's answers the workers
+    found come back into the calling evaluator's memo."""
     from toolgrasp_cli.analysis import accuracy
     from toolgrasp_cli.dataset import load_trials
     from toolgrasp_cli.dataset.mcap_io import load_clouds
@@ -335,12 +336,14 @@ def test_grading_over_workers_gives_the_grades_of_one_process(
     assert len(set(expected.tolist())) >= 3  # rows differ: a row given another's grade shows
     monkeypatch.setattr(accuracy, "GRADE_MIN_ROWS", 1)
     monkeypatch.setattr(accuracy, "GRADE_BLOCK", 1)
-    with ArmModel(cfg.world) as arm:
-        ev = GraspEvaluator(cfg.world, arm)
+    with ArmModel(cfg.world) as arm, ArmModel(cfg.world) as arm2:
+        ev, ev2 = GraspEvaluator(cfg.world, arm), GraspEvaluator(cfg.world, arm2)
         here = accuracy.CloudGrader(ev, clouds)
-        there = accuracy.CloudGrader(ev, clouds, workers=2)
+        there = accuracy.CloudGrader(ev2, clouds, workers=2)
         assert (here.votes(rows, draws) == expected).all()
         assert (there.votes(rows, draws) == expected).all()
+        # the workers handed back the arm's answers they found: the memo this process made
+        assert len(ev.reach_memo) > 0 and dict(ev2.reach_memo) == dict(ev.reach_memo)
         # stopping at 2 votes: the rows with 4 graspable draws stop at 2
         capped = np.minimum(expected, 2)
         assert (here.votes(rows, draws, 2) == capped).all()

@@ -57,9 +57,12 @@ class CloudGrader:
 
     ``workers`` > 1: the rows are graded in that many worker processes (fewer when there are
     fewer than ``GRADE_MIN_ROWS`` rows each), each with its own arm and grasp evaluator built
-    from ``evaluator``'s world and parameters. The answers are those of this process: a row's
-    grade does not depend on which rows are graded with it, or where (the arm's answers are
-    computed at quantised poses, whatever the memo holds; ``tests/test_spread.py``)."""
+    from ``evaluator``'s world and parameters, which starts from ``evaluator``'s memo of the
+    arm's answers and hands back what it added (so that a later call, e.g. the next model
+    kind's predictions of nearly the same states, finds them as a single process would). The
+    answers are those of this process: a row's grade does not depend on which rows are graded
+    with it, or where (the arm's answers are computed at quantised poses, whatever the memo
+    holds; ``tests/test_spread.py``)."""
 
     def __init__(
         self, evaluator: Any, clouds: dict[str, NDArray[np.float32]], workers: int = 1
@@ -103,35 +106,42 @@ class CloudGrader:
         blocks = np.array_split(np.arange(len(rows)), -(-len(rows) // GRADE_BLOCK))
         parts = [np.concatenate(blocks[w::n_workers]) for w in range(n_workers)]
         ev = self.evaluator
+        memo = dict(ev.reach_memo)
         cols = ["trial_id", *STATE_FIELDS]
         tasks = []
         for idx in parts:
             sub = rows.iloc[idx][cols].reset_index(drop=True)
             clouds = {t: self.clouds[t] for t in map(str, sub["trial_id"]) if t in self.clouds}
             tasks.append(
-                delayed(_grade_part)(ev.world, ev.params, clouds, sub, draws[:, idx], need)
+                delayed(_grade_part)(ev.world, ev.params, memo, clouds, sub, draws[:, idx], need)
             )
         out = np.zeros(len(rows), dtype=np.int64)
-        for idx, got in zip(parts, Parallel(n_jobs=n_workers, backend="loky")(tasks), strict=True):
+        done = Parallel(n_jobs=n_workers, backend="loky")(tasks)
+        for idx, (got, learned) in zip(parts, done, strict=True):
             out[idx] = got
+            ev.remember(learned)
         return out
 
 
 def _grade_part(
     world: Any,
     params: Any,
+    memo: dict[tuple[int, ...], Any],
     clouds: dict[str, NDArray[np.float32]],
     rows: pd.DataFrame,
     draws: NDArray[np.float64],
     need: int | None,
-) -> NDArray[np.int64]:
-    """A worker's share of :meth:`CloudGrader.votes`, with an arm and evaluator of its own."""
+) -> tuple[NDArray[np.int64], dict[tuple[int, ...], Any]]:
+    """A worker's share of :meth:`CloudGrader.votes`, with an arm and evaluator of its own that
+    start from ``memo``; returns the votes and the arm's answers it added to the memo."""
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
     with ArmModel(world) as arm:
-        grader = CloudGrader(GraspEvaluator(world, arm, params=params), clouds)
-        return count_votes(rows, draws, grader.here, need)
+        ev = GraspEvaluator(world, arm, params=params)
+        ev.remember(memo)
+        votes = count_votes(rows, draws, CloudGrader(ev, clouds).here, need)
+        return votes, {k: r for k, r in ev.reach_memo.items() if k not in memo}
 
 
 def count_votes(

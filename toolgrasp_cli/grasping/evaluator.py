@@ -4,7 +4,7 @@ package composed in order (see :mod:`toolgrasp_cli.grasping`)."""
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -20,7 +20,7 @@ from toolgrasp_cli.grasping.ranking import Ranked, ranked_grasps
 from toolgrasp_cli.grasping.reach import Reachability
 from toolgrasp_cli.perception import fit_box
 from toolgrasp_cli.state import ObjectState
-from toolgrasp_cli.world.robot import ArmModel, ObjectBox
+from toolgrasp_cli.world.robot import ArmModel, ObjectBox, Reach
 
 _BATCH = 256
 """States whose reach stage :meth:`GraspEvaluator.evaluate_many` runs as one batch: a plan
@@ -86,6 +86,18 @@ class GraspEvaluator:
         if self._reach is None:
             return {"reach_queries": 0, "reach_memo_hits": 0}
         return self._reach.stats
+
+    @property
+    def reach_memo(self) -> Mapping[tuple[int, ...], Reach]:
+        """The arm's memoised answers on grasp poses (:attr:`Reachability.memo`; empty without
+        an arm): what another evaluator of the same world may :meth:`remember`."""
+        return {} if self._reach is None else self._reach.memo
+
+    def remember(self, answers: Mapping[tuple[int, ...], Reach]) -> None:
+        """Take another evaluator's :attr:`reach_memo` into this one's (nothing without an
+        arm); the answers are the same either way, only fewer are computed."""
+        if self._reach is not None:
+            self._reach.remember(answers)
 
     def clear_memo(self) -> None:
         """Forget the memoised reachability answers, the arm's own included, and the cloud

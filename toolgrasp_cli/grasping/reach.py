@@ -9,7 +9,7 @@ computed at the rounded pose, so the answers do not depend on the order of the q
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import overload
 
 import numpy as np
@@ -39,6 +39,18 @@ class Reachability:
     def clear(self) -> None:
         """Forget every memoised answer (the statistics stay)."""
         self._memo.clear()
+
+    @property
+    def memo(self) -> Mapping[tuple[int, ...], Reach]:
+        """The memoised answers, by quantised pose and obstacles (read only)."""
+        return self._memo
+
+    def remember(self, answers: Mapping[tuple[int, ...], Reach]) -> None:
+        """Take ``answers`` (another :meth:`memo`'s, e.g. a worker process's) into the memo.
+        Safe with any other evaluator's of the same world and parameters: an answer is
+        computed at the quantised pose its key stands for, whatever else was asked."""
+        for key, r in answers.items():
+            self._memo.setdefault(key, r)
 
     def filter(
         self, grasps: list[Grasp], obstacles: tuple[ObjectBox, ...]
