@@ -50,12 +50,12 @@ def _edit(path: Path, old: str, new: str) -> None:
             "size = [0.13, 0.21, 0.35]",
             r"book.size.*does not fit",
         ),
-        ("objects.toml", "mass = 0.20", "mass = nan", r"book.mass"),
+        ("objects.toml", "mass = 0.20", "mass = nan", r"field 'book.mass': .*finite number"),
         (
             "world.toml",
             "cell_width = 0.38",
             "cell_width = 0",
-            r"world.toml: field 'shelf.cell_width'",
+            r"world.toml: field 'shelf.cell_width': .*greater than 0",
         ),
         ("world.toml", "cell_width = 0.38", "cell_widht = 0.38", r"shelf.cell_widht.*[Ee]xtra"),
         (  # 5 cm a step would pass through the book unseen
@@ -70,7 +70,12 @@ def _edit(path: Path, old: str, new: str) -> None:
             'enabled = ["a11", "a1",',
             r"actions.toml: field 'enabled'.*a11",
         ),
-        ("actions.toml", "press_force = 6.0", "press_force = -1", r"params.press_force"),
+        (
+            "actions.toml",
+            "press_force = 6.0",
+            "press_force = -1",
+            r"field 'params.press_force': .*greater than 0",
+        ),
         ("world.toml", "[sim]", "[sim\n", r"world.toml: not valid TOML"),
     ],
 )

@@ -570,8 +570,9 @@ def test_rescue_parameterized_refuses_a_fixed_model(tmp_path: Path) -> None:
             str(CONFIGS),
         ],
     )
-    assert res.exit_code != 0
-    assert "takes no action parameters" in res.output
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "takes no action parameters" in lines[0], res.output
 
 
 def test_cross_validation_predicts_each_trial_at_its_own_parameters(
