@@ -57,7 +57,7 @@ class CloudGrader:
 
     ``workers`` > 1: the rows are graded in that many worker processes (fewer when there are
     fewer than ``GRADE_MIN_ROWS`` rows each), each with its own arm and grasp evaluator built
-    from ``evaluator``'s world and parameters, which starts from ``evaluator``'s memo of the
+    from ``evaluator``'s world, parameters and arm clearance, which starts from ``evaluator``'s memo of the
     arm's answers and hands back what it added (so that a later call, e.g. the next model
     kind's predictions of nearly the same states, finds them as a single process would). The
     answers are those of this process: a row's grade does not depend on which rows are graded
@@ -113,7 +113,9 @@ class CloudGrader:
             sub = rows.iloc[idx][cols].reset_index(drop=True)
             clouds = {t: self.clouds[t] for t in map(str, sub["trial_id"]) if t in self.clouds}
             tasks.append(
-                delayed(_grade_part)(ev.world, ev.params, memo, clouds, sub, draws[:, idx], need)
+                delayed(_grade_part)(
+                    ev.world, ev.params, ev.arm.margin, memo, clouds, sub, draws[:, idx], need
+                )
             )
         out = np.zeros(len(rows), dtype=np.int64)
         done = Parallel(n_jobs=n_workers, backend="loky")(tasks)
@@ -126,18 +128,20 @@ class CloudGrader:
 def _grade_part(
     world: Any,
     params: Any,
+    margin: float,
     memo: dict[tuple[int, ...], Any],
     clouds: dict[str, NDArray[np.float32]],
     rows: pd.DataFrame,
     draws: NDArray[np.float64],
     need: int | None,
 ) -> tuple[NDArray[np.int64], dict[tuple[int, ...], Any]]:
-    """A worker's share of :meth:`CloudGrader.votes`, with an arm and evaluator of its own that
-    start from ``memo``; returns the votes and the arm's answers it added to the memo."""
+    """A worker's share of :meth:`CloudGrader.votes`, with an arm (of the caller's clearance
+    ``margin``) and evaluator of its own that start from ``memo``; returns the votes and the
+    arm's answers it added to the memo."""
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
-    with ArmModel(world) as arm:
+    with ArmModel(world, margin=margin) as arm:
         ev = GraspEvaluator(world, arm, params=params)
         ev.remember(memo)
         votes = count_votes(rows, draws, CloudGrader(ev, clouds).here, need)
