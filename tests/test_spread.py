@@ -229,13 +229,17 @@ def test_a_model_and_its_p_grasp_are_judged_on_the_repeats(
     prediction and a ``p_grasp`` of that many graded draws; the mean-state decision's Brier
     score is its error rate, computed apart from its accuracy; per action, the pull makes the
     book graspable in every repeat and the push in none."""
+    reports: list[tuple[int, int]] = []
     res = run_spread(
         [repeated["noisy"], repeated["quiet"]],
         tmp_path,
         train_paths=[repeated["train"]],
         kind="et_box",
         grasp_samples=4,
+        on_progress=lambda done, total: reports.append((done, total)),
     )
+    # a step a stage: the observed states, the fit, its predictions, each dataset's draws
+    assert reports == [(k, 5) for k in range(1, 6)]
     inside = []  # bins of a p_grasp strictly between 0 and 1
     for ds in ("quiet", "noisy"):
         m, c = res["datasets"][ds]["model"], res["datasets"][ds]["p_grasp"]

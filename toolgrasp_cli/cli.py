@@ -778,6 +778,7 @@ def evaluate_spread(
     workers: GradeWorkers = 0,
     out_dir: OutDir = Path("reports/scale/spread"),
     config_dir: ConfigDir = Path("configs"),
+    progress: ShowProgress = True,
 ) -> None:
     """How much of an action's outcome its configuration decides: where repeated trials of one
     configuration end on both sides of the grasp boundary, and the accuracy ceiling that sets
@@ -785,7 +786,7 @@ def evaluate_spread(
     from toolgrasp_cli.analysis.spread import run_spread
 
     (kind,) = _kinds(kind, "--kind", single=True)
-    with err.status("measuring the spread of repeated trials"):
+    with _bar(progress, "grade the repeated trials") as on_progress:
         res = run_spread(
             paths,
             out_dir,
@@ -795,6 +796,7 @@ def evaluate_spread(
             seed=seed,
             grasp_samples=grasp_samples,
             workers=workers or None,
+            on_progress=on_progress,
         )
     cells = "; ".join(
         f"{ds}: {r['configurations']} configurations, ceiling "

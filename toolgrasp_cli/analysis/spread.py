@@ -44,6 +44,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.crossval import CONFIG_COLUMNS
 from toolgrasp_cli.dataset.mcap_io import DatasetError
 from toolgrasp_cli.models import AFTER_FIELDS, usable_trials
+from toolgrasp_cli.progress import ProgressHook, step_counter
 from toolgrasp_cli.state import STATE_FIELDS
 
 GROUP_COLUMNS: tuple[str, ...] = (*CONFIG_COLUMNS, "action")
@@ -170,16 +171,20 @@ def p_grasp_by_dataset(
     predict: Callable[..., NDArray[np.bool_]],
     samples: int,
     seed: int = 0,
+    on_dataset: Callable[[], None] | None = None,
 ) -> NDArray[np.float64]:
     """Each row's ``p_grasp``: the share of ``samples`` states drawn from its predictive
     distribution that ``predict`` finds graspable (:func:`~toolgrasp_cli.analysis.accuracy.
     grasp_votes`, every draw graded). Each dataset draws its own stream, so that a dataset's
-    figures do not depend on which others it was judged with."""
+    figures do not depend on which others it was judged with. ``on_dataset()``: after each
+    dataset's rows."""
     from toolgrasp_cli.analysis.accuracy import grasp_votes
 
     votes = np.zeros(len(predictions))
     for _, idx in predictions.groupby("dataset", observed=True, sort=False).indices.items():
         votes[idx] = grasp_votes(predictions.iloc[idx], predict, samples, seed)
+        if on_dataset is not None:
+            on_dataset()
     return votes / samples
 
 
@@ -537,6 +542,7 @@ def run_spread(
     grasp_samples: int = 0,
     n_jobs: int = -1,
     workers: int | None = None,
+    on_progress: ProgressHook | None = None,
 ) -> dict[str, Any]:
     """CLI entry: load the repeated datasets, grade the perfect state predictor on them and,
     with ``train_paths``, fit ``kind`` on those and predict each repeated trial's graspability
@@ -545,7 +551,9 @@ def run_spread(
     trial's ``p_grasp`` from that many states drawn from the predictive distribution, every
     one graded, and its calibration against the outcomes (:func:`p_grasp_calibration`).
     ``workers``: processes that grade the moved clouds (None: one a core; the grades do not
-    depend on it, :class:`~toolgrasp_cli.analysis.accuracy.CloudGrader`)."""
+    depend on it, :class:`~toolgrasp_cli.analysis.accuracy.CloudGrader`). ``on_progress(done,
+    total)``: after each stage (the observed states graded, the model fitted, its predictions
+    graded, each dataset's ``p_grasp`` draws graded)."""
     from toolgrasp_cli.analysis.accuracy import cloud_grasp_predictor, evaluated
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.crossval import cross_validated_predictions, train_test
@@ -569,8 +577,10 @@ def run_spread(
     groups = _repeated_groups(trials)
     use = _labelled(trials).merge(groups[list(GROUP_COLUMNS)], on=list(GROUP_COLUMNS))
     train = load_trials(list(train_paths)) if train_paths else None
+    splits = []
     if train is not None:
         require_grasp_labels(train, ", ".join(map(str, train_paths)), "evaluate spread")
+        splits = list(train_test(train, use))  # a split that cannot be made: refused now
     cfg = load_config(config_dir)
     clouds = {
         tid: before
@@ -578,6 +588,9 @@ def run_spread(
         for tid, (before, _after) in load_clouds(p).items()
         if before is not None
     }
+    per_dataset = use["dataset"].nunique() if grasp_samples else 0
+    stages = 1 + (2 + per_dataset if train_paths else 0)
+    step = step_counter(stages, on_progress)
     with ArmModel(cfg.world) as arm:
         n_workers = workers or os.cpu_count() or 1
         predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds, n_workers)
@@ -585,12 +598,15 @@ def run_spread(
             predicted_graspable=predict(use, use[list(AFTER_FIELDS)].to_numpy(dtype=float)),
             observed_graspable=use["graspable_after"].astype(bool),
         )
+        step()
         predictions = None
         if train is not None:
-            cv = cross_validated_predictions(kind, train_test(train, use), seed, n_jobs=n_jobs)
+            cv = cross_validated_predictions(kind, splits, seed, n_jobs=n_jobs)
+            step()
             predictions = evaluated(cv, predict)
+            step()
             if grasp_samples > 0:
-                p = p_grasp_by_dataset(predictions, predict, grasp_samples, seed)
+                p = p_grasp_by_dataset(predictions, predict, grasp_samples, seed, on_dataset=step)
                 predictions = predictions.assign(p_grasp=p)
     model = f"{kind} trained on {', '.join(p.name for p in train_paths)}" if train_paths else ""
     return spread_from_frames(
