@@ -12,6 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -305,3 +306,38 @@ def test_analyses_of_grasps_refuse_a_dataset_without_labels(tmp_path: Path) -> N
         res = _run(*cmd)
         assert res.exit_code == 2, res.output
         assert "no grasp labels" in res.output and cmd[1] in res.output
+
+
+def test_inspect_writes_the_trials_as_csv_and_refuses_to_overwrite_a_dataset(
+    small_dataset: Path, linear_model: Path, tmp_path: Path
+) -> None:
+    """``inspect --csv`` writes one row per trial with the columns of ``load_trials``, the
+    same values once read back; a target that is not a .csv file (the dataset itself, passed
+    by mistake) is refused in one line and left as it was, as is a model given as the input."""
+    import pandas as pd
+
+    from toolgrasp_cli.dataset import load_trials
+
+    out = tmp_path / "trials.csv"
+    res = _run("inspect", str(small_dataset), "--csv", str(out))
+    assert res.exit_code == 0, res.output
+    table, back = load_trials(small_dataset), pd.read_csv(out, keep_default_na=True)
+    assert list(back.columns) == list(table.columns) and len(back) == len(table) == 180
+    assert list(back.trial_id) == list(table.trial_id) and list(back.status) == list(table.status)
+    for col in ("x", "theta", "x_after", "d_after"):
+        assert np.allclose(back[col], table[col].astype(float), equal_nan=True), col
+    assert (back.graspable.astype("boolean") == table.graspable).all()
+    assert f"180 trials, {len(table.columns)} columns" in res.output
+    assert not list(tmp_path.glob(".*.tmp"))  # no temporary left beside it
+    before = small_dataset.read_bytes()
+    for target, message in (
+        (small_dataset, "a CSV export must end in .csv"),
+        (tmp_path, "a CSV export must end in .csv"),
+        (tmp_path / "none" / "t.csv", "does not exist"),
+    ):
+        res = _run("inspect", str(small_dataset), "--csv", str(target))
+        lines = res.output.strip().splitlines()
+        assert res.exit_code == 2 and message in lines[-1] and lines[-1].startswith("error:")
+    assert small_dataset.read_bytes() == before
+    res = _run("inspect", str(linear_model), "--csv", str(out))
+    assert res.exit_code == 2 and "a model has no trials to write" in res.output

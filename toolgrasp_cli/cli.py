@@ -886,8 +886,21 @@ def train(
 @_command
 def inspect(
     path: Annotated[Path, typer.Argument(help="A dataset (.mcap) or a model (.skops).")],
+    csv: Annotated[
+        Path | None,
+        typer.Option(
+            "--csv",
+            help="Also write the dataset's trials to this .csv file: one row per trial, the "
+            "columns of load_trials (docs/design.md, 'Data'), for tools outside Python.",
+            show_default=False,
+        ),
+    ] = None,
 ) -> None:
     """Summarize a dataset (counts per object / action / status, config) or a model's metadata."""
+    if csv is not None and path.suffix == ".skops":
+        from toolgrasp_cli.config import ConfigError
+
+        raise ConfigError("--csv: a model has no trials to write; give a dataset (.mcap)")
     if path.suffix == ".skops":
         import json
 
@@ -901,6 +914,13 @@ def inspect(
     for problem in summary.problems:
         err.print(f"[yellow]warning:[/yellow] {problem}", highlight=False, soft_wrap=True)
     out.print(render(summary))
+    if csv is not None:
+        from toolgrasp_cli.dataset.mcap_io import read_records
+        from toolgrasp_cli.dataset.table import records_to_frame, write_trials_csv
+
+        res = read_records(path)  # its problems were said above
+        df = records_to_frame(res.records, res.point_counts)
+        out.print(f"{len(df)} trials, {len(df.columns)} columns: {write_trials_csv(df, csv)}")
 
 
 @app.command(cls=_Command)

@@ -12,6 +12,7 @@ columns.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,7 +25,13 @@ from toolgrasp_cli.dataset.mcap_io import DatasetError, read_records
 from toolgrasp_cli.dataset.records import TrialRecord
 from toolgrasp_cli.state import STATE_FIELDS
 
-__all__ = ["TABLE_COLUMNS", "load_trials", "records_to_frame", "require_grasp_labels"]
+__all__ = [
+    "TABLE_COLUMNS",
+    "load_trials",
+    "records_to_frame",
+    "require_grasp_labels",
+    "write_trials_csv",
+]
 
 _ID_COLUMNS: dict[str, str] = {
     "trial_id": "object",
@@ -138,3 +145,25 @@ def require_grasp_labels(df: pd.DataFrame, source: str, analysis: str) -> None:
             f"{source}: no grasp labels (collected with grasp_labels=False); {analysis} needs "
             "them: collect the dataset again with its labels"
         )
+
+
+def write_trials_csv(df: pd.DataFrame, out: str | Path) -> Path:
+    """Write a trial table to ``out`` as CSV (one row per trial, its columns as
+    :func:`load_trials` names them; empty cells where a value is missing), for tools outside
+    Python. Written to a temporary file beside ``out`` and renamed, so an interrupted export
+    leaves no half file; ``out`` must end in ``.csv`` (a dataset or model passed by mistake is
+    refused, not overwritten: :class:`~toolgrasp_cli.dataset.mcap_io.DatasetError`)."""
+    path = Path(out)
+    if path.suffix.lower() != ".csv":
+        raise DatasetError(f"{path}: a CSV export must end in .csv (not overwriting it)")
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory, not a CSV file")
+    if not path.parent.is_dir():
+        raise DatasetError(f"{path}: its folder {path.parent} does not exist")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        df.to_csv(tmp, index=False)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
