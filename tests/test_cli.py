@@ -336,8 +336,9 @@ def test_inspect_writes_the_trials_as_csv_and_refuses_to_overwrite_a_dataset(
         (tmp_path / "none" / "t.csv", "does not exist"),
     ):
         res = _run("inspect", str(small_dataset), "--csv", str(target))
-        lines = res.output.strip().splitlines()
-        assert res.exit_code == 2 and message in lines[-1] and lines[-1].startswith("error:")
+        lines = res.output.strip().splitlines()  # refused before the dataset is read
+        assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
+        assert lines[0].startswith("error:")
     assert small_dataset.read_bytes() == before
     res = _run("inspect", str(linear_model), "--csv", str(out))
     assert res.exit_code == 2 and "a model has no trials to write" in res.output

@@ -897,10 +897,14 @@ def inspect(
     ] = None,
 ) -> None:
     """Summarize a dataset (counts per object / action / status, config) or a model's metadata."""
-    if csv is not None and path.suffix == ".skops":
-        from toolgrasp_cli.config import ConfigError
+    if csv is not None:
+        if path.suffix == ".skops":
+            from toolgrasp_cli.config import ConfigError
 
-        raise ConfigError("--csv: a model has no trials to write; give a dataset (.mcap)")
+            raise ConfigError("--csv: a model has no trials to write; give a dataset (.mcap)")
+        from toolgrasp_cli.dataset.table import csv_target
+
+        csv_target(csv)  # refused before the dataset is read
     if path.suffix == ".skops":
         import json
 
@@ -909,16 +913,16 @@ def inspect(
         out.print_json(json.dumps(model_info(path), default=str))
         return
     from toolgrasp_cli.dataset.inspect import render, summarize
+    from toolgrasp_cli.dataset.mcap_io import read_records
 
-    summary = summarize(path)
+    res = read_records(path)
+    summary = summarize(path, res)
     for problem in summary.problems:
         err.print(f"[yellow]warning:[/yellow] {problem}", highlight=False, soft_wrap=True)
     out.print(render(summary))
     if csv is not None:
-        from toolgrasp_cli.dataset.mcap_io import read_records
         from toolgrasp_cli.dataset.table import records_to_frame, write_trials_csv
 
-        res = read_records(path)  # its problems were said above
         df = records_to_frame(res.records, res.point_counts)
         out.print(f"{len(df)} trials, {len(df.columns)} columns: {write_trials_csv(df, csv)}")
 

@@ -16,7 +16,7 @@ from rich.console import Group, RenderableType
 from rich.table import Table
 from rich.text import Text
 
-from toolgrasp_cli.dataset.mcap_io import read_records
+from toolgrasp_cli.dataset.mcap_io import ReadResult, read_records
 
 __all__ = ["DatasetSummary", "render", "summarize"]
 
@@ -77,9 +77,10 @@ def _one(values: list[str], fallback: str) -> str:
     return distinct[0] if len(distinct) == 1 else f"mixed: {', '.join(distinct)}"
 
 
-def summarize(path: str | Path) -> DatasetSummary:
-    """Counts, provenance and problems of a dataset (unfinished collections included)."""
-    res = read_records(path)
+def summarize(path: str | Path, res: ReadResult | None = None) -> DatasetSummary:
+    """Counts, provenance and problems of a dataset (unfinished collections included);
+    ``res``: what :func:`read_records` already read of it."""
+    res = read_records(path) if res is None else res
     recs = res.records
     meta = res.metadata
     ok = [r for r in recs if r.status == "ok"]

@@ -27,6 +27,7 @@ from toolgrasp_cli.state import STATE_FIELDS
 
 __all__ = [
     "TABLE_COLUMNS",
+    "csv_target",
     "load_trials",
     "records_to_frame",
     "require_grasp_labels",
@@ -147,12 +148,10 @@ def require_grasp_labels(df: pd.DataFrame, source: str, analysis: str) -> None:
         )
 
 
-def write_trials_csv(df: pd.DataFrame, out: str | Path) -> Path:
-    """Write a trial table to ``out`` as CSV (one row per trial, its columns as
-    :func:`load_trials` names them; empty cells where a value is missing), for tools outside
-    Python. Written to a temporary file beside ``out`` and renamed, so an interrupted export
-    leaves no half file; ``out`` must end in ``.csv`` (a dataset or model passed by mistake is
-    refused, not overwritten: :class:`~toolgrasp_cli.dataset.mcap_io.DatasetError`)."""
+def csv_target(out: str | Path) -> Path:
+    """``out`` as the target of :func:`write_trials_csv`, or a one-line
+    :class:`~toolgrasp_cli.dataset.mcap_io.DatasetError` saying why it cannot be one (checked
+    before any work: a name not ending in ``.csv``, a directory, a missing folder)."""
     path = Path(out)
     if path.suffix.lower() != ".csv":
         raise DatasetError(f"{path}: a CSV export must end in .csv (not overwriting it)")
@@ -160,6 +159,16 @@ def write_trials_csv(df: pd.DataFrame, out: str | Path) -> Path:
         raise DatasetError(f"{path}: is a directory, not a CSV file")
     if not path.parent.is_dir():
         raise DatasetError(f"{path}: its folder {path.parent} does not exist")
+    return path
+
+
+def write_trials_csv(df: pd.DataFrame, out: str | Path) -> Path:
+    """Write a trial table to ``out`` as CSV (one row per trial, its columns as
+    :func:`load_trials` names them; empty cells where a value is missing), for tools outside
+    Python. Written to a temporary file beside ``out`` and renamed, so an interrupted export
+    leaves no half file; ``out`` must end in ``.csv`` (a dataset or model passed by mistake is
+    refused, not overwritten: :class:`~toolgrasp_cli.dataset.mcap_io.DatasetError`)."""
+    path = csv_target(out)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         df.to_csv(tmp, index=False)
