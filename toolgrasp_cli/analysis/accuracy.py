@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from toolgrasp_cli.analysis.markdown import markdown_table
+from toolgrasp_cli.analysis.markdown import markdown_table, percent
 from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
 from toolgrasp_cli.crossval import (
     Split,
@@ -57,10 +57,10 @@ class CloudGrader:
 
     ``workers`` > 1: the rows are graded in that many worker processes (fewer when there are
     fewer than ``GRADE_MIN_ROWS`` rows each), each with its own arm and grasp evaluator built
-    from ``evaluator``'s world, parameters and arm clearance, which starts from ``evaluator``'s memo of the
-    arm's answers and hands back what it added (so that a later call, e.g. the next model
-    kind's predictions of nearly the same states, finds them as a single process would). The
-    answers are those of this process: a row's grade does not depend on which rows are graded
+    from ``evaluator``'s world, parameters and arm clearance; each starts from ``evaluator``'s
+    memo of the arm's answers and hands back what it added (so that a later call, e.g. the
+    next model kind's predictions of nearly the same states, finds them as a single process
+    would). The answers are those of this process: a row's grade does not depend on which rows are graded
     with it, or where (the arm's answers are computed at quantised poses, whatever the memo
     holds; ``tests/test_spread.py``)."""
 
@@ -405,11 +405,6 @@ def _figure(table: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def _pct(v: Any) -> str:
-    """A share as a percentage, ``-`` where it is undefined (None or NaN)."""
-    return "-" if v is None or not np.isfinite(float(v)) else f"{float(v):.1%}"
-
-
 _ACCURACY_COLUMNS = (
     "combination", "model", "n", "accuracy", "paper", "baseline", "precision", "recall",
     "TP", "FP", "FN", "TN",
@@ -440,8 +435,8 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
             if str(r.combination) == "leave one object out (D1)"
             else "",
             f"{r.baseline_same_as_before:.1%}",
-            _pct(r.precision),
-            _pct(r.recall),
+            percent(r.precision),
+            percent(r.recall),
             r.tp,
             r.fp,
             r.fn,

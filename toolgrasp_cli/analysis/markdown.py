@@ -6,7 +6,9 @@ so a cell reads as the analysis wrote it ("0.50" stays "0.50", a count stays an 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
 
 import pandas as pd
 
@@ -36,3 +38,9 @@ def _cell(v: object, float_format: str | None, missing: str) -> str:
     if isinstance(v, float) and float_format is not None:
         return format(v, float_format)
     return str(v)
+
+
+def percent(v: Any, missing: str = "-") -> str:
+    """A share (0-1) as a percentage to a tenth (``0.125`` -> ``12.5%``), ``missing`` where it
+    is undefined (None, NaN)."""
+    return missing if v is None or not math.isfinite(float(v)) else f"{float(v):.1%}"

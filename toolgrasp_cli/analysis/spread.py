@@ -40,7 +40,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from toolgrasp_cli.analysis.markdown import markdown_table
+from toolgrasp_cli.analysis.markdown import markdown_table, percent
 from toolgrasp_cli.crossval import CONFIG_COLUMNS
 from toolgrasp_cli.dataset.mcap_io import DatasetError
 from toolgrasp_cli.models import AFTER_FIELDS, usable_trials
@@ -285,7 +285,7 @@ def _figure(per_object: pd.DataFrame, path: Path) -> None:
 
 
 def _pct(v: Any) -> str:
-    return "" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{100 * float(v):.1f}%"
+    return percent(v, missing="")
 
 
 def _markdown(
@@ -499,6 +499,7 @@ def spread_from_frames(
     predictions: pd.DataFrame | None = None,
     model: str = "",
     grasp_samples: int = 0,
+    groups: pd.DataFrame | None = None,
 ) -> dict[str, Any]:
     """The spread of every dataset in ``trials``; given grasp predictions on its trials, how
     they fare against it: ``observed``, those of the before cloud moved to the state observed
@@ -506,8 +507,8 @@ def spread_from_frames(
     ``predictions``, a model's; where those carry a ``p_grasp`` column (from ``grasp_samples``
     draws a trial), its calibration. Writes ``spread.json``, ``spread.md``, ``spread.csv`` (one
     row per configuration and action), ``spread.png`` and, with ``p_grasp``, ``p_grasp.png``
-    into ``out_dir``."""
-    groups = _repeated_groups(trials)
+    into ``out_dir``. ``groups``: :func:`outcome_groups` of ``trials``, when already made."""
+    groups = _repeated_groups(trials) if groups is None else groups
     out_dir.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {"model": model, "grasp_samples": grasp_samples, "datasets": {}}
     for ds, g in groups.groupby("dataset", observed=True, sort=True):
@@ -616,4 +617,5 @@ def run_spread(
         predictions=predictions,
         model=model,
         grasp_samples=grasp_samples if predictions is not None else 0,
+        groups=groups,
     )

@@ -47,8 +47,9 @@ class Reachability:
 
     def remember(self, answers: Mapping[tuple[int, ...], Reach]) -> None:
         """Take ``answers`` (another :meth:`memo`'s, e.g. a worker process's) into the memo.
-        Safe with any other evaluator's of the same world and parameters: an answer is
-        computed at the quantised pose its key stands for, whatever else was asked."""
+        Safe with the answers of any other evaluator of the same world, grasp parameters and
+        arm clearance: an answer is computed at the quantised pose its key stands for,
+        whatever else was asked."""
         for key, r in answers.items():
             self._memo.setdefault(key, r)
 
