@@ -63,7 +63,9 @@ scale:
 
 # Beyond the paper: parameterized actions. 10,000 trials with each action's parameters drawn
 # over their ranges (resumes what is there), a model on (s, theta_a), what the parameters do,
-# and the rescue benchmark with the parameterized planner beside the fixed one; adds to REPORT.md.
+# the rescue benchmark with the parameterized planner beside the fixed one, and the paper's D2
+# plans (and D1's two-step recovery where make reproduce collected D1) with the parameterized
+# planner; adds to REPORT.md.
 params:
 	toolgrasp collect r10k-params --out datasets/r10k-params.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp train datasets/r10k-params.mcap --kind et_box --out models/et_box-r10k-params.skops --seed $(SEED)
@@ -71,6 +73,7 @@ params:
 	toolgrasp evaluate accuracy --train datasets/r10k-params.mcap --kinds et_box --out-dir $(R)/params/accuracy --seed $(SEED)
 	toolgrasp evaluate rescue --model models/et_box-r10k-params.skops --n 50 --parameterized --out-dir $(R)/params/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k-params.skops --n 50 --parameterized --metric p_grasp --out-dir $(R)/params/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
+	toolgrasp evaluate plans --model models/et_box-r10k-params.skops --parameterized $(if $(wildcard datasets/d1.mcap),--d1 datasets/d1.mcap,) --out-dir $(R)/params/planning --seed $(SEED)
 	toolgrasp report $(R)
 
 clean:

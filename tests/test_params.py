@@ -18,6 +18,7 @@ from typer.testing import CliRunner
 from toolgrasp_cli.actions import ToolPathBuilder
 from toolgrasp_cli.cli import app
 from toolgrasp_cli.config import Config, ConfigError, load_config, load_grid
+from toolgrasp_cli.dataset.table import load_trials
 from toolgrasp_cli.execution import Executor, placement_at
 from toolgrasp_cli.models import ActionModel, ModelError, save_model
 from toolgrasp_cli.planning import parse_step, step_text
@@ -516,7 +517,7 @@ def test_the_fixed_planner_asks_a_parameterized_model_at_the_fixed_actions_own_d
 
 def test_parameterized_planning_needs_a_parameterized_model(cfg: Config) -> None:
     fixed = ActionModel("linear", 0).fit(synthetic_trials("d1", seed=0))
-    with pytest.raises(ConfigError, match="take no parameters"):
+    with pytest.raises(ConfigError, match="takes no action parameters"):
         Executor(cfg, fixed, parameterized=True)
 
 
@@ -573,6 +574,68 @@ def test_rescue_parameterized_refuses_a_fixed_model(tmp_path: Path) -> None:
     assert res.exit_code == 2
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and "takes no action parameters" in lines[0], res.output
+
+
+def test_evaluate_plans_parameterized_executes_the_chosen_values(
+    param_model: ActionModel, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``evaluate plans --parameterized`` (on D2's t1 alone): every planned step beyond the
+    root carries its parameters, within the configured ranges; the executed steps are logged
+    with the values they ran at; the report says which planner made the plans."""
+    from toolgrasp_cli.analysis import planning as analysis
+
+    cfg = load_config(CONFIGS)
+    first = analysis.d2_placements(cfg, CONFIGS)[:1]
+    monkeypatch.setattr(analysis, "d2_placements", lambda cfg, config_dir: first)
+    path = save_model(param_model, tmp_path / "p.skops")
+    out = tmp_path / "plans"
+    res = CliRunner().invoke(
+        app,
+        [
+            "evaluate", "plans", "--model", str(path), "--parameterized", "--no-strips",
+            "--out-dir", str(out), "--workers", "1", "--no-progress",
+            "--config-dir", str(CONFIGS),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "planning.json").read_text())["parameterized"] is True
+    nodes = json.loads((out / "tree_t1.json").read_text())["nodes"]
+    assert len(nodes) > 1
+    for node in nodes[1:]:
+        for a, th in zip(node["actions"], node["params"], strict=True):
+            ranges = cfg.actions.parameters[a]
+            assert th.keys() == ranges.keys(), (a, th)
+            assert all(ranges[k].lo - 1e-9 <= v <= ranges[k].hi + 1e-9 for k, v in th.items())
+    fig13 = pd.read_csv(out / "fig13_execution.csv", keep_default_na=False)
+    assert list(fig13["mode"]) == ["open-loop", "re-plan"]
+    steps = [w for plan in fig13.initial_plan if plan != "(none)" for w in plan.split(", ")]
+    assert steps and all(parse_step(w)[1] for w in steps)  # each step with its values
+    log = load_trials(out / "executions.mcap")
+    executed = [a for e in fig13.executed if e != "(none)" for a in e.split(", ")]
+    assert list(log.action) == executed
+    for _, row in log.iterrows():  # each logged step at values within its action's ranges
+        ranges = cfg.actions.parameters[row.action]
+        for k, r in ranges.items():
+            assert r.lo - 1e-9 <= row[f"param_{k}"] <= r.hi + 1e-9, (row.action, k)
+    assert "parameterized planner" in (out / "planning.md").read_text()
+
+
+def test_evaluate_plans_parameterized_refuses_a_fixed_model(tmp_path: Path) -> None:
+    fixed = save_model(
+        ActionModel("linear", 0).fit(synthetic_trials("d1", seed=0)), tmp_path / "f.skops"
+    )
+    out = tmp_path / "plans"
+    res = CliRunner().invoke(
+        app,
+        [
+            "evaluate", "plans", "--model", str(fixed), "--parameterized",
+            "--out-dir", str(out), "--config-dir", str(CONFIGS),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "takes no action parameters" in lines[0], res.output
+    assert not out.exists()  # refused before anything was planned or written
 
 
 def test_cross_validation_predicts_each_trial_at_its_own_parameters(

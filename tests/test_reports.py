@@ -449,3 +449,17 @@ def test_report_md_has_the_et_box_plans_on_d1_where_they_were_made(tmp_path: Pat
     assert "8 / 9 of 10" in row and "D1 two-step recovery 9 of 11" in row
     assert "## Planning with the recommended model (et_box) trained on D1" in text
     assert "](planning-et_box/strips/t1.png)" in text
+
+
+def test_report_md_has_the_parameterized_plans_where_they_were_made(tmp_path: Path) -> None:
+    """`make params` also plans D2 with the parameterized planner (`params/planning`): a
+    section of REPORT.md with its strips re-rooted; none where that run was not made."""
+    heading = "## The paper's plans (Table II, Fig. 13) with parameterized actions"
+    (tmp_path / "params").mkdir()
+    assert heading not in write_report(tmp_path).read_text()
+    sub = tmp_path / "params" / "planning"
+    sub.mkdir()
+    (sub / "planning.md").write_text("# Planning\n\n![t10](strips/t10.png)\n")
+    text = write_report(tmp_path).read_text()
+    assert heading in text
+    assert "](params/planning/strips/t10.png)" in text

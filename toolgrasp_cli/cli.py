@@ -519,6 +519,14 @@ def evaluate_plans(
             "worker's own.",
         ),
     ] = 0,
+    parameterized: Annotated[
+        bool,
+        _flag(
+            "--parameterized",
+            help="Plan with the parameterized planner (it chooses each action's parameters); "
+            "the model must be trained on a parameterized dataset, e.g. r10k-params.",
+        ),
+    ] = False,
     progress: ShowProgress = True,
 ) -> None:
     """Planning analyses: Table II, Figs. 12 and 13 on D2, and D1's unrescuable configurations."""
@@ -531,21 +539,25 @@ def evaluate_plans(
         unrescuable_configurations,
     )
     from toolgrasp_cli.config import load_config
-    from toolgrasp_cli.execution import Executor, check_model_actions
+    from toolgrasp_cli.execution import Executor, check_model_actions, check_model_parameters
     from toolgrasp_cli.predictor import load_predictor
 
     cfg = load_config(config_dir)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
     model = load_predictor(model_path)
     check_model_actions(cfg, model)  # refused here, not in a worker
+    if parameterized:
+        check_model_parameters(model, str(model_path))
     n_workers = workers or os.cpu_count() or 1
     with (
         _one_blas_thread(),
-        Executor(cfg, model) if n_workers == 1 else nullcontext() as ex,
+        Executor(cfg, model, parameterized=parameterized)
+        if n_workers == 1
+        else nullcontext() as ex,
         _bar(progress, "plan configurations") as on_progress,
     ):
         res = run_planning_report(
-            ex if ex is not None else ExecutorSpec(config_dir, model_path),
+            ex if ex is not None else ExecutorSpec(config_dir, model_path, parameterized),
             config_dir,
             out_dir,
             seed=seed,

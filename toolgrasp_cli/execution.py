@@ -178,6 +178,17 @@ def check_model_actions(cfg: Config, model: EffectModel) -> None:
         )
 
 
+def check_model_parameters(model: EffectModel, source: str = "this model") -> None:
+    """Refuse (``ConfigError``, one line) parameterized planning with a model whose actions
+    take no parameters (``source`` names it in the message, e.g. the model file): before any
+    world is built, in this process or in a worker's."""
+    if not getattr(model, "params_", None):
+        raise ConfigError(
+            f"--parameterized: {source} takes no action parameters (trained on fixed-action "
+            "trials); train a model on a parameterized dataset, e.g. r10k-params"
+        )
+
+
 class Executor:
     """Runs plans in one simulated world (a :class:`Session`: world, arm and evaluator)."""
 
@@ -194,11 +205,8 @@ class Executor:
         ``candidates`` vectors per node and action; refused (``ConfigError``) for a model whose
         actions take no parameters."""
         check_model_actions(cfg, model)
-        if parameterized and not getattr(model, "params_", None):
-            raise ConfigError(
-                "--parameterized: this model's actions take no parameters (it was trained on "
-                "fixed-action trials); train one on a parameterized dataset, e.g. r10k-params"
-            )
+        if parameterized:
+            check_model_parameters(model)
         self.cfg = cfg
         self.session = Session(cfg)
         s = self.session

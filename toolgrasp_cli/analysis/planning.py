@@ -145,17 +145,22 @@ def _exec_row(name: str, run: Execution) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class ExecutorSpec:
-    """What a worker process needs to build an :class:`Executor` of its own: the config folder
-    and the model file."""
+    """What a worker process needs to build an :class:`Executor` of its own: the config folder,
+    the model file, and whether it plans with the actions' parameters."""
 
     config_dir: Path
     model_path: Path
+    parameterized: bool = False
 
     def build(self) -> Executor:
         from toolgrasp_cli.config import load_config
         from toolgrasp_cli.predictor import load_predictor
 
-        return Executor(load_config(self.config_dir), load_predictor(self.model_path))
+        return Executor(
+            load_config(self.config_dir),
+            load_predictor(self.model_path),
+            parameterized=self.parameterized,
+        )
 
 
 @dataclass
@@ -352,7 +357,9 @@ def run_planning_report(
     ]
     _write(fig12, out_dir, "fig12_plans")
     _fig12(trees, out_dir / "fig12_plans.png")
+    parameterized = source.parameterized
     result: dict[str, Any] = {
+        "parameterized": parameterized,
         "d2_without_one_step_plan": int((trees.plans_with_grasp_d1 == 0).sum()),
         "d2_two_step_plans_with_grasp": [int(v) for v in trees.plans_with_grasp_d2],
         "d2_initially_graspable": int((trees.g_now > 0).sum()),
@@ -459,6 +466,15 @@ def _report_md(
         "The ten D2 configurations (each object against the left wall in two orientations) are "
         "t1..t10 in grid order; the paper's t1..t10 are its own configurations, so plans are "
         "compared in kind, not one by one.\n",
+        *(
+            [
+                "Planned with the parameterized planner (beyond the paper): at every node it "
+                "chooses each action's parameters among candidate vectors (the nominal one "
+                "included), and a step reads `action[parameter=value,...]`.\n"
+            ]
+            if result.get("parameterized")
+            else []
+        ),
         markdown_table(
             _paper_rows(result, bool(exec_rows), bool(d1)), ["quantity", "paper", "ours"]
         )

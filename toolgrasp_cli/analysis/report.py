@@ -293,6 +293,14 @@ def write_report(reports: Path) -> Path:
                     reports,
                 )
             )
+        if (reports / "params" / "planning" / "planning.md").is_file():
+            parts.append(
+                _section(
+                    "The paper's plans (Table II, Fig. 13) with parameterized actions",
+                    "params/planning/planning.md",
+                    reports,
+                )
+            )
     path = reports / "REPORT.md"
     path.write_text("\n".join(parts))
     return path

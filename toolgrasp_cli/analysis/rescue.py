@@ -22,6 +22,7 @@ import pandas as pd
 
 from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import ConfigError, load_config
+from toolgrasp_cli.execution import check_model_parameters
 from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.progress import task_chunks
 from toolgrasp_cli.rescue import (
@@ -101,11 +102,8 @@ def prepare_rescue(
         raise ConfigError(
             f"{model_path}: model does not match the world's actions: missing {', '.join(missing)}"
         )
-    if parameterized and not getattr(model, "params_", None):
-        raise ConfigError(
-            f"--parameterized: {model_path} takes no action parameters (trained on fixed-action "
-            "trials); train a model on a parameterized dataset, e.g. r10k-params"
-        )
+    if parameterized:
+        check_model_parameters(model, str(model_path))
     return confs
 
 
