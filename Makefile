@@ -33,7 +33,7 @@ reproduce:
 	toolgrasp train datasets/d1.mcap --kind et_box --out models/et_box-d1.skops --seed $(SEED)
 	toolgrasp evaluate dataset datasets/d1.mcap --out-dir $(R)/dataset
 	toolgrasp evaluate errors --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/errors --seed $(SEED) --cache-dir $(CACHE)
-	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --out-dir $(R)/accuracy --seed $(SEED) --cache-dir $(CACHE)
+	toolgrasp evaluate accuracy --train datasets/d1.mcap --test datasets/d2.mcap --observed-state --out-dir $(R)/accuracy --seed $(SEED) --cache-dir $(CACHE)
 	toolgrasp evaluate plans --model models/gp-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning --seed $(SEED)
 	toolgrasp evaluate plans --model models/et_box-d1.skops --d1 datasets/d1.mcap --out-dir $(R)/planning-et_box --seed $(SEED)
 	toolgrasp evaluate world --out-dir $(R)/world
@@ -50,7 +50,7 @@ scale:
 	toolgrasp collect r10k --out datasets/r10k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp collect r2k --out datasets/r2k.mcap --workers $(WORKERS) --seed $(SEED)
 	toolgrasp train datasets/r10k.mcap --kind et_box --out models/et_box-r10k.skops --seed $(SEED)
-	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --out-dir $(R)/scale/accuracy --seed $(SEED) --workers $(WORKERS)
+	toolgrasp evaluate accuracy --train datasets/r10k.mcap --test datasets/r2k.mcap --observed-state --out-dir $(R)/scale/accuracy --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --out-dir $(R)/scale/rescue --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate rescue --model models/et_box-r10k.skops --n 50 --metric p_grasp --out-dir $(R)/scale/rescue-p_grasp --seed $(SEED) --workers $(WORKERS)
 	toolgrasp evaluate plans --model models/et_box-r10k.skops $(if $(wildcard datasets/d1.mcap),--d1 datasets/d1.mcap,) --out-dir $(R)/scale/planning --seed $(SEED)

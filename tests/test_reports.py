@@ -463,3 +463,41 @@ def test_report_md_has_the_parameterized_plans_where_they_were_made(tmp_path: Pa
     text = write_report(tmp_path).read_text()
     assert heading in text
     assert "](params/planning/strips/t10.png)" in text
+
+
+def test_the_observed_state_is_judged_as_a_model_is_and_graded_once_a_trial(
+    d1: pd.DataFrame, d2: pd.DataFrame, tmp_path: Path
+) -> None:
+    """``observed_state``: each held-out trial's before cloud is also judged at the state
+    observed after the action, by the same grader as the models' predictions; each trial is
+    graded so once however many kinds and combinations test it, and every held-out row carries
+    that predictor's accuracy on its trials (none for the training row)."""
+    clouds = {str(r.trial_id): _cloud(r) for _, r in pd.concat([d1, d2]).iterrows()}
+    kinds = ("linear", "et_box")
+    plain, ev_plain = tmp_path / "plain", FrontEvaluator()
+    accuracy_from_frames(d1, d2, clouds, ev_plain, plain, kinds=kinds)
+    out, ev = tmp_path / "perfect", FrontEvaluator()
+    res = accuracy_from_frames(d1, d2, clouds, ev, out, kinds=kinds, observed_state=True)
+    tested = pd.concat([_labelled(d1), _labelled(d2)])
+    assert len(ev.calls) - len(ev_plain.calls) == len(tested)  # once a trial
+    detail = pd.read_csv(out / "fig10_predictions.csv")
+    perfect = detail[detail.kind == "observed state"]
+    grade = cloud_grasp_predictor(FrontEvaluator(), clouds)
+    for row in res["table"]:
+        combo = row["combination"]
+        if "(training)" in combo:
+            assert "observed_state_accuracy" not in row
+            continue
+        mine = perfect[perfect.combination == combo].set_index("trial_id")
+        models = detail[(detail.combination == combo) & (detail.kind == row["kind"])]
+        assert sorted(mine.index) == sorted(models.trial_id)  # the same trials as the models'
+        src = tested.set_index("trial_id").loc[mine.index]
+        after = src[[f"{f}_after" for f in STATE_FIELDS]].to_numpy(dtype=float)
+        assert np.allclose(mine[[f"ps_{f}" for f in STATE_FIELDS]].to_numpy(), after)
+        expected = grade(src.reset_index(), after)  # the grader of the models' predictions
+        assert (mine.predicted_graspable.to_numpy() == expected).all()
+        assert 0 < expected.sum() < len(expected)  # the state decides: some of each
+        right = expected == mine.observed_graspable.to_numpy()
+        assert row["observed_state_accuracy"] == round(float(right.mean()), 4)
+    md = (out / "accuracy.md").read_text()
+    assert "observed s'" in md and "observed s'" not in (plain / "accuracy.md").read_text()

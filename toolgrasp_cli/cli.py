@@ -456,6 +456,15 @@ def evaluate_accuracy(
             "state; each sample costs one more grasp evaluation a trial).",
         ),
     ] = 0,
+    observed_state: Annotated[
+        bool,
+        _flag(
+            "--observed-state",
+            help="Also grade a perfect state predictor on the held-out trials (the before cloud "
+            "moved to the state observed after the action): what the rigid move and the grasp "
+            "boundary cost by themselves (one more grasp evaluation a trial).",
+        ),
+    ] = False,
     workers: GradeWorkers = 0,
     config_dir: ConfigDir = Path("configs"),
     cache_dir: CacheDir = None,
@@ -480,13 +489,20 @@ def evaluate_accuracy(
             cache_dir=cache_dir,
             on_progress=on_progress,
             workers=workers or None,
+            observed_state=observed_state,
         )
     from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
 
     loo_acc = ", ".join(f"{k} {v:.1%}" for k, v in res["loo_accuracy"].items())
+    perfect = [
+        r["observed_state_accuracy"]
+        for r in res["table"]
+        if "observed_state_accuracy" in r and str(r["combination"]).startswith("leave one")
+    ]
     out.print(
-        f"leave-one-object-out accuracy: {loo_acc} (paper {GRASP_ACCURACY_LOO.value:g}%); "
-        f"{out_dir / 'accuracy.md'}"
+        f"leave-one-object-out accuracy: {loo_acc} (paper {GRASP_ACCURACY_LOO.value:g}%"
+        + (f"; the observed state {perfect[0]:.1%}" if perfect else "")
+        + f"); {out_dir / 'accuracy.md'}"
     )
 
 

@@ -33,7 +33,7 @@ from toolgrasp_cli.crossval import (
     predicted_states,
     train_test,
 )
-from toolgrasp_cli.models import KINDS
+from toolgrasp_cli.models import AFTER_FIELDS, KINDS
 from toolgrasp_cli.progress import ProgressHook, step_counter
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
@@ -186,6 +186,43 @@ def evaluated(cv: pd.DataFrame, predict: Callable[..., NDArray[np.bool_]]) -> pd
     return rows
 
 
+class ObservedState:
+    """The perfect state predictor of a combination's trials: each before cloud moved to the
+    state the camera observed after the action and graded as a model's prediction is
+    (:func:`evaluated`). Its accuracy is what the rigid move of the before cloud and the grasp
+    boundary cost by themselves, the reference for every model's. Each trial is graded once,
+    whichever kinds ask for it (the kinds of a combination predict the same trials)."""
+
+    def __init__(
+        self, predict: Callable[..., NDArray[np.bool_]], trials: Sequence[pd.DataFrame]
+    ) -> None:
+        """``trials``: the trial tables the rows come from (their after states, by trial id)."""
+        self.predict = predict
+        self._after = pd.concat([t.set_index("trial_id")[list(AFTER_FIELDS)] for t in trials]).pipe(
+            lambda a: a[~a.index.duplicated()]
+        )
+        self._graspable: dict[str, bool] = {}
+
+    def accuracy(self, rows: pd.DataFrame) -> tuple[float, pd.DataFrame]:
+        """The perfect state predictor's accuracy on the trials of ``rows`` (an
+        :func:`evaluated` frame), and those rows judged by it."""
+        after = self._after.loc[rows["trial_id"]].to_numpy(dtype=float)
+        todo = ~rows["trial_id"].isin(self._graspable).to_numpy()
+        if todo.any():
+            got = self.predict(rows[todo], after[todo])
+            self._graspable.update(zip(rows["trial_id"][todo], map(bool, got), strict=True))
+        judged = rows.assign(predicted_graspable=rows["trial_id"].map(self._graspable))
+        for i, f in enumerate(STATE_FIELDS):  # its prediction: s' itself, without a spread
+            judged[f"ps_{f}"] = after[:, i]
+            judged[f"sd_{f}"] = np.nan
+        judged["confidence"] = np.nan
+        right = judged["predicted_graspable"].to_numpy(bool) == judged["observed_graspable"]
+        return (round(float(right.mean()), 4) if len(judged) else float("nan")), judged
+
+
+OBSERVED_STATE_KIND = "observed state"
+"""The kind of the perfect state predictor's rows in ``fig10_predictions.csv``."""
+
 P_GRASP_DECISION = 0.5
 """With grasp samples, a trial is predicted graspable when more than half of the states drawn
 from the predictive distribution are (the more likely outcome; not tuned)."""
@@ -300,10 +337,14 @@ def accuracy_from_frames(
     cache_dir: Path | None = None,
     on_progress: ProgressHook | None = None,
     workers: int = 1,
+    observed_state: bool = False,
 ) -> dict[str, Any]:
     """Fig. 10 over train/test combinations for every model kind, with precision, recall, the
     'no change' baseline and the calibration of the predicted uncertainty; writes PNG, CSV and
-    markdown into ``out_dir``. ``grasp_samples`` > 0: each kind also gets a row
+    markdown into ``out_dir``. ``observed_state``: every held-out row also gets the accuracy of
+    the perfect state predictor on its trials (:class:`ObservedState`), and
+    ``fig10_predictions.csv`` that predictor's judgement of each trial (kind
+    ``observed state``). ``grasp_samples`` > 0: each kind also gets a row
     ``<kind> p_grasp``, graspable where more than half of that many states drawn from the
     predictive distribution are (:func:`sampled_graspable`). ``n_jobs``: joblib workers of
     each fit (the (action, output) regressions side by side; the predictions do not depend
@@ -324,6 +365,11 @@ def accuracy_from_frames(
         combos.append((f"train {a} / test {_name(test)}", lambda: train_test(train, test)))
     combos.append((f"leave one object out ({a})", lambda: leave_one_object_out(train)))
     predict = cloud_grasp_predictor(evaluator, clouds, workers)
+    perfect = (
+        ObservedState(predict, [train] if test is None else [train, test])
+        if observed_state
+        else None
+    )
     split_lists = [(combo, list(splits())) for combo, splits in combos]
     n_splits = sum(len(these) for _, these in split_lists)
     step = step_counter((n_splits + len(split_lists)) * len(kinds), on_progress)
@@ -338,6 +384,10 @@ def accuracy_from_frames(
             ev["combination"], ev["kind"] = combo, kind
             details.append(ev)
             rows.append(_summary(ev, combo, kind))
+            if perfect is not None and "(training)" not in combo:
+                rows[-1]["observed_state_accuracy"], judged = perfect.accuracy(ev)
+                if kind == kinds[0]:
+                    details.append(judged.assign(kind=OBSERVED_STATE_KIND))
             if "(training)" not in combo:
                 calib.append(calibration(cv).assign(combination=combo))
             if grasp_samples:
@@ -347,6 +397,8 @@ def accuracy_from_frames(
                 )
                 details.append(sampled)
                 rows.append(_summary(sampled, combo, f"{kind} p_grasp"))
+                if "observed_state_accuracy" in rows[-2]:
+                    rows[-1]["observed_state_accuracy"] = rows[-2]["observed_state_accuracy"]
     table = pd.DataFrame(rows)
     table.to_csv(out_dir / "fig10_accuracy.csv", index=False)
     cal = pd.concat(calib, ignore_index=True) if calib else pd.DataFrame()
@@ -392,6 +444,18 @@ def _figure(table: pd.DataFrame, path: Path) -> None:
             for c in combos
         ]
         ax.bar(x + (i - (len(kinds) - 1) / 2) * width, vals, width, label=k)
+    if "observed_state_accuracy" in table:
+        perfect = [table[table.combination == c].observed_state_accuracy.iloc[0] for c in combos]
+        shown = [(xi, float(v) * 100) for xi, v in zip(x, perfect, strict=True) if pd.notna(v)]
+        if shown:
+            ax.hlines(
+                [v for _, v in shown],
+                [xi - 0.45 for xi, _ in shown],
+                [xi + 0.45 for xi, _ in shown],
+                color="k",
+                lw=2,
+                label="observed s' (perfect state predictor)",
+            )
     ax.axhline(
         PAPER_LOO_ACCURACY * 100, color="k", ls="--", lw=1, label="paper, leave one object out"
     )
@@ -415,6 +479,7 @@ _CALIBRATION_COLUMNS = (
 
 
 def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
+    perfect = "observed_state_accuracy" in table
     lines = [
         "# Grasp-prediction accuracy (paper Sec. IV-B2, Fig. 10)\n",
         "The before cloud of each held-out ok trial is moved rigidly to the predicted state and "
@@ -422,6 +487,17 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
         "after the real action. `baseline` is the accuracy of predicting 'no change' "
         "(graspable after = graspable before); precision and recall are those of 'graspable'. "
         f"Paper: {GRASP_ACCURACY_LOO.value:g}% leave-one-object-out.\n",
+        *(
+            [
+                "`observed s'` is the accuracy, on the same trials, of a perfect state "
+                "predictor: the before cloud moved to the state the camera observed after the "
+                "action and judged the same way. What separates it from 100% is the cost of "
+                "the rigid move and of the grasp boundary, and what separates a model from it is "
+                "the model's own error.\n"
+            ]
+            if perfect
+            else []
+        ),
         "![Fig. 10](fig10_accuracy.png)\n",
     ]
     rows = [
@@ -435,6 +511,7 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
             if str(r.combination) == "leave one object out (D1)"
             else "",
             f"{r.baseline_same_as_before:.1%}",
+            *([percent(getattr(r, "observed_state_accuracy", None))] if perfect else []),
             percent(r.precision),
             percent(r.recall),
             r.tp,
@@ -444,7 +521,10 @@ def _markdown(table: pd.DataFrame, cal: pd.DataFrame) -> str:
         )
         for r in table.itertuples()
     ]
-    lines.append(markdown_table(rows, _ACCURACY_COLUMNS))
+    columns = list(_ACCURACY_COLUMNS)
+    if perfect:
+        columns.insert(columns.index("baseline") + 1, "observed s'")
+    lines.append(markdown_table(rows, columns))
     if len(cal):
         lines += [
             "\n## Calibration of the predicted uncertainty\n",
@@ -480,10 +560,11 @@ def run_accuracy(
     cache_dir: Path | None = None,
     on_progress: ProgressHook | None = None,
     workers: int | None = None,
+    observed_state: bool = False,
 ) -> dict[str, Any]:
     """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10 (the
     fits on every core by default, as ``evaluate errors``; the grading in ``workers``
-    processes, None: one a core)."""
+    processes, None: one a core; ``observed_state``: as :func:`accuracy_from_frames`)."""
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.dataset import load_trials
     from toolgrasp_cli.dataset.mcap_io import load_clouds
@@ -518,4 +599,5 @@ def run_accuracy(
             cache_dir=cache_dir,
             on_progress=on_progress,
             workers=workers or os.cpu_count() or 1,
+            observed_state=observed_state,
         )
