@@ -198,9 +198,8 @@ class ObservedState:
     ) -> None:
         """``trials``: the trial tables the rows come from (their after states, by trial id)."""
         self.predict = predict
-        self._after = pd.concat([t.set_index("trial_id")[list(AFTER_FIELDS)] for t in trials]).pipe(
-            lambda a: a[~a.index.duplicated()]
-        )
+        after = pd.concat([t.set_index("trial_id")[list(AFTER_FIELDS)] for t in trials])
+        self._after = after[~after.index.duplicated()]
         self._graspable: dict[str, bool] = {}
 
     def accuracy(self, rows: pd.DataFrame) -> tuple[float, pd.DataFrame]:
