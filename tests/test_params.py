@@ -620,21 +620,26 @@ def test_evaluate_plans_parameterized_executes_the_chosen_values(
     assert "parameterized planner" in (out / "planning.md").read_text()
 
 
-def test_evaluate_plans_parameterized_refuses_a_fixed_model(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "command",
+    [("evaluate", "plans", "--out-dir", "{out}"), ("plan", "--config", "d2:crayons:0")],
+)
+def test_parameterized_planning_refuses_a_fixed_model_by_its_file(
+    tmp_path: Path, command: tuple[str, ...]
+) -> None:
+    """``plan`` and ``evaluate plans`` with ``--parameterized`` refuse a fixed-action model in
+    one line that names the file, before planning or writing anything."""
     fixed = save_model(
         ActionModel("linear", 0).fit(synthetic_trials("d1", seed=0)), tmp_path / "f.skops"
     )
     out = tmp_path / "plans"
+    args = [a.format(out=out) for a in command]
     res = CliRunner().invoke(
-        app,
-        [
-            "evaluate", "plans", "--model", str(fixed), "--parameterized",
-            "--out-dir", str(out), "--config-dir", str(CONFIGS),
-        ],
-    )  # fmt: skip
+        app, [*args, "--model", str(fixed), "--parameterized", "--config-dir", str(CONFIGS)]
+    )
     assert res.exit_code == 2
     lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and "takes no action parameters" in lines[0], res.output
+    assert len(lines) == 1 and f"{fixed} takes no action parameters" in lines[0], res.output
     assert not out.exists()  # refused before anything was planned or written
 
 

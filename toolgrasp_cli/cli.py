@@ -1011,7 +1011,12 @@ def plan(
 ) -> None:
     """Plan tool actions that make an object graspable (and optionally execute them)."""
     from toolgrasp_cli.config import ConfigError, load_config, load_grid
-    from toolgrasp_cli.execution import Executor, placement_at, placement_from_grid
+    from toolgrasp_cli.execution import (
+        Executor,
+        check_model_parameters,
+        placement_at,
+        placement_from_grid,
+    )
     from toolgrasp_cli.planning import METRICS
     from toolgrasp_cli.predictor import load_predictor
 
@@ -1029,6 +1034,8 @@ def plan(
     else:
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
     model = load_predictor(model_path)
+    if parameterized:
+        check_model_parameters(model, str(model_path))  # the message names the file
     with (
         _one_blas_thread(),
         Executor(cfg, model, depth=depth, parameterized=parameterized) as ex,
