@@ -470,7 +470,7 @@ def test_the_observed_state_is_judged_as_a_model_is_and_graded_once_a_trial(
 ) -> None:
     """``observed_state``: each held-out trial's before cloud is also judged at the state
     observed after the action, by the same grader as the models' predictions; each trial is
-    graded so once however many kinds and combinations test it, and every held-out row carries
+    graded that way once however many kinds and combinations test it, and every held-out row carries
     that predictor's accuracy on its trials (none for the training row)."""
     clouds = {str(r.trial_id): _cloud(r) for _, r in pd.concat([d1, d2]).iterrows()}
     kinds = ("linear", "et_box")
