@@ -499,6 +499,9 @@ def test_the_observed_state_is_judged_as_a_model_is_and_graded_once_a_trial(
         assert 0 < expected.sum() < len(expected)  # the state decides: some of each
         right = expected == mine.observed_graspable.to_numpy()
         assert row["observed_state_accuracy"] == round(float(right.mean()), 4)
+    loo = next(r for r in res["table"] if r["combination"].startswith("leave one"))
+    assert res["loo_observed_state_accuracy"] == loo["observed_state_accuracy"]
+    assert "loo_observed_state_accuracy" not in json.loads((plain / "accuracy.json").read_text())
     md = (out / "accuracy.md").read_text()
     assert "observed s'" in md and "observed s'" not in (plain / "accuracy.md").read_text()
 
@@ -509,13 +512,13 @@ def test_report_md_headline_gives_the_observed_state_where_it_was_graded(tmp_pat
     (tmp_path / "accuracy").mkdir()
     row = {"combination": "leave one object out (D1)", "kind": "linear", "accuracy": 0.8}
     label = "grasp-prediction accuracy, leave one object out"
-    for table, expected in (
-        ([row], "linear 80.0%"),
+    plain = {"table": [row], "loo_accuracy": {"linear": 0.8}}
+    for acc, expected in (
+        (plain, "linear 80.0%"),
         (
-            [row | {"observed_state_accuracy": 0.961}],
+            plain | {"loo_observed_state_accuracy": 0.961},
             "linear 80.0% (the observed state, a perfect state predictor: 96.1%)",
         ),
     ):
-        acc = {"table": table, "loo_accuracy": {"linear": 0.8}}
         (tmp_path / "accuracy" / "accuracy.json").write_text(json.dumps(acc))
         assert has_row(write_report(tmp_path).read_text(), label, "89%", expected)

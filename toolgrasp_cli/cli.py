@@ -494,14 +494,10 @@ def evaluate_accuracy(
     from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
 
     loo_acc = ", ".join(f"{k} {v:.1%}" for k, v in res["loo_accuracy"].items())
-    perfect = [
-        r["observed_state_accuracy"]
-        for r in res["table"]
-        if "observed_state_accuracy" in r and str(r["combination"]).startswith("leave one")
-    ]
+    perfect = res.get("loo_observed_state_accuracy")
     out.print(
         f"leave-one-object-out accuracy: {loo_acc} (paper {GRASP_ACCURACY_LOO.value:g}%"
-        + (f"; the observed state {perfect[0]:.1%}" if perfect else "")
+        + (f"; the observed state {perfect:.1%}" if perfect is not None else "")
         + f"); {out_dir / 'accuracy.md'}"
     )
 

@@ -60,9 +60,9 @@ class CloudGrader:
     from ``evaluator``'s world, parameters and arm clearance; each starts from ``evaluator``'s
     memo of the arm's answers and hands back what it added (so that a later call, e.g. the
     next model kind's predictions of nearly the same states, finds them as a single process
-    would). The answers are those of this process: a row's grade does not depend on which rows are graded
-    with it, or where (the arm's answers are computed at quantised poses, whatever the memo
-    holds; ``tests/test_spread.py``)."""
+    would). The answers are those of this process: a row's grade does not depend on which
+    rows are graded with it, or where (the arm's answers are computed at quantised poses,
+    whatever the memo holds; ``tests/test_spread.py``)."""
 
     def __init__(
         self, evaluator: Any, clouds: dict[str, NDArray[np.float32]], workers: int = 1
@@ -426,6 +426,8 @@ def accuracy_from_frames(
         "paper_loo_accuracy": PAPER_LOO_ACCURACY,
         "calibration": cal.to_dict("records"),
     }
+    if perfect is not None and len(loo):  # the same for every kind of the combination
+        result["loo_observed_state_accuracy"] = float(loo.observed_state_accuracy.iloc[0])
     (out_dir / "accuracy.json").write_text(json.dumps(result, indent=1))
     (out_dir / "accuracy.md").write_text(_markdown(table, cal))
     return result

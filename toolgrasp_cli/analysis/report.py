@@ -122,13 +122,9 @@ def write_report(reports: Path) -> Path:
                 rows.append((label, paper, "; ".join(cells)))
     if acc:
         loo = ", ".join(f"{k} {v:.1%}" for k, v in acc["loo_accuracy"].items())
-        perfect = [  # the perfect state predictor, where the run graded it (--observed-state)
-            r["observed_state_accuracy"]
-            for r in acc["table"]
-            if str(r["combination"]).startswith("leave one") and "observed_state_accuracy" in r
-        ]
-        if perfect:
-            loo += f" (the observed state, a perfect state predictor: {perfect[0]:.1%})"
+        perfect = acc.get("loo_observed_state_accuracy")  # where --observed-state graded it
+        if perfect is not None:
+            loo += f" (the observed state, a perfect state predictor: {perfect:.1%})"
         paper_loo = f"{P.GRASP_ACCURACY_LOO.value:g}%"
         rows.append(("grasp-prediction accuracy, leave one object out", paper_loo, loo))
     if plan:
