@@ -7,6 +7,7 @@ faces turned towards the camera, sampled at the perception's 4 mm voxel.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -614,6 +615,8 @@ def test_with_arm_reachability_and_confirm() -> None:
         assert found is not None
         g, path = found
         assert g in r.grasps and len(path) >= 2
+        # planned in the first pass: the retry's budget changes nothing
+        assert ev.plan(r, timeout=3.0, retry_timeout=0.0) == found
         assert ev.confirm(ev.evaluate(np.zeros((0, 3)))) is None
 
 
@@ -637,6 +640,31 @@ def test_a_box_reaching_the_hand_at_home_is_no_obstacle_of_the_transit() -> None
         # the same transit with the box as an obstacle starts in collision: no plan
         assert arm.plan_to(path[-2], obstacles=(r.object_box,), timeout=2.0) is None
         assert arm.plan_to(path[-2], timeout=2.0) is not None
+
+
+@pytest.mark.slow
+def test_a_grasp_behind_a_narrow_way_in_is_planned_by_the_retry() -> None:
+    """The cat-food pouch standing on its side against the left wall (D2's t7 after a3 a10
+    a5): the arm reaches its side grasps, but every transit needs a search through the gap
+    between pouch and ceiling. With no search budget in the first pass (the straight motions
+    only) nothing is found; the retry, with a budget, plans the first grasp the arm reached."""
+    from toolgrasp_cli.world.robot import ArmModel
+
+    world = WorldConfig()
+    with ArmModel(world) as arm:
+        ev = GraspEvaluator(world, arm)
+        r = ev.evaluate(box_cloud(0.16, 0.125, 72.0, (0.138, 0.027, 0.19)))
+        assert r.graspable and r.object_box is not None, r.reason
+        assert ev.plan(r, timeout=0.0, retry_timeout=0.0) is None
+        found = ev.plan(r, timeout=0.0, retry_timeout=8.0)
+        assert found is not None
+        g, path = found
+        assert g in r.grasps and len(path) >= 4  # home, a detour, the pre-grasp, the grasp
+        for a, b in itertools.pairwise(path[:-1]):  # the transit, clear of the pouch's box
+            n = max(1, math.ceil(np.abs(np.subtract(b, a)).max() / 0.01))
+            for k in range(n + 1):
+                q = np.asarray(a) + (np.asarray(b) - np.asarray(a)) * (k / n)
+                assert arm.is_free(q, obstacles=(*r.obstacles, r.object_box)) == ""
 
 
 # --------------------------------------------------------------------------- rendered world

@@ -310,16 +310,19 @@ class GraspEvaluator:
             )
         return cand, orients, box, n_poses
 
-    def confirm(self, result: GraspResult, *, timeout: float = 2.0) -> Grasp | None:
-        """The first grasp (best first) with a full RRT-Connect plan from home, or None.
+    def confirm(
+        self, result: GraspResult, *, timeout: float = 2.0, retry_timeout: float | None = None
+    ) -> Grasp | None:
+        """The first grasp (best first) with a full RRT-Connect plan from home, or None
+        (``retry_timeout``: :meth:`plan`).
 
         Without an arm model there is nothing to plan with: the best grasp is returned as is.
         """
-        found = self.plan(result, timeout=timeout)
+        found = self.plan(result, timeout=timeout, retry_timeout=retry_timeout)
         return None if found is None else found[0]
 
     def plan(
-        self, result: GraspResult, *, timeout: float = 2.0
+        self, result: GraspResult, *, timeout: float = 2.0, retry_timeout: float | None = None
     ) -> tuple[Grasp, list[tuple[float, ...]]] | None:
         """Like :meth:`confirm`, also returning the joint path (home -> pre-grasp -> grasp)
         (:meth:`Reachability.plan <toolgrasp_cli.grasping.reach.Reachability.plan>`)."""
@@ -327,4 +330,4 @@ class GraspEvaluator:
             return None
         if self._reach is None:
             return result.grasps[0], []
-        return self._reach.plan(result, timeout=timeout)
+        return self._reach.plan(result, timeout=timeout, retry_timeout=retry_timeout)

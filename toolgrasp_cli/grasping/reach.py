@@ -24,6 +24,11 @@ from toolgrasp_cli.world.robot import ArmModel, HandQuery, ObjectBox, Reach
 _FLIP = np.diag([-1.0, -1.0, 1.0])
 """A turn by pi about the approach: the same grasp for a symmetric parallel gripper."""
 
+PLAN_RETRY_FACTOR = 4.0
+"""The budget of :meth:`Reachability.plan`'s retry, as a multiple of its first pass's (a
+measured narrow way in took RRT-Connect 24,000-121,000 checks over six seeds, median 55,000,
+against the first pass's 30,000)."""
+
 
 class Reachability:
     """The arm's answers on grasps, memoised on quantised poses (and the obstacles)."""
@@ -176,7 +181,11 @@ class Reachability:
         return keys
 
     def plan(
-        self, result: GraspResult, *, timeout: float = 2.0
+        self,
+        result: GraspResult,
+        *,
+        timeout: float = 2.0,
+        retry_timeout: float | None = None,
     ) -> tuple[Grasp, list[tuple[float, ...]]] | None:
         """The first grasp of ``result`` (best first, at most ``confirm_max``) with a full
         RRT-Connect plan from home, and its joint path (home -> pre-grasp -> grasp); or None.
@@ -185,7 +194,17 @@ class Reachability:
         pre-grasp with the object's box as an obstacle (so the arm does not sweep through it); the
         last, straight segment to the grasp is the approach already checked. The box is an
         obstacle only where it leaves both ends of the transit free (below).
+
+        When no grasp has a plan within ``timeout``, the first one the arm reached is planned
+        once more within ``retry_timeout`` (default ``PLAN_RETRY_FACTOR`` times ``timeout``;
+        both are budgets of validity checks, :meth:`ArmModel.plan_to`). Why: a narrow way in,
+        such as a tall pouch standing against a wall, can take RRT-Connect several times the
+        usual budget, while the arm is known to reach the grasp and its pre-grasp collision
+        free; without the retry such a state with ``g > 0`` failed for want of a plan. Every
+        grasp planned in the first pass is planned as before: the retry only answers where the
+        first pass found nothing.
         """
+        retry = PLAN_RETRY_FACTOR * timeout if retry_timeout is None else retry_timeout
         extra = (result.object_box,) if result.object_box is not None else ()
         # The hand at home waits some 6 cm in front of the cell: the box of an object that
         # sticks out over the front edge (tipped there, or pulled out) may reach it, and with
@@ -194,6 +213,7 @@ class Reachability:
         # then no obstacle of the transit; the physical grasp tells whether the grasp holds.
         if extra and self.arm.is_free(self.arm.home(), obstacles=extra):
             extra = ()
+        first: tuple[Grasp, Reach, tuple[ObjectBox, ...]] | None = None
         for g in result.grasps[: self.params.confirm_max]:
             for pose, pre in self._twins(g):
                 r = self.arm.reach_hand(
@@ -211,7 +231,15 @@ class Reachability:
                 )
                 if path is not None:
                     return g, [*path, r.joints[0]]
-        return None
+                if first is None:
+                    first = (g, r, box)
+        if first is None or retry <= timeout:
+            return None
+        g, r, blocking = first
+        path = self.arm.plan_to(
+            r.joints[1], obstacles=(*result.obstacles, *blocking), timeout=retry, seed=0
+        )
+        return None if path is None else (g, [*path, r.joints[0]])
 
     def _twins(self, g: Grasp) -> list[tuple[Pose, Pose]]:
         """The grasp and (if ``try_flipped``) its twin turned by pi about the approach."""
