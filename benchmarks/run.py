@@ -1,7 +1,9 @@
 """Run every benchmark and write their figures to one JSON file (``make bench``).
 
 Each ``benchmarks/bench_*.py`` module exposes ``run() -> dict[str, float]``; this collects them
-with the machine's facts, so figures from different machines are never compared blind.
+with the machine's facts, so figures from different machines are never compared blind. Each
+benchmark's figures carry ``reference``: the seconds of three fixed workloads timed just before it
+ran (:func:`reference`), which tell how fast the machine was then.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -30,6 +33,56 @@ def _versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def reference(repeats: int = 3) -> dict[str, float]:
+    """Seconds (best of ``repeats``) of three fixed workloads of the kinds the benchmarks spend
+    their time on: the interpreter (a loop of 5 million additions), numpy on small arrays (10,000
+    stacked 4 x 4 products of 200, as the arm's IK does) and PyBullet's collision queries (20,000
+    ``getClosestPoints`` between two boxes, DIRECT mode).
+
+    Why: the shared 2-core machines of this project run the same code 1.3-2.4 times slower from
+    one session to the next, and a figure is only comparable with one measured where these
+    took about as long. They are not used to scale any figure.
+    """
+    import numpy as np
+    import pybullet as pb
+
+    def best(work: Callable[[], object]) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            work()
+            times.append(time.perf_counter() - t0)
+        return round(min(times), 4)
+
+    def loop() -> int:
+        total = 0
+        for i in range(5_000_000):
+            total += i
+        return total
+
+    a = np.random.default_rng(0).random((200, 4, 4))
+
+    def small_arrays() -> None:
+        for _ in range(10_000):
+            a @ a
+
+    cid = pb.connect(pb.DIRECT)
+    try:
+        shape = pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=[0.05, 0.05, 0.05], physicsClientId=cid
+        )
+        one = pb.createMultiBody(0, shape, basePosition=[0, 0, 0], physicsClientId=cid)
+        two = pb.createMultiBody(0, shape, basePosition=[0.12, 0, 0], physicsClientId=cid)
+
+        def queries() -> None:
+            for _ in range(20_000):
+                pb.getClosestPoints(one, two, 0.05, physicsClientId=cid)
+
+        return {"python_s": best(loop), "numpy_s": best(small_arrays), "pybullet_s": best(queries)}
+    finally:
+        pb.disconnect(cid)
 
 
 def main() -> int:
@@ -61,9 +114,11 @@ def main() -> int:
         mod = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(mod)
         print(f"[bench] {name} ...", flush=True)
+        ref = reference()
         t0 = time.perf_counter()
         figures = mod.run()
         figures["bench_wall_s"] = round(time.perf_counter() - t0, 3)
+        figures["reference"] = ref
         results[name] = figures
         for k, v in figures.items():
             print(f"  {k}: {v}")
