@@ -644,10 +644,11 @@ def test_a_box_reaching_the_hand_at_home_is_no_obstacle_of_the_transit() -> None
 
 @pytest.mark.slow
 def test_a_grasp_behind_a_narrow_way_in_is_planned_by_the_retry() -> None:
-    """The cat-food pouch standing on its side against the left wall (D2's t7 after a3 a10
-    a5): the arm reaches its side grasps, but every transit needs a search through the gap
-    between pouch and ceiling. With no search budget in the first pass (the straight motions
-    only) nothing is found; the retry, with a budget, plans the first grasp the arm reached."""
+    """A box of the cat-food pouch's size standing on its side by the left wall, as the pouch
+    stands in D2's t7 after a3 a10 a5: the arm reaches its side grasps, but no straight
+    joint-space transit from home is free. With no search budget in the first pass (the
+    straight motions only) nothing is found; the retry, with a budget, plans one of its grasps
+    on a path clear of the box."""
     from toolgrasp_cli.world.robot import ArmModel
 
     world = WorldConfig()
