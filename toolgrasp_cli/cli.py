@@ -488,7 +488,7 @@ def evaluate_accuracy(
             grasp_samples=grasp_samples,
             cache_dir=cache_dir,
             on_progress=on_progress,
-            workers=workers or None,
+            workers=workers,
             observed_state=observed_state,
         )
     from toolgrasp_cli.analysis.paper import GRASP_ACCURACY_LOO
@@ -542,7 +542,6 @@ def evaluate_plans(
     progress: ShowProgress = True,
 ) -> None:
     """Planning analyses: Table II, Figs. 12 and 13 on D2, and D1's unrescuable configurations."""
-    import os
     from contextlib import nullcontext
 
     from toolgrasp_cli.analysis.planning import (
@@ -553,6 +552,7 @@ def evaluate_plans(
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.execution import Executor, check_model_actions, check_model_parameters
     from toolgrasp_cli.predictor import load_predictor
+    from toolgrasp_cli.progress import worker_count
 
     cfg = load_config(config_dir)
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
@@ -560,7 +560,7 @@ def evaluate_plans(
     check_model_actions(cfg, model)  # refused here, not in a worker
     if parameterized:
         check_model_parameters(model, str(model_path))
-    n_workers = workers or os.cpu_count() or 1
+    n_workers = worker_count(workers)
     with (
         _one_blas_thread(),
         Executor(cfg, model, parameterized=parameterized)
@@ -819,7 +819,7 @@ def evaluate_spread(
             config_dir=config_dir,
             seed=seed,
             grasp_samples=grasp_samples,
-            workers=workers or None,
+            workers=workers,
             on_progress=on_progress,
         )
     cells = "; ".join(

@@ -39,6 +39,7 @@ from toolgrasp_cli.dataset.mcap_io import (
     read_records,
 )
 from toolgrasp_cli.dataset.records import TrialRecord
+from toolgrasp_cli.progress import worker_count
 from toolgrasp_cli.provenance import code_digest
 from toolgrasp_cli.trials import TrialSpec, chunks, expand_grid, run_chunk, trial_seed
 from toolgrasp_cli.world.client import empty_shelf_window
@@ -308,7 +309,7 @@ def collect(
         raise ConfigError(f"--backend: unknown backend {backend!r} (loky or dask)")
     if backend == "dask" and not scheduler:
         raise ConfigError("--backend dask needs --scheduler ADDRESS (a running Dask scheduler)")
-    n_workers = workers or os.cpu_count() or 1
+    n_workers = worker_count(workers)
     cfg, grid, grid_path, specs = plan_trials(
         grid_arg, config_dir, objects, actions, max_trials=max_trials, n_workers=n_workers
     )

@@ -1,5 +1,5 @@
 """Progress hooks of the long steps (training, cross-validation, planning reports), and the
-worker tasks whose completion moves them (:func:`task_chunks`).
+worker tasks whose completion moves them (:func:`task_chunks`, :func:`worker_count`).
 
 A long function takes ``on_progress(done, total)`` (:data:`ProgressHook`) and calls it as its
 steps finish; the command line turns the calls into a progress bar. Nothing here is heavy to
@@ -9,6 +9,7 @@ import.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, TypeVar
 
@@ -40,6 +41,11 @@ def counted(items: Iterable[Any], total: int, on_progress: ProgressHook | None) 
         out.append(item)
         step()
     return out
+
+
+def worker_count(workers: int | None) -> int:
+    """The worker processes a ``--workers`` value asks for: 0 or None means one a core."""
+    return workers or os.cpu_count() or 1
 
 
 def task_chunks(items: Sequence[T], n_workers: int, most: int = 5) -> list[list[T]]:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from toolgrasp_cli.crossval import (
     train_test,
 )
 from toolgrasp_cli.models import AFTER_FIELDS, KINDS
-from toolgrasp_cli.progress import ProgressHook, step_counter
+from toolgrasp_cli.progress import ProgressHook, step_counter, worker_count
 from toolgrasp_cli.state import STATE_FIELDS, ObjectState
 
 PAPER_LOO_ACCURACY = 0.89
@@ -565,7 +564,7 @@ def run_accuracy(
 ) -> dict[str, Any]:
     """CLI entry: load datasets and clouds, build the evaluator with the arm, run Fig. 10 (the
     fits on every core by default, as ``evaluate errors``; the grading in ``workers``
-    processes, None: one a core; ``observed_state``: as :func:`accuracy_from_frames`)."""
+    processes, 0 or None: one a core; ``observed_state``: as :func:`accuracy_from_frames`)."""
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.dataset import load_trials
     from toolgrasp_cli.dataset.mcap_io import load_clouds
@@ -599,6 +598,6 @@ def run_accuracy(
             n_jobs=n_jobs,
             cache_dir=cache_dir,
             on_progress=on_progress,
-            workers=workers or os.cpu_count() or 1,
+            workers=worker_count(workers),
             observed_state=observed_state,
         )

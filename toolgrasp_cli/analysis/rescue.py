@@ -8,7 +8,6 @@ The science (draws, oracle, baselines, one configuration) lives in :mod:`toolgra
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -24,7 +23,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import ConfigError, load_config
 from toolgrasp_cli.execution import check_model_parameters
 from toolgrasp_cli.planning import Metric
-from toolgrasp_cli.progress import task_chunks
+from toolgrasp_cli.progress import task_chunks, worker_count
 from toolgrasp_cli.rescue import (
     PARAM_COLUMNS,
     RESCUE_COLUMNS,
@@ -127,7 +126,7 @@ def run_rescue(
     the fixed-action one (the same model at its nominal parameters)."""
     from joblib import Parallel, delayed, parallel_config
 
-    n_workers = max(1, min(workers or os.cpu_count() or 1, len(confs)))
+    n_workers = max(1, min(worker_count(workers), len(confs)))
     tasks = [
         delayed(run_chunk)(config_dir, model_path, c, seed, depth, verify, metric, parameterized)
         for c in task_chunks(confs, n_workers)

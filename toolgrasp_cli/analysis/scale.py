@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from toolgrasp_cli.config import ConfigError
+from toolgrasp_cli.progress import worker_count
 
 __all__ = ["learning_curve", "prefix_by_size"]
 
@@ -194,8 +194,8 @@ def run_learning_curve(
         )
 
     with ArmModel(cfg.world) as arm:
-        n_workers = workers or os.cpu_count() or 1
-        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds, n_workers)
+        grader = GraspEvaluator(cfg.world, arm)
+        predict = cloud_grasp_predictor(grader, clouds, worker_count(workers))
         return learning_curve(
             train,
             sizes,

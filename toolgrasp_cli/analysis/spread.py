@@ -27,7 +27,6 @@ is reported, so that this can be checked on any grid.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -44,7 +43,7 @@ from toolgrasp_cli.analysis.markdown import markdown_table, percent
 from toolgrasp_cli.crossval import CONFIG_COLUMNS
 from toolgrasp_cli.dataset.mcap_io import DatasetError
 from toolgrasp_cli.models import AFTER_FIELDS, usable_trials
-from toolgrasp_cli.progress import ProgressHook, step_counter
+from toolgrasp_cli.progress import ProgressHook, step_counter, worker_count
 from toolgrasp_cli.state import STATE_FIELDS
 
 GROUP_COLUMNS: tuple[str, ...] = (*CONFIG_COLUMNS, "action")
@@ -551,7 +550,7 @@ def run_spread(
     evaluator with the arm on it). ``grasp_samples`` > 0 (with ``train_paths``): also each
     trial's ``p_grasp`` from that many states drawn from the predictive distribution, every
     one graded, and its calibration against the outcomes (:func:`p_grasp_calibration`).
-    ``workers``: processes that grade the moved clouds (None: one a core; the grades do not
+    ``workers``: processes that grade the moved clouds (0 or None: one a core; the grades do not
     depend on it, :class:`~toolgrasp_cli.analysis.accuracy.CloudGrader`). ``on_progress(done,
     total)``: after each stage (the observed states graded, the model fitted, its predictions
     graded, each dataset's ``p_grasp`` draws graded)."""
@@ -593,8 +592,8 @@ def run_spread(
     stages = 1 + (2 + per_dataset if train_paths else 0)
     step = step_counter(stages, on_progress)
     with ArmModel(cfg.world) as arm:
-        n_workers = workers or os.cpu_count() or 1
-        predict = cloud_grasp_predictor(GraspEvaluator(cfg.world, arm), clouds, n_workers)
+        grader = GraspEvaluator(cfg.world, arm)
+        predict = cloud_grasp_predictor(grader, clouds, worker_count(workers))
         observed = use.assign(
             predicted_graspable=predict(use, use[list(AFTER_FIELDS)].to_numpy(dtype=float)),
             observed_graspable=use["graspable_after"].astype(bool),
