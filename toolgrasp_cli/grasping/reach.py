@@ -197,12 +197,13 @@ class Reachability:
 
         When no grasp has a plan within ``timeout``, the first one the arm reached is planned
         once more within ``retry_timeout`` (default ``PLAN_RETRY_FACTOR`` times ``timeout``;
-        both are budgets of validity checks, :meth:`ArmModel.plan_to`). Why: a narrow way in,
-        such as a tall pouch standing against a wall, can take RRT-Connect several times the
-        usual budget, while the arm is known to reach the grasp and its pre-grasp collision
-        free; without the retry such a state with ``g > 0`` failed for want of a plan. Every
-        grasp planned in the first pass is planned as before: the retry only answers where the
-        first pass found nothing.
+        both are budgets of validity checks, :meth:`ArmModel.plan_to`; a ``retry_timeout`` no
+        larger than ``timeout`` means no retry). Why: a narrow way in, such as a tall pouch
+        standing against a wall, can take RRT-Connect several times the usual budget, while
+        the arm is known to reach the grasp and its pre-grasp collision free; without the
+        retry such a state with ``g > 0`` failed for want of a plan. Every grasp planned in the
+        first pass is planned as before: the retry only answers where the first pass found
+        nothing.
         """
         retry = PLAN_RETRY_FACTOR * timeout if retry_timeout is None else retry_timeout
         extra = (result.object_box,) if result.object_box is not None else ()
@@ -213,6 +214,15 @@ class Reachability:
         # then no obstacle of the transit; the physical grasp tells whether the grasp holds.
         if extra and self.arm.is_free(self.arm.home(), obstacles=extra):
             extra = ()
+
+        def transit(
+            r: Reach, box: tuple[ObjectBox, ...], budget: float
+        ) -> list[tuple[float, ...]] | None:
+            """Home to the pre-grasp of ``r`` among the obstacles and ``box``, within ``budget``."""
+            return self.arm.plan_to(
+                r.joints[1], obstacles=(*result.obstacles, *box), timeout=budget, seed=0
+            )
+
         first: tuple[Grasp, Reach, tuple[ObjectBox, ...]] | None = None
         for g in result.grasps[: self.params.confirm_max]:
             for pose, pre in self._twins(g):
@@ -226,9 +236,7 @@ class Reachability:
                 # cannot be an obstacle of the transit (its goal would be in collision); the
                 # last, straight segment from the pre-grasp is the approach already checked.
                 box = extra if not self.arm.is_free(r.joints[1], obstacles=extra) else ()
-                path = self.arm.plan_to(
-                    r.joints[1], obstacles=(*result.obstacles, *box), timeout=timeout, seed=0
-                )
+                path = transit(r, box, timeout)
                 if path is not None:
                     return g, [*path, r.joints[0]]
                 if first is None:
@@ -236,9 +244,7 @@ class Reachability:
         if first is None or retry <= timeout:
             return None
         g, r, blocking = first
-        path = self.arm.plan_to(
-            r.joints[1], obstacles=(*result.obstacles, *blocking), timeout=retry, seed=0
-        )
+        path = transit(r, blocking, retry)
         return None if path is None else (g, [*path, r.joints[0]])
 
     def _twins(self, g: Grasp) -> list[tuple[Pose, Pose]]:
