@@ -16,6 +16,7 @@ import os
 import platform
 import sys
 import time
+import timeit
 from collections.abc import Callable
 from pathlib import Path
 
@@ -41,20 +42,15 @@ def reference(repeats: int = 3) -> dict[str, float]:
     stacked 4 x 4 products of 200, as the arm's IK does) and PyBullet's collision queries (20,000
     ``getClosestPoints`` between two boxes, DIRECT mode).
 
-    Why: the shared 2-core machines of this project run the same code 1.3-2.4 times slower from
-    one session to the next, and a figure is only comparable with one measured where these
-    took about as long. They are not used to scale any figure.
+    Why: the shared 2-core machines of this project run the same code 1.3-2.5 times slower from
+    one session to the next (and within one), and a figure is only comparable with one
+    measured where these took about as long. They are not used to scale any figure.
     """
     import numpy as np
     import pybullet as pb
 
     def best(work: Callable[[], object]) -> float:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            work()
-            times.append(time.perf_counter() - t0)
-        return round(min(times), 4)
+        return round(min(timeit.repeat(work, number=1, repeat=repeats)), 4)
 
     def loop() -> int:
         total = 0
