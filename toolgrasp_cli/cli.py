@@ -147,8 +147,8 @@ def _kinds(text: str, option: str = "--kinds", *, single: bool = False) -> tuple
     kinds = tuple(dict.fromkeys(_names(text)))
     bad = [k for k in kinds if k not in KINDS]
     if bad or not kinds or (single and len(kinds) > 1):
-        what = "one model kind" if single else "model kinds"
-        raise ConfigError(f"{option}: {text!r} is not {what} of {', '.join(KINDS)}")
+        what = "one model kind" if single else "a list of model kinds"
+        raise ConfigError(f"{option}: {text!r} is not {what} (known: {', '.join(KINDS)})")
     return kinds
 
 
