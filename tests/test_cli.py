@@ -107,7 +107,10 @@ def test_old_spellings_are_refused(args: list[str]) -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["train", "d.mcap", "--kind", "svm"], "--kind: 'svm' is not one model kind (known: linear"),
+        (
+            ["train", "d.mcap", "--kind", "svm"],
+            "--kind: 'svm' is not one model kind (known: linear",
+        ),
         (["train", "d.mcap", "--kind", "gp,linear"], "--kind: 'gp,linear' is not one model"),
         (["train", "d.mcap", "--kind", "gp", "--min-samples-leaf", "2"], "applies to et_box's"),
         (["evaluate", "errors", "--train", "d.mcap", "--kinds", "gp,svm"], "--kinds: 'gp,svm'"),
