@@ -177,6 +177,9 @@ def test_plan_starts_without_heavy_libraries_and_plans_as_the_full_model(
     res = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert "heavy: none" in res.stdout and "plans by u" in res.stdout, res.stdout
+    # the result line (longer than the 80 columns of a pipe) stays whole for a log or grep
+    line = next(ln for ln in res.stdout.splitlines() if "perceived" in ln)
+    assert len(line) > 80 and " mm; " in line and "g(now)=" in line, res.stdout
     assert res.stderr.strip().splitlines()[-1].startswith("toolgrasp plan: done in ")
     got = json.loads(tree_json.read_text())
     with Executor(cfg, load_model(linear_model)) as ex:

@@ -61,7 +61,9 @@ app = typer.Typer(
 )
 
 err = Console(stderr=True, emoji=False)
-out = Console(emoji=False)
+out = Console(emoji=False, soft_wrap=True)
+"""Results on stdout: a result line stays one line (a log or ``grep`` reads it whole; the
+terminal wraps it for the eye); tables still fit the console's width."""
 
 F = TypeVar("F", bound=Callable[..., Any])
 
