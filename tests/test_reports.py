@@ -273,7 +273,7 @@ def test_report_md_puts_each_analysis_numbers_beside_the_papers(
             f"{int((d1.status == 'unavailable').sum())} of {len(d1)}",
         ),
         ("grasp-prediction accuracy, leave one object out", "89%", f"linear {loo:.1%}"),
-        ("-", "1 / 2 of 3 ungraspable (50%); always a8 1, one random action 1.0"),
+        ("-", "1 / 2 of 3 ungraspable (50%); always a8 1, one random action 1.0 (mean of 3 seeds)"),
     ):
         assert has_row(head, *row), row
     training = next(r for r in table_rows(head) if r[0] == "D1 training error")

@@ -655,6 +655,7 @@ def evaluate_rescue(
     from toolgrasp_cli.analysis.rescue import prepare_rescue, run_rescue
     from toolgrasp_cli.config import ConfigError
     from toolgrasp_cli.planning import METRICS
+    from toolgrasp_cli.rescue import RANDOM_SEEDS
 
     if workers < 0:
         raise ConfigError(f"--workers: must be 0 (all cores) or more, not {workers}")
@@ -696,7 +697,8 @@ def evaluate_rescue(
         "ungraspable at the start; rescued: "
         f"oracle {res['oracle_rescued']}, planner {res['planner_rescued']} ({ratio} of the "
         f"oracle), open loop {res['planner_open_loop_rescued']}, a8 {res['a8_rescued']}, "
-        f"random {res['random_rescued']}; {res['seconds_per_configuration']:.1f} s a "
+        f"random {res['random_rescued']:.1f} (mean of {RANDOM_SEEDS} seeds); "
+        f"{res['seconds_per_configuration']:.1f} s a "
         f"configuration; report: {out_dir / 'rescue.md'}"
     )
 

@@ -184,7 +184,8 @@ def write_report(reports: Path) -> Path:
                 "-",
                 f"{rescue['planner_rescued']} / {rescue['oracle_rescued']} of "
                 f"{rescue['ungraspable']} ungraspable ({'n/a' if ratio is None else f'{ratio:.0%}'}); "
-                f"always a8 {rescue['a8_rescued']}, one random action {rescue['random_rescued']}",
+                f"always a8 {rescue['a8_rescued']}, one random action "
+                f"{rescue['random_rescued']:.1f} (mean of 3 seeds)",
             )
         )
     head.append(markdown_table(rows, ["analysis", "paper", "ours"]))

@@ -26,6 +26,7 @@ from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.progress import task_chunks, worker_count
 from toolgrasp_cli.rescue import (
     PARAM_COLUMNS,
+    RANDOM_SEEDS,
     RESCUE_COLUMNS,
     ConfigurationResult,
     RescueConfiguration,
@@ -274,7 +275,10 @@ def _markdown(summary: dict[str, Any], table: pd.DataFrame, df: pd.DataFrame) ->
         ("rescued by the planner, re-planning", s["planner_rescued"]),
         ("rescued by the planner, open loop", s["planner_open_loop_rescued"]),
         (f"rescued by always a8 (up to {s['depth']} times)", s["a8_rescued"]),
-        ("rescued by one random available action (mean of 3 seeds)", s["random_rescued"]),
+        (
+            f"rescued by one random available action (mean of {RANDOM_SEEDS} seeds)",
+            round(s["random_rescued"], 1),
+        ),
         ("planner / oracle", ratio),
         *(
             [
