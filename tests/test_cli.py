@@ -67,6 +67,9 @@ def test_help_lists_every_command_and_every_option_says_what_it_is() -> None:
             assert getattr(param, "help", None), f"{name}: {param.name} has no help"
         res = _run(*name.split(), "--help")
         assert res.exit_code == 0 and "<bool>" not in res.output, (name, res.output)
+        # a paragraph of the help is one line, for the console to wrap (the source's line
+        # breaks, mid-sentence, would show as they are)
+        assert cmd.help and all("\n" not in para for para in cmd.help.split("\n\n")), name
 
 
 def test_each_option_name_means_one_thing() -> None:

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import wraps
+from inspect import cleandoc
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
@@ -44,7 +45,14 @@ class _FlagHelp:
 
 
 class _Command(_FlagHelp, TyperCommand):
-    """A toolgrasp command."""
+    """A toolgrasp command; its help is its docstring with each paragraph on one line (the
+    terminal's width wraps it: typer would keep the source's line breaks, mid-sentence)."""
+
+    def __init__(self, *args: Any, help: str | None = None, **kwargs: Any) -> None:
+        if help:
+            paragraphs = cleandoc(help).split("\n\n")
+            help = "\n\n".join(" ".join(p.split()) for p in paragraphs)
+        super().__init__(*args, help=help, **kwargs)
 
 
 class _Group(_FlagHelp, TyperGroup):
@@ -364,7 +372,8 @@ def _interrupted(out_path: Path) -> None:
 
 
 evaluate_app = typer.Typer(
-    help="The paper's analyses: dataset, regression errors, grasp accuracy, plans; rescue.",
+    help="The analyses: the paper's (dataset, errors, accuracy, plans, world) and beyond it "
+    "(rescue, parameters, learning-curve, spread).",
     no_args_is_help=True,
     cls=_Group,
 )
