@@ -156,7 +156,8 @@ def render(summary: DatasetSummary) -> RenderableType:
     grasp.add_row("graspable -> ungraspable", _pct(s.lost_graspability, s.n_ok))
     over.add_row(
         "hidden faces",
-        f"{s.hidden} trials with a box face the camera could not see (kept out of training)",
+        f"{s.hidden} trial{'' if s.hidden == 1 else 's'} with a box face the camera could not "
+        "see (kept out of training)",
     )
     parts: list[RenderableType] = [
         over,
