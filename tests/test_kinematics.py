@@ -114,6 +114,60 @@ def test_fk_matches_pybullet_pr2(client: BulletClient, pr2: str) -> None:
     _check_fk_against_bullet(client, pr2, chain, q, preset={PR2_TORSO_JOINT: TORSO})
 
 
+def _aligned_urdf() -> str:
+    """Revolute joints about coordinate axes of unturned frames, one about -y and one about -x,
+    offsets along one axis or several: the chain :meth:`Chain.fk` computes column by column."""
+    joints = [
+        ("1 0 0", "0.1 0 0.2"),
+        ("0 -1 0", "0 0.15 0"),
+        ("0 0 1", "0.3 -0.05 0.02"),
+        ("-1 0 0", "0 0 0"),
+        ("0 1 0", "0.2 0 0"),
+    ]
+    out = ['<robot name="aligned">', '<link name="l0"/>']
+    for i, (axis, xyz) in enumerate(joints, start=1):
+        out.append(
+            f'<link name="l{i}"><inertial><mass value="0.5"/>'
+            '<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>'
+        )
+        out.append(
+            f'<joint name="j{i}" type="revolute"><parent link="l{i - 1}"/><child link="l{i}"/>'
+            f'<origin xyz="{xyz}" rpy="0 0 0"/><axis xyz="{axis}"/>'
+            '<limit lower="-3" upper="3" effort="1" velocity="1"/></joint>'
+        )
+    out.append("</robot>")
+    return "\n".join(out)
+
+
+def test_fk_of_coordinate_axes_column_by_column_is_the_general_fk(
+    client: BulletClient, tmp_path: Path, pr2: str
+) -> None:
+    """The PR2's arm and a chain with negative axes take the column-by-column FK, which gives
+    the general one's (4 x 4 products) answers to rounding and PyBullet's; the Panda (turned
+    joint frames) and a chain of random axes take the general one."""
+    path = tmp_path / "aligned.urdf"
+    path.write_text(_aligned_urdf())
+    rng = np.random.default_rng(5)
+    for urdf, tip, locked in (
+        (str(path), "l5", {}),
+        (pr2, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO}),
+    ):
+        chain = Chain(urdf, PR2_BASE, tip, locked, base_rotation=rot_z(0.4))
+        assert chain._aligned is not None, urdf
+        q = 2.0 * chain.random_q(rng, 50)  # beyond the limits too: FK takes any value
+        general = Chain(urdf, PR2_BASE, tip, locked, base_rotation=rot_z(0.4))
+        general._aligned = None
+        for got, want in zip(chain.fk(q), general.fk(q), strict=True):
+            assert got.shape == want.shape and np.abs(got - want).max() < 1e-12
+    quat = (0.0, 0.0, math.sin(0.2), math.cos(0.2))
+    chain = Chain(str(path), PR2_BASE, "l5", base_rotation=rot_z(0.4))
+    _check_fk_against_bullet(client, str(path), chain, chain.random_q(rng, 10), quat)
+    assert Chain(PANDA, PANDA_BASE, "panda_grasptarget")._aligned is None
+    random = tmp_path / "random.urdf"
+    random.write_text(_random_urdf(np.random.default_rng(3)))
+    assert Chain(str(random), (0.1, -0.2, 0.3), "l9")._aligned is None
+
+
 def _random_urdf(rng: np.random.Generator) -> str:
     """A chain of every supported joint type with random unit axes and rpy origins."""
     kinds = ["revolute", "fixed", "prismatic", "continuous", "revolute", "fixed", "prismatic"]

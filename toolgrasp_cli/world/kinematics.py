@@ -253,6 +253,28 @@ class Chain:
         self._clip_lo = np.where(self.continuous, -np.inf, self.lower)
         self._clip_hi = np.where(self.continuous, np.inf, self.upper)
         self._reach = self._reach_bound()
+        self._aligned = self._aligned_joints()
+        self._aligned_sign = np.array([j[3] for j in self._aligned or ()])
+
+    def _aligned_joints(self) -> tuple[tuple[int, int, int, float, tuple[int, ...]], ...] | None:
+        """What :meth:`_fk_aligned` needs, per DOF: the axis index ``k``, the two other column
+        indices ``(a, b)`` in cyclic order, the axis's sign and which components of the joint's
+        offset are not zero; None unless every DOF is revolute about a coordinate axis of a frame
+        its origin does not turn (the PR2's arm; the Panda's joints turn theirs)."""
+        out = []
+        for i in range(self.n):
+            axis = self._axes[i]
+            k = int(np.argmax(np.abs(axis)))
+            if (
+                self.prismatic[i]
+                or not np.array_equal(self._A[i], np.eye(3))
+                or abs(axis[k]) != 1.0
+                or np.count_nonzero(axis) != 1
+            ):
+                return None
+            nonzero = tuple(int(j) for j in np.flatnonzero(self._t[i]))
+            out.append((k, (k + 1) % 3, (k + 2) % 3, float(axis[k]), nonzero))
+        return tuple(out)
 
     def _reach_bound(self) -> tuple[_F, _F, float, float, float] | None:
         """What :meth:`beyond_reach` needs: the last DOF's origin in the tip frame (c), the
@@ -321,6 +343,8 @@ class Chain:
         prismatic joint, before its own translation). The IK's Jacobian is built from these.
         """
         qa = np.asarray(q, dtype=float)
+        if self._aligned is not None:
+            return self._fk_aligned(qa)
         T = self._frames(qa)
         R = T[:, :, :3, :3]
         axes = (R @ self._axes[:, :, None])[..., 0]
@@ -329,6 +353,49 @@ class Chain:
             pts -= axes * (qa * self.prismatic)[:, :, None]
         tip = T[:, -1] @ self.tail
         return tip[:, :3, 3], tip[:, :3, :3], axes, pts
+
+    def _fk_aligned(self, q: _F) -> tuple[_F, _F, _F, _F]:
+        """:meth:`fk` for a chain of :meth:`_aligned_joints`, equal to rounding: a turn about a
+        frame's own axis ``k`` changes two of its columns, ``(a, b) -> (c a + s b, c b - s a)``,
+        and an offset along one axis adds one column. Columns are kept as (3, K) rows, so that
+        each operation runs over contiguous memory. Why: the IK's every step runs this on
+        hundreds of rows, and the 4 x 4 products cost numpy about 100 ns a matrix (a third of
+        the time, measured); a reach answer does not move with the last bit of its steps
+        (docs/benchmarks.md)."""
+        assert self._aligned is not None
+        K = q.shape[0]
+        s = np.sin(q.T) * self._aligned_sign[:, None]  # a turn about -e_k is one by -q about e_k
+        c = np.cos(q.T)
+        col = np.empty((3, 3, K))  # col[j]: column j of the frame's rotation, (3, K)
+        col[:] = self.base[:3, :3].T[:, :, None]
+        p = np.empty((3, K))
+        p[:] = self.base[:3, 3][:, None]
+        axes = np.empty((self.n, 3, K))
+        pts = np.empty((self.n, 3, K))
+        new_a, tmp = np.empty((3, K)), np.empty((3, K))
+        for i, (k, a, b, sign, nonzero) in enumerate(self._aligned):
+            for j in nonzero:  # the joint's origin: p + R t
+                p += col[j] * self._t[i, j]
+            np.multiply(col[a], c[i], out=new_a)
+            np.multiply(col[b], s[i], out=tmp)
+            new_a += tmp  # c a + s b
+            np.multiply(col[b], c[i], out=tmp)
+            col[a] *= s[i]
+            np.subtract(tmp, col[a], out=col[b])  # c b - s a
+            col[a] = new_a
+            if sign > 0:
+                axes[i] = col[k]
+            else:
+                np.negative(col[k], out=axes[i])
+            pts[i] = p
+        R = col.transpose(2, 1, 0)  # (K, row, column)
+        tip_p = p.T + R @ self.tail[:3, 3]
+        return (
+            tip_p,
+            R @ self.tail[:3, :3],
+            np.ascontiguousarray(axes.transpose(2, 0, 1)),
+            np.ascontiguousarray(pts.transpose(2, 0, 1)),
+        )
 
     def tip_transform(self, q: ArrayLike) -> _F:
         """World transforms (K, 4, 4) of the tip link."""
