@@ -358,6 +358,9 @@ def test_poses_beyond_reach_defeat_the_ik(pr2: str) -> None:
     far = np.array([chain.beyond_reach(p[k], R[k], 0.005, math.radians(3.0)) for k in range(300)])
     out = np.flatnonzero(far > 0)
     assert 30 < len(out) < 270 and (far[out] < 0.05).sum() >= 5  # near the edge too
+    # all at once (two chunks of the batched bound), the same answers as one by one
+    p2, R2 = np.concatenate([p, p]), np.concatenate([R, R])
+    assert np.array_equal(chain.beyond_reach_many(p2, R2, 0.005, math.radians(3.0)), [*far, *far])
     for k in out:
         _, pos, rot = chain.ik(p[k], R[k], chain.random_q(rng, 30), iters=200)
         ok = (pos < 0.005) & (rot < math.radians(3.0))

@@ -561,6 +561,43 @@ def test_bounded_hand_and_tool_checks_answer_as_exhaustive_queries(arm: ArmModel
     for kind, got in answers.items():  # the poses test both answers, and more than one wall
         assert 0.1 < np.mean([a == "" for a in got]) < 0.9, kind
         assert len({a.rsplit(" ", 1)[-1] for a in got if a}) >= 4, kind
+    # the hand at many poses in one call: the same answers as one by one
+    poses = [Pose.from_matrix(rng.uniform(lo, hi), R) for R in _random_rotations(rng, 200)]
+    try:
+        many = hand.check_many(poses, 0.06, others, arm.margin)
+        assert many == [hand.check(pose, 0.06, others, arm.margin) for pose in poses]
+        assert 0.1 < np.mean([a == "" for a in many]) < 0.9
+    finally:
+        arm._park_boxes()
+
+
+def test_arm_check_names_the_first_obstacle_a_query_of_the_whole_arm_finds(arm: ArmModel) -> None:
+    """The arm's check queries only the (link, obstacle) pairs whose boxes come within the
+    margin; on random configurations it names the same obstacle and link as querying the whole
+    arm against each obstacle in order (where no self-collision comes first)."""
+    rng = np.random.default_rng(8)
+    box = arm._place_box(ObjectBox((0.2, 0.05, 0.05), 0.4, (0.06, 0.03, 0.05)), "object")
+    others = [*arm._shelf_aabb, box]
+    body, cid, names = arm._arm.body, arm._cid, arm._names
+    q = arm._kin.random_q(rng, 400)  # within the joint limits, many reaching into the cell
+    got = []
+    try:
+        for qk in q:
+            why = arm._check_arm(qk, 0.06, None, [box])
+            if why.startswith("self-collision"):
+                continue
+            want = ""
+            for bid, name, *_ in others:
+                pts = pb.getClosestPoints(body, bid, arm.margin, physicsClientId=cid)
+                if pts:
+                    want = f"link {names[min(pts, key=lambda c: c[8])[3]]} hits {name}"
+                    break
+            assert why == want, qk
+            got.append(why)
+    finally:
+        arm._park_boxes()
+    assert len(got) > 100 and 0.1 < np.mean([g == "" for g in got]) < 0.9
+    assert len({g.rsplit(" ", 1)[-1] for g in got if g}) >= 3
 
 
 def test_a_tool_sweep_names_the_first_contact_of_its_poses_one_by_one(arm: ArmModel) -> None:

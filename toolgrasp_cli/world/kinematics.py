@@ -310,12 +310,22 @@ class Chain:
         seeds of 80 steps, when for most of them (the far side of the object, seen from the
         shoulder) this answers in microseconds.
         """
+        p = np.asarray(p_target, dtype=float).reshape(1, 3)
+        R = np.asarray(R_target, dtype=float).reshape(1, 3, 3)
+        return float(self.beyond_reach_many(p, R, pos_tol, rot_tol)[0])
+
+    def beyond_reach_many(self, p_target: _F, R_target: _F, pos_tol: float, rot_tol: float) -> _F:
+        """:meth:`beyond_reach` of N poses (``p_target`` (N, 3), ``R_target`` (N, 3, 3)) at
+        once, in chunks of 256 (an (N, samples, 3) array each)."""
+        out = np.zeros(len(p_target))
         if self._reach is None:
-            return 0.0
+            return out
         second, c, spacing, length, c_norm = self._reach
-        w = np.asarray(p_target, dtype=float) + np.asarray(R_target, dtype=float) @ c
-        d = float(np.sqrt(((second - w) ** 2).sum(axis=1)).min()) - spacing
-        return max(0.0, d - length - pos_tol - rot_tol * c_norm)
+        w = p_target + R_target @ c  # (N, 3): where each target puts the last DOF's origin
+        for a in range(0, len(w), 256):
+            d = np.sqrt(((second[None] - w[a : a + 256, None]) ** 2).sum(axis=2)).min(axis=1)
+            out[a : a + 256] = np.maximum(0.0, d - spacing - length - pos_tol - rot_tol * c_norm)
+        return out
 
     # ------------------------------------------------------------------ forward kinematics
     def _frames(self, q: _F) -> _F:

@@ -156,8 +156,8 @@ class FreeHand:
             bid, list(w.position), list(w.quat), physicsClientId=self.cid
         )
 
-    def bounds(self, tcp: Pose, opening: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Lower and upper corners (P, 3) of world boxes holding each part at ``tcp``."""
+    def _at(self, opening: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Each part's rotation (P, 3, 3) and box centre (P, 3) in the TCP frame at ``opening``."""
         at = self._frames.get(opening)
         if at is None:
             fr = [part.frame(opening) for _, part in self.parts]
@@ -170,18 +170,42 @@ class FreeHand:
             if len(self._frames) >= 16:  # a few openings in use (grasp, tool, approach)
                 self._frames.clear()
             self._frames[opening] = at
-        Rt, pt = tcp.R, tcp.p
-        R = Rt @ at[0]  # (P, 3, 3): each part's rotation in the world
-        c = pt + at[1] @ Rt.T
-        h = (np.abs(R) @ self._half[..., None])[..., 0]
-        return c - h, c + h
+        return at
 
     def check(self, tcp: Pose, opening: float, others: Sequence[Obstacle], margin: float) -> str:
         """Collision reason of the rigid hand at ``tcp`` against ``others`` ("" when free): the
         first part (in order) within ``margin`` of one of them, named with the first such."""
-        if not others:
-            return ""
-        near = near_obstacles(*self.bounds(tcp, opening), others, margin)
+        return self.check_many([tcp], opening, others, margin)[0]
+
+    def check_many(
+        self, tcps: Sequence[Pose], opening: float, others: Sequence[Obstacle], margin: float
+    ) -> list[str]:
+        """:meth:`check` of several poses: their parts' bounds in one numpy pass, then the exact
+        queries of each pose's near parts, pose by pose (the same answers)."""
+        if not others or not tcps:
+            return ["" for _ in tcps]
+        # every part's box at every pose, bounded by a world box (the AABB PyBullet tests)
+        R0, c0 = self._at(opening)
+        Rt = np.stack([t.R for t in tcps])  # (N, 3, 3)
+        R = Rt[:, None] @ R0[None]  # (N, P, 3, 3): each part's rotation in the world
+        c = np.stack([t.p for t in tcps])[:, None] + c0[None] @ np.swapaxes(Rt, 1, 2)
+        h = (np.abs(R) @ self._half[..., None])[..., 0]
+        lo, hi = (c - h).reshape(-1, 3), (c + h).reshape(-1, 3)
+        near = near_obstacles(lo, hi, others, margin).reshape(len(tcps), len(self.parts), -1)
+        return [
+            self._hit(tcp, opening, others, margin, n) for tcp, n in zip(tcps, near, strict=True)
+        ]
+
+    def _hit(
+        self,
+        tcp: Pose,
+        opening: float,
+        others: Sequence[Obstacle],
+        margin: float,
+        near: NDArray[np.bool_],
+    ) -> str:
+        """The exact queries of :meth:`check` for one pose, given which parts' bounds come near
+        which of ``others`` (parts, others)."""
         for i in np.flatnonzero(near.any(axis=1)):
             bid, part = self.parts[i]
             self._place(bid, tcp, part, opening)
@@ -211,14 +235,21 @@ def pose_key(pose: Pose) -> tuple[int, ...]:
 
 def pose_from_key(key: Sequence[int]) -> Pose:
     """The pose a key stands for (rotation re-orthonormalised), so results depend on keys only."""
-    p = np.asarray(key[:3], dtype=float) * 0.002
-    M = np.asarray(key[3:12], dtype=float).reshape(3, 3) * 0.01
-    U, _, Vt = np.linalg.svd(M)
+    return poses_from_keys([key])[0]
+
+
+def poses_from_keys(keys: Sequence[Sequence[int]]) -> list[Pose]:
+    """:func:`pose_from_key` of several keys, as one batch of SVDs (the same poses: a plan
+    tree's grasps ask for hundreds at once, and one SVD call costs numpy more than its work)."""
+    k = np.asarray([key[:12] for key in keys], dtype=float).reshape(-1, 12)
+    p = k[:, :3] * 0.002
+    U, _, Vt = np.linalg.svd(k[:, 3:].reshape(-1, 3, 3) * 0.01)
     R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    return Pose.from_matrix(p, R)
+    flip = np.linalg.det(R) < 0
+    if flip.any():
+        U[flip, :, -1] *= -1
+        R[flip] = U[flip] @ Vt[flip]
+    return [Pose.from_matrix(p[i], R[i]) for i in range(len(p))]
 
 
 def box_key(box: ObjectBox) -> tuple[int, ...]:

@@ -50,7 +50,6 @@ from toolgrasp_cli.world.robot.collision import (
     ObjectBox,
     Obstacle,
     Reach,
-    apart,
     box_body,
     box_from_key,
     box_key,
@@ -58,8 +57,8 @@ from toolgrasp_cli.world.robot.collision import (
     ground_box,
     local_box,
     near_obstacles,
-    pose_from_key,
     pose_key,
+    poses_from_keys,
 )
 from toolgrasp_cli.world.robot.hand import lerp_tool, tool_in_hand_pose
 from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
@@ -328,17 +327,22 @@ class ArmModel:
                 for k, b in enumerate(obstacles)
             ]
             try:
-                steps = []
-                for idx in todo.values():
-                    qr = queries[idx[0]]
+                asked = [queries[idx[0]] for idx in todo.values()]
+                widths = [round(q.opening / 0.001) * 0.001 for q in asked]
+                sizes = [1 + len(q.approach) for q in asked]  # the grasp, then its approach
+                # every query's poses as their keys stand for them, screened, in one batch each
+                poses = poses_from_keys([pose_key(p) for q in asked for p in (q.hand, *q.approach)])
+                why = self._screen(
+                    poses, [w for w, n in zip(widths, sizes, strict=True) for _ in range(n)], bodies
+                )
+                steps, at = [], 0
+                for w, n in zip(widths, sizes, strict=True):
                     steps.append(
                         self._reach_hand_steps(
-                            pose_from_key(pose_key(qr.hand)),
-                            round(qr.opening / 0.001) * 0.001,
-                            [pose_from_key(pose_key(a)) for a in qr.approach],
-                            bodies,
+                            poses[at], w, poses[at + 1 : at + n], bodies, why[at : at + n]
                         )
                     )
+                    at += n
                 results = self._run_batched(steps)
             finally:
                 self._park_boxes()
@@ -351,21 +355,29 @@ class ArmModel:
         return [r for r in out if r is not None]
 
     def _reach_hand_steps(
-        self, hand: Pose, opening: float, approach: list[Pose], bodies: list[Obstacle]
+        self,
+        hand: Pose,
+        opening: float,
+        approach: list[Pose],
+        bodies: list[Obstacle],
+        screened: list[str],
     ) -> _Steps[Reach]:
+        """:meth:`reach_hand`'s computation as steps; ``screened`` is :meth:`_screen`'s answer
+        for the hand and each approach pose."""
         q, why = yield from self._solve_steps(
             hand,
             [np.asarray(self.spec.ready_grasp)],
             opening=opening,
             tool=None,
             obstacles=bodies,
+            screened=screened[0],
         )
         if q is None:
             return Reach(False, f"grasp: {why}")
         joints = [tuple(float(v) for v in q)]
         for k, a in enumerate(approach):
             qa, why = yield from self._solve_steps(
-                a, [q], opening=opening, tool=None, obstacles=bodies
+                a, [q], opening=opening, tool=None, obstacles=bodies, screened=screened[k + 1]
             )
             if qa is None:
                 return Reach(False, f"approach {k}: {why}", tuple(joints))
@@ -565,20 +577,20 @@ class ArmModel:
         tool: Pose | None,
         obstacles: list[Obstacle],
         max_checks: int = 4,
+        screened: str | None = None,
     ) -> _Steps[tuple[NDArray[np.float64] | None, str]]:
         """A collision-free IK solution for the TCP at ``target``, or None and the reason, as
         steps that yield their IK requests and receive the answers (:meth:`_run_batched`).
 
         The rigid hand is tested first (no IK needed), then whether the pose is beyond the arm's
-        reach (:meth:`Chain.beyond_reach`, no IK either); then the fast IK from the first seed;
-        if it fails or collides, up to ``max_checks`` distinct solutions of the batched IK.
+        reach (:meth:`Chain.beyond_reach`, no IK either): :meth:`_screen`, or its answer
+        ``screened`` where the caller asked it for many targets at once. Then the fast IK from
+        the first seed; if it fails or collides, up to ``max_checks`` distinct solutions of the
+        batched IK.
         """
-        why = self._free_hand.check(target, opening, [*self._shelf_aabb, *obstacles], self.margin)
+        why = self._screen([target], [opening], obstacles)[0] if screened is None else screened
         if why:
             return None, why
-        far = self._kin.beyond_reach(target.p, target.R, self.pos_tol, self.rot_tol)
-        if far > 0.0:  # no IK can succeed: the reason says by how much
-            return None, f"out of reach by {far * 1000:.2g} mm"
         tried: list[NDArray[np.float64]] = []
         first = ""
         q, pe, re = yield from self._fast_ik(target, seeds[0])
@@ -605,6 +617,33 @@ class ArmModel:
         if pe >= self.pos_tol:
             return None, f"IK error {pe:.3f} m"
         return None, f"IK orientation error {math.degrees(re):.1f} deg"
+
+    def _screen(
+        self, targets: Sequence[Pose], openings: Sequence[float], obstacles: list[Obstacle]
+    ) -> list[str]:
+        """Why each TCP target is refused before any IK ("" when it is not): the rigid hand at
+        its opening against the shelf and ``obstacles``, else how far beyond the arm's reach it
+        lies. For many targets at once, the same answers as one by one (numpy passes over all
+        of them; a plan tree asks hundreds)."""
+        others = [*self._shelf_aabb, *obstacles]
+        why = [""] * len(targets)
+        for width in dict.fromkeys(openings):
+            idx = [i for i, o in enumerate(openings) if o == width]
+            hits = self._free_hand.check_many([targets[i] for i in idx], width, others, self.margin)
+            for i, r in zip(idx, hits, strict=True):
+                why[i] = r
+        rest = [i for i, r in enumerate(why) if not r]
+        if rest:
+            far = self._kin.beyond_reach_many(
+                np.stack([targets[i].p for i in rest]),
+                np.stack([targets[i].R for i in rest]),
+                self.pos_tol,
+                self.rot_tol,
+            )
+            for i, f in zip(rest, far.tolist(), strict=True):
+                if f > 0.0:  # no IK can succeed: the reason says by how much
+                    why[i] = f"out of reach by {f * 1000:.2g} mm"
+        return why
 
     def _link_aabbs(self) -> NDArray[np.float64]:
         """AABBs (L, 2, 3) of the arm's collision links, in ``self._arm.collision_links`` order."""
@@ -636,12 +675,18 @@ class ArmModel:
             if pb.getClosestPoints(body, body, 0.0, la, lb, physicsClientId=cid):
                 return f"self-collision {self._names[la]} / {self._names[lb]}"
         m = self.margin if margin is None else margin
-        all_lo = (lo.min(axis=0) - m).tolist()
-        all_hi = (hi.max(axis=0) + m).tolist()
-        for bid, name, olo, ohi in (*self._shelf_aabb, *obstacles):
-            if apart(all_lo, all_hi, olo, ohi):
-                continue
-            pts = pb.getClosestPoints(body, bid, m, physicsClientId=cid)
+        others = (*self._shelf_aabb, *obstacles)
+        # Which links come within the margin of which obstacle, by AABB: only those pairs are
+        # queried (the same points as a query of the whole arm, which tests every link).
+        near = near_obstacles(lo, hi, others, m)
+        links = arm.collision_links
+        for o in np.flatnonzero(near.any(axis=0)):
+            bid, name = others[o][0], others[o][1]
+            pts = [
+                c
+                for k in np.flatnonzero(near[:, o])
+                for c in pb.getClosestPoints(body, bid, m, links[k], physicsClientId=cid)
+            ]
             if pts:
                 worst = min(pts, key=lambda c: c[8])
                 return f"link {self._names[worst[3]]} hits {name}"
