@@ -488,20 +488,26 @@ class Chain:
         sizes, pts, qs, own = [], [], [], []
         for r in requests:
             q0 = np.atleast_2d(np.asarray(r.seeds, dtype=float))
-            k = q0.shape[0]
+            sizes.append(q0.shape[0])
+            qs.append(q0)
             RtT = np.swapaxes(np.asarray(r.R_target, dtype=float), -1, -2)
             own.append(RtT if RtT.ndim == 3 else RtT[None])  # (1 or k, 3, 3)
-            sizes.append(k)
-            qs.append(q0)
-            pts.append(np.broadcast_to(np.asarray(r.p_target, dtype=float), (k, 3)))
+            pts.append(np.asarray(r.p_target, dtype=float).reshape(-1, 3))  # (1 or k, 3)
         size = np.asarray(sizes)
         gid = np.repeat(np.arange(len(requests)), size)
         limit = np.asarray([r.iters for r in requests])
         q = self.clamp(np.vstack(qs))
-        pt_all = np.vstack(pts)
-        RtT_all = np.concatenate(
-            [np.broadcast_to(o, (k, 3, 3)) for o, k in zip(own, sizes, strict=True)]
-        )
+
+        def per_row(parts: list[_F]) -> _F:
+            """Each row's target, copied out; a request of one target for all its seeds (the
+            usual case) is repeated in one call."""
+            if all(len(v) == 1 for v in parts):
+                return np.repeat(np.concatenate(parts), size, axis=0)
+            return np.concatenate(
+                [np.broadcast_to(v, (k, *v.shape[1:])) for v, k in zip(parts, sizes, strict=True)]
+            )
+
+        pt_all, RtT_all = per_row(pts), per_row(own)
         eye = np.eye(6) * damping**2
         rev = (~self.prismatic)[None, :, None]
         running = limit > 0
@@ -561,14 +567,12 @@ class Chain:
                     any_settled = True
         p, R, _, _ = self.fk(q)
         pos_err = np.linalg.norm(p - pt_all, axis=1)
-        out = []
-        for (a, b), RtT in zip(
-            itertools.pairwise(np.cumsum([0, *sizes]).tolist()), own, strict=True
-        ):
-            # per request with its own target (einsum sums a broadcast operand in another order)
-            cos = (np.einsum("kij,kij->k", R[a:b], np.swapaxes(RtT, -1, -2)) - 1.0) / 2.0
-            out.append((q[a:b], pos_err[a:b], np.arccos(np.clip(cos, -1.0, 1.0))))
-        return out
+        # every row against its own target, materialised (einsum would sum a broadcast operand
+        # in another order, and a request's answer would depend on its company)
+        cos = (np.einsum("kij,kij->k", R, np.swapaxes(RtT_all, -1, -2)) - 1.0) / 2.0
+        rot_err = np.arccos(np.clip(cos, -1.0, 1.0))
+        bounds = itertools.pairwise(np.cumsum([0, *sizes]).tolist())
+        return [(q[a:b], pos_err[a:b], rot_err[a:b]) for a, b in bounds]
 
     def random_q(self, rng: np.random.Generator, k: int) -> _F:
         """``k`` joint vectors drawn uniformly within the limits (a source of IK seeds)."""
