@@ -316,7 +316,7 @@ class Chain:
 
     def beyond_reach_many(self, p_target: _F, R_target: _F, pos_tol: float, rot_tol: float) -> _F:
         """:meth:`beyond_reach` of N poses (``p_target`` (N, 3), ``R_target`` (N, 3, 3)) at
-        once, in chunks of 256 (an (N, samples, 3) array each)."""
+        once, 256 poses a chunk (a (256, samples, 3) array each)."""
         out = np.zeros(len(p_target))
         if self._reach is None:
             return out
@@ -369,8 +369,8 @@ class Chain:
         frame's own axis ``k`` changes two of its columns, ``(a, b) -> (c a + s b, c b - s a)``,
         and an offset along one axis adds one column. Columns are kept as (3, K) rows, so that
         each operation runs over contiguous memory. Why: the IK's every step runs this on
-        hundreds of rows, and the 4 x 4 products cost numpy about 100 ns a matrix (a third of
-        the time, measured); a reach answer does not move with the last bit of its steps
+        hundreds of rows, where the 4 x 4 products cost numpy about 100 ns a matrix; this is
+        three times faster, and a reach answer does not move with the last bit of its steps
         (docs/benchmarks.md)."""
         assert self._aligned is not None
         K = q.shape[0]

@@ -69,7 +69,7 @@ class LoadedArm:
 
     def finger_value(self, opening: float) -> float:
         """Each finger joint's value (m) for an opening (m), within the fingers' travel."""
-        return min(max(float(opening), 0.0), self.spec.max_opening) / 2  # np.clip costs 15 us
+        return min(max(float(opening), 0.0), self.spec.max_opening) / 2  # np.clip: slow on a float
 
     def set_arm(self, q: Joints) -> None:
         pb.resetJointStatesMultiDof(
