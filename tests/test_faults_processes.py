@@ -98,9 +98,11 @@ def test_model_pair_survives_a_kill_during_save(
 
 # ------------------------------------------------------------------ 10. Ctrl-C
 def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path: Path) -> None:
+    # D1's 240 trials of two objects, so that the interrupt lands mid-collection (D2's 40 once
+    # finished in 3 s, before the third trial was seen stored)
     out = tmp_path / "c.mcap"
     cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
+        "collect", "d1", "--objects", "crayons,book", "--out", str(out),
         "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
     )  # fmt: skip
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -141,7 +143,7 @@ def test_loky_workers_and_trackers_exit_when_the_driver_is_killed_and_no_build_t
 
     out = tmp_path / "c.mcap"
     cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons,book", "--out", str(out),
+        "collect", "d1", "--objects", "crayons,book", "--out", str(out),
         "--config-dir", str(CONFIGS), "--workers", "2", "--no-progress",
     )  # fmt: skip
     log = tmp_path / "stderr.txt"  # a file, not a pipe: orphans must not keep the test waiting
