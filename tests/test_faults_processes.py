@@ -25,8 +25,10 @@ def test_second_collection_on_the_same_out_is_refused_and_a_killed_lock_is_not_s
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "c.mcap"
+    # D1's 120 trials of one object: still running when the second collection is refused
+    # (D2's 20 may finish within a second)
     cmd = _cli_cmd(
-        "collect", "d2", "--objects", "crayons", "--out", str(out),
+        "collect", "d1", "--objects", "crayons", "--out", str(out),
         "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
     )  # fmt: skip
     proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -36,7 +38,7 @@ def test_second_collection_on_the_same_out_is_refused_and_a_killed_lock_is_not_s
             time.sleep(0.05)
         t0 = time.perf_counter()
         with pytest.raises(DatasetError, match=f"pid {proc.pid}"):
-            collect("d2", out, actions=["a1"], **KW)
+            collect("d1", out, actions=["a1"], **KW)
         assert time.perf_counter() - t0 < 3.0
         assert proc.poll() is None, "the first collection should still be running"
     finally:
@@ -44,8 +46,8 @@ def test_second_collection_on_the_same_out_is_refused_and_a_killed_lock_is_not_s
         proc.wait()
     stored = completed_ids(out)
     assert stored  # kept by the killed run
-    res = collect("d2", out, **KW)
-    assert res.skipped == len(stored) and res.total_in_file == 20
+    res = collect("d1", out, **KW)
+    assert res.skipped == len(stored) and res.total_in_file == 120
     assert load_trials(out).trial_id.is_unique
     assert not Path(f"{out}.lock").exists() and not parts_dir(out).exists()
 
