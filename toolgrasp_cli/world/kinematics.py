@@ -369,9 +369,10 @@ class Chain:
         frame's own axis ``k`` changes two of its columns, ``(a, b) -> (c a + s b, c b - s a)``,
         and an offset along one axis adds one column. Columns are kept as (3, K) rows, so that
         each operation runs over contiguous memory. Why: the IK's every step runs this on
-        hundreds of rows, where the 4 x 4 products cost numpy about 100 ns a matrix; this is
-        three times faster, and a reach answer does not move with the last bit of its steps
-        (docs/benchmarks.md)."""
+        hundreds of rows, where the 4 x 4 products cost numpy about 100 ns a matrix; there
+        this is three times faster (below about 32 rows it is slower, and it is kept anyway:
+        one method for every batch size keeps a request's answer independent of its batch),
+        and a reach answer does not move with the last bit of its steps (docs/benchmarks.md)."""
         assert self._aligned is not None
         K = q.shape[0]
         s = np.sin(q.T) * self._aligned_sign[:, None]  # a turn about -e_k is one by -q about e_k
