@@ -1,0 +1,242 @@
+"""The commands that make and read the data and the models: ``collect``, ``report``,
+``train`` and ``inspect``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from toolgrasp_cli.cli.face import (
+    Command,
+    ConfigDir,
+    ShowProgress,
+    app,
+    cli_command,
+    err,
+    flag,
+    out,
+    parse_kinds,
+    parse_names,
+    progress_bar,
+)
+
+
+@app.command(cls=Command)
+@cli_command
+def collect(
+    grid: Annotated[
+        str,
+        typer.Argument(
+            help="Grid name in <config-dir>/datasets/ (d1, d2) or a path to a grid TOML."
+        ),
+    ],
+    out_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Dataset file to write (.mcap); an interrupted run resumes into it. "
+            "Default: datasets/<grid>.mcap.",
+            show_default=False,
+        ),
+    ] = None,
+    config_dir: ConfigDir = Path("configs"),
+    workers: Annotated[
+        int, typer.Option("--workers", min=0, help="Worker processes (0: all cores).")
+    ] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Run seed; each trial's seed derives from it.")
+    ] = 0,
+    objects: Annotated[
+        str, typer.Option("--objects", help="Comma-separated subset of objects.")
+    ] = "",
+    actions: Annotated[
+        str, typer.Option("--actions", help="Comma-separated subset of actions (a1..a10).")
+    ] = "",
+    backend: Annotated[
+        str, typer.Option("--backend", help="loky (local processes) or dask.")
+    ] = "loky",
+    scheduler: Annotated[
+        str, typer.Option("--scheduler", help="Dask scheduler address (with --backend dask).")
+    ] = "",
+    grasp_check: Annotated[
+        bool,
+        flag(
+            "--grasp-check", help="Execute the best grasp of graspable after-states with the arm."
+        ),
+    ] = False,
+    progress: ShowProgress = True,
+    yes: Annotated[
+        bool, flag("--yes", help="Collect a grid above the size limit (50,000 trials).")
+    ] = False,
+) -> None:
+    """Collect (s, a, s') trials over a grid into an MCAP dataset; resumes an interrupted run."""
+
+    from toolgrasp_cli.collect import MAX_TRIALS
+    from toolgrasp_cli.collect import collect as run_collect
+
+    out_path = out_path or Path("datasets") / f"{Path(grid).stem}.mcap"
+    with progress_bar(progress, f"collect {grid}") as on_progress:
+        try:
+            res = run_collect(
+                grid,
+                out_path,
+                config_dir=config_dir,
+                workers=workers or None,
+                seed=seed,
+                objects=parse_names(objects),
+                actions=parse_names(actions),
+                backend=backend,
+                scheduler=scheduler or None,
+                grasp_check=grasp_check,
+                on_progress=on_progress,
+                max_trials=None if yes else MAX_TRIALS,
+            )
+        except KeyboardInterrupt:
+            _interrupted(out_path)
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(res.status_counts.items())) or "nothing to run"
+    out.print(
+        f"{res.path}: {res.total_in_file} trials in the file; ran {res.ran} ({counts}), "
+        f"{res.skipped} already there"
+    )
+
+
+def _interrupted(out_path: Path) -> None:
+    """Ctrl-C during a collection: say what was kept and how to go on; exit code 130."""
+    from toolgrasp_cli.dataset.mcap_io import completed_ids
+
+    # Objects the interrupt left half-built (a PyBullet client) complain as they are collected.
+    sys.unraisablehook = lambda _: None
+
+    try:
+        n = f"{len(completed_ids(out_path))} trials are"
+    except Exception:  # the message matters more than the count
+        n = "the trials finished so far are"
+    err.print(
+        f"interrupted: {n} stored in {out_path} (and {out_path}.parts); run the same "
+        "command again to resume",
+        highlight=False,
+        soft_wrap=True,
+    )
+    raise typer.Exit(130)
+
+
+@app.command(cls=Command)
+@cli_command
+def report(
+    reports: Annotated[
+        Path, typer.Argument(help="The reports folder the analyses filled (make reproduce).")
+    ] = Path("reports"),
+) -> None:
+    """Assemble reports/REPORT.md from the analyses, the paper's numbers beside ours."""
+    from toolgrasp_cli.analysis.report import write_report
+
+    path = write_report(reports)
+    out.print(f"report: {path}")
+
+
+@app.command(cls=Command)
+@cli_command
+def train(
+    datasets: Annotated[list[Path], typer.Argument(help="Dataset file(s) (.mcap).")],
+    kind: Annotated[
+        str,
+        typer.Option(
+            "--kind",
+            help="Model kind: et_box (recommended: trains on 10^4 trials in well under a "
+            "minute, with a spread), gp (the paper's; an exact GP on at most 200 trials an "
+            "action) or linear.",
+        ),
+    ] = "et_box",
+    out_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            help="Model file to write (.skops, and its .json metadata). Default: "
+            "models/<kind>.skops.",
+            show_default=False,
+        ),
+    ] = None,
+    seed: Annotated[
+        int,
+        typer.Option("--seed", help="Seed of the GP optimizer restarts and of the trees."),
+    ] = 0,
+    min_samples_leaf: Annotated[
+        int | None,
+        typer.Option(
+            "--min-samples-leaf",
+            min=1,
+            help="et_box only: fewest trials in a leaf of its trees (default 1; 2 before "
+            "2026-12-17, docs/models.md).",
+            show_default=False,
+        ),
+    ] = None,
+    progress: ShowProgress = True,
+) -> None:
+    """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
+    (kind,) = parse_kinds(kind, "--kind", single=True)
+    if min_samples_leaf is not None and kind != "et_box":
+        from toolgrasp_cli.config import ConfigError
+
+        raise ConfigError(f"--min-samples-leaf applies to et_box's trees, not to a {kind} model")
+    from toolgrasp_cli.analysis.regression import run_train
+
+    out_path = out_path or Path("models") / f"{kind}.skops"
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with progress_bar(progress, f"train {kind}") as on_progress:
+        path = run_train(
+            datasets,
+            kind,
+            out_path,
+            seed,
+            on_progress=on_progress,
+            min_samples_leaf=min_samples_leaf,
+        )
+    out.print(f"{kind} model: {path}")
+
+
+@app.command(cls=Command)
+@cli_command
+def inspect(
+    path: Annotated[Path, typer.Argument(help="A dataset (.mcap) or a model (.skops).")],
+    csv: Annotated[
+        Path | None,
+        typer.Option(
+            "--csv",
+            help="Also write the dataset's trials to this .csv file: one row per trial, the "
+            "columns of load_trials (docs/design.md, 'Data'), for tools outside Python.",
+            show_default=False,
+        ),
+    ] = None,
+) -> None:
+    """Summarize a dataset (counts per object / action / status, config) or a model's metadata."""
+    if csv is not None:
+        if path.suffix == ".skops":
+            from toolgrasp_cli.config import ConfigError
+
+            raise ConfigError("--csv: a model has no trials to write; give a dataset (.mcap)")
+        from toolgrasp_cli.dataset.table import csv_target
+
+        csv_target(csv)  # refused before the dataset is read
+    if path.suffix == ".skops":
+        import json
+
+        from toolgrasp_cli.models import model_info
+
+        out.print_json(json.dumps(model_info(path), default=str))
+        return
+    from toolgrasp_cli.dataset.inspect import render, summarize
+    from toolgrasp_cli.dataset.mcap_io import read_records
+
+    res = read_records(path)
+    summary = summarize(path, res)
+    for problem in summary.problems:
+        err.print(f"[yellow]warning:[/yellow] {problem}", highlight=False, soft_wrap=True)
+    out.print(render(summary))
+    if csv is not None:
+        from toolgrasp_cli.dataset.table import records_to_frame, write_trials_csv
+
+        df = records_to_frame(res.records, res.point_counts)
+        out.print(f"{len(df)} trials, {len(df.columns)} columns: {write_trials_csv(df, csv)}")
