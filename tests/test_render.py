@@ -13,9 +13,9 @@ import pytest
 
 from toolgrasp_cli.actions import ToolPathBuilder
 from toolgrasp_cli.analysis.figures import StripRow, write_strip
+from toolgrasp_cli.analysis.render import OBLIQUE, View, held_tool_at_contact, pose_arm, render_rgb
 from toolgrasp_cli.config import Config
 from toolgrasp_cli.world.client import World
-from toolgrasp_cli.world.render import OBLIQUE, View, held_tool_at_contact, pose_arm, render_rgb
 
 SMALL = View(OBLIQUE.eye, OBLIQUE.target, OBLIQUE.fov_deg, 320, 240)
 

@@ -129,7 +129,7 @@ def test_hand_geometry_contains_the_links(arm: ArmModel) -> None:
 
 def _link_points(model: object, link: str) -> list[np.ndarray]:
     """Points of a hand link's collision shapes (mesh vertices or box corners), in the TCP frame."""
-    from toolgrasp_cli.world.robot.spec import panda_mesh_vertices
+    from toolgrasp_cli.world.robot.panda_spec import panda_mesh_vertices
 
     j = model.link_id(link)  # type: ignore[attr-defined]
     body, cid = model.body, model.cid  # type: ignore[attr-defined]
@@ -285,7 +285,7 @@ def test_a_pull_against_the_left_wall_presses_nearer_the_middle() -> None:
     above the flat tool into the wall; the pull's fit presses 1 cm nearer the cell's middle
     (its pitch fits do not help: they lower the hand, not move it), which clears it."""
     from toolgrasp_cli.actions import ToolPathBuilder, plan_tool_path
-    from toolgrasp_cli.world.robot.reachability import nominal_states
+    from toolgrasp_cli.analysis.reachability import nominal_states
 
     cfg = load_config(CONFIGS)
     s = next(s for sp, s in nominal_states(cfg, "d2") if sp.object == "bath_toy")
@@ -500,7 +500,7 @@ def test_physical_arm_grasps_and_lifts_a_box(arm: ArmModel, world: WorldConfig) 
 def test_nominal_states_of_the_grids_are_the_grids_poses() -> None:
     """The states the base placement was chosen on: every trial of D1 and D2, the box's first
     axis its longer side, D2's objects against the left wall."""
-    from toolgrasp_cli.world.robot.reachability import nominal_states
+    from toolgrasp_cli.analysis.reachability import nominal_states
 
     cfg = load_config(CONFIGS)
     d1, d2 = nominal_states(cfg, "d1"), nominal_states(cfg, "d2")

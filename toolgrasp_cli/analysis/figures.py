@@ -2,7 +2,7 @@
 (the paper's Figs. 1 and 3, ``reports/world/``) and one image strip per executed D2 plan (its
 Fig. 13: start, after each action, the grasp, a check mark where the grasp held).
 
-Every picture is a render of the real simulated state (:mod:`toolgrasp_cli.world.render`): the
+Every picture is a render of the real simulated state (:mod:`toolgrasp_cli.analysis.render`): the
 arm's pose is the arm model's joint solution for the tool pose, never drawn by hand.
 """
 
@@ -23,10 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolgrasp_cli.actions import ACTIONS
-from toolgrasp_cli.config import Config
-from toolgrasp_cli.session import Session
-from toolgrasp_cli.world.client import World
-from toolgrasp_cli.world.render import (
+from toolgrasp_cli.analysis.render import (
     FRONT_RIGHT,
     OBLIQUE,
     View,
@@ -35,6 +32,9 @@ from toolgrasp_cli.world.render import (
     render_rgb,
     to_png,
 )
+from toolgrasp_cli.config import Config
+from toolgrasp_cli.session import Session
+from toolgrasp_cli.world.client import World
 
 STRIP_VIEW = View(FRONT_RIGHT.eye, FRONT_RIGHT.target, FRONT_RIGHT.fov_deg, 480, 360)
 """Strip panels: from the front right (the D2 objects stand against the left wall, which hides

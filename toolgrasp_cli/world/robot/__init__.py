@@ -11,9 +11,12 @@ the hand has its origin between the fingertip pads, ``z`` = approach direction, 
 closing direction (the left finger opens along ``+y``), ``x = y cross z``. The **tool grasp** is
 fixed (:mod:`~toolgrasp_cli.world.robot.hand`).
 
-Modules, one role each: ``spec`` (what differs between robots; ``pr2_spec`` for the PR2), ``hand`` (the tool grasp, TCP poses), ``collision`` (value types, obstacle bodies, the
-free hand), ``loaded`` (a robot in a client), ``planner`` (RRT-Connect), ``model`` (the feasibility
-queries), ``physical`` (the arm in a physics world), ``reachability`` (the base-placement map). URDF chains, FK and batched IK are in
+Modules, one role each: ``spec`` (what a robot is to the arm model), ``pr2_spec`` and
+``panda_spec`` (the two robots), ``robots`` (the one ``[robot] model`` names), ``hand`` (the tool
+grasp, TCP poses), ``collision`` (value types, obstacle bodies, the free hand), ``loaded`` (a robot
+in a client), ``planner`` (RRT-Connect), ``model`` (the feasibility queries), ``physical`` (the
+arm in a physics world). The base-placement map is
+:mod:`toolgrasp_cli.analysis.reachability`. URDF chains, FK and batched IK are in
 :mod:`toolgrasp_cli.world.kinematics`.
 """
 
@@ -21,8 +24,8 @@ from toolgrasp_cli.world.robot.collision import ObjectBox, Reach
 from toolgrasp_cli.world.robot.hand import GRIP_FROM_END, hand_from_axes, tool_in_hand_pose
 from toolgrasp_cli.world.robot.model import ArmModel, HandQuery
 from toolgrasp_cli.world.robot.physical import PhysicalArm
-from toolgrasp_cli.world.robot.reachability import reachability_map
-from toolgrasp_cli.world.robot.spec import RobotSpec, hand_geometry, robot_spec
+from toolgrasp_cli.world.robot.robots import hand_geometry, robot_spec
+from toolgrasp_cli.world.robot.spec import RobotSpec
 
 __all__ = [
     "GRIP_FROM_END",
@@ -34,7 +37,6 @@ __all__ = [
     "RobotSpec",
     "hand_from_axes",
     "hand_geometry",
-    "reachability_map",
     "robot_spec",
     "tool_in_hand_pose",
 ]

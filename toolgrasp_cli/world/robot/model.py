@@ -63,7 +63,7 @@ from toolgrasp_cli.world.robot.collision import (
 from toolgrasp_cli.world.robot.hand import lerp_tool, tool_in_hand_pose
 from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
 from toolgrasp_cli.world.robot.planner import rrt_connect
-from toolgrasp_cli.world.robot.spec import robot_spec
+from toolgrasp_cli.world.robot.robots import robot_spec
 from toolgrasp_cli.world.shelf import shelf_boxes
 
 PLAN_CHECKS_PER_SECOND = 15_000

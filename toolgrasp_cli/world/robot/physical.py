@@ -13,7 +13,7 @@ from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.world.bullet import Client
 from toolgrasp_cli.world.kinematics import Chain
 from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
-from toolgrasp_cli.world.robot.spec import robot_spec
+from toolgrasp_cli.world.robot.robots import robot_spec
 
 
 class PhysicalArm:

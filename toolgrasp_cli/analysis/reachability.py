@@ -1,6 +1,6 @@
 """The reachability map used to choose the robot's base placement, and arm timings.
 
-``python -m toolgrasp_cli.world.robot.reachability [configs]`` prints them and the
+``python -m toolgrasp_cli.analysis.reachability [configs]`` prints them and the
 availability of D1's and D2's tool paths at the configured placement.
 """
 
@@ -119,7 +119,7 @@ def placement_availability(cfg: Config, grids: Sequence[str] = ("d1", "d2")) -> 
 
 
 def _main() -> None:  # pragma: no cover - a measurement, run by hand
-    """``python -m toolgrasp_cli.world.robot.reachability [configs]``: timings and the reachability map."""
+    """``python -m toolgrasp_cli.analysis.reachability [configs]``: timings and the reachability map."""
     import statistics
     import sys
 
