@@ -14,6 +14,7 @@ import pytest
 from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.geometry import rot_z
+from toolgrasp_cli.world import kinematics
 from toolgrasp_cli.world.kinematics import Chain, IKRequest
 from toolgrasp_cli.world.pr2 import PR2_ARM_JOINTS, PR2_TCP_LINK, PR2_TORSO_JOINT, pr2_urdf_path
 
@@ -166,6 +167,36 @@ def test_fk_of_coordinate_axes_column_by_column_is_the_general_fk(
     random = tmp_path / "random.urdf"
     random.write_text(_random_urdf(np.random.default_rng(3)))
     assert Chain(str(random), (0.1, -0.2, 0.3), "l9")._aligned is None
+
+
+def test_fk_of_a_few_rows_on_floats_is_the_same_bits_as_of_many(tmp_path: Path, pr2: str) -> None:
+    """Up to ``_FEW_ROWS`` rows the column-by-column FK runs on Python floats: the two loops
+    fill the same bits from the same sines and cosines, and a row's FK is the same alone, in a
+    few rows and in many (a request's IK answer does not depend on its batch)."""
+    path = tmp_path / "aligned.urdf"
+    path.write_text(_aligned_urdf())
+    rng = np.random.default_rng(11)
+    for urdf, tip, locked in (
+        (str(path), "l5", {}),
+        (pr2, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO}),
+    ):
+        chain = Chain(urdf, PR2_BASE, tip, locked, base_rotation=rot_z(0.4))
+        q = 2.0 * chain.random_q(rng, 40)
+        s = np.sin(q.T) * chain._aligned_sign[:, None]
+        c = np.cos(q.T)
+        filled = []
+        for turn in (chain._turn_rows, chain._turn_columns):
+            out = [np.empty((3, 3, 40)), np.empty((3, 40))]
+            out += [np.empty((chain.n, 3, 40)), np.empty((chain.n, 3, 40))]
+            turn(s, c, *out)
+            filled.append(out)
+        for a, b in zip(*filled, strict=True):
+            np.testing.assert_array_equal(a, b)
+        many = chain.fk(q)
+        assert len(q) > kinematics._FEW_ROWS
+        for rows in (slice(0, 1), slice(5, 7), slice(10, 10 + kinematics._FEW_ROWS)):
+            for got, want in zip(chain.fk(q[rows]), many, strict=True):
+                np.testing.assert_array_equal(got, want[rows])
 
 
 def _random_urdf(rng: np.random.Generator) -> str:

@@ -36,6 +36,9 @@ _MOVABLE = ("revolute", "continuous", "prismatic")
 _SUPPORTED = ("fixed", *_MOVABLE)
 _REACH_SAMPLES = 721
 """Values of the first DOF at which :meth:`Chain.beyond_reach` places the second DOF's origin."""
+_FEW_ROWS = 4
+"""Up to this many rows :meth:`Chain._fk_aligned` turns its frames on Python floats (measured:
+36 against 137 microseconds for one row, 94 against 144 for four, 175 against 108 for eight)."""
 
 
 class IKRequest(NamedTuple):
@@ -370,19 +373,39 @@ class Chain:
         and an offset along one axis adds one column. Columns are kept as (3, K) rows, so that
         each operation runs over contiguous memory. Why: the IK's every step runs this on
         hundreds of rows, where the 4 x 4 products cost numpy about 100 ns a matrix; there
-        this is three times faster (below about 32 rows it is slower, and it is kept anyway:
-        one method for every batch size keeps a request's answer independent of its batch),
-        and a reach answer does not move with the last bit of its steps (docs/benchmarks.md)."""
+        this is three times faster, and a reach answer does not move with the last bit of its
+        steps (docs/benchmarks.md). Up to ``_FEW_ROWS`` rows, where numpy's cost is its calls
+        (an IK of one seed, the last rows of a batch), the same operations run on Python floats
+        (:meth:`_turn_rows`): each is one IEEE operation either way, so the bits are the same
+        and a request's answer stays independent of its batch (``tests/test_kinematics.py``)."""
         assert self._aligned is not None
         K = q.shape[0]
         s = np.sin(q.T) * self._aligned_sign[:, None]  # a turn about -e_k is one by -q about e_k
         c = np.cos(q.T)
         col = np.empty((3, 3, K))  # col[j]: column j of the frame's rotation, (3, K)
-        col[:] = self.base[:3, :3].T[:, :, None]
         p = np.empty((3, K))
-        p[:] = self.base[:3, 3][:, None]
         axes = np.empty((self.n, 3, K))
         pts = np.empty((self.n, 3, K))
+        if K <= _FEW_ROWS:
+            self._turn_rows(s, c, col, p, axes, pts)
+        else:
+            self._turn_columns(s, c, col, p, axes, pts)
+        R = col.transpose(2, 1, 0)  # (K, row, column)
+        tip_p = p.T + R @ self.tail[:3, 3]
+        return (
+            tip_p,
+            R @ self.tail[:3, :3],
+            np.ascontiguousarray(axes.transpose(2, 0, 1)),
+            np.ascontiguousarray(pts.transpose(2, 0, 1)),
+        )
+
+    def _turn_columns(self, s: _F, c: _F, col: _F, p: _F, axes: _F, pts: _F) -> None:
+        """:meth:`_fk_aligned`'s joint loop over all K rows at once: fills the frame's columns
+        ``col`` (3, 3, K), its origin ``p`` (3, K), and each DOF's axis and origin (n, 3, K)."""
+        assert self._aligned is not None
+        K = s.shape[1]
+        col[:] = self.base[:3, :3].T[:, :, None]
+        p[:] = self.base[:3, 3][:, None]
         new_a, tmp = np.empty((3, K)), np.empty((3, K))
         for i, (k, a, b, sign, nonzero) in enumerate(self._aligned):
             for j in nonzero:  # the joint's origin: p + R t
@@ -399,14 +422,30 @@ class Chain:
             else:
                 np.negative(col[k], out=axes[i])
             pts[i] = p
-        R = col.transpose(2, 1, 0)  # (K, row, column)
-        tip_p = p.T + R @ self.tail[:3, 3]
-        return (
-            tip_p,
-            R @ self.tail[:3, :3],
-            np.ascontiguousarray(axes.transpose(2, 0, 1)),
-            np.ascontiguousarray(pts.transpose(2, 0, 1)),
-        )
+
+    def _turn_rows(self, s: _F, c: _F, col: _F, p: _F, axes: _F, pts: _F) -> None:
+        """:meth:`_turn_columns` row by row on Python floats, the same operations in the same
+        order (a third of the time for one row)."""
+        assert self._aligned is not None
+        ss, cc, t = s.T.tolist(), c.T.tolist(), self._t.tolist()
+        base_cols = self.base[:3, :3].T.tolist()
+        base_p = self.base[:3, 3].tolist()
+        for r in range(s.shape[1]):
+            cr = [list(v) for v in base_cols]
+            pr = list(base_p)
+            for i, (k, a, b, sign, nonzero) in enumerate(self._aligned):
+                for j in nonzero:
+                    tj, cj = t[i][j], cr[j]
+                    pr = [pr[0] + cj[0] * tj, pr[1] + cj[1] * tj, pr[2] + cj[2] * tj]
+                ci, si = cc[r][i], ss[r][i]
+                ca, cb = cr[a], cr[b]
+                cr[a] = [ca[0] * ci + cb[0] * si, ca[1] * ci + cb[1] * si, ca[2] * ci + cb[2] * si]
+                cr[b] = [cb[0] * ci - ca[0] * si, cb[1] * ci - ca[1] * si, cb[2] * ci - ca[2] * si]
+                ck = cr[k]
+                axes[i, :, r] = ck if sign > 0 else [-ck[0], -ck[1], -ck[2]]
+                pts[i, :, r] = pr
+            col[:, :, r] = cr
+            p[:, r] = pr
 
     def tip_transform(self, q: ArrayLike) -> _F:
         """World transforms (K, 4, 4) of the tip link."""
