@@ -425,7 +425,7 @@ class Chain:
 
     def _turn_rows(self, s: _F, c: _F, col: _F, p: _F, axes: _F, pts: _F) -> None:
         """:meth:`_turn_columns` row by row on Python floats, the same operations in the same
-        order (a third of the time for one row)."""
+        order (a quarter of the time for one row)."""
         assert self._aligned is not None
         ss, cc, t = s.T.tolist(), c.T.tolist(), self._t.tolist()
         base_cols = self.base[:3, :3].T.tolist()
