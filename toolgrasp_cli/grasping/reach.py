@@ -192,7 +192,8 @@ class Reachability:
 
         Per grasp: IK at the exact grasp and pre-grasp, then RRT-Connect from home to the
         pre-grasp with the object's box as an obstacle (so the arm does not sweep through it); the
-        last, straight segment to the grasp is the approach already checked. The box is an
+        last segment, pre-grasp to grasp, is a straight line in joint space whose two ends the
+        reach query checked (docs/design.md: where their solutions lie far apart). The box is an
         obstacle only where it leaves both ends of the transit free (below).
 
         When no grasp has a plan within ``timeout``, the first one the arm reached is planned
@@ -234,7 +235,7 @@ class Reachability:
                 # The box of a non-prism (the duck on its card) is loose: a pre-grasp whose
                 # fingertips stop short of the cloud may still lie inside it. Then the box
                 # cannot be an obstacle of the transit (its goal would be in collision); the
-                # last, straight segment from the pre-grasp is the approach already checked.
+                # last segment from the pre-grasp is the approach the reach query checked.
                 box = extra if not self.arm.is_free(r.joints[1], obstacles=extra) else ()
                 path = transit(r, box, timeout)
                 if path is not None:
