@@ -177,6 +177,8 @@ def write_report(reports: Path) -> Path:
             )
         )
     if rescue:
+        from toolgrasp_cli.rescue import RANDOM_SEEDS  # what the random baseline averages over
+
         ratio = rescue.get("planner_over_oracle")
         rows.append(
             (
@@ -185,7 +187,7 @@ def write_report(reports: Path) -> Path:
                 f"{rescue['planner_rescued']} / {rescue['oracle_rescued']} of "
                 f"{rescue['ungraspable']} ungraspable ({'n/a' if ratio is None else f'{ratio:.0%}'}); "
                 f"always a8 {rescue['a8_rescued']}, one random action "
-                f"{rescue['random_rescued']:.1f} (mean of 3 seeds)",
+                f"{rescue['random_rescued']:.1f} (mean of {RANDOM_SEEDS} seeds)",
             )
         )
     head.append(markdown_table(rows, ["analysis", "paper", "ours"]))
