@@ -15,7 +15,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from toolgrasp_cli.geometry import rot_z
 from toolgrasp_cli.world import kinematics
-from toolgrasp_cli.world.kinematics import Chain, IKRequest
+from toolgrasp_cli.world.kinematics import Chain, IKRequest, SegmentRequest
 from toolgrasp_cli.world.pr2 import PR2_ARM_JOINTS, PR2_TCP_LINK, PR2_TORSO_JOINT, pr2_urdf_path
 
 PANDA = os.path.join(pybullet_data.getDataPath(), "franka_panda", "panda.urdf")
@@ -396,6 +396,43 @@ def test_poses_beyond_reach_defeat_the_ik(pr2: str) -> None:
         _, pos, rot = chain.ik(p[k], R[k], chain.random_q(rng, 30), iters=200)
         ok = (pos < 0.005) & (rot < math.radians(3.0))
         assert not ok.any(), (k, far[k], pos.min())
+
+
+def test_segment_deviation_is_the_tips_sagitta_and_turn(pr2: str) -> None:
+    """On a straight joint line the tip strays from its chord by what geometry says: a turn of
+    the shoulder pan by phi moves it on a circle about the pan's axis (the largest offset, at
+    the middle point, is the sagitta r (1 - cos(phi / 2))); a turn of the wrist roll, whose axis
+    runs through the TCP, turns the hand without moving it. The turn is measured from the end
+    ``q_to``, so it is largest at the inner point nearest ``q_from``: 0.9 of the whole."""
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    q = np.array([-0.4, 0.3, -1.0, -1.2, 0.5, -0.8, 0.3])
+    pan, roll = q.copy(), q.copy()
+    pan[0] += 0.6
+    roll[6] += 1.0
+    _, _, axes, pts = chain.fk(q[None])
+    tip = chain.fk(q[None])[0][0]
+    v = tip - pts[0, 0]
+    r = float(np.linalg.norm(v - (v @ axes[0, 0]) * axes[0, 0]))
+    (off_pan, turn_pan), (off_roll, turn_roll), (off_0, turn_0) = chain.segment_deviations(
+        [SegmentRequest(pan[None], q), SegmentRequest(roll[None], q), SegmentRequest(q[None], q)]
+    )
+    assert off_pan[0] == pytest.approx(r * (1 - math.cos(0.3)), rel=1e-9) and r > 0.3
+    assert turn_pan[0] == pytest.approx(0.9 * 0.6, rel=1e-6)
+    assert off_roll[0] < 1e-9 and turn_roll[0] == pytest.approx(0.9, rel=1e-6)
+    assert off_0[0] == 0.0 and turn_0[0] < 1e-6
+
+
+def test_segment_deviations_answer_each_request_as_alone(pr2: str) -> None:
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(11)
+    requests = [
+        SegmentRequest(chain.random_q(rng, k), chain.random_q(rng, 1)[0]) for k in (1, 3, 1, 17)
+    ]
+    batch = chain.segment_deviations(requests)
+    for r, b in zip(requests, batch, strict=True):
+        for x, y in zip(chain.segment_deviations([r])[0], b, strict=True):
+            np.testing.assert_array_equal(x, y)
+    assert [len(b[0]) for b in batch] == [1, 3, 1, 17] and chain.segment_deviations([]) == []
 
 
 def test_continuous_joints_wrap_in_ik(pr2: str) -> None:

@@ -151,11 +151,10 @@ def test_a_sequence_has_one_outcome_shared_prefix_or_not(executor: Executor, cfg
 def test_a_run_goes_on_from_where_a_failed_grasp_left_the_object(
     executor: Executor, cfg: Config
 ) -> None:
-    """The packaged bath toy at the start of rescue configuration 59 (seed 0) has grasps, but
-    the one tried does not hold (the fingers close on nothing): the oracle's sequences and the
-    planner's run both go on from where the fingers left it (observed again), and a grasp that
-    holds ends a sequence."""
-    pl = RescueConfiguration(59, "bath_toy", 0.3261, -0.0862, -89.68).placement(cfg)
+    """The packaged bath toy at the start of rescue configuration 204 (seed 0) has grasps, but
+    the one tried does not hold: the oracle's sequences and the planner's run both go on from
+    where the fingers left it (observed again), and a grasp that holds ends a sequence."""
+    pl = RescueConfiguration(204, "bath_toy", 0.2682, -0.0023, -63.57).placement(cfg)
     oracle = SequenceOracle(executor, pl, seed=0)
     root = oracle.node(())
     assert root.grasps > 0 and oracle.grasped(()) is False, "this start's grasp fails"

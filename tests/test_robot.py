@@ -16,6 +16,7 @@ from toolgrasp_cli.config import WorldConfig, load_config
 from toolgrasp_cli.geometry import Pose, ToolPose
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.bullet import connect_direct
+from toolgrasp_cli.world.kinematics import SegmentRequest
 from toolgrasp_cli.world.robot import (
     GRIP_FROM_END,
     ArmModel,
@@ -310,6 +311,38 @@ def test_front_grasp_in_the_middle_is_reachable(arm: ArmModel) -> None:
     r = arm.reach_hand(front_grasp(0.12, 0.0, 0.06), opening=0.06, approach=[pre])
     assert r.ok, r.reason
     assert len(r.joints) == 2
+
+
+def test_a_grasps_approach_runs_straight(arm: ArmModel, world: WorldConfig) -> None:
+    """Pre-grasp to grasp is a straight line in joint space, so the pre-grasp's solution must
+    lie where that line keeps the TCP on the straight approach. A front grasp with the fingers
+    closing along -y, 3 cm in: the batched IK's first free pre-grasp solution lies in another
+    family (3.2 rad away on a joint), and the PR2 swung through it until the approach was
+    tested; it now takes one near the grasp's."""
+    h = hand_from_axes([0.18, 0.0, 0.07], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0])
+    pre = hand_from_axes([0.15, 0.0, 0.07], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0])
+    r = arm.reach_hand(h, opening=0.08, approach=[pre])
+    assert r.ok or world.robot.model == "panda", r.reason
+    if r.ok:
+        ((off, turn),) = arm._kin.segment_deviations([SegmentRequest([r.joints[1]], r.joints[0])])
+        assert off[0] <= world.robot.approach_deviation
+        assert math.degrees(turn[0]) <= world.robot.approach_turn_deg
+        assert np.abs(np.subtract(r.joints[1], r.joints[0])).max() < 1.0
+
+
+def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:
+    """The same for a grasp turned 16 degrees, 9 cm in: every pre-grasp solution the IK finds
+    would swing the hand half a metre off the approach, and the reason says so."""
+    a, c = np.array([0.96, -0.28, 0.0]), np.array([-0.28, -0.96, 0.0])
+    a, c = a / np.linalg.norm(a), c / np.linalg.norm(c)
+    p = np.array([0.19, 0.0, 0.07])
+    with ArmModel(robot_world("pr2")) as arm:
+        r = arm.reach_hand(
+            hand_from_axes(p, a, c), opening=0.08, approach=[hand_from_axes(p - 0.09 * a, a, c)]
+        )
+    assert not r.ok and len(r.joints) == 1
+    assert r.reason.startswith("approach 0: the straight joint path strays ")
+    assert int(r.reason.split("strays ")[1].split(" mm")[0]) > 100
 
 
 def test_grasp_at_the_back_wall_behind_the_object_is_not(arm: ArmModel) -> None:

@@ -197,6 +197,14 @@ class RobotConfig(_Model):
     target..."""
     ik_rotation_tolerance_deg: Pos = 3.0
     """...and turned at most this much (deg) from it."""
+    approach_deviation: Pos = 0.01
+    """A grasp's last motion, pre-grasp to grasp, is a straight line in joint space: a pre-grasp
+    solution is accepted only when, along that line, forward kinematics keeps the TCP this close
+    (m) to the straight approach (half the fingertips' 2 cm clearance from the cloud)..."""
+    approach_turn_deg: Pos = 5.0
+    """...and the hand turned at most this much (deg) from the grasp's orientation. Why: a
+    pre-grasp solution of another IK family than the grasp's would swing the arm, not approach
+    (docs/design.md)."""
     plan_resolution: Pos = 0.04
     """Joint-space step (rad, L2) between validity checks along the motion planner's motions."""
     plan_extra_margin: NonNeg = 0.005

@@ -51,6 +51,14 @@ class IKRequest(NamedTuple):
     iters: int = 80
 
 
+class SegmentRequest(NamedTuple):
+    """One query of :meth:`Chain.segment_deviations`: straight joint-space lines from each row
+    of ``q_from`` (K, n) to ``q_to`` (n,)."""
+
+    q_from: ArrayLike
+    q_to: ArrayLike
+
+
 def _floats(text: str | None, default: str, what: str) -> list[float]:
     vals = (text if text is not None else default).split()
     try:
@@ -455,6 +463,40 @@ class Chain:
         """The tip's pose for one joint vector ``q`` (n,)."""
         T = self.tip_transform(np.asarray(q, dtype=float).reshape(1, self.n))[0]
         return Pose.from_matrix(T[:3, 3], T[:3, :3])
+
+    def segment_deviations(
+        self, requests: Sequence[SegmentRequest], points: int = 9
+    ) -> list[tuple[_F, _F]]:
+        """How far the tip strays on straight joint-space lines: for each request and each of its
+        rows ``q_from``, the largest distance (m) of the tip from the straight line between the
+        tip's two ends, and the largest angle (rad) by which its orientation turns from the one
+        at ``q_to``, over ``points`` evenly spaced inner points. All requests' forward
+        kinematics run as one batch, and each row's arithmetic is its own (an answer does not
+        depend on its company). Why: an executed segment runs straight in joint space, and two
+        IK solutions a few centimetres apart may lie in different families, between which the
+        arm swings through half a metre (docs/design.md)."""
+        if not requests:
+            return []
+        sizes = [len(np.atleast_2d(r.q_from)) for r in requests]
+        a = np.vstack([np.atleast_2d(np.asarray(r.q_from, dtype=float)) for r in requests])
+        b = np.repeat(np.stack([np.asarray(r.q_to, dtype=float) for r in requests]), sizes, axis=0)
+        t = np.arange(1, points + 1)[None, :, None] / (points + 1)
+        inner = (a[:, None] + (b - a)[:, None] * t).reshape(-1, self.n)
+        p, R, _, _ = self.fk(np.vstack([a, b, inner]))
+        N = len(a)
+        p_a, p_b, R_b = p[:N], p[N : 2 * N], R[N : 2 * N]
+        p_in = p[2 * N :].reshape(N, points, 3)
+        R_in = R[2 * N :].reshape(N, points, 3, 3)
+        chord = p_b - p_a
+        d = p_in - p_a[:, None]
+        length2 = (chord * chord).sum(axis=1)
+        along = (d * chord[:, None]).sum(axis=2) / np.maximum(length2, 1e-18)[:, None]
+        d = d - along[..., None] * chord[:, None]  # (a chord of zero length leaves d as it is)
+        off = np.sqrt((d * d).sum(axis=2)).max(axis=1)
+        cos = ((R_in * R_b[:, None]).sum(axis=(2, 3)) - 1.0) / 2.0
+        turn = np.arccos(np.clip(cos, -1.0, 1.0)).max(axis=1)
+        bounds = itertools.pairwise(np.cumsum([0, *sizes]).tolist())
+        return [(off[i:j], turn[i:j]) for i, j in bounds]
 
     def link_transforms(self, q: ArrayLike) -> dict[str, _F]:
         """World transforms (K, 4, 4) of every link on the chain (root to tip), by link name."""

@@ -19,9 +19,14 @@ polished by a batched numpy damped-least-squares IK (DLS alone for a robot with 
 if that fails or collides, the batched IK from fixed seeds yields up to four distinct solutions,
 each collision-checked. Accepted when forward kinematics puts the TCP within
 ``[robot] ik_position_tolerance`` (5 mm) and ``ik_rotation_tolerance_deg`` (3 deg) of the
-target. A query is written as steps that yield their IK problems (:meth:`ArmModel._solve_steps`);
-:meth:`ArmModel.reach_hands` and :meth:`ArmModel.reach_tool_paths` run many side by side, their
-IK batched by :meth:`Chain.ik_groups`, each answer the one the query gets alone.
+target; a grasp's approach pose (the pre-grasp) only where the straight joint-space line to the
+grasp's solution keeps the TCP within ``approach_deviation`` (1 cm) of the straight approach and
+the hand within ``approach_turn_deg`` (5 deg) of the grasp's orientation
+(:meth:`Chain.segment_deviations`). A query is written as steps that yield their IK problems and
+segment tests (:meth:`ArmModel._solve_steps`); :meth:`ArmModel.reach_hands` and
+:meth:`ArmModel.reach_tool_paths` run many side by side, their IK batched by
+:meth:`Chain.ik_groups` and their segment tests by :meth:`Chain.segment_deviations`, each answer
+the one the query gets alone.
 
 Every ``ArmModel`` uses one explicit client, nothing lives at module level, and the same query
 gives the same answer whatever was asked before (seeds are fixed per query).
@@ -32,8 +37,8 @@ from __future__ import annotations
 import itertools
 import math
 from collections import OrderedDict
-from collections.abc import Generator, Sequence
-from typing import NamedTuple, TypeVar, cast
+from collections.abc import Callable, Generator, Sequence
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 import pybullet as pb
@@ -42,7 +47,7 @@ from numpy.typing import NDArray
 from toolgrasp_cli.config import WorldConfig
 from toolgrasp_cli.geometry import Pose, ToolPose, tool_rotations
 from toolgrasp_cli.world.bullet import connect_direct
-from toolgrasp_cli.world.kinematics import Chain, IKRequest
+from toolgrasp_cli.world.kinematics import Chain, IKRequest, SegmentRequest
 from toolgrasp_cli.world.robot.collision import (
     NO_TURN,
     PARK,
@@ -75,8 +80,13 @@ counted in checks."""
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 """What :meth:`Chain.ik_groups` answers a request: joints, position and orientation errors."""
-_Steps = Generator[IKRequest, _IKAnswer, _T]
-"""A query's computation as a generator: it yields IK requests and returns its answer."""
+_SegmentAnswer = tuple[NDArray[np.float64], NDArray[np.float64]]
+"""What :meth:`Chain.segment_deviations` answers a request: offsets (m) and turns (rad)."""
+_Steps = Generator[IKRequest | SegmentRequest, Any, _T]
+"""A query's computation as a generator: it yields IK and segment requests, receives an
+:data:`_IKAnswer` or a :data:`_SegmentAnswer` for each, and returns its answer."""
+_Accept = Callable[[list[NDArray[np.float64]]], _Steps[list[str]]]
+"""A test of IK solutions as steps: why each will not do ("" where it will)."""
 
 
 class HandQuery(NamedTuple):
@@ -115,6 +125,10 @@ class ArmModel:
         """IK acceptance: TCP position error (m) measured by forward kinematics."""
         self.rot_tol = math.radians(world.robot.ik_rotation_tolerance_deg)
         """IK acceptance: TCP orientation error (rad)."""
+        self.approach_deviation = float(world.robot.approach_deviation)
+        """How far (m) the TCP may stray from a straight approach on its joint-space line."""
+        self.approach_turn = math.radians(world.robot.approach_turn_deg)
+        """How far (rad) the hand may turn on it from the grasp's orientation."""
         self.tool_margin = float(tool_margin)
         self._c = connect_direct()
         self._cid: int = self._c.client_id
@@ -280,8 +294,10 @@ class ArmModel:
 
         IK, then arm + hand against the shelf and ``obstacles`` (not the target object: the grasp
         evaluator checks the hand against its cloud), and self-collision; then the same for every
-        pose of ``approach`` (e.g. a pre-grasp backed off along the approach axis), seeded from the
-        grasp's solution. Queries are memoised on the pose quantised to 2 mm / ~0.6 deg, and the
+        pose of ``approach``, a path backwards from the grasp (e.g. a pre-grasp backed off along
+        the approach axis): each pose seeded from the solution of the one before it, and a
+        solution taken only where the straight joint-space line to that one keeps the TCP on the
+        straight approach (``[robot] approach_deviation``, ``approach_turn_deg``). Queries are memoised on the pose quantised to 2 mm / ~0.6 deg, and the
         computation uses the quantised pose, so answers never depend on the order of the queries.
         Reasons name ``grasp`` or ``approach k``.
         """
@@ -375,15 +391,47 @@ class ArmModel:
         if q is None:
             return Reach(False, f"grasp: {why}")
         joints = [tuple(float(v) for v in q)]
+        prev = q
         for k, a in enumerate(approach):
             qa, why = yield from self._solve_steps(
-                a, [q], opening=opening, tool=None, obstacles=bodies, screened=screened[k + 1]
+                a,
+                [prev],
+                opening=opening,
+                tool=None,
+                obstacles=bodies,
+                screened=screened[k + 1],
+                accept=self._straight_to(prev),
             )
             if qa is None:
                 return Reach(False, f"approach {k}: {why}", tuple(joints))
-            qa = self._kin.nearest(qa, q)  # the straight approach: no full turn of a joint
+            qa = self._kin.nearest(qa, prev)  # the straight approach: no full turn of a joint
             joints.append(tuple(float(v) for v in qa))
+            prev = qa
         return Reach(True, "", tuple(joints))
+
+    def _straight_to(self, q_to: NDArray[np.float64]) -> _Accept:
+        """The test of solutions ``qs`` for the pose before ``q_to`` on a straight approach, as
+        steps: why the straight joint-space line from each (turned by whole turns towards
+        ``q_to``, as the path will be) strays from the straight approach ("" where it keeps to
+        it; ``[robot] approach_deviation`` and ``approach_turn_deg``). Why: the batched IK's
+        other seeds may solve a pre-grasp in another family than its grasp's, and the arm
+        would swing between them (docs/design.md)."""
+
+        def reasons(qs: list[NDArray[np.float64]]) -> _Steps[list[str]]:
+            off, turn = yield SegmentRequest(self._kin.nearest(np.stack(qs), q_to), q_to)
+            out = []
+            for o, t in zip(off.tolist(), turn.tolist(), strict=True):
+                if o > self.approach_deviation:
+                    out.append(
+                        f"the straight joint path strays {o * 1000:.0f} mm from the approach"
+                    )
+                elif t > self.approach_turn:
+                    out.append(f"the straight joint path turns the hand {math.degrees(t):.0f} deg")
+                else:
+                    out.append("")
+            return out
+
+        return reasons
 
     def is_free(
         self,
@@ -504,18 +552,26 @@ class ArmModel:
 
     def _run_batched(self, queries: Sequence[_Steps[_T]]) -> list[_T]:
         """Drive the steps of one query or several side by side: the IK requests pending at each
-        round go to the chain as one batch. Each query sets the arm, hand and tool bodies it checks
+        round go to the chain as one batch, and so do its segment tests. Each query sets the arm, hand and tool bodies it checks
         itself, so interleaving them changes no answer."""
         results: list[_T | None] = [None] * len(queries)
-        pending: list[tuple[int, IKRequest]] = []
+        pending: list[tuple[int, IKRequest | SegmentRequest]] = []
         for i, q in enumerate(queries):
             try:
                 pending.append((i, next(q)))
             except StopIteration as stop:
                 results[i] = stop.value
         while pending:
-            answers = self._kin.ik_groups([req for _, req in pending])
-            nxt: list[tuple[int, IKRequest]] = []
+            answers: list[Any] = [None] * len(pending)
+            ik = [(k, r) for k, (_, r) in enumerate(pending) if isinstance(r, IKRequest)]
+            seg = [(k, r) for k, (_, r) in enumerate(pending) if isinstance(r, SegmentRequest)]
+            for (k, _), ans in zip(ik, self._kin.ik_groups([r for _, r in ik]), strict=True):
+                answers[k] = ans
+            for (k, _), sa in zip(
+                seg, self._kin.segment_deviations([r for _, r in seg]), strict=True
+            ):
+                answers[k] = sa
+            nxt: list[tuple[int, IKRequest | SegmentRequest]] = []
             for (i, _), ans in zip(pending, answers, strict=True):
                 try:
                     nxt.append((i, queries[i].send(ans)))
@@ -578,6 +634,7 @@ class ArmModel:
         obstacles: list[Obstacle],
         max_checks: int = 4,
         screened: str | None = None,
+        accept: _Accept | None = None,
     ) -> _Steps[tuple[NDArray[np.float64] | None, str]]:
         """A collision-free IK solution for the TCP at ``target``, or None and the reason, as
         steps that yield their IK requests and receive the answers (:meth:`_run_batched`).
@@ -586,7 +643,9 @@ class ArmModel:
         reach (:meth:`Chain.beyond_reach`, no IK either): :meth:`_screen`, or its answer
         ``screened`` where the caller asked it for many targets at once. Then the fast IK from
         the first seed; if it fails or collides, up to ``max_checks`` distinct solutions of the
-        batched IK.
+        batched IK. ``accept``, if given, tells as steps why solutions will not do, before their
+        collision check (a reason each, "" where one will); a refused solution counts as a
+        checked one.
         """
         why = self._screen([target], [opening], obstacles)[0] if screened is None else screened
         if why:
@@ -595,18 +654,22 @@ class ArmModel:
         first = ""
         q, pe, re = yield from self._fast_ik(target, seeds[0])
         if q is not None:
-            why = self._check_arm(q, opening, tool, obstacles)
+            why = (yield from accept([q]))[0] if accept is not None else ""
+            why = why or self._check_arm(q, opening, tool, obstacles)
             if not why:
                 return q, ""
             tried.append(q)
             first = why
         cands, pe2, re2 = yield from self._batch_ik(target, seeds)
-        for q in cands:
+        refused = [""] * len(cands)
+        if accept is not None and cands:
+            refused = yield from accept(cands)
+        for q, why in zip(cands, refused, strict=True):
             if len(tried) >= max_checks:
                 break
             if any(np.abs(q - t).max() < 0.05 for t in tried):
                 continue
-            why = self._check_arm(q, opening, tool, obstacles)
+            why = why or self._check_arm(q, opening, tool, obstacles)
             if not why:
                 return q, ""
             tried.append(q)
