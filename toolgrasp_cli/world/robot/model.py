@@ -297,8 +297,9 @@ class ArmModel:
         pose of ``approach``, a path backwards from the grasp (e.g. a pre-grasp backed off along
         the approach axis): each pose seeded from the solution of the one before it, and a
         solution taken only where the straight joint-space line to that one keeps the TCP on the
-        straight approach (``[robot] approach_deviation``, ``approach_turn_deg``). Queries are memoised on the pose quantised to 2 mm / ~0.6 deg, and the
-        computation uses the quantised pose, so answers never depend on the order of the queries.
+        straight approach (``[robot] approach_deviation``, ``approach_turn_deg``). Queries are
+        memoised on the pose quantised to 2 mm / ~0.6 deg, and the computation uses the
+        quantised pose, so answers never depend on the order of the queries.
         Reasons name ``grasp`` or ``approach k``.
         """
         return self.reach_hands([HandQuery(hand, opening, tuple(approach))], obstacles)[0]
@@ -552,8 +553,8 @@ class ArmModel:
 
     def _run_batched(self, queries: Sequence[_Steps[_T]]) -> list[_T]:
         """Drive the steps of one query or several side by side: the IK requests pending at each
-        round go to the chain as one batch, and so do its segment tests. Each query sets the arm, hand and tool bodies it checks
-        itself, so interleaving them changes no answer."""
+        round go to the chain as one batch, and so do its segment tests. Each query sets the arm,
+        hand and tool bodies it checks itself, so interleaving them changes no answer."""
         results: list[_T | None] = [None] * len(queries)
         pending: list[tuple[int, IKRequest | SegmentRequest]] = []
         for i, q in enumerate(queries):
