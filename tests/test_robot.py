@@ -331,7 +331,7 @@ def test_a_grasps_approach_runs_straight(arm: ArmModel, world: WorldConfig) -> N
 
 
 def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:
-    """The same for a grasp turned 16 degrees, 9 cm in: every pre-grasp solution the IK finds
+    """The same for a grasp turned 16 degrees, 9 cm in: every pre-grasp solution the IK checks
     would swing the hand half a metre off the approach, and the reason says so."""
     a, c = np.array([0.96, -0.28, 0.0]), np.array([-0.28, -0.96, 0.0])
     a, c = a / np.linalg.norm(a), c / np.linalg.norm(c)
