@@ -409,9 +409,8 @@ def test_segment_deviation_is_the_tips_sagitta_and_turn(pr2: str) -> None:
     pan, roll = q.copy(), q.copy()
     pan[0] += 0.6
     roll[6] += 1.0
-    _, _, axes, pts = chain.fk(q[None])
-    tip = chain.fk(q[None])[0][0]
-    v = tip - pts[0, 0]
+    tip, _, axes, pts = chain.fk(q[None])
+    v = tip[0] - pts[0, 0]
     r = float(np.linalg.norm(v - (v @ axes[0, 0]) * axes[0, 0]))
     (off_pan, turn_pan), (off_roll, turn_roll), (off_0, turn_0) = chain.segment_deviations(
         [SegmentRequest(pan[None], q), SegmentRequest(roll[None], q), SegmentRequest(q[None], q)]

@@ -479,14 +479,17 @@ class Chain:
             return []
         sizes = [len(np.atleast_2d(r.q_from)) for r in requests]
         a = np.vstack([np.atleast_2d(np.asarray(r.q_from, dtype=float)) for r in requests])
-        b = np.repeat(np.stack([np.asarray(r.q_to, dtype=float) for r in requests]), sizes, axis=0)
+        ends = np.stack([np.asarray(r.q_to, dtype=float) for r in requests])  # one per request
+        b = np.repeat(ends, sizes, axis=0)
         t = np.arange(1, points + 1)[None, :, None] / (points + 1)
         inner = (a[:, None] + (b - a)[:, None] * t).reshape(-1, self.n)
-        p, R, _, _ = self.fk(np.vstack([a, b, inner]))
-        N = len(a)
-        p_a, p_b, R_b = p[:N], p[N : 2 * N], R[N : 2 * N]
-        p_in = p[2 * N :].reshape(N, points, 3)
-        R_in = R[2 * N :].reshape(N, points, 3, 3)
+        p, R, _, _ = self.fk(np.vstack([a, ends, inner]))
+        N, M = len(a), len(ends)
+        p_a = p[:N]
+        p_b = np.repeat(p[N : N + M], sizes, axis=0)
+        R_b = np.repeat(R[N : N + M], sizes, axis=0)
+        p_in = p[N + M :].reshape(N, points, 3)
+        R_in = R[N + M :].reshape(N, points, 3, 3)
         chord = p_b - p_a
         d = p_in - p_a[:, None]
         length2 = (chord * chord).sum(axis=1)

@@ -80,11 +80,10 @@ counted in checks."""
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 """What :meth:`Chain.ik_groups` answers a request: joints, position and orientation errors."""
-_SegmentAnswer = tuple[NDArray[np.float64], NDArray[np.float64]]
-"""What :meth:`Chain.segment_deviations` answers a request: offsets (m) and turns (rad)."""
 _Steps = Generator[IKRequest | SegmentRequest, Any, _T]
-"""A query's computation as a generator: it yields IK and segment requests, receives an
-:data:`_IKAnswer` or a :data:`_SegmentAnswer` for each, and returns its answer."""
+"""A query's computation as a generator: it yields IK and segment requests, receives what
+:meth:`Chain.ik_groups` or :meth:`Chain.segment_deviations` answers each, and returns its
+answer."""
 _Accept = Callable[[list[NDArray[np.float64]]], _Steps[list[str]]]
 """A test of IK solutions as steps: why each will not do ("" where it will)."""
 
