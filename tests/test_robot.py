@@ -345,6 +345,26 @@ def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:
     assert int(r.reason.split("strays ")[1].split(" mm")[0]) > 100
 
 
+@pytest.mark.parametrize(
+    ("grasp", "hit"),
+    [((0.29, 0.0, 0.12), "floor"), ((0.28, -0.1, 0.10), "wall_right")],
+)
+def test_a_grasp_whose_approach_sweeps_the_forearm_through_the_shelf_is_refused(
+    grasp: tuple[float, float, float], hit: str
+) -> None:
+    """Deep front grasps of the PR2 whose grasp and pre-grasp (9 cm back) are each reachable
+    and free: on the straight joint-space line between them the forearm dips into the floor or
+    swings into the right wall, so the grasp is refused, and the reason says where."""
+    x, y, z = grasp
+    hand, pre = front_grasp(x, y, z), front_grasp(x - 0.09, y, z)
+    with ArmModel(robot_world("pr2")) as arm:
+        assert arm.reach_hand(hand, opening=0.08).ok
+        assert arm.reach_hand(pre, opening=0.08).ok
+        r = arm.reach_hand(hand, opening=0.08, approach=[pre])
+    assert not r.ok and len(r.joints) == 1
+    assert r.reason == f"approach 0: on the way to the grasp, link r_forearm_link hits {hit}"
+
+
 def test_grasp_at_the_back_wall_behind_the_object_is_not(arm: ArmModel) -> None:
     obj = ObjectBox((0.2, 0.0, 0.06), 0.0, (0.03, 0.06, 0.06))
     r = arm.reach_hand(front_grasp(0.35, 0.0, 0.06), opening=0.06, obstacles=[obj])

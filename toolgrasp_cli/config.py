@@ -205,6 +205,11 @@ class RobotConfig(_Model):
     """...and the hand turned at most this much (deg) from the grasp's orientation. Why: a
     pre-grasp solution of another IK family than the grasp's would swing the arm, not approach
     (docs/design.md)."""
+    approach_checks: Annotated[int, Field(ge=1, le=100)] = 3
+    """Evenly spaced inner points of that line at which the arm's collisions are checked, as
+    at its ends (3: at a quarter, half and three quarters of the way). Why: between two free
+    ends the forearm may sweep through a wall (docs/design.md, "A grasp's approach is checked
+    on its way")."""
     plan_resolution: Pos = 0.04
     """Joint-space step (rad, L2) between validity checks along the motion planner's motions."""
     plan_extra_margin: NonNeg = 0.005

@@ -192,9 +192,10 @@ class Reachability:
 
         Per grasp: IK at the exact grasp and pre-grasp, then RRT-Connect from home to the
         pre-grasp with the object's box as an obstacle (so the arm does not sweep through it); the
-        last segment, pre-grasp to grasp, is a straight line in joint space whose two ends the
-        reach query checked for collisions, and along which it checked that the TCP keeps to
-        the straight approach (docs/design.md). The box is an obstacle only where it leaves both
+        last segment, pre-grasp to grasp, is a straight line in joint space that the reach
+        query checked for collisions at its ends and ``[robot] approach_checks`` inner points,
+        and along which it checked that the TCP keeps to the straight approach
+        (docs/design.md). The box is an obstacle only where it leaves both
         ends of the transit free (below).
 
         When no grasp has a plan within ``timeout``, the first one the arm reached is planned

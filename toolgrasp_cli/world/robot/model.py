@@ -22,11 +22,12 @@ each collision-checked. Accepted when forward kinematics puts the TCP within
 target; a grasp's approach pose (the pre-grasp) only where the straight joint-space line to the
 grasp's solution keeps the TCP within ``approach_deviation`` (1 cm) of the straight approach and
 the hand within ``approach_turn_deg`` (5 deg) of the grasp's orientation
-(:meth:`Chain.segment_deviations`). A query is written as steps that yield their IK problems and
-segment tests (:meth:`ArmModel._solve_steps`); :meth:`ArmModel.reach_hands` and
-:meth:`ArmModel.reach_tool_paths` run many side by side, their IK batched by
-:meth:`Chain.ik_groups` and their segment tests by :meth:`Chain.segment_deviations`, each answer
-the one the query gets alone.
+(:meth:`Chain.segment_deviations`), and where the arm keeps its clearance at
+``approach_checks`` (3) inner points of the line as at its ends. A query is written as steps
+that yield their IK problems and segment tests (:meth:`ArmModel._solve_steps`);
+:meth:`ArmModel.reach_hands` and :meth:`ArmModel.reach_tool_paths` run many side by side, their
+IK batched by :meth:`Chain.ik_groups` and their segment tests by
+:meth:`Chain.segment_deviations`, each answer the one the query gets alone.
 
 Every ``ArmModel`` uses one explicit client, nothing lives at module level, and the same query
 gives the same answer whatever was asked before (seeds are fixed per query).
@@ -128,6 +129,8 @@ class ArmModel:
         """How far (m) the TCP may stray from a straight approach on its joint-space line."""
         self.approach_turn = math.radians(world.robot.approach_turn_deg)
         """How far (rad) the hand may turn on it from the grasp's orientation."""
+        self.approach_checks = int(world.robot.approach_checks)
+        """Inner points of the approach's joint-space line checked for collisions."""
         self.tool_margin = float(tool_margin)
         self._c = connect_direct()
         self._cid: int = self._c.client_id
@@ -401,6 +404,7 @@ class ArmModel:
                 obstacles=bodies,
                 screened=screened[k + 1],
                 accept=self._straight_to(prev),
+                path_free=self._approach_free(prev, opening, bodies),
             )
             if qa is None:
                 return Reach(False, f"approach {k}: {why}", tuple(joints))
@@ -432,6 +436,27 @@ class ArmModel:
             return out
 
         return reasons
+
+    def _approach_free(
+        self, q_to: NDArray[np.float64], opening: float, bodies: list[Obstacle]
+    ) -> Callable[[NDArray[np.float64]], str]:
+        """The collision test of the straight joint-space line from a solution (turned by whole
+        turns towards ``q_to``, as the path will be) to ``q_to``: the first of its
+        ``approach_checks`` evenly spaced inner points where the arm comes within its margin of
+        the shelf or ``bodies``, or hits itself ("" when none does). Why: the line's two ends
+        are checked as any pose is, and between them the forearm may sweep through a wall
+        (docs/design.md)."""
+
+        def why(q: NDArray[np.float64]) -> str:
+            a = self._kin.nearest(q, q_to)
+            n = self.approach_checks + 1
+            for k in range(1, n):
+                hit = self._check_arm(a + (q_to - a) * (k / n), opening, None, bodies)
+                if hit:
+                    return f"on the way to the grasp, {hit}"
+            return ""
+
+        return why
 
     def is_free(
         self,
@@ -635,6 +660,7 @@ class ArmModel:
         max_checks: int = 4,
         screened: str | None = None,
         accept: _Accept | None = None,
+        path_free: Callable[[NDArray[np.float64]], str] | None = None,
     ) -> _Steps[tuple[NDArray[np.float64] | None, str]]:
         """A collision-free IK solution for the TCP at ``target``, or None and the reason, as
         steps that yield their IK requests and receive the answers (:meth:`_run_batched`).
@@ -645,7 +671,9 @@ class ArmModel:
         the first seed; if it fails or collides, up to ``max_checks`` distinct solutions of the
         batched IK. ``accept``, if given, tells as steps why solutions will not do, before their
         collision check (a reason each, "" where one will); a refused solution counts as a
-        checked one.
+        checked one. ``path_free``, if given, tells why a solution that passed its collision
+        check will not do all the same (the way to it collides; "" where it will), and a
+        solution it refuses counts as checked too.
         """
         why = self._screen([target], [opening], obstacles)[0] if screened is None else screened
         if why:
@@ -656,6 +684,7 @@ class ArmModel:
         if q is not None:
             why = (yield from accept([q]))[0] if accept is not None else ""
             why = why or self._check_arm(q, opening, tool, obstacles)
+            why = why or (path_free(q) if path_free is not None else "")
             if not why:
                 return q, ""
             tried.append(q)
@@ -670,6 +699,7 @@ class ArmModel:
             if any(np.abs(q - t).max() < 0.05 for t in tried):
                 continue
             why = why or self._check_arm(q, opening, tool, obstacles)
+            why = why or (path_free(q) if path_free is not None else "")
             if not why:
                 return q, ""
             tried.append(q)
