@@ -449,6 +449,34 @@ def test_the_model_file_keeps_parameters_and_graspability(
     )
 
 
+def test_the_model_learns_where_a_tool_path_is_unavailable(
+    param_table: pd.DataFrame, tmp_path: Path
+) -> None:
+    """Long pulls of a box deep in the cell marked unavailable (the arm cannot follow the pull
+    to its end): the learned probability is high for a long pull there and low for a short
+    one, the model file gives the same numbers, and an action that takes no parameters has
+    none to learn (0)."""
+    t = param_table.copy()
+    far = (t["action"] == "a8") & (t["param_pull_distance"] > 0.15) & (t["x"] > 0.15)
+    assert far.sum() >= 10
+    t.loc[far, "status"] = "unavailable"
+    for c in [c for c in t.columns if c.endswith("_after") and t[c].dtype.kind == "f"]:
+        t.loc[far, c] = np.nan
+    model = ActionModel("et_box", 0, n_estimators=10).fit(t)
+    deep = t.loc[far].iloc[0][["x", "y", "theta", "h", "w", "d"]].to_numpy(dtype=float)
+    th = np.array([[0.02, 0.22], [0.02, 0.05]])
+    p = model.unavailable_probability("a8", np.vstack([deep, deep]), th)
+    assert p[0] > 0.6 and p[1] < 0.2, p
+    loaded = load_predictor(save_model(model, tmp_path / "u.skops"))
+    np.testing.assert_array_equal(
+        loaded.unavailable_probability("a8", np.vstack([deep, deep]), th),  # type: ignore[attr-defined]
+        p,
+    )
+    fixed = ActionModel("et_box", 0, n_estimators=5).fit(synthetic_trials("d1", seed=0))
+    assert fixed.unavailability_ == {}
+    assert fixed.unavailable_probability("a8", deep).tolist() == [0.0]
+
+
 # --------------------------------------------------------------------------- planning
 def test_plan_steps_read_back() -> None:
     for word in (
@@ -490,6 +518,38 @@ def test_the_parameterized_planner_chooses_values_in_range(
     assert all(not th for n in fixed.nodes[1:] for _, th in n.steps)
     js = json.loads(tree.to_json())
     assert any(node["params"] for node in js["nodes"][1:])
+
+
+def test_candidates_likely_unavailable_are_checked_last(
+    param_executor: Executor, cfg: Config, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where the model says every a8 candidate but one has an unreachable tool path, that one
+    is ranked first and becomes the child (its path is available there), though it is not the
+    one chosen without the model's word and the others are as likely to leave the box
+    graspable."""
+    planner = param_executor.planner_for(True)
+    cand = planner._candidates["a8"][1]
+    pl = placement_at(cfg, "book", 0.2, 0.0, 0.0)
+    tree, _ = param_executor.plan(pl, parameterized=True)
+    root = np.asarray(tree.nodes[0].state)
+    first = next(n for n in tree.nodes if n.actions == ("a8",)).params
+    keep = next(
+        j
+        for j in range(len(cand))
+        if (planner._params("a8", j),) != first
+        and planner.available("a8", root, planner._params("a8", j))[0]
+    )
+
+    def unavailable(action: str, states: np.ndarray, theta: np.ndarray) -> np.ndarray:
+        if action != "a8":
+            return np.zeros(len(states))
+        return np.where(np.all(np.isclose(theta, cand[keep]), axis=1), 0.0, 0.99)
+
+    monkeypatch.setattr(planner.model, "unavailable_probability", unavailable, raising=False)
+    monkeypatch.setattr(planner.model, "graspable_probability", lambda s: np.full(len(s), 0.5))
+    tree, _ = param_executor.plan(pl, parameterized=True)
+    a8 = next(n for n in tree.nodes if n.actions == ("a8",))
+    assert a8.params == (planner._params("a8", keep),)
 
 
 def test_the_fixed_planner_asks_a_parameterized_model_at_the_fixed_actions_own_drag(

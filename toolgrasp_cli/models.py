@@ -251,22 +251,53 @@ def fit_failures(
     parameters; with fewer, the action's failure rate stands for every state. The planner
     discounts a step's confidence by it (``docs/models.md``, "When an action fails").
     """
+    return _fit_outcomes(df, ("ok", "invalid"), "invalid", params_by_action, random_state, 77_777)
+
+
+def fit_unavailability(
+    df: pd.DataFrame, params_by_action: Mapping[str, Sequence[str]], random_state: int = 0
+) -> dict[str, dict[str, Any]]:
+    """Per action that takes parameters, a learned probability that its tool path at a state
+    and parameters is unavailable (the arm cannot follow it free of the shelf), from every
+    trial of the action (ok, invalid or unavailable), as :func:`fit_failures` learns failures.
+    Why: the parameterized planner checks the availability of the few candidates it ranks
+    best, and a ranking blind to availability may spend every check on candidates of one
+    unreachable kind, such as the longest pulls of a deep object (``docs/models.md``,
+    "Candidates ranked by their chance of being available").
+    """
+    named = {a: n for a, n in params_by_action.items() if n}
+    return _fit_outcomes(
+        df, ("ok", "invalid", "unavailable"), "unavailable", named, random_state, 88_888
+    )
+
+
+def _fit_outcomes(
+    df: pd.DataFrame,
+    statuses: Sequence[str],
+    positive: str,
+    params_by_action: Mapping[str, Sequence[str]],
+    random_state: int,
+    salt: int,
+) -> dict[str, dict[str, Any]]:
+    """Per action of ``params_by_action``, the probability that a trial of ``statuses`` has
+    the status ``positive``: a forest on the box-frame features and the action's parameters
+    where there are at least :data:`FAILURE_MIN_EVENTS` of them, else the action's rate."""
     out: dict[str, dict[str, Any]] = {}
-    executed = df[df["status"].isin(["ok", "invalid"])]
-    action_col = executed["action"].astype(str)
+    rows_all = df[df["status"].isin(list(statuses))]
+    action_col = rows_all["action"].astype(str)
     for ai, (a, names) in enumerate(params_by_action.items()):
-        rows = executed[action_col == a]
+        rows = rows_all[action_col == a]
         s = rows[list(STATE_FIELDS)].to_numpy(dtype=float)
         theta = rows[[f"param_{n}" for n in names]].to_numpy(dtype=float)
         keep = np.isfinite(s).all(axis=1) & np.isfinite(theta).all(axis=1)
-        y = (rows["status"] == "invalid").to_numpy(dtype=float)[keep]
+        y = (rows["status"] == positive).to_numpy(dtype=float)[keep]
         if not len(y):
             continue
         if y.sum() < FAILURE_MIN_EVENTS:
             out[a] = {"rate": np.asarray(float(y.mean()))}
             continue
         feats = np.column_stack([box_frame(s[keep])[0], theta[keep]])
-        out[a] = _share_forest(feats, y, 5, _seed(random_state, ai, 77_777))
+        out[a] = _share_forest(feats, y, 5, _seed(random_state, ai, salt))
     return out
 
 
@@ -512,6 +543,9 @@ class ActionModel(BaseEstimator):
         self.failures_: dict[str, dict[str, Any]] = fit_failures(
             df, {a: params_by_action[a] for a in trainable}, self.random_state
         )
+        self.unavailability_: dict[str, dict[str, Any]] = fit_unavailability(
+            df, {a: params_by_action[a] for a in trainable}, self.random_state
+        )
         return self
 
     def failure_probability(
@@ -521,6 +555,14 @@ class ActionModel(BaseEstimator):
         physics (:func:`~toolgrasp_cli.predictor.failure_probability`; 0 for a model trained
         before it existed)."""
         return failure_probability(getattr(self, "failures_", None), action, states, params)
+
+    def unavailable_probability(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """The learned probability that ``action``'s tool path at each state (N, 6) and its
+        parameters is unavailable (:func:`fit_unavailability`; 0 for an action without
+        parameters and for a model trained before it existed)."""
+        return failure_probability(getattr(self, "unavailability_", None), action, states, params)
 
     def graspable_probability(self, states: ArrayLike) -> NDArray[np.float64]:
         """The learned probability that ``g(s) > 0`` at each state (N, 6): the planner's cheap

@@ -12,10 +12,11 @@ parameters gets, at every node, ``candidates`` parameter vectors (the nominal on
 scrambled Sobol sequence over the ranges of ``actions.toml`` ``[parameters]``), predicted in one
 batched call for all the nodes of a depth; each is ranked by its confidence, times the chance
 that it does not fail, times the model's learned probability that the predicted state is
-graspable (cheap, unlike ``g``), the nominal
-vector first when no candidate is likely graspable; availability (the arm's check on the tool
-path at those parameters) is checked in that order for the best few, and the first available
-one becomes the child. ``g`` is then evaluated on the chosen children only, as for fixed actions.
+graspable (cheap, unlike ``g``), times its learned chance that the candidate's tool path is
+available (:func:`~toolgrasp_cli.models.fit_unavailability`), the nominal vector first when no
+candidate is likely graspable; availability (the arm's check on the tool path at those
+parameters) is checked in that order for the best few, and the first available one becomes the
+child. ``g`` is then evaluated on the chosen children only, as for fixed actions.
 
 Beyond the paper, every predicted state (a node's, a candidate's, a ``p_grasp`` sample's) is
 kept inside the cell's walls (:class:`~toolgrasp_cli.grasping.CellWalls`): a model pushed
@@ -464,8 +465,10 @@ class Planner:
             likely = self.model.graspable_probability(  # type: ignore[attr-defined]
                 walls.project(pred.state)
             )
-            fails = self._failure(action, states, np.tile(cand, (len(frontier), 1)))
-            score = (pred.confidence * (1.0 - fails) * likely).reshape(len(frontier), k)
+            theta = np.tile(cand, (len(frontier), 1))
+            fails = self._failure(action, states, theta)
+            reachable = 1.0 - self._unavailable(action, states, theta)
+            score = (pred.confidence * (1.0 - fails) * likely * reachable).reshape(len(frontier), k)
             order = np.argsort(-score, axis=1, kind="stable")
             hopeless = likely.reshape(len(frontier), k).max(axis=1) < LIKELY_GRASPABLE
             order[hopeless] = np.arange(k)  # nominal first where nothing is likely graspable
@@ -514,6 +517,17 @@ class Planner:
         if fail is None:
             return np.zeros(len(states))
         return np.asarray(fail(action, states, theta), dtype=float)
+
+    def _unavailable(
+        self, action: str, states: NDArray[np.float64], theta: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The model's learned probability that the action's tool path at the states and
+        parameters is unavailable (0 for a model without one): it orders the candidates whose
+        availability is checked, and the check decides."""
+        unavailable = getattr(self.model, "unavailable_probability", None)
+        if unavailable is None:
+            return np.zeros(len(states))
+        return np.asarray(unavailable(action, states, theta), dtype=float)
 
     def _params(self, action: str, j: int) -> dict[str, float]:
         """Candidate ``j`` of an action as parameters (``{}`` for the nominal vector of fixed

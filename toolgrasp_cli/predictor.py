@@ -80,6 +80,8 @@ _PREDICTOR_FORMAT = "toolgrasp.ActionPredictor"
 _PREDICTOR_VERSION = 1
 _FAIL_KEY = "__failures__"
 """The prefix of the learned failure probabilities' arrays (then the action id)."""
+_UNAVAILABLE_KEY = "__unavailability__"
+"""The prefix of the learned unavailability's arrays (then the action id)."""
 _GRASP_KEY = "__graspability__"
 """The prefix of the learned graspability's arrays in :data:`PREDICTOR_MEMBER` (no action id)."""
 _REQUIRED: Mapping[str, tuple[str, ...]] = {
@@ -366,7 +368,9 @@ def failure_probability(
 ) -> NDArray[np.float64]:
     """``P(the action fails in the physics)`` at states (N, 6) (and the action's parameters,
     (N, P) or (P,)) from the arrays of :func:`~toolgrasp_cli.models.fit_failures`: a learned
-    forest, or the action's observed rate; 0 where the model has nothing for the action."""
+    forest, or the action's observed rate; 0 where the model has nothing for the action. The
+    same for the arrays of :func:`~toolgrasp_cli.models.fit_unavailability` (``P(the action's
+    tool path is unavailable)``), which have the same form."""
     s = np.atleast_2d(np.asarray(states, dtype=float))
     f = None if failures is None else failures.get(action)
     if f is None:
@@ -405,6 +409,7 @@ class ActionPredictor:
         params: Mapping[str, Sequence[str]] | None = None,
         graspability: Mapping[str, Any] | None = None,
         failures: Mapping[str, Mapping[str, Any]] | None = None,
+        unavailability: Mapping[str, Mapping[str, Any]] | None = None,
         centre: str = "mean",
     ) -> None:
         self.kind = kind
@@ -416,6 +421,7 @@ class ActionPredictor:
         self.params_: dict[str, tuple[str, ...]] = {a: tuple(n) for a, n in (params or {}).items()}
         self.graspability_ = graspability
         self.failures_ = dict(failures or {})
+        self.unavailability_ = dict(unavailability or {})
 
     def predict(
         self, action: str, states: ArrayLike, params: ArrayLike | None = None
@@ -437,6 +443,13 @@ class ActionPredictor:
         """As :meth:`ActionModel.failure_probability
         <toolgrasp_cli.models.ActionModel.failure_probability>`."""
         return failure_probability(self.failures_, action, states, params)
+
+    def unavailable_probability(
+        self, action: str, states: ArrayLike, params: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """As :meth:`ActionModel.unavailable_probability
+        <toolgrasp_cli.models.ActionModel.unavailable_probability>`."""
+        return failure_probability(self.unavailability_, action, states, params)
 
 
 # --------------------------------------------------------------------------- arrays <-> npz
@@ -462,11 +475,9 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
             flat[f"{_GRASP_KEY}/{name}"] = np.asarray(grasp[name])
         _put_forest(flat, _GRASP_KEY, grasp["forest"])
     failures = getattr(model, "failures_", None) or {}
-    for a, f in failures.items():
-        for name in ("rate",) if "rate" in f else ("feature_mean", "feature_scale"):
-            flat[f"{_FAIL_KEY}/{a}/{name}"] = np.asarray(f[name])
-        if "forest" in f:
-            _put_forest(flat, f"{_FAIL_KEY}/{a}", f["forest"])
+    _put_outcomes(flat, _FAIL_KEY, failures)
+    unavailability = getattr(model, "unavailability_", None) or {}
+    _put_outcomes(flat, _UNAVAILABLE_KEY, unavailability)
     header = {
         "format": _PREDICTOR_FORMAT,
         "version": _PREDICTOR_VERSION,
@@ -476,7 +487,8 @@ def predictor_bytes(model: ActionModel | ActionPredictor, entries: Mapping[str, 
         "input_features": list(model.input_features_),
         "params": {a: list(n) for a, n in getattr(model, "params_", {}).items()},
         "graspability": grasp is not None,
-        "failures": {a: "rate" if "rate" in f else "forest" for a, f in failures.items()},
+        "failures": _outcome_forms(failures),
+        "unavailability": _outcome_forms(unavailability),
         "centre": model_centre(model),
     }
     flat["__header__"] = np.asarray(json.dumps(header))
@@ -579,15 +591,8 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
     if header.get("graspability"):
         grasp = {name: take(f"{_GRASP_KEY}/{name}") for name in _REQUIRED["graspability"]}
         grasp["forest"] = _take_forest(take, _GRASP_KEY)
-    failures: dict[str, dict[str, Any]] = {}
-    for a, form in dict(header.get("failures", {})).items():
-        key = f"{_FAIL_KEY}/{a}"
-        if form == "rate":
-            failures[str(a)] = {"rate": take(f"{key}/rate")}
-            continue
-        f: dict[str, Any] = {n: take(f"{key}/{n}") for n in ("feature_mean", "feature_scale")}
-        f["forest"] = _take_forest(take, key)
-        failures[str(a)] = f
+    failures = _take_outcomes(take, _FAIL_KEY, header.get("failures", {}))
+    unavailability = _take_outcomes(take, _UNAVAILABLE_KEY, header.get("unavailability", {}))
     if set(arrays) - used:
         raise ValueError(f"unexpected arrays {sorted(set(arrays) - used)[:3]}")
     return ActionPredictor(
@@ -598,8 +603,43 @@ def predictor_from_bytes(raw: bytes) -> ActionPredictor:
         params={str(a): [str(n) for n in v] for a, v in header.get("params", {}).items()},
         graspability=grasp,
         failures=failures,
+        unavailability=unavailability,
         centre=checked_centre(header.get("centre", "mean")),
     )
+
+
+def _put_outcomes(
+    flat: dict[str, NDArray[Any]], prefix: str, outcomes: Mapping[str, Mapping[str, Any]]
+) -> None:
+    """The arrays of per-action outcome probabilities (:func:`failure_probability`'s form: a
+    rate, or a forest on standardized features) under ``prefix/<action>/``."""
+    for a, f in outcomes.items():
+        for name in ("rate",) if "rate" in f else ("feature_mean", "feature_scale"):
+            flat[f"{prefix}/{a}/{name}"] = np.asarray(f[name])
+        if "forest" in f:
+            _put_forest(flat, f"{prefix}/{a}", f["forest"])
+
+
+def _outcome_forms(outcomes: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    """The header's record of :func:`_put_outcomes`: each action's form."""
+    return {a: "rate" if "rate" in f else "forest" for a, f in outcomes.items()}
+
+
+def _take_outcomes(
+    take: Callable[[str], NDArray[Any]], prefix: str, forms: Mapping[str, Any]
+) -> dict[str, dict[str, Any]]:
+    """The per-action outcome probabilities :func:`_put_outcomes` wrote (a file without them:
+    none)."""
+    out: dict[str, dict[str, Any]] = {}
+    for a, form in dict(forms).items():
+        key = f"{prefix}/{a}"
+        if form == "rate":
+            out[str(a)] = {"rate": take(f"{key}/rate")}
+            continue
+        f: dict[str, Any] = {n: take(f"{key}/{n}") for n in ("feature_mean", "feature_scale")}
+        f["forest"] = _take_forest(take, key)
+        out[str(a)] = f
+    return out
 
 
 def model_centre(model: Any) -> str:
