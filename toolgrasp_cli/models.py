@@ -262,8 +262,8 @@ def fit_unavailability(
     trial of the action (ok, invalid or unavailable), as :func:`fit_failures` learns failures.
     Why: the parameterized planner checks the availability of the few candidates it ranks
     best, and a ranking blind to availability may spend every check on candidates of one
-    unreachable kind, such as the longest pulls of a deep object (``docs/models.md``,
-    "Candidates ranked by their chance of being available").
+    unreachable kind, such as the longest pulls of a deep object (``docs/models.md``, "When a
+    tool path is unavailable").
     """
     named = {a: n for a, n in params_by_action.items() if n}
     return _fit_outcomes(
