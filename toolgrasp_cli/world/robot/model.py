@@ -448,13 +448,11 @@ class ArmModel:
         (docs/design.md)."""
 
         def why(q: NDArray[np.float64]) -> str:
-            a = self._kin.nearest(q, q_to)
             n = self.approach_checks + 1
-            for k in range(1, n):
-                hit = self._check_arm(a + (q_to - a) * (k / n), opening, None, bodies)
-                if hit:
-                    return f"on the way to the grasp, {hit}"
-            return ""
+            hit = self._line_reason(
+                self._kin.nearest(q, q_to), q_to, n, range(1, n), opening, bodies
+            )
+            return f"on the way to the grasp, {hit}" if hit else ""
 
         return why
 
@@ -569,7 +567,20 @@ class ArmModel:
         step: float,
     ) -> str:
         n = max(1, math.ceil(float(np.abs(b - a).max()) / step))
-        for k in range(n + 1):
+        return self._line_reason(a, b, n, range(n + 1), opening, bodies)
+
+    def _line_reason(
+        self,
+        a: NDArray[np.float64],
+        b: NDArray[np.float64],
+        n: int,
+        ks: range,
+        opening: float,
+        bodies: list[Obstacle],
+    ) -> str:
+        """The first collision reason of the bare arm at the points ``a + (b - a) * k / n`` of
+        a straight joint-space line, ``k`` in ``ks`` in order ("" when all are free)."""
+        for k in ks:
             why = self._check_arm(a + (b - a) * (k / n), opening, None, bodies)
             if why:
                 return why
