@@ -137,3 +137,31 @@ def test_a_grasp_where_the_object_is_not_closes_on_nothing(
     out = execute_best_grasp(world, ev, stale)
     assert not out.success and out.reason == "the fingers closed on nothing"
     assert abs(float(world.object_pose()[0][2]) - z0) < 0.002
+
+
+def test_a_grasp_g_counted_at_its_quantised_pose_is_executed_there(
+    world: World, cfg: Config, ev: GraspEvaluator
+) -> None:
+    """The cat-food pouch standing near the left wall, turned 156 degrees: g counts grasps,
+    asked at quantised poses, but at the exact poses of the five best the forearm meets the
+    right wall on the way in. The arm executes the solution g counted, and the pouch rises
+    (before, the grasp failed for want of a motion plan)."""
+    world.reset()
+    world.add_object(
+        "cat_food", 0.2, 0.115, math.radians(156.0), mass=cfg.objects["cat_food"].mass, friction=1.0
+    )
+    world.settle()
+    per = world.perceive()
+    res = ev.evaluate(per.cloud)
+    assert res.graspable
+    reach, arm = ev._reach, ev.arm
+    assert reach is not None and arm is not None
+    exact = [
+        arm.reach_hand(pose, opening=reach.opening, approach=[pre], obstacles=res.obstacles)
+        for g in res.grasps[: cfg.world.grasping.confirm_max]
+        for pose, pre in reach._twins(g)
+    ]
+    assert not any(r.ok for r in exact)  # what makes this pose the case: none reached exactly
+    assert any("hits wall_right" in r.reason for r in exact)
+    out = execute_best_grasp(world, ev, per.cloud)
+    assert out.success and out.lift > 0.6 * cfg.world.grasping.check_lift

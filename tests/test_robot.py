@@ -313,21 +313,30 @@ def test_front_grasp_in_the_middle_is_reachable(arm: ArmModel) -> None:
     assert len(r.joints) == 2
 
 
+APPROACHES = {
+    "pr2": ([0.18, 0.0, 0.07], [0.15, 0.0, 0.07]),
+    "panda": ([0.12, 0.0, 0.06], [0.04, 0.0, 0.06]),
+}
+"""A front grasp each robot reaches, with the fingers closing along -y, and its pre-grasp."""
+
+
 def test_a_grasps_approach_runs_straight(arm: ArmModel, world: WorldConfig) -> None:
     """Pre-grasp to grasp is a straight line in joint space, so the pre-grasp's solution must
-    lie where that line keeps the TCP on the straight approach. A front grasp with the fingers
-    closing along -y, 3 cm in: the batched IK's first free pre-grasp solution lies in another
-    family (3.2 rad away on a joint), and the PR2 swung through it until the approach was
-    tested; it now takes one near the grasp's."""
-    h = hand_from_axes([0.18, 0.0, 0.07], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0])
-    pre = hand_from_axes([0.15, 0.0, 0.07], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0])
+    lie where that line keeps the TCP on the straight approach. The PR2's grasp is 3 cm in:
+    the batched IK's first free pre-grasp solution lies in another family (3.2 rad away on a
+    joint), and the PR2 swung through it until the approach was tested; it now takes one near
+    the grasp's (the straight test refuses the other, and so does the collision check on the
+    way; with both switched off this fails). The Panda does not reach that grasp; it is held
+    to the same on an ordinary one in the middle of the cell."""
+    grasp, back = APPROACHES[world.robot.model]
+    h = hand_from_axes(grasp, [1.0, 0.0, 0.0], [0.0, -1.0, 0.0])
+    pre = hand_from_axes(back, [1.0, 0.0, 0.0], [0.0, -1.0, 0.0])
     r = arm.reach_hand(h, opening=0.08, approach=[pre])
-    assert r.ok or world.robot.model == "panda", r.reason
-    if r.ok:
-        ((off, turn),) = arm._kin.segment_deviations([SegmentRequest([r.joints[1]], r.joints[0])])
-        assert off[0] <= world.robot.approach_deviation
-        assert math.degrees(turn[0]) <= world.robot.approach_turn_deg
-        assert np.abs(np.subtract(r.joints[1], r.joints[0])).max() < 1.0
+    assert r.ok, r.reason
+    ((off, turn),) = arm._kin.segment_deviations([SegmentRequest([r.joints[1]], r.joints[0])])
+    assert off[0] <= world.robot.approach_deviation
+    assert math.degrees(turn[0]) <= world.robot.approach_turn_deg
+    assert np.abs(np.subtract(r.joints[1], r.joints[0])).max() < 1.0
 
 
 def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:

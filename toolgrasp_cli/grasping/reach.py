@@ -9,7 +9,7 @@ computed at the rounded pose, so the answers do not depend on the order of the q
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import overload
 
 import numpy as np
@@ -160,18 +160,24 @@ class Reachability:
             checked = checked[rep[np.argsort(first, kind="stable")]]
         return _AskedPoses(self, ranked, checked)
 
+    def _representatives(self, grasps: Sequence[Grasp]) -> dict[int, Grasp]:
+        """Each ray's deepest grasp among ``grasps`` (the first of equals), by ray; none
+        unless ``reach_per_ray``."""
+        rep: dict[int, Grasp] = {}
+        if self.params.reach_per_ray:
+            for g in grasps:
+                r0 = rep.get(g.ray)
+                if r0 is None or _along(g) > _along(r0):
+                    rep[g.ray] = g
+        return rep
+
     def _asked(self, grasps: list[Grasp]) -> list[tuple[int, ...]]:
         """The quantised poses a list of grasps asks, in the order a one-by-one pass asks
         them: one per ray (its deepest grasp) when ``reach_per_ray`` (depths differ by at most
         1 cm), of the first ``max_reach_checks`` grasps."""
         p = self.params
         checked = grasps[: p.max_reach_checks]
-        rep: dict[int, Grasp] = {}
-        if p.reach_per_ray:
-            for g in checked:
-                r0 = rep.get(g.ray)
-                if r0 is None or _along(g) > _along(r0):
-                    rep[g.ray] = g
+        rep = self._representatives(checked)
         keys, seen = [], set()
         for g in checked:
             if p.reach_per_ray and g.ray in seen:
@@ -196,7 +202,9 @@ class Reachability:
         query checked for collisions at its ends and ``[robot] approach_checks`` inner points,
         and along which it checked that the TCP keeps to the straight approach
         (docs/design.md). The box is an obstacle only where it leaves both
-        ends of the transit free (below).
+        ends of the transit free (below). Where no grasp is reached at its exact pose, the
+        solutions at the quantised poses that ``g`` counted are planned instead
+        (:meth:`_reached`).
 
         When no grasp has a plan within ``timeout``, the first one the arm reached is planned
         once more within ``retry_timeout`` (default ``PLAN_RETRY_FACTOR`` times ``timeout``;
@@ -227,28 +235,64 @@ class Reachability:
             )
 
         first: tuple[Grasp, Reach, tuple[ObjectBox, ...]] | None = None
-        for g in result.grasps[: self.params.confirm_max]:
-            for pose, pre in self._twins(g):
-                r = self.arm.reach_hand(
-                    pose, opening=self.opening, approach=[pre], obstacles=result.obstacles
-                )
-                if not r.ok or len(r.joints) < 2:
-                    continue
-                # The box of a non-prism (the duck on its card) is loose: a pre-grasp whose
-                # fingertips stop short of the cloud may still lie inside it. Then the box
-                # cannot be an obstacle of the transit (its goal would be in collision); the
-                # last segment from the pre-grasp is the approach the reach query checked.
-                box = extra if not self.arm.is_free(r.joints[1], obstacles=extra) else ()
-                path = transit(r, box, timeout)
-                if path is not None:
-                    return g, [*path, r.joints[0]]
-                if first is None:
-                    first = (g, r, box)
+        for g, r in self._reached(result):
+            # The box of a non-prism (the duck on its card) is loose: a pre-grasp whose
+            # fingertips stop short of the cloud may still lie inside it. Then the box
+            # cannot be an obstacle of the transit (its goal would be in collision); the
+            # last segment from the pre-grasp is the approach the reach query checked.
+            box = extra if not self.arm.is_free(r.joints[1], obstacles=extra) else ()
+            path = transit(r, box, timeout)
+            if path is not None:
+                return g, [*path, r.joints[0]]
+            if first is None:
+                first = (g, r, box)
         if first is None or retry <= timeout:
             return None
         g, r, blocking = first
         path = transit(r, blocking, retry)
         return None if path is None else (g, [*path, r.joints[0]])
+
+    def _reached(self, result: GraspResult) -> Iterator[tuple[Grasp, Reach]]:
+        """The arm's solutions that :meth:`plan` tries for the first ``confirm_max`` grasps of
+        ``result``, best first, each asked only when the one before it is refused: at each
+        grasp's exact pose (and its twin), and where no exact pose is reached, the answers
+        ``g`` counted them by.
+
+        Why the second: ``g`` asks the arm at quantised poses (up to half a quantum from the
+        candidate: 5 mm a coordinate, 1 degree), and near a wall the approach can be free at the quantised
+        pose and sweep the forearm into the wall at the exact one. Then every grasp counted
+        was refused for want of a motion plan, the state graspable by ``g`` and not by the
+        robot (D2's t7, the cat-food pouch against the left wall, after two a3 pushes: 33
+        grasps, all five tried refused at their exact poses). The quantised solution is the
+        one the arm was checked at, its approach included, so the robot executes what ``g``
+        counted; the physical grasp decides whether it holds. Such a solution comes with the
+        grasp ``g`` asked (its ray's deepest), whose pose it reaches to within the quantum.
+        Where an exact pose is reached nothing changes."""
+        p, obstacles = self.params, result.obstacles
+        head = result.grasps[: p.confirm_max]
+        exact = False
+        for g in head:
+            for pose, pre in self._twins(g):
+                r = self.arm.reach_hand(
+                    pose, opening=self.opening, approach=[pre], obstacles=obstacles
+                )
+                if r.ok and len(r.joints) >= 2:
+                    exact = True
+                    yield g, r
+        if exact:
+            return
+        # the pose g asked for each grasp: its ray's deepest when reach_per_ray
+        rep = self._representatives(result.grasps[: p.max_reach_checks])
+        asked = [rep.get(g.ray, g) for g in head]
+        keys = [self._key(g) for g in asked]
+        obs_key = _obstacle_key(obstacles)
+        answers = self._reach_all(keys, obstacles, obs_key)
+        seen: set[tuple[int, ...]] = set()
+        for g, key in zip(asked, keys, strict=True):
+            r = answers[(*key, *obs_key)]
+            if key not in seen and r.ok and len(r.joints) >= 2:
+                seen.add(key)
+                yield g, r
 
     def _twins(self, g: Grasp) -> list[tuple[Pose, Pose]]:
         """The grasp and (if ``try_flipped``) its twin turned by pi about the approach."""
