@@ -691,3 +691,18 @@ def test_a_tool_sweep_names_the_first_contact_of_its_poses_one_by_one(arm: ArmMo
         arm._park_boxes()
     assert 0.1 < np.mean([g == "" for g in got]) < 0.9
     assert len({g.split(" at ")[0] for g in got if g}) >= 4  # walls, floor, ceiling, the box
+
+
+def test_the_arm_check_asks_pybullet_again_only_for_the_links_that_move(arm: ArmModel) -> None:
+    """The boxes of the links no arm or finger joint moves are kept from the start: at random
+    configurations and openings every box is the one PyBullet gives for the whole arm, and
+    the kept ones are the base's and the torso's, not the hand's."""
+    rng = np.random.default_rng(0)
+    for q in rng.uniform(arm._kin.lower, arm._kin.upper, size=(20, arm._kin.n)):
+        for opening in (0.0, 0.08):
+            arm._arm.set_config(q, opening)
+            assert np.array_equal(arm._link_aabbs(), arm._all_link_aabbs())
+    kept = {
+        arm._names[j] for j, m in zip(arm._arm.collision_links, arm._moving, strict=True) if not m
+    }
+    assert kept and not kept & arm.spec.hand_links

@@ -79,10 +79,11 @@ class LoadedArm:
     def set_config(self, q: Joints, opening: float) -> None:
         """Arm joints and finger opening in one call."""
         half = [self.finger_value(opening)]
+        values = q.tolist() if isinstance(q, np.ndarray) else [float(v) for v in q]
         pb.resetJointStatesMultiDof(
             self.body,
             self.movable,
-            [[float(v)] for v in q] + [half] * len(self.finger_joints),
+            [[v] for v in values] + [half] * len(self.finger_joints),
             physicsClientId=self.cid,
         )
 

@@ -175,6 +175,24 @@ class ArmModel:
         for bid, name in self._shelf:
             lo, hi = pb.getAABB(bid, -1, physicsClientId=self._cid)
             self._shelf_aabb.append((bid, name, tuple(lo), tuple(hi)))
+        self._shelf_lo = np.asarray([o[2] for o in self._shelf_aabb], dtype=float).reshape(-1, 3)
+        self._shelf_hi = np.asarray([o[3] for o in self._shelf_aabb], dtype=float).reshape(-1, 3)
+        # Links no arm or finger joint moves (the base, the torso at its locked height, the
+        # head) keep their boxes: only the others are asked of PyBullet at each check.
+        body, n_joints = self._arm.body, pb.getNumJoints(self._arm.body, physicsClientId=self._cid)
+        parent = [
+            int(pb.getJointInfo(body, j, physicsClientId=self._cid)[16]) for j in range(n_joints)
+        ]
+        moved = set(self._arm.movable)
+
+        def moves(j: int) -> bool:
+            while j >= 0 and j not in moved:
+                j = parent[j]
+            return j >= 0
+
+        self._moving = np.array([moves(j) for j in links])
+        self._moving_links = [j for j, m in zip(links, self._moving, strict=True) if m]
+        self._boxes = self._all_link_aabbs()  # the static rows stay as they are
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(20150917)))
         self._random_seeds = rng.uniform(self._kin.lower, self._kin.upper, size=(10, self._kin.n))
         self._fixed_seeds = np.vstack([self._ready, self._random_seeds])
@@ -749,12 +767,21 @@ class ArmModel:
                     why[i] = f"out of reach by {f * 1000:.2g} mm"
         return why
 
-    def _link_aabbs(self) -> NDArray[np.float64]:
+    def _all_link_aabbs(self) -> NDArray[np.float64]:
         """AABBs (L, 2, 3) of the arm's collision links, in ``self._arm.collision_links`` order."""
         body, cid = self._arm.body, self._cid
         return np.asarray(
             [pb.getAABB(body, j, physicsClientId=cid) for j in self._arm.collision_links]
         )
+
+    def _link_aabbs(self) -> NDArray[np.float64]:
+        """:meth:`_all_link_aabbs` at the arm's configuration, PyBullet asked only for the
+        links the joints move (in a buffer the next call overwrites)."""
+        body, cid = self._arm.body, self._cid
+        self._boxes[self._moving] = [
+            pb.getAABB(body, j, physicsClientId=cid) for j in self._moving_links
+        ]
+        return self._boxes
 
     def _check_arm(
         self,
@@ -782,7 +809,11 @@ class ArmModel:
         others = (*self._shelf_aabb, *obstacles)
         # Which links come within the margin of which obstacle, by AABB: only those pairs are
         # queried (the same points as a query of the whole arm, which tests every link).
-        near = near_obstacles(lo, hi, others, m)
+        olo, ohi = self._shelf_lo, self._shelf_hi
+        if obstacles:
+            olo = np.vstack([olo, [o[2] for o in obstacles]])
+            ohi = np.vstack([ohi, [o[3] for o in obstacles]])
+        near = np.all((lo[:, None] - m <= ohi[None]) & (olo[None] <= hi[:, None] + m), axis=2)
         links = arm.collision_links
         for o in np.flatnonzero(near.any(axis=0)):
             bid, name = others[o][0], others[o][1]
