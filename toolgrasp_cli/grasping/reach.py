@@ -259,10 +259,10 @@ class Reachability:
         ``g`` counted them by.
 
         Why the second: ``g`` asks the arm at quantised poses (up to half a quantum from the
-        candidate: 5 mm a coordinate, 1 degree), and near a wall the approach can be free at the quantised
-        pose and sweep the forearm into the wall at the exact one. Then every grasp counted
-        was refused for want of a motion plan, the state graspable by ``g`` and not by the
-        robot (D2's t7, the cat-food pouch against the left wall, after two a3 pushes: 33
+        candidate: 5 mm a coordinate, 1 degree), and near a wall the approach can be free at
+        the quantised pose and sweep the forearm into the wall at the exact one. Then every
+        grasp counted was refused for want of a motion plan, the state graspable by ``g`` and
+        not by the robot (D2's t7, the cat-food pouch against the left wall, after two a3 pushes: 33
         grasps, all five tried refused at their exact poses). The quantised solution is the
         one the arm was checked at, its approach included, so the robot executes what ``g``
         counted; the physical grasp decides whether it holds. Such a solution comes with the

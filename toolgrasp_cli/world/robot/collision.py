@@ -115,6 +115,18 @@ def near_obstacles(
     ``margin`` of, by AABB: where it does not, no exact query can find a contact."""
     olo = np.asarray([o[2] for o in others], dtype=float).reshape(-1, 3)
     ohi = np.asarray([o[3] for o in others], dtype=float).reshape(-1, 3)
+    return near_bounds(lo, hi, olo, ohi, margin)
+
+
+def near_bounds(
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    olo: NDArray[np.float64],
+    ohi: NDArray[np.float64],
+    margin: float,
+) -> NDArray[np.bool_]:
+    """:func:`near_obstacles` with the obstacles' bounds given as arrays ``[olo, ohi]`` (O, 3)
+    (built once where the same obstacles are tested again and again)."""
     return np.all((lo[:, None] - margin <= ohi[None]) & (olo[None] <= hi[:, None] + margin), axis=2)
 
 

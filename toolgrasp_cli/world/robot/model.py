@@ -62,6 +62,7 @@ from toolgrasp_cli.world.robot.collision import (
     first_hit,
     ground_box,
     local_box,
+    near_bounds,
     near_obstacles,
     pose_key,
     poses_from_keys,
@@ -813,7 +814,7 @@ class ArmModel:
         if obstacles:
             olo = np.vstack([olo, [o[2] for o in obstacles]])
             ohi = np.vstack([ohi, [o[3] for o in obstacles]])
-        near = np.all((lo[:, None] - m <= ohi[None]) & (olo[None] <= hi[:, None] + m), axis=2)
+        near = near_bounds(lo, hi, olo, ohi, m)
         links = arm.collision_links
         for o in np.flatnonzero(near.any(axis=0)):
             bid, name = others[o][0], others[o][1]
