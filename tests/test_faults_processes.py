@@ -107,7 +107,15 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path: Path) -> None:
         "collect", "d1", "--objects", "crayons,book", "--out", str(out),
         "--config-dir", str(CONFIGS), "--workers", "1", "--no-progress",
     )  # fmt: skip
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # A shell without job control starts its background jobs with SIGINT ignored, and the
+    # child would inherit that (and ignore the Ctrl-C): it gets the default disposition.
+    proc = subprocess.Popen(
+        cmd,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 60
     while time.time() < deadline and len(completed_ids(out)) < 3:
         time.sleep(0.05)
