@@ -262,10 +262,10 @@ class Reachability:
         candidate: 5 mm a coordinate, 1 degree), and near a wall the approach can be free at
         the quantised pose and sweep the forearm into the wall at the exact one. Then every
         grasp counted was refused for want of a motion plan, the state graspable by ``g`` and
-        not by the robot (D2's t7, the cat-food pouch against the left wall, after two a3 pushes: 33
-        grasps, all five tried refused at their exact poses). The quantised solution is the
-        one the arm was checked at, its approach included, so the robot executes what ``g``
-        counted; the physical grasp decides whether it holds. Such a solution comes with the
+        not by the robot (D2's t7, the cat-food pouch against the left wall, after two a3
+        pushes: 33 grasps, all five tried refused at their exact poses). The quantised
+        solution is the one the arm was checked at, its approach included, so the robot
+        executes what ``g`` counted; the physical grasp decides whether it holds. Such a solution comes with the
         grasp ``g`` asked (its ray's deepest), whose pose it reaches to within the quantum.
         Where an exact pose is reached nothing changes."""
         p, obstacles = self.params, result.obstacles
