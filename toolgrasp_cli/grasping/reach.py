@@ -265,9 +265,9 @@ class Reachability:
         not by the robot (D2's t7, the cat-food pouch against the left wall, after two a3
         pushes: 33 grasps, all five tried refused at their exact poses). The quantised
         solution is the one the arm was checked at, its approach included, so the robot
-        executes what ``g`` counted; the physical grasp decides whether it holds. Such a solution comes with the
-        grasp ``g`` asked (its ray's deepest), whose pose it reaches to within the quantum.
-        Where an exact pose is reached nothing changes."""
+        executes what ``g`` counted; the physical grasp decides whether it holds. Such a
+        solution comes with the grasp ``g`` asked (its ray's deepest), whose pose it reaches
+        to within the quantum. Where an exact pose is reached nothing changes."""
         p, obstacles = self.params, result.obstacles
         head = result.grasps[: p.confirm_max]
         exact = False
