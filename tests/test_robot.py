@@ -696,7 +696,7 @@ def test_a_tool_sweep_names_the_first_contact_of_its_poses_one_by_one(arm: ArmMo
 def test_the_arm_check_asks_pybullet_again_only_for_the_links_that_move(arm: ArmModel) -> None:
     """The boxes of the links no arm or finger joint moves are kept from the start: at random
     configurations and openings every box is the one PyBullet gives for the whole arm, and
-    the kept ones are the base's and the torso's, not the hand's."""
+    some are kept (the PR2's base, torso and head; the Panda's base), none of the hand's."""
     rng = np.random.default_rng(0)
     for q in rng.uniform(arm._kin.lower, arm._kin.upper, size=(20, arm._kin.n)):
         for opening in (0.0, 0.08):
