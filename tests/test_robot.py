@@ -28,6 +28,7 @@ from toolgrasp_cli.world.robot import (
     hand_geometry,
     tool_in_hand_pose,
 )
+from toolgrasp_cli.world.robot.model import _CheckRequest
 
 PITCH = math.radians(30.0)
 EDGE = math.pi / 2
@@ -706,3 +707,73 @@ def test_the_arm_check_asks_pybullet_again_only_for_the_links_that_move(arm: Arm
         arm._names[j] for j, m in zip(arm._arm.collision_links, arm._moving, strict=True) if not m
     }
     assert kept and not kept & arm.spec.hand_links
+
+
+def test_the_link_boxes_call_far_only_what_pybullet_finds_far(arm: ArmModel) -> None:
+    """The PR2's links as oriented boxes let the arm check skip PyBullet where they prove every
+    pair far. On random configurations and openings, with an object box: each (link, board)
+    pair they call far has no point within the margin in PyBullet, each self pair they call far
+    does not touch, and the check names the same contact with them as without. They call most
+    pairs far and leave real contacts to PyBullet. The Panda's links are meshes: it has no link
+    boxes, and PyBullet's boxes pick its pairs."""
+    if arm.spec.name == "panda":
+        assert arm._link_boxes is None
+        return
+    rng = np.random.default_rng(9)
+    box = arm._place_box(ObjectBox((0.2, 0.05, 0.05), 0.4, (0.06, 0.03, 0.05)), "object")
+    others = [*arm._shelf_aabb, box]
+    body, cid, links = arm._arm.body, arm._cid, arm._arm.collision_links
+    q = arm._kin.random_q(rng, 240)  # within the joint limits, many reaching into the cell
+    openings = [0.0, 0.05, 0.09] * (len(q) // 3)
+    far = contacts = touching = hits = 0
+    try:  # one request a configuration, as the rounds of a batched query ask them
+        near = arm._near_many(
+            [
+                _CheckRequest(qk[None], o, [box], arm.margin)
+                for qk, o in zip(q, openings, strict=True)
+            ]
+        )
+        for qk, opening, nk in zip(q, openings, near, strict=True):
+            assert nk is not None
+            boards, pairs = nk[0][0], nk[1][0]
+            arm._arm.set_config(qk, opening)
+            for k, j in enumerate(links):
+                for o, (bid, *_) in enumerate(others):
+                    hit = bool(pb.getClosestPoints(body, bid, arm.margin, j, physicsClientId=cid))
+                    assert boards[k, o] or not hit, (qk, opening, arm._names[j], others[o][1])
+                    far += not boards[k, o]
+                    contacts += hit
+            for k, (la, lb) in enumerate(arm._self_pairs):
+                touch = bool(pb.getClosestPoints(body, body, 0.0, la, lb, physicsClientId=cid))
+                assert pairs[k] or not touch, (qk, arm._names[la], arm._names[lb])
+                touching += touch
+            why = arm._check_arm(qk, opening, None, [box], near=(boards, pairs))
+            assert why == arm._check_arm(qk, opening, None, [box]), qk
+            hits += bool(why)
+    finally:
+        arm._park_boxes()
+    assert far > 0.8 * len(q) * len(links) * len(others)
+    assert contacts > 50 and touching > 0 and 0.1 < hits / len(q) < 0.9
+
+
+def test_reach_answers_and_plans_are_the_same_without_the_link_boxes(world: WorldConfig) -> None:
+    """The batched reach queries and the motion planner ask the link boxes in rounds beside each
+    other; switched off, PyBullet's boxes pick every pair. Both give every grasp of the cell
+    the same answer, joints and reasons included, and the same planned path."""
+    rng = np.random.default_rng(11)
+    obj = (ObjectBox((0.2, 0.0, 0.06), 0.3, (0.03, 0.06, 0.06)),)
+    queries = []
+    for x, y, z, turn in rng.uniform([0.02, -0.17, 0.01, -0.9], [0.36, 0.17, 0.24, 0.9], (60, 4)):
+        app = np.array([math.cos(turn), math.sin(turn), 0.0])
+        h = hand_from_axes([x, y, z], app, [-app[1], app[0], 0.0])
+        queries.append(HandQuery(h, 0.06, (Pose.from_matrix(h.p - 0.08 * app, h.R),)))
+    with ArmModel(world) as boxed, ArmModel(world) as plain:
+        plain._link_boxes = None
+        replies = boxed.reach_hands(queries, obj)
+        assert replies == plain.reach_hands(queries, obj)
+        goal = next(r.joints[0] for r in replies if r.ok)
+        assert boxed.plan_to(goal, opening=0.06, seed=3, obstacles=list(obj)) == plain.plan_to(
+            goal, opening=0.06, seed=3, obstacles=list(obj)
+        )
+    reasons = {r.reason.split(":")[0] for r in replies}
+    assert {r.ok for r in replies} == {True, False} and len(reasons) >= 3, reasons

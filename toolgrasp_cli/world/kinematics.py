@@ -339,6 +339,16 @@ class Chain:
         return out
 
     # ------------------------------------------------------------------ forward kinematics
+    def anchor(self, link: str) -> tuple[int, _F] | None:
+        """Where a link of the chain hangs: the DOF whose frame (:meth:`frames`) it follows (-1:
+        the fixed base, ``base``) and its constant transform from that frame; None for a link off
+        the chain."""
+        return self._link_at.get(link)
+
+    def frames(self, q: ArrayLike) -> _F:
+        """World transforms (K, n, 4, 4) of the frame after each DOF's motion, at ``q`` (K, n)."""
+        return self._frames(np.asarray(q, dtype=float))
+
     def _frames(self, q: _F) -> _F:
         """World transforms (K, n, 4, 4) of the frame after each DOF's motion."""
         q = np.asarray(q, dtype=float)

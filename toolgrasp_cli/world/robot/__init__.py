@@ -14,8 +14,9 @@ fixed (:mod:`~toolgrasp_cli.world.robot.hand`).
 Modules, one role each: ``spec`` (what a robot is to the arm model), ``pr2_spec`` and
 ``panda_spec`` (the two robots), ``robots`` (the one ``[robot] model`` names), ``hand`` (the tool
 grasp, TCP poses), ``collision`` (value types, obstacle bodies, the free hand), ``loaded`` (a robot
-in a client), ``planner`` (RRT-Connect), ``model`` (the feasibility queries), ``physical`` (the
-arm in a physics world). The base-placement map is
+in a client), ``link_boxes`` (the links as oriented boxes, for checks batched over queries),
+``planner`` (RRT-Connect), ``model`` (the feasibility queries), ``physical`` (the arm in a
+physics world). The base-placement map is
 :mod:`toolgrasp_cli.analysis.reachability`. URDF chains, FK and batched IK are in
 :mod:`toolgrasp_cli.world.kinematics`.
 """

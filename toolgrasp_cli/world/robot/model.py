@@ -9,7 +9,9 @@ docstring of :mod:`toolgrasp_cli.world.robot`.
 
 Collision model: the URDF's collision shapes against the boxes of
 :func:`toolgrasp_cli.world.shelf.shelf_boxes` plus the room floor (``ground``) and object boxes,
-by ``getClosestPoints`` with a clearance ``margin`` on the pairs whose AABBs come that close. The
+by ``getClosestPoints`` with a clearance ``margin`` on the pairs whose bounding boxes come that
+close (PyBullet's boxes of the links, or, for the checks batched over queries, the links' own
+shapes as oriented boxes, :mod:`~toolgrasp_cli.world.robot.link_boxes`). The
 rigid part of the hand is tested at the target pose before any IK. Self-collision is checked (at
 zero margin) on the spec's link pairs; the held tool is not tested against the hand links that
 hold it. IK ignores collisions and keeps the joints within the URDF limits.
@@ -26,8 +28,9 @@ the hand within ``approach_turn_deg`` (5 deg) of the grasp's orientation
 ``approach_checks`` (3) inner points of the line as at its ends. A query is written as steps
 that yield their IK problems and segment tests (:meth:`ArmModel._solve_steps`);
 :meth:`ArmModel.reach_hands` and :meth:`ArmModel.reach_tool_paths` run many side by side, their
-IK batched by :meth:`Chain.ik_groups` and their segment tests by
-:meth:`Chain.segment_deviations`, each answer the one the query gets alone.
+IK batched by :meth:`Chain.ik_groups`, their segment tests by
+:meth:`Chain.segment_deviations` and their collision checks' link boxes by
+:meth:`LinkBoxes.near`, each answer the one the query gets alone.
 
 Every ``ArmModel`` uses one explicit client, nothing lives at module level, and the same query
 gives the same answer whatever was asked before (seeds are fixed per query).
@@ -37,6 +40,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import xml.etree.ElementTree as ET
 from collections import OrderedDict
 from collections.abc import Callable, Generator, Sequence
 from typing import Any, NamedTuple, TypeVar, cast
@@ -68,6 +72,7 @@ from toolgrasp_cli.world.robot.collision import (
     poses_from_keys,
 )
 from toolgrasp_cli.world.robot.hand import lerp_tool, tool_in_hand_pose
+from toolgrasp_cli.world.robot.link_boxes import LinkBoxes
 from toolgrasp_cli.world.robot.loaded import Joints, LoadedArm
 from toolgrasp_cli.world.robot.planner import rrt_connect
 from toolgrasp_cli.world.robot.robots import robot_spec
@@ -82,10 +87,29 @@ counted in checks."""
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 """What :meth:`Chain.ik_groups` answers a request: joints, position and orientation errors."""
-_Steps = Generator[IKRequest | SegmentRequest, Any, _T]
-"""A query's computation as a generator: it yields IK and segment requests, receives what
-:meth:`Chain.ik_groups` or :meth:`Chain.segment_deviations` answers each, and returns its
-answer."""
+_Near = tuple[NDArray[np.bool_], NDArray[np.bool_]]
+"""What :meth:`LinkBoxes.near` answers for configurations: the links that may come near each
+board or obstacle (K, L, O), and the self pairs that may touch (K, P); one row of each for one
+configuration."""
+
+
+class _CheckRequest(NamedTuple):
+    """Collision checks of the bare arm at the joint rows ``q`` (K, n) among the shelf and
+    ``obstacles`` with clearance ``margin``: answered by :class:`LinkBoxes` for every pending
+    check of a round at once (:meth:`ArmModel._near_many`), then finished one by one."""
+
+    q: NDArray[np.float64]
+    opening: float
+    obstacles: list[Obstacle]
+    margin: float
+
+
+_Request = IKRequest | SegmentRequest | _CheckRequest
+"""What a query's steps ask :meth:`ArmModel._run_batched` for."""
+_Steps = Generator[_Request, Any, _T]
+"""A query's computation as a generator: it yields IK, segment and collision-check requests,
+receives what :meth:`Chain.ik_groups`, :meth:`Chain.segment_deviations` or
+:meth:`ArmModel._near_many` answers each, and returns its answer."""
 _Accept = Callable[[list[NDArray[np.float64]]], _Steps[list[str]]]
 """A test of IK solutions as steps: why each will not do ("" where it will)."""
 
@@ -194,6 +218,21 @@ class ArmModel:
         self._moving = np.array([moves(j) for j in links])
         self._moving_links = [j for j, m in zip(links, self._moving, strict=True) if m]
         self._boxes = self._all_link_aabbs()  # the static rows stay as they are
+        # The links as oriented boxes, for checks batched over a round of queries (a robot
+        # whose collision shapes are meshes, the Panda, is checked by PyBullet's boxes alone).
+        self._link_boxes: LinkBoxes | None
+        try:
+            self._link_boxes = LinkBoxes(
+                ET.parse(self.spec.urdf).getroot(),
+                self._kin,
+                [self._names[j] for j in links],
+                [(links.index(a), links.index(b)) for a, b in self._self_pairs],
+                self.spec.finger_joints,
+                self._arm.finger_value,
+                self.spec.locked,
+            )
+        except ValueError:
+            self._link_boxes = None
         rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(20150917)))
         self._random_seeds = rng.uniform(self._kin.lower, self._kin.upper, size=(10, self._kin.n))
         self._fixed_seeds = np.vstack([self._ready, self._random_seeds])
@@ -458,7 +497,7 @@ class ArmModel:
 
     def _approach_free(
         self, q_to: NDArray[np.float64], opening: float, bodies: list[Obstacle]
-    ) -> Callable[[NDArray[np.float64]], str]:
+    ) -> Callable[[NDArray[np.float64]], _Steps[str]]:
         """The collision test of the straight joint-space line from a solution (turned by whole
         turns towards ``q_to``, as the path will be) to ``q_to``: the first of its
         ``approach_checks`` evenly spaced inner points where the arm comes within its margin of
@@ -466,9 +505,9 @@ class ArmModel:
         are checked as any pose is, and between them the forearm may sweep through a wall
         (docs/design.md)."""
 
-        def why(q: NDArray[np.float64]) -> str:
+        def why(q: NDArray[np.float64]) -> _Steps[str]:
             n = self.approach_checks + 1
-            hit = self._line_reason(
+            hit = yield from self._line_steps(
                 self._kin.nearest(q, q_to), q_to, n, range(1, n), opening, bodies
             )
             return f"on the way to the grasp, {hit}" if hit else ""
@@ -598,41 +637,117 @@ class ArmModel:
         bodies: list[Obstacle],
     ) -> str:
         """The first collision reason of the bare arm at the points ``a + (b - a) * k / n`` of
-        a straight joint-space line, ``k`` in ``ks`` in order ("" when all are free)."""
-        for k in ks:
-            why = self._check_arm(a + (b - a) * (k / n), opening, None, bodies)
+        a straight joint-space line, ``k`` in ``ks`` in order ("" when all are free): the link
+        boxes of 32 points at a time, then PyBullet where they cannot tell."""
+        for start in range(0, len(ks), 32):
+            qs = [a + (b - a) * (k / n) for k in ks[start : start + 32]]
+            near = self._near_many([_CheckRequest(np.stack(qs), opening, bodies, self.margin)])
+            why = self._first_hit(qs, opening, bodies, near[0])
             if why:
                 return why
         return ""
 
+    def _first_hit(
+        self,
+        qs: Sequence[NDArray[np.float64]],
+        opening: float,
+        bodies: list[Obstacle],
+        near: _Near | None,
+    ) -> str:
+        """The first collision reason of the bare arm at the configurations ``qs`` in order
+        ("" when all are free), given their link boxes' answer ``near`` (None: PyBullet's)."""
+        for i, q in enumerate(qs):
+            why = self._check_arm(q, opening, None, bodies, near=_row(near, i))
+            if why:
+                return why
+        return ""
+
+    def _line_steps(
+        self,
+        a: NDArray[np.float64],
+        b: NDArray[np.float64],
+        n: int,
+        ks: range,
+        opening: float,
+        bodies: list[Obstacle],
+    ) -> _Steps[str]:
+        """:meth:`_line_reason` as steps: the link boxes of all its points asked in the round
+        of the queries beside it."""
+        qs = [a + (b - a) * (k / n) for k in ks]
+        if self._link_boxes is None or not qs:
+            return self._line_reason(a, b, n, ks, opening, bodies)
+        near = yield _CheckRequest(np.stack(qs), opening, bodies, self.margin)
+        return self._first_hit(qs, opening, bodies, near)
+
+    def _check_steps(
+        self, q: NDArray[np.float64], opening: float, tool: Pose | None, obstacles: list[Obstacle]
+    ) -> _Steps[str]:
+        """:meth:`_check_arm` as steps: for the bare arm, its link boxes asked in the round of
+        the queries beside it."""
+        if tool is not None or self._link_boxes is None:
+            return self._check_arm(q, opening, tool, obstacles)
+        near = yield _CheckRequest(q[None], opening, obstacles, self.margin)
+        return self._check_arm(q, opening, None, obstacles, near=_row(near, 0))
+
+    def _near_many(self, requests: Sequence[_CheckRequest]) -> list[_Near | None]:
+        """:meth:`LinkBoxes.near` of every request, those among the same obstacles with the
+        same opening and margin as one batch; None for each without link boxes."""
+        lb = self._link_boxes
+        if lb is None:
+            return [None] * len(requests)
+        groups: dict[tuple[Any, ...], list[int]] = {}
+        for i, r in enumerate(requests):
+            key = (r.opening, r.margin, tuple((o[0], o[2], o[3]) for o in r.obstacles))
+            groups.setdefault(key, []).append(i)
+        out: list[_Near | None] = [None] * len(requests)
+        for idx in groups.values():
+            r0 = requests[idx[0]]
+            lo, hi = self._shelf_lo, self._shelf_hi
+            if r0.obstacles:
+                lo = np.vstack([lo, [o[2] for o in r0.obstacles]])
+                hi = np.vstack([hi, [o[3] for o in r0.obstacles]])
+            boards, pairs = lb.near(
+                np.vstack([requests[i].q for i in idx]), r0.opening, lo, hi, r0.margin
+            )
+            at = 0
+            for i in idx:
+                k = len(requests[i].q)
+                out[i] = (boards[at : at + k], pairs[at : at + k])
+                at += k
+        return out
+
     def _run_batched(self, queries: Sequence[_Steps[_T]]) -> list[_T]:
         """Drive the steps of one query or several side by side: the IK requests pending at each
-        round go to the chain as one batch, and so do its segment tests. Each query sets the arm,
-        hand and tool bodies it checks itself, so interleaving them changes no answer."""
+        round go to the chain as one batch, and so do the segment tests and the link boxes'
+        checks. These two are cheap, so they are answered first, again and again, until every
+        query left waits on an IK: each IK batch then holds every query that needs one (fewer,
+        fuller batches; an IK step costs numpy's overhead once a batch). Each query sets the
+        arm, hand and tool bodies it checks itself, so interleaving them changes no answer."""
         results: list[_T | None] = [None] * len(queries)
-        pending: list[tuple[int, IKRequest | SegmentRequest]] = []
-        for i, q in enumerate(queries):
-            try:
-                pending.append((i, next(q)))
-            except StopIteration as stop:
-                results[i] = stop.value
-        while pending:
-            answers: list[Any] = [None] * len(pending)
-            ik = [(k, r) for k, (_, r) in enumerate(pending) if isinstance(r, IKRequest)]
-            seg = [(k, r) for k, (_, r) in enumerate(pending) if isinstance(r, SegmentRequest)]
-            for (k, _), ans in zip(ik, self._kin.ik_groups([r for _, r in ik]), strict=True):
-                answers[k] = ans
-            for (k, _), sa in zip(
-                seg, self._kin.segment_deviations([r for _, r in seg]), strict=True
-            ):
-                answers[k] = sa
-            nxt: list[tuple[int, IKRequest | SegmentRequest]] = []
-            for (i, _), ans in zip(pending, answers, strict=True):
+
+        def advance(answered: Sequence[tuple[int, Any]]) -> list[tuple[int, _Request]]:
+            """Send each query its answer; its next request, or its result where it is done."""
+            out = []
+            for i, ans in answered:
                 try:
-                    nxt.append((i, queries[i].send(ans)))
+                    out.append((i, queries[i].send(ans)))
                 except StopIteration as stop:
                     results[i] = stop.value
-            pending = nxt
+            return out
+
+        pending = advance([(i, None) for i in range(len(queries))])  # (send(None) starts one)
+        while pending:
+            ik = [(i, r) for i, r in pending if isinstance(r, IKRequest)]
+            if len(ik) == len(pending):
+                pending = advance(_answered(ik, self._kin.ik_groups))
+                continue
+            seg = [(i, r) for i, r in pending if isinstance(r, SegmentRequest)]
+            chk = [(i, r) for i, r in pending if isinstance(r, _CheckRequest)]
+            answered = [
+                *_answered(seg, self._kin.segment_deviations),
+                *_answered(chk, self._near_many),
+            ]
+            pending = ik + advance(answered)
         return cast(list[_T], results)
 
     def _fast_ik(
@@ -690,7 +805,7 @@ class ArmModel:
         max_checks: int = 4,
         screened: str | None = None,
         accept: _Accept | None = None,
-        path_free: Callable[[NDArray[np.float64]], str] | None = None,
+        path_free: Callable[[NDArray[np.float64]], _Steps[str]] | None = None,
     ) -> _Steps[tuple[NDArray[np.float64] | None, str]]:
         """A collision-free IK solution for the TCP at ``target``, or None and the reason, as
         steps that yield their IK requests and receive the answers (:meth:`_run_batched`).
@@ -713,8 +828,8 @@ class ArmModel:
         q, pe, re = yield from self._fast_ik(target, seeds[0])
         if q is not None:
             why = (yield from accept([q]))[0] if accept is not None else ""
-            why = why or self._check_arm(q, opening, tool, obstacles)
-            why = why or (path_free(q) if path_free is not None else "")
+            why = why or (yield from self._check_steps(q, opening, tool, obstacles))
+            why = why or ((yield from path_free(q)) if path_free is not None else "")
             if not why:
                 return q, ""
             tried.append(q)
@@ -728,8 +843,8 @@ class ArmModel:
                 break
             if any(np.abs(q - t).max() < 0.05 for t in tried):
                 continue
-            why = why or self._check_arm(q, opening, tool, obstacles)
-            why = why or (path_free(q) if path_free is not None else "")
+            why = why or (yield from self._check_steps(q, opening, tool, obstacles))
+            why = why or ((yield from path_free(q)) if path_free is not None else "")
             if not why:
                 return q, ""
             tried.append(q)
@@ -791,44 +906,58 @@ class ArmModel:
         tool: Pose | None,
         obstacles: list[Obstacle],
         margin: float | None = None,
+        near: _Near | None = None,
     ) -> str:
         """Collision reason of the arm at ``q`` ("" when free); the tool (if any) is at ``tool``.
 
-        Bounding boxes pick the link pairs worth an exact ``getClosestPoints`` query.
+        Bounding boxes pick the link pairs worth an exact ``getClosestPoints`` query: PyBullet's
+        boxes of the links, or ``near``, the pairs the link boxes (:class:`LinkBoxes`) could not
+        call far at ``q`` (the bare arm only; where it calls every pair far, PyBullet is not
+        asked at all). Either way the pairs left out are farther than the margin, so the
+        answer is the same.
         """
         arm, body, cid = self._arm, self._arm.body, self._cid
-        arm.set_config(q, opening)
-        box = self._link_aabbs()
-        lo, hi = box[:, 0], box[:, 1]
-        a, b = self._self_idx
-        near = np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)
-        for k in np.flatnonzero(near):
+        m = self.margin if margin is None else margin
+        if near is None:
+            arm.set_config(q, opening)
+            box = self._link_aabbs()
+            lo, hi = box[:, 0], box[:, 1]
+            a, b = self._self_idx
+            touch = np.all((lo[a] <= hi[b]) & (lo[b] <= hi[a]), axis=1)
+            # Which links come within the margin of which obstacle, by AABB: only those pairs
+            # are queried (the same points as a query of the whole arm, which tests every link).
+            olo, ohi = self._shelf_lo, self._shelf_hi
+            if obstacles:
+                olo = np.vstack([olo, [o[2] for o in obstacles]])
+                ohi = np.vstack([ohi, [o[3] for o in obstacles]])
+            near_links = near_bounds(lo, hi, olo, ohi, m)
+        else:
+            if tool is not None:
+                raise ValueError("the link boxes check the bare arm only")
+            near_links, touch = near
+            if not (near_links.any() or touch.any()):
+                return ""
+            arm.set_config(q, opening)
+        for k in np.flatnonzero(touch):
             la, lb = self._self_pairs[k]
             if pb.getClosestPoints(body, body, 0.0, la, lb, physicsClientId=cid):
                 return f"self-collision {self._names[la]} / {self._names[lb]}"
-        m = self.margin if margin is None else margin
         others = (*self._shelf_aabb, *obstacles)
-        # Which links come within the margin of which obstacle, by AABB: only those pairs are
-        # queried (the same points as a query of the whole arm, which tests every link).
-        olo, ohi = self._shelf_lo, self._shelf_hi
-        if obstacles:
-            olo = np.vstack([olo, [o[2] for o in obstacles]])
-            ohi = np.vstack([ohi, [o[3] for o in obstacles]])
-        near = near_bounds(lo, hi, olo, ohi, m)
         links = arm.collision_links
-        for o in np.flatnonzero(near.any(axis=0)):
+        for o in np.flatnonzero(near_links.any(axis=0)):
             bid, name = others[o][0], others[o][1]
             pts = [
                 c
-                for k in np.flatnonzero(near[:, o])
+                for k in np.flatnonzero(near_links[:, o])
                 for c in pb.getClosestPoints(body, bid, m, links[k], physicsClientId=cid)
             ]
             if pts:
                 worst = min(pts, key=lambda c: c[8])
                 return f"link {self._names[worst[3]]} hits {name}"
-        if tool is not None:
+        if tool is not None:  # (with the links' boxes of this check read from PyBullet)
             self._place_tool(tool)
             tlo, thi = (np.asarray(v) for v in pb.getAABB(self._tool, -1, physicsClientId=cid))
+            lo, hi = self._boxes[:, 0], self._boxes[:, 1]
             hit = np.all((lo <= thi) & (tlo <= hi), axis=1)
             for k in np.flatnonzero(hit & self._tool_vs_mask):
                 j = arm.collision_links[k]
@@ -904,3 +1033,18 @@ class ArmModel:
         self._in_use.clear()
         pb.resetBasePositionAndOrientation(self._tool, PARK, NO_TURN, physicsClientId=self._cid)
         self._free_hand.park()
+
+
+_R = TypeVar("_R")
+
+
+def _answered(
+    asked: Sequence[tuple[int, _R]], answer: Callable[[list[_R]], Sequence[Any]]
+) -> list[tuple[int, Any]]:
+    """The (query, answer) pairs of some queries' requests, answered as one batch."""
+    return list(zip([i for i, _ in asked], answer([r for _, r in asked]), strict=True))
+
+
+def _row(near: _Near | None, i: int) -> _Near | None:
+    """One configuration's rows of a :data:`_Near` answer (None stays None)."""
+    return None if near is None else (near[0][i], near[1][i])

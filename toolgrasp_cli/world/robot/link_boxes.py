@@ -1,0 +1,183 @@
+"""The arm's collision shapes as oriented boxes placed by the chain's forward kinematics, for many
+configurations at once: which links may come within a margin of which board, and which of the
+self-collision pairs may touch, without asking PyBullet (:class:`LinkBoxes`).
+
+Why: the arm model's collision check asked PyBullet for the arm's link boxes at every check, and a
+plan tree's cold reach checks some 4,000 configurations; three in four of them come near no
+board once each link is an oriented box rather than an axis-aligned box around it (the forearm,
+turned in the cell, fills much less than its axis-aligned box). The test is conservative, so the
+answers stay PyBullet's: a pair it calls far is farther than the margin plus a millimetre from
+the shape's box, which holds the shape PyBullet tests; every other pair is asked of PyBullet as
+before.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from toolgrasp_cli.world.kinematics import Chain, origin_transform, subtree_frames
+
+SLACK = 2e-3
+"""How much farther (m) than the margin a pair must be, by the boxes, to be called far: room
+for PyBullet's own arithmetic. (Measured on 300 random configurations of the PR2: within 5 cm
+of a board PyBullet's distance was never below the boxes' bound; 13-29 cm away, up to 1 mm
+below, its distance algorithm's tolerance far from contact.)"""
+
+_F = NDArray[np.float64]
+
+
+def _shapes(link: ET.Element) -> list[tuple[_F, _F]] | None:
+    """``(4x4 frame in the link frame, half extents)`` of a link's box, cylinder and sphere
+    collisions as boxes; None if it has another geometry (a mesh: no box of it is known here)."""
+    out = []
+    name = link.get("name", "")
+    for col in link.findall("collision"):
+        T = origin_transform(col, f"{name} collision")
+        box, cyl = col.find("geometry/box"), col.find("geometry/cylinder")
+        ball = col.find("geometry/sphere")
+        if box is not None:
+            half = np.array([float(v) for v in box.get("size", "0 0 0").split()]) / 2
+        elif cyl is not None:  # along the shape frame's z
+            r, h = float(cyl.get("radius", "0")), float(cyl.get("length", "0"))
+            half = np.array([r, r, h / 2])
+        elif ball is not None:
+            half = np.full(3, float(ball.get("radius", "0")))
+        else:
+            return None
+        out.append((T, half))
+    return out
+
+
+class LinkBoxes:
+    """Every collision shape of the arm's links as a box in its link frame, each link hung on the
+    chain link above it (a frame of :meth:`Chain.frames`, or the fixed base): see the module
+    docstring.
+
+    ``links`` are the link names in the order of the arm model's collision links (the rows of
+    :meth:`near`'s answer); ``self_pairs`` the self-collision pairs as rows of ``links``.
+    ``finger_joints`` move with the opening by ``finger_value(opening)`` each, ``locked`` joints
+    stay at their value, every other joint below the chain at zero (as the loaded arm has them).
+    """
+
+    def __init__(
+        self,
+        root: ET.Element,
+        chain: Chain,
+        links: Sequence[str],
+        self_pairs: Sequence[tuple[int, int]],
+        finger_joints: Sequence[str],
+        finger_value: Callable[[float], float],
+        locked: Mapping[str, float],
+    ) -> None:
+        by_name = {lk.get("name", ""): lk for lk in root.findall("link")}
+        parent_of: dict[str, str] = {}
+        for j in root.findall("joint"):
+            p, c = j.find("parent"), j.find("child")
+            if p is not None and c is not None:
+                parent_of[c.get("link", "")] = p.get("link", "")
+        self._root, self._chain = root, chain
+        self._fingers, self._finger_value = tuple(finger_joints), finger_value
+        self._locked = dict(locked)
+        anchors, tails, halves, rows = [], [], [], []
+        for row, name in enumerate(links):
+            shapes = _shapes(by_name[name])
+            if shapes is None:
+                raise ValueError(f"link {name!r} has a collision shape that is not a box")
+            anchor = name  # the nearest link at or above it on the chain
+            while chain.anchor(anchor) is None:
+                anchor = parent_of[anchor]
+            for T, half in shapes:
+                anchors.append(anchor)
+                tails.append((name, T))
+                halves.append(half)
+                rows.append(row)
+        self.links = tuple(links)
+        self._anchor_names = anchors
+        self._tails = tails
+        self.half = np.array(halves).reshape(-1, 3)
+        """Half extents (S, 3) of every shape's box."""
+        self.row = np.asarray(rows, dtype=np.intp)
+        """The link (row of ``links``) of every shape, shapes grouped by link."""
+        self._starts = np.flatnonzero(np.r_[True, self.row[1:] != self.row[:-1]])
+        # every pair of shapes of the self pairs' links, and the pair each belongs to
+        sa, sb, pid = [], [], []
+        for k, (a, b) in enumerate(self_pairs):
+            for shape_a in np.flatnonzero(self.row == a):
+                for shape_b in np.flatnonzero(self.row == b):
+                    sa.append(shape_a)
+                    sb.append(shape_b)
+                    pid.append(k)
+        self._sa, self._sb = np.asarray(sa, dtype=np.intp), np.asarray(sb, dtype=np.intp)
+        self._pid, self._n_pairs = np.asarray(pid, dtype=np.intp), len(self_pairs)
+        self._pair_starts = np.flatnonzero(np.r_[True, self._pid[1:] != self._pid[:-1]])
+        self._dof = np.array([chain.anchor(a)[0] for a in anchors], dtype=np.intp)  # type: ignore[index]
+        self._placed: dict[float, _F] = {}
+
+    def _tail(self, opening: float) -> _F:
+        """Each shape's frame (S, 4, 4) in its anchor's chain frame, at ``opening``."""
+        got = self._placed.get(opening)
+        if got is None:
+            values: dict[str, Any] = dict(self._locked)
+            values.update({j: self._finger_value(opening) for j in self._fingers})
+            frames: dict[str, dict[str, _F]] = {}
+            out = []
+            for anchor, (name, T) in zip(self._anchor_names, self._tails, strict=True):
+                if anchor not in frames:
+                    frames[anchor] = subtree_frames(self._root, anchor, values)
+                _, C = self._chain.anchor(anchor)  # type: ignore[misc]
+                out.append(C @ frames[anchor][name] @ T)
+            got = np.stack(out)
+            if len(self._placed) > 16:
+                self._placed.clear()
+            self._placed[opening] = got
+        return got
+
+    def place(self, q: _F, opening: float) -> tuple[_F, _F, _F]:
+        """Centres (K, S, 3), rotations (K, S, 3, 3) and world-axis half extents (K, S, 3) of every
+        shape's box at the joint rows ``q`` (K, n) and ``opening``."""
+        T = self._chain.frames(q)  # (K, n, 4, 4)
+        tail = self._tail(opening)
+        fixed = self._dof < 0
+        W = np.empty((len(q), len(self._dof), 4, 4))
+        if fixed.any():
+            W[:, fixed] = self._chain.base @ tail[fixed]
+        moving = ~fixed
+        W[:, moving] = T[:, self._dof[moving]] @ tail[moving]
+        R = W[:, :, :3, :3]
+        ext = (np.abs(R) @ self.half[:, :, None])[..., 0]
+        return W[:, :, :3, 3], R, ext
+
+    def near(
+        self, q: _F, opening: float, lo: _F, hi: _F, margin: float
+    ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """For every row of ``q`` (K, n): which links may come within ``margin`` of which box
+        (K, L, O) among the axis-aligned boxes ``lo``/``hi`` (O, 3), and which self pairs may
+        touch (K, P). False only where the shapes' boxes prove it (by ``SLACK`` to spare)."""
+        c, R, ext = self.place(np.atleast_2d(q), opening)
+        bc, bh = (lo + hi) / 2, (hi - lo) / 2
+        m = margin + SLACK
+        d = bc[None, None] - c[:, :, None]  # (K, S, O, 3)
+        near = np.all(np.abs(d) <= ext[:, :, None] + bh + m, axis=3)
+        # where the world's axes do not part them, the shape's own: along each, the board's
+        # extent against the shape's half size
+        k, sh, o = np.nonzero(near)
+        if len(k):
+            Rt = np.swapaxes(R[k, sh], 1, 2)  # (N, 3, 3): the shape's axes as rows
+            local = np.abs(Rt @ d[k, sh, o][:, :, None])[:, :, 0]
+            reach = (np.abs(Rt) @ bh[o][:, :, None])[:, :, 0] + self.half[sh] + m
+            near[k, sh, o] = np.all(local <= reach, axis=1)
+        links = np.logical_or.reduceat(near, self._starts, axis=1)  # (K, L, O)
+        if len(self._pid) == 0:
+            return links, np.zeros((len(c), self._n_pairs), dtype=bool)
+        gap = np.abs(c[:, self._sa] - c[:, self._sb]) - ext[:, self._sa] - ext[:, self._sb]
+        touch = np.all(gap <= SLACK, axis=2)  # (K, shape pairs)
+        pairs = np.zeros((len(c), self._n_pairs), dtype=bool)
+        pairs[:, self._pid[self._pair_starts]] = np.logical_or.reduceat(
+            touch, self._pair_starts, axis=1
+        )
+        return links, pairs
