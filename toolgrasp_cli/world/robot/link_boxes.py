@@ -6,8 +6,8 @@ Why: the arm model's collision check asked PyBullet for the arm's link boxes at 
 plan tree's cold reach checks some 4,000 configurations; three in four of them come near no
 board once each link is an oriented box rather than an axis-aligned box around it (the forearm,
 turned in the cell, fills much less than its axis-aligned box). The test is conservative, so the
-answers stay PyBullet's: a pair it calls far is farther than the margin plus a millimetre from
-the shape's box, which holds the shape PyBullet tests; every other pair is asked of PyBullet as
+answers stay PyBullet's: a pair it calls far is farther than the margin plus ``SLACK`` from the
+shape's box, which holds the shape PyBullet tests; every other pair is asked of PyBullet as
 before.
 """
 

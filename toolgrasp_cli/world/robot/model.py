@@ -638,7 +638,8 @@ class ArmModel:
     ) -> str:
         """The first collision reason of the bare arm at the points ``a + (b - a) * k / n`` of
         a straight joint-space line, ``k`` in ``ks`` in order ("" when all are free): the link
-        boxes of 32 points at a time, then PyBullet where they cannot tell."""
+        boxes of 32 points at a time, then PyBullet where they cannot tell (PyBullet's boxes
+        alone for a robot without link boxes)."""
         for start in range(0, len(ks), 32):
             qs = [a + (b - a) * (k / n) for k in ks[start : start + 32]]
             near = self._near_many([_CheckRequest(np.stack(qs), opening, bodies, self.margin)])
