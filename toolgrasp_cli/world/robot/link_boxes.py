@@ -86,8 +86,8 @@ class LinkBoxes:
         anchors, tails, halves, rows = [], [], [], []
         for row, name in enumerate(links):
             shapes = _shapes(by_name[name])
-            if shapes is None:
-                raise ValueError(f"link {name!r} has a collision shape that is not a box")
+            if not shapes:  # (a link without shapes would have no row in near's answer)
+                raise ValueError(f"link {name!r} has no collision shape or one that is not a box")
             anchor = name  # the nearest link at or above it on the chain
             while chain.anchor(anchor) is None:
                 anchor = parent_of[anchor]
