@@ -728,10 +728,7 @@ def test_the_link_boxes_call_far_only_what_pybullet_finds_far(arm: ArmModel) -> 
     far = contacts = touching = hits = 0
     try:  # one request a configuration, as the rounds of a batched query ask them
         near = arm._near_many(
-            [
-                _CheckRequest(qk[None], o, [box], arm.margin)
-                for qk, o in zip(q, openings, strict=True)
-            ]
+            [_CheckRequest(qk[None], o, [box]) for qk, o in zip(q, openings, strict=True)]
         )
         for qk, opening, nk in zip(q, openings, near, strict=True):
             assert nk is not None
@@ -756,10 +753,12 @@ def test_the_link_boxes_call_far_only_what_pybullet_finds_far(arm: ArmModel) -> 
     assert contacts > 50 and touching > 0 and 0.1 < hits / len(q) < 0.9
 
 
-def test_reach_answers_and_plans_are_the_same_without_the_link_boxes(world: WorldConfig) -> None:
-    """The batched reach queries and the motion planner ask the link boxes in rounds beside each
-    other; switched off, PyBullet's boxes pick every pair. Both give every grasp of the cell
-    the same answer, joints and reasons included, and the same planned path."""
+def test_reach_answers_and_plans_are_the_same_without_the_link_boxes() -> None:
+    """The PR2's batched reach queries and motion planner ask the link boxes in rounds beside
+    each other; switched off, PyBullet's boxes pick every pair. Both give every grasp of the
+    cell the same answer, joints and reasons included, and the same planned path. (The Panda
+    has no link boxes: both would run the same code.)"""
+    world = robot_world("pr2")
     rng = np.random.default_rng(11)
     obj = (ObjectBox((0.2, 0.0, 0.06), 0.3, (0.03, 0.06, 0.06)),)
     queries = []

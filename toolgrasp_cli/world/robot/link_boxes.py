@@ -3,7 +3,7 @@ configurations at once: which links may come within a margin of which board, and
 self-collision pairs may touch, without asking PyBullet (:class:`LinkBoxes`).
 
 Why: the arm model's collision check asked PyBullet for the arm's link boxes at every check, and a
-plan tree's cold reach checks some 4,000 configurations; three in four of them come near no
+plan tree's cold reach checks some 4,000 configurations; nearly three in four of them come near no
 board once each link is an oriented box rather than an axis-aligned box around it (the forearm,
 turned in the cell, fills much less than its axis-aligned box). The test is conservative, so the
 answers stay PyBullet's: a pair it calls far is farther than the margin plus ``SLACK`` from the
@@ -59,7 +59,7 @@ class LinkBoxes:
     docstring.
 
     ``links`` are the link names in the order of the arm model's collision links (the rows of
-    :meth:`near`'s answer); ``self_pairs`` the self-collision pairs as rows of ``links``.
+    :meth:`near`'s answer, one a link); ``self_pairs`` the self-collision pairs as rows of ``links``.
     ``finger_joints`` move with the opening by ``finger_value(opening)`` each, ``locked`` joints
     stay at their value, every other joint below the chain at zero (as the loaded arm has them).
     """
@@ -96,7 +96,6 @@ class LinkBoxes:
                 tails.append((name, T))
                 halves.append(half)
                 rows.append(row)
-        self.links = tuple(links)
         self._anchor_names = anchors
         self._tails = tails
         self.half = np.array(halves).reshape(-1, 3)

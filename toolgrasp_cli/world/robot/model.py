@@ -95,13 +95,12 @@ configuration."""
 
 class _CheckRequest(NamedTuple):
     """Collision checks of the bare arm at the joint rows ``q`` (K, n) among the shelf and
-    ``obstacles`` with clearance ``margin``: answered by :class:`LinkBoxes` for every pending
-    check of a round at once (:meth:`ArmModel._near_many`), then finished one by one."""
+    ``obstacles``, with the arm model's ``margin``: answered by :class:`LinkBoxes` for every
+    pending check of a round at once (:meth:`ArmModel._near_many`), then finished one by one."""
 
     q: NDArray[np.float64]
     opening: float
     obstacles: list[Obstacle]
-    margin: float
 
 
 _Request = IKRequest | SegmentRequest | _CheckRequest
@@ -637,31 +636,9 @@ class ArmModel:
         bodies: list[Obstacle],
     ) -> str:
         """The first collision reason of the bare arm at the points ``a + (b - a) * k / n`` of
-        a straight joint-space line, ``k`` in ``ks`` in order ("" when all are free): the link
-        boxes of 32 points at a time, then PyBullet where they cannot tell (PyBullet's boxes
-        alone for a robot without link boxes)."""
-        for start in range(0, len(ks), 32):
-            qs = [a + (b - a) * (k / n) for k in ks[start : start + 32]]
-            near = self._near_many([_CheckRequest(np.stack(qs), opening, bodies, self.margin)])
-            why = self._first_hit(qs, opening, bodies, near[0])
-            if why:
-                return why
-        return ""
-
-    def _first_hit(
-        self,
-        qs: Sequence[NDArray[np.float64]],
-        opening: float,
-        bodies: list[Obstacle],
-        near: _Near | None,
-    ) -> str:
-        """The first collision reason of the bare arm at the configurations ``qs`` in order
-        ("" when all are free), given their link boxes' answer ``near`` (None: PyBullet's)."""
-        for i, q in enumerate(qs):
-            why = self._check_arm(q, opening, None, bodies, near=_row(near, i))
-            if why:
-                return why
-        return ""
+        a straight joint-space line, ``k`` in ``ks`` in order ("" when all are free): the
+        steps of :meth:`_line_steps`, run alone."""
+        return self._run_batched([self._line_steps(a, b, n, ks, opening, bodies)])[0]
 
     def _line_steps(
         self,
@@ -672,13 +649,16 @@ class ArmModel:
         opening: float,
         bodies: list[Obstacle],
     ) -> _Steps[str]:
-        """:meth:`_line_reason` as steps: the link boxes of all its points asked in the round
-        of the queries beside it."""
+        """:meth:`_line_reason` as steps: the link boxes of all its points asked at once, in
+        the round of the queries beside it, then PyBullet where they cannot tell (PyBullet's
+        boxes alone for a robot without link boxes)."""
         qs = [a + (b - a) * (k / n) for k in ks]
-        if self._link_boxes is None or not qs:
-            return self._line_reason(a, b, n, ks, opening, bodies)
-        near = yield _CheckRequest(np.stack(qs), opening, bodies, self.margin)
-        return self._first_hit(qs, opening, bodies, near)
+        near = (yield _CheckRequest(np.stack(qs), opening, bodies)) if qs else None
+        for i, q in enumerate(qs):
+            why = self._check_arm(q, opening, None, bodies, near=_row(near, i))
+            if why:
+                return why
+        return ""
 
     def _check_steps(
         self, q: NDArray[np.float64], opening: float, tool: Pose | None, obstacles: list[Obstacle]
@@ -687,18 +667,18 @@ class ArmModel:
         the queries beside it."""
         if tool is not None or self._link_boxes is None:
             return self._check_arm(q, opening, tool, obstacles)
-        near = yield _CheckRequest(q[None], opening, obstacles, self.margin)
+        near = yield _CheckRequest(q[None], opening, obstacles)
         return self._check_arm(q, opening, None, obstacles, near=_row(near, 0))
 
     def _near_many(self, requests: Sequence[_CheckRequest]) -> list[_Near | None]:
-        """:meth:`LinkBoxes.near` of every request, those among the same obstacles with the
-        same opening and margin as one batch; None for each without link boxes."""
+        """:meth:`LinkBoxes.near` of every request, with the arm model's margin, those among the
+        same obstacles with the same opening as one batch; None for each without link boxes."""
         lb = self._link_boxes
         if lb is None:
             return [None] * len(requests)
         groups: dict[tuple[Any, ...], list[int]] = {}
         for i, r in enumerate(requests):
-            key = (r.opening, r.margin, tuple((o[0], o[2], o[3]) for o in r.obstacles))
+            key = (r.opening, tuple((o[0], o[2], o[3]) for o in r.obstacles))
             groups.setdefault(key, []).append(i)
         out: list[_Near | None] = [None] * len(requests)
         for idx in groups.values():
@@ -708,7 +688,7 @@ class ArmModel:
                 lo = np.vstack([lo, [o[2] for o in r0.obstacles]])
                 hi = np.vstack([hi, [o[3] for o in r0.obstacles]])
             boards, pairs = lb.near(
-                np.vstack([requests[i].q for i in idx]), r0.opening, lo, hi, r0.margin
+                np.vstack([requests[i].q for i in idx]), r0.opening, lo, hi, self.margin
             )
             at = 0
             for i in idx:
