@@ -108,6 +108,40 @@ def test_old_spellings_are_refused(args: list[str]) -> None:
 
 
 @pytest.mark.parametrize(
+    ("command", "args", "message"),
+    [
+        ("collect", ["d1", "--workers", "-1"], "Invalid value for '--workers'"),
+        ("evaluate rescue", ["--model", "m.skops", "--workers", "-2"], "'--workers'"),
+        ("evaluate learning-curve", ["--train", "a", "--rescue-n", "-1"], "'--rescue-n'"),
+        ("plan", ["--model", "m.skops", "--depth", "7"], "Invalid value for '--depth'"),
+        ("plan", ["--model", "m.skops", "--depth", "two"], "valid integer"),
+        ("plan", ["--depth", "2"], "Missing option '--model'"),
+        ("train", [], "Missing argument 'datasets'"),
+        ("evaluate dataset", ["d.mcap", "--out", "r"], "No such option: --out"),
+    ],
+)
+def test_the_command_lines_own_refusals_are_one_line_too(
+    command: str, args: list[str], message: str
+) -> None:
+    """A refusal of typer's (an option out of its range, missing, unknown or of the wrong type)
+    is printed like the project's own: one line on stderr, ``error:`` first, the option named
+    and the command's help pointed at, exit code 2 (typer would frame it in a panel below the
+    usage)."""
+    res = _run(*command.split(), *args)
+    lines = res.output.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert lines[0].startswith("error:") and message in lines[0], res.output
+    assert lines[0].endswith(f"(see 'toolgrasp {command} --help')"), res.output
+
+
+def test_an_error_prints_a_bracket_in_a_path_as_it_is(tmp_path: Path) -> None:
+    """The error line is not read as markup: a path with ``[...]`` in it is shown whole."""
+    res = _run("train", str(tmp_path / "[run 3]" / "d.mcap"), "--out", str(tmp_path / "m.skops"))
+    lines = res.output.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1 and "[run 3]/d.mcap" in lines[0], res.output
+
+
+@pytest.mark.parametrize(
     ("args", "message"),
     [
         (

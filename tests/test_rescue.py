@@ -315,7 +315,7 @@ def test_outputs_have_the_documented_columns_and_consistent_counts(
         (["--objects", "book,toaster"], "unknown object 'toaster'"),
         (["--n", "0"], "--n: need at least one configuration, got 0"),
         (["--depth", "0"], "--depth: must be 1, 2 or 3"),
-        (["--workers", "-1"], "--workers: must be 0 (all cores) or more, not -1"),
+        (["--workers", "-1"], "Invalid value for '--workers'"),
         (["--model", "MISSING"], "not found"),
     ],
 )

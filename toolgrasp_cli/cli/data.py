@@ -13,6 +13,7 @@ from toolgrasp_cli.cli.face import (
     Command,
     ConfigDir,
     ShowProgress,
+    Workers,
     app,
     cli_command,
     err,
@@ -43,9 +44,7 @@ def collect(
         ),
     ] = None,
     config_dir: ConfigDir = Path("configs"),
-    workers: Annotated[
-        int, typer.Option("--workers", min=0, help="Worker processes (0: all cores).")
-    ] = 0,
+    workers: Workers = 0,
     seed: Annotated[
         int, typer.Option("--seed", help="Run seed; each trial's seed derives from it.")
     ] = 0,

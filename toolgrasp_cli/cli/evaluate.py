@@ -18,6 +18,7 @@ from toolgrasp_cli.cli.face import (
     ModelFile,
     OutDir,
     ShowProgress,
+    Workers,
     app,
     cli_command,
     err,
@@ -292,7 +293,7 @@ def evaluate_rescue(
     depth: Annotated[
         int, typer.Option("--depth", help="Step budget of the oracle, planner and baselines.")
     ] = 2,
-    workers: Annotated[int, typer.Option("--workers", help="Worker processes (0: all cores).")] = 0,
+    workers: Workers = 0,
     verify: Annotated[
         bool,
         flag(
@@ -324,8 +325,6 @@ def evaluate_rescue(
     from toolgrasp_cli.planning import METRICS
     from toolgrasp_cli.rescue import RANDOM_SEEDS
 
-    if workers < 0:
-        raise ConfigError(f"--workers: must be 0 (all cores) or more, not {workers}")
     if metric not in METRICS:
         raise ConfigError(f"--metric: {metric!r} is not one of {', '.join(METRICS)}")
     confs = prepare_rescue(
@@ -404,10 +403,12 @@ def evaluate_learning_curve(
     ] = "et_box",
     rescue_n: Annotated[
         int,
-        typer.Option("--rescue-n", help="evaluate rescue configurations per size (0: skip)."),
+        typer.Option(
+            "--rescue-n", min=0, help="evaluate rescue configurations per size (0: skip)."
+        ),
     ] = 50,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the models and the rescue.")] = 0,
-    workers: Annotated[int, typer.Option("--workers", help="Worker processes (0: all cores).")] = 0,
+    workers: Workers = 0,
     out_dir: OutDir = Path("reports/scale/learning-curve"),
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
@@ -421,8 +422,6 @@ def evaluate_learning_curve(
         ns = [int(v) for v in sizes.split(",") if v.strip()]
     except ValueError:
         raise ConfigError(f"--sizes: {sizes!r} is not a comma-separated list of integers") from None
-    if rescue_n < 0 or workers < 0:
-        raise ConfigError("--rescue-n and --workers must be 0 or more")
     res = run_learning_curve(
         train,
         test,

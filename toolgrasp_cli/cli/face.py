@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from functools import wraps
 from inspect import cleandoc
@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
+from rich.text import Text
 from typer.core import TyperCommand, TyperGroup
 
 from toolgrasp_cli import __version__
@@ -51,7 +52,35 @@ class Command(_FlagHelp, TyperCommand):
 
 
 class Group(_FlagHelp, TyperGroup):
-    """A toolgrasp command group."""
+    """A toolgrasp command group, and the one place the command line's own refusals (an
+    unknown option, a missing one, a value out of its range) are printed: as one line, like
+    the project's own errors (:func:`cli_command`), with exit code 2. Typer would print the
+    usage and a framed panel; a log or ``grep`` reads one line whole, and every refusal then
+    looks the same whichever part of the program made it."""
+
+    def main(  # type: ignore[override]
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        **extra: Any,
+    ) -> Any:
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except typer.TyperException as e:
+            if type(e).__name__ == "NoArgsIsHelpError":  # the help is already printed
+                sys.exit(e.exit_code)
+            ctx = getattr(e, "ctx", None)
+            where = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+            print_error(f"{e.format_message()}{where}")
+            sys.exit(e.exit_code)
+        except typer.Abort:
+            err.print("Aborted!", highlight=False)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
 
 app = typer.Typer(
@@ -118,7 +147,7 @@ def cli_command(fn: F) -> F:
         except Exception as e:
             if not _is_user_error(e):
                 raise
-            err.print(f"[red]error:[/red] {e}", highlight=False, soft_wrap=True)
+            print_error(str(e))
             raise typer.Exit(2) from None
         err.print(
             f"toolgrasp {name}: done in {_elapsed(time.perf_counter() - t0)}",
@@ -128,6 +157,12 @@ def cli_command(fn: F) -> F:
         return result
 
     return wrapper  # type: ignore[return-value]
+
+
+def print_error(message: str) -> None:
+    """``error: message`` as one line on stderr (the message as it is: a bracket in a path is
+    not read as markup)."""
+    err.print(Text.assemble(("error:", "red"), " ", message), highlight=False, soft_wrap=True)
 
 
 def _version(value: bool) -> None:
@@ -170,6 +205,7 @@ OutDir = Annotated[
 ModelFile = Annotated[
     Path, typer.Option("--model", help="A trained model file (.skops, from toolgrasp train).")
 ]
+Workers = Annotated[int, typer.Option("--workers", min=0, help="Worker processes (0: all cores).")]
 GradeWorkers = Annotated[
     int,
     typer.Option(
