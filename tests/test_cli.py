@@ -316,16 +316,27 @@ def test_plan_refuses_bad_input(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "m.skops.json not found" in res.output
 
 
-def test_plan_refuses_a_model_without_the_worlds_actions(
+def test_train_takes_a_subset_of_actions_and_plan_refuses_it_in_a_world_of_ten(
     tmp_path: Path, small_dataset: Path
 ) -> None:
-    from toolgrasp_cli.dataset import load_trials
-    from toolgrasp_cli.models import ActionModel, save_model
-
-    model = ActionModel("linear", actions=["a1", "a8"]).fit(load_trials(small_dataset))
-    path = save_model(model, tmp_path / "two.skops")
-    res = _run("plan", "--model", str(path), "--object", "book")
-    assert res.exit_code == 2 and "missing a2" in res.output
+    """``train --actions a1,a8`` trains those two (the metadata lists them); a list with an
+    unknown action is refused before the data is read; ``plan`` and ``evaluate rescue`` refuse
+    the model in the default world, which enables all ten, and say what to change."""
+    path = tmp_path / "two.skops"
+    res = _run("train", str(small_dataset), "--kind", "linear", "--actions", "a8,a1",
+               "--out", str(path), "--no-progress")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "two.skops.json").read_text())["actions"] == ["a1", "a8"]
+    for bad in ("a1,a11", ",", "some"):
+        res = _run("train", "none.mcap", "--actions", bad, "--out", str(tmp_path / "x.skops"))
+        lines = res.output.strip().splitlines()
+        assert res.exit_code == 2 and len(lines) == 1 and "--actions:" in lines[0], res.output
+    rescue = ["evaluate", "rescue", "--n", "1", "--out-dir", str(tmp_path / "r")]
+    for cmd in (["plan", "--object", "book"], rescue):
+        res = _run(*cmd, "--model", str(path))
+        lines = res.output.strip().splitlines()
+        assert res.exit_code == 2 and len(lines) == 1, res.output
+        assert "missing a2" in lines[0] and "actions.toml" in lines[0], res.output
 
 
 @pytest.mark.parametrize("cmd", [["train"], ["evaluate", "dataset"]])

@@ -413,7 +413,7 @@ def test_missing_action_raises_naming_it() -> None:
 def test_too_few_and_only_invalid_trials_raise() -> None:
     df = make_trials(nonlinear, actions=("a1", "a2"), n_configs=10, repeats=1)
     few = df[(df["action"] == "a1") | (df["position"] < 3)]
-    with pytest.raises(ModelError, match=r"action a2: only 3 ok trials, at least 5"):
+    with pytest.raises(ModelError, match=r"action a2: only 3 usable trials, at least 5"):
         ActionModel("gp", actions=["a1", "a2"]).fit(few)
     bad = df.copy()
     bad.loc[bad["action"] == "a2", "status"] = "invalid"

@@ -175,6 +175,7 @@ def check_model_actions(cfg: Config, model: EffectModel) -> None:
             + (f"missing {', '.join(missing)}" if missing else "")
             + ("; " if missing and extra else "")
             + (f"unknown {', '.join(extra)}" if extra else "")
+            + " (the world plans with the actions its actions.toml enables)"
         )
 
 

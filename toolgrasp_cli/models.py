@@ -130,6 +130,8 @@ __all__ = [
 
 MIN_TRIALS = 5
 """Fewest ``ok`` trials an action needs to be trained (fewer cannot pin a 6-D regression)."""
+_LEAVE_OUT = " (actions='available', or toolgrasp train --actions available, leaves it out)"
+"""How a refusal of a required action says the way round it."""
 GP_MAX_TRIALS = 200
 """Trials per action beyond which an exact GP trains on a seeded subsample (``ActionModel``)."""
 
@@ -424,21 +426,22 @@ class ActionModel(BaseEstimator):
             n_all = int((action_col == a).sum())
             n_ok = int((ok_action == a).sum())
             if n_all == 0:
-                why = (
-                    f"action {a}: no trials in the data (train with actions='available' to skip it)"
-                )
+                why = f"action {a}: no trials in the data"
             elif n_ok == 0:
                 why = (
                     f"action {a}: none of its {n_all} trials is usable "
                     "(unavailable, invalid, or a face of the box hidden from the camera)"
                 )
             elif n_ok < self.min_trials:
-                why = f"action {a}: only {n_ok} ok trials, at least {self.min_trials} are needed"
+                why = (
+                    f"action {a}: only {n_ok} usable trial{'' if n_ok == 1 else 's'}, at least "
+                    f"{self.min_trials} are needed"
+                )
             else:
                 trainable.append(a)
                 continue
             if strict:
-                raise ModelError(why)
+                raise ModelError(why + _LEAVE_OUT)
             skipped[a] = why
         if not trainable:
             raise ModelError(

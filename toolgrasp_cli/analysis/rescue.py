@@ -21,7 +21,7 @@ import pandas as pd
 
 from toolgrasp_cli.analysis.markdown import markdown_table
 from toolgrasp_cli.config import ConfigError, load_config
-from toolgrasp_cli.execution import check_model_parameters
+from toolgrasp_cli.execution import check_model_actions, check_model_parameters
 from toolgrasp_cli.planning import Metric
 from toolgrasp_cli.progress import task_chunks, worker_count
 from toolgrasp_cli.rescue import (
@@ -97,11 +97,10 @@ def prepare_rescue(
     cfg = load_config(config_dir)
     confs = draw_configurations(cfg, n, seed, objects)
     model = load_predictor(model_path)
-    missing = [a for a in cfg.actions.enabled if a not in model.actions_]
-    if missing:
-        raise ConfigError(
-            f"{model_path}: model does not match the world's actions: missing {', '.join(missing)}"
-        )
+    try:
+        check_model_actions(cfg, model)
+    except ConfigError as e:
+        raise ConfigError(f"{model_path}: {e}") from None
     if parameterized:
         check_model_parameters(model, str(model_path))
     return confs

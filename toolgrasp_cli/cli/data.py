@@ -19,6 +19,7 @@ from toolgrasp_cli.cli.face import (
     err,
     flag,
     out,
+    parse_actions,
     parse_kinds,
     parse_names,
     progress_bar,
@@ -172,10 +173,21 @@ def train(
             show_default=False,
         ),
     ] = None,
+    actions: Annotated[
+        str,
+        typer.Option(
+            "--actions",
+            help="Actions to train: all (the ten; each needs 5 usable trials), available "
+            "(those that have them; the others are left out and listed in the metadata) or a "
+            "comma-separated list (a1..a10). A model of fewer actions plans in a world whose "
+            "actions.toml enables those.",
+        ),
+    ] = "all",
     progress: ShowProgress = True,
 ) -> None:
     """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
     (kind,) = parse_kinds(kind, "--kind", single=True)
+    chosen = parse_actions(actions)
     if min_samples_leaf is not None and kind != "et_box":
         from toolgrasp_cli.config import ConfigError
 
@@ -190,6 +202,7 @@ def train(
             kind,
             out_path,
             seed,
+            actions=chosen,
             on_progress=on_progress,
             min_samples_leaf=min_samples_leaf,
         )

@@ -189,6 +189,24 @@ def parse_kinds(text: str, option: str = "--kinds", *, single: bool = False) -> 
     return kinds
 
 
+def parse_actions(text: str) -> str | tuple[str, ...]:
+    """``train --actions``: ``all``, ``available`` or a comma-separated list of action ids,
+    checked before any data is read (a list in a1..a10 order, whatever order it was given in:
+    the planner breaks its ties in the model's order)."""
+    from toolgrasp_cli.config import ACTION_IDS, ConfigError
+
+    if text.strip() in ("all", "available"):
+        return text.strip()
+    names = tuple(dict.fromkeys(parse_names(text)))
+    bad = [a for a in names if a not in ACTION_IDS]
+    if bad or not names:
+        raise ConfigError(
+            f"--actions: {text!r} is not all, available or a list of actions "
+            f"({', '.join(ACTION_IDS)})"
+        )
+    return tuple(a for a in ACTION_IDS if a in names)  # in the actions' own order
+
+
 def parse_names(text: str) -> tuple[str, ...]:
     """A comma-separated list option (``--objects``, ``--actions``)."""
     return tuple(o.strip() for o in text.split(",") if o.strip())
