@@ -124,7 +124,13 @@ def test_ctrl_c_says_what_was_kept_and_how_to_resume(tmp_path: Path) -> None:
     text = stderr.decode()
     assert proc.returncode == 130, text
     n = len(completed_ids(out))
-    assert f"interrupted: {n} trials are stored" in text and "run the same command again" in text
+    assert (
+        f"interrupted: {n} trials are stored in " in text and "run the same command again" in text
+    )
+    # it names where they are: the parts folder (the file itself is written when it finishes)
+    stored = text.split("stored in ")[1].split(";")[0].split(" and ")
+    assert stored and all(Path(p).exists() for p in stored), text
+    assert f"{out}.parts" in stored, text
     assert "Traceback" not in text and "build time" not in text
     # The unfinished collection's warning names a real command, not "finalize".
     res = _run("inspect", str(out))

@@ -114,9 +114,11 @@ def _interrupted(out_path: Path) -> None:
         n = f"{len(completed_ids(out_path))} trials are"
     except Exception:  # the message matters more than the count
         n = "the trials finished so far are"
+    parts = out_path.with_name(out_path.name + ".parts")
+    where = " and ".join(str(p) for p in (out_path, parts) if p.exists()) or str(parts)
     err.print(
-        f"interrupted: {n} stored in {out_path} (and {out_path}.parts); run the same "
-        "command again to resume",
+        f"interrupted: {n} stored in {where}; run the same command again to resume "
+        f"(it finishes {out_path})",
         highlight=False,
         soft_wrap=True,
     )
