@@ -339,6 +339,27 @@ def test_train_takes_a_subset_of_actions_and_plan_refuses_it_in_a_world_of_ten(
         assert "missing a2" in lines[0] and "actions.toml" in lines[0], res.output
 
 
+def test_an_output_never_replaces_a_dataset(small_dataset: Path, tmp_path: Path) -> None:
+    """A dataset's name given by mistake as ``train --out`` or ``plan --log`` is refused in one
+    line before any work, and the dataset is left as it was (both used to replace it); so is a
+    ``--log`` without ``--execute`` (it logged nothing) and a ``--tree-json`` in a missing
+    folder (refused only once the tree was grown)."""
+    data = tmp_path / "d.mcap"
+    shutil.copy(small_dataset, data)
+    before = data.read_bytes()
+    plan = ["plan", "--model", "m.skops", "--object", "book"]
+    for args, message in (
+        (["train", str(data), "--out", str(data)], "a model file must end in .skops"),
+        ([*plan, "--execute", "--log", str(data)], "--log: "),
+        ([*plan, "--log", str(tmp_path / "new.mcap")], "give --execute too"),
+        ([*plan, "--tree-json", str(tmp_path / "none" / "t.json")], "does not exist"),
+    ):
+        res = _run(*args)
+        lines = res.output.strip().splitlines()
+        assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
+    assert data.read_bytes() == before and not (tmp_path / "new.mcap").exists()
+
+
 @pytest.mark.parametrize("cmd", [["train"], ["evaluate", "dataset"]])
 def test_missing_dataset(cmd: list[str], tmp_path: Path) -> None:
     res = _run(*cmd, str(tmp_path / "none.mcap"))

@@ -21,7 +21,7 @@ from toolgrasp_cli.analysis.planning import PAPER_TABLE2, run_planning_report
 from toolgrasp_cli.analysis.report import write_report
 from toolgrasp_cli.config import Config, ConfigError, load_config
 from toolgrasp_cli.dataset import load_trials, read_metadata
-from toolgrasp_cli.dataset.mcap_io import load_clouds
+from toolgrasp_cli.dataset.mcap_io import DatasetWriter, finalize, load_clouds
 from toolgrasp_cli.execution import (
     Execution,
     Executor,
@@ -277,6 +277,22 @@ def test_the_execution_log_reads_back_the_executed_steps(
     assert meta["seed"] == "7" and meta["config_digest"] == cfg.digest()
     write_execution_log(path, cfg, [other], seed=7)
     assert list(load_trials(path).trial_id) == [rec.trial_id for rec in other.records]
+    # anything but an earlier log is kept: a dataset (it records its grid), another program's
+    # file, a name without .mcap
+    data = tmp_path / "d.mcap"
+    meta = {**read_metadata(path), "grid": "name = 'd'"}
+    meta.pop("kind")
+    with DatasetWriter(data, metadata=meta) as w:
+        w.write(other.records[0])
+    finalize(data)
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not mcap")
+    for target, message in ((data, "not an execution log"), (junk, "not an execution log"),
+                            (tmp_path / "runs.log", "ends in .mcap")):  # fmt: skip
+        before = target.read_bytes() if target.exists() else None
+        with pytest.raises(ConfigError, match=message):
+            write_execution_log(target, cfg, [other], seed=7)
+        assert (target.read_bytes() if target.exists() else None) == before
 
 
 def test_a_placement_outside_the_cell_is_refused(cfg: Config) -> None:

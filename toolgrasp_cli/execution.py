@@ -483,18 +483,59 @@ class Executor:
         return after
 
 
+LOG_KIND = "execution log"
+"""The ``kind`` an execution log's metadata records: what :func:`log_target` may replace."""
+
+
+def log_target(path: str | Path) -> Path:
+    """``path`` as the file :func:`write_execution_log` writes, or a one-line
+    :class:`ConfigError` saying why it cannot be one: it must end in ``.mcap``, and where a
+    file is there already it must be an earlier execution log, which the new one replaces.
+    Anything else there (a collected dataset, a file of another program, an unfinished
+    collection's parts) is kept and the log refused: ``plan --log`` given a dataset's name by
+    mistake replaced the dataset with one step's log.
+
+    A log is known by its metadata: ``kind`` = :data:`LOG_KIND` since 2026-12-25, and before
+    that by a toolgrasp config record without a grid (a collected dataset always records its
+    grid), so that the logs ``evaluate plans`` wrote before are replaced as they were."""
+    from toolgrasp_cli.dataset.mcap_io import DatasetError, parts_dir, read_metadata
+
+    out = Path(path)
+    if out.suffix != ".mcap":
+        raise ConfigError(f"{out}: an execution log is an MCAP file, its name ends in .mcap")
+    if out.is_dir():
+        raise ConfigError(f"{out}: is a directory, not a file")
+    if parts_dir(out).exists():
+        raise ConfigError(f"{out}: an unfinished collection is there; not replacing it")
+    if out.exists():
+        try:
+            meta = read_metadata(out)
+        except DatasetError:
+            meta = {}
+        earlier_log = meta.get("kind") == LOG_KIND or (
+            "config_digest" in meta and "grid" not in meta and "kind" not in meta
+        )
+        if not earlier_log:
+            raise ConfigError(
+                f"{out} exists and is not an execution log (a dataset?); not replacing it: "
+                "give a new file"
+            )
+    return out
+
+
 def write_execution_log(
     path: str | Path, cfg: Config, runs: Sequence[Execution], seed: int
 ) -> Path:
-    """Log executions to MCAP like trials (one record per executed step), for Foxglove."""
+    """Log executions to MCAP like trials (one record per executed step), for Foxglove. An
+    earlier log at ``path`` is replaced; any other file there is refused (:func:`log_target`)."""
     from toolgrasp_cli.collect import config_metadata
     from toolgrasp_cli.dataset.mcap_io import DatasetWriter, finalize
     from toolgrasp_cli.world.shelf import shelf_boxes
 
-    path = Path(path)
+    path = log_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.unlink(missing_ok=True)  # a log of this run: a previous log at the same path is replaced
-    meta = config_metadata(cfg, seed)
+    path.unlink(missing_ok=True)  # an earlier log of the same name: the new run replaces it
+    meta = {**config_metadata(cfg, seed), "kind": LOG_KIND}
     index = 0
     with DatasetWriter(path, metadata=meta, shelf=shelf_boxes(cfg.world.shelf)) as w:
         for run in runs:

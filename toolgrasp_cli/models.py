@@ -814,6 +814,19 @@ def _dump(model: ActionModel, path: Path) -> str:
     return hashlib.sha256(member).hexdigest()
 
 
+def model_target(path: str | os.PathLike[str]) -> Path:
+    """``path`` as the file :func:`save_model` writes, or a one-line :class:`ModelError` saying
+    why it cannot be one: it must end in ``.skops`` and not be a folder. Why: ``train --out``
+    given a dataset's name by mistake replaced the dataset with the model (checked before any
+    training, and again where the file is written)."""
+    out = Path(path)
+    if out.suffix != ".skops":
+        raise ModelError(f"{out}: a model file must end in .skops (not overwriting it)")
+    if out.is_dir():
+        raise ModelError(f"{out}: is a directory, not a model file")
+    return out
+
+
 def save_model(
     model: ActionModel,
     path: str | os.PathLike[str],
@@ -821,7 +834,8 @@ def save_model(
     dataset_paths: Sequence[str | os.PathLike[str]] = (),
     extra: Mapping[str, Any] | None = None,
 ) -> Path:
-    """Write a fitted model with skops and its metadata to ``<path>.json``; returns ``path``.
+    """Write a fitted model with skops and its metadata to ``<path>.json``; returns ``path``
+    (which must end in ``.skops``: :func:`model_target`).
 
     The file is a skops archive that also carries the model's prediction arrays
     (:mod:`toolgrasp_cli.predictor`). The metadata records the library versions, the training datasets (name and sha256), the
@@ -831,7 +845,7 @@ def save_model(
     """
     if not hasattr(model, "models_"):
         raise ModelError("save_model needs a fitted ActionModel")
-    out = Path(path)
+    out = model_target(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     recover_pair(out)
     model_new, side_new = pending_pair(out)

@@ -195,8 +195,9 @@ def train(
 
         raise ConfigError(f"--min-samples-leaf applies to et_box's trees, not to a {kind} model")
     from toolgrasp_cli.analysis.regression import run_train
+    from toolgrasp_cli.models import model_target
 
-    out_path = out_path or Path("models") / f"{kind}.skops"
+    out_path = model_target(out_path or Path("models") / f"{kind}.skops")  # before any work
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with progress_bar(progress, f"train {kind}") as on_progress:
         path = run_train(

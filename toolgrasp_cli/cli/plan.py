@@ -72,7 +72,12 @@ def plan(
         ),
     ] = None,
     log: Annotated[
-        Path | None, typer.Option("--log", help="Write an MCAP log of the execution here.")
+        Path | None,
+        typer.Option(
+            "--log",
+            help="Write an MCAP log of the execution to this .mcap file (with --execute; an "
+            "earlier log there is replaced, any other file refused).",
+        ),
     ] = None,
     parameterized: Annotated[
         bool,
@@ -90,6 +95,7 @@ def plan(
     from toolgrasp_cli.execution import (
         Executor,
         check_model_parameters,
+        log_target,
         placement_at,
         placement_from_grid,
     )
@@ -98,6 +104,15 @@ def plan(
 
     if metric not in METRICS:
         raise ConfigError(f"--metric: {metric!r} is not one of {', '.join(METRICS)}")
+    if log is not None:  # the outputs, before any work
+        if not execute:
+            raise ConfigError("--log: logs the execution; give --execute too")
+        try:
+            log_target(log)
+        except ConfigError as e:
+            raise ConfigError(f"--log: {e}") from None
+    if tree_json is not None and not tree_json.parent.is_dir():
+        raise ConfigError(f"--tree-json: {tree_json}: its folder {tree_json.parent} does not exist")
     cfg = load_config(config_dir)
     if config:
         parts = config.split(":")
