@@ -339,6 +339,17 @@ def test_train_takes_a_subset_of_actions_and_plan_refuses_it_in_a_world_of_ten(
         assert "missing a2" in lines[0] and "actions.toml" in lines[0], res.output
 
 
+def test_report_refuses_a_folder_without_results(tmp_path: Path) -> None:
+    """``toolgrasp report`` on a missing folder, or on one no analysis wrote into, says so in
+    one line and writes no report of empty tables."""
+    for folder, message in ((tmp_path / "none", "no such reports folder"),
+                            (tmp_path, "no analysis results in it")):  # fmt: skip
+        res = _run("report", str(folder))
+        lines = res.output.strip().splitlines()
+        assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
+    assert not list(tmp_path.rglob("REPORT.md"))
+
+
 def test_an_output_never_replaces_a_dataset(small_dataset: Path, tmp_path: Path) -> None:
     """A dataset's name given by mistake as ``train --out`` or ``plan --log`` is refused in one
     line before any work, and the dataset is left as it was (both used to replace it); so is a

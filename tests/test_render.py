@@ -151,6 +151,11 @@ def test_executor_calls_the_frame_hook_at_every_step_without_changing_the_run(
 def test_report_shows_the_world_figure_only_when_it_exists(tmp_path: Path) -> None:
     from toolgrasp_cli.analysis.report import write_report
 
+    with pytest.raises(FileNotFoundError, match="no analysis results"):
+        write_report(tmp_path)  # nothing to report: refused, not a report of empty tables
+    assert not (tmp_path / "REPORT.md").exists()
+    (tmp_path / "dataset").mkdir()
+    (tmp_path / "dataset" / "dataset.md").write_text("the dataset's figures\n")
     text = write_report(tmp_path).read_text()
     assert "world/world.png" not in text and "## Where and why" in text
     (tmp_path / "world").mkdir()

@@ -387,6 +387,13 @@ def test_a_p_grasp_decision_grades_a_trial_only_until_it_is_settled() -> None:
     assert ((full > 0) & (full < 16)).any()  # rows near the boundary get fractions
 
 
+def _another_analysis(reports: Path) -> None:
+    """One analysis's results in ``reports``, so that ``write_report`` has something to report
+    (a folder without any is refused) beside the section a test looks for."""
+    (reports / "dataset").mkdir()
+    (reports / "dataset" / "dataset.md").write_text("the dataset's figures\n")
+
+
 @pytest.mark.parametrize(
     ("sub", "md", "body", "absent", "heading", "link"),
     [
@@ -426,6 +433,7 @@ def test_report_md_has_an_optional_scale_section_where_it_was_produced(
     reports/scale/accuracy-p_grasp`) each get a section of REPORT.md, their figures' links
     re-rooted, and none where that run was not made: `evaluate plans` with the r10k model
     into `scale/planning`, `evaluate spread` into `scale/spread`."""
+    _another_analysis(tmp_path)
     (tmp_path / "scale").mkdir()
     assert absent not in write_report(tmp_path).read_text()
     (tmp_path / "scale" / sub).mkdir()
@@ -438,6 +446,7 @@ def test_report_md_has_an_optional_scale_section_where_it_was_produced(
 def test_report_md_has_the_et_box_plans_on_d1_where_they_were_made(tmp_path: Path) -> None:
     """`make reproduce` also plans with et_box trained on D1 (`planning-et_box`): a headline
     row beside the paper's GP and a section; neither where that run was not made."""
+    _another_analysis(tmp_path)
     assert "recommended et_box" not in write_report(tmp_path).read_text()
     sub = tmp_path / "planning-et_box"
     sub.mkdir()
@@ -455,6 +464,7 @@ def test_report_md_has_the_parameterized_plans_where_they_were_made(tmp_path: Pa
     """`make params` also plans D2 with the parameterized planner (`params/planning`): a
     section of REPORT.md with its strips re-rooted; none where that run was not made."""
     heading = "## The paper's plans (Table II, Fig. 13) with parameterized actions"
+    _another_analysis(tmp_path)
     (tmp_path / "params").mkdir()
     assert heading not in write_report(tmp_path).read_text()
     sub = tmp_path / "params" / "planning"

@@ -42,7 +42,19 @@ def _section(title: str, rel: str, reports: Path) -> str:
 
 
 def write_report(reports: Path) -> Path:
-    """Write ``REPORT.md`` in ``reports`` and return its path."""
+    """Write ``REPORT.md`` in ``reports`` and return its path. A folder that does not exist, or
+    holds no analysis's results, is refused (``FileNotFoundError``, one line): a report of
+    empty tables would still say its numbers came from this run."""
+    if not reports.is_dir():
+        raise FileNotFoundError(
+            f"{reports}: no such reports folder (the evaluate commands write into it; make "
+            "reproduce runs them all)"
+        )
+    if not any(p.is_file() for p in reports.glob("*/**/*")):  # what the analyses write
+        raise FileNotFoundError(
+            f"{reports}: no analysis results in it (toolgrasp evaluate ... --out-dir "
+            f"{reports}/<analysis> writes them; make reproduce runs them all)"
+        )
     ds = _load(reports / "dataset" / "dataset.json")
     acc = _load(reports / "accuracy" / "accuracy.json")
     plan = _load(reports / "planning" / "planning.json")
