@@ -339,6 +339,28 @@ def test_train_takes_a_subset_of_actions_and_plan_refuses_it_in_a_world_of_ten(
         assert "missing a2" in lines[0] and "actions.toml" in lines[0], res.output
 
 
+def test_an_out_dir_that_is_a_file_and_an_os_error_are_one_plain_line(tmp_path: Path) -> None:
+    """``--out-dir`` naming a file is refused by the option (the analysis failed on its first
+    write with ``[Errno 17] File exists``); an error of the operating system reads ``path:
+    reason``, without Python's ``[Errno N]``."""
+    afile = tmp_path / "notes.txt"
+    afile.write_text("mine\n")
+    res = _run("evaluate", "dataset", "d.mcap", "--out-dir", str(afile))
+    lines = res.output.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert f"{afile} is a file, not a folder" in lines[0] and afile.read_text() == "mine\n"
+    res = _run("train", "d.mcap", "--out", str(afile / "m.skops"))  # its folder is a file
+    lines = res.output.strip().splitlines()
+    assert res.exit_code == 2 and len(lines) == 1, res.output
+    assert lines[0] == f"error: {afile}: File exists", res.output
+
+    from toolgrasp_cli.cli.face import _message
+
+    e = FileNotFoundError(2, "No such file or directory", "/proc/x")
+    assert _message(e) == "/proc/x: No such file or directory"
+    assert _message(FileNotFoundError("d.mcap: no such dataset")) == "d.mcap: no such dataset"
+
+
 def test_report_refuses_a_folder_without_results(tmp_path: Path) -> None:
     """``toolgrasp report`` on a missing folder, or on one no analysis wrote into, says so in
     one line and writes no report of empty tables."""

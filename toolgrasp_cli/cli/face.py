@@ -147,7 +147,7 @@ def cli_command(fn: F) -> F:
         except Exception as e:
             if not _is_user_error(e):
                 raise
-            print_error(str(e))
+            print_error(_message(e))
             raise typer.Exit(2) from None
         err.print(
             f"toolgrasp {name}: done in {_elapsed(time.perf_counter() - t0)}",
@@ -157,6 +157,15 @@ def cli_command(fn: F) -> F:
         return result
 
     return wrapper  # type: ignore[return-value]
+
+
+def _message(e: BaseException) -> str:
+    """An error's line: the project's message as it is; an operating system's (a path that
+    cannot be made or written) as ``path: reason``, without Python's ``[Errno 2]``."""
+    if isinstance(e, OSError) and e.strerror and e.filename is not None and e.errno is not None:
+        if str(e).startswith(f"[Errno {e.errno}]"):
+            return f"{e.filename}: {e.strerror}"
+    return str(e)
 
 
 def print_error(message: str) -> None:
@@ -217,8 +226,23 @@ ConfigDir = Annotated[
     typer.Option("--config-dir", help="Folder of the world, objects, actions and grids (TOML)."),
 ]
 ShowProgress = Annotated[bool, flag("--progress/--no-progress", help="Show a progress bar.")]
+
+
+def _out_dir(path: Path) -> Path:
+    """``--out-dir`` refused where a file holds its name (the analysis would fail on its first
+    write, with an errno)."""
+    if path.exists() and not path.is_dir():
+        raise typer.BadParameter(f"{path} is a file, not a folder")
+    return path
+
+
 OutDir = Annotated[
-    Path, typer.Option("--out-dir", help="Folder the report is written into (created if missing).")
+    Path,
+    typer.Option(
+        "--out-dir",
+        callback=_out_dir,
+        help="Folder the report is written into (created if missing).",
+    ),
 ]
 ModelFile = Annotated[
     Path, typer.Option("--model", help="A trained model file (.skops, from toolgrasp train).")
