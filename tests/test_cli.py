@@ -361,6 +361,32 @@ def test_an_out_dir_that_is_a_file_and_an_os_error_are_one_plain_line(tmp_path: 
     assert _message(FileNotFoundError("d.mcap: no such dataset")) == "d.mcap: no such dataset"
 
 
+def test_plan_warns_of_a_model_trained_in_another_world(linear_model: Path, tmp_path: Path) -> None:
+    """A model records the world configs of its trials (``config_digests``); ``plan`` in a
+    world whose config differs (here the tool tip's friction) warns in one line and plans all
+    the same, and in the model's own world says nothing."""
+    meta = json.loads(linear_model.with_name(linear_model.name + ".json").read_text())
+    assert meta["config_digests"] == [_digest(CONFIGS)]
+    changed = tmp_path / "configs"
+    shutil.copytree(CONFIGS, changed)
+    world = changed / "world.toml"
+    world.write_text(world.read_text().replace("tip_friction = 1.6", "tip_friction = 1.2"))
+    assert _digest(changed) != meta["config_digests"][0]
+    plan = ["plan", "--model", str(linear_model), "--object", "book", "--depth", "1"]
+    res = _run(*plan, "--config-dir", str(changed))
+    warnings = [ln for ln in res.output.splitlines() if ln.startswith("warning:")]
+    assert res.exit_code == 0 and len(warnings) == 1, res.output
+    assert "another world config" in warnings[0] and "book@" in res.output
+    res = _run(*plan)
+    assert res.exit_code == 0 and "warning:" not in res.output, res.output
+
+
+def _digest(folder: Path) -> str:
+    from toolgrasp_cli.config import load_config
+
+    return load_config(folder).digest()
+
+
 def test_report_refuses_a_folder_without_results(tmp_path: Path) -> None:
     """``toolgrasp report`` on a missing folder, or on one no analysis wrote into, says so in
     one line and writes no report of empty tables."""

@@ -524,6 +524,10 @@ class ActionModel(BaseEstimator):
         """How the forest centres its trees (a file saved before the median has none: the mean,
         :func:`~toolgrasp_cli.predictor.model_centre`)."""
         self.skipped_actions_: dict[str, str] = skipped
+        digests = set(X["config_digest"].dropna().astype(str)) if "config_digest" in X else set()
+        self.config_digests_: tuple[str, ...] = tuple(sorted(digests))
+        """The world configs (``Config.digest``) the trials were collected in: a planner in
+        another world is warned (:func:`~toolgrasp_cli.predictor.other_world`)."""
         self.feature_names_: tuple[str, ...] = STATE_FIELDS
         self.input_features_: tuple[str, ...] = (
             BOX_FEATURES if self.kind in BOX_KINDS else STATE_FIELDS
@@ -874,6 +878,7 @@ def save_model(
         "n_trials": model.n_trials_,
         "training_scores": model.training_scores_,
         "datasets": datasets,
+        "config_digests": list(getattr(model, "config_digests_", ())),
         "extra": dict(extra or {}),
     }
     # The old pair stays until the new pair is complete on disk; then two renames, and a kill

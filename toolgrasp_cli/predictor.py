@@ -792,6 +792,21 @@ def checked_meta(p: Path, *, whole_file: bool = True) -> dict[str, Any]:
     return meta
 
 
+def other_world(path: str | os.PathLike[str], digest: str) -> str | None:
+    """Why a model may not hold in the world of config ``digest``, or None: its trials were
+    collected in other worlds (the ``config_digests`` its metadata records since 2026-12-25;
+    a model saved before records none and is not judged). A warning, not a refusal: a user
+    may mean to try a model in a changed world on purpose."""
+    p = Path(path)
+    recorded = [str(d) for d in read_meta(p).get("config_digests") or []]
+    if not recorded or digest in recorded:
+        return None
+    return (
+        f"{p} was trained on trials of another world config (digest {', '.join(recorded)}; "
+        f"this one is {digest}): its predictions may not hold here"
+    )
+
+
 def check_listed_actions(p: Path, meta: Mapping[str, Any], actions: Sequence[str]) -> None:
     """Refuse a model whose metadata lists other actions than the model has."""
     listed = [str(a) for a in meta.get("actions", [])]

@@ -22,6 +22,7 @@ from toolgrasp_cli.cli.face import (
     parse_actions,
     parse_kinds,
     parse_names,
+    print_warning,
     progress_bar,
 )
 
@@ -248,7 +249,7 @@ def inspect(
     res = read_records(path)
     summary = summarize(path, res)
     for problem in summary.problems:
-        err.print(f"[yellow]warning:[/yellow] {problem}", highlight=False, soft_wrap=True)
+        print_warning(problem)
     out.print(render(summary))
     if csv is not None:
         from toolgrasp_cli.dataset.table import records_to_frame, write_trials_csv

@@ -28,6 +28,7 @@ from toolgrasp_cli.cli.face import (
     parse_kinds,
     parse_names,
     progress_bar,
+    warn_other_world,
 )
 
 evaluate_app = typer.Typer(
@@ -228,6 +229,7 @@ def evaluate_plans(
     todo = unrescuable_configurations(d1, cfg, config_dir) if d1 else []
     model = load_predictor(model_path)
     check_model_actions(cfg, model)  # refused here, not in a worker
+    warn_other_world(model_path, cfg.digest())
     if parameterized:
         check_model_parameters(model, str(model_path))
     n_workers = worker_count(workers)
@@ -321,7 +323,7 @@ def evaluate_rescue(
     """Rescue benchmark: the planner against a simulation oracle on drawn configurations."""
 
     from toolgrasp_cli.analysis.rescue import prepare_rescue, run_rescue
-    from toolgrasp_cli.config import ConfigError
+    from toolgrasp_cli.config import ConfigError, load_config
     from toolgrasp_cli.planning import METRICS
     from toolgrasp_cli.rescue import RANDOM_SEEDS
 
@@ -336,6 +338,7 @@ def evaluate_rescue(
         config_dir=config_dir,
         parameterized=parameterized,
     )
+    warn_other_world(model_path, load_config(config_dir).digest())  # (both checked by now)
     with progress_bar(progress, "rescue", total=len(confs)) as on_progress:
         res = run_rescue(
             model_path,

@@ -174,6 +174,20 @@ def print_error(message: str) -> None:
     err.print(Text.assemble(("error:", "red"), " ", message), highlight=False, soft_wrap=True)
 
 
+def print_warning(message: str) -> None:
+    """``warning: message`` as one line on stderr (as text, like :func:`print_error`)."""
+    err.print(Text.assemble(("warning:", "yellow"), " ", message), highlight=False, soft_wrap=True)
+
+
+def warn_other_world(model_path: Path, digest: str) -> None:
+    """A warning line where the model was trained in another world config than ``digest``."""
+    from toolgrasp_cli.predictor import other_world
+
+    why = other_world(model_path, digest)
+    if why:
+        print_warning(why)
+
+
 def _version(value: bool) -> None:
     if value:
         out.print(f"toolgrasp {__version__}", highlight=False)

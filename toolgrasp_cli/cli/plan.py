@@ -19,6 +19,7 @@ from toolgrasp_cli.cli.face import (
     flag,
     one_blas_thread,
     out,
+    warn_other_world,
 )
 
 if TYPE_CHECKING:
@@ -125,6 +126,7 @@ def plan(
     else:
         raise ConfigError("give --config GRID:OBJECT:INDEX or --object with --x/--y/--theta-deg")
     model = load_predictor(model_path)
+    warn_other_world(model_path, cfg.digest())
     if parameterized:
         check_model_parameters(model, str(model_path))  # the message names the file
     with (
