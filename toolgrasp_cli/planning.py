@@ -226,6 +226,11 @@ class PlanTree:
         return float(np.mean(vals)) if vals else float("nan")
 
     def to_json(self, path: str | Path | None = None) -> str:
+        """The tree as JSON (every node, the unavailable actions, the timings), written to
+        ``path`` too if given: a name ending in ``.json`` (``ValueError`` otherwise, before
+        anything is written: ``plan --tree-json`` given a dataset's name replaced it)."""
+        if path is not None and Path(path).suffix.lower() != ".json":
+            raise ValueError(f"{path}: a plan tree is written to a .json file (not overwriting it)")
         blob = json.dumps(
             {
                 "nodes": [n.to_dict() for n in self.nodes],

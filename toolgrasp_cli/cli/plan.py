@@ -112,6 +112,8 @@ def plan(
             log_target(log)
         except ConfigError as e:
             raise ConfigError(f"--log: {e}") from None
+    if tree_json is not None and tree_json.suffix.lower() != ".json":
+        raise ConfigError(f"--tree-json: {tree_json}: the tree is written as JSON, to a .json file")
     if tree_json is not None and not tree_json.parent.is_dir():
         raise ConfigError(f"--tree-json: {tree_json}: its folder {tree_json.parent} does not exist")
     cfg = load_config(config_dir)
