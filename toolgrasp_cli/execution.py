@@ -501,7 +501,7 @@ def log_target(path: str | Path) -> Path:
     from toolgrasp_cli.dataset.mcap_io import DatasetError, parts_dir, read_metadata
 
     out = Path(path)
-    if out.suffix != ".mcap":
+    if out.suffix.lower() != ".mcap":
         raise ConfigError(f"{out}: an execution log is an MCAP file, its name ends in .mcap")
     if out.is_dir():
         raise ConfigError(f"{out}: is a directory, not a file")

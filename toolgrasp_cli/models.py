@@ -824,7 +824,7 @@ def model_target(path: str | os.PathLike[str]) -> Path:
     given a dataset's name by mistake replaced the dataset with the model (checked before any
     training, and again where the file is written)."""
     out = Path(path)
-    if out.suffix != ".skops":
+    if out.suffix.lower() != ".skops":
         raise ModelError(f"{out}: a model file must end in .skops (not overwriting it)")
     if out.is_dir():
         raise ModelError(f"{out}: is a directory, not a model file")
