@@ -711,16 +711,23 @@ def _stack_joint_forest(
     stacked = _stack_forests([forest])
     stacked["value"] = stacked["value"] * scale
     noise = np.zeros_like(stacked["value"])
-    zf = z.astype(np.float32)  # what sklearn's trees compare against their thresholds
-    for root, est in zip(stacked["roots"], forest.estimators_, strict=True):
-        leaf = est.apply(zf) + root
-        n = np.bincount(leaf, minlength=len(noise))
-        rows = n > 1
+    # what sklearn's trees compare against their thresholds, as ``Tree.apply`` takes it (the
+    # estimator's ``apply`` would validate it again for every tree)
+    zf = np.ascontiguousarray(z, dtype=np.float32)
+    t2 = t**2
+    for root, est in zip(stacked["roots"].tolist(), forest.estimators_, strict=True):
+        tree = est.tree_
+        leaf = tree.apply(zf)  # the tree's own node numbers: its counts are its own length
+        n = np.bincount(leaf, minlength=tree.node_count)
+        rows = np.flatnonzero(n > 1)
+        if len(rows) == 0:  # leaves of one trial each (the default): no variance to add
+            continue
+        own = noise[root : root + tree.node_count]
         for j in range(t.shape[1]):
-            s1 = np.bincount(leaf, weights=t[:, j], minlength=len(noise))
-            s2 = np.bincount(leaf, weights=t[:, j] ** 2, minlength=len(noise))
-            var = (s2[rows] - s1[rows] ** 2 / n[rows]) / (n[rows] - 1.0)
-            noise[rows, j] += np.maximum(var, 0.0)
+            s1 = np.bincount(leaf, weights=t[:, j], minlength=tree.node_count)[rows]
+            s2 = np.bincount(leaf, weights=t2[:, j], minlength=tree.node_count)[rows]
+            var = (s2 - s1**2 / n[rows]) / (n[rows] - 1.0)
+            own[rows, j] += np.maximum(var, 0.0)
     # Leaves of one trial (the default) have no within-leaf variance: an empty array says so,
     # and spares the model file and every prediction a gather of zeros.
     stacked["noise"] = noise if noise.any() else noise[:0]
