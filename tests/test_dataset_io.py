@@ -323,6 +323,32 @@ def test_table(finished: tuple[Path, list[TrialRecord]], tmp_path: Path) -> None
     assert after is not None and math.isclose(float(df["x_after"].iloc[1]), after["x"])
 
 
+def test_trials_and_their_clouds_in_one_read(
+    finished: tuple[Path, list[TrialRecord]], tmp_path: Path
+) -> None:
+    """``load_trials_and_clouds``: the table of ``load_trials`` and, by trial id, the before
+    clouds of ``load_clouds``, read in one pass over each file; where two files hold a trial
+    id, the later file's cloud wins."""
+    from toolgrasp_cli.dataset.table import load_trials_and_clouds
+
+    path, recs = finished
+    other = tmp_path / "again.mcap"
+    moved = [make_record(i) for i in (1, 2)]
+    for r in moved:
+        assert r.cloud is not None
+        r.cloud = r.cloud + np.float32(0.5)
+    write_dataset(other, moved)
+    finalize(other)
+    df, clouds = load_trials_and_clouds([path, other])
+    pd.testing.assert_frame_equal(df, load_trials([path, other]))
+    want = {t: b for p in (path, other) for t, (b, _a) in load_clouds(p).items() if b is not None}
+    assert set(clouds) == set(want) == {r.trial_id for r in recs}
+    for tid, cloud in clouds.items():
+        assert cloud.dtype == np.float32
+        np.testing.assert_array_equal(cloud, want[tid])
+    np.testing.assert_array_equal(clouds[moved[0].trial_id], moved[0].cloud)
+
+
 def test_empty_table_has_columns(tmp_path: Path) -> None:
     path = tmp_path / "empty.mcap"
     write_dataset(path, [])

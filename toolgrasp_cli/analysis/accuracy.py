@@ -566,23 +566,18 @@ def run_accuracy(
     fits on every core by default, as ``evaluate errors``; the grading in ``workers``
     processes, 0 or None: one a core; ``observed_state``: as :func:`accuracy_from_frames`)."""
     from toolgrasp_cli.config import load_config
-    from toolgrasp_cli.dataset import load_trials
-    from toolgrasp_cli.dataset.mcap_io import load_clouds
-    from toolgrasp_cli.dataset.table import require_grasp_labels
+    from toolgrasp_cli.dataset.table import load_trials_and_clouds, require_grasp_labels
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
     cfg = load_config(config_dir)
-    train = load_trials(list(train_paths))
+    train, clouds = load_trials_and_clouds(list(train_paths))
     require_grasp_labels(train, ", ".join(map(str, train_paths)), "evaluate accuracy")
-    test = load_trials(list(test_paths)) if test_paths else None
-    if test is not None:
+    test = None
+    if test_paths:
+        test, test_clouds = load_trials_and_clouds(list(test_paths))
         require_grasp_labels(test, ", ".join(map(str, test_paths)), "evaluate accuracy")
-    clouds: dict[str, NDArray[np.float32]] = {}
-    for p in [*train_paths, *test_paths]:
-        for tid, (before, _after) in load_clouds(p).items():
-            if before is not None:
-                clouds[tid] = before
+        clouds.update(test_clouds)  # (a test file's cloud wins, as it always did)
     with ArmModel(cfg.world) as arm:
         evaluator = GraspEvaluator(cfg.world, arm)
         return accuracy_from_frames(

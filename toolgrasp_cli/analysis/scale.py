@@ -166,21 +166,14 @@ def run_learning_curve(
     from toolgrasp_cli.analysis.rescue import prepare_rescue, run_rescue
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.dataset import load_trials
-    from toolgrasp_cli.dataset.mcap_io import load_clouds
-    from toolgrasp_cli.dataset.table import require_grasp_labels
+    from toolgrasp_cli.dataset.table import load_trials_and_clouds, require_grasp_labels
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
     cfg = load_config(config_dir)
     train = load_trials(list(train_paths))
-    test = load_trials(list(test_paths))
+    test, clouds = load_trials_and_clouds(list(test_paths))
     require_grasp_labels(test, ", ".join(map(str, test_paths)), "evaluate learning-curve")
-    clouds = {
-        tid: before
-        for p in test_paths
-        for tid, (before, _after) in load_clouds(p).items()
-        if before is not None
-    }
 
     def rescue_of(path: Path) -> dict[str, Any]:
         confs = prepare_rescue(path, n=rescue_n, seed=seed, config_dir=config_dir)

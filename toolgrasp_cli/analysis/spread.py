@@ -558,8 +558,7 @@ def run_spread(
     from toolgrasp_cli.config import load_config
     from toolgrasp_cli.crossval import cross_validated_predictions, train_test
     from toolgrasp_cli.dataset import load_trials
-    from toolgrasp_cli.dataset.mcap_io import load_clouds
-    from toolgrasp_cli.dataset.table import require_grasp_labels
+    from toolgrasp_cli.dataset.table import load_trials_and_clouds, require_grasp_labels
     from toolgrasp_cli.grasping import GraspEvaluator
     from toolgrasp_cli.world.robot import ArmModel
 
@@ -568,7 +567,7 @@ def run_spread(
     if grasp_samples and not train_paths:
         raise SpreadError("grasp samples are drawn from a model's predictions: give --train too")
     names = ", ".join(map(str, paths))
-    trials = load_trials(list(paths))
+    trials, clouds = load_trials_and_clouds(list(paths))
     require_grasp_labels(trials, names, "evaluate spread")
     if int(trials["repeat"].max()) < 1:
         raise SpreadError(
@@ -582,12 +581,6 @@ def run_spread(
         require_grasp_labels(train, ", ".join(map(str, train_paths)), "evaluate spread")
         splits = list(train_test(train, use))  # a split that cannot be made: refused now
     cfg = load_config(config_dir)
-    clouds = {
-        tid: before
-        for p in paths
-        for tid, (before, _after) in load_clouds(p).items()
-        if before is not None
-    }
     per_dataset = use["dataset"].nunique() if grasp_samples else 0
     stages = 1 + (2 + per_dataset if train_paths else 0)
     step = step_counter(stages, on_progress)

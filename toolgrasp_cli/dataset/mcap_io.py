@@ -138,6 +138,9 @@ class ReadResult:
     ``shard_list`` (JSON list of [name, opened_at])."""
     point_counts: dict[str, tuple[int, int]] = field(default_factory=dict)
     """Stored cloud sizes (before, after) by trial id, known even when clouds are not loaded."""
+    before_clouds: dict[str, NDArray[np.float32]] = field(default_factory=dict)
+    """The before clouds by trial id, where ``read_records(..., before_clouds=True)`` asked for
+    them beside records without clouds."""
 
 
 def parts_dir(path: str | Path) -> Path:
@@ -695,18 +698,31 @@ def _to_record(g: _Group, with_clouds: bool) -> TrialRecord:
     )
 
 
-def read_records(path: str | Path, *, with_clouds: bool = False) -> ReadResult:
+def read_records(
+    path: str | Path, *, with_clouds: bool = False, before_clouds: bool = False
+) -> ReadResult:
     """Every stored trial of a dataset, salvaging unfinished or damaged files.
 
     Reads ``path`` and, when a collection is unfinished, the shards in ``<path>.parts`` too (and
     says so in ``problems``). Raises :class:`DatasetError` when there is nothing to read or
-    ``path`` is not MCAP.
+    ``path`` is not MCAP. ``with_clouds``: each record carries its clouds. ``before_clouds``:
+    the records do not, and ``ReadResult.before_clouds`` holds the before clouds by trial id
+    (what grading predicted states needs, in the same read of the file as the records: reading
+    the file again for :func:`load_clouds` took as long as the first read, and decoded the after
+    clouds too).
     """
-    keep = frozenset({"/cloud/before", "/cloud/after"}) if with_clouds else frozenset()
+    if with_clouds:
+        keep = frozenset({"/cloud/before", "/cloud/after"})
+    else:
+        keep = frozenset({"/cloud/before"}) if before_clouds else frozenset()
     col = _collect(path, keep)
     res = ReadResult([], col.problems, _config(col), _collection_info(col))
     for g in col.groups:
         tid = g.trial["trial_id"]
+        if before_clouds and not with_clouds:
+            cloud = _clouds(g).get("/cloud/before")
+            if cloud is not None:
+                res.before_clouds[tid] = cloud
         try:
             res.records.append(_to_record(g, with_clouds))
             res.point_counts[tid] = (int(g.trial["n_points"]), int(g.trial["n_points_after"]))

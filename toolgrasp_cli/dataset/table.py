@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from toolgrasp_cli.dataset.mcap_io import DatasetError, read_records
 from toolgrasp_cli.dataset.records import TrialRecord
@@ -29,6 +30,7 @@ __all__ = [
     "TABLE_COLUMNS",
     "csv_target",
     "load_trials",
+    "load_trials_and_clouds",
     "records_to_frame",
     "require_grasp_labels",
     "write_trials_csv",
@@ -126,16 +128,33 @@ def load_trials(path: str | Path | Sequence[str | Path]) -> pd.DataFrame:
     ``warning: ...`` line and the recovered trials are returned. A missing or non-MCAP path raises
     :class:`~toolgrasp_cli.dataset.mcap_io.DatasetError`.
     """
+    return _load(path, before_clouds=False)[0]
+
+
+def load_trials_and_clouds(
+    path: str | Path | Sequence[str | Path],
+) -> tuple[pd.DataFrame, dict[str, NDArray[np.float32]]]:
+    """:func:`load_trials`, and the before clouds of its trials by trial id (a later file's
+    cloud wins where two files hold a trial id), in one read of each file: what grading
+    predicted states needs (``evaluate accuracy``, ``spread``, ``learning-curve``)."""
+    return _load(path, before_clouds=True)
+
+
+def _load(
+    path: str | Path | Sequence[str | Path], *, before_clouds: bool
+) -> tuple[pd.DataFrame, dict[str, NDArray[np.float32]]]:
     paths = [path] if isinstance(path, str | Path) else list(path)
     records: list[TrialRecord] = []
     counts: dict[str, tuple[int, int]] = {}
+    clouds: dict[str, NDArray[np.float32]] = {}
     for p in paths:
-        res = read_records(p)
+        res = read_records(p, before_clouds=before_clouds)
         for problem in res.problems:
             print(f"warning: {problem}", file=sys.stderr)
         records += res.records
         counts.update(res.point_counts)
-    return records_to_frame(records, counts)
+        clouds.update(res.before_clouds)
+    return records_to_frame(records, counts), clouds
 
 
 def require_grasp_labels(df: pd.DataFrame, source: str, analysis: str) -> None:
