@@ -410,6 +410,7 @@ def test_an_output_never_replaces_a_dataset(small_dataset: Path, tmp_path: Path)
     plan = ["plan", "--model", "m.skops", "--object", "book"]
     for args, message in (
         (["train", str(data), "--out", str(data)], "a model file must end in .skops"),
+        (["collect", "d2", "--out", str(tmp_path / "d2.skops")], "its name ends in .mcap"),
         ([*plan, "--execute", "--log", str(data)], "--log: "),
         ([*plan, "--log", str(tmp_path / "new.mcap")], "give --execute too"),
         ([*plan, "--tree-json", str(tmp_path / "none" / "t.json")], "does not exist"),
@@ -419,6 +420,7 @@ def test_an_output_never_replaces_a_dataset(small_dataset: Path, tmp_path: Path)
         lines = res.output.strip().splitlines()
         assert res.exit_code == 2 and len(lines) == 1 and message in lines[0], res.output
     assert data.read_bytes() == before and not (tmp_path / "new.mcap").exists()
+    assert not list(tmp_path.glob("d2.skops*"))  # no dataset under a model's name
 
 
 @pytest.mark.parametrize("cmd", [["train"], ["evaluate", "dataset"]])

@@ -303,6 +303,8 @@ def collect(
     """
     if grasp_check and not grasp_labels:
         raise ConfigError("grasp_check needs grasp_labels: it checks the trials labelled graspable")
+    if Path(out).suffix.lower() != ".mcap":
+        raise ConfigError(f"--out: {out}: a dataset is an MCAP file, its name ends in .mcap")
     from joblib import Parallel, delayed, parallel_config
 
     if backend not in ("loky", "dask"):
