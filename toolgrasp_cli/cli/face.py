@@ -80,7 +80,7 @@ class Group(_FlagHelp, TyperGroup):
         except typer.Abort:
             err.print("Aborted!", highlight=False)
             sys.exit(1)
-        sys.exit(code if isinstance(code, int) else 0)
+        sys.exit(code if isinstance(code, int) else 0)  # (commands return None; an int: Exit's)
 
 
 app = typer.Typer(
