@@ -387,6 +387,30 @@ def _digest(folder: Path) -> str:
     return load_config(folder).digest()
 
 
+def test_inspect_summarizes_a_model_and_says_when_its_file_is_damaged(
+    linear_model: Path, small_dataset: Path, tmp_path: Path
+) -> None:
+    """``inspect`` of a model: what it was trained on (the dataset and its hash, the world
+    config), its actions and trials, and whether its files match their hashes; ``--json`` gives
+    the whole metadata. A model whose file was changed after saving says so."""
+    res = _run("inspect", str(linear_model))
+    assert res.exit_code == 0, res.output
+    meta = json.loads(linear_model.with_name(linear_model.name + ".json").read_text())
+    for text in ("linear", str(small_dataset), meta["datasets"][0]["sha256"][:12],
+                 meta["config_digests"][0], "a10 ", "model file", "matches its metadata"):  # fmt: skip
+        assert text in res.output, (text, res.output)
+    res = _run("inspect", str(linear_model), "--json")
+    info = json.loads(res.output[: res.output.rindex("}") + 1])
+    assert info["model_sha256_ok"] is True and info["training_scores"]
+    damaged = tmp_path / "m.skops"
+    shutil.copy(linear_model, damaged)
+    shutil.copy(linear_model.with_name(linear_model.name + ".json"), tmp_path / "m.skops.json")
+    with damaged.open("ab") as f:
+        f.write(b"\0")
+    res = _run("inspect", str(damaged))
+    assert res.exit_code == 0 and "DOES NOT MATCH" in res.output, res.output
+
+
 def test_report_refuses_a_folder_without_results(tmp_path: Path) -> None:
     """``toolgrasp report`` on a missing folder, or on one no analysis wrote into, says so in
     one line and writes no report of empty tables."""

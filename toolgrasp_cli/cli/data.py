@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -226,8 +226,13 @@ def inspect(
             show_default=False,
         ),
     ] = None,
+    as_json: Annotated[
+        bool,
+        flag("--json", help="A model's whole metadata as JSON (its training scores too)."),
+    ] = False,
 ) -> None:
-    """Summarize a dataset (counts per object / action / status, config) or a model's metadata."""
+    """Summarize a dataset (counts per object / action / status, config) or a model (what it
+    was trained on, in which world, with which versions, and whether its files are intact)."""
     if csv is not None:
         if path.suffix == ".skops":
             from toolgrasp_cli.config import ConfigError
@@ -237,11 +242,15 @@ def inspect(
 
         csv_target(csv)  # refused before the dataset is read
     if path.suffix == ".skops":
-        import json
-
         from toolgrasp_cli.models import model_info
 
-        out.print_json(json.dumps(model_info(path), default=str))
+        info = model_info(path)
+        if as_json:
+            import json
+
+            out.print_json(json.dumps(info, default=str))
+        else:
+            out.print(_model_table(path, info))
         return
     from toolgrasp_cli.dataset.inspect import render, summarize
     from toolgrasp_cli.dataset.mcap_io import read_records
@@ -256,3 +265,49 @@ def inspect(
 
         df = records_to_frame(res.records, res.point_counts)
         out.print(f"{len(df)} trials, {len(df.columns)} columns: {write_trials_csv(df, csv)}")
+
+
+def _model_table(path: Path, info: dict[str, Any]) -> Any:
+    """The summary ``inspect`` prints of a model: its kind and parameters, actions and trials,
+    the datasets and world configs it was trained on, its versions, and its files' hashes."""
+    from rich.table import Table
+
+    params = info.get("params") or {}
+    kind = str(info.get("kind", "?"))
+    shown = {
+        "et_box": ("n_estimators", "min_samples_leaf"),
+        "gp": ("gp_max_trials", "n_restarts_optimizer"),
+    }.get(kind, ())
+    settings = ", ".join(f"{k} {params[k]}" for k in shown if k in params)
+    n_trials = info.get("n_trials") or {}
+    skipped = info.get("skipped_actions") or {}
+    datasets = info.get("datasets") or []
+    versions = info.get("versions") or {}
+
+    def ok(key: str) -> str:
+        if key not in info:
+            return "not recorded"
+        return "matches its metadata" if info[key] else "DOES NOT MATCH its metadata"
+
+    rows = [
+        ("kind", f"{kind}" + (f" ({settings})" if settings else "")),
+        ("seed", str(info.get("random_state", "?"))),
+        ("trials per action", ", ".join(f"{a} {n_trials.get(a, '?')}" for a in info["actions"])),
+        *([("left out", "; ".join(skipped.values()))] if skipped else []),
+        (
+            "trained on",
+            "; ".join(f"{d['path']} (sha256 {str(d.get('sha256'))[:12]})" for d in datasets)
+            or "not recorded",
+        ),
+        ("world config", ", ".join(info.get("config_digests") or []) or "not recorded"),
+        ("created", str(info.get("created", "?"))),
+        ("versions", ", ".join(f"{k} {v}" for k, v in versions.items())),
+        ("model file", ok("model_sha256_ok")),
+        ("prediction arrays", ok("predictor_sha256_ok")),
+    ]
+    table = Table(title=f"Model {path}", show_header=False)
+    table.add_column("field", style="bold")
+    table.add_column("value", overflow="fold")
+    for k, v in rows:
+        table.add_row(k, v)
+    return table
