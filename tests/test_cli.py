@@ -425,9 +425,9 @@ def test_report_refuses_a_folder_without_results(tmp_path: Path) -> None:
 def test_an_output_never_replaces_a_dataset(small_dataset: Path, tmp_path: Path) -> None:
     """A dataset's name given by mistake as ``train --out``, ``plan --log`` or ``plan
     --tree-json`` is refused in one line before any work, and the dataset is left as it was
-    (each used to replace it); so is a
-    ``--log`` without ``--execute`` (it logged nothing) and a ``--tree-json`` in a missing
-    folder (refused only once the tree was grown)."""
+    (each used to replace it), as is a model's name as ``collect --out``; so are a ``--log``
+    without ``--execute`` (it logged nothing) and a ``--tree-json`` in a missing folder
+    (refused only once the tree was grown)."""
     data = tmp_path / "d.mcap"
     shutil.copy(small_dataset, data)
     before = data.read_bytes()
@@ -435,7 +435,7 @@ def test_an_output_never_replaces_a_dataset(small_dataset: Path, tmp_path: Path)
     for args, message in (
         (["train", str(data), "--out", str(data)], "a model file must end in .skops"),
         (["collect", "d2", "--out", str(tmp_path / "d2.skops")], "its name ends in .mcap"),
-        ([*plan, "--execute", "--log", str(data)], "--log: "),
+        ([*plan, "--execute", "--log", str(data)], "is not an execution log"),
         ([*plan, "--log", str(tmp_path / "new.mcap")], "give --execute too"),
         ([*plan, "--tree-json", str(tmp_path / "none" / "t.json")], "does not exist"),
         ([*plan, "--tree-json", str(data)], "to a .json file"),
