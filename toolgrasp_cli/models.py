@@ -815,13 +815,17 @@ def _write_new(path: Path, write: Callable[[Path], _R]) -> _R:
 def _dump(model: ActionModel, path: Path) -> str:
     """The model file: the skops archive of the model, plus its prediction arrays as one more
     zip member (:data:`~toolgrasp_cli.predictor.PREDICTOR_MEMBER`) for
-    :func:`~toolgrasp_cli.predictor.load_predictor`. Returns the member's sha256."""
+    :func:`~toolgrasp_cli.predictor.load_predictor`. Returns the member's sha256.
+
+    The skops members are deflated at level 1 (``et_box`` on r10k: 299 -> 167 MB for 3 s more
+    of the save, ``docs/models.md``); the prediction member is stored as it is, since
+    ``load_predictor`` reads it straight from its place in the file."""
     import skops.io as sio
 
-    sio.dump(model, path)
+    sio.dump(model, path, compression=zipfile.ZIP_DEFLATED, compresslevel=1)
     member = predictor_bytes(model, {a: model._arrays(a) for a in model.actions_})
     with zipfile.ZipFile(path, "a") as z:
-        z.writestr(PREDICTOR_MEMBER, member)
+        z.writestr(PREDICTOR_MEMBER, member, compress_type=zipfile.ZIP_STORED)
     return hashlib.sha256(member).hexdigest()
 
 
