@@ -618,6 +618,12 @@ def test_predictor_predicts_as_the_model_bit_for_bit(kind: str, tmp_path: Path) 
     for m in fast.models_.values():
         arrays = [v for v in m.get("forest", m).values() if isinstance(v, np.ndarray)]
         assert arrays and all(v.flags.aligned and v.flags.writeable for v in arrays)
+    # the skops part deflated, the prediction member stored (read in place); skops loads it
+    with zipfile.ZipFile(tmp_path / f"{kind}.skops") as z:
+        kinds = {i.filename: i.compress_type for i in z.infolist()}
+    assert kinds.pop(PREDICTOR_MEMBER) == zipfile.ZIP_STORED
+    assert kinds and set(kinds.values()) == {zipfile.ZIP_DEFLATED}
+    assert load_model(tmp_path / f"{kind}.skops").actions_ == model.actions_
 
 
 def _rewrite_member(path: Path, member: bytes, *, rehash_member: bool = True) -> None:
