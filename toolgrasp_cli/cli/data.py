@@ -292,7 +292,10 @@ def _model_table(path: Path, info: dict[str, Any]) -> Any:
     rows = [
         ("kind", f"{kind}" + (f" ({settings})" if settings else "")),
         ("seed", str(info.get("random_state", "?"))),
-        ("trials per action", ", ".join(f"{a} {n_trials.get(a, '?')}" for a in info["actions"])),
+        (
+            "trials per action",
+            ", ".join(f"{a} {n_trials.get(a, '?')}" for a in info.get("actions", [])),
+        ),
         *([("left out", "; ".join(skipped.values()))] if skipped else []),
         (
             "trained on",
