@@ -5,6 +5,7 @@ simulated when the config is refused; ``plan`` starts without the heavy librarie
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -396,9 +397,10 @@ def test_inspect_summarizes_a_model_and_says_when_its_file_is_damaged(
     res = _run("inspect", str(linear_model))
     assert res.exit_code == 0, res.output
     meta = json.loads(linear_model.with_name(linear_model.name + ".json").read_text())
+    flat = re.sub(r"[\s│┃┌┐└┘├┤┬┴┼─━]", "", res.output)  # the table's cells fold long paths
     for text in ("linear", str(small_dataset), meta["datasets"][0]["sha256"][:12],
-                 meta["config_digests"][0], "a10 ", "model file", "matches its metadata"):  # fmt: skip
-        assert text in res.output, (text, res.output)
+                 meta["config_digests"][0], "a10", "modelfile", "matchesitsmetadata"):  # fmt: skip
+        assert text.replace(" ", "") in flat, (text, res.output)
     res = _run("inspect", str(linear_model), "--json")
     info = json.loads(res.output[: res.output.rindex("}") + 1])
     assert info["model_sha256_ok"] is True and info["training_scores"]
