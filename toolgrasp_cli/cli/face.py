@@ -162,9 +162,8 @@ def cli_command(fn: F) -> F:
 def _message(e: BaseException) -> str:
     """An error's line: the project's message as it is; an operating system's (a path that
     cannot be made or written) as ``path: reason``, without Python's ``[Errno 2]``."""
-    if isinstance(e, OSError) and e.strerror and e.filename is not None and e.errno is not None:
-        if str(e).startswith(f"[Errno {e.errno}]"):
-            return f"{e.filename}: {e.strerror}"
+    if isinstance(e, OSError) and e.errno is not None and e.strerror and e.filename is not None:
+        return f"{e.filename}: {e.strerror}"
     return str(e)
 
 
