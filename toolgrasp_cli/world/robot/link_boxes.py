@@ -158,23 +158,34 @@ class LinkBoxes:
         (K, L, O) among the axis-aligned boxes ``lo``/``hi`` (O, 3), and which self pairs may
         touch (K, P). False only where the shapes' boxes prove it (by ``SLACK`` to spare)."""
         c, R, ext = self.place(np.atleast_2d(q), opening)
-        bc, bh = (lo + hi) / 2, (hi - lo) / 2
         m = margin + SLACK
-        d = bc[None, None] - c[:, :, None]  # (K, S, O, 3)
-        near = np.all(np.abs(d) <= ext[:, :, None] + bh + m, axis=3)
+        # apart along a world axis: the shape's box ends before the board's, either way; axis
+        # by axis on (K, S, O), where one array over the three axes cost twice as much
+        lo_s, hi_s = c - ext - m, c + ext + m  # (K, S, 3)
+        near = np.less_equal.outer(lo_s[..., 0], hi[:, 0])
+        near &= np.greater_equal.outer(hi_s[..., 0], lo[:, 0])
+        for j in (1, 2):
+            near &= np.less_equal.outer(lo_s[..., j], hi[:, j])
+            near &= np.greater_equal.outer(hi_s[..., j], lo[:, j])
         # where the world's axes do not part them, the shape's own: along each, the board's
         # extent against the shape's half size
         k, sh, o = np.nonzero(near)
         if len(k):
+            bc, bh = (lo + hi) / 2, (hi - lo) / 2
             Rt = np.swapaxes(R[k, sh], 1, 2)  # (N, 3, 3): the shape's axes as rows
-            local = np.abs(Rt @ d[k, sh, o][:, :, None])[:, :, 0]
+            local = np.abs(Rt @ (bc[o] - c[k, sh])[:, :, None])[:, :, 0]
             reach = (np.abs(Rt) @ bh[o][:, :, None])[:, :, 0] + self.half[sh] + m
             near[k, sh, o] = np.all(local <= reach, axis=1)
         links = np.logical_or.reduceat(near, self._starts, axis=1)  # (K, L, O)
         if len(self._pid) == 0:
             return links, np.zeros((len(c), self._n_pairs), dtype=bool)
-        gap = np.abs(c[:, self._sa] - c[:, self._sb]) - ext[:, self._sa] - ext[:, self._sb]
-        touch = np.all(gap <= SLACK, axis=2)  # (K, shape pairs)
+        # (np.take and one axis at a time: half the time of indexing and a reduction over 3)
+        gap = np.abs(np.take(c, self._sa, axis=1) - np.take(c, self._sb, axis=1))
+        gap -= np.take(ext, self._sa, axis=1)
+        gap -= np.take(ext, self._sb, axis=1)
+        touch = gap[..., 0] <= SLACK  # (K, shape pairs)
+        touch &= gap[..., 1] <= SLACK
+        touch &= gap[..., 2] <= SLACK
         pairs = np.zeros((len(c), self._n_pairs), dtype=bool)
         pairs[:, self._pid[self._pair_starts]] = np.logical_or.reduceat(
             touch, self._pair_starts, axis=1
