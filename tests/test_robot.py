@@ -7,6 +7,7 @@ import math
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as pb
@@ -16,7 +17,7 @@ from toolgrasp_cli.config import WorldConfig, load_config
 from toolgrasp_cli.geometry import Pose, ToolPose
 from toolgrasp_cli.state import ObjectState
 from toolgrasp_cli.world.bullet import connect_direct
-from toolgrasp_cli.world.kinematics import SegmentRequest
+from toolgrasp_cli.world.kinematics import IKRequest, SegmentRequest
 from toolgrasp_cli.world.robot import (
     GRIP_FROM_END,
     ArmModel,
@@ -28,7 +29,7 @@ from toolgrasp_cli.world.robot import (
     hand_geometry,
     tool_in_hand_pose,
 )
-from toolgrasp_cli.world.robot.model import _CheckRequest
+from toolgrasp_cli.world.robot.model import IK_SEED_STAGES, _CheckRequest
 
 PITCH = math.radians(30.0)
 EDGE = math.pi / 2
@@ -342,7 +343,9 @@ def test_a_grasps_approach_runs_straight(arm: ArmModel, world: WorldConfig) -> N
 
 def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:
     """The same for a grasp turned 16 degrees, 9 cm in: every pre-grasp solution the IK checks
-    would swing the hand half a metre off the approach, and the reason says so."""
+    strays from the straight approach by more than the centimetre allowed (the nearest, from
+    the grasp's own solution, by 14 mm; the batched IK's others, in other families, by 4-47
+    cm), and the reason says so."""
     a, c = np.array([0.96, -0.28, 0.0]), np.array([-0.28, -0.96, 0.0])
     a, c = a / np.linalg.norm(a), c / np.linalg.norm(c)
     p = np.array([0.19, 0.0, 0.07])
@@ -352,7 +355,39 @@ def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:
         )
     assert not r.ok and len(r.joints) == 1
     assert r.reason.startswith("approach 0: the straight joint path strays ")
-    assert int(r.reason.split("strays ")[1].split(" mm")[0]) > 100
+    off_mm = int(r.reason.split("strays ")[1].split(" mm")[0])
+    assert off_mm > 1000 * robot_world("pr2").robot.approach_deviation
+
+
+def test_the_fallback_ik_solves_its_seeds_a_stage_at_a_time() -> None:
+    """The batched IK after a failed fast IK solves its seeds in stages (``IK_SEED_STAGES``):
+    the grasp of the test above, whose fast solution puts the forearm on the floor, takes a free
+    solution of the first stage (the seed given and the first nominal pose) and solves no other
+    seed; its pre-grasp, whose solutions all stray from the straight approach, goes on to the
+    second stage and stops there, its four solutions checked (``max_checks``), where the fixed
+    seeds are 17."""
+    a, c = np.array([0.96, -0.28, 0.0]), np.array([-0.28, -0.96, 0.0])
+    a, c = a / np.linalg.norm(a), c / np.linalg.norm(c)
+    p = np.array([0.19, 0.0, 0.07])
+    grasp, pre = hand_from_axes(p, a, c), hand_from_axes(p - 0.09 * a, a, c)
+    with ArmModel(robot_world("pr2")) as arm:
+        assert len(arm._fixed_seeds) == 17 and IK_SEED_STAGES == (2, 8)
+        solve = arm._kin.ik_groups
+        rows: list[list[int]] = []
+
+        def counted(requests: list[IKRequest], **kw: float) -> list[tuple[Any, Any, Any]]:
+            rows.append([len(np.atleast_2d(r.seeds)) for r in requests])
+            return solve(requests, **kw)
+
+        arm._kin.ik_groups = counted  # type: ignore[method-assign,assignment]
+        r = arm.reach_hand(grasp, opening=0.08)
+        assert r.ok, r.reason
+        assert rows == [[1], [2]]
+        rows.clear()
+        arm.clear_cache()
+        r = arm.reach_hand(grasp, opening=0.08, approach=[pre])
+        assert not r.ok and r.reason.startswith("approach 0: the straight joint path strays ")
+        assert rows == [[1], [2], [1], [2], [6]]
 
 
 @pytest.mark.parametrize(

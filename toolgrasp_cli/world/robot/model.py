@@ -19,7 +19,8 @@ hold it. IK ignores collisions and keeps the joints within the URDF limits.
 IK: from the seed (the previous pose of a path, or a nominal pose of the spec), PyBullet's solver
 polished by a batched numpy damped-least-squares IK (DLS alone for a robot with locked joints);
 if that fails or collides, the batched IK from fixed seeds yields up to four distinct solutions,
-each collision-checked. Accepted when forward kinematics puts the TCP within
+each collision-checked, its seeds solved in stages (``IK_SEED_STAGES``), each only where the
+stages before it left no solution to take. Accepted when forward kinematics puts the TCP within
 ``[robot] ik_position_tolerance`` (5 mm) and ``ik_rotation_tolerance_deg`` (3 deg) of the
 target; a grasp's approach pose (the pre-grasp) only where the straight joint-space line to the
 grasp's solution keeps the TCP within ``approach_deviation`` (1 cm) of the straight approach and
@@ -83,6 +84,13 @@ PLAN_CHECKS_PER_SECOND = 15_000
 development machine ran 11,900-13,800 checks a second (the PR2 among the shelf boards), so a
 grasp plan's 2 s budget (30,000 checks) is a little more than it had there in wall time, now
 counted in checks."""
+
+IK_SEED_STAGES = (2, 8)
+"""Where the batched IK's seeds are cut into stages (rows of the seed given, then the fixed
+ones): a stage runs only when the solutions of the ones before it leave no acceptable one
+unchecked. Why: the seed given and the first nominal pose give the accepted solution of about
+55-65 % of the fallbacks in a cold plan tree, and solving all 17 seeds for every fallback was
+most of the batched IK's rows (docs/benchmarks.md); more cuts cost more rounds than they save."""
 
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
@@ -748,10 +756,8 @@ class ArmModel:
             return qs[0], float(pe[0]), float(re[0])
         return None, float(pe[0]), float(re[0])
 
-    def _batch_ik(
-        self, target: Pose, seeds: list[NDArray[np.float64]]
-    ) -> Generator[IKRequest, _IKAnswer, tuple[list[NDArray[np.float64]], float, float]]:
-        """Batched DLS from ``seeds`` plus fixed ones: distinct solutions in seed order.
+    def _ik_seeds(self, seeds: list[NDArray[np.float64]]) -> NDArray[np.float64]:
+        """The batched IK's seeds: ``seeds`` then the fixed ones, in that order.
 
         A fixed seed equal to one of ``seeds`` (the grasp's first seed is a nominal pose) is
         left out: its row would repeat the other's arithmetic, and its solution be dropped as
@@ -760,18 +766,24 @@ class ArmModel:
         fixed = self._fixed_seeds[
             ~np.any(np.all(self._fixed_seeds[:, None] == given, axis=2), axis=1)
         ]
-        S = np.vstack([given, fixed])
+        return np.vstack([given, fixed])
+
+    def _batch_ik(
+        self, target: Pose, S: NDArray[np.float64], kept: list[NDArray[np.float64]]
+    ) -> Generator[IKRequest, _IKAnswer, tuple[list[NDArray[np.float64]], float, float]]:
+        """Batched DLS from the seeds ``S``: the solutions that repeat neither one in ``kept``
+        nor an earlier one, in seed order, and the errors of the best row."""
         qs, pe, re = yield IKRequest(target.p, target.R, S, 80)
         ok = np.flatnonzero((pe < self.pos_tol) & (re < self.rot_tol))
         # a solution repeats an earlier kept one within 0.05 rad on every joint: the largest
         # joint difference of every pair at once, then one pass in seed order
-        sol = qs[ok]
+        sol = np.vstack([*kept, qs[ok]]) if kept else qs[ok]
         far = np.abs(sol[:, None] - sol[None]).max(axis=2) > 0.05
-        kept: list[int] = []
-        for i in range(len(ok)):
-            if far[i, kept].all():
-                kept.append(i)
-        out = [sol[i] for i in kept]
+        have = list(range(len(kept)))
+        for i in range(len(kept), len(sol)):
+            if far[i, have].all():
+                have.append(i)
+        out = [sol[i] for i in have[len(kept) :]]
         b = int(np.argmin(pe + 0.1 * re))
         return out, float(pe[b]), float(re[b])
 
@@ -795,7 +807,7 @@ class ArmModel:
         reach (:meth:`Chain.beyond_reach`, no IK either): :meth:`_screen`, or its answer
         ``screened`` where the caller asked it for many targets at once. Then the fast IK from
         the first seed; if it fails or collides, up to ``max_checks`` distinct solutions of the
-        batched IK. ``accept``, if given, tells as steps why solutions will not do, before their
+        batched IK, in seed order, a stage of seeds at a time (``IK_SEED_STAGES``). ``accept``, if given, tells as steps why solutions will not do, before their
         collision check (a reason each, "" where one will); a refused solution counts as a
         checked one. ``path_free``, if given, tells why a solution that passed its collision
         check will not do all the same (the way to it collides; "" where it will), and a
@@ -815,21 +827,31 @@ class ArmModel:
                 return q, ""
             tried.append(q)
             first = why
-        cands, pe2, re2 = yield from self._batch_ik(target, seeds)
-        refused = [""] * len(cands)
-        if accept is not None and cands:
-            refused = yield from accept(cands)
-        for q, why in zip(cands, refused, strict=True):
+        S = self._ik_seeds(seeds)
+        kept: list[NDArray[np.float64]] = []
+        best = (math.inf, math.inf, math.inf)
+        cuts = [0, *(c for c in IK_SEED_STAGES if c < len(S)), len(S)]
+        for a, b in itertools.pairwise(cuts):
             if len(tried) >= max_checks:
                 break
-            if any(np.abs(q - t).max() < 0.05 for t in tried):
-                continue
-            why = why or (yield from self._check_steps(q, opening, tool, obstacles))
-            why = why or ((yield from path_free(q)) if path_free is not None else "")
-            if not why:
-                return q, ""
-            tried.append(q)
-            first = first or why
+            cands, pe2, re2 = yield from self._batch_ik(target, S[a:b], kept)
+            kept += cands
+            best = min(best, (pe2 + 0.1 * re2, pe2, re2))
+            refused = [""] * len(cands)
+            if accept is not None and cands:
+                refused = yield from accept(cands)
+            for q, why in zip(cands, refused, strict=True):
+                if len(tried) >= max_checks:
+                    break
+                if any(np.abs(q - t).max() < 0.05 for t in tried):
+                    continue
+                why = why or (yield from self._check_steps(q, opening, tool, obstacles))
+                why = why or ((yield from path_free(q)) if path_free is not None else "")
+                if not why:
+                    return q, ""
+                tried.append(q)
+                first = first or why
+        pe2, re2 = best[1], best[2]
         if first:
             return None, first
         pe, re = min(pe, pe2), min(re, re2)
