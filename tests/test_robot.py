@@ -362,10 +362,10 @@ def test_a_pregrasp_only_another_ik_family_reaches_is_refused() -> None:
 def test_the_fallback_ik_solves_its_seeds_a_stage_at_a_time() -> None:
     """The batched IK after a failed fast IK solves its seeds in stages (``IK_SEED_STAGES``):
     the grasp of the test above, whose fast solution puts the forearm on the floor, takes a free
-    solution of the first stage (the seed given and the first nominal pose) and solves no other
-    seed; its pre-grasp, whose solutions all stray from the straight approach, goes on to the
-    second stage and stops there, its four solutions checked (``max_checks``), where the fixed
-    seeds are 17."""
+    solution of the first stage (two nominal poses; the fast IK's own seed, DLS alone from
+    the nominal grasp pose, is not solved again) and solves no other seed; its pre-grasp,
+    whose solutions all stray from the straight approach, goes on to the second stage and
+    stops there, its four solutions checked (``max_checks``), where the fixed seeds are 17."""
     a, c = np.array([0.96, -0.28, 0.0]), np.array([-0.28, -0.96, 0.0])
     a, c = a / np.linalg.norm(a), c / np.linalg.norm(c)
     p = np.array([0.19, 0.0, 0.07])
@@ -374,15 +374,22 @@ def test_the_fallback_ik_solves_its_seeds_a_stage_at_a_time() -> None:
         assert len(arm._fixed_seeds) == 17 and IK_SEED_STAGES == (2, 8)
         solve = arm._kin.ik_groups
         rows: list[list[int]] = []
+        seeds: list[np.ndarray] = []
 
         def counted(requests: list[IKRequest], **kw: float) -> list[tuple[Any, Any, Any]]:
             rows.append([len(np.atleast_2d(r.seeds)) for r in requests])
+            seeds.extend(np.atleast_2d(r.seeds) for r in requests)
             return solve(requests, **kw)
 
         arm._kin.ik_groups = counted  # type: ignore[method-assign,assignment]
         r = arm.reach_hand(grasp, opening=0.08)
         assert r.ok, r.reason
         assert rows == [[1], [2]]
+        ready = np.asarray(arm.spec.ready_grasp)
+        assert np.array_equal(seeds[0], ready[None])  # the fast IK's seed, not solved again
+        assert not np.all(seeds[1] == ready, axis=1).any()
+        others = arm._fixed_seeds[~np.all(arm._fixed_seeds == ready, axis=1)]
+        assert np.array_equal(seeds[1], others[:2])  # the first two fixed seeds
         rows.clear()
         arm.clear_cache()
         r = arm.reach_hand(grasp, opening=0.08, approach=[pre])

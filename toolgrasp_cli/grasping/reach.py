@@ -308,15 +308,17 @@ class Reachability:
         return out
 
     def _key(self, g: Grasp) -> tuple[int, ...]:
-        """The quantised pose a grasp is asked at: family, azimuth, position, back-off."""
+        """The quantised pose a grasp is asked at: family, azimuth, position, back-off (on the
+        pose's own floats: a plan tree's states ask thousands, and arrays of three numbers cost
+        numpy more than the arithmetic)."""
         p = self.params
         qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
-        R = g.pose.R
+        R = g.pose.rotation
         fam = FAMILIES.index(g.family)
-        axis = R[:, 1] if g.family == "overhead" else R[:, 2]
-        yaw = math.atan2(axis[1], axis[0])
+        axis = 1 if g.family == "overhead" else 2  # the column whose azimuth is the grasp's
+        yaw = math.atan2(R[1][axis], R[0][axis])
         pre = g.pregrasp if g.pregrasp is not None else g.pose
-        back = float(np.linalg.norm(g.pose.p - pre.p))
+        back = math.dist(g.pose.position, pre.position)
         x, y, z = g.pose.position
         return (
             fam,
@@ -409,4 +411,5 @@ def _obstacle_key(obstacles: tuple[ObjectBox, ...]) -> tuple[int, ...]:
 
 def _along(g: Grasp) -> float:
     """How deep the grasp is along its approach (for picking a ray's deepest grasp)."""
-    return float(g.pose.p @ g.pose.R[:, 2])
+    (x, y, z), R = g.pose.position, g.pose.rotation
+    return x * R[0][2] + y * R[1][2] + z * R[2][2]

@@ -86,11 +86,11 @@ grasp plan's 2 s budget (30,000 checks) is a little more than it had there in wa
 counted in checks."""
 
 IK_SEED_STAGES = (2, 8)
-"""Where the batched IK's seeds are cut into stages (rows of the seed given, then the fixed
-ones): a stage runs only when the solutions of the ones before it leave no acceptable one
-unchecked. Why: the seed given and the first nominal pose give the accepted solution of about
-55-65 % of the fallbacks in a cold plan tree, and solving all 17 seeds for every fallback was
-most of the batched IK's rows (docs/benchmarks.md); more cuts cost more rounds than they save."""
+"""Where the batched IK's seeds (:meth:`ArmModel._ik_seeds`) are cut into stages: a stage runs
+only where the solutions of the ones before it leave none to take. Why: the first two seeds
+give the solution taken in about 55-65 % of the fallbacks of a cold plan tree, and solving all
+17 seeds for every fallback was most of the batched IK's rows (docs/benchmarks.md); more cuts
+cost more rounds than they save."""
 
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
@@ -741,9 +741,12 @@ class ArmModel:
 
     def _fast_ik(
         self, target: Pose, seed: NDArray[np.float64]
-    ) -> Generator[IKRequest, _IKAnswer, tuple[NDArray[np.float64] | None, float, float]]:
+    ) -> Generator[
+        IKRequest, _IKAnswer, tuple[NDArray[np.float64] | None, NDArray[np.float64], float, float]
+    ]:
         """PyBullet's IK from one seed (a few rounds), polished by DLS to ~0.1 mm; DLS alone for a
-        robot with locked joints (PyBullet's IK would move them)."""
+        robot with locked joints (PyBullet's IK would move them). The accepted solution (None if
+        there is none), the joints where the IK stopped, and its errors."""
         arm = self._arm
         q = np.asarray(seed, dtype=float)
         if self._bullet_ik:
@@ -753,20 +756,30 @@ class ArmModel:
                 arm.set_arm(q)
         qs, pe, re = yield IKRequest(target.p, target.R, q[None], 12 if self._bullet_ik else 40)
         if pe[0] < self.pos_tol and re[0] < self.rot_tol:
-            return qs[0], float(pe[0]), float(re[0])
-        return None, float(pe[0]), float(re[0])
+            return qs[0], qs[0], float(pe[0]), float(re[0])
+        return None, qs[0], float(pe[0]), float(re[0])
 
-    def _ik_seeds(self, seeds: list[NDArray[np.float64]]) -> NDArray[np.float64]:
-        """The batched IK's seeds: ``seeds`` then the fixed ones, in that order.
+    def _ik_seeds(
+        self, seeds: list[NDArray[np.float64]], fast_end: NDArray[np.float64] | None
+    ) -> NDArray[np.float64]:
+        """The batched IK's seeds: ``seeds``, then the fixed ones, in that order.
 
         A fixed seed equal to one of ``seeds`` (the grasp's first seed is a nominal pose) is
         left out: its row would repeat the other's arithmetic, and its solution be dropped as
-        a repeat."""
+        a repeat. Where the fast IK was DLS alone from the first seed (a robot with locked
+        joints, the PR2), that seed's row would repeat the fast IK's own 40 steps: it goes
+        last instead, continued from where the fast IK stopped (``fast_end``, None where the
+        fast IK found a solution, which was then refused), so that only its later steps are
+        computed, and only where every other seed has left nothing to take
+        (docs/design.md)."""
         given = np.vstack(seeds)
         fixed = self._fixed_seeds[
             ~np.any(np.all(self._fixed_seeds[:, None] == given, axis=2), axis=1)
         ]
-        return np.vstack([given, fixed])
+        if self._bullet_ik:
+            return np.vstack([given, fixed])
+        last = [] if fast_end is None else [fast_end[None]]
+        return np.vstack([given[1:], fixed, *last])
 
     def _batch_ik(
         self, target: Pose, S: NDArray[np.float64], kept: list[NDArray[np.float64]]
@@ -818,7 +831,7 @@ class ArmModel:
             return None, why
         tried: list[NDArray[np.float64]] = []
         first = ""
-        q, pe, re = yield from self._fast_ik(target, seeds[0])
+        q, q_end, pe, re = yield from self._fast_ik(target, seeds[0])
         if q is not None:
             why = (yield from accept([q]))[0] if accept is not None else ""
             why = why or (yield from self._check_steps(q, opening, tool, obstacles))
@@ -827,10 +840,10 @@ class ArmModel:
                 return q, ""
             tried.append(q)
             first = why
-        S = self._ik_seeds(seeds)
+        S = self._ik_seeds(seeds, None if q is not None else q_end)
         kept: list[NDArray[np.float64]] = []
         best = (math.inf, math.inf, math.inf)
-        cuts = [0, *(c for c in IK_SEED_STAGES if c < len(S)), len(S)]
+        cuts = [0, *(c for c in IK_SEED_STAGES if c < len(S)), len(S)] if len(S) else []
         for a, b in itertools.pairwise(cuts):
             if len(tried) >= max_checks:
                 break
