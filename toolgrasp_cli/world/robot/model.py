@@ -820,7 +820,8 @@ class ArmModel:
         reach (:meth:`Chain.beyond_reach`, no IK either): :meth:`_screen`, or its answer
         ``screened`` where the caller asked it for many targets at once. Then the fast IK from
         the first seed; if it fails or collides, up to ``max_checks`` distinct solutions of the
-        batched IK, in seed order, a stage of seeds at a time (``IK_SEED_STAGES``). ``accept``, if given, tells as steps why solutions will not do, before their
+        batched IK, in seed order, a stage of seeds at a time (``IK_SEED_STAGES``). ``accept``,
+        if given, tells as steps why solutions will not do, before their
         collision check (a reason each, "" where one will); a refused solution counts as a
         checked one. ``path_free``, if given, tells why a solution that passed its collision
         check will not do all the same (the way to it collides; "" where it will), and a
