@@ -296,7 +296,10 @@ def test_unknown_grid_and_damaged_dataset(tmp_path: Path) -> None:
         "--config-dir",
         str(ROOT / "configs"),
     )
-    assert res.exit_code == 2 and "d9.toml: file not found" in res.output
+    # the grids there are, by name, so that a mistyped one is easy to mend
+    assert res.exit_code == 2 and "no grid 'd9'" in res.output and "no d9.toml" in res.output
+    assert "d1, d2, r10k" in " ".join(res.output.split())
+    assert len(res.output.strip().splitlines()) == 1
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")
     res = _run("inspect", str(junk))

@@ -755,11 +755,20 @@ def load_config(config_dir: str | Path = "configs") -> Config:
 
 
 def resolve_grid_path(grid: str, config_dir: str | Path = "configs") -> Path:
-    """A grid argument is a name in ``<config_dir>/datasets/`` or a path to a TOML file."""
+    """A grid argument is a name in ``<config_dir>/datasets/`` or a path to a TOML file; a name
+    with no file there is refused with the names there are (a mistyped name is the usual
+    cause)."""
     p = Path(grid)
     if p.suffix == ".toml" or p.exists():
         return p
-    return Path(config_dir) / "datasets" / f"{grid}.toml"
+    path = Path(config_dir) / "datasets" / f"{grid}.toml"
+    if not path.is_file() and path.parent.is_dir():
+        known = sorted(f.stem for f in path.parent.glob("*.toml"))
+        raise ConfigError(
+            f"no grid {grid!r} in {path.parent} (there is no {path.name}; there are: "
+            f"{', '.join(known) or 'none'}; or give a path to a .toml file)"
+        )
+    return path
 
 
 def load_grid(
