@@ -396,7 +396,8 @@ def test_inspect_summarizes_a_model_and_says_when_its_file_is_damaged(
 ) -> None:
     """``inspect`` of a model: what it was trained on (the dataset and its hash, the world
     config), its actions and trials, and whether its files match their hashes; ``--json`` gives
-    the whole metadata. A model whose file was changed after saving says so."""
+    the whole metadata. A model whose file was changed after saving says so, and ``inspect``
+    exits with 1 (a script checking models sees it)."""
     res = _run("inspect", str(linear_model))
     assert res.exit_code == 0, res.output
     meta = json.loads(linear_model.with_name(linear_model.name + ".json").read_text())
@@ -413,7 +414,9 @@ def test_inspect_summarizes_a_model_and_says_when_its_file_is_damaged(
     with damaged.open("ab") as f:
         f.write(b"\0")
     res = _run("inspect", str(damaged))
-    assert res.exit_code == 0 and "DOES NOT MATCH" in res.output, res.output
+    assert res.exit_code == 1 and "DOES NOT MATCH" in res.output, res.output
+    last = res.output.strip().splitlines()[-1]  # the failed check, after the whole summary
+    assert last.startswith("error: ") and "the model file does not match the hashes" in last
 
 
 def test_report_refuses_a_folder_without_results(tmp_path: Path) -> None:

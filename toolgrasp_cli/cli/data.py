@@ -22,6 +22,7 @@ from toolgrasp_cli.cli.face import (
     parse_actions,
     parse_kinds,
     parse_names,
+    print_error,
     print_warning,
     progress_bar,
 )
@@ -251,6 +252,19 @@ def inspect(
             out.print_json(json.dumps(info, default=str))
         else:
             out.print(_model_table(path, info))
+        checks = {
+            "model_sha256_ok": "the model file",
+            "predictor_sha256_ok": "its prediction arrays",
+        }
+        damaged = [what for key, what in checks.items() if info.get(key) is False]
+        if damaged:
+            # after the summary, so that a script sees the failed check in the exit code
+            verb = "does" if len(damaged) == 1 else "do"
+            print_error(
+                f"{path}: {' and '.join(damaged)} {verb} not match the hashes in its metadata "
+                "(damaged or changed since it was saved)"
+            )
+            raise typer.Exit(1)
         return
     from toolgrasp_cli.dataset.inspect import render, summarize
     from toolgrasp_cli.dataset.mcap_io import read_records
