@@ -817,8 +817,8 @@ def _dump(model: ActionModel, path: Path) -> str:
     zip member (:data:`~toolgrasp_cli.predictor.PREDICTOR_MEMBER`) for
     :func:`~toolgrasp_cli.predictor.load_predictor`. Returns the member's sha256.
 
-    The skops members are deflated at level 1 (``et_box`` on r10k: 299 -> 167 MB for 3 s more
-    of the save, ``docs/models.md``); the prediction member is stored as it is, since
+    The skops members are deflated at level 1 (``et_box`` on r10k: 299 -> 167 MB for 2-5 s
+    more of ``train``, ``docs/models.md``); the prediction member is stored as it is, since
     ``load_predictor`` reads it straight from its place in the file."""
     import skops.io as sio
 

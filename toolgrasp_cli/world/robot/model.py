@@ -88,7 +88,7 @@ counted in checks."""
 IK_SEED_STAGES = (2, 8)
 """Where the batched IK's seeds (:meth:`ArmModel._ik_seeds`) are cut into stages: a stage runs
 only where the solutions of the ones before it leave none to take. Why: the first two seeds
-give the solution taken in about 55-65 % of the fallbacks of a cold plan tree, and solving all
+give the solution taken in about 60-70 % of the fallbacks of a cold plan tree, and solving all
 17 seeds for every fallback was most of the batched IK's rows (docs/benchmarks.md); more cuts
 cost more rounds than they save."""
 
