@@ -434,6 +434,42 @@ def test_segment_deviations_answer_each_request_as_alone(pr2: str) -> None:
     assert [len(b[0]) for b in batch] == [1, 3, 1, 17] and chain.segment_deviations([]) == []
 
 
+def test_the_bound_is_the_root_of_the_smallest_squared_distance_to_the_bit(pr2: str) -> None:
+    """:meth:`Chain.beyond_reach_many` sums the squares coordinate by coordinate and roots the
+    smallest only: the same bits as the root of every distance, reduced (the formula it
+    replaced), over poses near and far (some 40 % of them beyond reach)."""
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(13)
+    R = chain.fk(chain.random_q(rng, 700))[1]
+    p = rng.uniform([-0.9, -0.9, -0.8], [0.7, 0.9, 0.8], size=(700, 3))
+    pos_tol, rot_tol = 0.005, math.radians(3.0)
+    assert chain._reach is not None
+    second, c, spacing, length, c_norm = chain._reach
+    w = p + R @ c
+    d = np.sqrt(((second[None] - w[:, None]) ** 2).sum(axis=2)).min(axis=1)
+    want = np.maximum(0.0, d - spacing - length - pos_tol - rot_tol * c_norm)
+    got = chain.beyond_reach_many(p, R, pos_tol, rot_tol)
+    assert got.view(np.int64).tolist() == want.view(np.int64).tolist()
+    assert 0.2 < (got > 0).mean() < 0.8
+
+
+def test_nearest_of_one_vector_is_the_batch_answer_to_the_bit(pr2: str) -> None:
+    """:meth:`Chain.nearest` turns a single joint vector's continuous joints on Python floats;
+    it gives the bits of the batch path, also many turns away and at a half turn."""
+    chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
+    rng = np.random.default_rng(14)
+    q = rng.uniform(-20.0, 20.0, size=(500, chain.n))
+    ref = rng.uniform(-20.0, 20.0, size=(500, chain.n))
+    ref[:50] = q[:50] - math.pi  # exactly half a turn apart
+    ref[50:100] = q[50:100]  # no turn at all
+    for k in range(len(q)):
+        one = chain.nearest(q[k], ref[k])
+        batch = chain.nearest(q[k : k + 1], ref[k : k + 1])[0]
+        assert one.view(np.int64).tolist() == batch.view(np.int64).tolist(), k
+        assert np.all(np.abs(one - ref[k])[chain.continuous] <= math.pi + 1e-12)
+        assert np.array_equal(one[~chain.continuous], q[k][~chain.continuous])
+
+
 def test_continuous_joints_wrap_in_ik(pr2: str) -> None:
     chain = Chain(pr2, PR2_BASE, PR2_TCP_LINK, {PR2_TORSO_JOINT: TORSO})
     assert chain.lower[4] == -math.pi and chain.upper[4] == math.pi

@@ -263,6 +263,7 @@ class Chain:
         self._has_prismatic = bool(self.prismatic.any())
         self._clip_lo = np.where(self.continuous, -np.inf, self.lower)
         self._clip_hi = np.where(self.continuous, np.inf, self.upper)
+        self._continuous_at = np.flatnonzero(self.continuous).tolist()
         self._reach = self._reach_bound()
         self._aligned = self._aligned_joints()
         self._aligned_sign = np.array([j[3] for j in self._aligned or ()])
@@ -327,14 +328,29 @@ class Chain:
 
     def beyond_reach_many(self, p_target: _F, R_target: _F, pos_tol: float, rot_tol: float) -> _F:
         """:meth:`beyond_reach` of N poses (``p_target`` (N, 3), ``R_target`` (N, 3, 3)) at
-        once, 256 poses a chunk (a (256, samples, 3) array each)."""
+        once, 256 poses a chunk ((256, samples) arrays).
+
+        The squared distances are summed coordinate by coordinate, ``(dx dx + dy dy) + dz dz``,
+        the order in which numpy sums a length-3 axis, and the root is taken of the smallest
+        only (a correctly rounded root is monotonic): the same bits as the root of every
+        distance, at a twelfth of the cost (docs/benchmarks.md)."""
         out = np.zeros(len(p_target))
         if self._reach is None:
             return out
         second, c, spacing, length, c_norm = self._reach
         w = p_target + R_target @ c  # (N, 3): where each target puts the last DOF's origin
+        sx, sy, sz = (np.ascontiguousarray(v)[None] for v in second.T)
         for a in range(0, len(w), 256):
-            d = np.sqrt(((second[None] - w[a : a + 256, None]) ** 2).sum(axis=2)).min(axis=1)
+            wa = w[a : a + 256]
+            d2 = sx - wa[:, 0:1]
+            d2 *= d2
+            dy = sy - wa[:, 1:2]
+            dy *= dy
+            d2 += dy
+            np.subtract(sz, wa[:, 2:3], out=dy)
+            dy *= dy
+            d2 += dy
+            d = np.sqrt(d2.min(axis=1))
             out[a : a + 256] = np.maximum(0.0, d - spacing - length - pos_tol - rot_tol * c_norm)
         return out
 
@@ -532,6 +548,14 @@ class Chain:
         """
         out = np.array(q, dtype=float)
         r = np.asarray(ref, dtype=float)
+        if out.ndim == 1 and r.ndim == 1:
+            # one joint vector (most calls, a path's poses one by one): the same IEEE
+            # operations on Python floats, without numpy's cost per call (Python's float %
+            # is numpy's, sign of the divisor included)
+            v, rv = out.tolist(), r.tolist()
+            for i in self._continuous_at:
+                out[i] = rv[i] + (v[i] - rv[i] + math.pi) % (2 * math.pi) - math.pi
+            return out
         c = self.continuous
         if c.any():
             d = out[..., c] - r[..., c]
