@@ -29,6 +29,7 @@ from toolgrasp_cli.world.robot import (
     hand_geometry,
     tool_in_hand_pose,
 )
+from toolgrasp_cli.world.robot.collision import pose_key, pose_keys
 from toolgrasp_cli.world.robot.model import IK_SEED_STAGES, _CheckRequest
 
 PITCH = math.radians(30.0)
@@ -774,7 +775,8 @@ def test_the_link_boxes_call_far_only_what_pybullet_finds_far(arm: ArmModel) -> 
         )
         for qk, opening, nk in zip(q, openings, near, strict=True):
             assert nk is not None
-            boards, pairs = nk[0][0], nk[1][0]
+            boards, pairs, busy = nk[0][0], nk[1][0], nk[2][0]
+            assert busy == (boards.any() or pairs.any())  # the batch's flag is the row's own
             arm._arm.set_config(qk, opening)
             for k, j in enumerate(links):
                 for o, (bid, *_) in enumerate(others):
@@ -786,7 +788,7 @@ def test_the_link_boxes_call_far_only_what_pybullet_finds_far(arm: ArmModel) -> 
                 touch = bool(pb.getClosestPoints(body, body, 0.0, la, lb, physicsClientId=cid))
                 assert pairs[k] or not touch, (qk, arm._names[la], arm._names[lb])
                 touching += touch
-            why = arm._check_arm(qk, opening, None, [box], near=(boards, pairs))
+            why = arm._check_arm(qk, opening, None, [box], near=(boards, pairs, busy))
             assert why == arm._check_arm(qk, opening, None, [box]), qk
             hits += bool(why)
     finally:
@@ -818,3 +820,24 @@ def test_reach_answers_and_plans_are_the_same_without_the_link_boxes() -> None:
         )
     reasons = {r.reason.split(":")[0] for r in replies}
     assert {r.ok for r in replies} == {True, False} and len(reasons) >= 3, reasons
+
+
+def test_poses_keyed_together_get_the_keys_of_one_by_one() -> None:
+    """:func:`pose_keys` (one numpy pass) gives each pose the key :func:`pose_key` gives it:
+    also for halves of the quantum, which both round to even (0.001 m is half of 2 mm, 0.005
+    half of 0.01), and for negative zeros and values far from the cell."""
+    rng = np.random.default_rng(21)
+    poses = [Pose.from_matrix(rng.uniform(-0.5, 0.5, 3), _random_rotation(rng)) for _ in range(300)]
+    halves = [(0.001, 0.003, -0.005), (-0.001, 0.0, -0.0), (2.001, -7.003, 0.009)]
+    R_half = ((0.005, -0.015, 0.0), (-0.0, 0.025, -0.035), (1.0, 0.5, -0.5))
+    poses += [Pose(p, R_half) for p in halves]
+    keys = pose_keys(poses)
+    assert keys == [pose_key(p) for p in poses]
+    assert keys[-3][:3] == (0, 2, -2) and keys[-3][3:6] == (0, -2, 0)  # to even, both ways
+    assert all(type(v) is int for v in keys[0]) and pose_keys([]) == []
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q

@@ -198,14 +198,19 @@ class FreeHand:
             return ["" for _ in tcps]
         # every part's box at every pose, bounded by a world box (the AABB PyBullet tests)
         R0, c0 = self._at(opening)
-        Rt = np.stack([t.R for t in tcps])  # (N, 3, 3)
+        Rt = np.asarray([t.rotation for t in tcps], dtype=float)  # (N, 3, 3)
         R = Rt[:, None] @ R0[None]  # (N, P, 3, 3): each part's rotation in the world
-        c = np.stack([t.p for t in tcps])[:, None] + c0[None] @ np.swapaxes(Rt, 1, 2)
+        p = np.asarray([t.position for t in tcps], dtype=float)
+        c = p[:, None] + c0[None] @ np.swapaxes(Rt, 1, 2)
         h = (np.abs(R) @ self._half[..., None])[..., 0]
         lo, hi = (c - h).reshape(-1, 3), (c + h).reshape(-1, 3)
         near = near_obstacles(lo, hi, others, margin).reshape(len(tcps), len(self.parts), -1)
+        # (N, P): which parts come near anything, and whether any does, for all at once
+        parts = np.asarray(near.any(axis=2), dtype=bool)
+        busy = np.asarray(parts.any(axis=1), dtype=bool).tolist()
         return [
-            self._hit(tcp, opening, others, margin, n) for tcp, n in zip(tcps, near, strict=True)
+            self._hit(tcp, opening, others, margin, n, pn) if b else ""
+            for tcp, n, pn, b in zip(tcps, near, parts, busy, strict=True)
         ]
 
     def _hit(
@@ -215,10 +220,11 @@ class FreeHand:
         others: Sequence[Obstacle],
         margin: float,
         near: NDArray[np.bool_],
+        parts: NDArray[np.bool_],
     ) -> str:
         """The exact queries of :meth:`check` for one pose, given which parts' bounds come near
-        which of ``others`` (parts, others)."""
-        for i in np.flatnonzero(near.any(axis=1)):
+        which of ``others`` (parts, others) and which parts come near any (parts,)."""
+        for i in parts.nonzero()[0].tolist():
             bid, part = self.parts[i]
             self._place(bid, tcp, part, opening)
             name = first_hit(
@@ -243,6 +249,20 @@ def pose_key(pose: Pose) -> tuple[int, ...]:
     p = tuple(round(v / 0.002) for v in pose.position)
     r = tuple(round(v / 0.01) for row in pose.rotation for v in row)
     return p + r
+
+
+def pose_keys(poses: Sequence[Pose]) -> list[tuple[int, ...]]:
+    """:func:`pose_key` of several poses in one numpy pass, the same keys: numpy divides as
+    Python does and ``rint`` rounds halves to even as ``round`` does (a plan tree asks
+    thousands of keys, and ``round`` of each of their twelve numbers was 2 % of it)."""
+    if not poses:
+        return []
+    k = np.empty((len(poses), 12))
+    k[:, :3] = np.asarray([p.position for p in poses], dtype=float)
+    k[:, 3:] = np.asarray([p.rotation for p in poses], dtype=float).reshape(-1, 9)
+    k[:, :3] /= 0.002
+    k[:, 3:] /= 0.01
+    return [tuple(row) for row in np.rint(k).astype(np.int64).tolist()]
 
 
 def pose_from_key(key: Sequence[int]) -> Pose:

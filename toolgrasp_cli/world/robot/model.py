@@ -69,7 +69,7 @@ from toolgrasp_cli.world.robot.collision import (
     local_box,
     near_bounds,
     near_obstacles,
-    pose_key,
+    pose_keys,
     poses_from_keys,
 )
 from toolgrasp_cli.world.robot.hand import lerp_tool, tool_in_hand_pose
@@ -95,10 +95,11 @@ cost more rounds than they save."""
 _T = TypeVar("_T")
 _IKAnswer = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 """What :meth:`Chain.ik_groups` answers a request: joints, position and orientation errors."""
-_Near = tuple[NDArray[np.bool_], NDArray[np.bool_]]
+_Near = tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]
 """What :meth:`LinkBoxes.near` answers for configurations: the links that may come near each
-board or obstacle (K, L, O), and the self pairs that may touch (K, P); one row of each for one
-configuration."""
+board or obstacle (K, L, O), the self pairs that may touch (K, P), and whether either holds
+anything at all (K,), computed once for the batch (most configurations have nothing near, and
+asking two arrays of each costs more than its check); one row of each for one configuration."""
 
 
 class _CheckRequest(NamedTuple):
@@ -385,13 +386,19 @@ class ArmModel:
         out: list[Reach | None] = [None] * len(queries)
         todo: dict[tuple[int, ...], list[int]] = {}
         obs_key = tuple(k for b in obstacles for k in box_key(b))
+        # every query's poses (the grasp, then its approach) keyed in one pass
+        flat = pose_keys([p for qr in queries for p in (qr.hand, *qr.approach)])
+        at = 0
+        pose_keys_of: list[list[tuple[int, ...]]] = []
         for i, qr in enumerate(queries):
             self.stats["hand_queries"] += 1
-            key_hand = pose_key(qr.hand)
+            own = flat[at : at + 1 + len(qr.approach)]
+            at += len(own)
+            pose_keys_of.append(own)
             key = (
-                *key_hand,
+                *own[0],
                 round(qr.opening / 0.001),
-                *(k for a in qr.approach for k in pose_key(a)),
+                *(k for a in own[1:] for k in a),
                 -1,
                 *obs_key,
             )
@@ -415,7 +422,7 @@ class ArmModel:
                 widths = [round(q.opening / 0.001) * 0.001 for q in asked]
                 sizes = [1 + len(q.approach) for q in asked]  # the grasp, then its approach
                 # every query's poses as their keys stand for them, screened, in one batch each
-                poses = poses_from_keys([pose_key(p) for q in asked for p in (q.hand, *q.approach)])
+                poses = poses_from_keys([k for idx in todo.values() for k in pose_keys_of[idx[0]]])
                 why = self._screen(
                     poses, [w for w, n in zip(widths, sizes, strict=True) for _ in range(n)], bodies
                 )
@@ -660,10 +667,14 @@ class ArmModel:
         """:meth:`_line_reason` as steps: the link boxes of all its points asked at once, in
         the round of the queries beside it, then PyBullet where they cannot tell (PyBullet's
         boxes alone for a robot without link boxes)."""
-        qs = [a + (b - a) * (k / n) for k in ks]
-        near = (yield _CheckRequest(np.stack(qs), opening, bodies)) if qs else None
-        for i, q in enumerate(qs):
-            why = self._check_arm(q, opening, None, bodies, near=_row(near, i))
+        if not len(ks):
+            return ""
+        qs = a + (b - a) * (np.asarray(ks, dtype=float) / n)[:, None]  # (k / n as Python's)
+        near = yield _CheckRequest(qs, opening, bodies)
+        # in order, only the points whose link boxes leave something to ask PyBullet
+        rows = range(len(qs)) if near is None else np.flatnonzero(near[2]).tolist()
+        for i in rows:
+            why = self._check_arm(qs[i], opening, None, bodies, near=_row(near, i))
             if why:
                 return why
         return ""
@@ -698,10 +709,11 @@ class ArmModel:
             boards, pairs = lb.near(
                 np.vstack([requests[i].q for i in idx]), r0.opening, lo, hi, self.margin
             )
+            busy = np.asarray(boards.any(axis=(1, 2)) | pairs.any(axis=1), dtype=bool)
             at = 0
             for i in idx:
                 k = len(requests[i].q)
-                out[i] = (boards[at : at + k], pairs[at : at + k])
+                out[i] = (boards[at : at + k], pairs[at : at + k], busy[at : at + k])
                 at += k
         return out
 
@@ -890,8 +902,8 @@ class ArmModel:
         rest = [i for i, r in enumerate(why) if not r]
         if rest:
             far = self._kin.beyond_reach_many(
-                np.stack([targets[i].p for i in rest]),
-                np.stack([targets[i].R for i in rest]),
+                np.asarray([targets[i].position for i in rest], dtype=float),
+                np.asarray([targets[i].rotation for i in rest], dtype=float),
                 self.pos_tol,
                 self.rot_tol,
             )
@@ -951,21 +963,21 @@ class ArmModel:
         else:
             if tool is not None:
                 raise ValueError("the link boxes check the bare arm only")
-            near_links, touch = near
-            if not (near_links.any() or touch.any()):
+            near_links, touch, busy = near
+            if not busy:
                 return ""
             arm.set_config(q, opening)
-        for k in np.flatnonzero(touch):
+        for k in touch.nonzero()[0].tolist():  # (1-D: flatnonzero's ravel is not needed)
             la, lb = self._self_pairs[k]
             if pb.getClosestPoints(body, body, 0.0, la, lb, physicsClientId=cid):
                 return f"self-collision {self._names[la]} / {self._names[lb]}"
         others = (*self._shelf_aabb, *obstacles)
         links = arm.collision_links
-        for o in np.flatnonzero(near_links.any(axis=0)):
+        for o in np.asarray(near_links.any(axis=0)).nonzero()[0].tolist():
             bid, name = others[o][0], others[o][1]
             pts = [
                 c
-                for k in np.flatnonzero(near_links[:, o])
+                for k in near_links[:, o].nonzero()[0].tolist()
                 for c in pb.getClosestPoints(body, bid, m, links[k], physicsClientId=cid)
             ]
             if pts:
@@ -1064,4 +1076,4 @@ def _answered(
 
 def _row(near: _Near | None, i: int) -> _Near | None:
     """One configuration's rows of a :data:`_Near` answer (None stays None)."""
-    return None if near is None else (near[0][i], near[1][i])
+    return None if near is None else (near[0][i], near[1][i], near[2][i])
