@@ -29,13 +29,20 @@ def tcp_frame(family: str, yaw: float) -> NDArray[np.float64]:
     overhead: approach down, fingers close along ``(cos, sin, 0)``.
     edge: approach ``(cos, sin, 0)``, fingers close vertically (``y`` up).
     """
+    return np.array(tcp_rows(family, yaw))
+
+
+def tcp_rows(family: str, yaw: float) -> tuple[tuple[float, float, float], ...]:
+    """:func:`tcp_frame` as the rows of Python floats a :class:`Pose` holds (the reach stage
+    builds thousands of poses from their keys, and a 3 x 3 array each cost more than its
+    arithmetic)."""
     c, s = math.cos(yaw), math.sin(yaw)
     if family in ("front", "side"):
-        return np.array([[0.0, -s, c], [0.0, c, s], [-1.0, 0.0, 0.0]])
+        return ((0.0, -s, c), (0.0, c, s), (-1.0, 0.0, 0.0))
     if family == "overhead":
-        return np.array([[-s, c, 0.0], [c, s, 0.0], [0.0, 0.0, -1.0]])
+        return ((-s, c, 0.0), (c, s, 0.0), (0.0, 0.0, -1.0))
     if family == "edge":
-        return np.array([[-s, 0.0, c], [c, 0.0, s], [0.0, 1.0, 0.0]])
+        return ((-s, 0.0, c), (c, 0.0, s), (0.0, 1.0, 0.0))
     raise ValueError(f"unknown grasp family {family!r}")
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from toolgrasp_cli.geometry import Pose
-from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_frame
+from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_rows
 from toolgrasp_cli.grasping.params import GraspParams
 from toolgrasp_cli.grasping.ranking import Ranked
 from toolgrasp_cli.world.robot import ArmModel, HandQuery, ObjectBox, Reach
@@ -353,17 +353,33 @@ class Reachability:
                 continue
             missing[memo_key] = None
         qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
-        frames = [_FLIP, np.eye(3)] if p.try_flipped else [np.eye(3)]
-        for flip in frames:  # every pose not reached yet, in the next frame
-            if not missing:
+        for flipped in [True, False] if p.try_flipped else [False]:
+            if not missing:  # every pose not reached yet, in the next frame
                 break
             queries = []
             for key in missing:
-                R = tcp_frame(FAMILIES[key[0]], key[1] * qa) @ flip
-                pos = np.array([key[2] * qp, key[3] * qp, key[4] * 0.001])
+                # on Python floats (the arm computes at the pose its key stands for, so only
+                # the quantised pose matters; numpy arrays of each cost more than this)
+                R = tcp_rows(FAMILIES[key[0]], key[1] * qa)
+                if flipped:  # _FLIP: x and y turned over, the approach kept
+                    R = tuple((-r[0], -r[1], r[2]) for r in R)
+                pos = (key[2] * qp, key[3] * qp, key[4] * 0.001)
                 back = key[5] * qp
-                pre = (Pose.from_matrix(pos - back * R[:, 2], R),) if p.reach_pregrasp else ()
-                queries.append(HandQuery(Pose.from_matrix(pos, R), self.opening, pre))
+                pre = (
+                    (
+                        Pose(
+                            (
+                                pos[0] - back * R[0][2],
+                                pos[1] - back * R[1][2],
+                                pos[2] - back * R[2][2],
+                            ),
+                            R,
+                        ),
+                    )
+                    if p.reach_pregrasp
+                    else ()
+                )
+                queries.append(HandQuery(Pose(pos, R), self.opening, pre))
             replies = self.arm.reach_hands(queries, obstacles)
             for key, r in zip(missing, replies, strict=True):
                 found[key] = r
