@@ -752,6 +752,36 @@ def test_the_arm_check_asks_pybullet_again_only_for_the_links_that_move(arm: Arm
     assert kept and not kept & arm.spec.hand_links
 
 
+def test_the_link_boxes_place_every_shape_where_its_chain_frame_puts_it(arm: ArmModel) -> None:
+    """:meth:`LinkBoxes.place` places the shapes of each chain frame by one product for all
+    rows; each shape's box is where the frame's own 4 x 4 product puts it (the base's shapes
+    fixed), to rounding, at random configurations and three openings."""
+    lb = arm._link_boxes
+    if lb is None:  # the Panda's links are meshes
+        return
+    rng = np.random.default_rng(5)
+    q = arm._kin.random_q(rng, 50)
+    T = arm._kin.frames(q)
+    for opening in (0.0, 0.04, 0.09):
+        tail = lb._tail(opening)
+        want = np.stack(
+            [
+                np.broadcast_to(arm._kin.base @ tail[s], T[:, 0].shape)
+                if d < 0
+                else T[:, d] @ tail[s]
+                for s, d in enumerate(lb._dof)
+            ],
+            axis=1,
+        )
+        c, R, ext = lb.place(q, opening)
+        assert np.allclose(c, want[..., :3, 3], rtol=0, atol=1e-12)
+        assert np.allclose(R, want[..., :3, :3], rtol=0, atol=1e-12)
+        assert np.allclose(
+            ext, (np.abs(want[..., :3, :3]) @ lb.half[:, :, None])[..., 0], atol=1e-12
+        )
+    assert len(lb._groups) >= 5 and (lb._dof < 0).any()
+
+
 def test_the_link_boxes_call_far_only_what_pybullet_finds_far(arm: ArmModel) -> None:
     """The PR2's links as oriented boxes let the arm check skip PyBullet where they prove every
     pair far. On random configurations and openings, with an object box: each (link, board)

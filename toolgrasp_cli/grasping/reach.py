@@ -362,23 +362,12 @@ class Reachability:
                 # the quantised pose matters; numpy arrays of each cost more than this)
                 R = tcp_rows(FAMILIES[key[0]], key[1] * qa)
                 if flipped:  # _FLIP: x and y turned over, the approach kept
-                    R = tuple((-r[0], -r[1], r[2]) for r in R)
+                    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = R
+                    R = ((-a0, -a1, a2), (-b0, -b1, b2), (-c0, -c1, c2))
                 pos = (key[2] * qp, key[3] * qp, key[4] * 0.001)
-                back = key[5] * qp
-                pre = (
-                    (
-                        Pose(
-                            (
-                                pos[0] - back * R[0][2],
-                                pos[1] - back * R[1][2],
-                                pos[2] - back * R[2][2],
-                            ),
-                            R,
-                        ),
-                    )
-                    if p.reach_pregrasp
-                    else ()
-                )
+                back = key[5] * qp  # the pre-grasp: backed off along the approach, R's z
+                start = (pos[0] - back * R[0][2], pos[1] - back * R[1][2], pos[2] - back * R[2][2])
+                pre = (Pose(start, R),) if p.reach_pregrasp else ()
                 queries.append(HandQuery(Pose(pos, R), self.opening, pre))
             replies = self.arm.reach_hands(queries, obstacles)
             for key, r in zip(missing, replies, strict=True):

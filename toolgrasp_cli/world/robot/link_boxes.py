@@ -115,6 +115,10 @@ class LinkBoxes:
         self._pid, self._n_pairs = np.asarray(pid, dtype=np.intp), len(self_pairs)
         self._pair_starts = np.flatnonzero(np.r_[True, self._pid[1:] != self._pid[:-1]])
         self._dof = np.array([chain.anchor(a)[0] for a in anchors], dtype=np.intp)  # type: ignore[index]
+        self._groups = [
+            (int(d), np.flatnonzero(self._dof == d)) for d in np.unique(self._dof) if d >= 0
+        ]
+        """The moving shapes by the chain frame they hang on (:meth:`place`)."""
         self._placed: dict[float, _F] = {}
 
     def _tail(self, opening: float) -> _F:
@@ -138,18 +142,32 @@ class LinkBoxes:
 
     def place(self, q: _F, opening: float) -> tuple[_F, _F, _F]:
         """Centres (K, S, 3), rotations (K, S, 3, 3) and world-axis half extents (K, S, 3) of every
-        shape's box at the joint rows ``q`` (K, n) and ``opening``."""
-        T = self._chain.frames(q)  # (K, n, 4, 4)
-        tail = self._tail(opening)
+        shape's box at the joint rows ``q`` (K, n) and ``opening``.
+
+        The shapes that hang on one chain frame are placed by one 2-D product for all rows,
+        ``(K * 3, 4) @ (4, 4 * shapes)``, where a stacked product of 4 x 4 matrices a row and
+        shape cost numpy about 100 ns each (a plan tree places some 80,000). Its rounding may
+        differ from the stacked product's in the last bit, far inside ``SLACK``."""
+        K = len(q)
+        tail = self._tail(opening)  # (S, 4, 4)
+        c = np.empty((K, len(tail), 3))
+        R = np.empty((K, len(tail), 3, 3))
         fixed = self._dof < 0
-        W = np.empty((len(q), len(self._dof), 4, 4))
-        if fixed.any():
-            W[:, fixed] = self._chain.base @ tail[fixed]
-        moving = ~fixed
-        W[:, moving] = T[:, self._dof[moving]] @ tail[moving]
-        R = W[:, :, :3, :3]
-        ext = (np.abs(R) @ self.half[:, :, None])[..., 0]
-        return W[:, :, :3, 3], R, ext
+        if fixed.any():  # (the base's shapes do not move)
+            W0 = self._chain.base @ tail[fixed]
+            c[:, fixed] = W0[:, :3, 3]
+            R[:, fixed] = W0[:, :3, :3]
+        if self._groups:
+            T = self._chain.frames(q)  # (K, n, 4, 4)
+            for d, idx in self._groups:
+                # M[k, 4 s + j] = tail[s][k, j]: the frame's top three rows times every shape's
+                M = tail[idx].transpose(1, 0, 2).reshape(4, 4 * len(idx))
+                W = (T[:, d, :3, :].reshape(K * 3, 4) @ M).reshape(K, 3, len(idx), 4)
+                R[:, idx] = W[..., :3].transpose(0, 2, 1, 3)
+                c[:, idx] = W[..., 3].transpose(0, 2, 1)
+        A, h = np.abs(R), self.half[:, None, :]  # ext = |R| @ half, a shape each, summed
+        ext = A[..., 0] * h[..., 0] + A[..., 1] * h[..., 1] + A[..., 2] * h[..., 2]  # as numpy does
+        return c, R, ext
 
     def near(
         self, q: _F, opening: float, lo: _F, hi: _F, margin: float
