@@ -754,15 +754,16 @@ def test_the_arm_check_asks_pybullet_again_only_for_the_links_that_move(arm: Arm
 
 def test_the_link_boxes_place_every_shape_where_its_chain_frame_puts_it(arm: ArmModel) -> None:
     """:meth:`LinkBoxes.place` places the shapes of each chain frame by one product for all
-    rows; each shape's box is where the frame's own 4 x 4 product puts it (the base's shapes
-    fixed), to rounding, at random configurations and three openings."""
+    rows (from ``_MANY_ROWS`` rows on); each shape's box is where the frame's own 4 x 4
+    product puts it (the base's shapes fixed), to rounding, at random configurations and three
+    openings, for a few rows and for many."""
     lb = arm._link_boxes
     if lb is None:  # the Panda's links are meshes
         return
     rng = np.random.default_rng(5)
     q = arm._kin.random_q(rng, 50)
     T = arm._kin.frames(q)
-    for opening in (0.0, 0.04, 0.09):
+    for opening, rows in itertools.product((0.0, 0.04, 0.09), (3, 50)):
         tail = lb._tail(opening)
         want = np.stack(
             [
@@ -773,7 +774,8 @@ def test_the_link_boxes_place_every_shape_where_its_chain_frame_puts_it(arm: Arm
             ],
             axis=1,
         )
-        c, R, ext = lb.place(q, opening)
+        c, R, ext = lb.place(q[:rows], opening)
+        want = want[:rows]
         assert np.allclose(c, want[..., :3, 3], rtol=0, atol=1e-12)
         assert np.allclose(R, want[..., :3, :3], rtol=0, atol=1e-12)
         assert np.allclose(

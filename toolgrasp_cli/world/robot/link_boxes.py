@@ -29,6 +29,10 @@ of a board PyBullet's distance was never below the boxes' bound; 13-29 cm away, 
 below, its distance algorithm's tolerance far from contact.)"""
 
 _F = NDArray[np.float64]
+_MANY_ROWS = 32
+"""From this many rows on, :meth:`LinkBoxes.place` places the shapes a chain frame at a time
+(measured on the PR2: 1 row 35 against 117 microseconds, 32 rows about even, 200 rows 1.0
+against 0.7 ms, a plan tree's batches 34 against 15-19 ms)."""
 
 
 def _shapes(link: ET.Element) -> list[tuple[_F, _F]] | None:
@@ -115,8 +119,8 @@ class LinkBoxes:
         self._pid, self._n_pairs = np.asarray(pid, dtype=np.intp), len(self_pairs)
         self._pair_starts = np.flatnonzero(np.r_[True, self._pid[1:] != self._pid[:-1]])
         self._dof = np.array([chain.anchor(a)[0] for a in anchors], dtype=np.intp)  # type: ignore[index]
-        self._groups = [
-            (int(d), np.flatnonzero(self._dof == d)) for d in np.unique(self._dof) if d >= 0
+        self._groups = [  # (not np.unique: its first call imports numpy.ma, 16 ms)
+            (d, np.flatnonzero(self._dof == d)) for d in sorted(set(self._dof.tolist())) if d >= 0
         ]
         """The moving shapes by the chain frame they hang on (:meth:`place`)."""
         self._placed: dict[float, _F] = {}
@@ -144,27 +148,35 @@ class LinkBoxes:
         """Centres (K, S, 3), rotations (K, S, 3, 3) and world-axis half extents (K, S, 3) of every
         shape's box at the joint rows ``q`` (K, n) and ``opening``.
 
-        The shapes that hang on one chain frame are placed by one 2-D product for all rows,
-        ``(K * 3, 4) @ (4, 4 * shapes)``, where a stacked product of 4 x 4 matrices a row and
-        shape cost numpy about 100 ns each (a plan tree places some 80,000). Its rounding may
-        differ from the stacked product's in the last bit, far inside ``SLACK``."""
-        K = len(q)
+        From ``_MANY_ROWS`` rows on, the shapes that hang on one chain frame are placed by one
+        2-D product for all rows, ``(K * 3, 4) @ (4, 4 * shapes)``: a stacked product of 4 x 4
+        matrices costs numpy about 100 ns a row and shape (a plan tree places some 80,000),
+        but below that the stacked product's fewer calls cost less (docs/benchmarks.md). The
+        two may round differently in the last bit, far inside ``SLACK``."""
+        T = self._chain.frames(q)  # (K, n, 4, 4)
         tail = self._tail(opening)  # (S, 4, 4)
+        fixed = self._dof < 0
+        K = len(q)
+        if K < _MANY_ROWS:
+            W = np.empty((K, len(self._dof), 4, 4))
+            if fixed.any():
+                W[:, fixed] = self._chain.base @ tail[fixed]
+            moving = ~fixed
+            W[:, moving] = T[:, self._dof[moving]] @ tail[moving]
+            R = W[:, :, :3, :3]
+            return W[:, :, :3, 3], R, (np.abs(R) @ self.half[:, :, None])[..., 0]
         c = np.empty((K, len(tail), 3))
         R = np.empty((K, len(tail), 3, 3))
-        fixed = self._dof < 0
         if fixed.any():  # (the base's shapes do not move)
             W0 = self._chain.base @ tail[fixed]
             c[:, fixed] = W0[:, :3, 3]
             R[:, fixed] = W0[:, :3, :3]
-        if self._groups:
-            T = self._chain.frames(q)  # (K, n, 4, 4)
-            for d, idx in self._groups:
-                # M[k, 4 s + j] = tail[s][k, j]: the frame's top three rows times every shape's
-                M = tail[idx].transpose(1, 0, 2).reshape(4, 4 * len(idx))
-                W = (T[:, d, :3, :].reshape(K * 3, 4) @ M).reshape(K, 3, len(idx), 4)
-                R[:, idx] = W[..., :3].transpose(0, 2, 1, 3)
-                c[:, idx] = W[..., 3].transpose(0, 2, 1)
+        for d, idx in self._groups:
+            # M[k, 4 s + j] = tail[s][k, j]: the frame's top three rows times every shape's
+            M = tail[idx].transpose(1, 0, 2).reshape(4, 4 * len(idx))
+            W = (T[:, d, :3, :].reshape(K * 3, 4) @ M).reshape(K, 3, len(idx), 4)
+            R[:, idx] = W[..., :3].transpose(0, 2, 1, 3)
+            c[:, idx] = W[..., 3].transpose(0, 2, 1)
         A, h = np.abs(R), self.half[:, None, :]  # ext = |R| @ half, a shape each, summed
         ext = A[..., 0] * h[..., 0] + A[..., 1] * h[..., 1] + A[..., 2] * h[..., 2]  # as numpy does
         return c, R, ext
