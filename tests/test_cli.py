@@ -177,6 +177,32 @@ def test_train_sets_the_leaves_of_et_box_trees(small_dataset: Path, tmp_path: Pa
     assert res.exit_code == 2 and "--min-samples-leaf" in res.output, res.output
 
 
+def test_train_sets_the_share_of_inputs_et_box_splits_choose_among(
+    small_dataset: Path, tmp_path: Path
+) -> None:
+    """``--max-features`` reaches the trees and the metadata (0.5 of the six inputs by
+    default: three), and a share of none, or the option for another kind, is refused in
+    one line."""
+    from toolgrasp_cli.models import load_model, sidecar_path
+
+    out = tmp_path / "et.skops"
+    for given, share, inputs in ((None, 0.5, 3), ("0.34", 0.34, 2), ("1", 1.0, 6)):
+        extra = [] if given is None else ["--max-features", given]
+        res = _run("train", str(small_dataset), "--out", str(out), "--actions", "a1", *extra)
+        assert res.exit_code == 0, res.output
+        assert json.loads(sidecar_path(out).read_text())["params"]["max_features"] == share
+        forest = load_model(out).models_["a1"]["regressors"][0]
+        assert {e.max_features_ for e in forest.estimators_} == {inputs}
+    for args in (["--max-features", "0"], ["--max-features", "1.5"]):
+        res = _run("train", str(small_dataset), "--out", str(out), *args)
+        assert res.exit_code == 2 and "--max-features" in res.output, res.output
+    res = _run(
+        "train", str(small_dataset), "--out", str(out), "--kind", "linear", "--max-features", "0.5"
+    )
+    lines = res.output.strip().splitlines()
+    assert res.exit_code != 0 and len(lines) == 1 and "--max-features applies to" in lines[0]
+
+
 @pytest.fixture(scope="module")
 def linear_model(small_dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """``toolgrasp train --kind linear`` with the default ``--out``, in a folder of its own."""

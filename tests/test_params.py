@@ -406,7 +406,9 @@ def param_table(cfg: Config) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def param_model(param_table: pd.DataFrame) -> ActionModel:
-    return ActionModel("et_box", 0, n_estimators=30).fit(param_table)
+    # splits among all inputs, as before 2026-12-25: the rescue test's draw below (a book the
+    # parameterized planner rescues) was chosen with this model
+    return ActionModel("et_box", 0, n_estimators=30, max_features=1.0).fit(param_table)
 
 
 def test_a_parameterized_model_learns_what_the_parameter_does(

@@ -344,6 +344,10 @@ class ActionModel(BaseEstimator):
     min_samples_leaf: fewest trials in a leaf of an ``et_box`` tree. One since 2026-12-17 (two
         before; a file saved before records no such parameter), chosen on a grouped
         cross-validation of r10k (``docs/models.md``).
+    max_features: the share of the inputs an ``et_box`` split chooses among (scikit-learn's
+        ``max_features``; 1.0: all of them). 0.5 since 2026-12-25 (1.0 before; a file saved
+        before records no such parameter), chosen leaving one object out of r10k
+        (``docs/models.md``).
     gp_max_trials: an exact GP is cubic in its trials: a ``gp`` action with more usable trials
         trains on this many of them, drawn without replacement from ``random_state`` and the
         action (``n_trials_`` says how many were used; ``None``: all).
@@ -358,6 +362,9 @@ class ActionModel(BaseEstimator):
     (it has no instance attribute, and ``get_params``, hence ``repr``, reads this); a model made
     now sets its own in ``__init__``."""
 
+    max_features: float = 1.0
+    """The same for ``max_features``: every input, as the files saved before it were fitted."""
+
     def __init__(
         self,
         kind: str = "gp",
@@ -368,6 +375,7 @@ class ActionModel(BaseEstimator):
         n_restarts_optimizer: int = 1,
         n_estimators: int = 100,
         min_samples_leaf: int = 1,
+        max_features: float = 0.5,
         gp_max_trials: int | None = GP_MAX_TRIALS,
         n_jobs: int = 1,
     ) -> None:
@@ -378,6 +386,7 @@ class ActionModel(BaseEstimator):
         self.n_restarts_optimizer = n_restarts_optimizer
         self.n_estimators = n_estimators
         self.min_samples_leaf = min_samples_leaf
+        self.max_features = max_features
         self.gp_max_trials = gp_max_trials
         self.n_jobs = n_jobs
 
@@ -591,6 +600,7 @@ class ActionModel(BaseEstimator):
             return ExtraTreesRegressor(
                 n_estimators=self.n_estimators,
                 min_samples_leaf=self.min_samples_leaf,
+                max_features=self.max_features,
                 random_state=seed,
             ).fit(z, t / joint_target_scale(t))
         gp = GaussianProcessRegressor(

@@ -426,16 +426,22 @@ def run_train(
     n_jobs: int = -1,
     on_progress: ProgressHook | None = None,
     min_samples_leaf: int | None = None,
+    max_features: float | None = None,
 ) -> Path:
     """``toolgrasp train``: fit an :class:`ActionModel` on the ok trials of the datasets and save it.
 
     ``n_jobs=-1`` fits the (action, output) regressors on all cores; the model does not depend
     on it. The metadata records the dataset files and their sha256. ``on_progress(done, total)``: as regressors are fitted.
-    ``min_samples_leaf``: of an ``et_box`` model's trees (``None``: :class:`ActionModel`'s).
+    ``min_samples_leaf``, ``max_features``: of an ``et_box`` model's trees (``None``:
+    :class:`ActionModel`'s).
     """
     df = load_frames(dataset_paths)
-    leaf = {} if min_samples_leaf is None else {"min_samples_leaf": min_samples_leaf}
-    model = ActionModel(kind, seed, actions=actions, n_jobs=n_jobs, **leaf)
+    trees: dict[str, Any] = {}
+    if min_samples_leaf is not None:
+        trees["min_samples_leaf"] = min_samples_leaf
+    if max_features is not None:
+        trees["max_features"] = max_features
+    model = ActionModel(kind, seed, actions=actions, n_jobs=n_jobs, **trees)
     model.fit(df, on_progress=on_progress)
     return save_model(
         model,

@@ -177,6 +177,17 @@ def train(
             show_default=False,
         ),
     ] = None,
+    max_features: Annotated[
+        float | None,
+        typer.Option(
+            "--max-features",
+            min=0.0,
+            max=1.0,
+            help="et_box only: the share of the inputs each split of its trees chooses among, "
+            "in (0, 1] (default 0.5; 1.0, all of them, before 2026-12-25, docs/models.md).",
+            show_default=False,
+        ),
+    ] = None,
     actions: Annotated[
         str,
         typer.Option(
@@ -192,10 +203,15 @@ def train(
     """Train one regressor per action of s' - s = f_a(s) and save it (skops + JSON sidecar)."""
     (kind,) = parse_kinds(kind, "--kind", single=True)
     chosen = parse_actions(actions)
-    if min_samples_leaf is not None and kind != "et_box":
-        from toolgrasp_cli.config import ConfigError
+    from toolgrasp_cli.config import ConfigError
 
-        raise ConfigError(f"--min-samples-leaf applies to et_box's trees, not to a {kind} model")
+    for name, value in (("--min-samples-leaf", min_samples_leaf), ("--max-features", max_features)):
+        if value is not None and kind != "et_box":
+            raise ConfigError(f"{name} applies to et_box's trees, not to a {kind} model")
+    if max_features is not None and max_features <= 0.0:
+        raise ConfigError(
+            f"--max-features: {max_features} is not in (0, 1]: a split needs an input"
+        )
     from toolgrasp_cli.analysis.regression import run_train
     from toolgrasp_cli.models import model_target
 
@@ -210,6 +226,7 @@ def train(
             actions=chosen,
             on_progress=on_progress,
             min_samples_leaf=min_samples_leaf,
+            max_features=max_features,
         )
     out.print(f"{kind} model: {path}")
 
@@ -289,7 +306,7 @@ def _model_table(path: Path, info: dict[str, Any]) -> Any:
     params = info.get("params") or {}
     kind = str(info.get("kind", "?"))
     shown = {
-        "et_box": ("n_estimators", "min_samples_leaf"),
+        "et_box": ("n_estimators", "min_samples_leaf", "max_features"),
         "gp": ("gp_max_trials", "n_restarts_optimizer"),
     }.get(kind, ())
     settings = ", ".join(f"{k} {params[k]}" for k in shown if k in params)
