@@ -180,13 +180,13 @@ def test_train_sets_the_leaves_of_et_box_trees(small_dataset: Path, tmp_path: Pa
 def test_train_sets_the_share_of_inputs_et_box_splits_choose_among(
     small_dataset: Path, tmp_path: Path
 ) -> None:
-    """``--max-features`` reaches the trees and the metadata (0.5 of the six inputs by
-    default: three), and a share of none, or the option for another kind, is refused in
-    one line."""
+    """``--max-features`` reaches the trees and the metadata (by default, None: half of a
+    fixed action's six inputs, three), and a share of none, or the option for another kind,
+    is refused in one line."""
     from toolgrasp_cli.models import load_model, sidecar_path
 
     out = tmp_path / "et.skops"
-    for given, share, inputs in ((None, 0.5, 3), ("0.34", 0.34, 2), ("1", 1.0, 6)):
+    for given, share, inputs in ((None, None, 3), ("0.34", 0.34, 2), ("1", 1.0, 6)):
         extra = [] if given is None else ["--max-features", given]
         res = _run("train", str(small_dataset), "--out", str(out), "--actions", "a1", *extra)
         assert res.exit_code == 0, res.output

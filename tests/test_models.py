@@ -275,9 +275,9 @@ def test_a_model_saved_before_the_median_still_predicts_with_the_mean(tmp_path: 
     assert et.get_params()["min_samples_leaf"] == 1
     del et.min_samples_leaf  # nor this parameter: it was fitted with leaves of two
     assert et.get_params()["min_samples_leaf"] == 2 and "ActionModel(" in repr(et)
-    assert et.get_params()["max_features"] == 0.5
+    assert et.get_params()["max_features"] is None and et.split_share(0) == 0.5
     del et.max_features  # nor this one: its splits chose among every input
-    assert et.get_params()["max_features"] == 1.0
+    assert et.get_params()["max_features"] == 1.0 and et.split_share(0) == 1.0
     np.testing.assert_array_equal(et.predict("a1", s).effect, old_file.predict("a1", s).effect)
     with pytest.raises(ValueError, match="unknown centre 'mode'"):
         predictor_from_bytes(member(centre="mode"))

@@ -406,15 +406,16 @@ def param_table(cfg: Config) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def param_model(param_table: pd.DataFrame) -> ActionModel:
-    # splits among all inputs, as before 2026-12-25: the rescue test's draw below (a book the
-    # parameterized planner rescues) was chosen with this model
-    return ActionModel("et_box", 0, n_estimators=30, max_features=1.0).fit(param_table)
+    return ActionModel("et_box", 0, n_estimators=30).fit(param_table)
 
 
 def test_a_parameterized_model_learns_what_the_parameter_does(
     param_model: ActionModel, cfg: Config
 ) -> None:
     assert param_model.params_["a8"] == ("pull_contact_offset", "pull_distance")
+    # a parameterized action's splits choose among all its inputs (ActionModel.split_share)
+    (forest,) = param_model.models_["a8"]["regressors"]
+    assert {e.max_features_ for e in forest.estimators_} == {6 + 2}
     assert param_model.graspability_ is not None
     s = np.tile([0.2, 0.0, 0.0, 0.015, 0.21, 0.13], (1, 1))
     short = param_model.predict("a8", s, [0.02, 0.04]).effect[0, 0]

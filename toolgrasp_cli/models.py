@@ -327,6 +327,10 @@ def _gp_kernel(n_features: int) -> Any:
     ) + WhiteKernel(0.1, (1e-6, 1e1))
 
 
+FIXED_SPLIT_SHARE = 0.5
+"""``max_features`` of an ``et_box`` action without parameters (:meth:`ActionModel.split_share`)."""
+
+
 # --------------------------------------------------------------------------- the estimator
 class ActionModel(BaseEstimator):
     """Per-action regressors of ``e = s' - s`` (paper Sec. III-F), scikit-learn style.
@@ -345,9 +349,10 @@ class ActionModel(BaseEstimator):
         before; a file saved before records no such parameter), chosen on a grouped
         cross-validation of r10k (``docs/models.md``).
     max_features: the share of the inputs an ``et_box`` split chooses among (scikit-learn's
-        ``max_features``; 1.0: all of them). 0.5 since 2026-12-25 (1.0 before; a file saved
-        before records no such parameter), chosen leaving one object out of r10k
-        (``docs/models.md``).
+        ``max_features``; 1.0: all of them). ``None`` (the default since 2026-12-25): 0.5 for
+        an action without parameters, chosen leaving one object out of r10k, and 1.0 for a
+        parameterized one, where 0.5 lost a D2 plan (``docs/models.md``). A file saved
+        before records no such parameter: it was fitted with 1.0.
     gp_max_trials: an exact GP is cubic in its trials: a ``gp`` action with more usable trials
         trains on this many of them, drawn without replacement from ``random_state`` and the
         action (``n_trials_`` says how many were used; ``None``: all).
@@ -362,8 +367,15 @@ class ActionModel(BaseEstimator):
     (it has no instance attribute, and ``get_params``, hence ``repr``, reads this); a model made
     now sets its own in ``__init__``."""
 
-    max_features: float = 1.0
+    max_features: float | None = 1.0
     """The same for ``max_features``: every input, as the files saved before it were fitted."""
+
+    def split_share(self, n_params: int) -> float:
+        """The ``max_features`` an ``et_box`` action with ``n_params`` parameters is fitted
+        with (``max_features``, or its default when None)."""
+        if self.max_features is not None:
+            return float(self.max_features)
+        return FIXED_SPLIT_SHARE if n_params == 0 else 1.0
 
     def __init__(
         self,
@@ -375,7 +387,7 @@ class ActionModel(BaseEstimator):
         n_restarts_optimizer: int = 1,
         n_estimators: int = 100,
         min_samples_leaf: int = 1,
-        max_features: float = 0.5,
+        max_features: float | None = None,
         gp_max_trials: int | None = GP_MAX_TRIALS,
         n_jobs: int = 1,
     ) -> None:
@@ -458,6 +470,7 @@ class ActionModel(BaseEstimator):
             )
 
         jobs = []
+        share: dict[str, float] = {}  # et_box: each action's max_features
         prepared: dict[str, dict[str, Any]] = {}
         params_by_action: dict[str, tuple[str, ...]] = {}
         for a in trainable:
@@ -489,6 +502,7 @@ class ActionModel(BaseEstimator):
                 "theta": theta,
             }
             if self.kind == "et_box":  # one forest predicts all outputs (_fit_one)
+                share[a] = self.split_share(len(names))
                 jobs.append((a, -1, z, targets, _seed(self.random_state, ai, 0)))
                 continue
             for j in range(targets.shape[1]):
@@ -497,13 +511,13 @@ class ActionModel(BaseEstimator):
         if self.n_jobs == 1 or self.kind == "linear":  # OLS fits take microseconds
             # Matrices of a few dozen rows: threaded BLAS only adds contention.
             with threadpool_limits(1):
-                serial = (self._fit_one(z, t, seed) for _, _, z, t, seed in jobs)
+                serial = (self._fit_one(z, t, seed, share.get(a, 1.0)) for a, _, z, t, seed in jobs)
                 fitted = counted(serial, len(jobs), on_progress)
         else:
             from joblib import Parallel, delayed
 
             parallel = Parallel(n_jobs=self.n_jobs, return_as="generator")(
-                delayed(self._fit_one)(z, t, seed) for _, _, z, t, seed in jobs
+                delayed(self._fit_one)(z, t, seed, share.get(a, 1.0)) for a, _, z, t, seed in jobs
             )
             fitted = counted(parallel, len(jobs), on_progress)
         by_action: dict[str, list[Any]] = {a: [] for a in trainable}
@@ -593,14 +607,16 @@ class ActionModel(BaseEstimator):
             return feats, _rotate_xy(e, yaw, -1.0)
         return s.copy(), e.copy()
 
-    def _fit_one(self, z: NDArray[np.float64], t: NDArray[np.float64], seed: int) -> Any:
+    def _fit_one(
+        self, z: NDArray[np.float64], t: NDArray[np.float64], seed: int, share: float = 1.0
+    ) -> Any:
         if self.kind == "linear":
             return LinearRegression().fit(z, t)
         if self.kind == "et_box":
             return ExtraTreesRegressor(
                 n_estimators=self.n_estimators,
                 min_samples_leaf=self.min_samples_leaf,
-                max_features=self.max_features,
+                max_features=share,
                 random_state=seed,
             ).fit(z, t / joint_target_scale(t))
         gp = GaussianProcessRegressor(

@@ -184,7 +184,8 @@ def train(
             min=0.0,
             max=1.0,
             help="et_box only: the share of the inputs each split of its trees chooses among, "
-            "in (0, 1] (default 0.5; 1.0, all of them, before 2026-12-25, docs/models.md).",
+            "in (0, 1] (default: 0.5 for an action without parameters, 1.0 for a "
+            "parameterized one; 1.0 for all before 2026-12-25, docs/models.md).",
             show_default=False,
         ),
     ] = None,
@@ -309,7 +310,10 @@ def _model_table(path: Path, info: dict[str, Any]) -> Any:
         "et_box": ("n_estimators", "min_samples_leaf", "max_features"),
         "gp": ("gp_max_trials", "n_restarts_optimizer"),
     }.get(kind, ())
-    settings = ", ".join(f"{k} {params[k]}" for k in shown if k in params)
+    shown_params = dict(params)
+    if kind == "et_box" and "max_features" in params and params["max_features"] is None:
+        shown_params["max_features"] = "0.5, 1.0 with parameters"  # ActionModel.split_share
+    settings = ", ".join(f"{k} {shown_params[k]}" for k in shown if k in params)
     n_trials = info.get("n_trials") or {}
     skipped = info.get("skipped_actions") or {}
     datasets = info.get("datasets") or []
