@@ -859,7 +859,7 @@ def test_poses_keyed_together_get_the_keys_of_one_by_one() -> None:
     also for halves of the quantum, which both round to even (0.001 m is half of 2 mm, 0.005
     half of 0.01), and for negative zeros and values far from the cell."""
     rng = np.random.default_rng(21)
-    poses = [Pose.from_matrix(rng.uniform(-0.5, 0.5, 3), _random_rotation(rng)) for _ in range(300)]
+    poses = [Pose.from_matrix(rng.uniform(-0.5, 0.5, 3), R) for R in _random_rotations(rng, 300)]
     halves = [(0.001, 0.003, -0.005), (-0.001, 0.0, -0.0), (2.001, -7.003, 0.009)]
     R_half = ((0.005, -0.015, 0.0), (-0.0, 0.025, -0.035), (1.0, 0.5, -0.5))
     poses += [Pose(p, R_half) for p in halves]
@@ -867,9 +867,3 @@ def test_poses_keyed_together_get_the_keys_of_one_by_one() -> None:
     assert keys == [pose_key(p) for p in poses]
     assert keys[-3][:3] == (0, 2, -2) and keys[-3][3:6] == (0, -2, 0)  # to even, both ways
     assert all(type(v) is int for v in keys[0]) and pose_keys([]) == []
-
-
-def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q

@@ -312,7 +312,9 @@ def _model_table(path: Path, info: dict[str, Any]) -> Any:
     }.get(kind, ())
     shown_params = dict(params)
     if kind == "et_box" and "max_features" in params and params["max_features"] is None:
-        shown_params["max_features"] = "0.5, 1.0 with parameters"  # ActionModel.split_share
+        from toolgrasp_cli.models import FIXED_SPLIT_SHARE  # (ActionModel.split_share)
+
+        shown_params["max_features"] = f"{FIXED_SPLIT_SHARE}, 1.0 with parameters"
     settings = ", ".join(f"{k} {shown_params[k]}" for k in shown if k in params)
     n_trials = info.get("n_trials") or {}
     skipped = info.get("skipped_actions") or {}

@@ -254,7 +254,7 @@ def pose_key(pose: Pose) -> tuple[int, ...]:
 def pose_keys(poses: Sequence[Pose]) -> list[tuple[int, ...]]:
     """:func:`pose_key` of several poses in one numpy pass, the same keys: numpy divides as
     Python does and ``rint`` rounds halves to even as ``round`` does (a plan tree asks
-    thousands of keys, and ``round`` of each of their twelve numbers was 2 % of it)."""
+    thousands of keys, and ``round`` of each of their twelve numbers was 1-2 % of it)."""
     if not poses:
         return []
     k = np.empty((len(poses), 12))
