@@ -7,13 +7,16 @@ Clouds are perceived in the simulated world (the five objects on the D1 grid, no
 are wall clock and, where marked ``cpu``, CPU time of this process (stable when other jobs share
 the cores). The plan tree's states are evaluated by ``grasps_at_many`` (the moved box given,
 the arm's IK batched over the tree), as the planner does; per-state figures are reported both
-with the box fitted and given.
+with the box fitted and given. The cold tree runs twice: with the reach stage over the cores
+(:data:`REACH_WORKERS` processes, as ``toolgrasp plan`` runs it) and in one process (as a worker
+of a parallel run does, ``_one_process``).
 Run: ``python benchmarks/run.py --only grasping`` (or ``python benchmarks/bench_grasping.py``).
 """
 
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 from pathlib import Path
@@ -27,6 +30,9 @@ if TYPE_CHECKING:
     from toolgrasp_cli.state import ObjectState
 
 ROOT = Path(__file__).resolve().parents[1]
+
+REACH_WORKERS = os.cpu_count() or 1
+"""Processes of the cold tree's reach stage: one a core, ``toolgrasp plan``'s default."""
 
 Scene = tuple[str, float, float, float, np.ndarray, "ObjectState"]
 
@@ -141,13 +147,19 @@ def run() -> dict[str, float]:
         out[f"tree_{tag}_no_arm_s"] = round(dt, 3)
         out[f"tree_{tag}_no_arm_cpu_s"] = round(time.process_time() - u, 3)
         out[f"tree_{tag}_graspable_nodes"] = int(sum(x > 0 for x in g))
-        # with the arm: a fresh arm model and memo (cold), then the same tree again (warm)
+        # with the arm: a fresh arm model and memo (cold), then the same tree again (warm),
+        # the reach stage over the cores as `toolgrasp plan` runs it; and cold in one
+        # process, as a worker of a parallel run (the same answers)
         with ArmModel(cfg.world) as arm:
-            eva = GraspEvaluator(cfg.world, arm)
+            eva = GraspEvaluator(cfg.world, arm, reach_workers=REACH_WORKERS)
             dt_cold, g_arm = _time_tree(eva, cloud, root, states)
             q1, h1 = eva.stats["reach_queries"], eva.stats["reach_memo_hits"]
             dt_warm, _ = _time_tree(eva, cloud, root, states)
+        with ArmModel(cfg.world) as arm:
+            dt_one, g_one = _time_tree(GraspEvaluator(cfg.world, arm), cloud, root, states)
+        assert g_one == g_arm, "the reach stage over the cores changed a count"
         out[f"tree_{tag}_arm_cold_s"] = round(dt_cold, 3)
+        out[f"tree_{tag}_arm_cold_one_process_s"] = round(dt_one, 3)
         out[f"tree_{tag}_arm_warm_s"] = round(dt_warm, 3)
         out[f"tree_{tag}_graspable_nodes_arm"] = int(sum(x > 0 for x in g_arm))
         out[f"tree_{tag}_grasps_arm"] = int(sum(g_arm))
@@ -187,6 +199,7 @@ def run() -> dict[str, float]:
         out["with_plan_s_max"] = round(max(t_conf), 3) if t_conf else 0.0
         out["confirmed"] = ok
         out["confirm_tried"] = len(t_conf)
+    out["reach_workers"] = REACH_WORKERS
     out["target_no_arm_ms"] = 2.0
     out["target_tree_cold_s"] = 0.3
     return out

@@ -828,6 +828,42 @@ def test_the_poses_a_state_asks_come_the_same_without_its_grasps() -> None:
     assert n_asked > 100
 
 
+@pytest.mark.slow
+def test_the_reach_stage_over_two_processes_answers_as_one(monkeypatch) -> None:
+    """reach_workers=2: a batch's new poses are dealt to this process and a forked copy of it.
+    The results and the memo, its order too, are those of one process, and this process's
+    arm computed only its share."""
+    from toolgrasp_cli import forked
+    from toolgrasp_cli.grasping import grasps_at_many, reach
+    from toolgrasp_cli.world.robot import ArmModel
+
+    if not forked.CAN_FORK:
+        pytest.skip("forks on Linux only")
+    monkeypatch.setattr(reach, "REACH_SPLIT_MIN", 4)  # a small batch splits too
+    world = WorldConfig()
+    cloud = box_cloud(0.15, 0.0, 0.0, CRAYONS)
+    s = fit_box(cloud)
+    states = [
+        ObjectState(s.x + dx, s.y + dy, s.theta + dt, s.h, s.w, s.d)
+        for dx in (0.0, -0.03)
+        for dy in (-0.04, 0.0, 0.05)
+        for dt in (0.0, 0.4)
+    ]
+    runs = {}
+    for workers in (1, 2):
+        with ArmModel(world) as arm:
+            ev = GraspEvaluator(world, arm, reach_workers=workers)
+            res = grasps_at_many(ev, [(cloud, s, t) for t in states])
+            runs[workers] = (res, list(ev.reach_memo.items()), arm.stats["hand_queries"])
+    (one, memo_one, asked_one), (two, memo_two, asked_two) = runs[1], runs[2]
+    assert [r.grasps for r in one] == [r.grasps for r in two]
+    assert [r.reason for r in one] == [r.reason for r in two]
+    assert sum(r.count for r in one) > 0
+    assert memo_one == memo_two and len(memo_one) > 8
+    assert {r.ok for _, r in memo_one} == {True, False}  # reached poses and refused ones
+    assert asked_two < asked_one  # the child's share was not asked of this process's arm
+
+
 def test_a_cleared_memo_is_cold_for_the_arm_too() -> None:
     """clear_memo (a benchmark's cold start) forgets the arm's own hand queries as well: the
     same state is answered the same, every pose computed again."""

@@ -201,15 +201,17 @@ class Executor:
         depth: int = 2,
         parameterized: bool = False,
         candidates: int = CANDIDATES,
+        reach_workers: int = 1,
     ) -> None:
         """``parameterized``: plan with the actions' parameters (``planning`` module docstring),
         ``candidates`` vectors per node and action; refused (``ConfigError``) for a model whose
-        actions take no parameters."""
+        actions take no parameters. ``reach_workers``: the processes the grasp evaluator's
+        reach stage may use (:class:`~toolgrasp_cli.session.Session`; the same plans)."""
         check_model_actions(cfg, model)
         if parameterized:
             check_model_parameters(model)
         self.cfg = cfg
-        self.session = Session(cfg)
+        self.session = Session(cfg, reach_workers=reach_workers)
         s = self.session
         self.planner = Planner(model, s.grasps, s.arm, s.paths)
         """The fixed-action planner (a model that takes parameters plans at the nominal ones)."""

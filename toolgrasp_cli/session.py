@@ -23,16 +23,22 @@ class Session:
     ``cfg``, and closes them."""
 
     def __init__(
-        self, cfg: Config, *, background_window: NDArray[np.float32] | None = None
+        self,
+        cfg: Config,
+        *,
+        background_window: NDArray[np.float32] | None = None,
+        reach_workers: int = 1,
     ) -> None:
-        """``background_window``: see :class:`World` (given by a collection's driver)."""
+        """``background_window``: see :class:`World` (given by a collection's driver);
+        ``reach_workers``: :class:`~toolgrasp_cli.grasping.GraspEvaluator`'s (1 where this
+        process is one of several workers)."""
         from toolgrasp_cli.grasping import GraspEvaluator
         from toolgrasp_cli.world.robot import ArmModel
 
         self.cfg = cfg
         self.world = World(cfg, background_window=background_window)
         self.arm = ArmModel(cfg.world, tool_margin=cfg.actions.params.clearance)
-        self.grasps = GraspEvaluator(cfg.world, self.arm)
+        self.grasps = GraspEvaluator(cfg.world, self.arm, reach_workers=reach_workers)
         self.paths = ToolPathBuilder(cfg.world, cfg.actions.params)
         self.digest = cfg.digest()
 

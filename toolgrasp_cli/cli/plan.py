@@ -89,6 +89,15 @@ def plan(
             "parameterized dataset (e.g. r10k-params).",
         ),
     ] = False,
+    workers: Annotated[
+        int,
+        typer.Option(
+            "--workers",
+            min=0,
+            help="Processes the arm's reach stage spreads a tree's new grasp poses over (0: one "
+            "a core; 1: this process only). The plans do not depend on it.",
+        ),
+    ] = 0,
     config_dir: ConfigDir = Path("configs"),
 ) -> None:
     """Plan tool actions that make an object graspable (and optionally execute them)."""
@@ -102,6 +111,7 @@ def plan(
     )
     from toolgrasp_cli.planning import METRICS
     from toolgrasp_cli.predictor import load_predictor
+    from toolgrasp_cli.progress import worker_count
 
     if metric not in METRICS:
         raise ConfigError(f"--metric: {metric!r} is not one of {', '.join(METRICS)}")
@@ -133,7 +143,13 @@ def plan(
         check_model_parameters(model, str(model_path))  # the message names the file
     with (
         one_blas_thread(),
-        Executor(cfg, model, depth=depth, parameterized=parameterized) as ex,
+        Executor(
+            cfg,
+            model,
+            depth=depth,
+            parameterized=parameterized,
+            reach_workers=worker_count(workers),
+        ) as ex,
     ):
         # the table shows the six best; a tree written out has every node's g and p_grasp
         top = None if tree_json else PLANS_SHOWN

@@ -56,11 +56,18 @@ class GraspEvaluator:
     """Counts the grasps on an object's cloud in the shelf: ``g(s) = evaluate(cloud).count``.
 
     Holds the shelf geometry and the hand model (built once) and, with an arm, a memo of
-    reachability answers on quantised poses; no simulation state of its own.
+    reachability answers on quantised poses; no simulation state of its own. ``reach_workers``:
+    the processes the arm's reach stage may spread a batch over (:class:`Reachability
+    <toolgrasp_cli.grasping.reach.Reachability>`; the same answers, 1 in a worker process).
     """
 
     def __init__(
-        self, world: WorldConfig, arm: ArmModel | None = None, *, params: GraspParams | None = None
+        self,
+        world: WorldConfig,
+        arm: ArmModel | None = None,
+        *,
+        params: GraspParams | None = None,
+        reach_workers: int = 1,
     ) -> None:
         self.world = world
         self.arm = arm
@@ -76,7 +83,9 @@ class GraspEvaluator:
         self.min_points = p.contact_points(world.perception.voxel)
         """Cloud points needed between the pads."""
         self.environment = Environment(world.shelf, self.hand, p)
-        self._reach = Reachability(arm, p, self.opening) if arm is not None else None
+        self._reach = (
+            Reachability(arm, p, self.opening, workers=reach_workers) if arm is not None else None
+        )
         self._rays: RayMemo = {}
         """The cloud stage of box-fixed orientations on rigid copies (:class:`CloudFrame`)."""
 

@@ -15,6 +15,7 @@ from typing import overload
 import numpy as np
 from numpy.typing import NDArray
 
+from toolgrasp_cli.forked import run_shares
 from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_rows
 from toolgrasp_cli.grasping.params import GraspParams
@@ -30,13 +31,29 @@ measured narrow way in took RRT-Connect 24,000-121,000 checks over six seeds, me
 against the first pass's 30,000)."""
 
 
-class Reachability:
-    """The arm's answers on grasps, memoised on quantised poses (and the obstacles)."""
+REACH_SPLIT_MIN = 64
+"""Poses a worker process must have to compute before the reach stage forks it
+(:attr:`Reachability.workers`): a fork and its answers' way back cost some 10 ms, a pose's
+answer about half a millisecond."""
 
-    def __init__(self, arm: ArmModel, params: GraspParams, opening: float) -> None:
+
+class Reachability:
+    """The arm's answers on grasps, memoised on quantised poses (and the obstacles).
+
+    ``workers`` > 1: the poses a call has to compute are dealt to that many processes, this
+    one and forked copies of it (:func:`~toolgrasp_cli.forked.run_shares`), at least
+    :data:`REACH_SPLIT_MIN` each. A pose's answer does not depend on which others are asked
+    with it, so the answers, and the memo, are those of one process. For a process that is the
+    only work on its cores (a planner in the foreground); worker processes of a parallel run
+    keep 1 (``docs/design.md``, "The reach stage over the cores")."""
+
+    def __init__(
+        self, arm: ArmModel, params: GraspParams, opening: float, *, workers: int = 1
+    ) -> None:
         self.arm = arm
         self.params = params
         self.opening = opening
+        self.workers = max(1, int(workers))
         self._memo: dict[tuple[int, ...], Reach] = {}
         self.stats = {"reach_queries": 0, "reach_memo_hits": 0}
         """Queries asked, and how many the memo answered."""
@@ -339,7 +356,6 @@ class Reachability:
         by memo key. A pose is tried as the twin turned by pi about the approach first: on the
         D1 grid it is reachable for 86% of the front grasps against 74% for the canonical frame.
         """
-        p = self.params
         found: dict[tuple[int, ...], Reach] = {}
         missing: dict[tuple[int, ...], None] = {}  # in the order first asked
         for key in keys:
@@ -352,6 +368,28 @@ class Reachability:
                     found[memo_key] = hit
                 continue
             missing[memo_key] = None
+        todo = list(missing)
+        n = max(1, min(self.workers, len(todo) // REACH_SPLIT_MIN))
+        computed: dict[tuple[int, ...], Reach] = {}
+        # every n-th pose to each process (one share: this process alone); their costs come
+        # out about even
+        shares = [todo[i::n] for i in range(n)]
+        for part in run_shares(lambda ks: self._compute(ks, obstacles), shares):
+            computed.update(part)
+        for key in todo:  # in the order first asked, as one process fills it
+            found[key] = computed[key]
+        for key in found:
+            self._memo.setdefault(key, found[key])
+        return found
+
+    def _compute(
+        self, keys: list[tuple[int, ...]], obstacles: tuple[ObjectBox, ...]
+    ) -> dict[tuple[int, ...], Reach]:
+        """The arm's answers at the poses the memo keys ``keys`` stand for, each computed
+        there, every one of them asked (none is in the memo)."""
+        p = self.params
+        found: dict[tuple[int, ...], Reach] = {}
+        missing = dict.fromkeys(keys)
         qp, qa = p.reach_position_quantum, math.radians(p.reach_angle_quantum_deg)
         for flipped in [True, False] if p.try_flipped else [False]:
             if not missing:  # every pose not reached yet, in the next frame
@@ -373,8 +411,6 @@ class Reachability:
             for key, r in zip(missing, replies, strict=True):
                 found[key] = r
             missing = {k: None for k, r in zip(missing, replies, strict=True) if not r.ok}
-        for key in found:
-            self._memo.setdefault(key, found[key])
         return found
 
 
