@@ -15,7 +15,7 @@ from typing import overload
 import numpy as np
 from numpy.typing import NDArray
 
-from toolgrasp_cli.forked import run_shares
+from toolgrasp_cli.forked import CAN_FORK, run_shares
 from toolgrasp_cli.geometry import Pose
 from toolgrasp_cli.grasping.grasp import FAMILIES, Grasp, GraspResult, tcp_rows
 from toolgrasp_cli.grasping.params import GraspParams
@@ -369,7 +369,8 @@ class Reachability:
                 continue
             missing[memo_key] = None
         todo = list(missing)
-        n = max(1, min(self.workers, len(todo) // REACH_SPLIT_MIN))
+        # (without a fork the shares would run one after the other, as smaller IK batches)
+        n = max(1, min(self.workers, len(todo) // REACH_SPLIT_MIN)) if CAN_FORK else 1
         computed: dict[tuple[int, ...], Reach] = {}
         # every n-th pose to each process (one share: this process alone); their costs come
         # out about even
