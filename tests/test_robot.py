@@ -29,7 +29,7 @@ from toolgrasp_cli.world.robot import (
     hand_geometry,
     tool_in_hand_pose,
 )
-from toolgrasp_cli.world.robot.collision import pose_key, pose_keys
+from toolgrasp_cli.world.robot.collision import pose_keys
 from toolgrasp_cli.world.robot.model import IK_SEED_STAGES, _CheckRequest
 
 PITCH = math.radians(30.0)
@@ -854,16 +854,23 @@ def test_reach_answers_and_plans_are_the_same_without_the_link_boxes() -> None:
     assert {r.ok for r in replies} == {True, False} and len(reasons) >= 3, reasons
 
 
+def _key_by_round(pose: Pose) -> tuple[int, ...]:
+    """A pose's key number by number with Python's ``round``, as it was computed one pose at a
+    time before :func:`pose_keys`."""
+    p = tuple(round(v / 0.002) for v in pose.position)
+    return p + tuple(round(v / 0.01) for row in pose.rotation for v in row)
+
+
 def test_poses_keyed_together_get_the_keys_of_one_by_one() -> None:
-    """:func:`pose_keys` (one numpy pass) gives each pose the key :func:`pose_key` gives it:
-    also for halves of the quantum, which both round to even (0.001 m is half of 2 mm, 0.005
-    half of 0.01), and for negative zeros and values far from the cell."""
+    """:func:`pose_keys` (one numpy pass) gives each pose the key ``round`` gives it one number
+    at a time: also for halves of the quantum, which both round to even (0.001 m is half of
+    2 mm, 0.005 half of 0.01), and for negative zeros and values far from the cell."""
     rng = np.random.default_rng(21)
     poses = [Pose.from_matrix(rng.uniform(-0.5, 0.5, 3), R) for R in _random_rotations(rng, 300)]
     halves = [(0.001, 0.003, -0.005), (-0.001, 0.0, -0.0), (2.001, -7.003, 0.009)]
     R_half = ((0.005, -0.015, 0.0), (-0.0, 0.025, -0.035), (1.0, 0.5, -0.5))
     poses += [Pose(p, R_half) for p in halves]
     keys = pose_keys(poses)
-    assert keys == [pose_key(p) for p in poses]
+    assert keys == [_key_by_round(p) for p in poses]
     assert keys[-3][:3] == (0, 2, -2) and keys[-3][3:6] == (0, -2, 0)  # to even, both ways
     assert all(type(v) is int for v in keys[0]) and pose_keys([]) == []

@@ -33,7 +33,7 @@ against the first pass's 30,000)."""
 
 REACH_SPLIT_MIN = 64
 """Poses a worker process must have to compute before the reach stage forks it
-(:attr:`Reachability.workers`): a fork and its answers' way back cost some 10 ms, a pose's
+(:attr:`Reachability.workers`): a fork of a planner's process took 4-13 ms here, a pose's
 answer about half a millisecond."""
 
 

@@ -244,17 +244,12 @@ def ground_box(world: WorldConfig) -> BoxGeom:
     return BoxGeom("ground", (0.0, 0.0, z - 0.05), (5.0, 5.0, 0.05))
 
 
-def pose_key(pose: Pose) -> tuple[int, ...]:
-    """A pose quantised to 2 mm and rotation-matrix entries to 0.01 (about 0.6 deg)."""
-    p = tuple(round(v / 0.002) for v in pose.position)
-    r = tuple(round(v / 0.01) for row in pose.rotation for v in row)
-    return p + r
-
-
 def pose_keys(poses: Sequence[Pose]) -> list[tuple[int, ...]]:
-    """:func:`pose_key` of several poses in one numpy pass, the same keys: numpy divides as
-    Python does and ``rint`` rounds halves to even as ``round`` does (a plan tree asks
-    thousands of keys, and ``round`` of each of their twelve numbers was 1-2 % of it)."""
+    """Each pose quantised: its position to 2 mm and its rotation-matrix entries to 0.01
+    (about 0.6 deg), twelve integers. In one numpy pass, the keys ``round(v / quantum)`` of
+    each number gives: numpy divides as Python does and ``rint`` rounds halves to even as
+    ``round`` does (a plan tree asks thousands of keys, and ``round`` of each of their twelve
+    numbers was 1-2 % of it; ``tests/test_robot.py`` compares the two)."""
     if not poses:
         return []
     k = np.empty((len(poses), 12))
